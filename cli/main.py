@@ -1,0 +1,23 @@
+"""The `pm3rrr` command. Each sub-command parses, calls the library, prints."""
+from __future__ import annotations
+
+import json
+
+import typer
+
+from pm3rrr.study.spec import study_json_schema
+
+from . import model
+
+app = typer.Typer(
+    help="Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(model.app, name="model")
+
+
+@app.command("schema")
+def schema() -> None:
+    """Print the JSON Schema of study files (point your editor's YAML plugin at it)."""
+    typer.echo(json.dumps(study_json_schema(), indent=2))

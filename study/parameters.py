@@ -1,0 +1,163 @@
+"""Plant parameters of the planar 3RRR manipulator (SPEC section 1).
+
+Each parameter may be written in YAML either as a plain number or as
+``{value: ..., source: paper|assumed, note: ...}`` so that a study file states
+where every number comes from.  Derived quantities (section moment I, link
+stiffness k_s, tip shape value phi_l, reflected hub inertia J_h, epsilon) are
+always computed here and never typed in.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Source = Literal["paper", "assumed", "user"]
+
+
+class Sourced(BaseModel):
+    """A number with its provenance."""
+
+    model_config = ConfigDict(extra="forbid")
+    value: float | list[float]
+    source: Source = "user"
+    note: str = ""
+
+
+def _split_sourced(data: Any) -> tuple[dict, dict]:
+    """Turn ``{name: Sourced-or-number}`` into plain values and a provenance map."""
+    values, sources = {}, {}
+    for key, item in data.items():
+        if isinstance(item, dict) and "value" in item:
+            s = Sourced.model_validate(item)
+            values[key], sources[key] = s.value, s.source
+        else:
+            values[key], sources[key] = item, "user"
+    return values, sources
+
+
+class PlantParameters(BaseModel):
+    """Physical parameters, SI units (the suffix of each name gives the unit)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    base_side_m: float = Field(0.375, gt=0, description="side L_b of the base triangle A1A2A3")
+    platform_radius_m: float = Field(0.065, gt=0, description="radius r_p of the platform joints C_i")
+    platform_joint_angles_deg: tuple[float, float, float] = Field(
+        (210.0, 330.0, 90.0), description="angles alpha_i of c_i in the platform frame"
+    )
+    active_length_m: float = Field(0.20, gt=0, description="active (flexible) link length l1")
+    passive_length_m: float = Field(0.20, gt=0, description="passive (rigid) link length l2")
+    section_height_m: float = Field(0.030, gt=0, description="link section height b (out of plane)")
+    section_thickness_m: float = Field(0.005, gt=0, description="link thickness t (in-plane bending)")
+    youngs_modulus_pa: float = Field(206e9, gt=0, description="Young's modulus E")
+    density_kg_m3: float = Field(7850.0, gt=0, description="material density rho")
+    motor_reducer_inertia_kg_m2: float = Field(2.841e-4, ge=0, description="J_mg, motor side")
+    reduction_ratio: float = Field(20.0, gt=0, description="reducer ratio i_g")
+    platform_mass_kg: float = Field(0.5, gt=0, description="platform mass m_p")
+    platform_inertia_kg_m2: float = Field(6.25e-4, gt=0, description="platform centroidal inertia I_p")
+    working_mode: tuple[int, int, int] = Field((1, 1, 1), description="elbow sign sigma_i per leg")
+    structural_damping_ratio: float = Field(0.0, ge=0, description="zeta_s of each clamped link")
+    joint_friction_nm_s_per_rad: float = Field(0.0, ge=0, description="viscous motor friction b_theta")
+    stiffness_scale: float = Field(1.0, gt=0, description="multiplies k_s (rigid-limit studies)")
+
+    # provenance of each value; filled from the YAML, not a physical parameter
+    sources: dict[str, Source] = Field(default_factory=dict, exclude=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _unwrap_sources(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        given_sources = data.pop("sources", {}) or {}
+        values, sources = _split_sourced(data)
+        values["sources"] = {**sources, **given_sources}
+        return values
+
+    @field_validator("working_mode")
+    @classmethod
+    def _modes_are_signs(cls, v: tuple[int, int, int]) -> tuple[int, int, int]:
+        if any(s not in (-1, 1) for s in v):
+            raise ValueError("each working mode sigma_i must be +1 or -1")
+        return v
+
+    def derived(self) -> "DerivedPlant":
+        return DerivedPlant.from_parameters(self)
+
+    def scaled(self, **changes: Any) -> "PlantParameters":
+        """A validated copy with some values changed (e.g. ``stiffness_scale=1e6``)."""
+        return PlantParameters.model_validate({**self.model_dump(), **changes})
+
+
+@dataclass(frozen=True)
+class DerivedPlant:
+    """Quantities computed from :class:`PlantParameters` (SPEC 1 and 2.2)."""
+
+    params: PlantParameters
+    base_joints_m: np.ndarray  # (3, 2) A_i
+    platform_joints_m: np.ndarray  # (3, 2) c_i in the platform frame
+    l1_m: float
+    l2_m: float
+    area_moment_m4: float  # I = b t^3 / 12
+    link_stiffness_nm3: float  # k_s = E I l1 / 3
+    tip_shape_m2: float  # phi_l = psi(l1) = l1^2 / 3 (tip deflection per unit root curvature)
+    mass_per_length_kg_m: float  # mu1 = rho b t
+    shape_moment_s1: float  # S1 = int s psi ds = 11 l1^4 / 120
+    shape_moment_s2: float  # S2 = int psi^2 ds = 11 l1^5 / 420
+    active_mass_kg: float
+    passive_mass_kg: float
+    hub_inertia_kg_m2: float  # J_h = i_g^2 J_mg (reflected to the reducer output)
+    curvature_damping: float  # c_s = 2 zeta_s sqrt(k_s mu1 S2)
+    epsilon: float  # epsilon = 1/sqrt(k_s) (paper eq. 2, k_s in SI)
+    sigma: np.ndarray
+    home_pose: np.ndarray  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
+
+    @classmethod
+    def from_parameters(cls, p: PlantParameters) -> "DerivedPlant":
+        lb, l1 = p.base_side_m, p.active_length_m
+        base = np.array([[0.0, 0.0], [lb, 0.0], [lb / 2, lb * math.sqrt(3) / 2]])
+        alpha = np.deg2rad(np.asarray(p.platform_joint_angles_deg, dtype=float))
+        plat = p.platform_radius_m * np.column_stack([np.cos(alpha), np.sin(alpha)])
+        area_moment = p.section_height_m * p.section_thickness_m**3 / 12.0
+        k_s = p.stiffness_scale * p.youngs_modulus_pa * area_moment * l1 / 3.0
+        mu1 = p.density_kg_m3 * p.section_height_m * p.section_thickness_m
+        s2 = 11.0 * l1**5 / 420.0
+        return cls(
+            params=p,
+            base_joints_m=base,
+            platform_joints_m=plat,
+            l1_m=l1,
+            l2_m=p.passive_length_m,
+            area_moment_m4=area_moment,
+            link_stiffness_nm3=k_s,
+            tip_shape_m2=l1**2 / 3.0,
+            mass_per_length_kg_m=mu1,
+            shape_moment_s1=11.0 * l1**4 / 120.0,
+            shape_moment_s2=s2,
+            active_mass_kg=mu1 * l1,
+            passive_mass_kg=mu1 * p.passive_length_m,
+            hub_inertia_kg_m2=p.reduction_ratio**2 * p.motor_reducer_inertia_kg_m2,
+            curvature_damping=2.0 * p.structural_damping_ratio * math.sqrt(k_s * mu1 * s2),
+            epsilon=1.0 / math.sqrt(k_s),
+            sigma=np.asarray(p.working_mode, dtype=float),
+            home_pose=np.array([lb / 2, lb / (2 * math.sqrt(3)), 0.0]),
+        )
+
+    def summary(self) -> dict[str, float]:
+        """Derived values with units, for `pm3rrr model info` and reports."""
+        return {
+            "area_moment_m4": self.area_moment_m4,
+            "link_stiffness_nm3": self.link_stiffness_nm3,
+            "tip_shape_phi_l_m2": self.tip_shape_m2,
+            "mass_per_length_kg_m": self.mass_per_length_kg_m,
+            "active_link_mass_kg": self.active_mass_kg,
+            "passive_link_mass_kg": self.passive_mass_kg,
+            "hub_inertia_kg_m2": self.hub_inertia_kg_m2,
+            "curvature_damping_n_m3_s": self.curvature_damping,
+            "epsilon": self.epsilon,
+            "epsilon_squared": self.epsilon**2,
+        }
