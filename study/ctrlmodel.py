@@ -65,7 +65,7 @@ class ControllerModel:
 
     def __init__(self, params: PlantParameters | DerivedPlant):
         d = params if isinstance(params, DerivedPlant) else params.derived()
-        self.derived = d
+        self.derived = d  # numeric, or symbolic when built for tunable functions
         q = ca.SX.sym("q", 6)
         body = controller_body_map(d, q)
         terms: LagrangianTerms = lagrangian(d, body)

@@ -49,10 +49,15 @@ def rotation(angle):
     return ca.vertcat(ca.horzcat(c, -s), ca.horzcat(s, c))
 
 
+def _column(v):
+    """A CasADi column from a numpy 2-vector or a CasADi expression."""
+    return v if isinstance(v, (ca.SX, ca.MX)) else ca.DM(v)
+
+
 def platform_joints(d: DerivedPlant, pose) -> ca.SX:
     """C_i = (x, y) + R(phi) c_i, as a (3, 2) expression."""
     rot = rotation(pose[2])
-    rows = [ca.transpose(pose[0:2] + rot @ ca.DM(d.platform_joints_m[i])) for i in range(3)]
+    rows = [ca.transpose(pose[0:2] + rot @ _column(d.platform_joints_m[i])) for i in range(3)]
     return ca.vertcat(*rows)
 
 
@@ -66,7 +71,7 @@ def leg_geometry(d: DerivedPlant, pose, curvature) -> LegGeometry:
     joints = platform_joints(d, pose)
     thetas, elbows, cosines = [], [], []
     for i in range(3):
-        a = ca.DM(d.base_joints_m[i])
+        a = _column(d.base_joints_m[i])
         diff = ca.transpose(joints[i, :]) - a
         dist = ca.norm_2(diff)
         tip = d.tip_shape_m2 * curvature[i]
@@ -85,7 +90,7 @@ def elbows_from_motors(d: DerivedPlant, theta, curvature) -> ca.SX:
     rows = []
     for i in range(3):
         local = ca.vertcat(d.l1_m, d.tip_shape_m2 * curvature[i])
-        rows.append(ca.transpose(ca.DM(d.base_joints_m[i]) + rotation(theta[i]) @ local))
+        rows.append(ca.transpose(_column(d.base_joints_m[i]) + rotation(theta[i]) @ local))
     return ca.vertcat(*rows)
 
 
@@ -115,7 +120,7 @@ class Kinematics:
         self._ik_rigid = ca.Function("ik_rigid", [pose], [rigid.theta, rigid.closure_cosine])
         self._jac_eta = ca.Function("dtheta_deta", [pose], [ca.jacobian(rigid.theta, pose)])
         self._jac_q = ca.Function("dtheta_dq", [pose, curv], [ca.jacobian(flex.theta, q)])
-        self._scale = np.diag([1.0, 1.0, 1.0 / derived.params.platform_radius_m])
+        self._scale = np.diag([1.0, 1.0, 1.0 / derived.platform_radius_m])
 
     # --- checks -------------------------------------------------------------
     def _check_closure(self, cosine: np.ndarray, pose: np.ndarray) -> None:

@@ -76,7 +76,7 @@ def lagrangian(d: DerivedPlant, body: BodyMap) -> LagrangianTerms:
     curv_dot = _rate(curv, q, qdot)
     joints = platform_joints(d, body.platform_pose)
     l1, mu1, s1, s2 = d.l1_m, d.mass_per_length_kg_m, d.shape_moment_s1, d.shape_moment_s2
-    m2, pp = d.passive_mass_kg, d.params
+    m2 = d.passive_mass_kg
 
     kinetic = 0
     for i in range(3):
@@ -87,8 +87,8 @@ def lagrangian(d: DerivedPlant, body: BodyMap) -> LagrangianTerms:
         c_dot = _rate(ca.transpose(joints[i, :]), q, qdot)
         kinetic += (m2 / 6) * (ca.dot(b_dot, b_dot) + ca.dot(b_dot, c_dot) + ca.dot(c_dot, c_dot))
     pose_dot = _rate(body.platform_pose, q, qdot)
-    kinetic += 0.5 * pp.platform_mass_kg * (pose_dot[0] ** 2 + pose_dot[1] ** 2)
-    kinetic += 0.5 * pp.platform_inertia_kg_m2 * pose_dot[2] ** 2
+    kinetic += 0.5 * d.platform_mass_kg * (pose_dot[0] ** 2 + pose_dot[1] ** 2)
+    kinetic += 0.5 * d.platform_inertia_kg_m2 * pose_dot[2] ** 2
 
     potential = 0.5 * d.link_stiffness_nm3 * ca.sumsqr(curv)
 
@@ -99,7 +99,7 @@ def lagrangian(d: DerivedPlant, body: BodyMap) -> LagrangianTerms:
     jac_theta = ca.jacobian(body.theta, q)
     jac_curv = ca.jacobian(curv, q)
     damping = -ca.transpose(jac_curv) @ (d.curvature_damping * curv_dot)
-    damping -= ca.transpose(jac_theta) @ (pp.joint_friction_nm_s_per_rad * theta_dot)
+    damping -= ca.transpose(jac_theta) @ (d.joint_friction_nm_s_per_rad * theta_dot)
 
     return LagrangianTerms(
         q=q,

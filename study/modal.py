@@ -23,10 +23,10 @@ def natural_frequencies_hz(plant: PlantModel, pose, motors: str = "locked") -> n
     (zero-frequency) modes are dropped.
     """
     q0 = np.concatenate([np.asarray(pose, float), np.zeros(3)])
-    mass = np.array(plant.mass_matrix(q0))
+    mass = plant.mass_matrix(q0)
     stiffness = np.diag([0.0, 0.0, 0.0] + [plant.derived.link_stiffness_nm3] * 3)
     if motors == "locked":
-        basis = sla.null_space(np.array(plant.input_matrix(q0)).T)
+        basis = sla.null_space(plant.input_matrix(q0).T)
         mass, stiffness = basis.T @ mass @ basis, basis.T @ stiffness @ basis
     elif motors != "free":
         raise ValueError(f"motors must be 'locked' or 'free', not {motors!r}")

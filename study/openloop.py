@@ -20,8 +20,9 @@ def _power_functions(model: MechanicalModel) -> tuple[ca.Function, ca.Function]:
     tau = model.terms.tau
     power = ca.dot(tau, model.terms.theta_dot)
     x = model.state
-    return (ca.Function("power", [x, tau], [power]),
-            ca.Function("power_grad", [x, tau], [ca.jacobian(power, x)]))
+    extra = [model.param_symbols] if model.tunable else []
+    return (ca.Function("power", [x, tau, *extra], [power]),
+            ca.Function("power_grad", [x, tau, *extra], [ca.jacobian(power, x)]))
 
 
 def simulate_open_loop(
@@ -52,13 +53,13 @@ def simulate_open_loop(
 
     def fun(t, y):
         tau = torque(t)
-        return np.append(model.derivative(y[:n], tau), float(power(y[:n], tau)))
+        return np.append(model.derivative(y[:n], tau), float(power(y[:n], tau, *model._extra_values)))
 
     def jac(t, y):
         tau = torque(t)
         out = np.zeros((n + 1, n + 1))
         out[:n, :n] = model.jacobian(y[:n], tau)
-        out[n, :n] = np.array(power_grad(y[:n], tau)).ravel()
+        out[n, :n] = np.array(power_grad(y[:n], tau, *model._extra_values)).ravel()
         return out
 
     return integrate(fun, jac, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol,

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
+import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -88,50 +89,104 @@ class PlantParameters(BaseModel):
     def derived(self) -> "DerivedPlant":
         return DerivedPlant.from_parameters(self)
 
+    def to_vector(self) -> np.ndarray:
+        """The parameters as one vector, in the order of :data:`VECTOR_FIELDS`."""
+        out: list[float] = []
+        for name, n in VECTOR_FIELDS:
+            value = getattr(self, name)
+            out += [float(v) for v in value] if n > 1 else [float(value)]
+        return np.array(out)
+
     def scaled(self, **changes: Any) -> "PlantParameters":
         """A validated copy with some values changed (e.g. ``stiffness_scale=1e6``)."""
         return PlantParameters.model_validate({**self.model_dump(), **changes})
 
 
+#: Order of the physical parameters in the vector form (CasADi functions and FMUs take it as input).
+VECTOR_FIELDS: tuple[tuple[str, int], ...] = (
+    ("base_side_m", 1), ("platform_radius_m", 1), ("platform_joint_angles_deg", 3),
+    ("active_length_m", 1), ("passive_length_m", 1), ("section_height_m", 1), ("section_thickness_m", 1),
+    ("youngs_modulus_pa", 1), ("density_kg_m3", 1), ("motor_reducer_inertia_kg_m2", 1), ("reduction_ratio", 1),
+    ("platform_mass_kg", 1), ("platform_inertia_kg_m2", 1), ("working_mode", 3),
+    ("structural_damping_ratio", 1), ("joint_friction_nm_s_per_rad", 1), ("stiffness_scale", 1),
+)
+
+
+def vector_names() -> list[str]:
+    """Names of the entries of :meth:`PlantParameters.to_vector` (vector fields get 1-based suffixes)."""
+    names = []
+    for name, n in VECTOR_FIELDS:
+        names += [name] if n == 1 else [f"{name}[{k + 1}]" for k in range(n)]
+    return names
+
+
+N_PARAMETERS = sum(n for _, n in VECTOR_FIELDS)
+
+
+def _point(x, y):
+    """A 2-vector: numpy for numbers, CasADi for expressions."""
+    if isinstance(x, (int, float)) and isinstance(y, (int, float)):
+        return np.array([float(x), float(y)])
+    return ca.vertcat(x, y)
+
+
 @dataclass(frozen=True)
 class DerivedPlant:
-    """Quantities computed from :class:`PlantParameters` (SPEC 1 and 2.2)."""
+    """Quantities computed from the plant parameters (SPEC 1 and 2.2).
 
-    params: PlantParameters
-    base_joints_m: np.ndarray  # (3, 2) A_i
-    platform_joints_m: np.ndarray  # (3, 2) c_i in the platform frame
-    l1_m: float
-    l2_m: float
-    area_moment_m4: float  # I = b t^3 / 12
-    link_stiffness_nm3: float  # k_s = E I l1 / 3
-    tip_shape_m2: float  # phi_l = psi(l1) = l1^2 / 3 (tip deflection per unit root curvature)
-    mass_per_length_kg_m: float  # mu1 = rho b t
-    shape_moment_s1: float  # S1 = int s psi ds = 11 l1^4 / 120
-    shape_moment_s2: float  # S2 = int psi^2 ds = 11 l1^5 / 420
-    active_mass_kg: float
-    passive_mass_kg: float
-    hub_inertia_kg_m2: float  # J_h = i_g^2 J_mg (reflected to the reducer output)
-    curvature_damping: float  # c_s = 2 zeta_s sqrt(k_s mu1 S2)
-    epsilon: float  # epsilon = 1/sqrt(k_s) (paper eq. 2, k_s in SI)
-    sigma: np.ndarray
-    home_pose: np.ndarray  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
+    Every entry is a float, or a CasADi expression when built by
+    :meth:`from_vector` from a symbolic parameter vector; the model builders
+    accept both, so one implementation yields numeric models and functions with
+    tunable parameters (FMUs).
+    """
+
+    base_joints_m: list  # three (2,) A_i
+    platform_joints_m: list  # three (2,) c_i in the platform frame
+    platform_radius_m: object
+    l1_m: object
+    l2_m: object
+    section_thickness_m: object
+    area_moment_m4: object  # I = b t^3 / 12
+    link_stiffness_nm3: object  # k_s = E I l1 / 3
+    tip_shape_m2: object  # phi_l = psi(l1) = l1^2 / 3 (tip deflection per unit root curvature)
+    mass_per_length_kg_m: object  # mu1 = rho b t
+    shape_moment_s1: object  # S1 = int s psi ds = 11 l1^4 / 120
+    shape_moment_s2: object  # S2 = int psi^2 ds = 11 l1^5 / 420
+    active_mass_kg: object
+    passive_mass_kg: object
+    hub_inertia_kg_m2: object  # J_h = i_g^2 J_mg (reflected to the reducer output)
+    platform_mass_kg: object
+    platform_inertia_kg_m2: object
+    joint_friction_nm_s_per_rad: object
+    curvature_damping: object  # c_s = 2 zeta_s sqrt(k_s mu1 S2)
+    epsilon: object  # epsilon = 1/sqrt(k_s) (paper eq. 2, k_s in SI)
+    sigma: list
+    home_pose: object  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
 
     @classmethod
     def from_parameters(cls, p: PlantParameters) -> "DerivedPlant":
-        lb, l1 = p.base_side_m, p.active_length_m
-        base = np.array([[0.0, 0.0], [lb, 0.0], [lb / 2, lb * math.sqrt(3) / 2]])
-        alpha = np.deg2rad(np.asarray(p.platform_joint_angles_deg, dtype=float))
-        plat = p.platform_radius_m * np.column_stack([np.cos(alpha), np.sin(alpha)])
-        area_moment = p.section_height_m * p.section_thickness_m**3 / 12.0
-        k_s = p.stiffness_scale * p.youngs_modulus_pa * area_moment * l1 / 3.0
-        mu1 = p.density_kg_m3 * p.section_height_m * p.section_thickness_m
+        return cls.from_vector(list(p.to_vector()))
+
+    @classmethod
+    def from_vector(cls, v) -> "DerivedPlant":
+        """Build from the parameter vector (floats or CasADi scalars, order :data:`VECTOR_FIELDS`)."""
+        (lb, r_p, a1, a2, a3, l1, l2, b, t, e_mod, rho, j_mg, i_g, m_p, i_p, s1_, s2_, s3_, zeta, b_theta,
+         k_scale) = [v[k] for k in range(N_PARAMETERS)]
+        sqrt3 = math.sqrt(3.0)
+        base = [_point(0.0, 0.0), _point(lb, 0.0), _point(lb / 2, lb * sqrt3 / 2)]
+        deg = math.pi / 180.0
+        plat = [_point(r_p * ca.cos(a * deg), r_p * ca.sin(a * deg)) for a in (a1, a2, a3)]
+        area_moment = b * t**3 / 12.0
+        k_s = k_scale * e_mod * area_moment * l1 / 3.0
+        mu1 = rho * b * t
         s2 = 11.0 * l1**5 / 420.0
         return cls(
-            params=p,
             base_joints_m=base,
             platform_joints_m=plat,
+            platform_radius_m=r_p,
             l1_m=l1,
-            l2_m=p.passive_length_m,
+            l2_m=l2,
+            section_thickness_m=t,
             area_moment_m4=area_moment,
             link_stiffness_nm3=k_s,
             tip_shape_m2=l1**2 / 3.0,
@@ -139,16 +194,19 @@ class DerivedPlant:
             shape_moment_s1=11.0 * l1**4 / 120.0,
             shape_moment_s2=s2,
             active_mass_kg=mu1 * l1,
-            passive_mass_kg=mu1 * p.passive_length_m,
-            hub_inertia_kg_m2=p.reduction_ratio**2 * p.motor_reducer_inertia_kg_m2,
-            curvature_damping=2.0 * p.structural_damping_ratio * math.sqrt(k_s * mu1 * s2),
-            epsilon=1.0 / math.sqrt(k_s),
-            sigma=np.asarray(p.working_mode, dtype=float),
-            home_pose=np.array([lb / 2, lb / (2 * math.sqrt(3)), 0.0]),
+            passive_mass_kg=mu1 * l2,
+            hub_inertia_kg_m2=i_g**2 * j_mg,
+            platform_mass_kg=m_p,
+            platform_inertia_kg_m2=i_p,
+            joint_friction_nm_s_per_rad=b_theta,
+            curvature_damping=2.0 * zeta * (k_s * mu1 * s2) ** 0.5,
+            epsilon=k_s**-0.5,
+            sigma=[s1_, s2_, s3_],
+            home_pose=np.array([lb / 2, lb / (2 * sqrt3), 0.0]) if isinstance(lb, float) else None,
         )
 
     def summary(self) -> dict[str, float]:
-        """Derived values with units, for `pm3rrr model info` and reports."""
+        """Derived values with units, for `pm3rrr model info` and reports (numeric plants only)."""
         return {
             "area_moment_m4": self.area_moment_m4,
             "link_stiffness_nm3": self.link_stiffness_nm3,

@@ -8,14 +8,12 @@ engine, the tests and the FMU generator all call the same ones.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import casadi as ca
 import numpy as np
 
 from .kinematics import Kinematics, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
-from .parameters import DerivedPlant, PlantParameters
+from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters
 
 STATE_NAMES = (
     "x_m", "y_m", "phi_rad", "m1_per_m", "m2_per_m", "m3_per_m",
@@ -35,56 +33,83 @@ def rigid_body_map(d: DerivedPlant, q: ca.SX) -> BodyMap:
     return BodyMap(q=q, theta=legs.theta, curvature=ca.SX.zeros(3), elbows=legs.elbows, platform_pose=q[0:3])
 
 
-@dataclass
+def symbolic_parameters() -> tuple[ca.SX, DerivedPlant]:
+    """A symbolic parameter vector and the derived plant built from it (for tunable functions)."""
+    vector = ca.SX.sym("params", N_PARAMETERS)
+    return vector, DerivedPlant.from_vector([vector[k] for k in range(N_PARAMETERS)])
+
+
 class MechanicalModel:
-    """CasADi functions of one body map: dynamics, Jacobian, energy, mass matrix."""
+    """CasADi functions of one body map: dynamics, Jacobian, energy, mass matrix.
 
-    derived: DerivedPlant
-    terms: LagrangianTerms
-    n_q: int
-    rhs: ca.Function = field(init=False)  # (x, tau) -> xdot
-    rhs_jacobian: ca.Function = field(init=False)  # (x, tau) -> d xdot / d x
-    mass_matrix: ca.Function = field(init=False)  # q -> M
-    energy: ca.Function = field(init=False)  # x -> (T, U)
-    motor: ca.Function = field(init=False)  # x -> (theta, theta_dot)
-    input_matrix: ca.Function = field(init=False)  # q -> (dtheta/dq)^T
+    With ``tunable`` the functions take the plant parameter vector as a last
+    input ``params`` (for FMUs); otherwise the parameters are folded in as
+    constants.  The numeric helpers (``derivative``, ``jacobian`` ...) supply the
+    vector themselves, so callers never see the difference.
+    """
 
-    def __post_init__(self) -> None:
-        t = self.terms
+    def __init__(self, params: PlantParameters, body_map, n_q: int, tunable: bool = False):
+        self.params = params
+        self.derived = params.derived()  # numeric, for checks and reports
+        self.tunable = tunable
+        self.n_q = n_q
+        if tunable:
+            self.param_symbols, model_derived = symbolic_parameters()
+            extra, self._extra_values = [self.param_symbols], [params.to_vector()]
+        else:
+            model_derived, extra, self._extra_values = self.derived, [], []
+        q = ca.SX.sym("q", n_q)
+        t = lagrangian(model_derived, body_map(model_derived, q))
+        self.terms = t
         x = ca.vertcat(t.q, t.qdot)
         xdot = ca.vertcat(t.qdot, t.generalised_acceleration())
-        self.state = x
-        self.xdot = xdot
-        self.rhs = ca.Function("plant_rhs", [x, t.tau], [xdot], ["x", "tau"], ["xdot"])
+        self.state, self.xdot = x, xdot
+        names = ["params"] if tunable else []
+        self.rhs = ca.Function("plant_rhs", [x, t.tau, *extra], [xdot], ["x", "tau", *names], ["xdot"])
         self.rhs_jacobian = ca.Function(
-            "plant_rhs_jac", [x, t.tau], [ca.jacobian(xdot, x), ca.jacobian(xdot, t.tau)],
-            ["x", "tau"], ["dxdot_dx", "dxdot_dtau"],
+            "plant_rhs_jac", [x, t.tau, *extra], [ca.jacobian(xdot, x), ca.jacobian(xdot, t.tau)],
+            ["x", "tau", *names], ["dxdot_dx", "dxdot_dtau"],
         )
-        self.mass_matrix = ca.Function("mass_matrix", [t.q], [t.mass_matrix])
-        self.energy = ca.Function("energy", [x], [t.kinetic_energy, t.potential_energy])
-        self.motor = ca.Function("motor", [x], [t.theta, t.theta_dot])
-        self.input_matrix = ca.Function("input_matrix", [t.q], [t.input_matrix])
+        self._mass = ca.Function("mass_matrix", [t.q, *extra], [t.mass_matrix])
+        self._energy = ca.Function("energy", [x, *extra], [t.kinetic_energy, t.potential_energy])
+        self._motor = ca.Function("motor", [x, *extra], [t.theta, t.theta_dot])
+        self._input = ca.Function("input_matrix", [t.q, *extra], [t.input_matrix])
 
+    # numeric helpers -------------------------------------------------------
     def derivative(self, x, tau) -> np.ndarray:
-        return np.array(self.rhs(x, tau)).ravel()
+        return np.array(self.rhs(x, tau, *self._extra_values)).ravel()
 
     def jacobian(self, x, tau) -> np.ndarray:
-        return np.array(self.rhs_jacobian(x, tau)[0])
+        return np.array(self.rhs_jacobian(x, tau, *self._extra_values)[0])
+
+    def mass_matrix(self, q) -> np.ndarray:
+        return np.array(self._mass(q, *self._extra_values))
+
+    def input_matrix(self, q) -> np.ndarray:
+        """(dtheta/dq)^T: joint torques to generalised forces."""
+        return np.array(self._input(q, *self._extra_values))
+
+    def energy(self, x) -> tuple[float, float]:
+        """Kinetic and strain energy [J]."""
+        kin, pot = self._energy(x, *self._extra_values)
+        return float(kin), float(pot)
 
     def total_energy(self, x) -> float:
-        kin, pot = self.energy(x)
-        return float(kin) + float(pot)
+        return sum(self.energy(x))
+
+    def motor(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Motor angles [rad] and rates [rad/s]."""
+        theta, theta_dot = self._motor(x, *self._extra_values)
+        return np.array(theta).ravel(), np.array(theta_dot).ravel()
 
 
 class PlantModel(MechanicalModel):
     """The flexible plant (12 states)."""
 
-    def __init__(self, params: PlantParameters | DerivedPlant, condition_limit: float | None = None):
-        derived = params if isinstance(params, DerivedPlant) else params.derived()
-        q = ca.SX.sym("q", 6)
-        super().__init__(derived, lagrangian(derived, plant_body_map(derived, q)), 6)
+    def __init__(self, params: PlantParameters, condition_limit: float | None = None, tunable: bool = False):
+        super().__init__(params, plant_body_map, 6, tunable)
         kwargs = {} if condition_limit is None else {"condition_limit": condition_limit}
-        self.kinematics = Kinematics(derived, **kwargs)
+        self.kinematics = Kinematics(self.derived, **kwargs)
 
     def rest_state(self, pose) -> np.ndarray:
         """At rest at ``pose`` with straight links (SPEC 2.3 initial state)."""
@@ -94,8 +119,7 @@ class PlantModel(MechanicalModel):
     def sensors(self, x) -> dict[str, np.ndarray]:
         """What the controllers see (SPEC 2.5): theta, theta_dot [rad, rad/s], m [1/m]."""
         theta, theta_dot = self.motor(x)
-        return {"theta_rad": np.array(theta).ravel(), "theta_dot_rad_s": np.array(theta_dot).ravel(),
-                "curvature_per_m": np.asarray(x)[3:6].copy()}
+        return {"theta_rad": theta, "theta_dot_rad_s": theta_dot, "curvature_per_m": np.asarray(x)[3:6].copy()}
 
     def ground_truth(self, x, tau, eta_guess=None) -> dict[str, np.ndarray | float]:
         """Plant outputs of SPEC 2.4 at one state."""
@@ -115,9 +139,9 @@ class PlantModel(MechanicalModel):
             "rigid_pose": eta,
             "elastic_displacement": pose - eta,
             "tip_deflection_m": d.tip_shape_m2 * x[3:6],
-            "gauge_strain": x[3:6] * d.params.section_thickness_m / 2,
-            "kinetic_energy_j": float(kin),
-            "potential_energy_j": float(pot),
+            "gauge_strain": x[3:6] * d.section_thickness_m / 2,
+            "kinetic_energy_j": kin,
+            "potential_energy_j": pot,
             "power_w": float(tau @ s["theta_dot_rad_s"]),
         }
 
@@ -125,7 +149,5 @@ class PlantModel(MechanicalModel):
 class RigidModel(MechanicalModel):
     """Rigid links (6 states: eta, eta_dot); the limit k_s -> infinity of the plant."""
 
-    def __init__(self, params: PlantParameters | DerivedPlant):
-        derived = params if isinstance(params, DerivedPlant) else params.derived()
-        q = ca.SX.sym("eta", 3)
-        super().__init__(derived, lagrangian(derived, rigid_body_map(derived, q)), 3)
+    def __init__(self, params: PlantParameters, tunable: bool = False):
+        super().__init__(params, rigid_body_map, 3, tunable)

@@ -8,8 +8,8 @@ def test_order0_equals_the_rigid_model(plant, rigid, ctrl_model, rng):
     for pose in random_poses(rng, plant.derived.home_pose, 5):
         rate = rng.normal(scale=[0.5, 0.5, 2.0])
         o = ctrl_model.order0(pose, rate)
-        m_plant = np.array(plant.mass_matrix(np.r_[pose, 0, 0, 0]))[0:3, 0:3]
-        m_rigid = np.array(rigid.mass_matrix(pose))
+        m_plant = (plant.mass_matrix(np.r_[pose, 0, 0, 0]))[0:3, 0:3]
+        m_rigid = (rigid.mass_matrix(pose))
         np.testing.assert_allclose(np.array(o.m11), m_plant, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(np.array(o.m11), m_rigid, rtol=1e-12, atol=1e-15)
         # rigid acceleration under zero torque is -M11^-1 f1

@@ -20,7 +20,7 @@ def bent_moving_state(plant):
 def test_mass_matrix_is_symmetric_positive_definite(plant, rng):
     for pose in random_poses(rng, plant.derived.home_pose, 20):
         q = np.r_[pose, rng.uniform(-1.0, 1.0, 3)]
-        mass = np.array(plant.mass_matrix(q))
+        mass = (plant.mass_matrix(q))
         np.testing.assert_allclose(mass, mass.T, rtol=0, atol=1e-14 * np.abs(mass).max())
         assert np.linalg.eigvalsh(mass).min() > 0
 
@@ -92,3 +92,16 @@ def test_locked_and_free_frequencies(plant, params):
     assert np.all(free >= locked)
     stiffer = natural_frequencies_hz(PlantModel(params.scaled(stiffness_scale=4.0)), home, "locked")
     np.testing.assert_allclose(stiffer, 2 * locked, rtol=1e-9)
+
+
+def test_tunable_plant_computes_the_same_dynamics(params, plant):
+    """The FMU form (parameters as an input) and the constant-folded form are one model."""
+    tunable = PlantModel(params, tunable=True)
+    x = bent_moving_state(plant)
+    tau = np.array([0.3, -0.2, 0.1])
+    np.testing.assert_allclose(tunable.derivative(x, tau), plant.derivative(x, tau), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(tunable.jacobian(x, tau), plant.jacobian(x, tau), rtol=1e-10, atol=1e-9)
+    other = params.scaled(active_length_m=0.22)
+    vec = other.to_vector()
+    np.testing.assert_allclose(np.array(tunable.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau),
+                               rtol=1e-12, atol=1e-12)

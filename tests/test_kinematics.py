@@ -66,8 +66,8 @@ def test_near_singular_pose_raises(plant):
     """Leg 3 nearly stretched: reachable, but dtheta/deta blows up."""
     d, kin = plant.derived, plant.kinematics
     reach = d.l1_m + d.l2_m
-    y = d.base_joints_m[2, 1] - d.params.platform_radius_m - reach * (1 - 1e-9)
-    pose = [d.base_joints_m[2, 0], y, 0.0]
+    y = d.base_joints_m[2][1] - d.platform_radius_m - reach * (1 - 1e-9)
+    pose = [d.base_joints_m[2][0], y, 0.0]
     kin.inverse_rigid(pose)  # still closes
     with pytest.raises(SingularPoseError, match="condition number"):
         kin.check_pose(pose)

@@ -1,5 +1,7 @@
 import math
 
+import numpy as np
+
 import pytest
 from pydantic import ValidationError
 
@@ -27,8 +29,8 @@ def test_derived_quantities_follow_their_formulas(params):
 
 def test_home_pose_is_base_centroid(params):
     d = params.derived()
-    assert d.home_pose[0] == pytest.approx(d.base_joints_m[:, 0].mean())
-    assert d.home_pose[1] == pytest.approx(d.base_joints_m[:, 1].mean())
+    assert d.home_pose[0] == pytest.approx(np.mean([a[0] for a in d.base_joints_m]))
+    assert d.home_pose[1] == pytest.approx(np.mean([a[1] for a in d.base_joints_m]))
     assert d.home_pose[1] == pytest.approx(0.1875 / math.sqrt(3))
 
 
