@@ -1,0 +1,67 @@
+"""Names and units of every column the study writes (the results' schema, in one place).
+
+``timeseries.parquet`` holds one row per output sample and variant, with the
+columns of :func:`timeseries_columns`; ``metrics.parquet`` and
+``comparisons.parquet`` have the columns of :data:`METRIC_COLUMNS` and
+:data:`COMPARISON_COLUMNS`.  Units are in the names (SI: m, rad, N m, s, 1/m) and
+repeated in the parquet schema metadata.
+"""
+from __future__ import annotations
+
+AXES = ("x", "y", "phi")
+AXIS_UNITS = {"x": "m", "y": "m", "phi": "rad"}
+LEGS = (1, 2, 3)
+
+
+def pose_columns(prefix: str) -> list[str]:
+    """e.g. ``pose_columns('error')`` -> ['error_x_m', 'error_y_m', 'error_phi_rad']."""
+    return [f"{prefix}_{a}_{AXIS_UNITS[a]}" for a in AXES]
+
+
+def leg_columns(prefix: str, unit: str) -> list[str]:
+    """e.g. ``leg_columns('tau', 'nm')`` -> ['tau1_nm', 'tau2_nm', 'tau3_nm']; no unit: ['xf1_hat1', ...]."""
+    return [f"{prefix}{i}_{unit}" if unit else f"{prefix}{i}" for i in LEGS]
+
+
+#: signal groups of the time series: group -> columns (also the MCAP channels)
+GROUPS: dict[str, list[str]] = {
+    "reference": pose_columns("ref"),
+    "platform_pose": pose_columns("pose"),
+    "rigid_pose": pose_columns("rigid"),
+    "elastic_displacement": pose_columns("elastic"),
+    "tracking_error": pose_columns("error"),
+    "motor_angles": leg_columns("theta", "rad") + leg_columns("theta_dot", "rad_s"),
+    "curvatures": leg_columns("curvature", "per_m") + leg_columns("curvature_rate", "per_m_s")
+    + leg_columns("manifold_curvature", "per_m"),
+    "torques": leg_columns("tau", "nm") + leg_columns("tau0_", "nm") + leg_columns("tau2_", "nm")
+    + leg_columns("tauf_", "nm"),
+    "observer": leg_columns("xf1_hat", "") + leg_columns("xf2_hat", "") + leg_columns("xf1_true", "")
+    + leg_columns("xf2_true", ""),
+    "energy": ["energy_j", "power_w"],
+}
+
+
+def timeseries_columns() -> list[str]:
+    cols = ["variant", "t_s"]
+    for names in GROUPS.values():
+        cols += names
+    return cols
+
+
+def unit_of(column: str) -> str:
+    """Unit of a time-series column, read off its suffix."""
+    for suffix, unit in (("_per_m_s", "1/(m s)"), ("_per_m", "1/m"), ("_rad_s", "rad/s"), ("_rad", "rad"),
+                         ("_m", "m"), ("_nm", "N m"), ("_s", "s"), ("_j", "J"), ("_w", "W")):
+        if column.endswith(suffix):
+            return unit
+    return "1"  # fast variables X_f1, X_f2 are scaled curvatures (paper eq. 2, 11)
+
+
+# Columns of metrics.parquet (long form, one value per row):
+#   variant, signal (tracking | elastic), metric, direction, value, unit, window
+#   metric: max_abs (over [0, t_d]), end_value (at t = t_d), mean (t_M / r_M, eq. 72, over [0, t_d]),
+#           residual_max (max |.| over [t_d, t_stop])
+#   direction: x | y | phi for max_abs, end_value, residual_max; translation | rotation for mean
+METRIC_COLUMNS = ["variant", "signal", "metric", "direction", "value", "unit", "window"]
+COMPARISON_COLUMNS = ["better", "baseline", "signal", "metric", "direction", "better_value", "baseline_value",
+                      "unit", "reduction_pct"]
