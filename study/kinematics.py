@@ -94,6 +94,32 @@ def elbows_from_motors(d: DerivedPlant, theta, curvature) -> ca.SX:
     return ca.vertcat(*rows)
 
 
+def rigid_motor_angles(d: DerivedPlant, pose):
+    """theta = IK_rigid(eta) as a CasADi expression."""
+    return leg_geometry(d, pose, ca.SX.zeros(3)).theta
+
+
+def forward_rigid_expression(d: DerivedPlant, theta, guess, iterations: int = 5):
+    """eta = FK_rigid(theta) as an unrolled Newton iteration from ``guess`` (CasADi).
+
+    Used inside the controllers and the FMUs, where the guess is a pose within a
+    few mm of the answer (the last solution): Newton converges quadratically, so
+    five steps reach machine precision, and AD through the converged iteration
+    gives the implicit-function derivative deta/dtheta = J_ptheta^-1 (SPEC 2.5).
+    Angle residuals are wrapped to (-pi, pi].
+    """
+    eta_sym = ca.SX.sym("eta", 3)
+    theta_of_eta = rigid_motor_angles(d, eta_sym)
+    step_fn = ca.Function("fk_newton_step", [eta_sym], [theta_of_eta, ca.jacobian(theta_of_eta, eta_sym)])
+    eta = guess
+    for _ in range(iterations):
+        th, jac = step_fn(eta)
+        residual = th - theta
+        residual = ca.atan2(ca.sin(residual), ca.cos(residual))
+        eta = eta - ca.solve(jac, residual)
+    return eta
+
+
 def wrap_angle(angle):
     """Wrap to (-pi, pi] (numpy)."""
     return np.mod(np.asarray(angle) + np.pi, 2 * np.pi) - np.pi
@@ -177,7 +203,7 @@ class Kinematics:
         return np.array(self._jac_q(np.asarray(pose, float), np.asarray(curvature, float)))
 
     def forward_rigid(self, theta, guess, tol: float = 1e-12, max_iter: int = 50) -> np.ndarray:
-        """eta = FK_rigid(theta) by Newton from ``guess`` (SPEC 2.5).
+        """eta = FK_rigid(theta) by Newton from ``guess`` (SPEC 2.5), numerically, with checks.
 
         Converges to the assembly mode nearest the guess; raises a
         :class:`KinematicsError` if the iteration leaves the workspace, meets a
