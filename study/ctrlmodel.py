@@ -21,6 +21,7 @@ import casadi as ca
 from .kinematics import elbows_from_motors, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
 from .parameters import DerivedPlant, PlantParameters
+from .plant import symbolic_parameters
 
 
 def controller_body_map(d: DerivedPlant, q: ca.SX) -> BodyMap:
@@ -61,11 +62,21 @@ class Order0Terms:
 
 
 class ControllerModel:
-    """CasADi functions of the controllers' model of one (possibly mismatched) plant."""
+    """CasADi functions of the controllers' model of one (possibly mismatched) plant.
 
-    def __init__(self, params: PlantParameters | DerivedPlant):
-        d = params if isinstance(params, DerivedPlant) else params.derived()
-        self.derived = d  # numeric, or symbolic when built for tunable functions
+    With ``tunable`` every function takes the plant parameter vector as a last
+    input (see :class:`~pm3rrr.study.plant.MechanicalModel`); :meth:`order0` and
+    :meth:`dj22_dm_along` then need it as ``params``.
+    """
+
+    def __init__(self, params: PlantParameters, tunable: bool = False):
+        if tunable:
+            psym, d = symbolic_parameters()
+            extra, self._extra = [psym], [params.to_vector()]
+        else:
+            d, extra, self._extra = params.derived(), [], []
+        self.tunable = tunable
+        self.derived = d  # numeric, or symbolic when tunable
         q = ca.SX.sym("q", 6)
         body = controller_body_map(d, q)
         terms: LagrangianTerms = lagrangian(d, body)
@@ -78,12 +89,12 @@ class ControllerModel:
         j11, j12, j22 = _inverse_blocks(m11, m12, m22)
         jac = ca.jacobian(terms.theta, eta)
 
-        full_inputs = [eta, curv, eta_dot, curv_dot]
+        full_inputs = [eta, curv, eta_dot, curv_dot, *extra]
         self.blocks = ca.Function(
             "ctrl_blocks", full_inputs, [m11, m12, m22, f1, f2, j11, j12, j22],
-            ["eta", "m", "eta_dot", "m_dot"], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"],
+            ["eta", "m", "eta_dot", "m_dot", *(["params"] if tunable else [])], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"],
         )
-        self.pose_map = ca.Function("ctrl_pose_map", [eta, curv], [body.platform_pose], ["eta", "m"], ["r"])
+        self.pose_map = ca.Function("ctrl_pose_map", [eta, curv, *extra], [body.platform_pose])
 
         zero = ca.DM.zeros(3)
         at0 = lambda e: ca.substitute(e, ca.vertcat(curv, curv_dot), ca.vertcat(zero, zero))  # noqa: E731
@@ -92,15 +103,26 @@ class ControllerModel:
             ca.jacobian(f1, curv), ca.jacobian(f1, curv_dot), ca.jacobian(f2, curv_dot),
             jac, ca.inv(jac),
         ]
-        self._order0 = ca.Function("ctrl_order0", [eta, eta_dot], [at0(o) for o in outs])
+        self._order0 = ca.Function("ctrl_order0", [eta, eta_dot, *extra], [at0(o) for o in outs])
         h = ca.SX.sym("h", 3)
         dj22 = ca.reshape(ca.jtimes(ca.vec(j22), curv, h), 3, 3)
-        self._dj22 = ca.Function("ctrl_dj22_dm", [eta, h], [at0(dj22)])
+        self._dj22 = ca.Function("ctrl_dj22_dm", [eta, h, *extra], [at0(dj22)])
 
-    def order0(self, eta, eta_dot) -> Order0Terms:
-        """Order-0 terms; ``eta``/``eta_dot`` may be numbers or CasADi expressions."""
-        return Order0Terms(*self._order0(eta, eta_dot))
+    def _params(self, params):
+        return ([self._extra[0] if params is None else params]) if self.tunable else []
 
-    def dj22_dm_along(self, eta, h):
+    def order0(self, eta, eta_dot, params=None) -> Order0Terms:
+        """Order-0 terms; arguments may be numbers or CasADi expressions."""
+        return Order0Terms(*self._order0(eta, eta_dot, *self._params(params)))
+
+    def dj22_dm_along(self, eta, h, params=None):
         """(dJ22/dm|0 . h) at eta (3x3)."""
-        return self._dj22(eta, h)
+        return self._dj22(eta, h, *self._params(params))
+
+    def first_order_pose(self, eta, curvature, params=None):
+        """r = eta + J_ptheta^-1 phi_l m / l1 (paper eq. 24)."""
+        return self.pose_map(eta, curvature, *self._params(params))
+
+    def block_values(self, eta, curvature, eta_dot, curvature_rate, params=None):
+        """M11, M12, M22, f1, f2, J11, J12, J22 at a general state."""
+        return self.blocks(eta, curvature, eta_dot, curvature_rate, *self._params(params))

@@ -21,6 +21,18 @@ def poly9_blend(tau):
     return sum(c * clipped**k for k, c in POLY9_COEFFICIENTS.items())
 
 
+def reference_expressions(t: ca.SX, start, displacement, duration_s) -> list:
+    """X_d and its time derivatives 1..4 as CasADi expressions of the symbol ``t``.
+
+    ``start``, ``displacement`` and ``duration_s`` may be numbers or CasADi
+    expressions (tunable trajectories in the controller FMUs).
+    """
+    derivs = [start + displacement * poly9_blend(t / duration_s)]
+    for _ in range(N_DERIVATIVES):
+        derivs.append(ca.jacobian(derivs[-1], t))
+    return derivs
+
+
 class Trajectory:
     """X_d(t) = start + displacement * s(t / duration) [m, m, rad]; a hold when displacement = 0."""
 
@@ -29,10 +41,7 @@ class Trajectory:
         self.displacement = np.asarray(displacement, dtype=float)
         self.duration_s = float(duration_s)
         t = ca.SX.sym("t")
-        pose = ca.DM(self.start) + ca.DM(self.displacement) * poly9_blend(t / self.duration_s)
-        derivs = [pose]
-        for _ in range(N_DERIVATIVES):
-            derivs.append(ca.jacobian(derivs[-1], t))
+        derivs = reference_expressions(t, ca.DM(self.start), ca.DM(self.displacement), self.duration_s)
         self.t = t
         self.function = ca.Function("trajectory", [t], derivs, ["t"], [f"d{k}" for k in range(N_DERIVATIVES + 1)])
 

@@ -21,7 +21,7 @@ def test_order0_equals_the_rigid_model(plant, rigid, ctrl_model, rng):
 
 def test_inverse_blocks_invert_the_mass_matrix(ctrl_model, plant, rng):
     pose = random_poses(rng, plant.derived.home_pose, 1)[0]
-    blocks = [np.array(b) for b in ctrl_model.blocks(pose, [0.2, -0.1, 0.3], [0.1, 0.2, 0.3], [1.0, 2.0, 3.0])]
+    blocks = [np.array(b) for b in ctrl_model.block_values(pose, [0.2, -0.1, 0.3], [0.1, 0.2, 0.3], [1.0, 2.0, 3.0])]
     m11, m12, m22, _, _, j11, j12, j22 = blocks
     mass = np.block([[m11, m12], [m12.T, m22]])
     inv = np.block([[j11, j12], [j12.T, j22]])
@@ -48,7 +48,7 @@ def test_first_order_pose_map_is_accurate_to_second_order(plant, ctrl_model):
     for scale in (0.4, 0.2, 0.1, 0.05):
         m = scale * direction
         exact = _exact_pose(plant, theta, m, eta)
-        approx = np.array(ctrl_model.pose_map(eta, m)).ravel()
+        approx = np.array(ctrl_model.first_order_pose(eta, m)).ravel()
         assert np.linalg.norm(exact - eta) > 10 * np.linalg.norm(exact - approx)  # first order captured
         errors.append(np.linalg.norm(exact - approx))
     ratios = np.array(errors[:-1]) / np.array(errors[1:])
@@ -61,7 +61,7 @@ def test_epsilon_derivatives_match_finite_differences(ctrl_model, plant):
     o = ctrl_model.order0(eta, rate)
 
     def f_terms(m, mdot):
-        blocks = ctrl_model.blocks(eta, m, rate, mdot)
+        blocks = ctrl_model.block_values(eta, m, rate, mdot)
         return np.array(blocks[3]).ravel(), np.array(blocks[4]).ravel(), np.array(blocks[7])
 
     z = np.zeros(3)
