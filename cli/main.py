@@ -7,7 +7,8 @@ import typer
 
 from pm3rrr.study.spec import study_json_schema
 
-from . import model
+from . import model, run
+from . import plot, report
 
 app = typer.Typer(
     help="Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator.",
@@ -15,6 +16,10 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(model.app, name="model")
+app.command("run")(run.run)
+app.command("compare")(run.compare)
+app.command("plot")(plot.plot)
+app.command("report")(report.report)
 
 
 @app.command("schema")

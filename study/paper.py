@@ -1,0 +1,104 @@
+"""The paper's reported results (SPEC 7) set beside ours, row by row, with an "agrees?" verdict.
+
+The paper's plant is only partly published, so absolute numbers differ; a row
+agrees when the ordering or the direction (lower / higher) is the same.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+PAPER_COLUMNS = ["quantity", "paper", "ours", "agrees", "note", "paper_value", "ours_value"]
+
+#: reductions the paper reports [%]: (signal, metric, direction, better, baseline) -> value
+PAPER_REDUCTIONS = {
+    ("elastic", "max_abs", "x", "im", "sp"): 4.75,
+    ("elastic", "max_abs", "y", "im", "sp"): 33.42,
+    ("elastic", "max_abs", "phi", "im", "sp"): 33.52,
+    ("tracking", "max_abs", "x", "im", "sp"): 85.56,
+    ("tracking", "max_abs", "y", "im", "sp"): 57.55,
+    ("tracking", "max_abs", "phi", "im", "sp"): 53.34,
+    ("tracking", "max_abs", "x", "im", "bs"): 91.41,
+    ("tracking", "max_abs", "y", "im", "bs"): 90.57,
+    ("tracking", "max_abs", "phi", "im", "bs"): 61.5,
+    ("tracking", "mean", "translation", "im", "sp"): 88.2,
+    ("tracking", "mean", "rotation", "im", "sp"): 37.26,
+    ("tracking", "mean", "translation", "im", "bs"): 92.62,
+    ("tracking", "mean", "rotation", "im", "bs"): 49.57,
+    ("tracking", "end_value", "x", "im", "sp"): 92.8,
+    ("tracking", "end_value", "y", "im", "sp"): 89.73,
+    ("tracking", "end_value", "phi", "im", "sp"): 85.96,
+    ("tracking", "end_value", "x", "im", "bs"): 72.34,
+    ("tracking", "end_value", "y", "im", "bs"): 83.62,
+    ("tracking", "end_value", "phi", "im", "bs"): 70.85,
+}
+#: mean elastic displacement the paper reports (SI: m, rad)
+PAPER_MEAN_ELASTIC = {
+    "translation": {"bs": 1.579e-3, "sp": 1.112e-3, "im": 0.970e-3},
+    "rotation": {"bs": 1.4e-3, "sp": 9.863e-4, "im": 6.872e-4},
+}
+METRIC_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end-point", "residual_max": "residual"}
+
+
+def _value(metrics: pd.DataFrame, variant, signal, metric, direction) -> float:
+    sel = metrics[(metrics.variant == variant) & (metrics.signal == signal) & (metrics.metric == metric)
+                  & (metrics.direction == direction)]
+    return float(sel["value"].iloc[0]) if len(sel) else float("nan")
+
+
+def _reduction(metrics, signal, metric, direction, better, baseline) -> float:
+    a, b = (_value(metrics, v, signal, metric, direction) for v in (better, baseline))
+    return (b - a) / b * 100.0 if b else float("nan")
+
+
+def _fmt_mean(value: float, kind: str) -> str:
+    return f"{value * 1e3:.3f} mm" if kind == "translation" else f"{value:.3e} rad"
+
+
+def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
+    """The SPEC 7 table: one row per reported quantity, ours beside it, and whether they agree."""
+    rows = []
+    have = set(metrics["variant"])
+
+    def add(quantity, paper, ours, agrees, note="", paper_value=np.nan, ours_value=np.nan):
+        rows.append({"quantity": quantity, "paper": paper, "ours": ours, "agrees": bool(agrees), "note": note,
+                     "paper_value": paper_value, "ours_value": ours_value})
+
+    if {"bs", "sp", "im"} <= have:
+        for kind, paper_vals in PAPER_MEAN_ELASTIC.items():
+            ours = {v: _value(metrics, v, "elastic", "mean", kind) for v in ("bs", "sp", "im")}
+            paper_order = sorted(paper_vals, key=paper_vals.get)
+            our_order = sorted(ours, key=ours.get)
+            add(f"mean elastic displacement, {kind}",
+                ", ".join(f"{v.upper()} {_fmt_mean(paper_vals[v], kind)}" for v in ("bs", "sp", "im")),
+                ", ".join(f"{v.upper()} {_fmt_mean(ours[v], kind)}" for v in ("bs", "sp", "im")),
+                paper_order == our_order,
+                f"ordering, lowest first: paper {' < '.join(paper_order)}, ours {' < '.join(our_order)}")
+        for axis in ("x", "y", "phi"):
+            r = _reduction(metrics, "elastic", "max_abs", axis, "im", "bs")
+            add(f"max elastic displacement {axis}, IM vs BS", "> 28 % lower", f"{r:.1f} % lower", r > 0,
+                "direction agrees" + ("" if r > 28 else "; smaller than the paper's 28 %") if r > 0
+                else "IM is worse than BS here", 28.0, r)
+        for kind, axes in (("translation", ("x", "y")), ("rotation", ("phi",))):
+            res = {v: max(_value(metrics, v, "elastic", "residual_max", a) for a in axes) for v in ("bs", "sp", "im")}
+            unit_scale, unit = (1e3, "mm") if kind == "translation" else (1.0, "rad")
+            near_zero = res["im"] < 0.5 * res["bs"] and res["sp"] < 0.5 * res["bs"]
+            add(f"residual vibration, {kind} (max over the settling window)", "IM and SP near zero, BS not",
+                ", ".join(f"{v.upper()} {res[v] * unit_scale:.3g} {unit}" for v in ("bs", "sp", "im")), near_zero,
+                "agrees when IM and SP stay below half of BS's residual")
+    for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
+        if not {better, baseline} <= have:
+            continue
+        r = _reduction(metrics, signal, metric, direction, better, baseline)
+        add(f"{METRIC_WORDS[metric]} {signal} error {direction}, {better.upper()} vs {baseline.upper()}"
+            if signal == "tracking" else
+            f"{METRIC_WORDS[metric]} elastic displacement {direction}, {better.upper()} vs {baseline.upper()}",
+            f"{paper_pct:.2f} % lower", f"{abs(r):.1f} % {'lower' if r >= 0 else 'higher'}", r > 0,
+            "direction agrees" if r > 0 else f"{better.upper()} is worse than {baseline.upper()} here",
+            paper_pct, r)
+    if {"sp", "bs"} <= have:
+        for axis in ("x", "y", "phi"):
+            r = _reduction(metrics, "tracking", "end_value", axis, "sp", "bs")
+            add(f"end-point tracking error {axis}, SP vs BS", "SP worse than BS",
+                f"SP {abs(r):.1f} % {'higher' if r < 0 else 'lower'}", r < 0, "", np.nan, r)
+    return pd.DataFrame(rows, columns=PAPER_COLUMNS)

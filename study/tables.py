@@ -1,0 +1,85 @@
+"""Display tables of a results folder (mm and rad, as the paper shows them) and their markdown.
+
+Used by `pm3rrr compare` (rich on the terminal, ``comparison.md`` on disk).
+"""
+from __future__ import annotations
+
+import math
+
+import pandas as pd
+
+DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad")}
+METRIC_ORDER = ["max_abs", "mean", "end_value", "residual_max"]
+DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation"]
+
+
+def _display(value: float, unit: str) -> tuple[float, str]:
+    scale, shown = DISPLAY_SCALE.get(unit, (1.0, unit))
+    return value * scale, shown
+
+
+def _sorted(frame: pd.DataFrame) -> pd.DataFrame:
+    key = {"metric": METRIC_ORDER.index, "direction": DIRECTION_ORDER.index}
+    return frame.sort_values(["signal", "metric", "direction"],
+                             key=lambda s: s.map(key[s.name]) if s.name in key else s)
+
+
+def metrics_table(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFrame:
+    """Rows (signal, metric, direction, unit), one column per variant, in display units."""
+    rows = []
+    base = _sorted(metrics.drop_duplicates(["signal", "metric", "direction"]))
+    for _, r in base.iterrows():
+        sel = metrics[(metrics.signal == r.signal) & (metrics.metric == r.metric) & (metrics.direction == r.direction)]
+        row = {"signal": r.signal, "metric": r.metric, "direction": r.direction,
+               "unit": _display(1.0, r.unit)[1], "window": r.window}
+        for v in variant_order:
+            vals = sel[sel.variant == v]["value"]
+            row[v] = _display(float(vals.iloc[0]), r.unit)[0] if len(vals) else math.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def reductions_table(comparisons: pd.DataFrame) -> pd.DataFrame:
+    """Rows (signal, metric, direction), one column per comparison 'A vs B' [% reduction]."""
+    if comparisons.empty:
+        return pd.DataFrame(columns=["signal", "metric", "direction"])
+    comparisons = comparisons.assign(pair=comparisons.better + " vs " + comparisons.baseline)
+    wide = comparisons.pivot_table(index=["signal", "metric", "direction"], columns="pair",
+                                   values="reduction_pct", sort=False).reset_index()
+    wide.columns.name = None
+    return _sorted(wide).reset_index(drop=True)
+
+
+def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
+    """A GitHub-flavoured markdown table (numbers to ``digits`` significant figures)."""
+    def cell(v):
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, float):
+            return "" if math.isnan(v) else f"{v:.{digits}g}"
+        return str(v).replace("|", "\\|")
+
+    head = "| " + " | ".join(map(str, frame.columns)) + " |"
+    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join([head, rule, *body])
+
+
+def comparison_markdown(results: dict) -> str:
+    """The whole `pm3rrr compare` output as markdown."""
+    manifest = results["manifest"]
+    order = list(manifest["variants"])
+    parts = [f"# {manifest['study']}: metrics and comparisons", "",
+             f"Study hash `{manifest['study_hash']}`; t_d = {manifest['t_d_s']} s, t_stop = {manifest['t_stop_s']} s. "
+             "Translations in mm, rotations in rad; reductions in % ((baseline - better) / baseline).", ""]
+    added = [v for v, info in manifest["variants"].items() if not info.get("reproduction", True)]
+    if added:
+        parts += [f"Variants that are our additions, not part of the paper's reproduction: {', '.join(added)}.", ""]
+    failed = {v: info["error"] for v, info in manifest["variants"].items() if info["status"] != "ok"}
+    for v, err in failed.items():
+        parts += [f"**{v} failed**: {err}", ""]
+    parts += ["## Metrics", "", to_markdown(metrics_table(results["metrics"], order)), "",
+              "## Reductions", "", to_markdown(reductions_table(results["comparisons"]), 3), "",
+              "## Paper versus ours", "",
+              to_markdown(results["paper_comparison"][["quantity", "paper", "ours", "agrees", "note"]]), ""]
+    return "\n".join(parts)
