@@ -1,0 +1,243 @@
+"""Figures of a results directory: files, axes, labels, series and colours (matplotlib objects, not pixels)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from matplotlib.colors import to_hex
+from matplotlib.container import BarContainer
+from typer.testing import CliRunner
+
+from pm3rrr.cli.main import app
+from pm3rrr.study.figures import (FIGURE_FORMATS, FIGURES, PALETTE, ResultsError, load_results, make_figures,
+                                  variant_color, write_figures)
+from synthetic_results import VARIANTS, reported_results, write_synthetic_results
+
+
+@pytest.fixture(scope="module")
+def results_dir(tmp_path_factory):
+    return reported_results(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def results(results_dir):
+    return load_results(results_dir, tables=("timeseries", "metrics"))
+
+
+@pytest.fixture(scope="module")
+def figures(results):
+    return make_figures(results)
+
+
+def data_lines(ax):
+    """Lines that carry data (not the t_d marker or legend proxies)."""
+    return [line for line in ax.get_lines() if not line.get_label().startswith("_")]
+
+
+def labels(ax):
+    return sorted(line.get_label() for line in data_lines(ax))
+
+
+# --- files ---------------------------------------------------------------------------------------------------
+
+def test_every_figure_is_written_as_png_and_svg(results_dir):
+    out = results_dir / "figures"
+    for name in FIGURES:
+        png = (out / f"{name}.png").read_bytes()
+        svg = (out / f"{name}.svg").read_text()
+        assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000, name
+        assert "<svg" in svg and svg.rstrip().endswith("</svg>") and len(svg) > 10_000, name
+    # atomic writes leave no temporary files behind
+    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}.{f}" for n in FIGURES for f in FIGURE_FORMATS)
+
+
+def test_write_figures_returns_the_paths_and_is_repeatable(tmp_path, monkeypatch):
+    from pm3rrr.study import figures as module
+
+    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path})  # one figure: fast
+    directory = write_synthetic_results(tmp_path / "s", n_samples=41)
+    first = write_figures(directory)
+    assert first == [directory / "figures" / "platform_path.png", directory / "figures" / "platform_path.svg"]
+    svg = first[1].read_bytes()
+    second = write_figures(directory)
+    assert second == first and all(p.stat().st_size > 0 for p in first)
+    assert first[1].read_bytes() == svg  # no dates, fixed ids: the same results give the same file
+
+
+# --- the paper's Figures 4 and 6 -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name, prefix", [("fig4_elastic_displacement", "elastic"), ("fig6_tracking_error", "error")])
+def test_time_figures_show_each_direction_in_display_units(figures, results, name, prefix):
+    fig = figures[name]
+    axes = fig.axes
+    assert len(axes) == 3
+    units = ["[mm]", "[mm]", "[rad]"]
+    directions = ["x", "y", "rotation"]
+    for ax, unit, direction in zip(axes, units, directions):
+        assert ax.get_xlabel() == "t [s]"
+        assert ax.get_ylabel().endswith(unit) and direction in ax.get_ylabel()
+        assert labels(ax) == sorted(VARIANTS)
+    frame = results.timeseries[results.timeseries["variant"] == "im"]
+    line = next(line for line in data_lines(axes[0]) if line.get_label() == "im")
+    np.testing.assert_allclose(line.get_ydata(), frame[f"{prefix}_x_m"].to_numpy() * 1e3)  # m -> mm
+    line = next(line for line in data_lines(axes[2]) if line.get_label() == "bs")
+    np.testing.assert_allclose(line.get_ydata(), results.timeseries.loc[
+        results.timeseries["variant"] == "bs", f"{prefix}_phi_rad"].to_numpy())  # rad stays rad
+    # the end of the move is marked
+    assert any(line.get_label() == "_t_d" and line.get_xdata()[0] == pytest.approx(0.06) for line in axes[0].lines)
+
+
+# --- the paper's Figures 5 and 7: bars read metrics.parquet --------------------------------------------------
+
+@pytest.mark.parametrize("name, signal, metrics_shown", [
+    ("fig5_vibration_summary", "elastic", ["max_abs", "mean", "residual_max"]),
+    ("fig7_tracking_summary", "tracking", ["max_abs", "mean", "end_value", "residual_max"]),
+])
+def test_summary_bars_equal_metrics_parquet(figures, results_dir, name, signal, metrics_shown):
+    table = pd.read_parquet(results_dir / "metrics.parquet")
+    fig = figures[name]
+    assert len(fig.axes) == 2 * len(metrics_shown)
+    for row, metric in enumerate(metrics_shown):
+        for col, (directions, unit, factor) in enumerate(
+                [(("translation",) if metric == "mean" else ("x", "y"), "[mm]", 1e3),
+                 (("rotation",) if metric == "mean" else ("phi",), "[rad]", 1.0)]):
+            ax = fig.axes[2 * row + col]
+            assert ax.get_ylabel().endswith(unit)
+            bars = [c for c in ax.containers if isinstance(c, BarContainer)]
+            assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
+            for container in bars:
+                for patch, direction in zip(container.patches, directions, strict=True):
+                    sel = table[(table.variant == container.get_label()) & (table.signal == signal)
+                                & (table.metric == metric) & (table.direction == direction)]
+                    assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
+    # im beats bs in the synthetic data: the bars must show it (a transposition would not)
+    ax = fig.axes[0]
+    heights = {c.get_label(): c.patches[0].get_height() for c in ax.containers}
+    assert heights["im"] < heights["bs"]
+
+
+# --- beyond the paper ----------------------------------------------------------------------------------------
+
+def test_torque_figure_has_every_part_per_motor(figures):
+    fig = figures["torques"]
+    assert len(fig.axes) == 12
+    titles = [ax.get_title() for ax in fig.axes[:4]]
+    assert [t.split(" ")[0] for t in titles] == ["τ", "τ0", "τ2", "τf"]
+    for k, ax in enumerate(fig.axes):
+        motor = k // 4 + 1
+        assert ax.get_ylabel().endswith(f"motor {motor} [N·m]") and ax.get_xlabel() == "t [s]"
+        assert labels(ax) == sorted(VARIANTS)
+
+
+def test_curvatures_against_manifold_values(figures, results):
+    fig = figures["curvatures"]
+    assert len(fig.axes) == 3
+    for leg, ax in enumerate(fig.axes, start=1):
+        assert ax.get_ylabel() == f"curvature m{leg} [1/m]"
+        # bs has no manifold (NaN): no dashed line for it
+        assert labels(ax) == sorted(list(VARIANTS) + [f"{v} manifold" for v in VARIANTS if v != "bs"])
+        for line in data_lines(ax):
+            assert (line.get_linestyle() == "--") == line.get_label().endswith("manifold")
+    frame = results.timeseries[results.timeseries["variant"] == "sp"]
+    line = next(line for line in data_lines(fig.axes[1]) if line.get_label() == "sp manifold")
+    np.testing.assert_allclose(line.get_ydata(), frame["manifold_curvature2_per_m"].to_numpy())
+
+
+def test_observer_estimates_against_true_values(figures, results):
+    fig = figures["observer"]
+    assert len(fig.axes) == 6
+    observed = [v for v in VARIANTS if v != "bs"]  # bs has no observer
+    for ax in fig.axes:
+        assert labels(ax) == sorted([f"{v} true" for v in observed] + [f"{v} estimate" for v in observed])
+        assert ax.get_ylabel().startswith("X_f") and ax.get_xlabel() == "t [s]"
+    line = next(line for line in data_lines(fig.axes[3]) if line.get_label() == "im estimate")  # X_f2, leg 2
+    assert line.get_linestyle() == "--"
+    np.testing.assert_allclose(line.get_ydata(), results.timeseries.loc[
+        results.timeseries["variant"] == "im", "xf2_hat2"].to_numpy())
+
+
+def test_platform_path_in_mm_with_reference(figures, results):
+    (ax,) = figures["platform_path"].axes
+    assert ax.get_xlabel() == "x [mm]" and ax.get_ylabel() == "y [mm]"
+    assert labels(ax) == sorted(list(VARIANTS) + ["reference"])
+    ref = next(line for line in data_lines(ax) if line.get_label() == "reference")
+    frame = results.timeseries[results.timeseries["variant"] == "bs"]
+    np.testing.assert_allclose(ref.get_xdata(), frame["ref_x_m"].to_numpy() * 1e3)
+    assert ref.get_xdata()[-1] - ref.get_xdata()[0] == pytest.approx(30.0)  # A0 = 30 mm
+    assert to_hex(ref.get_color()) == "#000000"
+
+
+def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, results):
+    for name, fig in figures.items():
+        assert fig.get_suptitle().startswith("synthetic: "), name
+        (legend,) = fig.legends
+        texts = [t.get_text() for t in legend.get_texts()]
+        shown = [v for v in VARIANTS if any(t.startswith(f"{v}: ") for t in texts)]
+        assert shown == ([v for v in VARIANTS if v != "bs"] if name == "observer" else list(VARIANTS)), name
+        ours = [t for t in texts if "our addition" in t]
+        assert len(ours) == 1 and ours[0].startswith("im_nc: "), name
+
+
+# --- one colour per variant ----------------------------------------------------------------------------------
+
+def test_one_colour_per_variant_across_every_figure(figures):
+    seen: dict[str, set[str]] = {v: set() for v in VARIANTS}
+    for fig in figures.values():
+        for ax in fig.axes:
+            for line in data_lines(ax):
+                variant = line.get_label().split(" ")[0]
+                if variant in seen:
+                    seen[variant].add(to_hex(line.get_color()))
+            for container in ax.containers:
+                seen[container.get_label()].update(to_hex(p.get_facecolor()) for p in container.patches)
+        for text, handle in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles):
+            variant = text.get_text().split(":")[0]
+            if variant in seen:
+                seen[variant].add(to_hex(handle.get_color()))
+    assert {v: sorted(c) for v, c in seen.items()} == {v: [PALETTE[v].lower()] for v in VARIANTS}
+    assert len({PALETTE[v] for v in VARIANTS}) == len(VARIANTS)
+
+
+def test_unknown_variants_get_a_stable_colour_outside_the_palette():
+    assert variant_color("im_mismatch") == variant_color("im_mismatch")
+    assert variant_color("im_mismatch") not in PALETTE.values()
+
+
+# --- failed variants and bad input ---------------------------------------------------------------------------
+
+def test_a_failed_variant_is_left_out(tmp_path):
+    directory = write_synthetic_results(tmp_path / "f", n_samples=41, failed=("im_nc",))
+    figs = make_figures(load_results(directory, tables=("timeseries", "metrics")))
+    assert labels(figs["fig4_elastic_displacement"].axes[0]) == ["bs", "im", "sp"]
+    assert sorted(c.get_label() for c in figs["fig5_vibration_summary"].axes[0].containers) == ["bs", "im", "sp"]
+
+
+def test_missing_directory_names_it_and_the_fix(tmp_path):
+    with pytest.raises(ResultsError, match=r"nowhere: no such results directory; run `pm3rrr run") as info:
+        write_figures(tmp_path / "nowhere")
+    assert isinstance(info.value, ValueError)
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda d: (d / "metrics.parquet").unlink(), r"metrics\.parquet: missing; run `pm3rrr run"),
+    (lambda d: (d / "manifest.json").write_text("{not json"), r"manifest\.json: not valid JSON"),
+    (lambda d: (d / "manifest.json").write_text(json.dumps({"study": "s", "variants": {"bs": {}}})),
+     r"manifest\.json: missing keys t_d_s, t_stop_s"),
+    (lambda d: pd.read_parquet(d / "timeseries.parquet").drop(columns=["tau2_1_nm"]).to_parquet(
+        d / "timeseries.parquet"), r"timeseries\.parquet: missing columns tau2_1_nm"),
+    (lambda d: (d / "timeseries.parquet").write_bytes(b"PAR1 broken"), r"timeseries\.parquet: not a readable"),
+])
+def test_damaged_results_name_the_file(tmp_path, damage, message):
+    directory = write_synthetic_results(tmp_path / "d", n_samples=21)
+    damage(directory)
+    with pytest.raises(ResultsError, match=message):
+        write_figures(directory)
+    assert not (directory / "figures").exists()
+
+
+def test_cli_plot_exits_2_with_the_message(tmp_path):
+    result = CliRunner().invoke(app, ["plot", str(tmp_path / "absent")])
+    assert result.exit_code == 2
+    assert "absent: no such results directory" in " ".join(result.output.split())  # rich wraps lines
