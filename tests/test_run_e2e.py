@@ -1,0 +1,153 @@
+"""A short end-to-end `pm3rrr run` / `pm3rrr compare`: files, schema, metrics, MCAP, determinism."""
+import json
+
+import jsonschema
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+import yaml
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from pm3rrr.cli.main import app
+from pm3rrr.study import columns as C
+from pm3rrr.study import engine
+from pm3rrr.study.results import load_results, write_results
+from pm3rrr.study.solver import SolverFailure, integrate
+from pm3rrr.study.spec import load_study
+
+runner = CliRunner()
+VARIANTS = ["bs", "sp", "im"]
+
+
+@pytest.fixture(scope="module")
+def short_study(tmp_path_factory):
+    data = yaml.safe_load(open("configs/paper.yaml"))
+    data["name"] = "short"
+    data["trajectory"].update(displacement=[0.01, 0.0, 0.0], duration_s=0.02)
+    data["simulation"].update(t_stop_s=0.03)
+    data["controllers"] = [c for c in data["controllers"] if c["name"] in VARIANTS]
+    data["comparisons"] = [c for c in data["comparisons"] if c["better"] in VARIANTS and c["baseline"] in VARIANTS]
+    path = tmp_path_factory.mktemp("study") / "short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def results_dir(short_study, tmp_path_factory):
+    out = tmp_path_factory.mktemp("results") / "short"
+    result = runner.invoke(app, ["run", str(short_study), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_files_and_schema(results_dir):
+    res = load_results(results_dir)
+    ts = res["timeseries"]
+    assert list(ts.columns) == C.timeseries_columns()
+    assert sorted(ts.variant.unique()) == sorted(VARIANTS)
+    assert len(ts) == len(VARIANTS) * 301
+    assert ts.drop(columns=[c for c in ts.columns if "hat" in c or "manifold" in c]).notna().all().all()
+    units = json.loads(pq.read_schema(results_dir / "timeseries.parquet").metadata[b"pm3rrr.units"])
+    assert units["pose_x_m"] == "m" and units["tau1_nm"] == "N m"
+    m = res["metrics"]
+    assert list(m.columns) == C.METRIC_COLUMNS
+    assert len(m) == len(VARIANTS) * 2 * (3 * 3 + 2)
+    manifest = res["manifest"]
+    for name in VARIANTS:
+        info = manifest["variants"][name]
+        assert info["status"] == "ok"
+        assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
+    assert len(manifest["study_hash"]) == 64
+    assert manifest["package_versions"]["casadi"]
+    assert set(res["comparisons"].better) <= set(VARIANTS)
+    assert {"quantity", "paper", "ours", "agrees", "note"} <= set(res["paper_comparison"].columns)
+
+
+def test_metrics_agree_with_the_time_series(results_dir):
+    res = load_results(results_dir)
+    ts, m = res["timeseries"], res["metrics"]
+    bs = ts[(ts.variant == "bs") & (ts.t_s <= 0.02 + 1e-12)]
+    value = m[(m.variant == "bs") & (m.signal == "elastic") & (m.metric == "max_abs") & (m.direction == "x")].value
+    assert float(value.iloc[0]) == pytest.approx(np.abs(bs.elastic_x_m).max())
+    # elastic displacement really is p - FK_rigid(theta), and the error p - Xd
+    np.testing.assert_allclose(ts.elastic_x_m, ts.pose_x_m - ts.rigid_x_m, atol=1e-15)
+    np.testing.assert_allclose(ts.error_y_m, ts.pose_y_m - ts.ref_y_m, atol=1e-15)
+    # the torque is the sum of its parts
+    np.testing.assert_allclose(ts.tau1_nm, ts.tau0_1_nm + ts.tau2_1_nm + ts.tauf_1_nm, rtol=1e-9, atol=1e-9)
+
+
+def test_mcap_messages_validate_against_their_schemas(results_dir):
+    with open(results_dir / "im.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {ch.topic for ch in summary.channels.values()}
+        assert topics == {f"/{g}" for g in C.GROUPS} | {"/mechanism"}
+        validators, counts, last = {}, {}, {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.topic not in validators:
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            payload = json.loads(message.data)
+            validators[channel.topic].validate(payload)
+            assert message.log_time >= last.get(channel.topic, -1)
+            last[channel.topic] = message.log_time
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+    assert set(counts.values()) == {301}
+    assert last["/mechanism"] == 30_000_000  # 0.03 s in ns
+
+
+def test_compare_prints_and_writes_markdown(results_dir):
+    result = runner.invoke(app, ["compare", str(results_dir)])
+    assert result.exit_code == 0, result.output
+    text = (results_dir / "comparison.md").read_text()
+    assert "## Paper versus ours" in text and "agrees" in text
+    assert "im vs bs" in text
+
+
+def test_runs_are_deterministic(short_study):
+    study = load_study(short_study)
+    a = engine.run_study(study, ["sp"])
+    b = engine.run_study(study, ["sp"])
+    pd.testing.assert_frame_equal(a[0].timeseries, b[0].timeseries, check_exact=True)
+
+
+def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkeypatch):
+    study = load_study(short_study)
+    real = engine.integrate
+
+    def flaky(fun, jac, x0, t_stop, **kw):
+        if len(x0) == 18 and abs(fun(0.0, x0)[12:]).sum() == 0.0:  # bs has no observer dynamics
+            raise SolverFailure("Radau failed at t = 0.0123 s: test", 0.0123, ["x_m"], None)
+        return real(fun, jac, x0, t_stop, **kw)
+
+    monkeypatch.setattr(engine, "integrate", flaky)
+    runs = engine.run_study(study, ["bs", "sp"])
+    assert [r.status for r in runs] == ["failed", "ok"]
+    assert runs[0].failed_at_s == pytest.approx(0.0123)
+    out = write_results(study, runs, tmp_path / "r")
+    res = load_results(out)
+    assert set(res["timeseries"].variant) == {"sp"}
+    assert res["manifest"]["variants"]["bs"]["status"] == "failed"
+    assert "0.0123" in res["manifest"]["variants"]["bs"]["error"]
+
+
+def test_rerun_is_atomic_and_keeps_what_the_user_had(short_study, tmp_path):
+    study = load_study(short_study)
+    runs = engine.run_study(study, ["bs"])
+    out = write_results(study, runs, tmp_path / "r")
+    (out / "my_notes.txt").write_text("keep me")
+    first = (out / "manifest.json").read_text()
+    write_results(study, runs, out)
+    assert (out / "my_notes.txt").read_text() == "keep me"
+    assert (tmp_path / "r.previous" / "manifest.json").read_text() == first
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folders left
+
+
+def test_solver_failure_names_time_and_state():
+    with pytest.raises(SolverFailure) as info:
+        integrate(lambda t, x: x**2, None, np.array([1.0, 0.0]), 2.0, method="Radau", rtol=1e-6, atol=1e-9,
+                  state_names=("blows_up", "calm"))
+    assert 0.9 < info.value.t_fail_s < 1.0 + 1e-6  # x' = x^2 from 1 blows up at t = 1
+    assert info.value.diverged[0] == "blows_up"
