@@ -32,6 +32,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
+from . import results as results_io
+from .tables import DISPLAY_SCALE
 from .columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
 
 # ---------------------------------------------------------------------------------------------
@@ -49,8 +51,10 @@ MANIFEST_KEYS = ("study", "variants", "t_d_s", "t_stop_s")
 FIX = "run `pm3rrr run STUDY.yaml` to (re)create the results directory"
 
 
-class ResultsError(ValueError):
-    """A results directory that cannot be plotted or reported; the message names the file and the fix."""
+class ResultsError(results_io.ResultsError):
+    """A results directory that cannot be plotted or reported; the message names the file and the fix.
+
+    A subclass of :class:`study.results.ResultsError` (itself a ValueError): one error type for bad results."""
 
 
 @dataclass
@@ -188,8 +192,7 @@ _EXTRA_COLORS = ("#D55E00", "#56B4E9", "#882255", "#999933", "#44AA99", "#AA4499
 REFERENCE_COLOR = "#000000"
 DIRECTION_NAMES = {"x": "x", "y": "y", "phi": "rotation φ", "translation": "translation", "rotation": "rotation"}
 #: SI unit -> (factor, unit shown): translations in mm, rotations in rad (SPEC, "Units")
-DISPLAY_UNITS = {"m": (1e3, "mm"), "rad": (1.0, "rad"), "N m": (1.0, "N·m"), "1/m": (1.0, "1/m"),
-                 "s": (1.0, "s"), "1": (1.0, "–")}
+DISPLAY_UNITS = {**DISPLAY_SCALE, "N m": (1.0, "N·m"), "1/m": (1.0, "1/m"), "s": (1.0, "s"), "1": (1.0, "–")}
 
 
 def variant_color(variant: str) -> str:
@@ -332,8 +335,9 @@ def fig_tracking_summary(results: Results) -> Figure:
 # ---------------------------------------------------------------------------------------------
 # beyond the paper
 
-TORQUE_PARTS = (("tau", "τ (applied)"), ("tau0_", "τ0 (slow, backstepping)"),
-                ("tau2_", "τ2 (manifold correction)"), ("tauf_", "τf (fast, sliding mode)"))
+#: (column prefix, y label, column title); the tau2 columns hold the applied part eps^2 tau2 (tau = tau0 + tau2 + tauf)
+TORQUE_PARTS = (("tau", "τ", "τ (applied)"), ("tau0_", "τ0", "τ0 (slow, backstepping)"),
+                ("tau2_", "ε²τ2", "ε²τ2 (manifold correction)"), ("tauf_", "τf", "τf (fast, sliding mode)"))
 
 
 def fig_torques(results: Results) -> Figure:
@@ -342,14 +346,14 @@ def fig_torques(results: Results) -> Figure:
                             (13.0, 8.0))
     variants = results.ok_variants()
     for r, leg in enumerate(LEGS):
-        for c, (prefix, name) in enumerate(TORQUE_PARTS):
+        for c, (prefix, symbol, name) in enumerate(TORQUE_PARTS):
             ax = axes[r, c]
             column = f"{prefix}{leg}_nm"
             for v in variants:
                 frame = results.frame(v)
                 if _finite(frame[column].to_numpy()):
                     ax.plot(frame["t_s"], frame[column], color=variant_color(v), lw=1.0, label=v)
-            _finish_time_axes(ax, results, f"{prefix.rstrip('_').replace('tau', 'τ')} motor {leg} [N·m]")
+            _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
             if r == 0:
                 ax.set_title(name, fontsize="medium")
     _legend(fig, results, variants)

@@ -20,6 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from . import tables as display_tables
 from .figures import (FIGURES, FIGURES_DIR, Results, atomic_write_bytes, display_unit,
                       load_results, write_figures)
 
@@ -39,9 +40,6 @@ FIGURE_CAPTIONS = {
     "observer": "High-gain observer estimates of the fast variables against their true values.",
     "platform_path": "Path of the platform in the plane: reference against each variant.",
 }
-#: metric rows of the metrics tables, in order: (metric, direction)
-METRIC_ROWS = [("max_abs", d) for d in ("x", "y", "phi")] + [("mean", "translation"), ("mean", "rotation")] \
-    + [("end_value", d) for d in ("x", "y", "phi")] + [("residual_max", d) for d in ("x", "y", "phi")]
 #: names of the metrics in tables (the window column says over which interval)
 METRIC_NAMES = {"max_abs": "max |·|", "mean": "mean (eq. 72)", "end_value": "value at t_d", "residual_max":
                 "residual max |·|"}
@@ -97,8 +95,10 @@ def variants_table(results: Results) -> Table:
     rows = []
     for v in results.all_variants():
         info = results.variant_info(v)
+        failed_at = info.get("failed_at_s")
+        error = str(info.get("error") or "") + (f" (at t = {failed_at:g} s)" if failed_at is not None else "")
         rows.append([v, results.label(v), "yes" if results.is_reproduction(v) else "no: our addition",
-                     str(info.get("status", MISSING)), str(info.get("error") or "")])
+                     str(info.get("status", MISSING)), error])
     return Table("variants", "Variants", ["variant", "label", "reproduction of the paper?", "status", "error"], rows,
                  _ours_note(results))
 
@@ -132,19 +132,13 @@ def plant_tables(results: Results) -> list[Table]:
 
 
 def metrics_table(results: Results, signal: str) -> Table:
-    """Rows (metric, direction), one column per variant; values in mm / rad as metrics.parquet holds them."""
-    metrics = results.metrics[results.metrics["signal"] == signal]
-    variants = results.all_variants() + [v for v in metrics["variant"].unique() if v not in results.all_variants()]
-    rows = []
-    for metric, direction in METRIC_ROWS:
-        sel = metrics[(metrics["metric"] == metric) & (metrics["direction"] == direction)]
-        if sel.empty:
-            continue
-        factor, unit = display_unit(str(sel["unit"].iloc[0]))
-        by_variant = dict(zip(sel["variant"], sel["value"]))
-        window = str(sel["window"].iloc[0])
-        rows.append([METRIC_NAMES.get(metric, metric), direction, unit, window]
-                    + [fmt(by_variant[v] * factor) if v in by_variant else MISSING for v in variants])
+    """Rows (metric, direction), one column per variant, in mm / rad (the same frame `pm3rrr compare` shows)."""
+    variants = results.all_variants() + [v for v in dict.fromkeys(results.metrics["variant"])
+                                         if v not in results.all_variants()]
+    wide = display_tables.metrics_table(results.metrics, variants)
+    wide = wide[wide["signal"] == signal]
+    rows = [[METRIC_NAMES.get(r["metric"], r["metric"]), r["direction"], r["unit"], str(r["window"])]
+            + [fmt(r[v]) for v in variants] for _, r in wide.iterrows()]
     note = (f"Residual maxima are over [t_d, t_stop] = [{results.t_d:g}, {results.t_stop:g}] s; without structural "
             "damping they do not decay, so they depend on t_stop. End values are signed. " + _ours_note(results))
     return Table(f"metrics_{signal}", f"Metrics: {SIGNAL_TITLES.get(signal, signal)}",
@@ -152,27 +146,16 @@ def metrics_table(results: Results, signal: str) -> Table:
                  rows, note.strip())
 
 
-def comparison_heading(results: Results, better: str, baseline: str) -> str:
-    return f"{variant_heading(results, better)} vs {variant_heading(results, baseline)}"
-
-
 def reductions_table(results: Results) -> Table:
-    """Rows (signal, metric, direction), one column per comparison A vs B: reduction % as comparisons.parquet."""
-    comparisons = results.comparisons
-    pairs = list(dict.fromkeys(zip(comparisons["better"], comparisons["baseline"])))
-    cells = {(r.better, r.baseline, r.signal, r.metric, r.direction): r.reduction_pct
-             for r in comparisons.itertuples(index=False)}
-    rows = []
-    signals = [s for s in SIGNAL_TITLES if s in set(comparisons["signal"])]
-    for signal in signals + [s for s in dict.fromkeys(comparisons["signal"]) if s not in SIGNAL_TITLES]:
-        for metric, direction in METRIC_ROWS:
-            keys = [(a, b, signal, metric, direction) for a, b in pairs]
-            if any(k in cells for k in keys):
-                rows.append([signal, METRIC_NAMES.get(metric, metric), direction]
-                            + [fmt(cells[k]) if k in cells else MISSING for k in keys])
+    """Rows (signal, metric, direction), one column per comparison A vs B: reduction % (as `pm3rrr compare`)."""
+    wide = display_tables.reductions_table(results.comparisons)
+    pairs = list(dict.fromkeys(zip(results.comparisons["better"], results.comparisons["baseline"])))
+    rows = [[r["signal"], METRIC_NAMES.get(r["metric"], r["metric"]), r["direction"]]
+            + [fmt(r.get(f"{a} vs {b}")) for a, b in pairs] for _, r in wide.iterrows()]
     return Table("reductions", "Reductions in %: A vs baseline B, (M_B − M_A)/M_B·100 (positive: A is better)",
-                 ["signal", "metric", "direction"] + [comparison_heading(results, a, b) for a, b in pairs], rows,
-                 _ours_note(results))
+                 ["signal", "metric", "direction"]
+                 + [f"{variant_heading(results, a)} vs {variant_heading(results, b)}" for a, b in pairs],
+                 rows, _ours_note(results))
 
 
 def _absent(value) -> bool:
@@ -198,12 +181,13 @@ def solver_table(results: Results) -> Table:
         info = results.variant_info(v)
         solver = info.get("solver") or {}
         rows.append([variant_heading(results, v), str(info.get("status", MISSING))]
-                    + [fmt(solver.get(k)) for k in SOLVER_FIELDS])
+                    + [fmt(solver.get(k)) for k in SOLVER_FIELDS] + [fmt(info.get("build_time_s"))])
     total = sum(float((results.variant_info(v).get("solver") or {}).get("wall_time_s") or 0.0)
                 for v in results.all_variants())
     return Table("solver", "Solver statistics and wall times",
                  ["variant", "status", "method", "steps", "nfev", "njev", "nlu", "wall time [s]", "success",
-                  "message"], rows, f"Total wall time {total:.3g} s.")
+                  "message", "model build [s]"], rows,
+                 f"Total solver wall time {total:.3g} s (model build, CasADi, not included).")
 
 
 def reproducibility_table(results: Results) -> Table:

@@ -69,7 +69,7 @@ def _variant_frame(variant: str, t: np.ndarray) -> dict[str, np.ndarray]:
         cols[f"tau0_{i}_nm"] = tau0
         cols[f"tau2_{i}_nm"] = tau2
         cols[f"tauf_{i}_nm"] = tauf
-        cols[f"tau{i}_nm"] = tau0 + 0.233 * tau2 + tauf
+        cols[f"tau{i}_nm"] = tau0 + tau2 + tauf  # tau2 holds the applied eps^2 tau2
         xf1 = (curvature - manifold) / 0.233
         xf2 = 0.483 * np.gradient(xf1, t)
         lag = 1.0 - np.exp(-t / 0.002)
@@ -145,7 +145,10 @@ def manifest(study: str = "synthetic", failed: tuple[str, ...] = ()) -> dict:
         ok = v not in failed
         variants[v] = {
             "status": "ok" if ok else "failed",
-            "error": None if ok else "step size below 1e-14 s at t = 0.031 s",
+            "error": None if ok else "step size below 1e-14 s",
+            "failed_at_s": None if ok else 0.031,
+            "kind": v if v != "im_nc" else "im",
+            "build_time_s": 1.0 + k,
             "label": LABELS[v],
             "reproduction": v != "im_nc",
             "solver": {"method": "Radau", "steps": 812 + 10 * k, "nfev": 4021 + k, "njev": 33 + k, "nlu": 290 + k,

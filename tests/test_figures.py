@@ -124,7 +124,7 @@ def test_torque_figure_has_every_part_per_motor(figures):
     fig = figures["torques"]
     assert len(fig.axes) == 12
     titles = [ax.get_title() for ax in fig.axes[:4]]
-    assert [t.split(" ")[0] for t in titles] == ["τ", "τ0", "τ2", "τf"]
+    assert [t.split(" ")[0] for t in titles] == ["τ", "τ0", "ε²τ2", "τf"]
     for k, ax in enumerate(fig.axes):
         motor = k // 4 + 1
         assert ax.get_ylabel().endswith(f"motor {motor} [N·m]") and ax.get_xlabel() == "t [s]"
