@@ -397,20 +397,27 @@ def fig_observer(results: Results) -> Figure:
 
 
 def fig_platform_path(results: Results) -> Figure:
-    """Path of the platform's pose point in the plane: the reference against each variant [mm]."""
-    fig, axes = _new_figure(_title(results, "platform path in the plane"), 1, 1, (7.5, 5.5))
-    ax = axes[0, 0]
+    """Path of the platform's pose point in the plane [mm]: the reference against each variant, the whole
+    move (left) and the settling after t_d around the end point, equal scales (right)."""
+    fig, axes = _new_figure(_title(results, "platform path in the plane"), 1, 2, (11.0, 5.0))
     variants = results.ok_variants()
     factor, unit = display_unit("m")
     first = results.frame(variants[0])
-    ax.plot(first["ref_x_m"] * factor, first["ref_y_m"] * factor, color=REFERENCE_COLOR, ls="--", lw=1.5,
-            label="reference")
-    for v in variants:
-        frame = results.frame(v)
-        ax.plot(frame["pose_x_m"] * factor, frame["pose_y_m"] * factor, color=variant_color(v), lw=1.2, label=v)
-    ax.set_xlabel(f"x [{unit}]")
-    ax.set_ylabel(f"y [{unit}]")
-    ax.grid(True, alpha=0.3)
+    for ax, panel in zip(axes[0], ("whole move", "after t_d, around the end point")):
+        settle = first["t_s"] >= results.t_d if panel != "whole move" else first["t_s"] >= 0
+        ax.plot(first.loc[settle, "ref_x_m"] * factor, first.loc[settle, "ref_y_m"] * factor,
+                color=REFERENCE_COLOR, ls="--", lw=1.5, marker="x" if panel != "whole move" else None,
+                label="reference")
+        for v in variants:
+            frame = results.frame(v)
+            keep = frame["t_s"] >= (results.t_d if panel != "whole move" else 0.0)
+            ax.plot(frame.loc[keep, "pose_x_m"] * factor, frame.loc[keep, "pose_y_m"] * factor,
+                    color=variant_color(v), lw=1.2, label=v)
+        ax.set_xlabel(f"x [{unit}]")
+        ax.set_ylabel(f"y [{unit}]")
+        ax.set_title(panel, fontsize="medium")
+        ax.grid(True, alpha=0.3)
+    axes[0, 1].set_aspect("equal", adjustable="datalim")
     _legend(fig, results, variants, [Line2D([], [], color=REFERENCE_COLOR, ls="--", lw=1.5, label="reference X_d")])
     return fig
 

@@ -159,14 +159,20 @@ def test_observer_estimates_against_true_values(figures, results):
 
 
 def test_platform_path_in_mm_with_reference(figures, results):
-    (ax,) = figures["platform_path"].axes
-    assert ax.get_xlabel() == "x [mm]" and ax.get_ylabel() == "y [mm]"
-    assert labels(ax) == sorted(list(VARIANTS) + ["reference"])
-    ref = next(line for line in data_lines(ax) if line.get_label() == "reference")
+    whole, settling = figures["platform_path"].axes
     frame = results.timeseries[results.timeseries["variant"] == "bs"]
+    for ax in (whole, settling):
+        assert ax.get_xlabel() == "x [mm]" and ax.get_ylabel() == "y [mm]"
+        assert labels(ax) == sorted(list(VARIANTS) + ["reference"])
+        ref = next(line for line in data_lines(ax) if line.get_label() == "reference")
+        assert to_hex(ref.get_color()) == "#000000"
+    ref = next(line for line in data_lines(whole) if line.get_label() == "reference")
     np.testing.assert_allclose(ref.get_xdata(), frame["ref_x_m"].to_numpy() * 1e3)
     assert ref.get_xdata()[-1] - ref.get_xdata()[0] == pytest.approx(30.0)  # A0 = 30 mm
-    assert to_hex(ref.get_color()) == "#000000"
+    # the right panel shows only the settling, t >= t_d
+    im = next(line for line in data_lines(settling) if line.get_label() == "im")
+    after = results.timeseries[(results.timeseries["variant"] == "im") & (results.timeseries["t_s"] >= 0.06)]
+    np.testing.assert_allclose(im.get_ydata(), after["pose_y_m"].to_numpy() * 1e3)
 
 
 def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, results):
