@@ -9,7 +9,7 @@ from rich.console import Console
 from pm3rrr.study.spec import Study, StudyError, load_study
 
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # never break file paths
 
 EXIT_BAD_INPUT = 2
 

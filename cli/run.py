@@ -9,6 +9,7 @@ from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from pm3rrr.study.engine import run_study
+from pm3rrr.study.report import write_report
 from pm3rrr.study.results import ResultsError, load_results, write_results
 from pm3rrr.study.tables import comparison_markdown, metrics_table, reductions_table
 
@@ -19,9 +20,11 @@ def run(
     study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
     out: Path = typer.Option(None, "--out", help="results folder [default: results/<study name>]"),
     variant: list[str] = typer.Option(None, "--variant", help="run only this controller variant (repeatable)"),
+    report: bool = typer.Option(True, "--report/--no-report", help="also draw the figures and write report.md/html"),
 ) -> None:
     """Simulate every controller variant of a study on the flexible plant and write
-    timeseries/metrics/comparison parquet tables, a manifest and one MCAP log per run.
+    timeseries/metrics/comparison parquet tables, a manifest, one MCAP log per run and
+    (unless --no-report) the figures and report.html.
     Exit code 1 if any variant failed (the others are still written), 2 for bad input."""
     study = study_or_exit(study_file)
     known = [c.name for c in study.controllers]
@@ -44,6 +47,9 @@ def run(
         runs = run_study(study, wanted, progress)
         bar.update(task, description=f"{study.name}: writing results")
         write_results(study, runs, out_dir, study_file)
+        if report and any(r.status == "ok" for r in runs):
+            bar.update(task, description=f"{study.name}: drawing figures, writing the report")
+            write_report(out_dir)
     console.print(f"wrote {out_dir}/ in {time.perf_counter() - started:.1f} s")
     table = Table(title="solver statistics")
     for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):

@@ -33,6 +33,7 @@ GROUPS: dict[str, list[str]] = {
     "motor_angles": leg_columns("theta", "rad") + leg_columns("theta_dot", "rad_s"),
     "curvatures": leg_columns("curvature", "per_m") + leg_columns("curvature_rate", "per_m_s")
     + leg_columns("manifold_curvature", "per_m"),
+    # tau = tau0 + tau2 + tauf, where the tau2_ columns hold the applied eps^2 tau2
     "torques": leg_columns("tau", "nm") + leg_columns("tau0_", "nm") + leg_columns("tau2_", "nm")
     + leg_columns("tauf_", "nm"),
     "observer": leg_columns("xf1_hat", "") + leg_columns("xf2_hat", "") + leg_columns("xf1_true", "")

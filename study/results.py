@@ -69,6 +69,9 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     ok = [r for r in runs if r.status == "ok"]
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; results are ordinary folders
     try:
         frames = [r.timeseries for r in ok]
         timeseries = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=C.timeseries_columns())

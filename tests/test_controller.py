@@ -26,8 +26,8 @@ def _on_reference(plant, traj, t):
 def test_tau0_gives_the_designed_error_dynamics_on_the_rigid_plant(study, rigid):
     """Rigid plant + bs: e'' + (c1 + c2) e' + (c1 c2 + 1) e = 0 exactly."""
     hold_pose = np.array([0.1875, 0.10825317547305482, 0.0])
-    hold = study.model_copy(update={"trajectory": {"kind": "hold", "pose": tuple(hold_pose), "duration_s": 0.06}})
-    hold = type(study).model_validate(hold.model_dump())
+    hold = type(study).model_validate({**study.model_dump(mode="json"),
+                                        "trajectory": {"kind": "hold", "pose": list(hold_pose), "duration_s": 0.06}})
     ctrl = build_controller(hold, hold.controller("bs"))
     kin = PlantModel(hold.plant).kinematics
 
