@@ -85,10 +85,10 @@ def compare(
         results = load_results(results_dir)
     except ResultsError as exc:
         fail(str(exc))
-    order = list(results["manifest"]["variants"])
-    console.print(_rich_table(metrics_table(results["metrics"], order), "metrics"))
-    console.print(_rich_table(reductions_table(results["comparisons"]), "reduction [%] of A vs B", 3))
-    paper = results["paper_comparison"][["quantity", "paper", "ours", "agrees", "note"]]
+    order = list(results.manifest["variants"])
+    console.print(_rich_table(metrics_table(results.metrics, order), "metrics"))
+    console.print(_rich_table(reductions_table(results.comparisons), "reduction [%] of A vs B", 3))
+    paper = results.paper_comparison[["quantity", "paper", "ours", "agrees", "note"]]
     console.print(_rich_table(paper, "paper versus ours"))
     target = Path(results_dir) / "comparison.md"
     tmp = target.with_suffix(".md.tmp")

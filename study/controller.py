@@ -27,7 +27,7 @@ from .manifold import along_flow, corrective_torque, h10, h12
 from .observer import observer_derivative
 from .parameters import N_PARAMETERS, DerivedPlant, vector_names
 from .sliding import sliding_torque
-from .spec import ControllerSpec, Study
+from .spec import ControllerSpec, Gains, Study
 from .trajectory import reference_expressions
 
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
@@ -45,11 +45,7 @@ def controller_parameter_names() -> list[str]:
 
 
 def _descriptions() -> list[str]:
-    gains = {"c1": "backstepping gain c1 [1/s]", "c2": "backstepping gain c2 [1/s]",
-             "k_f": "sliding surface gain K_f", "h_p": "observer gain H_p", "h_v": "observer gain H_v",
-             "eps1": "observer small parameter eps1", "delta1": "switching gain Delta1",
-             "delta2": "boundary layer Delta2"}
-    return ([gains[g] for g in GAIN_NAMES] + ["eps^2 as a multiple of 1/k_s"]
+    return ([Gains.model_fields[g].description for g in GAIN_NAMES] + ["eps^2 as a multiple of 1/k_s"]
             + ["trajectory start (x m, y m, phi rad)"] * 3 + ["trajectory displacement (m, m, rad)"] * 3
             + ["trajectory move time t_d [s]"] + [f"controller-model plant parameter {n}" for n in vector_names()])
 

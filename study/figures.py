@@ -18,11 +18,7 @@ has one colour in every figure (:func:`variant_color`); the summary bars read
 from __future__ import annotations
 
 import io
-import json
-import os
-import tempfile
 import zlib
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,156 +28,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from . import results as results_io
+from .results import FIX, TABLE_FILES, Results, ResultsError, atomic_write_bytes, load_results  # noqa: F401
 from .tables import DISPLAY_SCALE
 from .columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
-
-# ---------------------------------------------------------------------------------------------
-# the results directory
-
-PAPER_COMPARISON_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
-TABLE_FILES = {
-    "timeseries": ("timeseries.parquet", timeseries_columns()),
-    "metrics": ("metrics.parquet", METRIC_COLUMNS),
-    "comparisons": ("comparisons.parquet", COMPARISON_COLUMNS),
-    "paper_comparison": ("paper_comparison.parquet", PAPER_COMPARISON_COLUMNS),
-}
-MANIFEST_FILE = "manifest.json"
-MANIFEST_KEYS = ("study", "variants", "t_d_s", "t_stop_s")
-FIX = "run `pm3rrr run STUDY.yaml` to (re)create the results directory"
-
-
-class ResultsError(results_io.ResultsError):
-    """A results directory that cannot be plotted or reported; the message names the file and the fix.
-
-    A subclass of :class:`study.results.ResultsError` (itself a ValueError): one error type for bad results."""
-
-
-@dataclass
-class Results:
-    """The tables and manifest of one results directory (tables not asked for are None)."""
-
-    directory: Path
-    manifest: dict
-    timeseries: pd.DataFrame | None = None
-    metrics: pd.DataFrame | None = None
-    comparisons: pd.DataFrame | None = None
-    paper_comparison: pd.DataFrame | None = None
-    _frames: dict[str, pd.DataFrame] = field(default_factory=dict, repr=False)
-
-    @property
-    def study(self) -> str:
-        return str(self.manifest["study"])
-
-    @property
-    def t_d(self) -> float:
-        return float(self.manifest["t_d_s"])
-
-    @property
-    def t_stop(self) -> float:
-        return float(self.manifest["t_stop_s"])
-
-    def variant_info(self, variant: str) -> dict:
-        return self.manifest["variants"].get(variant, {})
-
-    def label(self, variant: str) -> str:
-        return str(self.variant_info(variant).get("label") or variant)
-
-    def is_reproduction(self, variant: str) -> bool:
-        return bool(self.variant_info(variant).get("reproduction", True))
-
-    def all_variants(self) -> list[str]:
-        """Every variant the manifest names, in its order."""
-        return list(self.manifest["variants"])
-
-    def ok_variants(self) -> list[str]:
-        """Variants that ran (status ok) and have time-series rows, in the manifest's order."""
-        present = set(self.timeseries["variant"].unique()) if self.timeseries is not None else set()
-        names = [v for v in self.all_variants() if self.variant_info(v).get("status") == "ok"]
-        return [v for v in names if self.timeseries is None or v in present]
-
-    def frame(self, variant: str) -> pd.DataFrame:
-        if variant not in self._frames:
-            sel = self.timeseries[self.timeseries["variant"] == variant]
-            self._frames[variant] = sel.sort_values("t_s")
-        return self._frames[variant]
-
-
-def _read_table(directory: Path, key: str) -> pd.DataFrame:
-    name, columns = TABLE_FILES[key]
-    path = directory / name
-    if not path.is_file():
-        raise ResultsError(f"{path}: missing; {FIX}")
-    try:
-        table = pd.read_parquet(path)
-    except Exception as exc:  # pyarrow raises several types for a damaged file
-        raise ResultsError(f"{path}: not a readable parquet file ({exc}); {FIX}") from exc
-    missing = [c for c in columns if c not in table.columns]
-    if missing:
-        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
-        raise ResultsError(f"{path}: missing columns {shown} (schema: study/columns.py); {FIX}")
-    if table.empty:
-        raise ResultsError(f"{path}: has no rows; {FIX}")
-    return table
-
-
-def _read_manifest(directory: Path) -> dict:
-    path = directory / MANIFEST_FILE
-    if not path.is_file():
-        raise ResultsError(f"{path}: missing; {FIX}")
-    try:
-        manifest = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ResultsError(f"{path}: not valid JSON ({exc}); {FIX}") from exc
-    if not isinstance(manifest, dict):
-        raise ResultsError(f"{path}: must hold a JSON object; {FIX}")
-    missing = [k for k in MANIFEST_KEYS if k not in manifest]
-    if missing:
-        raise ResultsError(f"{path}: missing keys {', '.join(missing)}; {FIX}")
-    if not isinstance(manifest["variants"], dict) or not manifest["variants"]:
-        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record; {FIX}")
-    return manifest
-
-
-def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
-    """Read the manifest and the given tables of ``results_dir``; ResultsError names what is wrong."""
-    directory = Path(results_dir)
-    if not directory.is_dir():
-        raise ResultsError(f"{directory}: no such results directory; {FIX} "
-                           "(results land in results/<study>/)")
-    results = Results(directory=directory, manifest=_read_manifest(directory))
-    for key in tables:
-        setattr(results, key, _read_table(directory, key))
-    if results.timeseries is not None and not results.ok_variants():
-        raise ResultsError(f"{directory / TABLE_FILES['timeseries'][0]}: no variant that ran (status ok) has "
-                           f"rows; see the errors in {directory / MANIFEST_FILE} and {FIX}")
-    return results
-
-
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> Path:
-    """Write ``data`` to a temporary file beside ``path``, then move it into place (os.replace)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
 
 # ---------------------------------------------------------------------------------------------
 # colours, units, labels

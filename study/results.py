@@ -15,6 +15,7 @@ import os
 import platform
 import shutil
 import tempfile
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -24,6 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from . import columns as C
+from .columns import COMPARISON_COLUMNS, METRIC_COLUMNS, timeseries_columns
 from .engine import VariantRun
 from .mcaplog import write_mcap
 from .metrics import compare, study_metrics
@@ -34,10 +36,6 @@ from .spec import Study
 RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
              "manifest.json")
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
-
-
-class ResultsError(ValueError):
-    """A results folder that cannot be read; the message names the file and the fix."""
 
 
 def package_versions() -> dict[str, str]:
@@ -69,9 +67,7 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     ok = [r for r in runs if r.status == "ok"]
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it private; results are ordinary folders
+    tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; results are ordinary folders
     try:
         frames = [r.timeseries for r in ok]
         timeseries = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=C.timeseries_columns())
@@ -125,21 +121,146 @@ def _swap_in(tmp: Path, out_dir: Path) -> None:
     os.replace(tmp, out_dir)
 
 
-def load_results(results_dir: Path | str) -> dict:
-    """Read a results folder: manifest dict and the four tables."""
-    results_dir = Path(results_dir)
-    manifest_path = results_dir / "manifest.json"
-    if not manifest_path.is_file():
-        raise ResultsError(f"{manifest_path}: not found. Fix: run `pm3rrr run STUDY.yaml` first, "
-                           "or give the folder it wrote (results/<study>)")
+# --- reading a results folder (plots, reports, compare) ---
+
+PAPER_COMPARISON_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
+TABLE_FILES = {
+    "timeseries": ("timeseries.parquet", timeseries_columns()),
+    "metrics": ("metrics.parquet", METRIC_COLUMNS),
+    "comparisons": ("comparisons.parquet", COMPARISON_COLUMNS),
+    "paper_comparison": ("paper_comparison.parquet", PAPER_COMPARISON_COLUMNS),
+}
+NONEMPTY_TABLES = ("timeseries", "metrics")  # comparisons are empty when a run has one variant
+MANIFEST_FILE = "manifest.json"
+MANIFEST_KEYS = ("study", "variants", "t_d_s", "t_stop_s")
+FIX = "run `pm3rrr run STUDY.yaml` to (re)create the results directory"
+
+
+class ResultsError(ValueError):
+    """A results directory that cannot be read; the message names the file and the fix."""
+
+
+@dataclass
+class Results:
+    """The tables and manifest of one results directory (tables not asked for are None)."""
+
+    directory: Path
+    manifest: dict
+    timeseries: pd.DataFrame | None = None
+    metrics: pd.DataFrame | None = None
+    comparisons: pd.DataFrame | None = None
+    paper_comparison: pd.DataFrame | None = None
+    _frames: dict[str, pd.DataFrame] = field(default_factory=dict, repr=False)
+
+    @property
+    def study(self) -> str:
+        return str(self.manifest["study"])
+
+    @property
+    def t_d(self) -> float:
+        return float(self.manifest["t_d_s"])
+
+    @property
+    def t_stop(self) -> float:
+        return float(self.manifest["t_stop_s"])
+
+    def variant_info(self, variant: str) -> dict:
+        return self.manifest["variants"].get(variant, {})
+
+    def label(self, variant: str) -> str:
+        return str(self.variant_info(variant).get("label") or variant)
+
+    def is_reproduction(self, variant: str) -> bool:
+        return bool(self.variant_info(variant).get("reproduction", True))
+
+    def all_variants(self) -> list[str]:
+        """Every variant the manifest names, in its order."""
+        return list(self.manifest["variants"])
+
+    def ok_variants(self) -> list[str]:
+        """Variants that ran (status ok) and have time-series rows, in the manifest's order."""
+        present = set(self.timeseries["variant"].unique()) if self.timeseries is not None else set()
+        names = [v for v in self.all_variants() if self.variant_info(v).get("status") == "ok"]
+        return [v for v in names if self.timeseries is None or v in present]
+
+    def frame(self, variant: str) -> pd.DataFrame:
+        if variant not in self._frames:
+            sel = self.timeseries[self.timeseries["variant"] == variant]
+            self._frames[variant] = sel.sort_values("t_s")
+        return self._frames[variant]
+
+
+def _read_table(directory: Path, key: str) -> pd.DataFrame:
+    name, columns = TABLE_FILES[key]
+    path = directory / name
+    if not path.is_file():
+        raise ResultsError(f"{path}: missing; {FIX}")
     try:
-        manifest = json.loads(manifest_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ResultsError(f"{manifest_path}: not valid JSON ({exc}). Fix: run the study again") from None
-    out = {"manifest": manifest}
-    for name in RUN_FILES[:-1]:
-        path = results_dir / name
-        if not path.is_file():
-            raise ResultsError(f"{path}: not found. Fix: run the study again to regenerate the folder")
-        out[name.removesuffix(".parquet")] = pd.read_parquet(path)
-    return out
+        table = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged file
+        raise ResultsError(f"{path}: not a readable parquet file ({exc}); {FIX}") from exc
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+        raise ResultsError(f"{path}: missing columns {shown} (schema: study/columns.py); {FIX}")
+    if table.empty and key in NONEMPTY_TABLES:
+        raise ResultsError(f"{path}: has no rows; {FIX}")
+    return table
+
+
+def _read_manifest(directory: Path) -> dict:
+    path = directory / MANIFEST_FILE
+    if not path.is_file():
+        raise ResultsError(f"{path}: missing; {FIX}")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ResultsError(f"{path}: not valid JSON ({exc}); {FIX}") from exc
+    if not isinstance(manifest, dict):
+        raise ResultsError(f"{path}: must hold a JSON object; {FIX}")
+    missing = [k for k in MANIFEST_KEYS if k not in manifest]
+    if missing:
+        raise ResultsError(f"{path}: missing keys {', '.join(missing)}; {FIX}")
+    if not isinstance(manifest["variants"], dict) or not manifest["variants"]:
+        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record; {FIX}")
+    return manifest
+
+
+def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
+    """Read the manifest and the given tables of ``results_dir``; ResultsError names what is wrong."""
+    directory = Path(results_dir)
+    if not directory.is_dir():
+        raise ResultsError(f"{directory}: no such results directory; {FIX} "
+                           "(results land in results/<study>/)")
+    results = Results(directory=directory, manifest=_read_manifest(directory))
+    for key in tables:
+        setattr(results, key, _read_table(directory, key))
+    if results.timeseries is not None and not results.ok_variants():
+        raise ResultsError(f"{directory / TABLE_FILES['timeseries'][0]}: no variant that ran (status ok) has "
+                           f"rows; see the errors in {directory / MANIFEST_FILE} and {FIX}")
+    return results
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> Path:
+    """Write ``data`` to a temporary file beside ``path``, then move it into place (os.replace)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path

@@ -67,7 +67,7 @@ def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
 
 def comparison_markdown(results: dict) -> str:
     """The whole `pm3rrr compare` output as markdown."""
-    manifest = results["manifest"]
+    manifest = results.manifest
     order = list(manifest["variants"])
     parts = [f"# {manifest['study']}: metrics and comparisons", "",
              f"Study hash `{manifest['study_hash']}`; t_d = {manifest['t_d_s']} s, t_stop = {manifest['t_stop_s']} s. "
@@ -78,8 +78,8 @@ def comparison_markdown(results: dict) -> str:
     failed = {v: info["error"] for v, info in manifest["variants"].items() if info["status"] != "ok"}
     for v, err in failed.items():
         parts += [f"**{v} failed**: {err}", ""]
-    parts += ["## Metrics", "", to_markdown(metrics_table(results["metrics"], order)), "",
-              "## Reductions", "", to_markdown(reductions_table(results["comparisons"]), 3), "",
+    parts += ["## Metrics", "", to_markdown(metrics_table(results.metrics, order)), "",
+              "## Reductions", "", to_markdown(reductions_table(results.comparisons), 3), "",
               "## Paper versus ours", "",
-              to_markdown(results["paper_comparison"][["quantity", "paper", "ours", "agrees", "note"]]), ""]
+              to_markdown(results.paper_comparison[["quantity", "paper", "ours", "agrees", "note"]]), ""]
     return "\n".join(parts)

@@ -44,30 +44,30 @@ def results_dir(short_study, tmp_path_factory):
 
 def test_files_and_schema(results_dir):
     res = load_results(results_dir)
-    ts = res["timeseries"]
+    ts = res.timeseries
     assert list(ts.columns) == C.timeseries_columns()
     assert sorted(ts.variant.unique()) == sorted(VARIANTS)
     assert len(ts) == len(VARIANTS) * 301
     assert ts.drop(columns=[c for c in ts.columns if "hat" in c or "manifold" in c]).notna().all().all()
     units = json.loads(pq.read_schema(results_dir / "timeseries.parquet").metadata[b"pm3rrr.units"])
     assert units["pose_x_m"] == "m" and units["tau1_nm"] == "N m"
-    m = res["metrics"]
+    m = res.metrics
     assert list(m.columns) == C.METRIC_COLUMNS
     assert len(m) == len(VARIANTS) * 2 * (3 * 3 + 2)
-    manifest = res["manifest"]
+    manifest = res.manifest
     for name in VARIANTS:
         info = manifest["variants"][name]
         assert info["status"] == "ok"
         assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
     assert len(manifest["study_hash"]) == 64
     assert manifest["package_versions"]["casadi"]
-    assert set(res["comparisons"].better) <= set(VARIANTS)
-    assert {"quantity", "paper", "ours", "agrees", "note"} <= set(res["paper_comparison"].columns)
+    assert set(res.comparisons.better) <= set(VARIANTS)
+    assert {"quantity", "paper", "ours", "agrees", "note"} <= set(res.paper_comparison.columns)
 
 
 def test_metrics_agree_with_the_time_series(results_dir):
     res = load_results(results_dir)
-    ts, m = res["timeseries"], res["metrics"]
+    ts, m = res.timeseries, res.metrics
     bs = ts[(ts.variant == "bs") & (ts.t_s <= 0.02 + 1e-12)]
     value = m[(m.variant == "bs") & (m.signal == "elastic") & (m.metric == "max_abs") & (m.direction == "x")].value
     assert float(value.iloc[0]) == pytest.approx(np.abs(bs.elastic_x_m).max())
@@ -128,9 +128,9 @@ def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkey
     assert runs[0].failed_at_s == pytest.approx(0.0123)
     out = write_results(study, runs, tmp_path / "r")
     res = load_results(out)
-    assert set(res["timeseries"].variant) == {"sp"}
-    assert res["manifest"]["variants"]["bs"]["status"] == "failed"
-    assert "0.0123" in res["manifest"]["variants"]["bs"]["error"]
+    assert set(res.timeseries.variant) == {"sp"}
+    assert res.manifest["variants"]["bs"]["status"] == "failed"
+    assert "0.0123" in res.manifest["variants"]["bs"]["error"]
 
 
 def test_rerun_is_atomic_and_keeps_what_the_user_had(short_study, tmp_path):
