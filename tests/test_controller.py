@@ -139,3 +139,35 @@ def test_switching_and_cancelling_ablations_change_tau_f(study, plant):
         out[name] = build_controller(study, spec).evaluate(0.02, theta, theta_dot, np.zeros(3), xhat, ref[0])["tauf"]
     assert not np.allclose(out["sat"], out["sign"])
     assert not np.allclose(out["sat"], out["nc"])
+
+
+def test_manifold_rates_are_exact_time_derivatives_along_the_slow_loop(study, plant):
+    """h10' from AD equals the finite-difference rate of h10 along the reference (e1 = 0)."""
+    ctrl = build_controller(study, study.controller("sp"))
+    traj = study.trajectory.build()
+    eps = plant.derived.epsilon
+
+    def h10_at(t):
+        ref, theta, theta_dot = _on_reference(plant, traj, t)
+        out = ctrl.evaluate(t, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
+        return out["manifold_curvature"] / eps**2, -out["xf2_true"] / eps  # h10, h10' (mdot_true = 0)
+
+    for t in (0.012, 0.03, 0.047):
+        _, rate = h10_at(t)
+        dt = 1e-6
+        fd = (h10_at(t + dt)[0] - h10_at(t - dt)[0]) / (2 * dt)
+        np.testing.assert_allclose(rate, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def test_observer_off_and_model_mismatch_ablations(study, plant):
+    ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.02)
+    mdot = np.array([0.5, -0.2, 0.1])
+    off = ControllerSpec.model_validate({**study.controller("im").model_dump(), "name": "off", "observer": False})
+    out = build_controller(study, off).evaluate(0.02, theta, theta_dot, np.zeros(3), np.ones(6), ref[0], mdot)
+    assert np.all(out["xhat_dot"] == 0)
+    np.testing.assert_allclose(out["xf2"], out["xf2_true"])  # X_f2 from the true mdot, not the observer
+    heavy = ControllerSpec.model_validate({**study.controller("bs").model_dump(), "name": "heavy",
+                                           "model_mismatch": {"platform_mass_kg": 1.0}})
+    args = (0.02, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
+    nominal = build_controller(study, study.controller("bs")).evaluate(*args)["tau"]
+    assert not np.allclose(build_controller(study, heavy).evaluate(*args)["tau"], nominal, rtol=1e-3)
