@@ -37,6 +37,7 @@ PAPER_MEAN_ELASTIC = {
     "translation": {"bs": 1.579e-3, "sp": 1.112e-3, "im": 0.970e-3},
     "rotation": {"bs": 1.4e-3, "sp": 9.863e-4, "im": 6.872e-4},
 }
+NEAR_ZERO_FRACTION = 0.25
 METRIC_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end-point", "residual_max": "residual"}
 
 
@@ -49,6 +50,16 @@ def _value(metrics: pd.DataFrame, variant, signal, metric, direction) -> float:
 def _reduction(metrics, signal, metric, direction, better, baseline) -> float:
     a, b = (_value(metrics, v, signal, metric, direction) for v in (better, baseline))
     return (b - a) / b * 100.0 if b else float("nan")
+
+
+def _pct(r: float) -> str:
+    return f"{abs(r):.1f} % {'lower' if r >= 0 else 'higher'}"
+
+
+def _im_nc_residual(res: dict, v: str, scale: float, unit: str) -> str:
+    if v != "im" or "im_nc" not in res:
+        return ""
+    return f"; our im_nc: {res['im_nc'] * scale:.3g} {unit}"
 
 
 def _fmt_mean(value: float, kind: str) -> str:
@@ -69,33 +80,41 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
             ours = {v: _value(metrics, v, "elastic", "mean", kind) for v in ("bs", "sp", "im")}
             paper_order = sorted(paper_vals, key=paper_vals.get)
             our_order = sorted(ours, key=ours.get)
+            nc = ""
+            if "im_nc" in have:
+                nc = f"; our im_nc: {_fmt_mean(_value(metrics, 'im_nc', 'elastic', 'mean', kind), kind)}"
             add(f"mean elastic displacement, {kind}",
                 ", ".join(f"{v.upper()} {_fmt_mean(paper_vals[v], kind)}" for v in ("bs", "sp", "im")),
                 ", ".join(f"{v.upper()} {_fmt_mean(ours[v], kind)}" for v in ("bs", "sp", "im")),
                 paper_order == our_order,
-                f"ordering, lowest first: paper {' < '.join(paper_order)}, ours {' < '.join(our_order)}")
+                f"ordering, lowest first: paper {' < '.join(paper_order)}, ours {' < '.join(our_order)}" + nc)
         for axis in ("x", "y", "phi"):
             r = _reduction(metrics, "elastic", "max_abs", axis, "im", "bs")
-            add(f"max elastic displacement {axis}, IM vs BS", "> 28 % lower", f"{r:.1f} % lower", r > 0,
+            add(f"max elastic displacement {axis}, IM vs BS", "> 28 % lower", _pct(r), r > 0,
                 "direction agrees" + ("" if r > 28 else "; smaller than the paper's 28 %") if r > 0
                 else "IM is worse than BS here", 28.0, r)
         for kind, axes in (("translation", ("x", "y")), ("rotation", ("phi",))):
-            res = {v: max(_value(metrics, v, "elastic", "residual_max", a) for a in axes) for v in ("bs", "sp", "im")}
-            unit_scale, unit = (1e3, "mm") if kind == "translation" else (1.0, "rad")
-            near_zero = res["im"] < 0.5 * res["bs"] and res["sp"] < 0.5 * res["bs"]
-            add(f"residual vibration, {kind} (max over the settling window)", "IM and SP near zero, BS not",
-                ", ".join(f"{v.upper()} {res[v] * unit_scale:.3g} {unit}" for v in ("bs", "sp", "im")), near_zero,
-                "agrees when IM and SP stay below half of BS's residual")
+            res = {v: max(_value(metrics, v, "elastic", "residual_max", a) for a in axes) for v in have}
+            scale, unit = (1e3, "mm") if kind == "translation" else (1.0, "rad")
+            for v in ("im", "sp"):
+                near_zero = res[v] < NEAR_ZERO_FRACTION * res["bs"]
+                add(f"residual vibration {kind}, {v.upper()} vs BS (max over the settling window)",
+                    f"{v.upper()} near zero, BS not",
+                    f"{v.upper()} {res[v] * scale:.3g} {unit}, BS {res['bs'] * scale:.3g} {unit}", near_zero,
+                    f"near zero = below {NEAR_ZERO_FRACTION:.0%} of BS's residual" + _im_nc_residual(res, v, scale, unit),
+                    np.nan, res[v] / res["bs"] * 100.0)
     for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
         if not {better, baseline} <= have:
             continue
         r = _reduction(metrics, signal, metric, direction, better, baseline)
+        note = "direction agrees" if r > 0 else f"{better.upper()} is worse than {baseline.upper()} here"
+        if better == "im" and "im_nc" in have:
+            r_nc = _reduction(metrics, signal, metric, direction, "im_nc", baseline)
+            note += f"; our im_nc: {_pct(r_nc)}"
         add(f"{METRIC_WORDS[metric]} {signal} error {direction}, {better.upper()} vs {baseline.upper()}"
             if signal == "tracking" else
             f"{METRIC_WORDS[metric]} elastic displacement {direction}, {better.upper()} vs {baseline.upper()}",
-            f"{paper_pct:.2f} % lower", f"{abs(r):.1f} % {'lower' if r >= 0 else 'higher'}", r > 0,
-            "direction agrees" if r > 0 else f"{better.upper()} is worse than {baseline.upper()} here",
-            paper_pct, r)
+            f"{paper_pct:.2f} % lower", _pct(r), r > 0, note, paper_pct, r)
     if {"sp", "bs"} <= have:
         for axis in ("x", "y", "phi"):
             r = _reduction(metrics, "tracking", "end_value", axis, "sp", "bs")
