@@ -14,7 +14,7 @@ plant:
   passive_length_m:            {value: 0.20, source: assumed}
   section_height_m:            {value: 0.030, source: paper}
   section_thickness_m:         {value: 0.005, source: paper}
-  youngs_modulus_pa:           {value: 206.0e9, source: assumed, note: steel}
+  youngs_modulus_pa:           {value: 2.06e+11, source: assumed, note: steel}
   density_kg_m3:               {value: 7850.0, source: assumed, note: steel}
   motor_reducer_inertia_kg_m2: {value: 2.841e-4, source: paper, note: "284.1 kg mm^2, motor side"}
   reduction_ratio:             {value: 20.0, source: paper}

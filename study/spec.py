@@ -18,7 +18,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .kinematics import Kinematics, KinematicsError, DEFAULT_CONDITION_LIMIT
-from .parameters import PlantParameters
+from .parameters import PlantParameters, Sourced
 from .trajectory import Trajectory
 
 _STRICT = ConfigDict(extra="forbid")
@@ -231,5 +231,17 @@ def load_study(path: Path | str) -> Study:
 
 
 def study_json_schema() -> dict:
-    """JSON Schema of a study file (for editors)."""
-    return Study.model_json_schema()
+    """JSON Schema of a study file (for editors).
+
+    Plant parameters may be plain values or ``{value, source, note}`` records
+    (:class:`~pm3rrr.study.parameters.Sourced`); the schema says so.
+    """
+    schema = Study.model_json_schema()
+    defs = schema["$defs"]
+    defs["Sourced"] = Sourced.model_json_schema()
+    for name, prop in defs["PlantParameters"]["properties"].items():
+        if name != "sources":
+            described = {k: prop.pop(k) for k in ("title", "description", "default") if k in prop}
+            defs["PlantParameters"]["properties"][name] = {"anyOf": [prop, {"$ref": "#/$defs/Sourced"}],
+                                                           **described}
+    return schema

@@ -72,3 +72,18 @@ def test_schema_is_printed_and_rejects_unknown_keys():
     schema = yaml.safe_load(result.output)
     assert schema["additionalProperties"] is False
     assert {"plant", "trajectory", "simulation", "controllers", "comparisons"} <= set(schema["properties"])
+
+
+def test_the_paper_study_validates_against_the_printed_schema(tmp_path):
+    import jsonschema
+
+    schema = yaml.safe_load(runner.invoke(app, ["schema"]).output)
+    jsonschema.validate(_paper(), schema)
+    bad = _paper()
+    bad["plant"]["lenght_m"] = 1.0
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
+    bad = _paper()
+    bad["plant"]["active_length_m"] = {"value": 0.2, "source": "guessed"}
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(bad, schema)
