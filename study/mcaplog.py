@@ -8,6 +8,7 @@ the manipulator.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -79,7 +80,7 @@ def _line(points, color, thickness=0.004) -> dict:
             "points": [_pt(p) for p in points], "color": color, "colors": [], "indices": []}
 
 
-def mechanism_scene(d: DerivedPlant, t: float, row: pd.Series) -> dict:
+def mechanism_scene(d: DerivedPlant, t: float, row) -> dict:
     """A SceneUpdate drawing the manipulator at one sample (units: m)."""
     pose = np.array([row[c] for c in C.pose_columns("pose")])
     ref = np.array([row[c] for c in C.pose_columns("ref")])
@@ -102,9 +103,8 @@ def mechanism_scene(d: DerivedPlant, t: float, row: pd.Series) -> dict:
     return {"deletions": [], "entities": [entity]}
 
 
-def _clean(v) -> float | None:
-    v = float(v)
-    return None if not np.isfinite(v) else v
+def _clean(v: float) -> float | None:
+    return v if math.isfinite(v) else None
 
 
 def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
@@ -121,8 +121,11 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
                                      data=json.dumps(SCENE_UPDATE_SCHEMA).encode())
         scene = writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid)
         variant = str(frame["variant"].iloc[0])
-        for _, row in frame.iterrows():
-            t = float(row["t_s"])
+        numeric = frame.drop(columns=["variant"])
+        names = list(numeric.columns)
+        for values in numeric.to_numpy(dtype=float):
+            row = dict(zip(names, values.tolist()))  # plain floats: much faster than pandas rows
+            t = row["t_s"]
             ns = int(round(t * 1e9))
             for group, cols in C.GROUPS.items():
                 msg = {"timestamp": _stamp(t), "variant": variant, **{c: _clean(row[c]) for c in cols}}
