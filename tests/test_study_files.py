@@ -87,3 +87,9 @@ def test_the_paper_study_validates_against_the_printed_schema(tmp_path):
     bad["plant"]["active_length_m"] = {"value": 0.2, "source": "guessed"}
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(bad, schema)
+
+
+@pytest.mark.parametrize("path", ["configs/paper.yaml", "configs/ablations.yaml"])
+def test_shipped_studies_load(path):
+    study = load_study(path)
+    assert study.controllers and all(c.name for c in study.controllers)
