@@ -19,8 +19,10 @@ def info(
     study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
     as_json: bool = typer.Option(False, "--json", help="print JSON instead of tables"),
 ) -> None:
-    """Derived parameters (k_s, phi_l, J_h, epsilon ...), the home pose, and the natural
-    frequencies of the flexible modes at the home pose with motors locked and free."""
+    """Derived plant parameters, the home pose and the elastic-mode frequencies.
+
+    Derived: k_s, phi_l, J_h, epsilon and more; frequencies of the flexible modes linearised at
+    the home pose with the motors locked and free [Hz]."""
     study = study_or_exit(study_file)
     info = model_info(study.plant)
     if as_json:

@@ -18,14 +18,15 @@ from .common import console, fail, study_or_exit
 
 def run(
     study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
-    out: Path = typer.Option(None, "--out", help="results folder [default: results/<study name>]"),
+    out: Path = typer.Option(None, "--out", help="results folder (default: results/STUDY_NAME)"),
     variant: list[str] = typer.Option(None, "--variant", help="run only this controller variant (repeatable)"),
     report: bool = typer.Option(True, "--report/--no-report", help="also draw the figures and write report.md/html"),
 ) -> None:
-    """Simulate every controller variant of a study on the flexible plant and write
-    timeseries/metrics/comparison parquet tables, a manifest, one MCAP log per run and
-    (unless --no-report) the figures and report.html.
-    Exit code 1 if any variant failed (the others are still written), 2 for bad input."""
+    """Simulate every controller variant of a study and write its results.
+
+    Writes timeseries/metrics/comparison parquet tables, a manifest, one MCAP log per run and
+    (unless --no-report) the figures and report.html. Exit code 1 if any variant failed (the
+    others are still written), 2 for bad input."""
     study = study_or_exit(study_file)
     known = [c.name for c in study.controllers]
     for name in variant or []:
@@ -79,8 +80,9 @@ def _rich_table(frame, title: str, digits: int = 4) -> Table:
 def compare(
     results_dir: Path = typer.Argument(..., help="folder written by `pm3rrr run`, e.g. results/paper"),
 ) -> None:
-    """Print the metrics, the reduction tables and the paper-versus-ours table of a results
-    folder (translations in mm, rotations in rad) and write them to RESULTS_DIR/comparison.md."""
+    """Print the metrics, reductions and paper-versus-ours tables of a results folder.
+
+    Translations in mm, rotations in rad; the same tables go to RESULTS_DIR/comparison.md."""
     try:
         results = load_results(results_dir)
     except ResultsError as exc:
