@@ -1,0 +1,127 @@
+"""Build FMUs: write sources and descriptions, compile with the system C compiler, zip.
+
+``build_fmu`` turns one :class:`~pm3rrr.fmu.definition.FmuDefinition` into ``<out>/<id>.fmu``;
+``build_study`` builds the plant and one FMU per controller variant of a study.
+"""
+from __future__ import annotations
+
+import shutil
+import subprocess
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from pm3rrr.study.spec import Study
+
+from .codegen import write_sources
+from .definition import FmuDefinition
+from .model_description import build_description, cmake_lists, model_description
+
+PLATFORM = "linux64"
+GLUE_OPT = "-O2"
+#: generated model files longer than this compile with -O0: gcc's optimiser needs minutes and GBs on
+#: CasADi's single-function output for the larger controllers (-O1 on 160k lines: > 6 min, 7 GB)
+AUTO_O1_MAX_LINES = 40_000
+WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
+            "-Wno-unused-but-set-variable"]
+
+
+class FmuBuildError(RuntimeError):
+    """The C compiler failed; the message holds its output."""
+
+
+@dataclass
+class BuiltFmu:
+    identifier: str
+    path: Path
+    guid: str
+    build_time_s: float
+    definition: FmuDefinition
+
+
+def model_optimisation(source: Path, requested: str = "auto") -> str:
+    """Optimisation flag of one generated file: ``requested``, or for 'auto' by its length."""
+    if requested != "auto":
+        return requested
+    with source.open() as handle:
+        lines = sum(1 for _ in handle)
+    return "-O1" if lines <= AUTO_O1_MAX_LINES else "-O0"
+
+
+def _run(cmd: list[str], what: str) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise FmuBuildError(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{proc.stderr[-4000:]}")
+
+
+def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
+                   compiler: str = "gcc", optimisation: str = "auto") -> None:
+    """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    objects_dir.mkdir(parents=True, exist_ok=True)
+    objects = []
+    for name in sources:
+        opt = model_optimisation(src / name, optimisation) if name in generated else GLUE_OPT
+        obj = objects_dir / (Path(name).stem + ".o")
+        _run([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c", str(src / name),
+              "-o", str(obj)], name)
+        objects.append(str(obj))
+    _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)
+
+
+def _zip_directory(directory: Path, fmu_path: Path) -> None:
+    tmp = fmu_path.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
+        for file in sorted(directory.rglob("*")):
+            if file.is_file():
+                zf.write(file, file.relative_to(directory).as_posix())
+    tmp.replace(fmu_path)  # atomic: a reader never sees a half-written FMU
+
+
+def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto") -> BuiltFmu:
+    """Generate, compile and package one FMU as ``out_dir/<identifier>.fmu``."""
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f"pm3rrr_fmu_{defn.identifier}_") as tmp:
+        package = Path(tmp) / "fmu"  # exactly what goes into the zip
+        src = package / "sources"
+        sources, guid = write_sources(defn, src)
+        (package / "modelDescription.xml").write_text(model_description(defn, guid, sources))
+        (src / "buildDescription.xml").write_text(build_description(defn, sources))
+        (src / "CMakeLists.txt").write_text(cmake_lists(defn, sources))
+        compile_binary(src, sources, [sources[0]], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
+                       Path(tmp) / "objects", compiler, optimisation)
+        path = out_dir / f"{defn.identifier}.fmu"
+        _zip_directory(package, path)
+    return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
+
+
+def study_definitions(study: Study, variants: list[str] | None = None) -> list[FmuDefinition]:
+    """The plant definition and one per controller variant (default: all)."""
+    from .controller_fmu import controller_definition
+    from .plant_fmu import plant_definition
+
+    wanted = variants if variants is not None else [c.name for c in study.controllers]
+    return [plant_definition(study)] + [controller_definition(study, study.controller(n)) for n in wanted]
+
+
+def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
+                optimisation: str = "auto", progress=None) -> list[BuiltFmu]:
+    """Build plant.fmu and <variant>.fmu for the study's controller variants into ``out_dir``."""
+    if shutil.which(compiler) is None:
+        raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
+    built = []
+    for defn in study_definitions(study, variants):
+        if progress:
+            progress(defn.identifier, "start")
+        built.append(build_fmu(defn, out_dir, compiler, optimisation))
+        if progress:
+            progress(defn.identifier, "ok")
+    return built
+
+
+def default_out_dir(study: Study) -> Path:
+    return Path("results") / study.name / "fmu"

@@ -1,0 +1,46 @@
+/* Fixed-step 3-stage Radau IIA (order 5, L-stable, stiffly accurate) with simplified Newton.
+ *
+ * Part of the pm3rrr FMU runtime: the Co-Simulation doStep integrates the model's continuous
+ * states with it, using the model's exact (generated) Jacobian.  The code is generic in the state
+ * dimension; the caller owns all memory (see radau_work_size).
+ */
+#ifndef PM3_RADAU5_H
+#define PM3_RADAU5_H
+
+#include <stddef.h>
+
+/* x' = f(t, x): return 0 on success, nonzero when f could not be evaluated or is not finite. */
+typedef int (*radau_rhs)(void *ctx, double t, const double *x, double *xdot);
+/* J = df/dx at (t, x), dense column-major n x n: return 0 on success. */
+typedef int (*radau_jac)(void *ctx, double t, const double *x, double *jac);
+
+typedef struct {
+    int n;
+    double *jac;   /* n*n     */
+    double *mat;   /* (3n)^2  iteration matrix, LU in place */
+    double *z;     /* 3n      stage increments */
+    double *dz;    /* 3n      Newton update */
+    double *f;     /* 3n      stage derivatives */
+    double *xs;    /* n       stage state */
+    int *piv;      /* 3n      pivots */
+    double eta;    /* theta/(1-theta) of the last converged Newton iteration (Hairer's stopping rule) */
+} RadauWork;
+
+enum { RADAU_OK = 0, RADAU_NEWTON_FAILED = 1, RADAU_EVAL_FAILED = 2 };
+
+/* Number of doubles and ints a RadauWork of dimension n needs. */
+size_t radau_doubles(int n);
+size_t radau_ints(int n);
+/* Point the work arrays into caller-owned blocks of radau_doubles(n) doubles and radau_ints(n) ints. */
+void radau_bind(RadauWork *w, int n, double *doubles, int *ints);
+
+/* One step of size h from (t, x); on RADAU_OK, x holds x(t + h).  nominal[i] > 0 is the typical size
+ * of state i.  With the scaled increment norm |dz| = max_i |dz_i| / (nominal_i + |x_i|) and the
+ * contraction rate theta = |dz_k| / |dz_k-1|, Newton stops when theta/(1-theta) |dz_k| < tol (the
+ * estimated remaining error; the first iteration uses the rate of the previous step, so a linear
+ * problem costs one iteration) and fails when it stops contracting.  *iterations receives the
+ * number of Newton iterations. */
+int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, double h, double *x,
+               const double *nominal, double tol, int max_iterations, int *iterations);
+
+#endif

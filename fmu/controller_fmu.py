@@ -1,0 +1,116 @@
+"""A controller FMU: one variant of ``study/controller.py`` (bs, sp, im ...), sensors in, torques out.
+
+Continuous states: the 6 observer states (X^f1, X^f2); for ``bs`` they stay at zero.  Inputs: theta,
+theta_dot, m (and the true mdot when the variant's observer is switched off).  Discrete memory: the
+last rigid pose eta, the Newton start of the controller's rigid FK, updated at every accepted step.
+Parameters: the controller's tunable vector (gains -- tunable --, eps^2 scale, trajectory, the
+controller-model plant parameters -- fixed).  The trajectory lives in the controller; its start
+pose is also the FK's first Newton start.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from pm3rrr.study.closedloop import TYPICAL_SIZE
+from pm3rrr.study.controller import N_OBSERVER, OUTPUT_NAMES, build_controller
+from pm3rrr.study.spec import ControllerSpec, Study
+from pm3rrr.study.trajectory import reference_expressions
+
+from .compat import tunable_kinematics
+from .definition import FmuDefinition, c_identifier, Variable, make_functions, pose_variables, standard_symbols, vector_variables
+from .plant_fmu import plant_parameter_variables
+from .units import unit_of_name
+
+CONTROLLER_MAX_SUBSTEP_S = 1e-5
+CONTROLLER_STEP_SIZE_S = 1e-5
+GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}
+POSE_UNITS = ("m", "m", "rad")
+
+
+def _parameter_unit(name: str) -> str:
+    if name in GAIN_UNITS:
+        return GAIN_UNITS[name]
+    if name.startswith(("trajectory_start[", "trajectory_displacement[")):
+        return POSE_UNITS[int(name.split("[")[1].rstrip("]")) - 1]
+    return unit_of_name(name)
+
+
+def controller_parameter_variables(study: Study, spec: ControllerSpec, names, values, descriptions) -> list[Variable]:
+    """The controller's tunable vector as FMU parameters (gains tunable, the rest fixed)."""
+    model = {v.name: v for v in plant_parameter_variables(spec.controller_plant(study.plant), prefix="model_")}
+    out = []
+    for name, value, text in zip(names, values, descriptions):
+        if name in model:
+            base = model[name]
+            out.append(Variable(name, text, base.unit, float(value), base.minimum, base.maximum))
+            continue
+        positive = name.startswith("gain_") or name in ("epsilon_sq_scale", "trajectory_duration_s")
+        out.append(Variable(name, text, _parameter_unit(name), float(value), 0.0 if positive else -float("inf"),
+                            tunable=name.startswith("gain_")))
+    return out
+
+
+def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
+    """The FMU of controller variant ``spec`` of ``study``."""
+    with tunable_kinematics():
+        ctrl = build_controller(study, spec, tunable=True)
+    parameters = controller_parameter_variables(study, spec, ctrl.param_names, ctrl.param_values,
+                                                ctrl.param_descriptions)
+    index = {n: k for k, n in enumerate(ctrl.param_names)}
+    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)", start=0.0)
+              + vector_variables("theta_dot", "rad/s", "motor rate of leg {i} (encoder)", start=0.0)
+              + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)", start=0.0))
+    if not spec.observer:
+        inputs += vector_variables("m_dot", "1/(m.s)", "true curvature rate of link {i} (observer-off ablation)",
+                                   start=0.0)
+    fast = " (zero for bs)" if spec.kind == "bs" else ""
+    output_blocks = [
+        ("tau", vector_variables("tau", "N.m", "joint torque command of leg {i}")),
+        ("tau0", vector_variables("tau0", "N.m", "backstepping (slow) torque of leg {i}")),
+        ("tau2", vector_variables("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}")),
+        ("tauf", vector_variables("tauf", "N.m", "sliding-mode fast torque of leg {i}")),
+        ("xf1", vector_variables("xf1_hat", "", "fast variable X_f1 used by the control law, leg {i}" + fast)),
+        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast)),
+        ("xf1_measured", vector_variables("xf1_measured", "", "X_f1 from the strain gauges, leg {i}")),
+        ("eta", pose_variables("eta", "rigid pose FK_rigid(theta) seen by the controller")),
+        ("manifold_curvature", vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}")),
+    ]
+    outputs = [v for _, block in output_blocks for v in block] + pose_variables("ref", "desired pose X_d(t)")
+    states = (vector_variables("observer_xf1", "", "observer state X^f1 of leg {i}", nominal=float(TYPICAL_SIZE[12]))
+              + vector_variables("observer_xf2", "", "observer state X^f2 of leg {i}", nominal=float(TYPICAL_SIZE[15])))
+    memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
+
+    n_u = len(inputs)
+    t, x, u, p, d = standard_symbols((N_OBSERVER, n_u, len(parameters), 3))
+    mdot = u[9:12] if not spec.observer else ca.SX.zeros(3)
+    args = [t, u[0:3], u[3:6], u[6:9], x, d, mdot, p]
+    outs = dict(zip(OUTPUT_NAMES, ctrl.function(*args)))
+    start = p[index["trajectory_start[1]"]:index["trajectory_start[1]"] + 3]
+    disp = p[index["trajectory_displacement[1]"]:index["trajectory_displacement[1]"] + 3]
+    ref = reference_expressions(t, start, disp, p[index["trajectory_duration_s"]])[0]
+    y = ca.vertcat(*[outs[key] for key, _ in output_blocks], ref)
+    measured = slice(sum(len(b) for k, b in output_blocks[:6]), sum(len(b) for k, b in output_blocks[:7]))
+    observer = spec.kind != "bs"
+
+    def initial(core, t, x, u, p, d):
+        """Two warm-started FK solves from the trajectory start, then X^f1 = X_f1(t0), X^f2 = 0 (SPEC 4)."""
+        zero = ca.MX.zeros(N_OBSERVER)
+        eta = p[index["trajectory_start[1]"]:index["trajectory_start[1]"] + 3]
+        for _ in range(2):
+            eta = core(t, zero, u, p, eta)[2]
+        y0 = core(t, zero, u, p, eta)[1]
+        xhat0 = ca.vertcat(y0[measured], ca.MX.zeros(3)) if observer else zero
+        return xhat0, eta
+
+    identifier = c_identifier(spec.name)
+    functions = make_functions(f"pm3_{identifier}_", (t, x, u, p, d), xdot=outs["xhat_dot"],
+                               jac=ctrl.jacobian(*args), y=y, d_next=outs["eta"], initial=initial)
+    return FmuDefinition(
+        identifier=identifier, model_name=f"pm3rrr_{study.name}_{spec.name}",
+        description=f"Controller {spec.name} ({spec.kind}: {spec.label or spec.kind}) of study {study.name}: "
+                    "motor angles, rates and curvatures in, joint torques out; the trajectory is built in",
+        parameters=parameters, inputs=inputs, outputs=outputs, states=states, memory=memory,
+        functions=functions, max_substep_s=CONTROLLER_MAX_SUBSTEP_S, stop_time_s=study.simulation.t_stop_s,
+        step_size_s=CONTROLLER_STEP_SIZE_S, tolerance=study.simulation.rtol,
+        extra={"kind": spec.kind, "observer": spec.observer},
+    )

@@ -1,0 +1,161 @@
+"""What an FMU contains, independent of how it is written out: variables and model functions.
+
+An :class:`FmuDefinition` is built from the study (``plant_fmu``, ``controller_fmu``) and consumed
+by the code generator, the modelDescription writer and the checks.  Its five CasADi functions share
+one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
+
+    (t[1], x[n_states], u[n_inputs], p[n_model_parameters], d[n_memory]) ->
+        ode: xdot | ode_jac: dxdot/dx (dense) | outputs: y | update: d_next | init: (x0, d0)
+
+``d`` is discrete memory updated at every accepted step or event (the Newton start of the rigid
+forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: parameters (model
+parameters, then the solver's ``cs_max_substep_s``), inputs, outputs, states, derivatives, memory.
+"""
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from typing import Callable
+
+import casadi as ca
+
+FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
+MAX_SUBSTEP_NAME = "cs_max_substep_s"
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One scalar FMU variable (SI unit string as in the modelDescription, '' = dimensionless)."""
+
+    name: str
+    description: str
+    unit: str = ""
+    start: float | None = None
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    tunable: bool = False  # parameters only: may change after initialization
+    nominal: float = 1.0  # states only: typical size (integrator scaling, fmi2GetNominals...)
+
+
+@dataclass
+class FmuDefinition:
+    """Variables, functions and metadata of one FMU."""
+
+    identifier: str  # modelIdentifier: C identifier, file names
+    model_name: str
+    description: str
+    parameters: list[Variable]  # passed to the functions as p, in order
+    inputs: list[Variable]
+    outputs: list[Variable]
+    states: list[Variable]
+    memory: list[Variable]
+    functions: dict[str, ca.Function]
+    max_substep_s: float  # default of the Co-Simulation sub-step bound
+    stop_time_s: float
+    step_size_s: float  # DefaultExperiment stepSize (a communication step that works well)
+    tolerance: float = 1e-6
+    extra: dict = field(default_factory=dict)  # anything the checks want to know (not written out)
+
+    def __post_init__(self) -> None:
+        missing = set(FUNCTION_NAMES) - set(self.functions)
+        if missing:
+            raise ValueError(f"FMU {self.identifier}: missing functions {sorted(missing)}")
+        sizes = [1, len(self.states), len(self.inputs), len(self.parameters), len(self.memory)]
+        for name in FUNCTION_NAMES:
+            fn = self.functions[name]
+            got = [fn.size1_in(i) * fn.size2_in(i) for i in range(fn.n_in())]
+            if got != sizes:
+                raise ValueError(f"FMU {self.identifier}: function {name} takes inputs of sizes {got}, "
+                                 f"expected {sizes} (t, x, u, p, d)")
+        names = [v.name for v in self.all_parameters() + self.inputs + self.outputs + self.states + self.memory]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"FMU {self.identifier}: repeated variable names {sorted(dup)}")
+
+    def solver_parameter(self) -> Variable:
+        return Variable(MAX_SUBSTEP_NAME, "Co-Simulation: largest internal Radau IIA sub-step; each doStep "
+                        "uses ceil(step / this) equal sub-steps", "s", self.max_substep_s, 1e-9, 1.0,
+                        tunable=True)
+
+    def all_parameters(self) -> list[Variable]:
+        """Model parameters, then the solver parameter (value references 0 ...)."""
+        return [*self.parameters, self.solver_parameter()]
+
+    def layout(self) -> dict[str, int]:
+        """First value reference of each block, and the total count."""
+        out, vr = {}, 0
+        for block, n in (("parameters", len(self.all_parameters())), ("inputs", len(self.inputs)),
+                         ("outputs", len(self.outputs)), ("states", len(self.states)),
+                         ("derivatives", len(self.states)), ("memory", len(self.memory))):
+            out[block] = vr
+            vr += n
+        out["total"] = vr
+        return out
+
+    def value_reference(self, name: str) -> int:
+        """The value reference of a variable by name (derivatives: ``der(<state>)``)."""
+        lay = self.layout()
+        blocks = [("parameters", self.all_parameters()), ("inputs", self.inputs), ("outputs", self.outputs),
+                  ("states", self.states), ("derivatives", [Variable(f"der({s.name})", "") for s in self.states]),
+                  ("memory", self.memory)]
+        for block, variables in blocks:
+            for k, v in enumerate(variables):
+                if v.name == name:
+                    return lay[block] + k
+        raise KeyError(f"FMU {self.identifier} has no variable {name!r}")
+
+
+def c_identifier(name: str) -> str:
+    """A variant name as a C identifier / modelIdentifier (other characters become '_')."""
+    ident = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    return ident if ident[:1].isalpha() else f"c_{ident}"
+
+
+def vector_variables(prefix: str, unit: str, description: str, count: int = 3, **kwargs) -> list[Variable]:
+    """``prefix[1..count]`` with one unit and a description per entry (``{i}`` is the 1-based index)."""
+    return [Variable(f"{prefix}[{i}]", description.format(i=i), unit, **kwargs) for i in range(1, count + 1)]
+
+
+def pose_variables(prefix: str, what: str, **kwargs) -> list[Variable]:
+    """``prefix_x`` [m], ``prefix_y`` [m], ``prefix_phi`` [rad]."""
+    return [Variable(f"{prefix}_{axis}", f"{what}, {axis}", unit, **kwargs)
+            for axis, unit in (("x", "m"), ("y", "m"), ("phi", "rad"))]
+
+
+def standard_symbols(sizes: tuple[int, int, int, int], kind=ca.SX) -> tuple:
+    """Symbols t, x, u, p, d of the common signature, for sizes (n_x, n_u, n_p, n_d)."""
+    n_x, n_u, n_p, n_d = sizes
+    return kind.sym("t"), kind.sym("x", n_x), kind.sym("u", n_u), kind.sym("p", n_p), kind.sym("d", n_d)
+
+
+def cse_function(name: str, inputs: list, outputs: list, in_names: list[str], out_names: list[str]) -> ca.Function:
+    """An SX function with common-subexpression elimination (much smaller generated C)."""
+    return ca.Function(name, inputs, outputs, in_names, out_names, {"cse": True})
+
+
+InitialState = Callable[[ca.Function, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], tuple[ca.MX, ca.MX]]
+
+
+def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, jac: ca.SX, y: ca.SX, d_next: ca.SX,
+                   initial: InitialState) -> dict[str, ca.Function]:
+    """The five functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
+
+    The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
+    and ``update`` are thin MX wrappers around it, so the generated C holds it once.  ``initial``
+    builds (x0, d0) from ``core`` and MX symbols (t, x, u, p, d): it may call ``core`` (the controller
+    evaluates its fast variable at t0).  ``ode_jac`` is its own SX function.
+    """
+    names = ["t", "x", "u", "p", "d"]
+    core = cse_function(f"{prefix}core", list(symbols), [xdot, y, d_next], names, ["xdot", "y", "d_next"])
+    ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(jac)], names, ["dxdot_dx"])
+    mx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.MX)
+    xdot_mx, y_mx, d_mx = core(*mx)
+    x0, d0 = initial(core, *mx)
+    return {
+        "ode": ca.Function(f"{prefix}ode", list(mx), [xdot_mx], names, ["xdot"]),
+        "ode_jac": ode_jac,
+        "outputs": ca.Function(f"{prefix}outputs", list(mx), [y_mx], names, ["y"]),
+        "update": ca.Function(f"{prefix}update", list(mx), [d_mx], names, ["d_next"]),
+        "init": ca.Function(f"{prefix}init", list(mx), [x0, d0], names, ["x0", "d0"]),
+    }

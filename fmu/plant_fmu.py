@@ -1,0 +1,104 @@
+"""The plant FMU: the flexible 3RRR of ``study/plant.py`` (SPEC 2), torques in, sensors and pose out.
+
+Parameters: the plant's physical parameters (``PlantParameters`` vector, fixed) and the initial pose
+(at rest, straight links, SPEC 2.3).  Inputs: the joint torques.  Outputs: theta, theta_dot, m, mdot,
+the platform pose p, the rigid pose eta = FK_rigid(theta) (unrolled Newton started from the last
+eta, which is the FMU's discrete memory) and the elastic displacement p - eta.
+"""
+from __future__ import annotations
+
+import annotated_types
+import casadi as ca
+
+from pm3rrr.study import kinematics
+from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
+from pm3rrr.study.plant import STATE_NAMES, PlantModel, symbolic_parameters
+from pm3rrr.study.spec import Study
+
+from .compat import tunable_kinematics
+from .definition import FmuDefinition, Variable, make_functions, pose_variables, standard_symbols, vector_variables
+from .units import unit_of_name
+
+#: typical sizes of the plant states (integrator scaling): m, m, rad, 1/m, then the rates
+STATE_NOMINALS = (0.1, 0.1, 0.01, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0, 10.0, 10.0, 10.0)
+STATE_DESCRIPTIONS = (
+    "platform x", "platform y", "platform rotation phi", "root curvature of active link 1",
+    "root curvature of active link 2", "root curvature of active link 3", "platform x rate", "platform y rate",
+    "platform rotation rate", "curvature rate of link 1", "curvature rate of link 2", "curvature rate of link 3",
+)
+PLANT_MAX_SUBSTEP_S = 5e-5
+PLANT_STEP_SIZE_S = 1e-4
+
+
+def _lower_bound(field_name: str) -> float:
+    """The pydantic lower bound of a PlantParameters field (-inf if none)."""
+    for meta in PlantParameters.model_fields[field_name].metadata:
+        if isinstance(meta, (annotated_types.Gt, annotated_types.Ge)):
+            return float(getattr(meta, "gt", None) if isinstance(meta, annotated_types.Gt) else meta.ge)
+    return -float("inf")
+
+
+def plant_parameter_variables(params: PlantParameters, prefix: str = "") -> list[Variable]:
+    """The PlantParameters vector as fixed FMU parameters, with units, descriptions and bounds."""
+    values = params.to_vector()
+    names = vector_names()
+    out, k = [], 0
+    for field_name, n in VECTOR_FIELDS:
+        field = PlantParameters.model_fields[field_name]
+        lo, hi = (-1.0, 1.0) if field_name == "working_mode" else (_lower_bound(field_name), float("inf"))
+        for _ in range(n):
+            out.append(Variable(prefix + names[k], field.description or field_name, unit_of_name(names[k]),
+                                float(values[k]), lo, hi))
+            k += 1
+    return out
+
+
+def plant_definition(study: Study) -> FmuDefinition:
+    """The plant FMU of a study (its plant parameters and the trajectory's start pose as start values)."""
+    plant = PlantModel(study.plant, condition_limit=study.condition_limit, tunable=True)
+    start_pose = study.trajectory.build().start
+    parameters = plant_parameter_variables(study.plant) + [
+        Variable("initial_x_m", "initial platform x (at rest, straight links)", "m", float(start_pose[0])),
+        Variable("initial_y_m", "initial platform y", "m", float(start_pose[1])),
+        Variable("initial_phi_rad", "initial platform rotation", "rad", float(start_pose[2])),
+    ]
+    inputs = vector_variables("tau", "N.m", "joint torque of leg {i} at the reducer output", start=0.0)
+    outputs = (
+        vector_variables("theta", "rad", "motor angle of leg {i}")
+        + vector_variables("theta_dot", "rad/s", "motor rate of leg {i}")
+        + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)")
+        + vector_variables("m_dot", "1/(m.s)", "root curvature rate of active link {i}")
+        + pose_variables("pose", "platform pose p")
+        + pose_variables("eta", "rigid pose FK_rigid(theta)")
+        + pose_variables("elastic", "elastic displacement p - eta")
+    )
+    states = [Variable(name, desc, unit_of_name(name), nominal=nom)
+              for name, desc, nom in zip(STATE_NAMES, STATE_DESCRIPTIONS, STATE_NOMINALS)]
+    memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
+
+    t, x, u, p, d = standard_symbols((12, 3, len(parameters), 3))
+    physical = p[:N_PARAMETERS]
+    theta_fn = ca.Function("motor", [plant.state, plant.param_symbols], [plant.terms.theta, plant.terms.theta_dot])
+    fk_params, fk_derived = symbolic_parameters()
+    theta_sym, guess_sym = ca.SX.sym("theta", 3), ca.SX.sym("guess", 3)
+    with tunable_kinematics():
+        eta_expr = kinematics.forward_rigid_expression(fk_derived, theta_sym, guess_sym)
+    fk = ca.Function("fk_rigid", [theta_sym, guess_sym, fk_params], [eta_expr])
+    theta, theta_dot = theta_fn(x, physical)
+    eta = fk(theta, d, physical)
+    y = ca.vertcat(theta, theta_dot, x[3:6], x[9:12], x[0:3], eta, x[0:3] - eta)
+
+    def initial(core, t, x, u, p, d):  # at rest at the initial pose, straight links: eta = p
+        pose0 = p[N_PARAMETERS:N_PARAMETERS + 3]
+        return ca.vertcat(pose0, ca.MX.zeros(9)), pose0
+
+    functions = make_functions("pm3_plant_", (t, x, u, p, d), xdot=plant.rhs(x, u, physical),
+                               jac=plant.rhs_jacobian(x, u, physical)[0], y=y, d_next=eta, initial=initial)
+    return FmuDefinition(
+        identifier="plant", model_name=f"pm3rrr_{study.name}_plant",
+        description=f"Flexible-link planar 3RRR manipulator (study {study.name}): joint torques in, motor "
+                    "angles, curvatures, platform pose, rigid pose and elastic displacement out",
+        parameters=parameters, inputs=inputs, outputs=outputs, states=states, memory=memory,
+        functions=functions, max_substep_s=PLANT_MAX_SUBSTEP_S, stop_time_s=study.simulation.t_stop_s,
+        step_size_s=PLANT_STEP_SIZE_S, tolerance=study.simulation.rtol,
+    )
