@@ -7,7 +7,7 @@ import typer
 
 from pm3rrr.study.spec import study_json_schema
 
-from . import model, run
+from . import fmu, model, run
 from . import plot, report
 
 app = typer.Typer(
@@ -16,6 +16,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.add_typer(model.app, name="model")
+app.add_typer(fmu.app, name="fmu")
 app.command("run")(run.run)
 app.command("compare")(run.compare)
 app.command("plot")(plot.plot)

@@ -18,7 +18,7 @@ from pathlib import Path
 import casadi as ca
 import fmpy
 
-from .definition import FUNCTION_NAMES, FmuDefinition
+from .definition import FmuDefinition
 
 GLUE_DIR = Path(__file__).parent / "c"
 GLUE_SOURCES = ("fmi2_glue.c", "radau5.c")
@@ -76,7 +76,8 @@ def config_header(defn: FmuDefinition, guid: str) -> str:
         f"#define VR_STATES {lay['states']}",
         f"#define VR_DERIVATIVES {lay['derivatives']}",
         f"#define VR_MEMORY {lay['memory']}",
-        f"#define N_VARIABLES {lay['total']}", "",
+        f"#define N_VARIABLES {lay['total']}",
+        f"#define HAS_OUTPUT_DERIVATIVES {int(defn.has_output_derivatives)}", "",
     ]
     text = "\n".join(lines) + "\n"
     text += _c_array("double", "PARAMETER_START", [_c_double(v.start) for v in params])
@@ -93,7 +94,7 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
     """Run CasADi's code generator on the five functions; returns the file names written."""
     name = f"{defn.identifier}_casadi"
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "with_export": False, "casadi_real": "double"})
-    for key in FUNCTION_NAMES:
+    for key in defn.function_names():
         fn = defn.functions[key]
         expected = function_prefix(defn) + key
         if fn.name() != expected:

@@ -5,7 +5,7 @@ by the code generator, the modelDescription writer and the checks.  Its five Cas
 one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
 
     (t[1], x[n_states], u[n_inputs], p[n_model_parameters], d[n_memory]) ->
-        ode: xdot | ode_jac: dxdot/dx (dense) | outputs: y | update: d_next | init: (x0, d0)
+        ode: xdot | ode_jac: dxdot/dx (dense) | outputs: (y, xdot) | update: d_next | init: (x0, d0)
 
 ``d`` is discrete memory updated at every accepted step or event (the Newton start of the rigid
 forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: parameters (model
@@ -21,6 +21,7 @@ from typing import Callable
 import casadi as ca
 
 FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
+OPTIONAL_FUNCTIONS = ("outputs_dot",)  # dy/dt along xdot: fmi2GetRealOutputDerivatives (order 1)
 MAX_SUBSTEP_NAME = "cs_max_substep_s"
 
 
@@ -62,7 +63,7 @@ class FmuDefinition:
         if missing:
             raise ValueError(f"FMU {self.identifier}: missing functions {sorted(missing)}")
         sizes = [1, len(self.states), len(self.inputs), len(self.parameters), len(self.memory)]
-        for name in FUNCTION_NAMES:
+        for name in self.function_names():
             fn = self.functions[name]
             got = [fn.size1_in(i) * fn.size2_in(i) for i in range(fn.n_in())]
             if got != sizes:
@@ -72,6 +73,13 @@ class FmuDefinition:
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"FMU {self.identifier}: repeated variable names {sorted(dup)}")
+
+    def function_names(self) -> list[str]:
+        return list(FUNCTION_NAMES) + [n for n in OPTIONAL_FUNCTIONS if n in self.functions]
+
+    @property
+    def has_output_derivatives(self) -> bool:
+        return "outputs_dot" in self.functions
 
     def solver_parameter(self) -> Variable:
         return Variable(MAX_SUBSTEP_NAME, "Co-Simulation: largest internal Radau IIA sub-step; each doStep "
@@ -138,24 +146,30 @@ InitialState = Callable[[ca.Function, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], tuple[
 
 
 def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, jac: ca.SX, y: ca.SX, d_next: ca.SX,
-                   initial: InitialState) -> dict[str, ca.Function]:
+                   initial: InitialState, output_derivatives: bool = False) -> dict[str, ca.Function]:
     """The five functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
 
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
     and ``update`` are thin MX wrappers around it, so the generated C holds it once.  ``initial``
     builds (x0, d0) from ``core`` and MX symbols (t, x, u, p, d): it may call ``core`` (the controller
-    evaluates its fast variable at t0).  ``ode_jac`` is its own SX function.
+    evaluates its fast variable at t0).  ``ode_jac`` is its own SX function.  With
+    ``output_derivatives`` the core also returns dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and
+    an ``outputs_dot`` wrapper serves it.
     """
     names = ["t", "x", "u", "p", "d"]
-    core = cse_function(f"{prefix}core", list(symbols), [xdot, y, d_next], names, ["xdot", "y", "d_next"])
+    t, x = symbols[0], symbols[1]
+    extra = [ca.jtimes(y, x, xdot) + ca.jacobian(y, t)] if output_derivatives else []
+    core = cse_function(f"{prefix}core", list(symbols), [xdot, y, d_next, *extra], names,
+                        ["xdot", "y", "d_next", *(["ydot"] if extra else [])])
     ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(jac)], names, ["dxdot_dx"])
     mx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.MX)
-    xdot_mx, y_mx, d_mx = core(*mx)
+    xdot_mx, y_mx, d_mx, *ydot_mx = core(*mx)
     x0, d0 = initial(core, *mx)
-    return {
+    optional = {"outputs_dot": ca.Function(f"{prefix}outputs_dot", list(mx), ydot_mx, names, ["ydot"])} if extra else {}
+    return {**optional,
         "ode": ca.Function(f"{prefix}ode", list(mx), [xdot_mx], names, ["xdot"]),
         "ode_jac": ode_jac,
-        "outputs": ca.Function(f"{prefix}outputs", list(mx), [y_mx], names, ["y"]),
+        "outputs": ca.Function(f"{prefix}outputs", list(mx), [y_mx, xdot_mx], names, ["y", "xdot"]),
         "update": ca.Function(f"{prefix}update", list(mx), [d_mx], names, ["d_next"]),
         "init": ca.Function(f"{prefix}init", list(mx), [x0, d0], names, ["x0", "d0"]),
     }

@@ -70,7 +70,8 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     })
     _interface(root, "ModelExchange", defn, sources, completedIntegratorStepNotNeeded="false")
     _interface(root, "CoSimulation", defn, sources, canHandleVariableCommunicationStepSize="true",
-               canInterpolateInputs="false", maxOutputDerivativeOrder="0", canRunAsynchronuously="false")
+               canInterpolateInputs="true", maxOutputDerivativeOrder=str(int(defn.has_output_derivatives)),
+               canRunAsynchronuously="false")
     units = ET.SubElement(root, "UnitDefinitions")
     for name in _used_units(defn):
         base, factor = {**UNIT_DEFINITIONS, **EXTRA_UNITS}[name]

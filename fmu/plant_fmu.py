@@ -93,7 +93,8 @@ def plant_definition(study: Study) -> FmuDefinition:
         return ca.vertcat(pose0, ca.MX.zeros(9)), pose0
 
     functions = make_functions("pm3_plant_", (t, x, u, p, d), xdot=plant.rhs(x, u, physical),
-                               jac=plant.rhs_jacobian(x, u, physical)[0], y=y, d_next=eta, initial=initial)
+                               jac=plant.rhs_jacobian(x, u, physical)[0], y=y, d_next=eta, initial=initial,
+                               output_derivatives=True)
     return FmuDefinition(
         identifier="plant", model_name=f"pm3rrr_{study.name}_plant",
         description=f"Flexible-link planar 3RRR manipulator (study {study.name}): joint torques in, motor "

@@ -6,7 +6,7 @@
  *                   (t[1], x[NX], u[NU], p[NP], d[ND]) ->
  *                     ode:     xdot[NX]
  *                     ode_jac: dxdot/dx[NX x NX] (dense, column-major)
- *                     outputs: y[NY]
+ *                     outputs: y[NY], xdot[NX] (one evaluation for both)
  *                     update:  d_next[ND]        (discrete memory, e.g. the Newton start of the rigid FK)
  *                     init:    x0[NX], d0[ND]    (initial state from parameters and inputs)
  *
@@ -50,6 +50,8 @@ typedef struct {
     int stop_defined;
     int outputs_valid;
     double newton_rate; /* Radau's theta/(1-theta) carried from step to step (see radau5.h) */
+    double input_time;  /* when the inputs were last set; Co-Simulation extrapolates from here */
+    double input_rate[ARRAY_SIZE(N_INPUTS)]; /* fmi2SetRealInputDerivatives, order 1 (0 if not given) */
     double r[N_VARIABLES];
 } Snapshot;
 
@@ -68,6 +70,7 @@ typedef struct {
     RadauWork radau;
     double *radau_doubles_block;
     int *radau_ints_block;
+    double u_now[ARRAY_SIZE(N_INPUTS)]; /* inputs at the evaluation time */
     double x_start[ARRAY_SIZE(N_STATES)];
     double d_start[ARRAY_SIZE(N_MEMORY)];
 } Instance;
@@ -75,9 +78,14 @@ typedef struct {
 typedef int (*casadi_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 typedef int (*casadi_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
 
-static const casadi_work_fn WORK_FUNCTIONS[5] = {
+static const casadi_work_fn WORK_FUNCTIONS[] = {
     CASADI_FN(ode_work), CASADI_FN(ode_jac_work), CASADI_FN(outputs_work), CASADI_FN(update_work),
-    CASADI_FN(init_work)};
+    CASADI_FN(init_work),
+#if HAS_OUTPUT_DERIVATIVES
+    CASADI_FN(outputs_dot_work),
+#endif
+};
+#define N_FUNCTIONS (sizeof WORK_FUNCTIONS / sizeof WORK_FUNCTIONS[0])
 
 /* ------------------------------------------------------------------------------------------ */
 /* logging and state checks                                                                   */
@@ -147,11 +155,14 @@ static int all_finite(const double *v, int n, int *first) {
 /* ------------------------------------------------------------------------------------------ */
 /* model evaluation                                                                           */
 
-/* Evaluate CasADi function `fn` at (t, x, u, p, d) into res0 (and res1). */
+/* Evaluate CasADi function `fn` at (t, x, u(t), p, d) into res0 (and res1).  u(t) extrapolates the
+ * inputs with the derivatives the importer gave (Co-Simulation; zero otherwise). */
 static int call(Instance *c, casadi_fn fn, double t, const double *x, const double *d, double *res0, double *res1) {
+    for (int i = 0; i < N_INPUTS; ++i)
+        c->u_now[i] = c->s.r[VR_INPUTS + i] + c->s.input_rate[i] * (t - c->s.input_time);
     c->arg[0] = &t;
     c->arg[1] = x;
-    c->arg[2] = c->s.r + VR_INPUTS;
+    c->arg[2] = c->u_now;
     c->arg[3] = c->s.r + VR_PARAMETERS;
     c->arg[4] = d;
     c->res[0] = res0;
@@ -206,8 +217,7 @@ static fmi2Status compute_outputs(Instance *c) {
     double *r = c->s.r;
     if (c->s.outputs_valid) return fmi2OK;
     if (c->s.state == ST_INIT && compute_initial_state(c) != fmi2OK) return fmi2Error;
-    if (call(c, CASADI_FN(outputs), c->s.time, r + VR_STATES, r + VR_MEMORY, r + VR_OUTPUTS, NULL) ||
-        call(c, CASADI_FN(ode), c->s.time, r + VR_STATES, r + VR_MEMORY, r + VR_DERIVATIVES, NULL))
+    if (call(c, CASADI_FN(outputs), c->s.time, r + VR_STATES, r + VR_MEMORY, r + VR_OUTPUTS, r + VR_DERIVATIVES))
         return fail(c, "model evaluation failed at t = %.17g s", c->s.time);
     if (!all_finite(r + VR_OUTPUTS, N_OUTPUTS, &k))
         return fail(c, "output %s is not finite at t = %.17g s", VARIABLE_NAMES[VR_OUTPUTS + k], c->s.time);
@@ -241,6 +251,8 @@ static void set_start_values(Instance *c) {
     c->s.stop_defined = 0;
     c->s.outputs_valid = 0;
     c->s.newton_rate = INFINITY;
+    c->s.input_time = 0.0;
+    memset(c->s.input_rate, 0, sizeof c->s.input_rate);
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -290,7 +302,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->logging_on = loggingOn;
     c->name = (char *)functions->allocateMemory(strlen(instanceName) + 1, 1);
     casadi_int sz_arg = 5, sz_res = 2, sz_iw = 0, sz_w = 0;
-    for (int i = 0; i < 5; ++i) {
+    for (size_t i = 0; i < N_FUNCTIONS; ++i) {
         casadi_int a = 0, r = 0, iw = 0, w = 0;
         WORK_FUNCTIONS[i](&a, &r, &iw, &w);
         if (a > sz_arg) sz_arg = a;
@@ -404,6 +416,12 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     return fmi2OK;
 }
 
+/* Move the extrapolation origin of all inputs to the current time (values follow their rates). */
+static void rebase_inputs(Instance *c) {
+    for (int i = 0; i < N_INPUTS; ++i) c->s.r[VR_INPUTS + i] += c->s.input_rate[i] * (c->s.time - c->s.input_time);
+    c->s.input_time = c->s.time;
+}
+
 /* Why the variable vr cannot be set now, or NULL if it can. */
 static const char *cannot_set(const Instance *c, fmi2ValueReference vr) {
     if (vr >= N_VARIABLES) return "unknown value reference";
@@ -439,7 +457,11 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
                             PARAMETER_MIN[k], PARAMETER_MAX[k]);
         }
     }
-    for (size_t i = 0; i < nvr; ++i) c->s.r[vr[i]] = value[i];
+    rebase_inputs(c); /* inputs set now are extrapolated from now; their rates restart at zero */
+    for (size_t i = 0; i < nvr; ++i) {
+        c->s.r[vr[i]] = value[i];
+        if (vr[i] >= VR_INPUTS && vr[i] < VR_OUTPUTS) c->s.input_rate[vr[i] - VR_INPUTS] = 0.0;
+    }
     if (nvr) c->s.outputs_valid = 0;
     return fmi2OK;
 }
@@ -697,23 +719,61 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         if (integrate_interval(c, t0 + k * h, h, 0) != fmi2OK) return fmi2Error;
     }
     c->s.time = t0 + step;
-    return compute_outputs(c);
+    c->s.outputs_valid = 0; /* outputs are evaluated when read, usually after the next inputs are set */
+    return fmi2OK;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component comp) {
     return fail((Instance *)comp, "fmi2CancelStep: steps are never pending (doStep is synchronous)");
 }
 
+/* First-order input derivatives (canInterpolateInputs): over the next steps input i follows
+ * u_i + rate_i (t - t_set) until it is set again. */
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
-    (void)vr; (void)nvr; (void)order; (void)value;
-    return fail((Instance *)comp, "fmi2SetRealInputDerivatives: inputs are held constant over a step (canInterpolateInputs=false)");
+    Instance *c = (Instance *)comp;
+    if (not_allowed(c, "fmi2SetRealInputDerivatives", ST_INSTANTIATED | ST_INIT | ST_STEP_COMPLETE) ||
+        wrong_type(c, "fmi2SetRealInputDerivatives", fmi2CoSimulation))
+        return fmi2Error;
+    if (nvr > 0 && (!vr || !order || !value)) return fail(c, "fmi2SetRealInputDerivatives: null array");
+    for (size_t i = 0; i < nvr; ++i) {
+        if (vr[i] < VR_INPUTS || vr[i] >= VR_OUTPUTS)
+            return fail(c, "fmi2SetRealInputDerivatives: vr %u is not an input", vr[i]);
+        if (order[i] != 1) return fail(c, "fmi2SetRealInputDerivatives: only order 1 is supported (got %d)", order[i]);
+        if (!isfinite(value[i]))
+            return fail(c, "fmi2SetRealInputDerivatives: derivative of %s is not finite", VARIABLE_NAMES[vr[i]]);
+    }
+    rebase_inputs(c);
+    for (size_t i = 0; i < nvr; ++i) c->s.input_rate[vr[i] - VR_INPUTS] = value[i];
+    c->s.outputs_valid = 0;
+    return fmi2OK;
 }
 
+/* First time derivatives of outputs along the current state derivative (inputs' rates ignored). */
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
+    Instance *c = (Instance *)comp;
+    if (not_allowed(c, "fmi2GetRealOutputDerivatives", ST_STEP_COMPLETE | ST_TERMINATED) ||
+        wrong_type(c, "fmi2GetRealOutputDerivatives", fmi2CoSimulation))
+        return fmi2Error;
+#if HAS_OUTPUT_DERIVATIVES
+    double ydot[ARRAY_SIZE(N_OUTPUTS)];
+    int k;
+    if (nvr > 0 && (!vr || !order || !value)) return fail(c, "fmi2GetRealOutputDerivatives: null array");
+    for (size_t i = 0; i < nvr; ++i) {
+        if (vr[i] < VR_OUTPUTS || vr[i] >= VR_STATES)
+            return fail(c, "fmi2GetRealOutputDerivatives: vr %u is not an output", vr[i]);
+        if (order[i] != 1) return fail(c, "fmi2GetRealOutputDerivatives: only order 1 is provided (got %d)", order[i]);
+    }
+    if (call(c, CASADI_FN(outputs_dot), c->s.time, c->s.r + VR_STATES, c->s.r + VR_MEMORY, ydot, NULL) ||
+        !all_finite(ydot, N_OUTPUTS, &k))
+        return fail(c, "fmi2GetRealOutputDerivatives: evaluation failed at t = %.17g s", c->s.time);
+    for (size_t i = 0; i < nvr; ++i) value[i] = ydot[vr[i] - VR_OUTPUTS];
+    return fmi2OK;
+#else
     (void)vr; (void)nvr; (void)order; (void)value;
-    return fail((Instance *)comp, "fmi2GetRealOutputDerivatives: not provided (maxOutputDerivativeOrder=0)");
+    return fail(c, "fmi2GetRealOutputDerivatives: not provided by this FMU (maxOutputDerivativeOrder=0)");
+#endif
 }
 
 /* Status queries: allowed after a step; `available` says whether this kind (and pointer) is served. */

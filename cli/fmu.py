@@ -1,0 +1,71 @@
+"""`pm3rrr fmu ...`: build the FMI 2.0 FMUs of a study and check them."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.table import Table
+
+from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
+from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, run_check, write_check
+
+from .common import console, fail, study_or_exit
+
+app = typer.Typer(help="FMI 2.0 FMUs (Model Exchange + Co-Simulation) of the plant and each controller.",
+                  no_args_is_help=True)
+
+STUDY = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml")
+OUT = typer.Option(None, "--out", help="directory of the FMUs (default results/<study>/fmu)")
+VARIANTS = typer.Option(None, "--variant", help="controller variant (repeatable; default: all)")
+
+
+@app.command("build")
+def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
+          opt: str = typer.Option("auto", "--opt", help="gcc optimisation of the generated model code "
+                                  "(auto: -O1 for small files, -O0 for the large controller code)")) -> None:
+    """Generate, compile (gcc, linux64) and package plant.fmu and one <variant>.fmu per controller."""
+    study = study_or_exit(study_file)
+    out = out or default_out_dir(study)
+    try:
+        built = build_study(study, out, variants or None, optimisation=opt,
+                            progress=lambda name, event: event == "start" and console.print(f"building {name} ..."))
+    except (FmuBuildError, KeyError) as exc:
+        fail(str(exc), code=1)
+    table = Table(title=f"FMUs in {out}")
+    for col in ("FMU", "GUID", "build time [s]"):
+        table.add_column(col)
+    for b in built:
+        table.add_row(b.path.name, b.guid, f"{b.build_time_s:.1f}")
+    console.print(table)
+
+
+@app.command("check")
+def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
+          steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="communication step [s] (repeatable)"),
+          couplings: list[str] = typer.Option(list(DEFAULT_COUPLINGS), "--coupling",
+                                              help="hold | sensor_derivatives | extrapolated_torque (repeatable)"),
+          build_missing: bool = typer.Option(True, help="build FMUs that are not there yet")) -> None:
+    """Validate the FMUs, compare the plant open loop and the co-simulation with the Python engine.
+
+    Writes cosim_check.parquet/.md, cosim_metrics.parquet and openloop_check.parquet next to the
+    FMUs; exits 1 if a check fails."""
+    study = study_or_exit(study_file)
+    out = out or default_out_dir(study)
+    names = variants or [c.name for c in study.controllers]
+    wanted = ["plant"] + names
+    if build_missing and not all((out / f"{n}.fmu").is_file() for n in wanted):
+        console.print("building the missing FMUs first ...")
+        build_study(study, out, names)
+    try:
+        report = run_check(study, out, names, tuple(steps), tuple(couplings),
+                           progress=lambda *a: console.print("checking", *a))
+    except (FileNotFoundError, ValueError) as exc:
+        fail(str(exc))
+    files = write_check(report, out, study)
+    console.print(report.open_loop.to_string(index=False))
+    console.print(report.cosim.to_string(index=False))
+    for name, ok in report.verdicts().items():
+        console.print(f"{name}: {'pass' if ok else '[bold red]FAIL[/]'}")
+    console.print("wrote " + ", ".join(str(f) for f in files))
+    if not report.passed():
+        raise typer.Exit(1)

@@ -1,0 +1,271 @@
+"""`pm3rrr fmu check`: validation, open-loop plant check and the co-simulation check.
+
+1. every FMU passes ``fmpy.validation.validate_fmu``;
+2. the plant FMU, open loop under a prescribed torque, matches the Python plant (platform pose),
+   in Co-Simulation (own Radau IIA sub-steps) and in Model Exchange (fmpy's CVode);
+3. plant + controller FMUs co-simulated through fmpy at several communication steps match the
+   monolithic engine run (``study.engine.run_variant``): max trajectory differences and the
+   SPEC 6 metrics.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from fmpy.validation import validate_fmu
+from fmpy.fmi1 import FMICallException
+from scipy.integrate import solve_ivp
+
+from pm3rrr.study import columns as C
+from pm3rrr.study.metrics import study_metrics
+from pm3rrr.study.plant import PlantModel
+from pm3rrr.study.spec import Study
+
+from .cosim import Fmu, cosimulate, open_loop_cs, open_loop_me
+from .definition import c_identifier
+
+COSIM_STEPS_S = (1e-4, 5e-5, 1e-5)
+#: how the master couples the FMUs (see cosim.cosimulate):
+#:   hold                 zero-order hold of every signal (the simplest importer)
+#:   sensor_derivatives   the plant's exact sensor derivatives go to the controller (FMI input
+#:                        derivatives), the torque is held
+#:   extrapolated_torque  as sensor_derivatives, and the torque is extrapolated linearly from its
+#:                        last two communication points
+COUPLINGS = {
+    "hold": {"input_derivatives": False, "torque_extrapolation": False},
+    "sensor_derivatives": {"input_derivatives": True, "torque_extrapolation": False},
+    "extrapolated_torque": {"input_derivatives": True, "torque_extrapolation": True},
+}
+DEFAULT_COUPLINGS = ("sensor_derivatives", "extrapolated_torque")
+OPEN_LOOP_TOLERANCE_M = 1e-6
+METRIC_TOLERANCE_PCT = 2.0
+#: a metric is compared relative to itself, or to this fraction of the largest metric of the same
+#: variant, signal and unit when it is smaller (near-zero metrics such as y errors of an x move)
+METRIC_FLOOR_FRACTION = 0.01
+
+
+def validate_all(paths: list[Path]) -> dict[str, list[str]]:
+    """fmpy's validation problems per FMU (empty lists: valid)."""
+    return {Path(p).name: validate_fmu(str(p)) for p in paths}
+
+
+# --- open loop ---------------------------------------------------------------------------------
+
+@dataclass
+class TorqueProfile:
+    """A torque held constant on a grid of ``hold_s`` [s]: tau_i(t) = a_i sin(2 pi t / T_i + phase_i)."""
+
+    amplitude_nm: tuple[float, float, float] = (20.0, -15.0, 10.0)
+    period_s: tuple[float, float, float] = (0.03, 0.02, 0.025)
+    phase_rad: tuple[float, float, float] = (0.0, 0.3, 1.2)
+    hold_s: float = 1e-3
+
+    def __call__(self, t: float) -> np.ndarray:
+        tk = np.floor(t / self.hold_s + 1e-9) * self.hold_s
+        return np.array([a * np.sin(2 * np.pi * tk / p + ph)
+                         for a, p, ph in zip(self.amplitude_nm, self.period_s, self.phase_rad)])
+
+
+def python_open_loop(study: Study, torque: TorqueProfile, t_stop: float, sample_s: float) -> tuple:
+    """The Python plant under the same held torque, segment by segment (tight tolerances)."""
+    plant = PlantModel(study.plant, condition_limit=study.condition_limit)
+    x = plant.rest_state(study.trajectory.build().start)
+    edges = np.arange(0.0, t_stop + 0.5 * torque.hold_s, torque.hold_s)
+    times, poses = [0.0], [x[0:3].copy()]
+    per_segment = int(round(torque.hold_s / sample_s))
+    for t0, t1 in zip(edges[:-1], edges[1:]):
+        tau = torque(t0)
+        grid = np.linspace(t0, t1, per_segment + 1)
+        sol = solve_ivp(lambda t, y: plant.derivative(y, tau), (t0, t1), x, method="Radau", t_eval=grid,
+                        jac=lambda t, y: plant.jacobian(y, tau), rtol=1e-11, atol=1e-13)
+        x = sol.y[:, -1]
+        times += list(grid[1:])
+        poses += list(sol.y[0:3, 1:].T)
+    return np.array(times), np.array(poses)
+
+
+def open_loop_check(study: Study, plant_fmu: Path, t_stop: float = 0.05, cs_step_s: float = 1e-4,
+                    torque: TorqueProfile | None = None) -> pd.DataFrame:
+    """Max platform-pose difference of the plant FMU against the Python plant, CS and ME.
+
+    CS: fmi2DoStep at ``cs_step_s``; ME: the FMU's derivatives integrated by scipy's Radau.  The
+    torque changes only at multiples of its hold step, so both see exactly the same input."""
+    torque = torque or TorqueProfile()
+    t_ref, p_ref = python_open_loop(study, torque, t_stop, cs_step_s)
+    plant = Fmu.open(plant_fmu)
+    t_cs, p_cs = open_loop_cs(plant, torque, t_stop, cs_step_s)
+    t_me, p_me = open_loop_me(plant, torque, t_stop, torque.hold_s, cs_step_s)
+    rows = []
+    for mode, t, poses in (("CoSimulation", t_cs, p_cs), ("ModelExchange", t_me, p_me)):
+        if len(t) != len(t_ref) or np.max(np.abs(t - t_ref)) > 1e-12:
+            raise RuntimeError(f"{mode}: output times differ from the reference grid")
+        diff = np.abs(poses - p_ref).max(axis=0)
+        rows.append({"mode": mode, "step_s": cs_step_s if mode == "CoSimulation" else np.nan,
+                     "integrator": "FMU Radau IIA sub-steps" if mode == "CoSimulation" else "scipy Radau rtol 1e-11",
+                     "max_diff_x_m": diff[0], "max_diff_y_m": diff[1], "max_diff_phi_rad": diff[2],
+                     "motion_x_m": np.ptp(p_ref[:, 0]), "motion_y_m": np.ptp(p_ref[:, 1]),
+                     "motion_phi_rad": np.ptp(p_ref[:, 2]),
+                     "passed": bool(max(diff[0], diff[1]) < OPEN_LOOP_TOLERANCE_M)})
+    return pd.DataFrame(rows)
+
+
+# --- co-simulation ----------------------------------------------------------------------------
+
+def metric_differences(cosim: pd.DataFrame, mono: pd.DataFrame) -> pd.DataFrame:
+    """Metric-by-metric comparison (long form) of two metric tables of one variant."""
+    keys = ["variant", "signal", "metric", "direction"]
+    merged = mono.merge(cosim, on=keys, suffixes=("_mono", "_cosim"))
+    largest = merged.groupby(["variant", "signal", "unit_mono"])["value_mono"].transform(lambda v: v.abs().max())
+    scale = np.maximum(merged["value_mono"].abs(), METRIC_FLOOR_FRACTION * largest)
+    merged["diff_pct"] = (merged["value_cosim"] - merged["value_mono"]).abs() / scale * 100.0
+    return merged[keys + ["unit_mono", "value_mono", "value_cosim", "diff_pct"]].rename(columns={"unit_mono": "unit"})
+
+
+def trajectory_differences(cosim: pd.DataFrame, mono: pd.DataFrame) -> dict[str, float]:
+    """Max |cosim - mono| of pose, elastic displacement and torque on the common time grid."""
+    merged = mono.merge(cosim, on="t_s", suffixes=("_mono", "_cosim"))
+    out = {}
+    for prefix in ("pose", "elastic"):
+        for col in C.pose_columns(prefix):
+            out[f"max_diff_{col}"] = float(np.max(np.abs(merged[f"{col}_mono"] - merged[f"{col}_cosim"])))
+    out["max_diff_tau_nm"] = float(max(np.max(np.abs(merged[f"{c}_mono"] - merged[f"{c}_cosim"]))
+                                       for c in C.leg_columns("tau", "nm")))
+    out["samples"] = len(merged)
+    return out
+
+
+def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics) -> tuple[dict, pd.DataFrame | None]:
+    """One co-simulation against the monolithic run: a summary row and the metric table."""
+    head = {"variant": name, "coupling": coupling, "step_s": step}
+    try:
+        run = cosimulate(plant, controller, name, study.simulation.t_stop_s, step, study.output_times(),
+                         **COUPLINGS[coupling])
+    except FMICallException as exc:  # e.g. the coupled loop went unstable and the FMU refused a step
+        return {**head, "status": f"failed: {exc}", "metrics_within_2pct": False}, None
+    diffs = metric_differences(study_metrics(run.timeseries, study), mono_metrics)
+    diffs.insert(1, "coupling", coupling)
+    diffs.insert(2, "step_s", step)
+    worst = diffs.loc[diffs["diff_pct"].idxmax()]
+    return {**head, "status": "ok", **trajectory_differences(run.timeseries, mono),
+            "max_metric_diff_pct": float(worst["diff_pct"]),
+            "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
+            "metrics_within_2pct": bool(worst["diff_pct"] <= METRIC_TOLERANCE_PCT),
+            "wall_time_s": run.wall_time_s}, diffs
+
+
+def engine_timeseries(study: Study, spec) -> pd.DataFrame:
+    """The monolithic engine's time series of one variant (raises if the run failed)."""
+    from pm3rrr.study.engine import run_variant
+
+    run = run_variant(study, spec)
+    if run.status != "ok":
+        raise RuntimeError(f"monolithic run of {spec.name} failed: {run.error}")
+    return run.timeseries
+
+
+def cosim_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
+                steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
+                monolithic=engine_timeseries, progress=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Co-simulate every variant at every step and coupling against the monolithic run.
+
+    ``monolithic(study, spec)`` returns the engine's time series.  Returns (summary table,
+    metric-by-metric table)."""
+    unknown = set(couplings) - set(COUPLINGS)
+    if unknown:
+        raise ValueError(f"unknown couplings {sorted(unknown)}; known: {list(COUPLINGS)}")
+    plant = Fmu.open(Path(fmu_dir) / "plant.fmu")
+    names = variants if variants is not None else [c.name for c in study.controllers]
+    summary, metrics = [], []
+    for name in names:
+        controller = Fmu.open(Path(fmu_dir) / f"{c_identifier(name)}.fmu")
+        mono = monolithic(study, study.controller(name))
+        mono_metrics = study_metrics(mono, study)
+        for coupling in couplings:
+            for step in steps_s:
+                if progress:
+                    progress(name, coupling, step)
+                row, diffs = _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics)
+                summary.append(row)
+                if diffs is not None:
+                    metrics.append(diffs)
+    return pd.DataFrame(summary), pd.concat(metrics, ignore_index=True) if metrics else pd.DataFrame()
+
+
+def markdown_table(frame: pd.DataFrame, float_format: str = ".3g") -> str:
+    """A plain markdown table (no extra dependency)."""
+    cols = list(frame.columns)
+
+    def cell(v):
+        return format(v, float_format) if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
+# --- the whole check --------------------------------------------------------------------------
+
+@dataclass
+class CheckReport:
+    validation: dict[str, list[str]]
+    open_loop: pd.DataFrame
+    cosim: pd.DataFrame
+    cosim_metrics: pd.DataFrame
+
+    def verdicts(self) -> dict[str, bool]:
+        """The issue's acceptance: valid FMUs, open loop within 1e-6 m, and at the smallest step every
+        variant's metrics within 2 % of the monolithic run with the most accurate coupling."""
+        out = {"validation": all(not p for p in self.validation.values()),
+               "open_loop": bool(self.open_loop["passed"].all())}
+        if len(self.cosim):
+            smallest = self.cosim[self.cosim["step_s"] == self.cosim["step_s"].min()]
+            out["cosim_smallest_step"] = bool(smallest.groupby("variant")["metrics_within_2pct"].any().all())
+        return out
+
+    def passed(self) -> bool:
+        return all(self.verdicts().values())
+
+
+def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
+              steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
+              progress=None) -> CheckReport:
+    """Validation, open loop and co-simulation of the FMUs in ``fmu_dir``."""
+    names = variants if variants is not None else [c.name for c in study.controllers]
+    paths = [Path(fmu_dir) / "plant.fmu"] + [Path(fmu_dir) / f"{c_identifier(n)}.fmu" for n in names]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"missing FMUs {missing}; build them with `pm3rrr fmu build`")
+    validation = validate_all(paths)
+    if progress:
+        progress("open loop", "", 0.0)
+    open_loop = open_loop_check(study, paths[0])
+    cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, progress=progress)
+    return CheckReport(validation, open_loop, cosim, metrics)
+
+
+def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
+    """cosim_check.parquet/.md, cosim_metrics.parquet and openloop_check.parquet in ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = {"cosim_check.parquet": report.cosim, "cosim_metrics.parquet": report.cosim_metrics,
+             "openloop_check.parquet": report.open_loop}
+    for name, frame in files.items():
+        frame.to_parquet(out_dir / name, index=False)
+    md = [f"# FMU check of study `{study.name}`", "",
+          "## Validation (fmpy.validation.validate_fmu)", ""]
+    md += [f"- {name}: {'no problems' if not problems else '; '.join(problems)}"
+           for name, problems in report.validation.items()]
+    md += ["", f"## Plant FMU open loop against the Python plant (tolerance {OPEN_LOOP_TOLERANCE_M:g} m)", "",
+           markdown_table(report.open_loop), "## Co-simulation against the monolithic engine", "",
+           "Plant and controller FMUs coupled through fmpy (FMU2Slave) at each communication step; "
+           "differences are the maxima over the output grid, metric differences are relative to the "
+           f"monolithic metric (or to {METRIC_FLOOR_FRACTION:g} of the largest metric of that signal and unit "
+           "when smaller). Couplings: `hold` = zero-order hold of all signals; `sensor_derivatives` = the "
+           "plant's exact sensor derivatives passed as FMI input derivatives, torque held; "
+           "`extrapolated_torque` = as before and the torque extrapolated from its last two values.", "",
+           markdown_table(report.cosim), "## Verdicts", ""]
+    md += [f"- {k}: {'pass' if v else 'FAIL'}" for k, v in report.verdicts().items()]
+    (out_dir / "cosim_check.md").write_text("\n".join(md) + "\n")
+    return [out_dir / n for n in files] + [out_dir / "cosim_check.md"]

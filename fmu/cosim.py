@@ -1,0 +1,223 @@
+"""Drive the FMUs through fmpy: open-loop plant runs and plant + controller co-simulation.
+
+The co-simulation is the importer's view of the closed loop: at each communication point the
+plant's sensor outputs go to the controller, the controller's torque goes to the plant, then both
+take one ``doStep`` with their inputs held (zero-order hold, ``canInterpolateInputs=false``).
+The result is a time-series table with the columns of ``study/columns.py``, like the engine's.
+"""
+from __future__ import annotations
+
+import time
+from ctypes import POINTER, c_double
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+from pm3rrr.study import columns as C
+
+SENSORS = [f"theta[{i}]" for i in (1, 2, 3)] + [f"theta_dot[{i}]" for i in (1, 2, 3)] + [f"m[{i}]" for i in (1, 2, 3)]
+TORQUES = [f"tau[{i}]" for i in (1, 2, 3)]
+MDOT = [f"m_dot[{i}]" for i in (1, 2, 3)]
+
+
+@dataclass
+class Fmu:
+    """An extracted FMU and its variables by name."""
+
+    path: Path
+    unzipdir: str
+    description: object
+    refs: dict[str, int]
+
+    @classmethod
+    def open(cls, path: Path | str) -> "Fmu":
+        path = Path(path)
+        md = read_model_description(str(path))
+        return cls(path, extract(str(path)), md, {v.name: v.valueReference for v in md.modelVariables})
+
+    def vrs(self, names: list[str]) -> list[int]:
+        return [self.refs[n] for n in names]
+
+    def instantiate(self, name: str, kind: str = "CoSimulation", logger=None):
+        """A fresh instance (FMU2Slave or FMU2Model), instantiated; free it with ``freeInstance``."""
+        cls = FMU2Slave if kind == "CoSimulation" else FMU2Model
+        ident = (self.description.coSimulation if kind == "CoSimulation" else self.description.modelExchange)
+        inst = cls(guid=self.description.guid, unzipDirectory=self.unzipdir, modelIdentifier=ident.modelIdentifier,
+                   instanceName=name)
+        inst.instantiate(loggingOn=False, **({"logger": logger} if logger else {}))
+        return inst
+
+
+def start(inst, t_stop: float, inputs: dict[str, float] | None = None, fmu: Fmu | None = None) -> None:
+    """setupExperiment, initialization mode (setting ``inputs``), exit initialization."""
+    inst.setupExperiment(startTime=0.0, stopTime=t_stop)
+    inst.enterInitializationMode()
+    if inputs:
+        inst.setReal(fmu.vrs(list(inputs)), list(inputs.values()))
+    inst.exitInitializationMode()
+
+
+def open_loop_cs(plant: Fmu, torque_zoh, t_stop: float, step_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Co-simulate the plant FMU alone under ``torque_zoh(t)`` [N m] held over each step.
+
+    Returns times (n,) and platform poses (n, 3)."""
+    inst = plant.instantiate("plant_open_loop")
+    n = int(round(t_stop / step_s))
+    try:
+        start(inst, t_stop)
+        pose_vr, tau_vr = plant.vrs(["pose_x", "pose_y", "pose_phi"]), plant.vrs(TORQUES)
+        times, poses = [0.0], [inst.getReal(pose_vr)]
+        for k in range(n):
+            t = k * step_s
+            inst.setReal(tau_vr, list(torque_zoh(t)))
+            inst.doStep(currentCommunicationPoint=t, communicationStepSize=step_s)
+            times.append((k + 1) * step_s)
+            poses.append(inst.getReal(pose_vr))
+        inst.terminate()
+    finally:
+        inst.freeInstance()
+    return np.array(times), np.array(poses)
+
+
+def open_loop_me(plant: Fmu, torque_zoh, t_stop: float, hold_s: float, sample_s: float) -> tuple:
+    """Integrate the plant FMU in Model Exchange with scipy's Radau (rtol 1e-11) under a torque held
+    on a grid of ``hold_s``; each hold boundary is an event where the input changes.
+
+    Returns times (n,) and platform poses (n, 3) on a grid of ``sample_s``."""
+    from scipy.integrate import solve_ivp
+
+    inst = plant.instantiate("plant_model_exchange", kind="ModelExchange")
+    n_x = len(plant.description.derivatives)
+    pose_vr, tau_vr = plant.vrs(["pose_x", "pose_y", "pose_phi"]), plant.vrs(TORQUES)
+    buffer = np.zeros(n_x)
+    pointer = buffer.ctypes.data_as(POINTER(c_double))
+
+    def set_states(t, y):
+        inst.setTime(t)
+        buffer[:] = y
+        inst.setContinuousStates(pointer, n_x)
+
+    def rhs(t, y):
+        set_states(t, y)
+        inst.getDerivatives(pointer, n_x)
+        return buffer.copy()
+
+    try:
+        start(inst, t_stop)
+        inst.newDiscreteStates()
+        inst.enterContinuousTimeMode()
+        inst.getNominalsOfContinuousStates(pointer, n_x)
+        nominal = buffer.copy()
+        inst.getContinuousStates(pointer, n_x)
+        x = buffer.copy()
+        times, poses = [0.0], [inst.getReal(pose_vr)]
+        edges = np.arange(0.0, t_stop + 0.5 * hold_s, hold_s)
+        per = int(round(hold_s / sample_s))
+        for t0, t1 in zip(edges[:-1], edges[1:]):
+            inst.enterEventMode()
+            inst.setReal(tau_vr, list(torque_zoh(t0)))
+            inst.newDiscreteStates()
+            inst.enterContinuousTimeMode()
+            grid = np.linspace(t0, t1, per + 1)
+            sol = solve_ivp(rhs, (t0, t1), x, method="Radau", t_eval=grid, rtol=1e-11, atol=1e-13 * nominal)
+            for t, y in zip(sol.t[1:], sol.y[:, 1:].T):
+                set_states(t, y)
+                times.append(t)
+                poses.append(inst.getReal(pose_vr))
+            x = sol.y[:, -1]
+            set_states(t1, x)
+            inst.completedIntegratorStep()
+        inst.terminate()
+    finally:
+        inst.freeInstance()
+    return np.array(times), np.array(poses)
+
+
+@dataclass
+class CosimRun:
+    timeseries: pd.DataFrame
+    step_s: float
+    wall_time_s: float
+
+
+def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s: float,
+               output_times: np.ndarray, input_derivatives: bool = True, torque_extrapolation: bool = False) -> CosimRun:
+    """Plant and controller FMUs coupled at communication step ``step_s`` [s] on [0, t_stop].
+
+    With ``input_derivatives`` the plant's sensor output derivatives (fmi2GetRealOutputDerivatives)
+    are handed to the controller (fmi2SetRealInputDerivatives), which then extrapolates its inputs
+    linearly over the step instead of holding them; the torque is always held.  Samples are taken
+    at the communication points nearest to ``output_times`` (which should be multiples of the step).
+    """
+    wall = time.perf_counter()
+    n = int(round(t_stop / step_s))
+    wanted = {int(round(t / step_s)): float(t) for t in output_times}  # step index -> output time
+    needs_mdot = all(name in controller.refs for name in MDOT)
+    sensor_names = SENSORS + (MDOT if needs_mdot else [])
+    plant_out = sensor_names + ["pose_x", "pose_y", "pose_phi", "eta_x", "eta_y", "eta_phi"] + \
+        ([] if needs_mdot else MDOT)
+    ctrl_out = (TORQUES + [f"{k}[{i}]" for k in ("tau0", "tau2", "tauf", "xf1_hat", "xf2_hat", "xf1_measured",
+                                                   "manifold_curvature") for i in (1, 2, 3)]
+                + ["ref_x", "ref_y", "ref_phi"])
+    p_inst, c_inst = plant.instantiate(f"plant_{variant}"), controller.instantiate(variant)
+    rows, times = [], []
+    try:
+        start(p_inst, t_stop)
+        py = p_inst.getReal(plant.vrs(plant_out))
+        start(c_inst, t_stop, dict(zip(sensor_names, py[:len(sensor_names)])), controller)
+        sensor_vr, tau_vr, p_out_vr, c_out_vr = (controller.vrs(sensor_names), plant.vrs(TORQUES),
+                                                  plant.vrs(plant_out), controller.vrs(ctrl_out))
+        p_sensor_vr, orders = plant.vrs(sensor_names), [1] * len(sensor_names)
+        for k in range(n + 1):
+            if k > 0:
+                py = p_inst.getReal(p_out_vr)
+                c_inst.setReal(sensor_vr, py[:len(sensor_names)])
+            if input_derivatives:
+                c_inst.setRealInputDerivatives(sensor_vr, orders, p_inst.getRealOutputDerivatives(p_sensor_vr, orders))
+            cy = c_inst.getReal(c_out_vr)
+            p_inst.setReal(tau_vr, cy[:3])
+            if torque_extrapolation and k > 0:
+                p_inst.setRealInputDerivatives(tau_vr, [1, 1, 1], list((np.array(cy[:3]) - last_tau) / step_s))
+            last_tau = np.array(cy[:3])
+            if k in wanted:
+                times.append(wanted[k])
+                rows.append(list(py) + list(cy))
+            if k < n:
+                t = k * step_s
+                p_inst.doStep(currentCommunicationPoint=t, communicationStepSize=step_s)
+                c_inst.doStep(currentCommunicationPoint=t, communicationStepSize=step_s)
+        p_inst.terminate()
+        c_inst.terminate()
+    finally:
+        p_inst.freeInstance()
+        c_inst.freeInstance()
+    raw = pd.DataFrame(rows, columns=plant_out + ctrl_out)
+    frame = to_timeseries(raw, np.array(times), variant)
+    return CosimRun(frame, step_s, time.perf_counter() - wall)
+
+
+def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.DataFrame:
+    """FMU signals -> the study's time-series columns (energy is not an FMU output: NaN)."""
+    def block(names):
+        return raw[names].to_numpy()
+
+    pose, eta, ref = (block([f"{p}_{a}" for a in C.AXES]) for p in ("pose", "eta", "ref"))
+    data = {"t_s": times}
+    for prefix, arr in {"ref": ref, "pose": pose, "rigid": eta, "elastic": pose - eta, "error": pose - ref}.items():
+        data.update(dict(zip(C.pose_columns(prefix), arr.T)))
+    legs = {("theta", "rad"): "theta", ("theta_dot", "rad_s"): "theta_dot", ("curvature", "per_m"): "m",
+            ("curvature_rate", "per_m_s"): "m_dot", ("manifold_curvature", "per_m"): "manifold_curvature",
+            ("tau", "nm"): "tau", ("tau0_", "nm"): "tau0", ("tau2_", "nm"): "tau2", ("tauf_", "nm"): "tauf",
+            ("xf1_hat", ""): "xf1_hat", ("xf2_hat", ""): "xf2_hat", ("xf1_true", ""): "xf1_measured"}
+    for (prefix, unit), name in legs.items():
+        data.update(dict(zip(C.leg_columns(prefix, unit), block([f"{name}[{i}]" for i in C.LEGS]).T)))
+    data.update(dict(zip(C.leg_columns("xf2_true", ""), np.full((3, len(times)), np.nan))))
+    data["energy_j"] = np.full(len(times), np.nan)
+    data["power_w"] = np.einsum("ij,ij->i", block(TORQUES), block([f"theta_dot[{i}]" for i in C.LEGS]))
+    frame = pd.DataFrame(data)
+    frame.insert(0, "variant", variant)
+    return frame[C.timeseries_columns()]
