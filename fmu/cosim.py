@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Model, FMU2Slave
+from fmpy import calloc, free
+from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 
 from pm3rrr.study import columns as C
 
@@ -48,8 +50,24 @@ class Fmu:
         ident = (self.description.coSimulation if kind == "CoSimulation" else self.description.modelExchange)
         inst = cls(guid=self.description.guid, unzipDirectory=self.unzipdir, modelIdentifier=ident.modelIdentifier,
                    instanceName=name)
-        inst.instantiate(loggingOn=False, **({"logger": logger} if logger else {}))
+        inst.instantiate(loggingOn=False, callbacks=_callbacks(logger) if logger else None)
         return inst
+
+
+_KEEP_ALIVE: list = []  # ctypes callbacks must outlive every instance that might call them
+
+
+def _callbacks(logger) -> fmi2CallbackFunctions:
+    """fmi2 callbacks with a Python ``logger(env, instance, status, category, message)``.
+
+    No varargs proxy (fmpy's is one global slot): our FMUs pass complete messages without format
+    arguments, so the Python callback can be called directly."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    _KEEP_ALIVE.append(callbacks)
+    return callbacks
 
 
 def start(inst, t_stop: float, inputs: dict[str, float] | None = None, fmu: Fmu | None = None) -> None:
