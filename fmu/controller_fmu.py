@@ -16,7 +16,6 @@ from pm3rrr.study.controller import N_OBSERVER, OUTPUT_NAMES, build_controller
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
-from .compat import tunable_kinematics
 from .definition import FmuDefinition, c_identifier, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .plant_fmu import plant_parameter_variables
 from .units import unit_of_name
@@ -52,8 +51,7 @@ def controller_parameter_variables(study: Study, spec: ControllerSpec, names, va
 
 def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     """The FMU of controller variant ``spec`` of ``study``."""
-    with tunable_kinematics():
-        ctrl = build_controller(study, spec, tunable=True)
+    ctrl = build_controller(study, spec, tunable=True)
     parameters = controller_parameter_variables(study, spec, ctrl.param_names, ctrl.param_values,
                                                 ctrl.param_descriptions)
     index = {n: k for k, n in enumerate(ctrl.param_names)}

@@ -15,7 +15,6 @@ from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters
 from pm3rrr.study.plant import STATE_NAMES, PlantModel, symbolic_parameters
 from pm3rrr.study.spec import Study
 
-from .compat import tunable_kinematics
 from .definition import FmuDefinition, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .units import unit_of_name
 
@@ -81,8 +80,7 @@ def plant_definition(study: Study) -> FmuDefinition:
     theta_fn = ca.Function("motor", [plant.state, plant.param_symbols], [plant.terms.theta, plant.terms.theta_dot])
     fk_params, fk_derived = symbolic_parameters()
     theta_sym, guess_sym = ca.SX.sym("theta", 3), ca.SX.sym("guess", 3)
-    with tunable_kinematics():
-        eta_expr = kinematics.forward_rigid_expression(fk_derived, theta_sym, guess_sym)
+    eta_expr = kinematics.forward_rigid_expression(fk_derived, theta_sym, guess_sym)
     fk = ca.Function("fk_rigid", [theta_sym, guess_sym, fk_params], [eta_expr])
     theta, theta_dot = theta_fn(x, physical)
     eta = fk(theta, d, physical)

@@ -81,11 +81,11 @@ class ControllerFunctions:
         outs = self.function(*self._args(t, theta, theta_dot, m, xhat, eta_guess, mdot_true))
         return {n: np.array(o).ravel() for n, o in zip(OUTPUT_NAMES, outs)}
 
-    def initial_observer(self, theta, theta_dot, m, eta_guess=None) -> np.ndarray:
-        """X^f1(0) = X_f1(0) from the measured curvature, X^f2(0) = 0 (SPEC 4)."""
+    def initial_observer(self, theta, theta_dot, m, eta_guess=None, t0: float = 0.0) -> np.ndarray:
+        """X^f1(t0) = X_f1(t0) from the measured curvature, X^f2(t0) = 0 (SPEC 4)."""
         guess = self.trajectory_start if eta_guess is None else eta_guess
-        out = self.evaluate(0.0, theta, theta_dot, m, np.zeros(N_OBSERVER), guess)
-        return np.concatenate([out["xf1"], np.zeros(3)]) if self.spec.kind != "bs" else np.zeros(N_OBSERVER)
+        out = self.evaluate(t0, theta, theta_dot, m, np.zeros(N_OBSERVER), guess)
+        return np.concatenate([out["xf1_measured"], np.zeros(3)]) if self.spec.kind != "bs" else np.zeros(N_OBSERVER)
 
 
 def build_controller(study: Study, spec: ControllerSpec, tunable: bool = False) -> ControllerFunctions:

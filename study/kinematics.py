@@ -110,10 +110,11 @@ def forward_rigid_expression(d: DerivedPlant, theta, guess, iterations: int = 5)
     """
     eta_sym = ca.SX.sym("eta", 3)
     theta_of_eta = rigid_motor_angles(d, eta_sym)
-    step_fn = ca.Function("fk_newton_step", [eta_sym], [theta_of_eta, ca.jacobian(theta_of_eta, eta_sym)])
+    jac_of_eta = ca.jacobian(theta_of_eta, eta_sym)
     eta = guess
     for _ in range(iterations):
-        th, jac = step_fn(eta)
+        # substitute, not a nested Function: a symbolic (tunable) plant leaves free parameters in it
+        th, jac = ca.substitute([theta_of_eta, jac_of_eta], [eta_sym], [eta])
         residual = th - theta
         residual = ca.atan2(ca.sin(residual), ca.cos(residual))
         eta = eta - ca.solve(jac, residual)

@@ -171,3 +171,24 @@ def test_observer_off_and_model_mismatch_ablations(study, plant):
     args = (0.02, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
     nominal = build_controller(study, study.controller("bs")).evaluate(*args)["tau"]
     assert not np.allclose(build_controller(study, heavy).evaluate(*args)["tau"], nominal, rtol=1e-3)
+
+
+def test_initial_observer_starts_at_the_measured_fast_variable(study, plant):
+    """X^f1(0) = X_f1(0) from the gauges (here a bent start), X^f2(0) = 0."""
+    ctrl = build_controller(study, study.controller("im"))
+    x0 = plant.rest_state(study.trajectory.start)
+    x0[3:6] = [0.05, -0.02, 0.01]
+    theta, theta_dot = plant.motor(x0)
+    xhat0 = ctrl.initial_observer(theta, theta_dot, x0[3:6], x0[:3])
+    measured = ctrl.evaluate(0.0, theta, theta_dot, x0[3:6], np.zeros(6), x0[:3])["xf1_measured"]
+    assert np.abs(measured).max() > 0.01
+    np.testing.assert_allclose(xhat0, np.r_[measured, 0, 0, 0])
+
+
+def test_tunable_controller_equals_the_constant_one(study, plant):
+    ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.025)
+    args = (0.025, theta, theta_dot, np.array([0.01, -0.02, 0.03]), 1e-3 * np.ones(6), ref[0] + 1e-3)
+    const = build_controller(study, study.controller("sp")).evaluate(*args)
+    tunable = build_controller(study, study.controller("sp"), tunable=True).evaluate(*args)
+    for name in ("tau", "xhat_dot", "eta", "manifold_curvature"):
+        np.testing.assert_allclose(tunable[name], const[name], rtol=1e-10, atol=1e-12)
