@@ -48,17 +48,13 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _write_parquet(frame: pd.DataFrame, path: Path, description: str) -> None:
+def _write_parquet(frame: pd.DataFrame, path: Path, description: str, units: bool = False) -> None:
+    """Parquet with a description and (for the time series) each column's unit in the schema metadata."""
     table = pa.Table.from_pandas(frame, preserve_index=False)
-    units = {c: C.unit_of(c) for c in frame.columns if c not in ("variant",)}
-    meta = {**(table.schema.metadata or {}), b"pm3rrr.description": description.encode(),
-            b"pm3rrr.units": json.dumps(units).encode()}
+    meta = {**(table.schema.metadata or {}), b"pm3rrr.description": description.encode()}
+    if units:
+        meta[b"pm3rrr.units"] = json.dumps({c: C.unit_of(c) for c in frame.columns if c != "variant"}).encode()
     pq.write_table(table.replace_schema_metadata(meta), path)
-
-
-def _comparison_pairs(study: Study) -> list[tuple[str, str]]:
-    pairs = [(c.better, c.baseline) for c in study.comparisons]
-    return pairs
 
 
 def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "") -> Path:
@@ -72,9 +68,10 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
         frames = [r.timeseries for r in ok]
         timeseries = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=C.timeseries_columns())
         metrics = study_metrics(timeseries, study) if frames else pd.DataFrame(columns=C.METRIC_COLUMNS)
-        comparisons = compare(metrics, _comparison_pairs(study))
+        comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
         paper = paper_comparison(metrics)
-        _write_parquet(timeseries, tmp / "timeseries.parquet", "one row per output sample and variant; SI units")
+        _write_parquet(timeseries, tmp / "timeseries.parquet", "one row per output sample and variant; SI units",
+                       units=True)
         _write_parquet(metrics, tmp / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
         _write_parquet(comparisons, tmp / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
         _write_parquet(paper, tmp / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
