@@ -50,8 +50,7 @@ def sample_timeseries(study: Study, loop: ClosedLoop, times: np.ndarray, states:
     plant, spec = loop.plant, loop.controller.spec
     ref = study.trajectory.build().evaluate(times)[:, 0, :]
     x = states[:, 0:12]
-    theta = np.array(plant._motor.map(len(times))(x.T, *plant._extra_values)[0]).T
-    theta_dot = np.array(plant._motor.map(len(times))(x.T, *plant._extra_values)[1]).T
+    theta, theta_dot = (np.array(a).T for a in plant._motor.map(len(times))(x.T, *plant._extra_values))
     ctrl = loop.controller_outputs(times, states)
     pose = x[:, 0:3]
     rigid = _rigid_poses(plant, theta, pose[0])
