@@ -1,4 +1,4 @@
-"""The controller variants bs, sp, im as one CasADi function each (SPEC 4).
+"""The controller variants bs, sp, im as one CasADi function and one system each (SPEC 4).
 
 Inputs (the sensors of SPEC 2.5 plus the controller's own state):
   t [s], theta [rad], theta_dot [rad/s], m [1/m], xhat = (X^f1, X^f2) observer state,
@@ -10,12 +10,17 @@ Outputs: tau, tau0, tau2 (the eps^2 tau2 applied), tauf [N m], xhat_dot, eta,
   ground truth for the observer plots, not used by the control law unless the
   observer is off).
 
-The same builder gives the constant-folded function the Python engine integrates
-and the tunable function the controller FMUs are generated from.
+One function per *structure* (kind, observer, switching, stiffness-cancelling term): gains,
+epsilon^2 scale, trajectory and the controller-model plant parameters are always inputs, so a
+structure is built once and serves every run that differs only in numbers (the engine, sweeps and
+FMUs alike).  The function is an MX graph over a few CSE-reduced SX functions (rigid FK, the slow
+part with h10, h10', h10'' along the flow, the epsilon^2 coefficients, the correction); each is
+small enough to compile at -O2.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import casadi as ca
 import numpy as np
@@ -23,11 +28,12 @@ import numpy as np
 from .backstepping import backstepping_torque, designed_acceleration
 from .ctrlmodel import ControllerModel
 from .kinematics import forward_rigid_expression
-from .manifold import along_flow, corrective_torque, h10, h12
+from .manifold import along_flow, corrective_torque, h10_reduced, h12
 from .observer import observer_derivative
-from .parameters import N_PARAMETERS, DerivedPlant, vector_names
+from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
 from .sliding import sliding_torque
 from .spec import ControllerSpec, Gains, Study
+from .system import Port, Signal, System, make_system_functions, pose_port, vector_port
 from .trajectory import reference_expressions
 
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
@@ -51,6 +57,7 @@ def _descriptions() -> list[str]:
 
 
 def controller_parameter_values(study: Study, spec: ControllerSpec) -> np.ndarray:
+    """The numbers of the controller's parameter vector (order :func:`controller_parameter_names`)."""
     g = spec.gains
     traj = study.trajectory
     start = traj.start if traj.kind == "poly9" else traj.pose
@@ -59,125 +66,241 @@ def controller_parameter_values(study: Study, spec: ControllerSpec) -> np.ndarra
                            [traj.duration_s], spec.controller_plant(study.plant).to_vector()])
 
 
-@dataclass
-class ControllerFunctions:
-    """One built controller variant."""
-
-    spec: ControllerSpec
-    function: ca.Function
-    jacobian: ca.Function  # d xhat_dot / d xhat (6x6), same inputs
-    tunable: bool
-    param_values: np.ndarray
-    param_names: list[str] = field(default_factory=controller_parameter_names)
-    param_descriptions: list[str] = field(default_factory=_descriptions)
-    trajectory_start: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    def _args(self, t, theta, theta_dot, m, xhat, eta_guess, mdot_true):
-        args = [t, theta, theta_dot, m, xhat, eta_guess, mdot_true]
-        return args + ([self.param_values] if self.tunable else [])
-
-    def evaluate(self, t, theta, theta_dot, m, xhat, eta_guess, mdot_true=np.zeros(3)) -> dict[str, np.ndarray]:
-        """Numeric outputs by name."""
-        outs = self.function(*self._args(t, theta, theta_dot, m, xhat, eta_guess, mdot_true))
-        return {n: np.array(o).ravel() for n, o in zip(OUTPUT_NAMES, outs)}
-
-    def initial_observer(self, theta, theta_dot, m, eta_guess=None, t0: float = 0.0) -> np.ndarray:
-        """X^f1(t0) = X_f1(t0) from the measured curvature, X^f2(t0) = 0 (SPEC 4)."""
-        guess = self.trajectory_start if eta_guess is None else eta_guess
-        out = self.evaluate(t0, theta, theta_dot, m, np.zeros(N_OBSERVER), guess)
-        return np.concatenate([out["xf1_measured"], np.zeros(3)]) if self.spec.kind != "bs" else np.zeros(N_OBSERVER)
+N_CONTROLLER_PARAMETERS = len(GAIN_NAMES) + 1 + 7 + N_PARAMETERS
 
 
-def build_controller(study: Study, spec: ControllerSpec, tunable: bool = False) -> ControllerFunctions:
-    """Build the CasADi function of one controller variant of ``study``."""
-    values = controller_parameter_values(study, spec)
-    if tunable:
-        psym = ca.SX.sym("params", len(values))
-        p = [psym[k] for k in range(len(values))]
-    else:
-        psym, p = None, [float(v) for v in values]
-    gains = dict(zip(GAIN_NAMES, p[0:8]))
-    eps_sq_scale = p[8]
-    start, disp, duration = ca.vertcat(*p[9:12]), ca.vertcat(*p[12:15]), p[15]
-    plant_vec = p[16:16 + N_PARAMETERS]
-    plant_params = spec.controller_plant(study.plant)
-    model = ControllerModel(plant_params, tunable=tunable)
-    model_params = ca.vertcat(*plant_vec) if tunable else None
-    derived = DerivedPlant.from_vector(plant_vec) if tunable else plant_params.derived()
+@dataclass(frozen=True)
+class ControllerStructure:
+    """What changes the controller's function (everything else is a parameter)."""
 
+    kind: str
+    observer: bool = True
+    switching: str = "sat"
+    stiffness_cancelling: bool = True
+
+    @classmethod
+    def of(cls, spec: ControllerSpec) -> "ControllerStructure":
+        return cls(spec.kind, spec.observer, spec.switching, spec.stiffness_cancelling)
+
+
+def _unpack(p):
+    """Named pieces of the controller parameter vector (numbers or CasADi)."""
+    k = len(GAIN_NAMES)
+    gains = {name: p[i] for i, name in enumerate(GAIN_NAMES)}
+    return gains, p[k], p[k + 1:k + 4], p[k + 4:k + 7], p[k + 7], p[k + 8:k + 8 + N_PARAMETERS]
+
+
+@lru_cache(maxsize=None)
+def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
+    """The slow part as CSE-reduced SX functions of (eta, eta_dot, t, params) (SPEC 4).
+
+    ``slow``: tau0, h10, h10', h10'' (exact derivatives along the slow closed loop, by AD) and the
+    order-0 blocks the rest needs; ``correction`` (im only): eps^2-free tau2 and h12 from them.
+    """
+    model = ControllerModel(PlantParameters(), tunable=True)
+    psym = ca.SX.sym("params", N_CONTROLLER_PARAMETERS)
+    gains, eps_sq_scale, start, disp, duration, plant_vec = _unpack(psym)
+    derived = DerivedPlant.from_vector([plant_vec[k] for k in range(N_PARAMETERS)])
     k_s = derived.link_stiffness_nm3
+    k_tilde = k_s * (eps_sq_scale / k_s)
+    c1, c2 = gains["c1"], gains["c2"]
+
+    eta, eta_dot, t = ca.SX.sym("eta", 3), ca.SX.sym("eta_dot", 3), ca.SX.sym("t")
+    terms = model.order0(eta, eta_dot, plant_vec)
+    ref = reference_expressions(t, start, disp, duration)
+    accel = designed_acceleration(eta, eta_dot, ref, c1, c2)
+    tau0 = backstepping_torque(terms, accel)
+    slow_state, flow = ca.vertcat(eta, eta_dot, t), ca.vertcat(eta_dot, accel, 1.0)
+    # differentiate the CSE-reduced h10 (not the raw graph) so h10' and h10'' stay small
+    h_fn = ca.Function("h10", [eta, eta_dot, t, psym], [h10_reduced(terms, accel, k_tilde)], {"cse": True})
+    h = h_fn(eta, eta_dot, t, psym)
+    h_dot = along_flow(h, slow_state, flow)
+    hd_fn = ca.Function("h10_dot", [eta, eta_dot, t, psym], [h, h_dot], {"cse": True})
+    h, h_dot = hd_fn(eta, eta_dot, t, psym)
+    h_ddot = along_flow(h_dot, slow_state, flow)
+    jinv_dot = ca.reshape(ca.jtimes(ca.vec(terms.jac_eta_theta), eta, eta_dot), 3, 3)
+    args, names = [eta, eta_dot, t, psym], ["eta", "eta_dot", "t", "params"]
+    blocks = [terms.m11, terms.m12, terms.j12, terms.j22, terms.f2, terms.jac_theta_eta, terms.jac_eta_theta]
+    out = {"slow": ca.Function("ctrl_slow", args, [tau0, h, h_dot, h_ddot, jinv_dot, *blocks], names,
+                               ["tau0", "h10", "h10_dot", "h10_ddot", "jinv_dot", "m11", "m12", "j12", "j22", "f2",
+                                "jac", "jinv"], {"cse": True})}
+    if with_correction:
+        hs, hds, hdds = ca.SX.sym("h", 3), ca.SX.sym("h_dot", 3), ca.SX.sym("h_ddot", 3)
+        jd = ca.SX.sym("jinv_dot", 3, 3)
+        first = model.first_order(eta, eta_dot, hs, hds, plant_vec)
+        tau2 = corrective_torque(terms, first, hs, hds, hdds, jd, k_tilde, c1, c2, derived.tip_shape_m2,
+                                 derived.l1_m)
+        h2 = h12(terms, first, tau2, hs, hdds, k_tilde)
+        out["correction"] = ca.Function("ctrl_correction", [eta, eta_dot, hs, hds, hdds, jd, psym], [tau2, h2],
+                                        ["eta", "eta_dot", "h10", "h10_dot", "h10_ddot", "jinv_dot", "params"],
+                                        ["tau2", "h12"], {"cse": True})
+    th, guess = ca.SX.sym("theta", 3), ca.SX.sym("eta_guess", 3)
+    plant_sym = ca.SX.sym("plant_params", N_PARAMETERS)
+    d_sym = DerivedPlant.from_vector([plant_sym[k] for k in range(N_PARAMETERS)])
+    eta_fk = forward_rigid_expression(d_sym, th, guess)
+    jac_fk = ca.substitute(model.order0(eta, ca.DM.zeros(3), plant_sym).jac_theta_eta, eta, eta_fk)
+    out["fk"] = ca.Function("ctrl_fk", [th, guess, plant_sym], [eta_fk, jac_fk], ["theta", "eta_guess", "params"],
+                            ["eta", "jac"], {"cse": True})
+    return out
+
+
+@lru_cache(maxsize=None)
+def controller_function(structure: ControllerStructure) -> ca.Function:
+    """The sensors -> torque map of one structure (inputs :data:`INPUT_NAMES` + params, outputs
+    :data:`OUTPUT_NAMES`); an MX function over the SX parts of :func:`_slow_functions`."""
+    kind = structure.kind
+    parts = _slow_functions(kind == "im")
+    t = ca.MX.sym("t")
+    theta, theta_dot, m = ca.MX.sym("theta", 3), ca.MX.sym("theta_dot", 3), ca.MX.sym("m", 3)
+    xhat, guess, mdot_true = ca.MX.sym("xhat", N_OBSERVER), ca.MX.sym("eta_guess", 3), ca.MX.sym("mdot_true", 3)
+    p = ca.MX.sym("params", N_CONTROLLER_PARAMETERS)
+    gains, eps_sq_scale, _, _, _, plant_vec = _unpack(p)
+    k_s = DerivedPlant.from_vector([plant_vec[k] for k in range(N_PARAMETERS)]).link_stiffness_nm3
     eps_sq = eps_sq_scale / k_s
     eps = eps_sq**0.5
     k_tilde = k_s * eps_sq
-    phi_l, l1 = derived.tip_shape_m2, derived.l1_m
-    c1, c2 = gains["c1"], gains["c2"]
 
-    # --- slow part, as a function of (eta, eta_dot, t) so it can be differentiated along the flow
-    eta_s, eta_dot_s, t_s = ca.SX.sym("eta", 3), ca.SX.sym("eta_dot", 3), ca.SX.sym("t")
-    terms = model.order0(eta_s, eta_dot_s, model_params)
-    ref = reference_expressions(t_s, start, disp, duration)
-    accel = designed_acceleration(eta_s, eta_dot_s, ref, c1, c2)
-    tau0 = backstepping_torque(terms, accel)
-    h = h10(terms, tau0, k_tilde)
-    slow_state = ca.vertcat(eta_s, eta_dot_s, t_s)
-    flow = ca.vertcat(eta_dot_s, accel, 1.0)
-    h_dot = along_flow(h, slow_state, flow)
-    h_ddot = along_flow(h_dot, slow_state, flow)
-    jinv_dot = ca.reshape(ca.jtimes(ca.vec(terms.jac_eta_theta), eta_s, eta_dot_s), 3, 3)
-    dj22_h = model.dj22_dm_along(eta_s, h, model_params)
-    tau2 = corrective_torque(terms, dj22_h, h, h_dot, h_ddot, jinv_dot, k_tilde, c1, c2, phi_l, l1)
-    h2 = h12(terms, dj22_h, tau2, h, h_dot, h_ddot, k_tilde)
-    slow_inputs = [eta_s, eta_dot_s, t_s] + ([psym] if tunable else [])
-    slow = ca.Function("slow", slow_inputs, [tau0, h, h_dot, tau2, h2, terms.j12, terms.j22, terms.jac_theta_eta])
-
-    # --- the sensors -> torque map
-    t = ca.SX.sym("t")
-    theta, theta_dot, m = ca.SX.sym("theta", 3), ca.SX.sym("theta_dot", 3), ca.SX.sym("m", 3)
-    xhat, guess, mdot_true = ca.SX.sym("xhat", N_OBSERVER), ca.SX.sym("eta_guess", 3), ca.SX.sym("mdot_true", 3)
-    eta = forward_rigid_expression(derived, theta, guess)
-    jac = model.order0(eta, ca.DM.zeros(3), model_params).jac_theta_eta
+    eta, jac = parts["fk"](theta, guess, plant_vec)
     eta_dot = ca.solve(jac, theta_dot)
-    tau0_v, h_v, h_dot_v, tau2_v, h12_v, j12, j22, jac_v = slow(eta, eta_dot, t, *([psym] if tunable else []))
+    slow = parts["slow"](eta=eta, eta_dot=eta_dot, t=t, params=p)
+    h_v, h_dot_v = slow["h10"], slow["h10_dot"]
+    if kind == "im":
+        corr = parts["correction"](eta=eta, eta_dot=eta_dot, h10=h_v, h10_dot=h_dot_v, h10_ddot=slow["h10_ddot"],
+                                   jinv_dot=slow["jinv_dot"], params=p)
+        tau2_applied, manifold_z = eps_sq * corr["tau2"], h_v + eps_sq * corr["h12"]
+    else:
+        tau2_applied, manifold_z = ca.MX.zeros(3), h_v
 
-    kind = spec.kind
-    z1 = m / eps_sq
-    z2 = mdot_true / eps
-    manifold_z = h_v + eps_sq * h12_v if kind == "im" else h_v
+    z1, z2 = m / eps_sq, mdot_true / eps
     xf1 = z1 - manifold_z
     xf2_model = z2 - eps * h_dot_v  # SPEC 4: the fast velocity to the order kept
     if kind == "bs":
-        xhat_dot = ca.SX.zeros(N_OBSERVER)
-        tau_f = ca.SX.zeros(3)
+        xhat_dot, tau_f = ca.MX.zeros(N_OBSERVER), ca.MX.zeros(3)
         xf1_used, xf2_used = xf1, xf2_model
     else:
-        if spec.observer:
+        if structure.observer:
             d1, d2 = observer_derivative(xf1, xhat[0:3], xhat[3:6], eps, gains["eps1"], gains["h_p"], gains["h_v"])
             xhat_dot = ca.vertcat(d1, d2)
             xf1_used, xf2_used = xhat[0:3], xhat[3:6]
         else:
-            xhat_dot = ca.SX.zeros(N_OBSERVER)
+            xhat_dot = ca.MX.zeros(N_OBSERVER)
             xf1_used, xf2_used = xf1, xf2_model
-        fast_terms = _FastTerms(j12=j12, j22=j22, jac_theta_eta=jac_v)
+        fast_terms = _FastTerms(j12=slow["j12"], j22=slow["j22"], jac_theta_eta=slow["jac"])
         tau_f = sliding_torque(fast_terms, xf1_used, xf2_used, k_tilde, gains["k_f"], gains["delta1"],
-                               gains["delta2"], spec.switching, spec.stiffness_cancelling)
-    tau2_applied = eps_sq * tau2_v if kind == "im" else ca.SX.zeros(3)
-    tau = tau0_v + tau2_applied + tau_f
-
-    inputs = [t, theta, theta_dot, m, xhat, guess, mdot_true] + ([psym] if tunable else [])
-    in_names = list(INPUT_NAMES) + (["params"] if tunable else [])
-    outputs = [tau, tau0_v, tau2_applied, tau_f, xhat_dot, eta, eps_sq * manifold_z, xf1_used, xf2_used,
+                               gains["delta2"], structure.switching, structure.stiffness_cancelling)
+    tau = slow["tau0"] + tau2_applied + tau_f
+    inputs = [t, theta, theta_dot, m, xhat, guess, mdot_true, p]
+    outputs = [tau, slow["tau0"], tau2_applied, tau_f, xhat_dot, eta, eps_sq * manifold_z, xf1_used, xf2_used,
                xf1, xf2_model]
-    function = ca.Function(f"controller_{spec.name}", inputs, outputs, in_names, list(OUTPUT_NAMES))
-    jacobian = ca.Function(f"controller_{spec.name}_jac", inputs, [ca.jacobian(xhat_dot, xhat)], in_names,
-                           ["dxhat_dot_dxhat"])
-    return ControllerFunctions(spec=spec, function=function, jacobian=jacobian, tunable=tunable,
-                               param_values=values, trajectory_start=np.asarray(values[9:12]))
+    name = f"controller_{kind}" + ("" if structure.observer else "_noobs") + \
+        ("" if structure.switching == "sat" else "_sign") + ("" if structure.stiffness_cancelling else "_nc")
+    return ca.Function(name, inputs, outputs, list(INPUT_NAMES) + ["params"], list(OUTPUT_NAMES))
+
+
+@dataclass
+class ControllerFunctions:
+    """One built controller variant: its function and the study's parameter values."""
+
+    spec: ControllerSpec
+    function: ca.Function
+    jacobian: ca.Function  # d xhat_dot / d xhat (6x6), same inputs
+    param_values: np.ndarray
+    tunable: bool = True  # the function always takes the parameter vector as its last input
+    param_names: list[str] = field(default_factory=controller_parameter_names)
+    param_descriptions: list[str] = field(default_factory=_descriptions)
+
+    @property
+    def trajectory_start(self) -> np.ndarray:
+        return np.asarray(self.param_values[9:12])
+
+    def evaluate(self, t, theta, theta_dot, m, xhat, eta_guess, mdot_true=np.zeros(3)) -> dict[str, np.ndarray]:
+        """Numeric outputs by name."""
+        outs = self.function(t, theta, theta_dot, m, xhat, eta_guess, mdot_true, self.param_values)
+        return {n: np.array(o).ravel() for n, o in zip(OUTPUT_NAMES, outs)}
+
+    def initial_observer(self, theta, theta_dot, m, eta_guess=None, t0: float = 0.0) -> np.ndarray:
+        """The initial observer state (:func:`initial_observer_state`)."""
+        guess = self.trajectory_start if eta_guess is None else eta_guess
+        out = self.evaluate(t0, theta, theta_dot, m, np.zeros(N_OBSERVER), guess)
+        return initial_observer_state(self.spec.kind, out["xf1_measured"])
+
+
+def initial_observer_state(kind: str, xf1_measured):
+    """X^f1(t0) = X_f1(t0) from the measured curvature, X^f2(t0) = 0 (SPEC 4); zeros for bs.
+
+    Works on numbers and CasADi expressions (the FMUs evaluate it in C)."""
+    if kind == "bs":
+        return np.zeros(N_OBSERVER) if isinstance(xf1_measured, np.ndarray) else ca.MX.zeros(N_OBSERVER)
+    if isinstance(xf1_measured, np.ndarray):
+        return np.concatenate([xf1_measured, np.zeros(3)])
+    return ca.vertcat(xf1_measured, ca.MX.zeros(3))
+
+
+def build_controller(study: Study, spec: ControllerSpec, tunable: bool = True) -> ControllerFunctions:
+    """The function of controller variant ``spec`` of ``study`` (built once per structure).
+
+    ``tunable`` is accepted for compatibility: the function always takes the parameters."""
+    fn = controller_function(ControllerStructure.of(spec))
+    return ControllerFunctions(spec=spec, function=fn, jacobian=_observer_jacobian(fn),
+                               param_values=controller_parameter_values(study, spec))
+
+
+@lru_cache(maxsize=None)
+def _observer_jacobian(fn: ca.Function) -> ca.Function:
+    mx = fn.mx_in()
+    xhat_dot = fn.call(mx)[OUTPUT_NAMES.index("xhat_dot")]
+    return ca.Function(f"{fn.name()}_jac", mx, [ca.jacobian(xhat_dot, mx[4])], fn.name_in(), ["dxhat_dot_dxhat"])
+
+
+# --- the controller as a system ---------------------------------------------------------------------
+#: typical sizes of the observer states X^f1, X^f2 (atol scale, FMU nominal)
+OBSERVER_TYPICAL = (1.0, 1.0, 1.0, 10.0, 10.0, 10.0)
+OBSERVER_STATES = tuple(Signal(f"observer_xf{k}[{i}]", "1", f"observer state X^f{k} of leg {i}", typical)
+                        for k, typ in ((1, 1.0), (2, 10.0)) for i, typical in zip((1, 2, 3), (typ,) * 3))
+CONTROLLER_INPUTS = (
+    vector_port("theta", "rad", "motor angle of leg {i} (encoder)"),
+    vector_port("theta_dot", "rad/s", "motor rate of leg {i} (encoder)"),
+    vector_port("m", "1/m", "root curvature of active link {i} (strain gauge)"),
+    vector_port("m_dot", "1/(m.s)", "true curvature rate of link {i} (read only when the observer is off)"),
+    pose_port("eta_guess", "Newton start of the rigid forward kinematics"),
+)
+CONTROLLER_OUTPUTS = (
+    vector_port("tau", "N.m", "joint torque command of leg {i}"),
+    vector_port("tau0", "N.m", "backstepping (slow) torque of leg {i}"),
+    vector_port("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}"),
+    vector_port("tauf", "N.m", "sliding-mode fast torque of leg {i}"),
+    pose_port("eta", "rigid pose FK_rigid(theta) seen by the controller"),
+    vector_port("manifold_curvature", "1/m", "curvature on the manifold, leg {i}"),
+    vector_port("xf1", "1", "fast variable X_f1 used by the control law, leg {i}"),
+    vector_port("xf2", "1", "fast velocity X_f2 used by the control law, leg {i}"),
+    vector_port("xf1_measured", "1", "X_f1 from the strain gauges, leg {i}"),
+    vector_port("xf2_true", "1", "z2 - eps h10' from the true curvature rate, leg {i}"),
+)
+
+
+def controller_system(study: Study, spec: ControllerSpec) -> tuple[System, np.ndarray]:
+    """Controller variant ``spec`` as a system (states X^f1, X^f2) and its parameter values."""
+    structure = ControllerStructure.of(spec)
+    names, descriptions = controller_parameter_names(), _descriptions()
+    params = tuple(Signal(n, "", d) for n, d in zip(names, descriptions))
+
+    def build():
+        fn = controller_function(structure)
+        t, x, u, p = ca.MX.sym("t"), ca.MX.sym("x", N_OBSERVER), ca.MX.sym("u", 15), ca.MX.sym("p", len(params))
+        outs = dict(zip(OUTPUT_NAMES, fn(t, u[0:3], u[3:6], u[6:9], x, u[12:15], u[9:12], p)))
+        y = ca.vertcat(*[outs[port.name] for port in CONTROLLER_OUTPUTS])
+        return make_system_functions(fn.name(), (t, x, u, p), outs["xhat_dot"], y)
+
+    key = {"structure": structure.__dict__}
+    system = System(f"controller_{spec.name}", OBSERVER_STATES, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, params,
+                    key, build)
+    return system, controller_parameter_values(study, spec)
 
 
 @dataclass
 class _FastTerms:
     """The order-0 blocks the sliding torque needs, evaluated at the measured eta."""
 
-    j12: ca.SX
-    j22: ca.SX
-    jac_theta_eta: ca.SX
+    j12: object
+    j22: object
+    jac_theta_eta: object

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from .kinematics import elbows_from_motors, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
@@ -44,21 +45,32 @@ def _inverse_blocks(m11, m12, m22):
 
 @dataclass
 class Order0Terms:
-    """SX expressions of the controllers' model at m = 0, mdot = 0, for given eta, eta_dot."""
+    """The controllers' model at m = 0, mdot = 0, for given eta, eta_dot (numbers or CasADi)."""
 
-    m11: ca.SX
-    m12: ca.SX
-    m22: ca.SX
-    j11: ca.SX
-    j12: ca.SX
-    j22: ca.SX
-    f1: ca.SX
-    f2: ca.SX
-    df1_dm: ca.SX  # 3x3
-    df1_dmdot: ca.SX  # 3x3
-    df2_dmdot: ca.SX  # 3x3
-    jac_theta_eta: ca.SX  # J_ptheta = dtheta/deta
-    jac_eta_theta: ca.SX  # J_ptheta^-1
+    m11: object
+    m12: object
+    m22: object
+    j11: object
+    j12: object
+    j22: object
+    f1: object
+    f2: object
+    jac_theta_eta: object  # J_ptheta = dtheta/deta
+    jac_eta_theta: object  # J_ptheta^-1
+
+
+@dataclass
+class FirstOrderTerms:
+    """The epsilon^2 coefficients of eqs. 7-8 (SPEC 3) as products with the manifold h and a rate v.
+
+    df1 = df1/dm|0 h + df1/dmdot|0 v,  df2 = df2/dmdot|0 v,  dj22 = dJ22/dm|0 . h (3x3).
+    Directional derivatives (one forward sweep each) keep the expressions far smaller than the
+    full 3x3 Jacobians.
+    """
+
+    df1: object
+    df2: object
+    dj22: object
 
 
 class ControllerModel:
@@ -66,7 +78,9 @@ class ControllerModel:
 
     With ``tunable`` every function takes the plant parameter vector as a last
     input (see :class:`~pm3rrr.study.plant.MechanicalModel`); :meth:`order0` and
-    :meth:`dj22_dm_along` then need it as ``params``.
+    :meth:`first_order` then accept it as ``params``.  The functions are built with
+    common-subexpression elimination, so calling them with CasADi symbols inlines the
+    reduced expression.
     """
 
     def __init__(self, params: PlantParameters, tunable: bool = False):
@@ -88,25 +102,26 @@ class ControllerModel:
         f1, f2 = terms.velocity_terms[0:3], terms.velocity_terms[3:6]
         j11, j12, j22 = _inverse_blocks(m11, m12, m22)
         jac = ca.jacobian(terms.theta, eta)
+        cse = {"cse": True}
+        pnames = ["params"] if tunable else []
 
         full_inputs = [eta, curv, eta_dot, curv_dot, *extra]
         self.blocks = ca.Function(
             "ctrl_blocks", full_inputs, [m11, m12, m22, f1, f2, j11, j12, j22],
-            ["eta", "m", "eta_dot", "m_dot", *(["params"] if tunable else [])], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"],
+            ["eta", "m", "eta_dot", "m_dot", *pnames], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"], cse,
         )
         self.pose_map = ca.Function("ctrl_pose_map", [eta, curv, *extra], [body.platform_pose])
 
         zero = ca.DM.zeros(3)
         at0 = lambda e: ca.substitute(e, ca.vertcat(curv, curv_dot), ca.vertcat(zero, zero))  # noqa: E731
-        outs = [
-            m11, m12, m22, j11, j12, j22, f1, f2,
-            ca.jacobian(f1, curv), ca.jacobian(f1, curv_dot), ca.jacobian(f2, curv_dot),
-            jac, ca.inv(jac),
-        ]
-        self._order0 = ca.Function("ctrl_order0", [eta, eta_dot, *extra], [at0(o) for o in outs])
-        h = ca.SX.sym("h", 3)
+        outs = [m11, m12, m22, j11, j12, j22, f1, f2, jac, ca.inv(jac)]
+        self._order0 = ca.Function("ctrl_order0", [eta, eta_dot, *extra], [at0(o) for o in outs], cse)
+        h, v = ca.SX.sym("h", 3), ca.SX.sym("v", 3)
+        df1 = ca.jtimes(f1, curv, h) + ca.jtimes(f1, curv_dot, v)
+        df2 = ca.jtimes(f2, curv_dot, v)
         dj22 = ca.reshape(ca.jtimes(ca.vec(j22), curv, h), 3, 3)
-        self._dj22 = ca.Function("ctrl_dj22_dm", [eta, h, *extra], [at0(dj22)])
+        self._first = ca.Function("ctrl_first_order", [eta, eta_dot, h, v, *extra],
+                                  [at0(df1), at0(df2), at0(dj22)], cse)
 
     def _params(self, params):
         return ([self._extra[0] if params is None else params]) if self.tunable else []
@@ -115,9 +130,25 @@ class ControllerModel:
         """Order-0 terms; arguments may be numbers or CasADi expressions."""
         return Order0Terms(*self._order0(eta, eta_dot, *self._params(params)))
 
+    def first_order(self, eta, eta_dot, h, v, params=None) -> FirstOrderTerms:
+        """The epsilon^2 coefficients applied to (h, v); arguments may be numbers or CasADi."""
+        return FirstOrderTerms(*self._first(eta, eta_dot, h, v, *self._params(params)))
+
+    def epsilon_derivatives(self, eta, eta_dot, params=None) -> dict[str, np.ndarray]:
+        """The full 3x3 matrices df1/dm|0, df1/dmdot|0, df2/dmdot|0 (numeric; for checks)."""
+        cols = {"df1_dm": [], "df1_dmdot": [], "df2_dmdot": []}
+        for k in range(3):
+            e = np.eye(3)[k]
+            by_h = self.first_order(eta, eta_dot, e, np.zeros(3), params)
+            by_v = self.first_order(eta, eta_dot, np.zeros(3), e, params)
+            cols["df1_dm"].append(np.array(by_h.df1).ravel())
+            cols["df1_dmdot"].append(np.array(by_v.df1).ravel())
+            cols["df2_dmdot"].append(np.array(by_v.df2).ravel())
+        return {name: np.column_stack(c) for name, c in cols.items()}
+
     def dj22_dm_along(self, eta, h, params=None):
         """(dJ22/dm|0 . h) at eta (3x3)."""
-        return self._dj22(eta, h, *self._params(params))
+        return self.first_order(eta, ca.DM.zeros(3), h, ca.DM.zeros(3), params).dj22
 
     def first_order_pose(self, eta, curvature, params=None):
         """r = eta + J_ptheta^-1 phi_l m / l1 (paper eq. 24)."""

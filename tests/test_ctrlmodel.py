@@ -58,18 +58,18 @@ def test_first_order_pose_map_is_accurate_to_second_order(plant, ctrl_model):
 def test_epsilon_derivatives_match_finite_differences(ctrl_model, plant):
     eta = plant.derived.home_pose + np.array([0.004, 0.006, -0.01])
     rate = np.array([0.3, -0.2, 1.0])
-    o = ctrl_model.order0(eta, rate)
+    o = ctrl_model.epsilon_derivatives(eta, rate)
 
     def f_terms(m, mdot):
         blocks = ctrl_model.block_values(eta, m, rate, mdot)
         return np.array(blocks[3]).ravel(), np.array(blocks[4]).ravel(), np.array(blocks[7])
 
     z = np.zeros(3)
-    np.testing.assert_allclose(np.array(o.df1_dm), central_difference(lambda m: f_terms(m, z)[0], z),
+    np.testing.assert_allclose(o["df1_dm"], central_difference(lambda m: f_terms(m, z)[0], z),
                                rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(np.array(o.df1_dmdot), central_difference(lambda v: f_terms(z, v)[0], z),
+    np.testing.assert_allclose(o["df1_dmdot"], central_difference(lambda v: f_terms(z, v)[0], z),
                                rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(np.array(o.df2_dmdot), central_difference(lambda v: f_terms(z, v)[1], z),
+    np.testing.assert_allclose(o["df2_dmdot"], central_difference(lambda v: f_terms(z, v)[1], z),
                                rtol=1e-6, atol=1e-9)
     h = np.array([0.5, -0.2, 0.1])
     fd = (f_terms(1e-6 * h, z)[2] - f_terms(-1e-6 * h, z)[2]) / 2e-6
