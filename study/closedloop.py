@@ -1,69 +1,53 @@
-"""The closed loop: plant, sensors and controller as one state derivative (SPEC 2.5, 4, 8).
+"""The closed loop: plant, sensors and controller wired by port name (SPEC 2.5, 4, 8).
 
-State y = (x, xhat): the plant's 12 states and the observer's 6.  The controller
-sees only theta, theta_dot and m (and, in the "observer off" ablation, the true
-mdot).  Its rigid forward kinematics starts Newton from the plant pose p: that is
-only a start value within a few mm of the answer, the converged eta depends on
-theta alone.
-
-The derivative and its exact Jacobian are CasADi functions, so the stiff solver
-gets d ydot / d y without finite differences.
+State (x, xhat): the plant's 12 states and the observer's 6.  The controller sees
+only theta, theta_dot and m (and, in the "observer off" ablation, the true mdot).
+Its rigid forward kinematics starts Newton from the plant pose p: only a start
+value within a few mm of the answer; the converged eta depends on theta alone.
+The Jacobian is the chain rule over the plant's and the controller's Jacobians
+(:func:`~pm3rrr.study.system.connect`).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Callable
 
-import casadi as ca
 import numpy as np
 
-from .controller import N_OBSERVER, OUTPUT_NAMES, ControllerFunctions
-from .plant import STATE_NAMES, PlantModel
+from .controller import ControllerStructure, controller_system, initial_observer_state
+from .kinematics import Kinematics
+from .plant import plant_system, rest_state
+from .spec import ControllerSpec, Study
+from .system import System, connect
 
-OBSERVER_NAMES = tuple(f"xf1_hat{i}" for i in (1, 2, 3)) + tuple(f"xf2_hat{i}" for i in (1, 2, 3))
-#: typical magnitude of each closed-loop state; atol_i = atol_scale * typical_i (SPEC 8)
-TYPICAL_SIZE = np.array([1e-3] * 3 + [0.1] * 3 + [1.0] * 3 + [10.0] * 3 + [1.0] * 3 + [10.0] * 3)
+#: the sensors of SPEC 2.5 and the torque, as wires "consumer.input": "producer.output"
+SENSOR_WIRES = {
+    "controller.theta": "plant.theta",
+    "controller.theta_dot": "plant.theta_dot",
+    "controller.m": "plant.m",
+    "controller.m_dot": "plant.m_dot",  # read only by the observer-off ablation
+    "controller.eta_guess": "plant.pose",  # Newton start of the controller's FK
+    "plant.tau": "controller.tau",
+}
 
 
-@dataclass
-class ClosedLoop:
-    plant: PlantModel
-    controller: ControllerFunctions
+def closed_loop_system(study: Study, spec: ControllerSpec) -> tuple[System, np.ndarray]:
+    """Plant and controller ``spec`` connected; returns the system and its parameter values."""
+    plant, plant_values = plant_system(study.plant)
+    ctrl, ctrl_values = controller_system(study, spec)
+    s = ControllerStructure.of(spec)
+    name = f"loop_{s.kind}" + ("" if s.observer else "_noobs") + ("" if s.switching == "sat" else "_sign") + \
+        ("" if s.stiffness_cancelling else "_nc")
+    loop = connect(name, {"plant": plant, "controller": ctrl}, SENSOR_WIRES)
+    return loop, np.concatenate([plant_values, ctrl_values])
 
-    def __post_init__(self) -> None:
-        n_x = 12
-        y = ca.SX.sym("y", n_x + N_OBSERVER)
-        t = ca.SX.sym("t")
-        x, xhat = y[0:n_x], y[n_x:]
-        theta, theta_dot = self.plant._motor(x, *self.plant._extra_values)
-        ctrl_args = [t, theta, theta_dot, x[3:6], xhat, x[0:3], x[9:12]]
-        if self.controller.tunable:
-            ctrl_args.append(self.controller.param_values)
-        outs = dict(zip(OUTPUT_NAMES, self.controller.function(*ctrl_args)))
-        xdot = self.plant.rhs(x, outs["tau"], *self.plant._extra_values)
-        ydot = ca.vertcat(xdot, outs["xhat_dot"])
-        self.rhs = ca.Function("closed_loop", [t, y], [ydot])
-        self.rhs_jacobian = ca.Function("closed_loop_jac", [t, y], [ca.jacobian(ydot, y)])
-        self.outputs = ca.Function("closed_loop_outputs", [t, y], [outs[n] for n in OUTPUT_NAMES],
-                                   ["t", "y"], list(OUTPUT_NAMES))
 
-    @property
-    def state_names(self) -> tuple[str, ...]:
-        return STATE_NAMES + OBSERVER_NAMES
+def initial_state(study: Study, spec: ControllerSpec, kinematics: Kinematics,
+                  xf1_measured_at: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """Plant at rest at the trajectory's start with straight links; observer per SPEC 4.
 
-    def initial_state(self, pose) -> np.ndarray:
-        """Plant at rest at ``pose`` with straight links; observer per SPEC 4."""
-        x0 = self.plant.rest_state(pose)
-        theta, theta_dot = self.plant.motor(x0)
-        return np.concatenate([x0, self.controller.initial_observer(theta, theta_dot, x0[3:6], x0[0:3])])
-
-    def derivative(self, t: float, y: np.ndarray) -> np.ndarray:
-        return np.array(self.rhs(t, y)).ravel()
-
-    def jacobian(self, t: float, y: np.ndarray) -> np.ndarray:
-        return np.array(self.rhs_jacobian(t, y))
-
-    def controller_outputs(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
-        """Controller outputs along a trajectory: name -> (n, k) array."""
-        mapped = self.outputs.map(len(times))
-        outs = mapped(np.asarray(times).reshape(1, -1), np.asarray(states).T)
-        return {n: np.array(o).T for n, o in zip(OUTPUT_NAMES, outs)}
+    ``xf1_measured_at(x0)`` is the controller's X_f1 from the gauges at the plant state x0 (the
+    initial observer rule of :func:`~pm3rrr.study.controller.initial_observer_state` reads it)."""
+    pose = study.trajectory.build().evaluate([0.0])[0, 0]
+    kinematics.check_pose(pose)
+    x0 = rest_state(pose)
+    return np.concatenate([x0, initial_observer_state(spec.kind, np.asarray(xf1_measured_at(x0), float).ravel())])

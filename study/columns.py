@@ -42,6 +42,20 @@ GROUPS: dict[str, list[str]] = {
 }
 
 
+#: leg columns (prefix, unit) -> the system output port they come from ("part.port"); the
+#: fast-part ports are NaN for controllers without a fast part (bs)
+LEG_SOURCES: dict[tuple[str, str], str] = {
+    ("theta", "rad"): "plant.theta", ("theta_dot", "rad_s"): "plant.theta_dot",
+    ("curvature", "per_m"): "plant.m", ("curvature_rate", "per_m_s"): "plant.m_dot",
+    ("manifold_curvature", "per_m"): "controller.manifold_curvature",
+    ("tau", "nm"): "controller.tau", ("tau0_", "nm"): "controller.tau0", ("tau2_", "nm"): "controller.tau2",
+    ("tauf_", "nm"): "controller.tauf",
+    ("xf1_hat", ""): "controller.xf1", ("xf2_hat", ""): "controller.xf2",
+    ("xf1_true", ""): "controller.xf1_measured", ("xf2_true", ""): "controller.xf2_true",
+}
+FAST_PART_COLUMNS = (("manifold_curvature", "per_m"), ("xf1_hat", ""), ("xf2_hat", ""))
+
+
 def timeseries_columns() -> list[str]:
     cols = ["variant", "t_s"]
     for names in GROUPS.values():

@@ -120,10 +120,12 @@ def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     h_ddot = along_flow(h_dot, slow_state, flow)
     jinv_dot = ca.reshape(ca.jtimes(ca.vec(terms.jac_eta_theta), eta, eta_dot), 3, 3)
     args, names = [eta, eta_dot, t, psym], ["eta", "eta_dot", "t", "params"]
-    blocks = [terms.m11, terms.m12, terms.j12, terms.j22, terms.f2, terms.jac_theta_eta, terms.jac_eta_theta]
-    out = {"slow": ca.Function("ctrl_slow", args, [tau0, h, h_dot, h_ddot, jinv_dot, *blocks], names,
-                               ["tau0", "h10", "h10_dot", "h10_ddot", "jinv_dot", "m11", "m12", "j12", "j22", "f2",
-                                "jac", "jinv"], {"cse": True})}
+    blocks = [terms.j12, terms.j22, terms.jac_theta_eta]
+    block_names = ["j12", "j22", "jac"]
+    if with_correction:  # h10'' and d/dt J^-1 only where tau2 and h12 need them
+        blocks, block_names = [h_ddot, jinv_dot, *blocks], ["h10_ddot", "jinv_dot", *block_names]
+    out = {"slow": ca.Function("ctrl_slow" + ("_im" if with_correction else ""), args, [tau0, h, h_dot, *blocks],
+                               names, ["tau0", "h10", "h10_dot", *block_names], {"cse": True})}
     if with_correction:
         hs, hds, hdds = ca.SX.sym("h", 3), ca.SX.sym("h_dot", 3), ca.SX.sym("h_ddot", 3)
         jd = ca.SX.sym("jinv_dot", 3, 3)
@@ -145,15 +147,17 @@ def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
 
 
 @lru_cache(maxsize=None)
-def controller_function(structure: ControllerStructure) -> ca.Function:
+def controller_function(structure: ControllerStructure, sym=ca.MX) -> ca.Function:
     """The sensors -> torque map of one structure (inputs :data:`INPUT_NAMES` + params, outputs
-    :data:`OUTPUT_NAMES`); an MX function over the SX parts of :func:`_slow_functions`."""
+    :data:`OUTPUT_NAMES`): with ``sym=ca.MX`` a graph calling the SX parts of
+    :func:`_slow_functions` (small C functions for the FMUs), with ``ca.SX`` those parts inlined
+    (one SX function, whose Jacobian AD reduces best)."""
     kind = structure.kind
     parts = _slow_functions(kind == "im")
-    t = ca.MX.sym("t")
-    theta, theta_dot, m = ca.MX.sym("theta", 3), ca.MX.sym("theta_dot", 3), ca.MX.sym("m", 3)
-    xhat, guess, mdot_true = ca.MX.sym("xhat", N_OBSERVER), ca.MX.sym("eta_guess", 3), ca.MX.sym("mdot_true", 3)
-    p = ca.MX.sym("params", N_CONTROLLER_PARAMETERS)
+    t = sym.sym("t")
+    theta, theta_dot, m = sym.sym("theta", 3), sym.sym("theta_dot", 3), sym.sym("m", 3)
+    xhat, guess, mdot_true = sym.sym("xhat", N_OBSERVER), sym.sym("eta_guess", 3), sym.sym("mdot_true", 3)
+    p = sym.sym("params", N_CONTROLLER_PARAMETERS)
     gains, eps_sq_scale, _, _, _, plant_vec = _unpack(p)
     k_s = DerivedPlant.from_vector([plant_vec[k] for k in range(N_PARAMETERS)]).link_stiffness_nm3
     eps_sq = eps_sq_scale / k_s
@@ -169,13 +173,13 @@ def controller_function(structure: ControllerStructure) -> ca.Function:
                                    jinv_dot=slow["jinv_dot"], params=p)
         tau2_applied, manifold_z = eps_sq * corr["tau2"], h_v + eps_sq * corr["h12"]
     else:
-        tau2_applied, manifold_z = ca.MX.zeros(3), h_v
+        tau2_applied, manifold_z = sym.zeros(3), h_v
 
     z1, z2 = m / eps_sq, mdot_true / eps
     xf1 = z1 - manifold_z
     xf2_model = z2 - eps * h_dot_v  # SPEC 4: the fast velocity to the order kept
     if kind == "bs":
-        xhat_dot, tau_f = ca.MX.zeros(N_OBSERVER), ca.MX.zeros(3)
+        xhat_dot, tau_f = sym.zeros(N_OBSERVER), sym.zeros(3)
         xf1_used, xf2_used = xf1, xf2_model
     else:
         if structure.observer:
@@ -183,7 +187,7 @@ def controller_function(structure: ControllerStructure) -> ca.Function:
             xhat_dot = ca.vertcat(d1, d2)
             xf1_used, xf2_used = xhat[0:3], xhat[3:6]
         else:
-            xhat_dot = ca.MX.zeros(N_OBSERVER)
+            xhat_dot = sym.zeros(N_OBSERVER)
             xf1_used, xf2_used = xf1, xf2_model
         fast_terms = _FastTerms(j12=slow["j12"], j22=slow["j22"], jac_theta_eta=slow["jac"])
         tau_f = sliding_torque(fast_terms, xf1_used, xf2_used, k_tilde, gains["k_f"], gains["delta1"],
@@ -194,7 +198,8 @@ def controller_function(structure: ControllerStructure) -> ca.Function:
                xf1, xf2_model]
     name = f"controller_{kind}" + ("" if structure.observer else "_noobs") + \
         ("" if structure.switching == "sat" else "_sign") + ("" if structure.stiffness_cancelling else "_nc")
-    return ca.Function(name, inputs, outputs, list(INPUT_NAMES) + ["params"], list(OUTPUT_NAMES))
+    opts = {"cse": True} if sym is ca.SX else {}
+    return ca.Function(name, inputs, outputs, list(INPUT_NAMES) + ["params"], list(OUTPUT_NAMES), opts)
 
 
 @dataclass
@@ -236,20 +241,22 @@ def initial_observer_state(kind: str, xf1_measured):
     return ca.vertcat(xf1_measured, ca.MX.zeros(3))
 
 
-def build_controller(study: Study, spec: ControllerSpec, tunable: bool = True) -> ControllerFunctions:
+def build_controller(study: Study, spec: ControllerSpec, tunable: bool = True, sym=ca.SX) -> ControllerFunctions:
     """The function of controller variant ``spec`` of ``study`` (built once per structure).
 
-    ``tunable`` is accepted for compatibility: the function always takes the parameters."""
-    fn = controller_function(ControllerStructure.of(spec))
+    ``tunable`` is accepted for compatibility: the function always takes the parameters.  The
+    default SX form inlines into SX expressions (the FMU generator's); ``sym=ca.MX`` gives the
+    graph of SX parts the engine's systems use."""
+    fn = controller_function(ControllerStructure.of(spec), sym)
     return ControllerFunctions(spec=spec, function=fn, jacobian=_observer_jacobian(fn),
                                param_values=controller_parameter_values(study, spec))
 
 
 @lru_cache(maxsize=None)
 def _observer_jacobian(fn: ca.Function) -> ca.Function:
-    mx = fn.mx_in()
-    xhat_dot = fn.call(mx)[OUTPUT_NAMES.index("xhat_dot")]
-    return ca.Function(f"{fn.name()}_jac", mx, [ca.jacobian(xhat_dot, mx[4])], fn.name_in(), ["dxhat_dot_dxhat"])
+    sym = fn.sx_in() if fn.is_a("SXFunction") else fn.mx_in()
+    xhat_dot = fn.call(sym)[OUTPUT_NAMES.index("xhat_dot")]
+    return ca.Function(f"{fn.name()}_jac", sym, [ca.jacobian(xhat_dot, sym[4])], fn.name_in(), ["dxhat_dot_dxhat"])
 
 
 # --- the controller as a system ---------------------------------------------------------------------

@@ -1,9 +1,11 @@
-"""Run controller variants of a study: build, integrate, sample ground truth (SPEC 8).
+"""Run controller variants of a study: load the closed-loop system, integrate, sample (SPEC 8).
 
 ``run_variant`` returns a :class:`VariantRun` holding the time series (columns of
 :mod:`~pm3rrr.study.columns`) and the solver statistics; a solver failure marks
 that run failed (with the time and the diverging states) without touching the
-others.
+others.  The closed loop's functions come from :mod:`~pm3rrr.study.compiled`
+(built once per structure, cached on disk); every number of the study enters as a
+parameter.
 """
 from __future__ import annotations
 
@@ -15,12 +17,12 @@ import numpy as np
 import pandas as pd
 
 from . import columns as C
-from .closedloop import TYPICAL_SIZE, ClosedLoop
-from .controller import build_controller
-from .kinematics import KinematicsError
-from .plant import PlantModel
+from .closedloop import closed_loop_system, initial_state
+from .compiled import LoadedFunctions, load_functions
+from .kinematics import Kinematics, KinematicsError, wrap_angle
 from .solver import SolverFailure, SolverStats, integrate
 from .spec import ControllerSpec, Study
+from .system import System
 
 
 @dataclass
@@ -35,70 +37,101 @@ class VariantRun:
     failed_at_s: float | None = None
 
 
-def _rigid_poses(plant: PlantModel, theta: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """Ground-truth eta = FK_rigid(theta) along a run, warm-started sample to sample."""
-    out = np.empty_like(theta)
-    guess = np.asarray(start, float)
-    for k, th in enumerate(theta):
-        guess = plant.kinematics.forward_rigid(th, guess)
-        out[k] = guess
-    return out
+class LoopEvaluator:
+    """Numeric views of a closed-loop system with its parameter values bound."""
+
+    def __init__(self, system: System, loaded: LoadedFunctions, params: np.ndarray):
+        self.system = system
+        self.params = np.asarray(params, float)
+        self._dynamics = loaded.functions["dynamics"]
+        self._jacobian = loaded.functions["state_jacobian"]
+        self._u = np.zeros(system.n_inputs)
+
+    def derivative(self, t: float, y: np.ndarray) -> np.ndarray:
+        return np.asarray(self._dynamics(t, y, self._u, self.params)[0]).ravel()
+
+    def jacobian(self, t: float, y: np.ndarray) -> np.ndarray:
+        return np.asarray(self._jacobian(t, y, self._u, self.params)[0])
+
+    def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
+        """Output ports at one state."""
+        return {k: v.ravel() for k, v in self.system.split_outputs(self._dynamics(t, y, self._u, self.params)[1]).items()}
+
+    def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
+        """Output ports along a run, one mapped call: port -> (n, size) array."""
+        n = len(times)
+        mapped = self._dynamics.map(n)
+        y = np.asarray(mapped(np.reshape(times, (1, -1)), np.asarray(states).T, np.zeros((self.system.n_inputs, n)),
+                              np.repeat(self.params[:, None], n, axis=1))[1])
+        return {k: v.T for k, v in self.system.split_outputs(y).items()}
 
 
-def sample_timeseries(study: Study, loop: ClosedLoop, times: np.ndarray, states: np.ndarray) -> pd.DataFrame:
-    """Turn closed-loop states on the output grid into the study's time-series table."""
-    plant, spec = loop.plant, loop.controller.spec
+def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray, tol: float = 1e-9) -> None:
+    """The ground-truth eta along a run must solve IK_rigid(eta) = theta and be regular."""
+    theta_ik, cosine = kinematics._ik_rigid.map(len(eta))(eta.T)
+    residual = np.abs(wrap_angle(np.asarray(theta_ik).T - theta)).max(axis=1)
+    bad = np.flatnonzero(~(residual < tol) | np.any(np.abs(np.asarray(cosine)) > 1.0, axis=0))
+    if bad.size:
+        k = int(bad[0])
+        raise KinematicsError(f"rigid forward kinematics failed at sample {k} (theta={theta[k]} rad; "
+                              f"IK residual {residual[k]:.3g} rad)")
+    for k in np.linspace(0, len(eta) - 1, min(len(eta), 101)).astype(int):
+        kinematics.check_pose(eta[k])
+
+
+def sample_timeseries(study: Study, loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec,
+                      times: np.ndarray, states: np.ndarray) -> pd.DataFrame:
+    """Turn closed-loop states on the output grid into the study's time-series table (vectorised)."""
+    out = loop.outputs_along(times, states)
     ref = study.trajectory.build().evaluate(times)[:, 0, :]
-    x = states[:, 0:12]
-    theta, theta_dot = (np.array(a).T for a in plant._motor.map(len(times))(x.T, *plant._extra_values))
-    ctrl = loop.controller_outputs(times, states)
-    pose = x[:, 0:3]
-    rigid = _rigid_poses(plant, theta, pose[0])
-    kin, pot = (np.array(e).ravel() for e in plant._energy.map(len(times))(x.T, *plant._extra_values))
-    no_fast = spec.kind == "bs"
-    nan3 = np.full((len(times), 3), np.nan)
+    pose, rigid = out["plant.pose"], out["plant.rigid_pose"]
+    check_rigid_poses(kinematics, rigid, out["plant.theta"])
     data = {"t_s": times}
-    blocks = {
-        "ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid, "error": pose - ref,
-    }
-    for prefix, arr in blocks.items():
+    for prefix, arr in {"ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid,
+                        "error": pose - ref}.items():
         data.update(dict(zip(C.pose_columns(prefix), arr.T)))
-    legs = {
-        ("theta", "rad"): theta, ("theta_dot", "rad_s"): theta_dot,
-        ("curvature", "per_m"): x[:, 3:6], ("curvature_rate", "per_m_s"): x[:, 9:12],
-        ("manifold_curvature", "per_m"): nan3 if no_fast else ctrl["manifold_curvature"],
-        ("tau", "nm"): ctrl["tau"], ("tau0_", "nm"): ctrl["tau0"], ("tau2_", "nm"): ctrl["tau2"],
-        ("tauf_", "nm"): ctrl["tauf"],
-        ("xf1_hat", ""): nan3 if no_fast else ctrl["xf1"], ("xf2_hat", ""): nan3 if no_fast else ctrl["xf2"],
-        ("xf1_true", ""): ctrl["xf1_measured"], ("xf2_true", ""): ctrl["xf2_true"],
-    }
-    for (prefix, unit), arr in legs.items():
+    no_fast = spec.kind == "bs"
+    for (prefix, unit), port in C.LEG_SOURCES.items():
+        arr = np.full((len(times), 3), np.nan) if no_fast and (prefix, unit) in C.FAST_PART_COLUMNS else out[port]
         data.update(dict(zip(C.leg_columns(prefix, unit), arr.T)))
-    data["energy_j"] = kin + pot
-    data["power_w"] = np.einsum("ij,ij->i", ctrl["tau"], theta_dot)
+    data["energy_j"] = out["plant.energy"].sum(axis=1)
+    data["power_w"] = np.einsum("ij,ij->i", out["controller.tau"], out["plant.theta_dot"])
     frame = pd.DataFrame(data)
     frame.insert(0, "variant", spec.name)
     return frame[C.timeseries_columns()]
 
 
-def absolute_tolerances(study: Study) -> np.ndarray:
+def absolute_tolerances(study: Study, system: System) -> np.ndarray:
     """atol per closed-loop state, scaled to each state's typical size (SPEC 8)."""
-    return study.simulation.atol_scale * TYPICAL_SIZE
+    return study.simulation.atol_scale * system.typical_sizes
 
 
-def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = None) -> VariantRun:
-    """Build and integrate one controller variant on the study's plant."""
-    plant = plant or PlantModel(study.plant, condition_limit=study.condition_limit)
-    start = time.perf_counter()
-    loop = ClosedLoop(plant, build_controller(study, spec))
-    build = time.perf_counter() - start
+def prepare_variant(study: Study, spec: ControllerSpec) -> tuple[LoopEvaluator, float]:
+    """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s]."""
+    system, params = closed_loop_system(study, spec)
+    loaded = load_functions(system)
+    return LoopEvaluator(system, loaded, params), loaded.seconds
+
+
+def run_variant(study: Study, spec: ControllerSpec, plant=None) -> VariantRun:
+    """Build (or load) and integrate one controller variant on the study's plant.
+
+    ``plant`` is accepted for compatibility and not needed."""
+    loop, build = prepare_variant(study, spec)
+    kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()
-    y0 = loop.initial_state(study.trajectory.build().evaluate([0.0])[0, 0])
     sim = study.simulation
+
+    def xf1_measured_at(x0):
+        y = loop.outputs(0.0, np.concatenate([x0, np.zeros(loop.system.n_states - x0.size)]))
+        return y["controller.xf1_measured"]
+
     try:
+        y0 = initial_state(study, spec, kinematics, xf1_measured_at)
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
-                         rtol=sim.rtol, atol=absolute_tolerances(study), state_names=loop.state_names)
-        frame = sample_timeseries(study, loop, traj.t, traj.x)
+                         rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
+                         state_names=loop.system.state_names)
+        frame = sample_timeseries(study, loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s)
     except KinematicsError as exc:
@@ -116,12 +149,11 @@ def run_study(study: Study, variants: list[str] | None = None,
     wanted = variants or [c.name for c in study.controllers]
     for name in wanted:
         study.controller(name)  # raises KeyError naming the known variants
-    plant = PlantModel(study.plant, condition_limit=study.condition_limit)
     runs = []
     for name in wanted:
         if progress:
             progress(name, "start")
-        run = run_variant(study, study.controller(name), plant)
+        run = run_variant(study, study.controller(name))
         runs.append(run)
         if progress:
             progress(name, run.status)

@@ -11,14 +11,41 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .kinematics import Kinematics, leg_geometry
+from functools import lru_cache
+
+from .kinematics import Kinematics, forward_rigid_expression, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
-from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters
+from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
+from .system import Port, Signal, System, make_system_functions, pose_port, vector_port
 
 STATE_NAMES = (
     "x_m", "y_m", "phi_rad", "m1_per_m", "m2_per_m", "m3_per_m",
     "xdot_m_s", "ydot_m_s", "phidot_rad_s", "m1dot_per_m_s", "m2dot_per_m_s", "m3dot_per_m_s",
 )
+#: the plant's states with units and typical sizes (atol_i = atol_scale * typical_i, SPEC 8;
+#: FMU nominals): mm-scale platform motion, curvatures of ~0.1 1/m, their rates
+PLANT_STATES = tuple(Signal(name, unit, desc, typical) for name, unit, desc, typical in zip(
+    STATE_NAMES, ("m", "m", "rad", "1/m", "1/m", "1/m", "m/s", "m/s", "rad/s", "1/(m.s)", "1/(m.s)", "1/(m.s)"),
+    ("platform x", "platform y", "platform rotation phi", "root curvature of active link 1",
+     "root curvature of active link 2", "root curvature of active link 3", "platform x rate", "platform y rate",
+     "platform rotation rate", "curvature rate of link 1", "curvature rate of link 2", "curvature rate of link 3"),
+    (1e-3,) * 3 + (0.1,) * 3 + (1.0,) * 3 + (10.0,) * 3))
+PLANT_INPUTS = (vector_port("tau", "N.m", "joint torque of leg {i} at the reducer output"),)
+PLANT_OUTPUTS = (
+    vector_port("theta", "rad", "motor angle of leg {i}"),
+    vector_port("theta_dot", "rad/s", "motor rate of leg {i}"),
+    vector_port("m", "1/m", "root curvature of active link {i} (strain gauge)"),
+    vector_port("m_dot", "1/(m.s)", "root curvature rate of active link {i}"),
+    pose_port("pose", "platform pose p"),
+    pose_port("rigid_pose", "rigid pose FK_rigid(theta) (Newton started at p)"),
+    Port("energy", (Signal("kinetic_energy_j", "J", "kinetic energy T"),
+                    Signal("potential_energy_j", "J", "strain energy U"))),
+)
+
+
+def rest_state(pose) -> np.ndarray:
+    """The plant state at rest at ``pose`` [m, m, rad] with straight links (SPEC 2.3)."""
+    return np.concatenate([np.asarray(pose, float), np.zeros(9)])
 
 
 def plant_body_map(d: DerivedPlant, q: ca.SX) -> BodyMap:
@@ -71,8 +98,10 @@ class MechanicalModel:
             ["x", "tau", *names], ["dxdot_dx", "dxdot_dtau"],
         )
         self._mass = ca.Function("mass_matrix", [t.q, *extra], [t.mass_matrix])
-        self._energy = ca.Function("energy", [x, *extra], [t.kinetic_energy, t.potential_energy])
-        self._motor = ca.Function("motor", [x, *extra], [t.theta, t.theta_dot])
+        #: (x[, params]) -> (T, U) [J] and (x[, params]) -> (theta, theta_dot) [rad, rad/s]
+        self.energy_function = ca.Function("energy", [x, *extra], [t.kinetic_energy, t.potential_energy])
+        self.motor_function = ca.Function("motor", [x, *extra], [t.theta, t.theta_dot])
+        self.parameter_values = self._extra_values
         self._input = ca.Function("input_matrix", [t.q, *extra], [t.input_matrix])
 
     # numeric helpers -------------------------------------------------------
@@ -91,7 +120,7 @@ class MechanicalModel:
 
     def energy(self, x) -> tuple[float, float]:
         """Kinetic and strain energy [J]."""
-        kin, pot = self._energy(x, *self._extra_values)
+        kin, pot = self.energy_function(x, *self._extra_values)
         return float(kin), float(pot)
 
     def total_energy(self, x) -> float:
@@ -99,7 +128,7 @@ class MechanicalModel:
 
     def motor(self, x) -> tuple[np.ndarray, np.ndarray]:
         """Motor angles [rad] and rates [rad/s]."""
-        theta, theta_dot = self._motor(x, *self._extra_values)
+        theta, theta_dot = self.motor_function(x, *self._extra_values)
         return np.array(theta).ravel(), np.array(theta_dot).ravel()
 
 
@@ -112,9 +141,9 @@ class PlantModel(MechanicalModel):
         self.kinematics = Kinematics(self.derived, **kwargs)
 
     def rest_state(self, pose) -> np.ndarray:
-        """At rest at ``pose`` with straight links (SPEC 2.3 initial state)."""
+        """At rest at ``pose`` with straight links (SPEC 2.3 initial state), after a pose check."""
         self.kinematics.check_pose(pose)
-        return np.concatenate([np.asarray(pose, float), np.zeros(9)])
+        return rest_state(pose)
 
     def sensors(self, x) -> dict[str, np.ndarray]:
         """What the controllers see (SPEC 2.5): theta, theta_dot [rad, rad/s], m [1/m]."""
@@ -151,3 +180,23 @@ class RigidModel(MechanicalModel):
 
     def __init__(self, params: PlantParameters, tunable: bool = False):
         super().__init__(params, rigid_body_map, 3, tunable)
+
+
+@lru_cache(maxsize=None)
+def _plant_functions() -> dict[str, ca.Function]:
+    model = PlantModel(PlantParameters(), tunable=True)
+    t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 12), ca.SX.sym("u", 3), ca.SX.sym("p", N_PARAMETERS)
+    theta, theta_dot = model.motor_function(x, p)
+    kin, pot = model.energy_function(x, p)
+    derived = DerivedPlant.from_vector([p[k] for k in range(N_PARAMETERS)])
+    eta = forward_rigid_expression(derived, theta, x[0:3])  # Newton from p: within mm of the answer
+    y = ca.vertcat(theta, theta_dot, x[3:6], x[9:12], x[0:3], eta, kin, pot)
+    return make_system_functions("plant", (t, x, u, p), model.rhs(x, u, p), y, feedthrough=False)
+
+
+def plant_system(params: PlantParameters) -> tuple[System, np.ndarray]:
+    """The flexible plant as a system (SPEC 2): joint torques in, sensors and ground truth out."""
+    parameters = tuple(Signal(n) for n in vector_names())
+    system = System("plant", PLANT_STATES, PLANT_INPUTS, PLANT_OUTPUTS, parameters, {"plant": "flexible, 1 mode"},
+                    _plant_functions, feedthrough=False)
+    return system, params.to_vector()

@@ -7,11 +7,12 @@ CasADi functions share one signature, in the spirit of python-control's I/O
 systems and Drake's declared ports::
 
     dynamics(t, x, u, p) -> (xdot, y)
-    jacobian(t, x, u, p) -> (A = dxdot/dx, B = dxdot/du, C = dy/dx, D = dy/du)
+    outputs(t, x, p) -> y                  (systems without feedthrough only)
 
 ``u`` is the concatenation of the input ports and ``y`` of the output ports, in
-declaration order.  :func:`connect` wires systems by port name into one system
-whose Jacobian is assembled from the parts' Jacobians by the chain rule.
+declaration order.  :func:`jacobian_function` gives (A, B, C, D) for chosen output
+ports by AD.  :func:`connect` wires systems by port name into one system whose
+``state_jacobian`` (A, B) is assembled from the parts' Jacobians by the chain rule.
 
 Functions are built lazily (``build`` is called at most once, and only if the
 compiled cache of :mod:`~pm3rrr.study.compiled` has no valid entry for the
@@ -28,7 +29,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-FUNCTION_NAMES = ("dynamics", "jacobian")
+FUNCTION_NAMES = ("dynamics",)
 
 
 @dataclass(frozen=True)
@@ -172,19 +173,36 @@ def system_symbols(system: System, kind=ca.MX) -> tuple:
 
 
 def make_system_functions(name: str, symbols: tuple, xdot, y, feedthrough: bool = True) -> dict[str, ca.Function]:
-    """dynamics, jacobian (A, B, C, D) and, without feedthrough, outputs(t, x, p), from expressions
-    of ``symbols`` = (t, x, u, p).  SX expressions get common-subexpression elimination."""
+    """``dynamics`` and, without feedthrough, ``outputs(t, x, p)``, from expressions of ``symbols``
+    = (t, x, u, p).  SX expressions get common-subexpression elimination."""
     t, x, u, p = symbols
-    names = ["t", "x", "u", "p"]
     opts = {"cse": True} if isinstance(xdot, ca.SX) else {}
-    out = {"dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"], opts)}
-    jac = [ca.densify(ca.jacobian(e, v)) for e in (xdot, y) for v in (x, u)]
-    out["jacobian"] = ca.Function(f"{name}_jacobian", [t, x, u, p], jac, names, ["A", "B", "C", "D"], opts)
+    out = {"dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], ["t", "x", "u", "p"],
+                                   ["xdot", "y"], opts)}
     if not feedthrough:
         if ca.depends_on(y, u):
             raise ValueError(f"system {name}: outputs depend on the inputs, so it has feedthrough")
         out["outputs"] = ca.Function(f"{name}_outputs", [t, x, p], [y], ["t", "x", "p"], ["y"], opts)
     return out
+
+
+def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) -> ca.Function:
+    """(t, x, u, p) -> (A = dxdot/dx, B = dxdot/du, C = dy/dx, D = dy/du), C and D for the named
+    output ports only (default: all), by AD of ``dynamics`` (SX for SX systems); cached."""
+    outputs = tuple(system.output_names) if outputs is None else tuple(outputs)
+    cache = system.__dict__.setdefault("_jacobians", {})
+    if outputs not in cache:
+        dyn = system.functions["dynamics"]
+        kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
+        t, x, u, p = system_symbols(system, kind)
+        xdot, y = dyn(t, x, u, p)
+        rows = [y[system.output_slice(name)] for name in outputs]
+        ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
+        jac = [ca.densify(ca.jacobian(e, v)) for e in (xdot, ysel) for v in (x, u)]
+        opts = {"cse": True} if kind is ca.SX else {}
+        cache[outputs] = ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t, x, u, p], jac, ["t", "x", "u", "p"],
+                                     ["A", "B", "C", "D"], opts)
+    return cache[outputs]
 
 
 # --- composition ----------------------------------------------------------------------------------
@@ -197,7 +215,8 @@ def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> Sys
     Parts are evaluated in an order where each wired input's source is known; a cycle of
     direct feedthrough is an algebraic loop and is refused.
 
-    The composite's Jacobian is the chain rule over the parts' Jacobians:
+    The composite's ``state_jacobian`` (A, B) is the chain rule over the parts' Jacobians, each
+    part's C and D only for its wired outputs:
     du_i/dX = sum over wires of dy_src/dX, dy_i/dX = C_i E_i + D_i du_i/dX,
     dxdot_i/dX = A_i E_i + B_i du_i/dX (E_i selects part i's states).
     """
@@ -281,15 +300,26 @@ def _compose(name, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, 
             xdot_of[part], _ = systems[part].functions["dynamics"](t, x_of[part], u_of[part], p_of[part])
 
     # phase 2, derivatives by the chain rule, in the same order
-    jac_of = {part: systems[part].functions["jacobian"](t, x_of[part], u_of[part], p_of[part]) for part in order}
+    wired = {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values()
+                                       if src.split(".", 1)[0] == part)) for part in systems}
+    jac_of = {part: jacobian_function(systems[part], wired[part])(t, x_of[part], u_of[part], p_of[part])
+              for part in order}
     dx_of = {"external": lambda k, n: ca.MX.zeros(n, n_x), "empty": ca.MX.zeros(0, n_x)}
     du_of = {"external": lambda k, n: ca.MX(ca.DM(np.eye(n_u)[k:k + n, :])), "empty": ca.MX.zeros(0, n_u)}
-    for part in order:
-        _, _, c, d = jac_of[part]
-        dx_of[part], du_of[part] = c @ sel_of[part], ca.MX.zeros(systems[part].n_outputs, n_u)
-        if systems[part].feedthrough:
-            dx_of[part] = dx_of[part] + d @ inputs_of(part, dx_of)
-            du_of[part] = d @ inputs_of(part, du_of)
+    for part in order:  # derivatives of the wired outputs, scattered into full-size output rows
+        s, (_, _, c, d) = systems[part], jac_of[part]
+        if s.feedthrough:
+            c = c @ sel_of[part] + d @ inputs_of(part, dx_of)
+            d = d @ inputs_of(part, du_of)
+        else:
+            c, d = c @ sel_of[part], ca.MX.zeros(c.shape[0], n_u)
+        scatter = np.zeros((s.n_outputs, c.shape[0]))
+        k = 0
+        for port in wired[part]:
+            sl = s.output_slice(port)
+            scatter[sl, k:k + sl.stop - sl.start] = np.eye(sl.stop - sl.start)
+            k += sl.stop - sl.start
+        dx_of[part], du_of[part] = ca.DM(scatter) @ c, ca.DM(scatter) @ d
     a_blocks, b_blocks = [], []
     for part in systems:
         a, b, _, _ = jac_of[part]
@@ -299,9 +329,8 @@ def _compose(name, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, 
     parts = list(systems)
     names = ["t", "x", "u", "p"]
     xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
-    jac = [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks), ca.vertcat(*[dx_of[q] for q in parts]),
-           ca.vertcat(*[du_of[q] for q in parts])]
     return {
         "dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"]),
-        "jacobian": ca.Function(f"{name}_jacobian", [t, x, u, p], jac, names, ["A", "B", "C", "D"]),
+        "state_jacobian": ca.Function(f"{name}_state_jacobian", [t, x, u, p],
+                                      [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)], names, ["A", "B"]),
     }

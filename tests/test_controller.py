@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from pm3rrr.study.closedloop import ClosedLoop
+from pm3rrr.study.engine import prepare_variant
 from pm3rrr.study.controller import build_controller
 from pm3rrr.study.observer import observer_derivative, observer_poles
 from pm3rrr.study.plant import PlantModel
@@ -68,11 +68,11 @@ def test_slow_motion_follows_the_manifold(study):
                        "duration_s": 0.5},
         "simulation": {**study.simulation.model_dump(), "t_stop_s": 0.5},
     })
-    loop = ClosedLoop(PlantModel(slow.plant), build_controller(slow, slow.controller("bs")))
+    loop, _ = prepare_variant(slow, slow.controller("bs"))
     times = np.linspace(0, 0.5, 501)
-    traj = integrate(loop.derivative, loop.jacobian, loop.initial_state(slow.trajectory.start), 0.5,
-                     t_eval=times, rtol=1e-8, atol=1e-10)
-    manifold = loop.controller_outputs(times, traj.x)["manifold_curvature"]
+    y0 = np.concatenate([slow.trajectory.start, np.zeros(15)])
+    traj = integrate(loop.derivative, loop.jacobian, y0, 0.5, t_eval=times, rtol=1e-8, atol=1e-10)
+    manifold = loop.outputs_along(times, traj.x)["controller.manifold_curvature"]
     window = (times > 0.1) & (times < 0.4)
     curvature = traj.x[window, 3:6]
     assert np.abs(curvature).max() > 1e-3  # the links do bend
@@ -108,7 +108,8 @@ def test_observer_error_decays_at_the_designed_rate(study, plant):
     ctrl = build_controller(study, study.controller("im"))
     x0 = plant.rest_state(study.trajectory.start)
     theta, theta_dot = plant.motor(x0)
-    jac = np.array(ctrl.jacobian(0.0, theta, theta_dot, np.zeros(3), np.zeros(6), x0[:3], np.zeros(3)))
+    jac = np.array(ctrl.jacobian(0.0, theta, theta_dot, np.zeros(3), np.zeros(6), x0[:3], np.zeros(3),
+                                 ctrl.param_values))
     eig = np.sort_complex(np.linalg.eigvals(jac))
     # H_p = 40, H_v = 400 give a double pole, so the computed eigenvalues split by ~sqrt(machine eps)
     np.testing.assert_allclose(eig, np.sort_complex(np.repeat(poles, 3)), rtol=1e-6)
