@@ -11,8 +11,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from pm3rrr.study.closedloop import TYPICAL_SIZE
-from pm3rrr.study.controller import N_OBSERVER, OUTPUT_NAMES, build_controller
+from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
@@ -74,8 +73,7 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         ("manifold_curvature", vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}")),
     ]
     outputs = [v for _, block in output_blocks for v in block] + pose_variables("ref", "desired pose X_d(t)")
-    states = (vector_variables("observer_xf1", "", "observer state X^f1 of leg {i}", nominal=float(TYPICAL_SIZE[12]))
-              + vector_variables("observer_xf2", "", "observer state X^f2 of leg {i}", nominal=float(TYPICAL_SIZE[15])))
+    states = [Variable(s.name, s.description, "", nominal=s.typical) for s in OBSERVER_STATES]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     n_u = len(inputs)

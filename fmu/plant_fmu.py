@@ -12,19 +12,12 @@ import casadi as ca
 
 from pm3rrr.study import kinematics
 from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
-from pm3rrr.study.plant import STATE_NAMES, PlantModel, symbolic_parameters
+from pm3rrr.study.plant import PLANT_STATES, PlantModel, symbolic_parameters
 from pm3rrr.study.spec import Study
 
 from .definition import FmuDefinition, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .units import unit_of_name
 
-#: typical sizes of the plant states (integrator scaling): m, m, rad, 1/m, then the rates
-STATE_NOMINALS = (0.1, 0.1, 0.01, 0.1, 0.1, 0.1, 1.0, 1.0, 1.0, 10.0, 10.0, 10.0)
-STATE_DESCRIPTIONS = (
-    "platform x", "platform y", "platform rotation phi", "root curvature of active link 1",
-    "root curvature of active link 2", "root curvature of active link 3", "platform x rate", "platform y rate",
-    "platform rotation rate", "curvature rate of link 1", "curvature rate of link 2", "curvature rate of link 3",
-)
 PLANT_MAX_SUBSTEP_S = 5e-5
 PLANT_STEP_SIZE_S = 1e-4
 
@@ -71,8 +64,7 @@ def plant_definition(study: Study) -> FmuDefinition:
         + pose_variables("eta", "rigid pose FK_rigid(theta)")
         + pose_variables("elastic", "elastic displacement p - eta")
     )
-    states = [Variable(name, desc, unit_of_name(name), nominal=nom)
-              for name, desc, nom in zip(STATE_NAMES, STATE_DESCRIPTIONS, STATE_NOMINALS)]
+    states = [Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in PLANT_STATES]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     t, x, u, p, d = standard_symbols((12, 3, len(parameters), 3))

@@ -90,6 +90,9 @@ def _unpack(p):
     return gains, p[k], p[k + 1:k + 4], p[k + 4:k + 7], p[k + 7], p[k + 8:k + 8 + N_PARAMETERS]
 
 
+_CSE = {"cse": True}
+
+
 @lru_cache(maxsize=None)
 def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     """The slow part as CSE-reduced SX functions of (eta, eta_dot, t, params) (SPEC 4).
@@ -125,7 +128,7 @@ def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     if with_correction:  # h10'' and d/dt J^-1 only where tau2 and h12 need them
         blocks, block_names = [h_ddot, jinv_dot, *blocks], ["h10_ddot", "jinv_dot", *block_names]
     out = {"slow": ca.Function("ctrl_slow" + ("_im" if with_correction else ""), args, [tau0, h, h_dot, *blocks],
-                               names, ["tau0", "h10", "h10_dot", *block_names], {"cse": True})}
+                               names, ["tau0", "h10", "h10_dot", *block_names], _CSE)}
     if with_correction:
         hs, hds, hdds = ca.SX.sym("h", 3), ca.SX.sym("h_dot", 3), ca.SX.sym("h_ddot", 3)
         jd = ca.SX.sym("jinv_dot", 3, 3)
@@ -135,14 +138,14 @@ def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
         h2 = h12(terms, first, tau2, hs, hdds, k_tilde)
         out["correction"] = ca.Function("ctrl_correction", [eta, eta_dot, hs, hds, hdds, jd, psym], [tau2, h2],
                                         ["eta", "eta_dot", "h10", "h10_dot", "h10_ddot", "jinv_dot", "params"],
-                                        ["tau2", "h12"], {"cse": True})
+                                        ["tau2", "h12"], _CSE)
     th, guess = ca.SX.sym("theta", 3), ca.SX.sym("eta_guess", 3)
     plant_sym = ca.SX.sym("plant_params", N_PARAMETERS)
     d_sym = DerivedPlant.from_vector([plant_sym[k] for k in range(N_PARAMETERS)])
     eta_fk = forward_rigid_expression(d_sym, th, guess)
     jac_fk = ca.substitute(model.order0(eta, ca.DM.zeros(3), plant_sym).jac_theta_eta, eta, eta_fk)
     out["fk"] = ca.Function("ctrl_fk", [th, guess, plant_sym], [eta_fk, jac_fk], ["theta", "eta_guess", "params"],
-                            ["eta", "jac"], {"cse": True})
+                            ["eta", "jac"], _CSE)
     return out
 
 
@@ -164,7 +167,9 @@ def controller_function(structure: ControllerStructure, sym=ca.MX) -> ca.Functio
     eps = eps_sq**0.5
     k_tilde = k_s * eps_sq
 
-    eta, jac = parts["fk"](theta, guess, plant_vec)
+    # the converged Newton FK depends on theta alone (SPEC 2.5, implicit function theorem): its
+    # start value carries no derivative, so the Jacobian needs no sweep through the guess
+    eta, jac = parts["fk"](theta, ca.stop_diff(guess, 1) if sym is ca.MX else guess, plant_vec)
     eta_dot = ca.solve(jac, theta_dot)
     slow = parts["slow"](eta=eta, eta_dot=eta_dot, t=t, params=p)
     h_v, h_dot_v = slow["h10"], slow["h10_dot"]

@@ -1,28 +1,21 @@
 """Open-loop simulation of a mechanical model under a prescribed torque tau(t) [N m].
 
-The state may be extended by the work W = int tau . theta_dot dt [J] so that the
-energy balance E(t) - E(0) = W(t) can be checked to solver precision.
+The model runs as a system (:meth:`~pm3rrr.study.plant.MechanicalModel.work_system`) whose
+state carries the work W = int tau . theta_dot dt [J], so the energy balance
+E(t) - E(0) = W(t) can be checked to solver precision.  Its Jacobian is the system's
+(A, and B for nothing: the torque is a known function of time).
 """
 from __future__ import annotations
 
 from typing import Callable
 
-import casadi as ca
 import numpy as np
 
 from .plant import MechanicalModel
 from .solver import Trajectory, integrate
+from .system import jacobian_function
 
 TorqueFn = Callable[[float], np.ndarray]
-
-
-def _power_functions(model: MechanicalModel) -> tuple[ca.Function, ca.Function]:
-    tau = model.terms.tau
-    power = ca.dot(tau, model.terms.theta_dot)
-    x = model.state
-    extra = [model.param_symbols] if model.tunable else []
-    return (ca.Function("power", [x, tau, *extra], [power]),
-            ca.Function("power_grad", [x, tau, *extra], [ca.jacobian(power, x)]))
 
 
 def simulate_open_loop(
@@ -42,25 +35,19 @@ def simulate_open_loop(
     With ``track_work`` the returned states carry one more column: the work done
     by the motors [J].
     """
-    n = model.state.shape[0]
-    if not track_work:
-        return integrate(
-            lambda t, x: model.derivative(x, torque(t)),
-            lambda t, x: model.jacobian(x, torque(t)),
-            x0, t_stop, t_eval=t_eval, method=method, rtol=rtol, atol=atol,
-        )
-    power, power_grad = _power_functions(model)
+    system = model.work_system()
+    dynamics, jac = system.functions["dynamics"], jacobian_function(system, ())
+    params = np.concatenate(model.parameter_values) if model.parameter_values else np.zeros(0)
 
     def fun(t, y):
-        tau = torque(t)
-        return np.append(model.derivative(y[:n], tau), float(power(y[:n], tau, *model._extra_values)))
+        return np.asarray(dynamics(t, y, torque(t), params)[0]).ravel()
 
-    def jac(t, y):
-        tau = torque(t)
-        out = np.zeros((n + 1, n + 1))
-        out[:n, :n] = model.jacobian(y[:n], tau)
-        out[n, :n] = np.array(power_grad(y[:n], tau, *model._extra_values)).ravel()
-        return out
+    def jacobian(t, y):
+        return np.asarray(jac(t, y, torque(t), params)[0])
 
-    return integrate(fun, jac, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol,
-                     atol=atol if np.isscalar(atol) else np.append(atol, np.min(atol)))
+    atol_w = atol if np.isscalar(atol) else np.append(atol, np.min(atol))
+    traj = integrate(fun, jacobian, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol,
+                     atol=atol_w)
+    if not track_work:
+        traj.x = traj.x[:, :-1]
+    return traj

@@ -104,6 +104,27 @@ class MechanicalModel:
         self.parameter_values = self._extra_values
         self._input = ca.Function("input_matrix", [t.q, *extra], [t.input_matrix])
 
+    def work_system(self) -> System:
+        """The model driven by joint torques, with the motors' work W as one more state:
+        x = (q, qdot, W) with W' = tau . theta_dot [J]; outputs theta_dot and the energies T, U.
+
+        Its parameters are the model's (none when constant-folded); used by the open-loop
+        simulator, whose energy-balance checks read W."""
+        t_, n = self.terms, self.state.shape[0]
+        p = self.param_symbols if self.tunable else ca.SX.sym("p", 0)
+        t, w, u = ca.SX.sym("t"), ca.SX.sym("work_j"), t_.tau
+        x = ca.vertcat(self.state, w)
+        xdot = ca.vertcat(self.xdot, ca.dot(t_.tau, t_.theta_dot))
+        y = ca.vertcat(t_.theta_dot, t_.kinetic_energy, t_.potential_energy)
+        states = tuple(Signal(f"q{k}") for k in range(n)) + (Signal("work_j", "J", "motor work"),)
+        outputs = (vector_port("theta_dot", "rad/s", "motor rate of leg {i}"),
+                   Port("energy", (Signal("kinetic_energy_j", "J"), Signal("potential_energy_j", "J"))))
+        functions = make_system_functions(f"{type(self).__name__.lower()}_work", (t, x, u, p), xdot, y)
+        return System(f"{type(self).__name__.lower()}_work", states, PLANT_INPUTS, outputs,
+                      tuple(Signal(v) for v in (vector_names() if self.tunable else ())),
+                      {"model": type(self).__name__, "tunable": self.tunable,
+                       "constants": [] if self.tunable else self.params.to_vector().tolist()}, lambda: functions)
+
     # numeric helpers -------------------------------------------------------
     def derivative(self, x, tau) -> np.ndarray:
         return np.array(self.rhs(x, tau, *self._extra_values)).ravel()

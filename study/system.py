@@ -194,14 +194,24 @@ def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) ->
     if outputs not in cache:
         dyn = system.functions["dynamics"]
         kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
-        t, x, u, p = system_symbols(system, kind)
+        t, x, _, p = system_symbols(system, kind)
+        # one symbol and one AD sweep per input port: a port that reaches no expensive part is cheap
+        ports = [kind.sym(port.name, port.size) for port in system.inputs]
+        u = ca.vertcat(*ports) if ports else kind.zeros(0, 1)
         xdot, y = dyn(t, x, u, p)
         rows = [y[system.output_slice(name)] for name in outputs]
         ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
-        jac = [ca.densify(ca.jacobian(e, v)) for e in (xdot, ysel) for v in (x, u)]
+
+        def by_port(e):
+            return ca.horzcat(*[ca.densify(ca.jacobian(e, v)) for v in ports]) if ports else kind.zeros(e.numel(), 0)
+
+        jac = [ca.densify(ca.jacobian(xdot, x)), by_port(xdot), ca.densify(ca.jacobian(ysel, x)), by_port(ysel)]
         opts = {"cse": True} if kind is ca.SX else {}
-        cache[outputs] = ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t, x, u, p], jac, ["t", "x", "u", "p"],
-                                     ["A", "B", "C", "D"], opts)
+        inner = ca.Function(f"{dyn.name()}_jac_ports", [t, x, *ports, p], jac, opts)
+        t2, x2, u2, p2 = system_symbols(system, kind)
+        pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
+        cache[outputs] = ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2], inner(t2, x2, *pieces, p2),
+                                     ["t", "x", "u", "p"], ["A", "B", "C", "D"])
     return cache[outputs]
 
 
