@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./study.schema.json
 # Ablations of the paper's study (SPEC 4): each variant changes one thing of `im` or `sp`.
 # Same plant, trajectory and solver as configs/paper.yaml.
 name: ablations

@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=./study.schema.json
 # The paper's study (section 8): bs, sp and im on the flexible 3RRR, plus our im_nc.
 # Units are SI; each name ends in its unit. `source: assumed` marks values the
 # paper does not publish (SPEC section 1 says how they were calibrated).

@@ -14,14 +14,25 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_serializer, model_serializer,
+                      model_validator)
+from pydantic_core import PydanticCustomError
 
 from .kinematics import Kinematics, KinematicsError, DEFAULT_CONDITION_LIMIT
-from .parameters import PlantParameters, Sourced
+from .parameters import PlantParameters, Source
+from .studyfile import StudyFileError, read_study_data, short_repr
 from .trajectory import Trajectory
 
 _STRICT = ConfigDict(extra="forbid")
+NAME_PATTERN = r"^[A-Za-z0-9_\-]+$"
+MAX_NAME_LENGTH = 64  # names become file and folder names
+MIN_WINDOW_SAMPLES = 10  # output samples in [0, t_d] needed for meaningful metrics
+
+
+def _rule(field: str, problem: str, fix: str) -> PydanticCustomError:
+    """A cross-field rule broken: the message names the field, the problem and the fix."""
+    return PydanticCustomError("study_rule", "{field}: {problem}. Fix: {fix}",
+                               {"field": field, "problem": problem, "fix": fix})
 Vec3 = tuple[float, float, float]
 
 
@@ -56,10 +67,21 @@ TrajectorySpec = Annotated[Poly9TrajectorySpec | HoldTrajectorySpec, Field(discr
 class SimulationSpec(BaseModel):
     model_config = _STRICT
     t_stop_s: float = Field(0.10, gt=0, description="horizon [s]; must cover the move")
-    output_step_s: float = Field(1e-4, gt=0, description="output sample step [s]")
+    output_step_s: float = Field(1e-4, gt=0, description="output sample step [s]; divides t_stop_s and "
+                                 "trajectory.duration_s")
     method: Literal["Radau", "BDF", "LSODA"] = "Radau"
     rtol: float = Field(1e-6, gt=0, lt=1)
     atol_scale: float = Field(1e-6, gt=0, description="atol of each state = atol_scale x its typical size")
+
+
+class LimitsSpec(BaseModel):
+    """Bounds on the work one run may do (docs/limits.md); raise them for bigger studies."""
+
+    model_config = _STRICT
+    max_output_samples: int = Field(200_000, gt=0, description="output samples per variant "
+                                    "(t_stop_s / output_step_s + 1), checked before solving")
+    max_solver_steps: int = Field(200_000, gt=0, description="integrator steps per variant")
+    max_wall_time_s: float = Field(600.0, gt=0, description="wall-clock time of one variant's solve [s]")
 
 
 class Gains(BaseModel):
@@ -76,11 +98,61 @@ class Gains(BaseModel):
     delta2: float = Field(0.05, gt=0, description="boundary layer Delta_2 of sat()")
 
 
+def _plant_field(name: str) -> Any:
+    """The type of plant parameter ``name`` with its bounds (e.g. ``Annotated[float, Gt(0)]``)."""
+    info = PlantParameters.model_fields[name]
+    return Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+
+
+PLANT_FIELDS = tuple(n for n in PlantParameters.model_fields if n != "sources")
+
+#: ``{value, source, note}`` record of each plant parameter, with that parameter's type and bounds.
+PLANT_RECORDS: dict[str, type[BaseModel]] = {
+    name: create_model(
+        f"{name}_record", __config__=_STRICT, __doc__=f"{name} with its provenance",
+        value=(_plant_field(name), Field(description=PlantParameters.model_fields[name].description)),
+        source=(Source, Field("user", description="paper, assumed (not published) or user")),
+        note=(str, ""),
+    )
+    for name in PLANT_FIELDS
+}
+
+
+class _Mismatch(BaseModel):
+    """Mapping access so ``plant.scaled(**mismatch)`` and ``if mismatch`` keep working."""
+
+    model_config = _STRICT
+
+    def given(self) -> dict[str, Any]:
+        return self.model_dump(exclude_none=True)
+
+    def keys(self):
+        return self.given().keys()
+
+    def __getitem__(self, key: str) -> Any:
+        return self.given()[key]
+
+    def __bool__(self) -> bool:
+        return bool(self.given())
+
+
+#: Plant parameters a controller's model may use instead of the plant's (same names, same bounds).
+PlantMismatch = create_model(
+    "PlantMismatch", __base__=_Mismatch, __doc__="plant parameters the controller's model uses instead",
+    **{name: (_plant_field(name) | None, Field(None, description=PlantParameters.model_fields[name].description))
+       for name in PLANT_FIELDS},
+)
+
+#: Settings of ControllerSpec / Gains that only the fast control (kinds sp and im) reads.
+FAST_ONLY_SETTINGS = ("observer", "switching", "stiffness_cancelling", "epsilon_sq_scale")
+FAST_ONLY_GAINS = ("k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
+
+
 class ControllerSpec(BaseModel):
     """One controller variant and its ablations (SPEC 4)."""
 
     model_config = _STRICT
-    name: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
+    name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH)
     kind: Literal["bs", "sp", "im"]
     label: str = ""
     reproduction: bool = Field(True, description="part of the paper's reproduction (false: our addition)")
@@ -89,11 +161,39 @@ class ControllerSpec(BaseModel):
     switching: Literal["sat", "sign"] = "sat"
     stiffness_cancelling: bool = Field(True, description="keep the (J22)0 k~ X^f1 term of tau_f")
     epsilon_sq_scale: float = Field(1.0, gt=0, description="epsilon^2 = scale / k_s")
-    model_mismatch: dict[str, Any] = Field(default_factory=dict,
-                                           description="plant parameters the controller's model uses instead")
+    model_mismatch: PlantMismatch = Field(default_factory=PlantMismatch,
+                                          description="plant parameters the controller's model uses instead")
+
+    @field_serializer("model_mismatch")
+    def _only_given(self, mismatch: _Mismatch) -> dict[str, Any]:
+        return mismatch.given()
+
+    @model_serializer(mode="wrap")
+    def _without_unused_settings(self, handler) -> dict[str, Any]:
+        """kind bs: the dump leaves out the settings bs does not read, so it loads back."""
+        data = handler(self)
+        if self.kind == "bs" and isinstance(data, dict):
+            for key in FAST_ONLY_SETTINGS:
+                data.pop(key, None)
+            if isinstance(data.get("gains"), dict):
+                data["gains"] = {k: v for k, v in data["gains"].items() if k not in FAST_ONLY_GAINS}
+        return data
+
+    @model_validator(mode="after")
+    def _settings_apply_to_kind(self) -> "ControllerSpec":
+        if self.kind != "bs":
+            return self
+        unused = [s for s in FAST_ONLY_SETTINGS if s in self.model_fields_set]
+        unused += [f"gains.{g}" for g in FAST_ONLY_GAINS if g in self.gains.model_fields_set]
+        if unused:
+            raise PydanticCustomError(
+                "not_for_kind", "{unused} {verb} not apply to kind bs (rigid backstepping has no fast control, "
+                "observer or epsilon^2 term). Fix: remove {unused}, or use kind sp or im",
+                {"unused": ", ".join(unused), "verb": "does" if len(unused) == 1 else "do"})
+        return self
 
     def controller_plant(self, plant: PlantParameters) -> PlantParameters:
-        return plant.scaled(**self.model_mismatch) if self.model_mismatch else plant
+        return plant.scaled(**self.model_mismatch.given()) if self.model_mismatch else plant
 
 
 class ComparisonSpec(BaseModel):
@@ -114,7 +214,7 @@ def _default_controllers() -> list[ControllerSpec]:
 
 class Study(BaseModel):
     model_config = _STRICT
-    name: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
+    name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH)
     description: str = ""
     plant: PlantParameters = PlantParameters()
     trajectory: TrajectorySpec = Poly9TrajectorySpec()
@@ -123,28 +223,49 @@ class Study(BaseModel):
     comparisons: list[ComparisonSpec] = Field(default_factory=list)
     condition_limit: float = Field(DEFAULT_CONDITION_LIMIT, gt=1,
                                    description="largest acceptable cond(dtheta/deta) along the trajectory")
+    limits: LimitsSpec = Field(default_factory=LimitsSpec, description="bounds on the work of one run")
 
     @model_validator(mode="after")
     def _names_are_consistent(self) -> "Study":
         names = [c.name for c in self.controllers]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
-            raise ValueError(f"controller names must be unique; repeated: {sorted(dup)}")
+            raise _rule("controllers", f"names must be unique; repeated: {sorted(dup)}", "rename the copies")
         for i, comp in enumerate(self.comparisons):
             for side in ("better", "baseline"):
                 if getattr(comp, side) not in names:
-                    raise ValueError(f"comparisons[{i}].{side} = {getattr(comp, side)!r} is not a controller; "
-                                     f"known: {names}")
-        for c in self.controllers:
+                    raise _rule(f"comparisons.{i}.{side}", f"{getattr(comp, side)!r} is not a controller",
+                                f"use one of {names}")
+        for i, c in enumerate(self.controllers):
             if c.model_mismatch:
                 try:
                     c.controller_plant(self.plant)
                 except ValidationError as exc:
-                    raise ValueError(f"controller {c.name!r}: model_mismatch is not a valid set of plant "
-                                     f"parameters: {exc.errors()[0]['msg']}") from None
-        if self.simulation.t_stop_s < self.trajectory.duration_s:
-            raise ValueError("simulation.t_stop_s must be at least trajectory.duration_s")
+                    raise _rule(f"controllers.{i}.model_mismatch", "not a valid set of plant parameters: "
+                                f"{exc.errors()[0]['msg']}", "change the mismatched values") from None
+        self._check_output_grid()
         return self
+
+    def _check_output_grid(self) -> None:
+        """The output grid is small enough, covers the move and lands on t_d and t_stop (before solving)."""
+        sim, t_d = self.simulation, self.trajectory.duration_s
+        samples = sim.t_stop_s / sim.output_step_s + 1
+        if samples > self.limits.max_output_samples:
+            raise _rule("simulation.output_step_s", f"t_stop_s / output_step_s + 1 = {samples:.4g} output samples "
+                        f"per variant exceed limits.max_output_samples = {self.limits.max_output_samples}",
+                        "use a larger output_step_s or a shorter t_stop_s, or raise limits.max_output_samples")
+        if sim.t_stop_s < t_d:
+            raise _rule("simulation.t_stop_s", f"{sim.t_stop_s:g} s is shorter than trajectory.duration_s = "
+                        f"{t_d:g} s", "make t_stop_s at least the move time")
+        if t_d / sim.output_step_s < MIN_WINDOW_SAMPLES:
+            raise _rule("trajectory.duration_s", f"{t_d:g} s holds fewer than {MIN_WINDOW_SAMPLES} output steps "
+                        f"of {sim.output_step_s:g} s, too few for the metrics",
+                        f"use a duration of at least {MIN_WINDOW_SAMPLES} x simulation.output_step_s")
+        for field, span in (("trajectory.duration_s", t_d), ("simulation.t_stop_s", sim.t_stop_s)):
+            steps = span / sim.output_step_s
+            if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
+                raise _rule("simulation.output_step_s", f"{sim.output_step_s:g} s does not divide {field} = "
+                            f"{span:g} s ({steps:.6g} steps)", f"choose an output step that divides {field}")
 
     def controller(self, name: str) -> ControllerSpec:
         for c in self.controllers:
@@ -153,11 +274,12 @@ class Study(BaseModel):
         raise KeyError(f"no controller named {name!r}; known: {[c.name for c in self.controllers]}")
 
     def digest(self) -> str:
-        """SHA-256 of the canonical JSON of the study (what the results depend on)."""
-        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        """SHA-256 of the canonical JSON of the study (what the results depend on; the limits do not)."""
+        text = json.dumps(self.model_dump(mode="json", exclude={"limits"}), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def output_times(self) -> np.ndarray:
+        """The output grid 0, h, 2h, ... t_stop [s] (its size is checked at validation)."""
         n = int(round(self.simulation.t_stop_s / self.simulation.output_step_s))
         return np.linspace(0.0, n * self.simulation.output_step_s, n + 1)
 
@@ -172,41 +294,106 @@ _FIXES = {
     "greater_than_equal": "use a value that is not negative",
     "missing": "add the field",
     "float_parsing": "write a number",
+    "float_type": "write a single number",
     "int_parsing": "write a whole number",
     "literal_error": "use one of the allowed values",
     "union_tag_invalid": "use one of the allowed kinds",
+    "string_too_long": "use a shorter name",
+    "string_pattern_mismatch": "use letters, digits, _ and - only",
+    "too_short": "give the number of entries asked for",
+    "too_long": "give the number of entries asked for",
+    "tuple_type": "write a list of numbers, e.g. [0.1, 0.2, 0.0]",
+    "list_type": "write a list",
+    "model_type": "write a mapping (key: value)",
+    "model_attributes_type": "write a mapping (key: value)",
+    "dict_type": "write a mapping (key: value)",
 }
+_SELF_EXPLAINED = ("study_rule", "not_for_kind")  # the message already names the field and the fix
 
 
-def _format_validation(path: Path, exc: ValidationError) -> str:
+def _format_error(err: dict, prefix: tuple = ()) -> str:
+    field = ".".join(str(p) for p in (*prefix, *err["loc"])) or "(top level)"
+    if err["type"] in _SELF_EXPLAINED:
+        return f"  {err['msg']}." if not err["loc"] else f"  {field}: {err['msg']}."
+    fix = _FIXES.get(err["type"], "see `pm3rrr schema` for the allowed form")
+    shown = err["type"] != "missing" and not isinstance(err["input"], dict)
+    got = f" (got {short_repr(err['input'])})" if shown else ""
+    return f"  {field}: {err['msg']}{got}. Fix: {fix}."
+
+
+def _format_validation(path: Path, exc: ValidationError, prefix: tuple = ()) -> str:
     lines = [f"{path}: invalid study definition"]
-    for err in exc.errors():
-        field = ".".join(str(p) for p in err["loc"]) or "(top level)"
-        fix = _FIXES.get(err["type"], "see `pm3rrr schema` for the allowed form")
-        got = f" (got {err['input']!r})" if err["type"] != "missing" and not isinstance(err["input"], dict) else ""
-        lines.append(f"  {field}: {err['msg']}{got}. Fix: {fix}.")
+    lines += [_format_error(err, prefix) for err in exc.errors()]
     return "\n".join(lines)
 
 
+def _check_plant_records(data: dict, path: Path) -> None:
+    """Each ``{value, source, note}`` record under ``plant`` is checked with its own path in errors."""
+    plant = data.get("plant")
+    if not isinstance(plant, dict):
+        return
+    for name, item in plant.items():
+        if isinstance(item, dict) and name in PLANT_RECORDS:
+            try:
+                PLANT_RECORDS[name].model_validate(item)
+            except ValidationError as exc:
+                raise StudyError(_format_validation(path, exc, ("plant", name))) from None
+
+
+TRAJECTORY_SAMPLES = 241  # poses checked along [0, t_d] before refining between them
+_TRAJECTORY_FIX = ("Fix: move the trajectory (start, displacement) inside the workspace and away from "
+                   "singularities, or change the plant geometry.")
+
+
+def _determinant(kin: Kinematics, pose: np.ndarray) -> float:
+    return float(np.linalg.det(kin.jacobian_theta_eta(pose)))
+
+
+def _singular_crossing(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float) -> float:
+    """Bisect [t_a, t_b], where det(dtheta/deta) changes sign, down to the singular time [s]."""
+    sign_a = np.sign(_determinant(kin, traj.evaluate([t_a])[0, 0]))
+    for _ in range(40):
+        t_m = 0.5 * (t_a + t_b)
+        if np.sign(_determinant(kin, traj.evaluate([t_m])[0, 0])) == sign_a:
+            t_a = t_m
+        else:
+            t_b = t_m
+    return 0.5 * (t_a + t_b)
+
+
 def check_trajectory_reachable(study: Study, path: Path | str = "<study>") -> None:
-    """Every pose of the desired trajectory must be reachable and away from singularities."""
+    """Every pose of the desired trajectory must be reachable and away from singularities.
+
+    The poses are checked at :data:`TRAJECTORY_SAMPLES` times; where det(dtheta/deta)
+    changes sign between two of them the path crosses a singularity, which bisection
+    locates however narrow the spike of the condition number is.
+    """
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     traj = study.trajectory.build()
-    times = np.linspace(0.0, study.trajectory.duration_s, 61)
-    for t, pose in zip(times, traj.evaluate(times)[:, 0, :]):
+    times = np.linspace(0.0, study.trajectory.duration_s, TRAJECTORY_SAMPLES)
+    poses = traj.evaluate(times)[:, 0, :]
+    signs = []
+    for t, pose in zip(times, poses):
         try:
             kin.check_pose(pose)
         except KinematicsError as exc:
-            raise StudyError(f"{path}: trajectory: at t = {t:.4g} s the desired {exc}. "
-                             "Fix: move the trajectory (start, displacement) inside the workspace "
-                             "or change the plant geometry.") from None
+            raise StudyError(f"{path}: trajectory: at t = {t:.4g} s the desired {exc}. {_TRAJECTORY_FIX}") from None
+        signs.append(np.sign(_determinant(kin, pose)))
+    for k in np.flatnonzero(np.diff(signs)):
+        t_s = _singular_crossing(kin, traj, times[k], times[k + 1])
+        pose = traj.evaluate([t_s])[0, 0]
+        raise StudyError(f"{path}: trajectory: the desired path crosses a singularity near t = {t_s:.4g} s "
+                         f"(pose x={pose[0]:.6g} m, y={pose[1]:.6g} m, phi={pose[2]:.6g} rad: det(dtheta/deta) "
+                         f"changes sign, the condition number exceeds any limit). {_TRAJECTORY_FIX}")
 
 
 def parse_study(data: Any, path: Path | str = "<study>") -> Study:
     """Validate a mapping as a study; raises :class:`StudyError`."""
     path = Path(path)
     if not isinstance(data, dict):
-        raise StudyError(f"{path}: a study file must be a YAML mapping (key: value), not {type(data).__name__}")
+        raise StudyError(f"{path}: a study file must be a YAML mapping (key: value), not "
+                         f"{type(data).__name__}. Fix: start with `name: my_study`, see configs/paper.yaml")
+    _check_plant_records(data, path)
     try:
         study = Study.model_validate(data)
     except ValidationError as exc:
@@ -216,13 +403,11 @@ def parse_study(data: Any, path: Path | str = "<study>") -> Study:
 
 
 def load_yaml(path: Path | str) -> Any:
-    path = Path(path)
-    if not path.is_file():
-        raise StudyError(f"{path}: no such file. Fix: give the path of a study YAML, e.g. configs/paper.yaml")
+    """The checked YAML data of a study file (size, encoding, duplicate keys, finite numbers)."""
     try:
-        return yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise StudyError(f"{path}: not valid YAML: {exc}") from None
+        return read_study_data(path)
+    except StudyFileError as exc:
+        raise StudyError(str(exc)) from None
 
 
 def load_study(path: Path | str) -> Study:
@@ -230,18 +415,43 @@ def load_study(path: Path | str) -> Study:
     return parse_study(load_yaml(path), path)
 
 
-def study_json_schema() -> dict:
-    """JSON Schema of a study file (for editors).
+SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+SCHEMA_ID = "urn:pm3rrr:study-schema"
+_SIGNS = {"enum": [-1, 1]}
 
-    Plant parameters may be plain values or ``{value, source, note}`` records
-    (:class:`~pm3rrr.study.parameters.Sourced`); the schema says so.
+
+def _plant_property(prop: dict, name: str) -> dict:
+    """A plant parameter: a plain value or its bounded record (value, source, note)."""
+    described = {k: prop.pop(k) for k in ("title", "description", "default") if k in prop}
+    return {"anyOf": [prop, {"$ref": f"#/$defs/{name}_record"}], **described}
+
+
+def _kind_rules() -> dict:
+    """JSON Schema form of :meth:`ControllerSpec._settings_apply_to_kind`."""
+    return {"if": {"properties": {"kind": {"const": "bs"}}, "required": ["kind"]},
+            "then": {"properties": {**{s: False for s in FAST_ONLY_SETTINGS},
+                                    "gains": {"properties": {g: False for g in FAST_ONLY_GAINS}}}}}
+
+
+def study_json_schema() -> dict:
+    """JSON Schema (2020-12) of a study file, for editors and validators.
+
+    It rejects what the loader rejects field by field: types, shapes, bounds and
+    unknown keys, also inside ``{value, source, note}`` records and ``model_mismatch``,
+    and the fast-control settings on ``kind: bs``. Rules between fields (t_stop_s
+    covers the move, the output step divides it, the limits, reachable poses,
+    known comparison names) and finite numbers are checked by the loader only.
     """
     schema = Study.model_json_schema()
     defs = schema["$defs"]
-    defs["Sourced"] = Sourced.model_json_schema()
-    for name, prop in defs["PlantParameters"]["properties"].items():
-        if name != "sources":
-            described = {k: prop.pop(k) for k in ("title", "description", "default") if k in prop}
-            defs["PlantParameters"]["properties"][name] = {"anyOf": [prop, {"$ref": "#/$defs/Sourced"}],
-                                                           **described}
-    return schema
+    for name, record in PLANT_RECORDS.items():
+        defs[f"{name}_record"] = record.model_json_schema()
+    defs["working_mode_record"]["properties"]["value"]["prefixItems"] = [_SIGNS] * 3
+    props = defs["PlantParameters"]["properties"]
+    props["working_mode"]["prefixItems"] = [_SIGNS] * 3
+    for name in PLANT_FIELDS:
+        props[name] = _plant_property(props[name], name)
+    mismatch = defs["PlantMismatch"]["properties"]["working_mode"]["anyOf"][0]
+    mismatch["prefixItems"] = [_SIGNS] * 3
+    defs["ControllerSpec"]["allOf"] = [_kind_rules()]
+    return {"$schema": SCHEMA_DIALECT, "$id": SCHEMA_ID, **schema}
