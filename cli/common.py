@@ -1,17 +1,26 @@
-"""Shared CLI helpers: load a study or exit 2 with its message."""
+"""Shared CLI helpers: load a study or exit 2 with its message; turn any error into a message."""
 from __future__ import annotations
 
+import signal
+import traceback
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
+from typer.core import TyperGroup
 
+from pm3rrr.study.results import OutputError, ResultsError
 from pm3rrr.study.spec import Study, StudyError, load_study
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # never break file paths
 
 EXIT_BAD_INPUT = 2
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+DEBUG = {"on": False}  # set by `pm3rrr --debug`: show tracebacks
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
@@ -23,4 +32,57 @@ def study_or_exit(path: Path) -> Study:
     try:
         return load_study(path)
     except StudyError as exc:
-        fail(str(exc))
+        fail(escape(str(exc)))
+
+
+def _message_and_code(exc: BaseException) -> tuple[str, int]:
+    """The message and exit code for an error that reached the top of a command."""
+    if isinstance(exc, OutputError):
+        return str(exc), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED
+    if isinstance(exc, (StudyError, ResultsError)):
+        return str(exc), EXIT_BAD_INPUT
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted; files are written atomically, so nothing half-written is left", EXIT_INTERRUPTED
+    if isinstance(exc, OSError):
+        where = exc.filename or "a file"
+        return (f"{where}: {exc.strerror or exc}. Fix: check that the path exists, is of the right kind "
+                "(file or folder), is writable and that the disk has space"), EXIT_FAILED
+    return (f"internal error ({type(exc).__name__}: {exc}). This is a bug of pm3rrr; run again with "
+            "`pm3rrr --debug ...` for the traceback and report it"), EXIT_FAILED
+
+
+class GuardedGroup(TyperGroup):
+    """A command group that prints every error as a message with an exit code, never a traceback
+    (unless ``--debug``)."""
+
+    def invoke(self, ctx: typer.Context):
+        try:
+            return super().invoke(ctx)
+        except (typer.Exit, typer.Abort, typer.TyperException):  # typer's own exits and usage errors
+            raise
+        except (Exception, KeyboardInterrupt) as exc:
+            if DEBUG["on"]:
+                traceback.print_exc()
+            message, code = _message_and_code(exc)
+            fail(escape(message), code)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so the same cleanup runs."""
+
+
+@contextmanager
+def sigterm_as_interrupt():
+    """Within the block, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) in the main thread."""
+    def _raise(signum, frame):
+        raise Terminated()
+
+    try:
+        old = signal.signal(signal.SIGTERM, _raise)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)

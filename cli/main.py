@@ -9,12 +9,22 @@ from pm3rrr.study.spec import study_json_schema
 
 from . import fmu, model, run
 from . import plot, report
+from .common import DEBUG, GuardedGroup
 
 app = typer.Typer(
     help="Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    cls=GuardedGroup,
 )
+
+
+@app.callback()
+def main(debug: bool = typer.Option(False, "--debug", help="show the Python traceback of an error as well")) -> None:
+    """Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator."""
+    DEBUG["on"] = debug
+
+
 app.add_typer(model.app, name="model")
 app.add_typer(fmu.app, name="fmu")
 app.command("run")(run.run)

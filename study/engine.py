@@ -19,7 +19,7 @@ from .closedloop import TYPICAL_SIZE, ClosedLoop
 from .controller import build_controller
 from .kinematics import KinematicsError
 from .plant import PlantModel
-from .solver import SolverFailure, SolverStats, integrate
+from .solver import SolverFailure, SolverLimits, SolverStats, integrate
 from .spec import ControllerSpec, Study
 
 
@@ -86,8 +86,18 @@ def absolute_tolerances(study: Study) -> np.ndarray:
     return study.simulation.atol_scale * TYPICAL_SIZE
 
 
-def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = None) -> VariantRun:
-    """Build and integrate one controller variant on the study's plant."""
+def solver_limits(study: Study) -> SolverLimits:
+    """The study's per-variant limits on solver steps and wall time, named as in the study file."""
+    lim = study.limits
+    return SolverLimits(lim.max_solver_steps, lim.max_wall_time_s, "limits.max_solver_steps",
+                        "limits.max_wall_time_s")
+
+
+def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = None, *,
+                on_time: Callable[[float], None] | None = None) -> VariantRun:
+    """Build and integrate one controller variant on the study's plant.
+
+    ``on_time(t)`` is called now and then with the simulated time [s] reached."""
     plant = plant or PlantModel(study.plant, condition_limit=study.condition_limit)
     start = time.perf_counter()
     loop = ClosedLoop(plant, build_controller(study, spec))
@@ -97,7 +107,8 @@ def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = N
     sim = study.simulation
     try:
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
-                         rtol=sim.rtol, atol=absolute_tolerances(study), state_names=loop.state_names)
+                         rtol=sim.rtol, atol=absolute_tolerances(study), state_names=loop.state_names,
+                         limits=solver_limits(study), on_time=on_time)
         frame = sample_timeseries(study, loop, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s)
@@ -108,12 +119,16 @@ def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = N
 
 
 def run_study(study: Study, variants: list[str] | None = None,
-              progress: Callable[[str, str], None] | None = None) -> list[VariantRun]:
-    """Run the named variants (default: all) in the study's order.
+              progress: Callable[[str, str], None] | None = None, *,
+              on_time: Callable[[str, float], None] | None = None,
+              on_done: Callable[[VariantRun], None] | None = None) -> list[VariantRun]:
+    """Run the named variants (default: all, each once) in the study's order.
 
-    ``progress(name, event)`` is called with event "start" and then "ok" or "failed".
+    ``progress(name, event)`` is called with event "start" and then "ok" or "failed";
+    ``on_time(name, t)`` with the simulated time [s] reached; ``on_done(run)`` with each
+    finished run (so a caller keeps the finished ones if the rest is interrupted).
     """
-    wanted = variants or [c.name for c in study.controllers]
+    wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     for name in wanted:
         study.controller(name)  # raises KeyError naming the known variants
     plant = PlantModel(study.plant, condition_limit=study.condition_limit)
@@ -121,8 +136,11 @@ def run_study(study: Study, variants: list[str] | None = None,
     for name in wanted:
         if progress:
             progress(name, "start")
-        run = run_variant(study, study.controller(name), plant)
+        tick = (lambda t, name=name: on_time(name, t)) if on_time else None
+        run = run_variant(study, study.controller(name), plant, on_time=tick)
         runs.append(run)
+        if on_done:
+            on_done(run)
         if progress:
             progress(name, run.status)
     return runs

@@ -2,19 +2,25 @@
 
 ``results/<study>/`` holds ``timeseries.parquet``, ``metrics.parquet``,
 ``comparisons.parquet``, ``paper_comparison.parquet``, ``manifest.json`` and one
-``<variant>.mcap`` per successful run.  Everything is first written to a
-temporary sibling folder and then swapped in, so a failed or interrupted run
-leaves the previous results as they were; the previous results are kept as
+``<variant>.mcap`` per successful run.  The run owns only the files it wrote:
+the manifest lists them (``files``), and a later run replaces those and nothing
+else.  Everything is first written to a staging folder inside the results folder
+and then moved into place with signals held, so a failed, refused or interrupted
+run leaves the previous results as they were.  Results are swapped in only when
+at least one variant succeeded; the files of the previous run are then kept in
 ``<study>.previous/``, and anything else a user keeps in the folder (figures,
-FMUs, notes) is carried over.
+FMUs, notes, files of their own whatever their names) stays where it is.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shutil
+import signal
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
@@ -36,6 +42,29 @@ from .spec import Study
 RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
              "manifest.json")
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
+STAGING_PREFIX = ".pm3rrr-staging-"  # + "<pid>-<random>": a run's unfinished writes
+PREVIOUS_SUFFIX = ".previous"
+NAME_MAX = 255  # bytes in one file name (Linux, macOS)
+PATH_MAX = 4000  # bytes in a path, with room for the file names below it
+_NAME_ROOM = len(PREVIOUS_SUFFIX) + len(STAGING_PREFIX) + 24  # staging and previous names built from it
+
+
+class OutputError(ValueError):
+    """A results folder the run may not or cannot write; the message names the path and the fix.
+
+    ``bad_input`` is True when the user can fix it before running (exit 2), False
+    for a failure while writing (exit 1)."""
+
+    def __init__(self, message: str, bad_input: bool = True):
+        super().__init__(message)
+        self.bad_input = bad_input
+
+
+class NothingToWrite(OutputError):
+    """No variant succeeded: the previous results are left as they were."""
+
+    def __init__(self, message: str):
+        super().__init__(message, bad_input=False)
 
 
 def package_versions() -> dict[str, str]:
@@ -57,65 +86,224 @@ def _write_parquet(frame: pd.DataFrame, path: Path, description: str, units: boo
     pq.write_table(table.replace_schema_metadata(meta), path)
 
 
-def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "") -> Path:
-    """Write all results of ``runs`` into ``out_dir`` atomically; returns ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    ok = [r for r in runs if r.status == "ok"]
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; results are ordinary folders
+# --- which files a run owns -------------------------------------------------
+
+def run_file_names(variants: list[str]) -> list[str]:
+    """The files a run with these successful variants writes (manifest last)."""
+    return [*RUN_FILES[:-1], *(f"{v}.mcap" for v in variants), RUN_FILES[-1]]
+
+
+def owned_files(out_dir: Path) -> set[str]:
+    """Files of ``out_dir`` a previous run wrote, as its manifest lists them (empty if there is none).
+
+    Manifests of older versions have no list; theirs are the run files and the
+    MCAP logs of the variants they record as ok."""
     try:
-        frames = [r.timeseries for r in ok]
-        timeseries = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=C.timeseries_columns())
-        metrics = study_metrics(timeseries, study) if frames else pd.DataFrame(columns=C.METRIC_COLUMNS)
-        comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
-        paper = paper_comparison(metrics)
-        _write_parquet(timeseries, tmp / "timeseries.parquet", "one row per output sample and variant; SI units",
-                       units=True)
-        _write_parquet(metrics, tmp / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
-        _write_parquet(comparisons, tmp / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
-        _write_parquet(paper, tmp / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
-        derived = study.plant.derived()
-        for r in ok:
-            write_mcap(tmp / f"{r.name}.mcap", r.timeseries, derived)
-        manifest = {
-            "study": study.name,
-            "study_file": str(study_file),
-            "study_hash": study.digest(),
-            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "package_versions": package_versions(),
-            "study_definition": study.model_dump(mode="json"),
-            "model_info": model_info(study.plant),
-            "t_d_s": study.trajectory.duration_s,
-            "t_stop_s": study.simulation.t_stop_s,
-            "variants": {
-                r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
-                         "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
-                         "build_time_s": r.build_time_s,
-                         "solver": r.stats.as_dict() if r.stats else None}
-                for r in runs
-            },
-        }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-        _swap_in(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        manifest = json.loads((Path(out_dir) / RUN_FILES[-1]).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    if not isinstance(manifest, dict) or "study_hash" not in manifest:
+        return set()
+    files = manifest.get("files")
+    if isinstance(files, list):
+        return {f for f in files if isinstance(f, str) and f == Path(f).name}
+    variants = manifest.get("variants")
+    ok = [v for v, info in variants.items() if isinstance(info, dict) and info.get("status") == "ok"] \
+        if isinstance(variants, dict) else []
+    return set(run_file_names(ok))
+
+
+def _writable_ancestor(path: Path) -> Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def check_output_dir(out_dir: Path | str, variants: list[str]) -> Path:
+    """Check before solving that a run of ``variants`` may write ``out_dir``; returns it resolved.
+
+    Refuses (OutputError) a path that is a file, too long, not writable, or that
+    holds a file the run would write but did not write before (a user's)."""
+    out_dir = Path(out_dir).expanduser().resolve()
+    fix = "Fix: choose another --out"
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"{out_dir}: exists and is not a folder. {fix} (a folder, new or from a previous run)")
+    if len(out_dir.name.encode()) + _NAME_ROOM > NAME_MAX or len(str(out_dir).encode()) > PATH_MAX:
+        raise OutputError(f"{out_dir}: the folder name is too long for the file system (at most "
+                          f"{NAME_MAX - _NAME_ROOM} bytes, path at most {PATH_MAX}). {fix} with a shorter name")
+    for target in (_writable_ancestor(out_dir), _writable_ancestor(out_dir.parent)):
+        if not os.access(target, os.W_OK | os.X_OK):
+            raise OutputError(f"{target}: not writable, so results cannot be written to {out_dir}. "
+                              f"{fix}, or make {target} writable")
+    previous = out_dir.with_name(out_dir.name + PREVIOUS_SUFFIX)
+    if os.path.lexists(previous) and (previous.is_symlink() or not previous.is_dir()):
+        raise OutputError(f"{previous}: exists and is not a folder, so the previous results cannot be kept there. "
+                          "Fix: move or rename it, or choose another --out")
+    if out_dir.is_dir():
+        _check_not_users(out_dir, run_file_names(variants))
     return out_dir
 
 
-def _swap_in(tmp: Path, out_dir: Path) -> None:
-    """Replace ``out_dir`` by ``tmp``, keeping the old one as ``<name>.previous`` and the user's extra files."""
-    if out_dir.exists():
-        for entry in out_dir.iterdir():
-            ours = entry.name in RUN_FILES or entry.suffix == ".mcap"
-            if not ours and not (tmp / entry.name).exists():
-                shutil.copytree(entry, tmp / entry.name) if entry.is_dir() else shutil.copy2(entry, tmp / entry.name)
-        previous = out_dir.with_name(out_dir.name + ".previous")
-        if previous.exists():
-            shutil.rmtree(previous)
-        os.replace(out_dir, previous)
-    os.replace(tmp, out_dir)
+def _check_not_users(out_dir: Path, names: list[str]) -> None:
+    """Each file the run would replace must be a regular file a previous run listed."""
+    owned = owned_files(out_dir)
+    for name in names:
+        path = out_dir / name
+        if not os.path.lexists(path):
+            continue
+        if name not in owned or path.is_symlink() or not path.is_file():
+            raise OutputError(f"{path}: not written by a previous run (not a file listed in {out_dir / RUN_FILES[-1]})"
+                              f"; the run does not replace files of yours. Fix: move or rename it, or choose "
+                              "another --out")
+
+
+# --- writing ----------------------------------------------------------------
+
+@contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM (delivered afterwards) while files are moved into place."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    try:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    except (AttributeError, ValueError, OSError):  # not the main thread, or no pthread_sigmask
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_staging(folder: Path) -> list[Path]:
+    """Remove staging folders (ours, by name) left in ``folder`` by runs that were killed; returns them."""
+    removed = []
+    if not folder.is_dir():
+        return removed
+    for entry in folder.iterdir():
+        for prefix in (STAGING_PREFIX, f".{folder.name}{PREVIOUS_SUFFIX}-"):
+            if entry.name.startswith(prefix) and entry.is_dir() and not entry.is_symlink():
+                pid = entry.name[len(prefix):].split("-", 1)[0]
+                if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+                    shutil.rmtree(entry, ignore_errors=True)
+                    removed.append(entry)
+    return removed
+
+
+def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
+              not_run: list[str]) -> dict:
+    return {
+        "study": study.name,
+        "study_file": str(study_file),
+        "study_hash": study.digest(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "package_versions": package_versions(),
+        "study_definition": study.model_dump(mode="json"),
+        "model_info": model_info(study.plant),
+        "t_d_s": study.trajectory.duration_s,
+        "t_stop_s": study.simulation.t_stop_s,
+        "files": files,
+        "interrupted": bool(not_run),
+        "not_run": not_run,
+        "variants": {
+            r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
+                     "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
+                     "build_time_s": r.build_time_s,
+                     "solver": r.stats.as_dict() if r.stats else None}
+            for r in runs
+        },
+    }
+
+
+def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file: Path | str,
+                 not_run: list[str]) -> list[str]:
+    """Write every result file of ``runs`` into ``folder``; returns their names (manifest last)."""
+    ok = [r for r in runs if r.status == "ok"]
+    timeseries = pd.concat([r.timeseries for r in ok], ignore_index=True)
+    metrics = study_metrics(timeseries, study)
+    comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
+    paper = paper_comparison(metrics)
+    _write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
+                   units=True)
+    _write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
+    _write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
+    _write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+    derived = study.plant.derived()
+    for r in ok:
+        write_mcap(folder / f"{r.name}.mcap", r.timeseries, derived)
+    files = run_file_names([r.name for r in ok])
+    manifest = _manifest(study, runs, study_file, files, not_run)
+    (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
+    return files
+
+
+def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "",
+                  not_run: list[str] | None = None) -> Path:
+    """Write all results of ``runs`` into ``out_dir`` atomically; returns ``out_dir``.
+
+    ``not_run`` names variants an interruption left out (recorded in the manifest).
+    Raises :class:`NothingToWrite` (nothing touched) when no run succeeded and
+    :class:`OutputError` when the folder may not or cannot be written (the previous
+    results stay as they were)."""
+    out_dir = Path(out_dir)
+    ok = [r.name for r in runs if r.status == "ok"]
+    if not ok:
+        raise NothingToWrite(f"no variant succeeded, so nothing was written; the previous results in {out_dir} "
+                             "(if any) are as they were. Fix: see the errors above")
+    out_dir = check_output_dir(out_dir, ok)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_staging(out_dir)
+        remove_stale_staging(out_dir.parent)
+        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
+    except OSError as exc:
+        raise _write_error(out_dir, exc) from None
+    try:
+        files = _write_files(study, runs, staging, study_file, not_run or [])
+        with _signals_held():
+            _swap_in(staging, out_dir, files)
+    except OSError as exc:
+        raise _write_error(out_dir, exc) from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out_dir
+
+
+def _write_error(out_dir: Path, exc: OSError) -> OutputError:
+    where = exc.filename or out_dir
+    return OutputError(f"{where}: could not write results ({exc.strerror or exc}); the previous results in "
+                       f"{out_dir} are as they were. Fix: free disk space or make {out_dir} writable, or choose "
+                       "another --out", bad_input=False)
+
+
+def _swap_in(staging: Path, out_dir: Path, files: list[str]) -> None:
+    """Move the previous run's files to ``<name>.previous`` and the new ones from ``staging`` into ``out_dir``."""
+    _check_not_users(out_dir, files)
+    old = sorted(n for n in owned_files(out_dir) if (out_dir / n).is_file() and not (out_dir / n).is_symlink())
+    if old:
+        parent = out_dir.parent
+        keep = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{PREVIOUS_SUFFIX}-{os.getpid()}-", dir=parent))
+        for name in sorted(old, key=lambda n: n == RUN_FILES[-1]):  # the manifest last
+            os.replace(out_dir / name, keep / name)
+        previous = parent / (out_dir.name + PREVIOUS_SUFFIX)
+        if previous.is_dir() and not previous.is_symlink():
+            trash = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{PREVIOUS_SUFFIX}-{os.getpid()}-", dir=parent))
+            os.replace(previous, trash / previous.name)
+            os.replace(keep, previous)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(keep, previous)
+    for name in files:
+        os.replace(staging / name, out_dir / name)
 
 
 # --- reading a results folder (plots, reports, compare) ---
@@ -218,9 +406,31 @@ def _read_manifest(directory: Path) -> dict:
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise ResultsError(f"{path}: missing keys {', '.join(missing)}; {FIX}")
-    if not isinstance(manifest["variants"], dict) or not manifest["variants"]:
-        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record; {FIX}")
+    variants = manifest["variants"]
+    if not isinstance(variants, dict) or not variants or not all(isinstance(v, dict) for v in variants.values()):
+        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record (an object); {FIX}")
+    for key in ("t_d_s", "t_stop_s"):
+        value = manifest[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ResultsError(f"{path}: '{key}' must be a positive number of seconds, not {value!r}; {FIX}")
+    if not isinstance(manifest["study"], str):
+        raise ResultsError(f"{path}: 'study' must be the study's name (a string); {FIX}")
     return manifest
+
+
+#: What compare / plot / report write into a results folder, and of which type each must be.
+OUTPUT_ENTRIES = {"figures": "folder", "report.html": "file", "report.md": "file", "comparison.md": "file"}
+
+
+def _check_output_entries(directory: Path) -> None:
+    """The names compare/plot/report write must not be taken by something of another type."""
+    for name, kind in OUTPUT_ENTRIES.items():
+        path = directory / name
+        if not os.path.lexists(path):
+            continue
+        if (kind == "folder" and not path.is_dir()) or (kind == "file" and not path.is_file()):
+            raise ResultsError(f"{path}: must be a {kind} (compare, plot and report write it), but is not. "
+                               "Fix: move or rename it")
 
 
 def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
@@ -230,6 +440,7 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
         raise ResultsError(f"{directory}: no such results directory; {FIX} "
                            "(results land in results/<study>/)")
     results = Results(directory=directory, manifest=_read_manifest(directory))
+    _check_output_entries(directory)
     for key in tables:
         setattr(results, key, _read_table(directory, key))
     if results.timeseries is not None and not results.ok_variants():

@@ -10,9 +10,12 @@ from dataclasses import asdict, dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import BDF, LSODA, OdeSolution, Radau
 
 STIFF_METHODS = ("Radau", "BDF", "LSODA")
+_SOLVERS = {"Radau": Radau, "BDF": BDF, "LSODA": LSODA}
+#: Progress is reported at most this often [s of wall time], so the callback stays cheap.
+PROGRESS_INTERVAL_S = 0.1
 
 
 @dataclass
@@ -42,6 +45,25 @@ class SolverFailure(RuntimeError):
         self.stats = stats
 
 
+@dataclass(frozen=True)
+class SolverLimits:
+    """Work allowed for one integration; ``names`` say how the user raises each (for messages)."""
+
+    max_steps: int | None = None
+    max_wall_time_s: float | None = None
+    steps_name: str = "max_steps"
+    wall_time_name: str = "max_wall_time_s"
+
+    def exceeded(self, steps: int, elapsed_s: float) -> str | None:
+        """Which limit ``steps`` / ``elapsed_s`` [s] break, as a sentence, or None."""
+        if self.max_steps is not None and steps >= self.max_steps:
+            return f"{steps} steps reached the limit {self.steps_name} = {self.max_steps}"
+        if self.max_wall_time_s is not None and elapsed_s >= self.max_wall_time_s:
+            return (f"{elapsed_s:.1f} s of wall time reached the limit {self.wall_time_name} = "
+                    f"{self.max_wall_time_s:g} s")
+        return None
+
+
 @dataclass
 class Trajectory:
     """Samples on the output grid: ``t`` (n,) [s] and ``x`` (n, n_x)."""
@@ -49,6 +71,14 @@ class Trajectory:
     t: np.ndarray
     x: np.ndarray
     stats: SolverStats
+
+
+def _largest_states(x: np.ndarray, atol, state_names) -> list[str]:
+    """Names of the (at most 3) entries of ``x`` largest relative to their tolerance; non-finite ones first."""
+    scale = np.abs(x) / np.maximum(np.broadcast_to(atol, x.shape), 1e-300)
+    worst = np.argsort(np.nan_to_num(scale, nan=np.inf))[::-1][:3]
+    names = [state_names[i] if state_names else f"x[{i}]" for i in worst]
+    return [n for n, i in zip(names, worst) if not np.isfinite(x[i])] or names
 
 
 def integrate(
@@ -63,30 +93,53 @@ def integrate(
     atol: float | np.ndarray = 1e-10,
     max_step: float = np.inf,
     state_names: tuple[str, ...] | None = None,
+    limits: SolverLimits | None = None,
+    on_time: Callable[[float], None] | None = None,
 ) -> Trajectory:
-    """Integrate x' = fun(t, x) on [0, t_stop] with a stiff method and an exact Jacobian.
+    """Integrate x' = fun(t, x) on [0, t_stop] [s] with a stiff method and an exact Jacobian.
 
+    Steps the scipy solver one step at a time (the same numerics as ``solve_ivp``),
+    so ``limits`` (steps, wall time [s]) are enforced between steps and
+    ``on_time(t)`` sees the simulated time [s] at most every PROGRESS_INTERVAL_S.
     Raises :class:`SolverFailure` with the failure time and the state entries that
-    grew largest relative to their tolerance when the solver gives up.
+    grew largest relative to their tolerance when the solver gives up or a limit is hit.
     """
     if method not in STIFF_METHODS:
         raise ValueError(f"method must be one of {STIFF_METHODS}, not {method!r}")
+    limits = limits or SolverLimits()
     kwargs = {} if jac is None else {"jac": jac}
     start = time.perf_counter()
-    sol = solve_ivp(
-        fun, (0.0, t_stop), np.asarray(x0, float), method=method, rtol=rtol, atol=atol,
-        dense_output=True, max_step=max_step, **kwargs,
-    )
+    solver = _SOLVERS[method](fun, 0.0, np.asarray(x0, float), t_stop, rtol=rtol, atol=atol, max_step=max_step,
+                              **kwargs)
+    times, pieces, problem, limited, reported = [0.0], [], None, False, start
+    while solver.status == "running":
+        message = solver.step()
+        if solver.status == "failed":
+            problem = message or "the solver failed"
+            break
+        times.append(solver.t)
+        pieces.append(solver.dense_output())
+        now = time.perf_counter()
+        problem = limits.exceeded(len(pieces), now - start) if solver.status == "running" else None
+        if problem:
+            problem = f"stopped: {problem}. Fix: raise the limit (limits: in the study file) if the run is " \
+                      "meant to be this long, or check the gains for an unreasonably stiff loop"
+            limited = True
+            break
+        if on_time and now - reported >= PROGRESS_INTERVAL_S:
+            on_time(solver.t)
+            reported = now
     wall = time.perf_counter() - start
-    stats = SolverStats(method, len(sol.t) - 1, int(sol.nfev), int(sol.njev), int(sol.nlu), wall,
-                        bool(sol.success), str(sol.message))
-    if not sol.success:
-        last = sol.y[:, -1]
-        scale = np.abs(last) / np.maximum(np.broadcast_to(atol, last.shape), 1e-300)
-        worst = np.argsort(scale)[::-1][:3]
-        names = [state_names[i] if state_names else f"x[{i}]" for i in worst]
-        bad = [n for n, i in zip(names, worst) if not np.isfinite(last[i])] or names
-        raise SolverFailure(f"{method} failed at t = {sol.t[-1]:.6g} s: {sol.message}; largest states: "
-                            + ", ".join(bad), float(sol.t[-1]), bad, stats)
-    grid = np.asarray(t_eval, float) if t_eval is not None else sol.t
-    return Trajectory(grid, sol.sol(grid).T, stats)
+    success = problem is None
+    stats = SolverStats(method, len(pieces), int(solver.nfev), int(solver.njev), int(solver.nlu), wall, success,
+                        "The solver successfully reached the end of the integration interval." if success
+                        else problem)
+    if not success:
+        bad = [] if limited else _largest_states(solver.y, atol, state_names)
+        states = f"; largest states: {', '.join(bad)}" if bad else ""
+        raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {problem}{states}", float(solver.t), bad,
+                            stats)
+    if on_time:
+        on_time(solver.t)
+    grid = np.asarray(t_eval, float) if t_eval is not None else np.asarray(times)
+    return Trajectory(grid, OdeSolution(times, pieces)(grid).T, stats)
