@@ -141,6 +141,7 @@ def check_output_dir(out_dir: Path | str, variants: list[str]) -> Path:
                           "Fix: move or rename it, or choose another --out")
     if out_dir.is_dir():
         _check_not_users(out_dir, run_file_names(variants))
+        check_output_entries(out_dir)
     return out_dir
 
 
@@ -422,7 +423,7 @@ def _read_manifest(directory: Path) -> dict:
 OUTPUT_ENTRIES = {"figures": "folder", "report.html": "file", "report.md": "file", "comparison.md": "file"}
 
 
-def _check_output_entries(directory: Path) -> None:
+def check_output_entries(directory: Path) -> None:
     """The names compare/plot/report write must not be taken by something of another type."""
     for name, kind in OUTPUT_ENTRIES.items():
         path = directory / name
@@ -440,7 +441,7 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
         raise ResultsError(f"{directory}: no such results directory; {FIX} "
                            "(results land in results/<study>/)")
     results = Results(directory=directory, manifest=_read_manifest(directory))
-    _check_output_entries(directory)
+    check_output_entries(directory)
     for key in tables:
         setattr(results, key, _read_table(directory, key))
     if results.timeseries is not None and not results.ok_variants():

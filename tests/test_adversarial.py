@@ -348,7 +348,7 @@ def _edit_manifest(directory: Path, **changes) -> None:
 
 
 @pytest.mark.parametrize("damage", sorted(DAMAGES))
-def test_18_hand_damaged_results_folders(damage, tmp_path):
+def test_18_hand_damaged_results_folders(damage, short, tmp_path):
     directory = write_synthetic_results(tmp_path / "res")
     mutate, expected = DAMAGES[damage]
     mutate(directory)
@@ -357,6 +357,9 @@ def test_18_hand_damaged_results_folders(damage, tmp_path):
         result, message = _invoke(command, directory)
         assert result.exit_code == 2, (command, message)
         assert expected in message and "Traceback" not in message, (command, message)
+    if damage.startswith(("figures", "report")):  # `run` would draw there: refused before solving
+        result, message = _invoke("run", short["path"], "--out", directory)
+        assert result.exit_code == 2 and expected in message, message
     assert _snapshot(directory) == before
 
 
