@@ -29,12 +29,14 @@ def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path) -> RunO
     """Run with a progress bar of simulated time per variant; Ctrl-C or SIGTERM keeps the finished ones."""
     t_stop = study.simulation.t_stop_s
     with _progress_bar() as bar, sigterm_as_interrupt():
-        tasks = {name: bar.add_task(f"{name}: waiting", total=t_stop) for name in wanted}
+        tasks = {name: bar.add_task(f"{name}: waiting", total=t_stop, start=False) for name in wanted}
 
         def progress(name: str, event: str) -> None:
             if event == "start":
+                bar.start_task(tasks[name])
                 bar.update(tasks[name], description=f"{name}: build + {study.simulation.method}")
             else:
+                bar.stop_task(tasks[name])
                 bar.update(tasks[name], description=f"{name}: {event}")
 
         def on_time(name: str, t: float) -> None:

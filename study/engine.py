@@ -19,7 +19,7 @@ from .closedloop import TYPICAL_SIZE, ClosedLoop
 from .controller import build_controller
 from .kinematics import KinematicsError
 from .plant import PlantModel
-from .solver import SolverFailure, SolverLimits, SolverStats, integrate
+from .solver import SolverFailure, SolverStats, integrate
 from .spec import ControllerSpec, Study
 
 
@@ -86,13 +86,6 @@ def absolute_tolerances(study: Study) -> np.ndarray:
     return study.simulation.atol_scale * TYPICAL_SIZE
 
 
-def solver_limits(study: Study) -> SolverLimits:
-    """The study's per-variant limits on solver steps and wall time, named as in the study file."""
-    lim = study.limits
-    return SolverLimits(lim.max_solver_steps, lim.max_wall_time_s, "limits.max_solver_steps",
-                        "limits.max_wall_time_s")
-
-
 def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = None, *,
                 on_time: Callable[[float], None] | None = None) -> VariantRun:
     """Build and integrate one controller variant on the study's plant.
@@ -108,7 +101,7 @@ def run_variant(study: Study, spec: ControllerSpec, plant: PlantModel | None = N
     try:
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
                          rtol=sim.rtol, atol=absolute_tolerances(study), state_names=loop.state_names,
-                         limits=solver_limits(study), on_time=on_time)
+                         limits=study.limits.solver_limits(), on_time=on_time)
         frame = sample_timeseries(study, loop, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s)

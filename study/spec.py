@@ -14,12 +14,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
+from scipy.optimize import minimize_scalar
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_serializer, model_serializer,
                       model_validator)
 from pydantic_core import PydanticCustomError
 
 from .kinematics import Kinematics, KinematicsError, DEFAULT_CONDITION_LIMIT
 from .parameters import PlantParameters, Source
+from .solver import SolverLimits
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .trajectory import Trajectory
 
@@ -82,6 +84,11 @@ class LimitsSpec(BaseModel):
                                     "(t_stop_s / output_step_s + 1), checked before solving")
     max_solver_steps: int = Field(200_000, gt=0, description="integrator steps per variant")
     max_wall_time_s: float = Field(600.0, gt=0, description="wall-clock time of one variant's solve [s]")
+
+    def solver_limits(self) -> SolverLimits:
+        """The per-variant limits on solver steps and wall time [s], named as in the study file."""
+        return SolverLimits(self.max_solver_steps, self.max_wall_time_s, "limits.max_solver_steps",
+                            "limits.max_wall_time_s")
 
 
 class Gains(BaseModel):
@@ -341,6 +348,7 @@ def _check_plant_records(data: dict, path: Path) -> None:
 
 
 TRAJECTORY_SAMPLES = 241  # poses checked along [0, t_d] before refining between them
+PEAKS_REFINED = 3  # largest sampled condition numbers searched around for a peak between samples
 _TRAJECTORY_FIX = ("Fix: move the trajectory (start, displacement) inside the workspace and away from "
                    "singularities, or change the plant geometry.")
 
@@ -361,30 +369,47 @@ def _singular_crossing(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float
     return 0.5 * (t_a + t_b)
 
 
+def _condition_peak(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float) -> tuple[float, float]:
+    """The largest condition number on [t_a, t_b] [s] and its time (bounded scalar search)."""
+    def negative(t: float) -> float:
+        return -kin.condition_number(traj.evaluate([t])[0, 0])
+
+    found = minimize_scalar(negative, bounds=(t_a, t_b), method="bounded", options={"xatol": 1e-6 * (t_b - t_a)})
+    return -float(found.fun), float(found.x)
+
+
 def check_trajectory_reachable(study: Study, path: Path | str = "<study>") -> None:
     """Every pose of the desired trajectory must be reachable and away from singularities.
 
     The poses are checked at :data:`TRAJECTORY_SAMPLES` times; where det(dtheta/deta)
     changes sign between two of them the path crosses a singularity, which bisection
-    locates however narrow the spike of the condition number is.
+    locates however narrow the spike of the condition number is, and around the
+    largest sampled condition numbers a bounded search finds peaks between samples.
     """
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     traj = study.trajectory.build()
     times = np.linspace(0.0, study.trajectory.duration_s, TRAJECTORY_SAMPLES)
     poses = traj.evaluate(times)[:, 0, :]
-    signs = []
+    signs, conds = [], []
     for t, pose in zip(times, poses):
         try:
             kin.check_pose(pose)
         except KinematicsError as exc:
             raise StudyError(f"{path}: trajectory: at t = {t:.4g} s the desired {exc}. {_TRAJECTORY_FIX}") from None
         signs.append(np.sign(_determinant(kin, pose)))
+        conds.append(kin.condition_number(pose))
     for k in np.flatnonzero(np.diff(signs)):
         t_s = _singular_crossing(kin, traj, times[k], times[k + 1])
         pose = traj.evaluate([t_s])[0, 0]
         raise StudyError(f"{path}: trajectory: the desired path crosses a singularity near t = {t_s:.4g} s "
                          f"(pose x={pose[0]:.6g} m, y={pose[1]:.6g} m, phi={pose[2]:.6g} rad: det(dtheta/deta) "
                          f"changes sign, the condition number exceeds any limit). {_TRAJECTORY_FIX}")
+    for k in np.argsort(conds)[::-1][:PEAKS_REFINED]:
+        peak, t_p = _condition_peak(kin, traj, times[max(k - 1, 0)], times[min(k + 1, len(times) - 1)])
+        if peak > study.condition_limit:
+            raise StudyError(f"{path}: trajectory: near t = {t_p:.4g} s the desired pose is near a singularity: "
+                             f"condition number {peak:.3g} exceeds condition_limit = {study.condition_limit:.3g} "
+                             f"between the sampled poses. {_TRAJECTORY_FIX}")
 
 
 def parse_study(data: Any, path: Path | str = "<study>") -> Study:

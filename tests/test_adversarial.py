@@ -15,6 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from typer.testing import CliRunner
@@ -24,7 +25,8 @@ from pm3rrr.cli.main import app
 from pm3rrr.study import engine, execution, results
 from pm3rrr.study.results import OutputError, check_output_dir, remove_stale_staging, write_results
 from pm3rrr.study.solver import SolverLimits
-from pm3rrr.study.spec import StudyError, load_study
+from pm3rrr.study.kinematics import Kinematics
+from pm3rrr.study.spec import StudyError, _condition_peak, load_study
 from pm3rrr.study.studyfile import MAX_STUDY_FILE_BYTES
 from synthetic_results import write_synthetic_results
 
@@ -207,6 +209,16 @@ def test_09_a_singularity_between_samples_is_found_before_solving(phi, tmp_path)
     assert result.exit_code == 2
     assert "trajectory" in message and "crosses a singularity" in message and "Fix" in message
     assert not (tmp_path / "o").exists()
+
+
+def test_09_the_peak_search_between_samples_finds_the_dense_maximum():
+    study = load_study("configs/paper.yaml")
+    kin = Kinematics(study.plant.derived())
+    traj = study.trajectory.build()
+    t_a, t_b = 0.0, study.trajectory.duration_s
+    dense = max(kin.condition_number(p) for p in traj.evaluate(np.linspace(t_a, t_b, 401))[:, 0, :])
+    peak, t_peak = _condition_peak(kin, traj, t_a, t_b)
+    assert peak >= dense * (1 - 1e-6) and t_a <= t_peak <= t_b
 
 
 def test_10_duplicate_keys_are_rejected(tmp_path):
