@@ -36,16 +36,22 @@ def run_and_write(study: Study, variants: list[str], out_dir: Path, study_file: 
     """Run ``variants`` (each once) and write their results to ``out_dir`` if any succeeded.
 
     On KeyboardInterrupt the finished variants are written (if one succeeded) and the
-    outcome says ``interrupted``; errors of writing (OutputError) propagate."""
+    outcome says ``interrupted``; an unexpected error is raised again after the finished
+    variants are written; errors of writing (OutputError) propagate."""
     wanted = list(dict.fromkeys(variants))
     outcome = RunOutcome()
+    crash: Exception | None = None
     try:
         run_study(study, wanted, progress, on_time=on_time, on_done=outcome.runs.append)
     except KeyboardInterrupt:
         outcome.interrupted = True
+    except Exception as exc:  # an unexpected error in one variant: keep the finished ones, then report it
+        outcome.interrupted, crash = True, exc
     done = {r.name for r in outcome.runs}
     outcome.not_run = [v for v in wanted if v not in done]
     if outcome.any_ok:
         outcome.written = write_results(study, outcome.runs, out_dir, study_file,
                                         not_run=outcome.not_run if outcome.interrupted else None)
+    if crash is not None:
+        raise crash
     return outcome

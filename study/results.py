@@ -185,19 +185,47 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def remove_stale_staging(folder: Path) -> list[Path]:
-    """Remove staging folders (ours, by name) left in ``folder`` by runs that were killed; returns them."""
-    removed = []
-    if not folder.is_dir():
-        return removed
-    for entry in folder.iterdir():
-        for prefix in (STAGING_PREFIX, f".{folder.name}{PREVIOUS_SUFFIX}-"):
-            if entry.name.startswith(prefix) and entry.is_dir() and not entry.is_symlink():
-                pid = entry.name[len(prefix):].split("-", 1)[0]
-                if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-                    shutil.rmtree(entry, ignore_errors=True)
-                    removed.append(entry)
-    return removed
+def _keep_prefix(out_dir: Path) -> str:
+    return f".{out_dir.name}{PREVIOUS_SUFFIX}-keep-"
+
+
+def _trash_prefix(out_dir: Path) -> str:
+    return f".{out_dir.name}{PREVIOUS_SUFFIX}-trash-"
+
+
+def _is_stale(entry: Path, prefixes: tuple[str, ...]) -> bool:
+    """A folder named ``<prefix><pid>-...`` whose process is gone."""
+    if not entry.is_dir() or entry.is_symlink():
+        return False
+    for prefix in prefixes:
+        if entry.name.startswith(prefix):
+            pid = entry.name[len(prefix):].split("-", 1)[0]
+            return pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid))
+    return False
+
+
+def _is_legacy_temporary(entry: Path, name: str) -> bool:
+    """``.<name>.XXXXXXXX`` of versions before the staging folder, holding only run files."""
+    tail = entry.name[len(name) + 2:]
+    if not entry.name.startswith(f".{name}.") or len(tail) != 8 or not entry.is_dir() or entry.is_symlink():
+        return False
+    return all(p.is_file() and (p.name in RUN_FILES or p.suffix == ".mcap") for p in entry.iterdir())
+
+
+def remove_stale_staging(out_dir: Path) -> list[Path]:
+    """Remove what killed runs left: staging in ``out_dir``, replaced previous results and
+    temporary folders of older versions beside it; returns the folders removed.
+
+    A folder of previous results being moved (``_keep_prefix``) is never removed: after a
+    SIGKILL in the middle of the swap it holds the only copy of the previous results."""
+    out_dir = Path(out_dir)
+    candidates = [p for p in out_dir.iterdir() if _is_stale(p, (STAGING_PREFIX,))] if out_dir.is_dir() else []
+    if out_dir.parent.is_dir():
+        candidates += [p for p in out_dir.parent.iterdir()
+                       if _is_stale(p, (_trash_prefix(out_dir),)) or _is_legacy_temporary(p, out_dir.name)]
+    for entry in candidates:
+        shutil.rmtree(entry, ignore_errors=True)
+    return candidates
 
 
 def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
@@ -264,7 +292,6 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_staging(out_dir)
-        remove_stale_staging(out_dir.parent)
         staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
     except OSError as exc:
         raise _write_error(out_dir, exc) from None
@@ -292,12 +319,12 @@ def _swap_in(staging: Path, out_dir: Path, files: list[str]) -> None:
     old = sorted(n for n in owned_files(out_dir) if (out_dir / n).is_file() and not (out_dir / n).is_symlink())
     if old:
         parent = out_dir.parent
-        keep = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{PREVIOUS_SUFFIX}-{os.getpid()}-", dir=parent))
+        keep = Path(tempfile.mkdtemp(prefix=f"{_keep_prefix(out_dir)}{os.getpid()}-", dir=parent))
         for name in sorted(old, key=lambda n: n == RUN_FILES[-1]):  # the manifest last
             os.replace(out_dir / name, keep / name)
         previous = parent / (out_dir.name + PREVIOUS_SUFFIX)
         if previous.is_dir() and not previous.is_symlink():
-            trash = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}{PREVIOUS_SUFFIX}-{os.getpid()}-", dir=parent))
+            trash = Path(tempfile.mkdtemp(prefix=f"{_trash_prefix(out_dir)}{os.getpid()}-", dir=parent))
             os.replace(previous, trash / previous.name)
             os.replace(keep, previous)
             shutil.rmtree(trash, ignore_errors=True)

@@ -14,6 +14,8 @@ from scipy.integrate import BDF, LSODA, OdeSolution, Radau
 
 STIFF_METHODS = ("Radau", "BDF", "LSODA")
 _SOLVERS = {"Radau": Radau, "BDF": BDF, "LSODA": LSODA}
+#: Errors a step may raise on a diverging model (CasADi raises RuntimeError); they fail the run, not the program.
+NUMERICAL_ERRORS = (ArithmeticError, ValueError, RuntimeError)
 #: Progress is reported at most this often [s of wall time], so the callback stays cheap.
 PROGRESS_INTERVAL_S = 0.1
 
@@ -113,7 +115,11 @@ def integrate(
                               **kwargs)
     times, pieces, problem, limited, reported = [0.0], [], None, False, start
     while solver.status == "running":
-        message = solver.step()
+        try:
+            message = solver.step()
+        except NUMERICAL_ERRORS as exc:  # e.g. a model evaluated at non-finite states
+            problem = f"the step raised {type(exc).__name__}: {exc}"
+            break
         if solver.status == "failed":
             problem = message or "the solver failed"
             break

@@ -24,7 +24,7 @@ from pm3rrr.cli import common
 from pm3rrr.cli.main import app
 from pm3rrr.study import engine, execution, results
 from pm3rrr.study.results import OutputError, check_output_dir, remove_stale_staging, write_results
-from pm3rrr.study.solver import SolverLimits
+from pm3rrr.study.solver import SolverFailure, SolverLimits, integrate
 from pm3rrr.study.kinematics import Kinematics
 from pm3rrr.study.spec import StudyError, _condition_peak, load_study
 from pm3rrr.study.studyfile import MAX_STUDY_FILE_BYTES
@@ -114,7 +114,9 @@ def test_02_user_files_with_run_file_names_are_never_moved(short, previous, tmp_
     assert (fresh / "metrics.parquet").read_bytes() == b"the user's own table"
 
 
-def test_03_interruption_keeps_the_finished_variants(short, previous, tmp_path, monkeypatch):
+@pytest.mark.parametrize("error, code, said", [(KeyboardInterrupt, 130, "interrupted before bs_soft"),
+                                               (RuntimeError, 1, "internal error (RuntimeError")])
+def test_03_interruption_keeps_the_finished_variants(error, code, said, short, previous, tmp_path, monkeypatch):
     out, before = previous
     data = _short_data()
     data["controllers"].append({"name": "bs_soft", "kind": "bs", "gains": {"c1": 20.0, "c2": 20.0}})
@@ -124,15 +126,15 @@ def test_03_interruption_keeps_the_finished_variants(short, previous, tmp_path, 
     def interrupted_at_second(study_, wanted, progress=None, **kw):
         def progress_(name, event):
             if name == "bs_soft" and event == "start":
-                raise KeyboardInterrupt
+                raise error
             if progress:
                 progress(name, event)
         return real(study_, wanted, progress_, **kw)
 
     monkeypatch.setattr(execution, "run_study", interrupted_at_second)
     result, message = _invoke("run", study, "--out", out)
-    assert result.exit_code == 130, message
-    assert "interrupted before bs_soft" in message and "finished variants were written" in message
+    assert result.exit_code == code, message
+    assert said in message and (code == 1 or "finished variants were written" in message)
     manifest = json.loads((out / "manifest.json").read_text())
     assert list(manifest["variants"]) == ["bs"] and manifest["interrupted"] and manifest["not_run"] == ["bs_soft"]
     assert _snapshot(tmp_path / "r.previous") == {k: v for k, v in before.items()}
@@ -176,6 +178,17 @@ def test_06_huge_gains_stop_at_the_step_limit(previous, tmp_path):
     assert _snapshot(out) == before
     wall = SolverLimits(max_wall_time_s=5.0, wall_time_name="limits.max_wall_time_s").exceeded(10, 6.0)
     assert "limits.max_wall_time_s = 5 s" in wall
+
+
+def test_06_a_model_error_fails_the_variant_not_the_program():
+    def rhs(t, x):
+        if t > 0.5:
+            raise RuntimeError("Error in Function::call for 'closed_loop'")
+        return -x
+
+    with pytest.raises(SolverFailure) as info:
+        integrate(rhs, None, np.array([1.0]), 1.0, state_names=("x",))
+    assert "raised RuntimeError" in str(info.value) and 0.0 < info.value.t_fail_s <= 0.5  # last accepted step
 
 
 # --- bad values that pass validation --------------------------------------------
@@ -343,7 +356,11 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
     stale = out / f"{results.STAGING_PREFIX}{dead.pid}-abcd"
     stale.mkdir()
     (stale / "timeseries.parquet").write_bytes(b"half")
-    assert remove_stale_staging(out) == [stale] and not stale.exists()
+    legacy = tmp_path / ".r.ab12cd34"  # the temporary folder of versions before the staging folder
+    legacy.mkdir()
+    (legacy / "manifest.json").write_text("{}")
+    assert sorted(remove_stale_staging(out)) == sorted([stale, legacy])
+    assert not stale.exists() and not legacy.exists() and _snapshot(out) == before
 
 
 DAMAGES = {
