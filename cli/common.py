@@ -11,7 +11,8 @@ from rich.console import Console
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from pm3rrr.study.results import OutputError, ResultsError
+from pm3rrr.study.outdir import OutputError
+from pm3rrr.study.results import ResultsError
 from pm3rrr.study.spec import Study, StudyError, load_study
 
 console = Console()

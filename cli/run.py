@@ -11,8 +11,8 @@ from rich.table import Table
 
 from pm3rrr.study.execution import RunOutcome, run_and_write
 from pm3rrr.study.report import write_report
-from pm3rrr.study.results import (OutputError, ResultsError, atomic_write_bytes, check_output_dir,
-                                  load_results)
+from pm3rrr.study.outdir import OutputError, check_output_dir
+from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
 from pm3rrr.study.tables import comparison_markdown, metrics_table, reductions_table
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit

@@ -2,7 +2,8 @@
 
 ``results/<study>/`` holds ``timeseries.parquet``, ``metrics.parquet``,
 ``comparisons.parquet``, ``paper_comparison.parquet``, ``manifest.json`` and one
-``<variant>.mcap`` per successful run.  The run owns only the files it wrote:
+``<variant>.mcap`` per successful run (:mod:`.outdir` says what a run may replace
+and swaps the files in).  The run owns only the files it wrote:
 the manifest lists them (``files``), and a later run replaces those and nothing
 else.  Everything is first written to a staging folder inside the results folder
 and then moved into place with signals held, so a failed, refused or interrupted
@@ -18,9 +19,7 @@ import math
 import os
 import platform
 import shutil
-import signal
 import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
@@ -36,36 +35,12 @@ from .engine import VariantRun
 from .mcaplog import write_mcap
 from .metrics import compare, study_metrics
 from .modelinfo import model_info
+from .outdir import (RUN_FILES, NothingToWrite, OutputError, check_output_dir, check_output_entries,  # noqa: F401
+                     new_staging, run_file_names, signals_held, swap_in, write_error)
 from .paper import paper_comparison
 from .spec import Study
 
-RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
-             "manifest.json")
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
-STAGING_PREFIX = ".pm3rrr-staging-"  # + "<pid>-<random>": a run's unfinished writes
-PREVIOUS_SUFFIX = ".previous"
-NAME_MAX = 255  # bytes in one file name (Linux, macOS)
-PATH_MAX = 4000  # bytes in a path, with room for the file names below it
-_NAME_ROOM = len(PREVIOUS_SUFFIX) + len(STAGING_PREFIX) + 24  # staging and previous names built from it
-
-
-class OutputError(ValueError):
-    """A results folder the run may not or cannot write; the message names the path and the fix.
-
-    ``bad_input`` is True when the user can fix it before running (exit 2), False
-    for a failure while writing (exit 1)."""
-
-    def __init__(self, message: str, bad_input: bool = True):
-        super().__init__(message)
-        self.bad_input = bad_input
-
-
-class NothingToWrite(OutputError):
-    """No variant succeeded: the previous results are left as they were."""
-
-    def __init__(self, message: str):
-        super().__init__(message, bad_input=False)
-
 
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
@@ -84,148 +59,6 @@ def _write_parquet(frame: pd.DataFrame, path: Path, description: str, units: boo
     if units:
         meta[b"pm3rrr.units"] = json.dumps({c: C.unit_of(c) for c in frame.columns if c != "variant"}).encode()
     pq.write_table(table.replace_schema_metadata(meta), path)
-
-
-# --- which files a run owns -------------------------------------------------
-
-def run_file_names(variants: list[str]) -> list[str]:
-    """The files a run with these successful variants writes (manifest last)."""
-    return [*RUN_FILES[:-1], *(f"{v}.mcap" for v in variants), RUN_FILES[-1]]
-
-
-def owned_files(out_dir: Path) -> set[str]:
-    """Files of ``out_dir`` a previous run wrote, as its manifest lists them (empty if there is none).
-
-    Manifests of older versions have no list; theirs are the run files and the
-    MCAP logs of the variants they record as ok."""
-    try:
-        manifest = json.loads((Path(out_dir) / RUN_FILES[-1]).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return set()
-    if not isinstance(manifest, dict) or "study_hash" not in manifest:
-        return set()
-    files = manifest.get("files")
-    if isinstance(files, list):
-        return {f for f in files if isinstance(f, str) and f == Path(f).name}
-    variants = manifest.get("variants")
-    ok = [v for v, info in variants.items() if isinstance(info, dict) and info.get("status") == "ok"] \
-        if isinstance(variants, dict) else []
-    return set(run_file_names(ok))
-
-
-def _writable_ancestor(path: Path) -> Path:
-    while not path.exists() and path != path.parent:
-        path = path.parent
-    return path
-
-
-def check_output_dir(out_dir: Path | str, variants: list[str]) -> Path:
-    """Check before solving that a run of ``variants`` may write ``out_dir``; returns it resolved.
-
-    Refuses (OutputError) a path that is a file, too long, not writable, or that
-    holds a file the run would write but did not write before (a user's)."""
-    out_dir = Path(out_dir).expanduser().resolve()
-    fix = "Fix: choose another --out"
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OutputError(f"{out_dir}: exists and is not a folder. {fix} (a folder, new or from a previous run)")
-    if len(out_dir.name.encode()) + _NAME_ROOM > NAME_MAX or len(str(out_dir).encode()) > PATH_MAX:
-        raise OutputError(f"{out_dir}: the folder name is too long for the file system (at most "
-                          f"{NAME_MAX - _NAME_ROOM} bytes, path at most {PATH_MAX}). {fix} with a shorter name")
-    for target in (_writable_ancestor(out_dir), _writable_ancestor(out_dir.parent)):
-        if not os.access(target, os.W_OK | os.X_OK):
-            raise OutputError(f"{target}: not writable, so results cannot be written to {out_dir}. "
-                              f"{fix}, or make {target} writable")
-    previous = out_dir.with_name(out_dir.name + PREVIOUS_SUFFIX)
-    if os.path.lexists(previous) and (previous.is_symlink() or not previous.is_dir()):
-        raise OutputError(f"{previous}: exists and is not a folder, so the previous results cannot be kept there. "
-                          "Fix: move or rename it, or choose another --out")
-    if out_dir.is_dir():
-        _check_not_users(out_dir, run_file_names(variants))
-        check_output_entries(out_dir)
-    return out_dir
-
-
-def _check_not_users(out_dir: Path, names: list[str]) -> None:
-    """Each file the run would replace must be a regular file a previous run listed."""
-    owned = owned_files(out_dir)
-    for name in names:
-        path = out_dir / name
-        if not os.path.lexists(path):
-            continue
-        if name not in owned or path.is_symlink() or not path.is_file():
-            raise OutputError(f"{path}: not written by a previous run (not a file listed in {out_dir / RUN_FILES[-1]})"
-                              f"; the run does not replace files of yours. Fix: move or rename it, or choose "
-                              "another --out")
-
-
-# --- writing ----------------------------------------------------------------
-
-@contextmanager
-def _signals_held():
-    """Hold SIGINT and SIGTERM (delivered afterwards) while files are moved into place."""
-    held = {signal.SIGINT, signal.SIGTERM}
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    except (AttributeError, ValueError, OSError):  # not the main thread, or no pthread_sigmask
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _keep_prefix(out_dir: Path) -> str:
-    return f".{out_dir.name}{PREVIOUS_SUFFIX}-keep-"
-
-
-def _trash_prefix(out_dir: Path) -> str:
-    return f".{out_dir.name}{PREVIOUS_SUFFIX}-trash-"
-
-
-def _is_stale(entry: Path, prefixes: tuple[str, ...]) -> bool:
-    """A folder named ``<prefix><pid>-...`` whose process is gone."""
-    if not entry.is_dir() or entry.is_symlink():
-        return False
-    for prefix in prefixes:
-        if entry.name.startswith(prefix):
-            pid = entry.name[len(prefix):].split("-", 1)[0]
-            return pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid))
-    return False
-
-
-def _is_legacy_temporary(entry: Path, name: str) -> bool:
-    """``.<name>.XXXXXXXX`` of versions before the staging folder, holding only run files."""
-    tail = entry.name[len(name) + 2:]
-    if not entry.name.startswith(f".{name}.") or len(tail) != 8 or not entry.is_dir() or entry.is_symlink():
-        return False
-    return all(p.is_file() and (p.name in RUN_FILES or p.suffix == ".mcap") for p in entry.iterdir())
-
-
-def remove_stale_staging(out_dir: Path) -> list[Path]:
-    """Remove what killed runs left: staging in ``out_dir``, replaced previous results and
-    temporary folders of older versions beside it; returns the folders removed.
-
-    A folder of previous results being moved (``_keep_prefix``) is never removed: after a
-    SIGKILL in the middle of the swap it holds the only copy of the previous results."""
-    out_dir = Path(out_dir)
-    candidates = [p for p in out_dir.iterdir() if _is_stale(p, (STAGING_PREFIX,))] if out_dir.is_dir() else []
-    if out_dir.parent.is_dir():
-        candidates += [p for p in out_dir.parent.iterdir()
-                       if _is_stale(p, (_trash_prefix(out_dir),)) or _is_legacy_temporary(p, out_dir.name)]
-    for entry in candidates:
-        shutil.rmtree(entry, ignore_errors=True)
-    return candidates
 
 
 def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
@@ -289,49 +122,16 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
         raise NothingToWrite(f"no variant succeeded, so nothing was written; the previous results in {out_dir} "
                              "(if any) are as they were. Fix: see the errors above")
     out_dir = check_output_dir(out_dir, ok)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_staging(out_dir)
-        staging = Path(tempfile.mkdtemp(prefix=f"{STAGING_PREFIX}{os.getpid()}-", dir=out_dir))
-    except OSError as exc:
-        raise _write_error(out_dir, exc) from None
+    staging = new_staging(out_dir)
     try:
         files = _write_files(study, runs, staging, study_file, not_run or [])
-        with _signals_held():
-            _swap_in(staging, out_dir, files)
+        with signals_held():
+            swap_in(staging, out_dir, files)
     except OSError as exc:
-        raise _write_error(out_dir, exc) from None
+        raise write_error(out_dir, exc) from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return out_dir
-
-
-def _write_error(out_dir: Path, exc: OSError) -> OutputError:
-    where = exc.filename or out_dir
-    return OutputError(f"{where}: could not write results ({exc.strerror or exc}); the previous results in "
-                       f"{out_dir} are as they were. Fix: free disk space or make {out_dir} writable, or choose "
-                       "another --out", bad_input=False)
-
-
-def _swap_in(staging: Path, out_dir: Path, files: list[str]) -> None:
-    """Move the previous run's files to ``<name>.previous`` and the new ones from ``staging`` into ``out_dir``."""
-    _check_not_users(out_dir, files)
-    old = sorted(n for n in owned_files(out_dir) if (out_dir / n).is_file() and not (out_dir / n).is_symlink())
-    if old:
-        parent = out_dir.parent
-        keep = Path(tempfile.mkdtemp(prefix=f"{_keep_prefix(out_dir)}{os.getpid()}-", dir=parent))
-        for name in sorted(old, key=lambda n: n == RUN_FILES[-1]):  # the manifest last
-            os.replace(out_dir / name, keep / name)
-        previous = parent / (out_dir.name + PREVIOUS_SUFFIX)
-        if previous.is_dir() and not previous.is_symlink():
-            trash = Path(tempfile.mkdtemp(prefix=f"{_trash_prefix(out_dir)}{os.getpid()}-", dir=parent))
-            os.replace(previous, trash / previous.name)
-            os.replace(keep, previous)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            os.replace(keep, previous)
-    for name in files:
-        os.replace(staging / name, out_dir / name)
 
 
 # --- reading a results folder (plots, reports, compare) ---
@@ -447,20 +247,6 @@ def _read_manifest(directory: Path) -> dict:
 
 
 #: What compare / plot / report write into a results folder, and of which type each must be.
-OUTPUT_ENTRIES = {"figures": "folder", "report.html": "file", "report.md": "file", "comparison.md": "file"}
-
-
-def check_output_entries(directory: Path) -> None:
-    """The names compare/plot/report write must not be taken by something of another type."""
-    for name, kind in OUTPUT_ENTRIES.items():
-        path = directory / name
-        if not os.path.lexists(path):
-            continue
-        if (kind == "folder" and not path.is_dir()) or (kind == "file" and not path.is_file()):
-            raise ResultsError(f"{path}: must be a {kind} (compare, plot and report write it), but is not. "
-                               "Fix: move or rename it")
-
-
 def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
     """Read the manifest and the given tables of ``results_dir``; ResultsError names what is wrong."""
     directory = Path(results_dir)
@@ -468,7 +254,10 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
         raise ResultsError(f"{directory}: no such results directory; {FIX} "
                            "(results land in results/<study>/)")
     results = Results(directory=directory, manifest=_read_manifest(directory))
-    check_output_entries(directory)
+    try:
+        check_output_entries(directory)
+    except OutputError as exc:
+        raise ResultsError(str(exc)) from None
     for key in tables:
         setattr(results, key, _read_table(directory, key))
     if results.timeseries is not None and not results.ok_variants():

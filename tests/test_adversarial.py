@@ -22,8 +22,9 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli import common
 from pm3rrr.cli.main import app
-from pm3rrr.study import engine, execution, results
-from pm3rrr.study.results import OutputError, check_output_dir, remove_stale_staging, write_results
+from pm3rrr.study import engine, execution, outdir, results
+from pm3rrr.study.outdir import OutputError, check_output_dir, remove_stale_staging
+from pm3rrr.study.results import write_results
 from pm3rrr.study.solver import SolverFailure, SolverLimits, integrate
 from pm3rrr.study.kinematics import Kinematics
 from pm3rrr.study.spec import StudyError, _condition_peak, load_study
@@ -328,7 +329,7 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
     # a read-only folder is refused before solving (os.access is what the check asks; tests run as root)
     with monkeypatch.context() as m:
         real_access = os.access
-        m.setattr(results.os, "access", lambda path, mode: real_access(path, mode) and not (
+        m.setattr(outdir.os, "access", lambda path, mode: real_access(path, mode) and not (
             Path(path) == out and mode & os.W_OK))
         result, message = _invoke("run", short["path"], "--out", out)
     assert result.exit_code == 2 and f"{out}: not writable" in message
@@ -353,7 +354,7 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
     # staging left by a run killed with SIGKILL is removed by the next run
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
-    stale = out / f"{results.STAGING_PREFIX}{dead.pid}-abcd"
+    stale = out / f"{outdir.STAGING_PREFIX}{dead.pid}-abcd"
     stale.mkdir()
     (stale / "timeseries.parquet").write_bytes(b"half")
     legacy = tmp_path / ".r.ab12cd34"  # the temporary folder of versions before the staging folder
