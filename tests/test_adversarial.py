@@ -27,7 +27,8 @@ from pm3rrr.study.outdir import OutputError, check_output_dir, remove_stale_stag
 from pm3rrr.study.results import write_results
 from pm3rrr.study.solver import SolverFailure, SolverLimits, integrate
 from pm3rrr.study.kinematics import Kinematics
-from pm3rrr.study.spec import StudyError, _condition_peak, load_study
+from pm3rrr.study.pathcheck import _condition_peak
+from pm3rrr.study.spec import StudyError, load_study
 from pm3rrr.study.studyfile import MAX_STUDY_FILE_BYTES
 from synthetic_results import write_synthetic_results
 
