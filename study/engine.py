@@ -113,10 +113,12 @@ def prepare_variant(study: Study, spec: ControllerSpec) -> tuple[LoopEvaluator, 
     return LoopEvaluator(system, loaded, params), loaded.seconds
 
 
-def run_variant(study: Study, spec: ControllerSpec, plant=None) -> VariantRun:
+def run_variant(study: Study, spec: ControllerSpec, plant=None, *,
+                on_time: Callable[[float], None] | None = None) -> VariantRun:
     """Build (or load) and integrate one controller variant on the study's plant.
 
-    ``plant`` is accepted for compatibility and not needed."""
+    ``on_time(t)`` is called now and then with the simulated time [s] reached; ``plant`` is
+    accepted for compatibility and not needed."""
     loop, build = prepare_variant(study, spec)
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()
@@ -130,7 +132,7 @@ def run_variant(study: Study, spec: ControllerSpec, plant=None) -> VariantRun:
         y0 = initial_state(study, spec, kinematics, xf1_measured_at)
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
                          rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
-                         state_names=loop.system.state_names)
+                         state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)
         frame = sample_timeseries(study, loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s)
@@ -141,20 +143,27 @@ def run_variant(study: Study, spec: ControllerSpec, plant=None) -> VariantRun:
 
 
 def run_study(study: Study, variants: list[str] | None = None,
-              progress: Callable[[str, str], None] | None = None) -> list[VariantRun]:
-    """Run the named variants (default: all) in the study's order.
+              progress: Callable[[str, str], None] | None = None, *,
+              on_time: Callable[[str, float], None] | None = None,
+              on_done: Callable[[VariantRun], None] | None = None) -> list[VariantRun]:
+    """Run the named variants (default: all, each once) in the study's order.
 
-    ``progress(name, event)`` is called with event "start" and then "ok" or "failed".
+    ``progress(name, event)`` is called with event "start" and then "ok" or "failed";
+    ``on_time(name, t)`` with the simulated time [s] reached; ``on_done(run)`` with each
+    finished run (so a caller keeps the finished ones if the rest is interrupted).
     """
-    wanted = variants or [c.name for c in study.controllers]
+    wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     for name in wanted:
         study.controller(name)  # raises KeyError naming the known variants
     runs = []
     for name in wanted:
         if progress:
             progress(name, "start")
-        run = run_variant(study, study.controller(name))
+        tick = (lambda t, name=name: on_time(name, t)) if on_time else None
+        run = run_variant(study, study.controller(name), on_time=tick)
         runs.append(run)
+        if on_done:
+            on_done(run)
         if progress:
             progress(name, run.status)
     return runs

@@ -2,15 +2,20 @@
 
 ``results/<study>/`` holds ``timeseries.parquet``, ``metrics.parquet``,
 ``comparisons.parquet``, ``paper_comparison.parquet``, ``manifest.json`` and one
-``<variant>.mcap`` per successful run.  Everything is first written to a
-temporary sibling folder and then swapped in, so a failed or interrupted run
-leaves the previous results as they were; the previous results are kept as
+``<variant>.mcap`` per successful run (:mod:`.outdir` says what a run may replace
+and swaps the files in).  The run owns only the files it wrote:
+the manifest lists them (``files``), and a later run replaces those and nothing
+else.  Everything is first written to a staging folder inside the results folder
+and then moved into place with signals held, so a failed, refused or interrupted
+run leaves the previous results as they were.  Results are swapped in only when
+at least one variant succeeded; the files of the previous run are then kept in
 ``<study>.previous/``, and anything else a user keeps in the folder (figures,
-FMUs, notes) is carried over.
+FMUs, notes, files of their own whatever their names) stays where it is.
 """
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shutil
@@ -30,13 +35,12 @@ from .engine import VariantRun
 from .mcaplog import write_mcap
 from .metrics import compare, study_metrics
 from .modelinfo import model_info
+from .outdir import (RUN_FILES, NothingToWrite, OutputError, check_output_dir, check_output_entries,  # noqa: F401
+                     new_staging, run_file_names, signals_held, swap_in, write_error)
 from .paper import paper_comparison
 from .spec import Study
 
-RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
-             "manifest.json")
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
-
 
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
@@ -57,65 +61,77 @@ def _write_parquet(frame: pd.DataFrame, path: Path, description: str, units: boo
     pq.write_table(table.replace_schema_metadata(meta), path)
 
 
-def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "") -> Path:
-    """Write all results of ``runs`` into ``out_dir`` atomically; returns ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
+def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
+              not_run: list[str]) -> dict:
+    return {
+        "study": study.name,
+        "study_file": str(study_file),
+        "study_hash": study.digest(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "package_versions": package_versions(),
+        "study_definition": study.model_dump(mode="json"),
+        "model_info": model_info(study.plant),
+        "t_d_s": study.trajectory.duration_s,
+        "t_stop_s": study.simulation.t_stop_s,
+        "files": files,
+        "interrupted": bool(not_run),
+        "not_run": not_run,
+        "variants": {
+            r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
+                     "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
+                     "build_time_s": r.build_time_s,
+                     "solver": r.stats.as_dict() if r.stats else None}
+            for r in runs
+        },
+    }
+
+
+def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file: Path | str,
+                 not_run: list[str]) -> list[str]:
+    """Write every result file of ``runs`` into ``folder``; returns their names (manifest last)."""
     ok = [r for r in runs if r.status == "ok"]
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; results are ordinary folders
+    timeseries = pd.concat([r.timeseries for r in ok], ignore_index=True)
+    metrics = study_metrics(timeseries, study)
+    comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
+    paper = paper_comparison(metrics)
+    _write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
+                   units=True)
+    _write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
+    _write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
+    _write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+    derived = study.plant.derived()
+    for r in ok:
+        write_mcap(folder / f"{r.name}.mcap", r.timeseries, derived)
+    files = run_file_names([r.name for r in ok])
+    manifest = _manifest(study, runs, study_file, files, not_run)
+    (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
+    return files
+
+
+def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "",
+                  not_run: list[str] | None = None) -> Path:
+    """Write all results of ``runs`` into ``out_dir`` atomically; returns ``out_dir``.
+
+    ``not_run`` names variants an interruption left out (recorded in the manifest).
+    Raises :class:`NothingToWrite` (nothing touched) when no run succeeded and
+    :class:`OutputError` when the folder may not or cannot be written (the previous
+    results stay as they were)."""
+    out_dir = Path(out_dir)
+    ok = [r.name for r in runs if r.status == "ok"]
+    if not ok:
+        raise NothingToWrite(f"no variant succeeded, so nothing was written; the previous results in {out_dir} "
+                             "(if any) are as they were. Fix: see the errors above")
+    out_dir = check_output_dir(out_dir, ok)
+    staging = new_staging(out_dir)
     try:
-        frames = [r.timeseries for r in ok]
-        timeseries = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=C.timeseries_columns())
-        metrics = study_metrics(timeseries, study) if frames else pd.DataFrame(columns=C.METRIC_COLUMNS)
-        comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
-        paper = paper_comparison(metrics)
-        _write_parquet(timeseries, tmp / "timeseries.parquet", "one row per output sample and variant; SI units",
-                       units=True)
-        _write_parquet(metrics, tmp / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
-        _write_parquet(comparisons, tmp / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
-        _write_parquet(paper, tmp / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
-        derived = study.plant.derived()
-        for r in ok:
-            write_mcap(tmp / f"{r.name}.mcap", r.timeseries, derived)
-        manifest = {
-            "study": study.name,
-            "study_file": str(study_file),
-            "study_hash": study.digest(),
-            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "package_versions": package_versions(),
-            "study_definition": study.model_dump(mode="json"),
-            "model_info": model_info(study.plant),
-            "t_d_s": study.trajectory.duration_s,
-            "t_stop_s": study.simulation.t_stop_s,
-            "variants": {
-                r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
-                         "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
-                         "build_time_s": r.build_time_s,
-                         "solver": r.stats.as_dict() if r.stats else None}
-                for r in runs
-            },
-        }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-        _swap_in(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        files = _write_files(study, runs, staging, study_file, not_run or [])
+        with signals_held():
+            swap_in(staging, out_dir, files)
+    except OSError as exc:
+        raise write_error(out_dir, exc) from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return out_dir
-
-
-def _swap_in(tmp: Path, out_dir: Path) -> None:
-    """Replace ``out_dir`` by ``tmp``, keeping the old one as ``<name>.previous`` and the user's extra files."""
-    if out_dir.exists():
-        for entry in out_dir.iterdir():
-            ours = entry.name in RUN_FILES or entry.suffix == ".mcap"
-            if not ours and not (tmp / entry.name).exists():
-                shutil.copytree(entry, tmp / entry.name) if entry.is_dir() else shutil.copy2(entry, tmp / entry.name)
-        previous = out_dir.with_name(out_dir.name + ".previous")
-        if previous.exists():
-            shutil.rmtree(previous)
-        os.replace(out_dir, previous)
-    os.replace(tmp, out_dir)
 
 
 # --- reading a results folder (plots, reports, compare) ---
@@ -218,11 +234,19 @@ def _read_manifest(directory: Path) -> dict:
     missing = [k for k in MANIFEST_KEYS if k not in manifest]
     if missing:
         raise ResultsError(f"{path}: missing keys {', '.join(missing)}; {FIX}")
-    if not isinstance(manifest["variants"], dict) or not manifest["variants"]:
-        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record; {FIX}")
+    variants = manifest["variants"]
+    if not isinstance(variants, dict) or not variants or not all(isinstance(v, dict) for v in variants.values()):
+        raise ResultsError(f"{path}: 'variants' must map each variant name to its run record (an object); {FIX}")
+    for key in ("t_d_s", "t_stop_s"):
+        value = manifest[key]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ResultsError(f"{path}: '{key}' must be a positive number of seconds, not {value!r}; {FIX}")
+    if not isinstance(manifest["study"], str):
+        raise ResultsError(f"{path}: 'study' must be the study's name (a string); {FIX}")
     return manifest
 
 
+#: What compare / plot / report write into a results folder, and of which type each must be.
 def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
     """Read the manifest and the given tables of ``results_dir``; ResultsError names what is wrong."""
     directory = Path(results_dir)
@@ -230,6 +254,10 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
         raise ResultsError(f"{directory}: no such results directory; {FIX} "
                            "(results land in results/<study>/)")
     results = Results(directory=directory, manifest=_read_manifest(directory))
+    try:
+        check_output_entries(directory)
+    except OutputError as exc:
+        raise ResultsError(str(exc)) from None
     for key in tables:
         setattr(results, key, _read_table(directory, key))
     if results.timeseries is not None and not results.ok_variants():
