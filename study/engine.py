@@ -167,3 +167,24 @@ def run_study(study: Study, variants: list[str] | None = None,
         if progress:
             progress(name, run.status)
     return runs
+
+
+def compile_study(study: Study, variants: list[str] | None = None,
+                  progress: Callable[[str, str], None] | None = None) -> list:
+    """Compile each variant's closed-loop right-hand side into the function cache (-O2).
+
+    Returns one :class:`~pm3rrr.study.compiled.CompileReport` per variant; later runs of any
+    study with the same structures evaluate the compiled code."""
+    from .compiled import compile_system
+
+    reports = []
+    for name in list(dict.fromkeys(variants or [c.name for c in study.controllers])):
+        spec = study.controller(name)
+        if progress:
+            progress(name, "start")
+        system, params = closed_loop_system(study, spec)
+        check = np.concatenate([study.trajectory.build().start, [0.05, -0.03, 0.02], [0.01] * 12])
+        reports.append(compile_system(system, params, check))
+        if progress:
+            progress(name, "ok")
+    return reports

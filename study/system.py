@@ -92,6 +92,9 @@ class System:
     key: dict
     build: Callable[[], dict[str, ca.Function]]
     feedthrough: bool = True  # whether y depends on u (False for a plant whose outputs are states)
+    #: the same ``dynamics`` written for C code generation (large SX parts split into chunks, see
+    #: :mod:`~pm3rrr.study.sxsplit`); None: ``functions`` serve as they are
+    codegen: Callable[[], dict[str, ca.Function]] | None = field(default=None, repr=False)
     _functions: dict | None = field(default=None, repr=False)
 
     # --- layout ------------------------------------------------------------
@@ -247,11 +250,16 @@ def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> Sys
                     for part, sys in systems.items() for port in sys.outputs)
     key = {"parts": {part: {"name": s.name, "key": s.key} for part, s in systems.items()}, "wires": wires}
 
-    def build() -> dict[str, ca.Function]:
-        return _compose(name, systems, wires, order, external, len(states), len(params),
-                        sum(p.size for _, p in external))
+    sizes = (len(states), len(params), sum(p.size for _, p in external))
 
-    return System(name, states, inputs, outputs, params, key, build)
+    def build() -> dict[str, ca.Function]:
+        return _compose(name, {q: s.functions for q, s in systems.items()}, systems, wires, order, external, *sizes)
+
+    def codegen() -> dict[str, ca.Function]:
+        parts = {q: (s.codegen() if s.codegen else s.functions) for q, s in systems.items()}
+        return _compose(name, parts, systems, wires, order, external, *sizes, with_jacobian=False)
+
+    return System(name, states, inputs, outputs, params, key, build, codegen=codegen)
 
 
 def _evaluation_order(systems: dict[str, System], wires: dict[str, str]) -> list[str]:
@@ -269,7 +277,8 @@ def _evaluation_order(systems: dict[str, System], wires: dict[str, str]) -> list
     return order
 
 
-def _compose(name, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, ca.Function]:
+def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u,
+             with_jacobian: bool = True) -> dict[str, ca.Function]:
     t, x, u, p = ca.MX.sym("t"), ca.MX.sym("x", n_x), ca.MX.sym("u", n_u), ca.MX.sym("p", n_p)
     x_of, p_of, sel_of, k_x, k_p = {}, {}, {}, 0, 0
     for part, s in systems.items():
@@ -301,13 +310,19 @@ def _compose(name, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, 
         s = systems[part]
         if s.feedthrough:
             u_of[part] = inputs_of(part, y_of)
-            xdot_of[part], y_of[part] = s.functions["dynamics"](t, x_of[part], u_of[part], p_of[part])
+            xdot_of[part], y_of[part] = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
         else:
-            y_of[part] = s.functions["outputs"](t, x_of[part], p_of[part])
+            y_of[part] = functions[part]["outputs"](t, x_of[part], p_of[part])
     for part in order:
         if part not in u_of:
             u_of[part] = inputs_of(part, y_of)
-            xdot_of[part], _ = systems[part].functions["dynamics"](t, x_of[part], u_of[part], p_of[part])
+            xdot_of[part], _ = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
+    names = ["t", "x", "u", "p"]
+    parts = list(systems)
+    xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
+    dynamics = ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"])
+    if not with_jacobian:
+        return {"dynamics": dynamics}
 
     # phase 2, derivatives by the chain rule, in the same order
     wired = {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values()
@@ -336,11 +351,8 @@ def _compose(name, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, 
         a_blocks.append(a @ sel_of[part] + b @ inputs_of(part, dx_of))
         b_blocks.append(b @ inputs_of(part, du_of))
 
-    parts = list(systems)
-    names = ["t", "x", "u", "p"]
-    xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
     return {
-        "dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"]),
+        "dynamics": dynamics,
         "state_jacobian": ca.Function(f"{name}_state_jacobian", [t, x, u, p],
                                       [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)], names, ["A", "B"]),
     }

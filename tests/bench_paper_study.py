@@ -1,64 +1,182 @@
-"""Benchmark (not a test): time the paper study per variant and print solver statistics.
+"""Benchmark (not a test): the paper study's solve phase, its baselines, and build-once-run-many.
 
-    .venv/bin/python tests/bench_paper_study.py [configs/paper.yaml] [--repeat N]
+    .venv/bin/python tests/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e]
 
-Prints, per variant, the model build time, the integration wall time (best of N)
-and the solver's steps, nfev, njev and nlu, plus the cost of one closed-loop
-derivative and Jacobian evaluation.
+Prints, in one run on this machine (so the ratios hold under its load):
+* per variant: load/build time, solve time (best of N), steps, nfev, njev, nlu, the cost of one
+  closed-loop derivative and one Jacobian; beside it the same loop with a finite-difference
+  Jacobian (scipy's) and, with ``--cvodes``, SUNDIALS CVODES through CasADi, each with the largest
+  relative difference of its metrics;
+* the solve phase of all variants run one after another and in two processes;
+* N im runs with the platform mass varied (one structure, built or loaded once): runs/s;
+* with ``--e2e``: ``pm3rrr run`` end to end with an empty and with a warm function cache.
 """
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
+import pandas as pd
 
-from pm3rrr.study.closedloop import ClosedLoop
-from pm3rrr.study.controller import build_controller
-from pm3rrr.study.engine import absolute_tolerances
-from pm3rrr.study.plant import PlantModel
+from pm3rrr.study import engine
+from pm3rrr.study.closedloop import initial_state
+from pm3rrr.study.kinematics import Kinematics
+from pm3rrr.study.metrics import study_metrics
 from pm3rrr.study.solver import integrate
 from pm3rrr.study.spec import load_study
+
+
+def machine() -> str:
+    load = os.getloadavg()
+    import casadi
+    return (f"{os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
+            f"casadi {casadi.__version__}, numpy {np.__version__}, python {sys.version.split()[0]}")
+
+
+def _solve(study, spec, loop, jac=True):
+    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+
+    def xf1(x0):
+        return loop.outputs(0.0, np.concatenate([x0, np.zeros(6)]))["controller.xf1_measured"]
+
+    y0 = initial_state(study, spec, kin, xf1)
+    sim = study.simulation
+    traj = integrate(loop.derivative, loop.jacobian if jac else None, y0, sim.t_stop_s, t_eval=study.output_times(),
+                     method=sim.method, rtol=sim.rtol, atol=engine.absolute_tolerances(study, loop.system))
+    return traj, engine.sample_timeseries(study, loop, kin, spec, traj.t, traj.x)
+
+
+def _metric_diff(study, a: pd.DataFrame, b: pd.DataFrame) -> float:
+    ma, mb = study_metrics(a, study), study_metrics(b, study)
+    rel = np.abs(ma["value"].to_numpy() - mb["value"].to_numpy()) / np.maximum(np.abs(mb["value"].to_numpy()), 1e-12)
+    return float(rel.max())
+
+
+def _solve_one(args):
+    path, name = args
+    study = load_study(path)
+    loop, _ = engine.prepare_variant(study, study.controller(name))
+    t0 = time.perf_counter()
+    _solve(study, study.controller(name), loop)
+    return time.perf_counter() - t0
+
+
+def per_variant(study, path, repeat: int, cvodes: bool) -> None:
+    print(f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'steps':>6} {'nfev':>6} {'njev':>5} {'nlu':>5} "
+          f"{'rhs us':>7} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}")
+    for spec in study.controllers:
+        loop, load_s = engine.prepare_variant(study, spec)
+        best, frame = None, None
+        for _ in range(repeat):
+            traj, frame = _solve(study, spec, loop)
+            best = traj.stats if best is None or traj.stats.wall_time_s < best.wall_time_s else best
+        y = np.r_[study.trajectory.build().start, np.zeros(15)]
+        t0 = time.perf_counter()
+        for _ in range(200):
+            loop.derivative(0.03, y)
+        rhs_us = (time.perf_counter() - t0) / 200 * 1e6
+        t0 = time.perf_counter()
+        for _ in range(5):
+            loop.jacobian(0.03, y)
+        jac_ms = (time.perf_counter() - t0) / 5 * 1e3
+        fd_traj, fd_frame = _solve(study, spec, loop, jac=False)
+        print(f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {best.steps:6d} {best.nfev:6d} {best.njev:5d} "
+              f"{best.nlu:5d} {rhs_us:7.0f} {jac_ms:7.1f} | {fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} "
+              f"{_metric_diff(study, fd_frame, frame):9.1e}")
+        if cvodes:
+            print(f"{'':8} CVODES: {_cvodes(study, spec, loop, frame)}")
+
+
+def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
+    """The same closed loop through CasADi's CVODES (BDF, its own AD Jacobian), time as a state."""
+    import casadi as ca
+    fn = loop._dynamics
+    y, tau = ca.MX.sym("y", loop.system.n_states), ca.MX.sym("tau")
+    ode = ca.vertcat(fn(tau, y, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params))[0], 1.0)
+    grid = study.output_times()
+    sim = study.simulation
+    t0 = time.perf_counter()
+    integ = ca.integrator("cv", "cvodes", {"x": ca.vertcat(y, tau), "ode": ode}, 0.0, grid,
+                          {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3})
+    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+    x0 = initial_state(study, spec, kin, lambda x: loop.outputs(0.0, np.r_[x, np.zeros(6)])["controller.xf1_measured"])
+    try:
+        xs = np.array(integ(x0=np.r_[x0, 0.0])["xf"]).T[:, :-1]
+    except RuntimeError as exc:
+        return f"failed ({str(exc).splitlines()[0][:80]})"
+    wall = time.perf_counter() - t0
+    frame = engine.sample_timeseries(study, loop, kin, spec, grid, xs)
+    return f"{wall:.2f} s (incl. setup), d metric {_metric_diff(study, frame, reference):.1e}"
+
+
+def solve_phase(study, path) -> None:
+    names = [c.name for c in study.controllers]
+    for n in names:  # warm this process's and the disk cache first
+        engine.prepare_variant(study, study.controller(n))
+    t0 = time.perf_counter()
+    seq = [_solve_one((path, n)) for n in names]
+    wall_seq = time.perf_counter() - t0
+    with ProcessPoolExecutor(2) as pool:
+        list(pool.map(_solve_one, [(path, n) for n in names[:2]]))  # workers load their functions
+        t0 = time.perf_counter()
+        par = list(pool.map(_solve_one, [(path, n) for n in sorted(names, key=lambda n: -seq[names.index(n)])]))
+        wall_par = time.perf_counter() - t0
+    print(f"\nsolve phase, all {len(names)} variants: sequential {sum(seq):.2f} s; in 2 processes {wall_par:.2f} s "
+          f"wall (per-variant solves {', '.join(f'{s:.2f}' for s in par)} s; includes each worker's first load)"
+          f"  [sequential wall incl. sampling {wall_seq:.2f} s]")
+
+
+def many_runs(study, runs: int) -> None:
+    spec = study.controller("im")
+    t0 = time.perf_counter()
+    loop, _ = engine.prepare_variant(study, spec)
+    first = time.perf_counter() - t0
+    masses = np.linspace(0.4, 0.6, runs)
+    t0 = time.perf_counter()
+    for mass in masses:
+        varied = study.model_copy(update={"plant": study.plant.scaled(platform_mass_kg=float(mass))})
+        run = engine.run_variant(varied, spec)
+        assert run.status == "ok", run.error
+    per = (time.perf_counter() - t0) / runs
+    print(f"\n{runs} im runs, platform mass {masses[0]:.2f}..{masses[-1]:.2f} kg: first load/build {first:.2f} s, "
+          f"then {per:.2f} s per run ({1 / per:.2f} runs/s; each solves and samples the full 0.1 s)")
+
+
+def end_to_end(path: str) -> None:
+    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
+        env = {**os.environ, "PM3RRR_CACHE_DIR": cache}
+        for label in ("empty cache", "warm cache"):
+            t0 = time.perf_counter()
+            cli = str(Path(sys.executable).with_name("pm3rrr"))
+            subprocess.run([cli, "run", path, "--out", out], env=env, check=True, capture_output=True)
+            print(f"pm3rrr run {path}, {label}: {time.perf_counter() - t0:.1f} s")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("study", nargs="?", default="configs/paper.yaml")
-    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--repeat", type=int, default=2)
+    parser.add_argument("--runs", type=int, default=20)
+    parser.add_argument("--cvodes", action="store_true")
+    parser.add_argument("--e2e", action="store_true")
     args = parser.parse_args()
     study = load_study(args.study)
-    plant = PlantModel(study.plant)
+    print(f"machine: {machine()}")
     sim = study.simulation
-    print(f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, "
-          f"atol_scale = {sim.atol_scale}")
-    header = f"{'variant':8} {'build s':>8} {'solve s':>8} {'steps':>6} {'nfev':>6} {'njev':>5} {'nlu':>5} " \
-             f"{'rhs us':>8} {'jac ms':>7}"
-    print(header)
-    total = 0.0
-    for spec in study.controllers:
-        t0 = time.perf_counter()
-        loop = ClosedLoop(plant, build_controller(study, spec))
-        build = time.perf_counter() - t0
-        y0 = loop.initial_state(study.trajectory.build().evaluate([0.0])[0, 0])
-        best = None
-        for _ in range(args.repeat):
-            traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=study.output_times(),
-                             method=sim.method, rtol=sim.rtol, atol=absolute_tolerances(study))
-            if best is None or traj.stats.wall_time_s < best.wall_time_s:
-                best = traj.stats
-        n = 200
-        t0 = time.perf_counter()
-        for _ in range(n):
-            loop.derivative(0.03, y0)
-        rhs_us = (time.perf_counter() - t0) / n * 1e6
-        t0 = time.perf_counter()
-        for _ in range(20):
-            loop.jacobian(0.03, y0)
-        jac_ms = (time.perf_counter() - t0) / 20 * 1e3
-        total += build + best.wall_time_s
-        print(f"{spec.name:8} {build:8.2f} {best.wall_time_s:8.2f} {best.steps:6d} {best.nfev:6d} {best.njev:5d} "
-              f"{best.nlu:5d} {rhs_us:8.0f} {jac_ms:7.2f}")
-    print(f"total build + solve: {total:.2f} s  (numpy {np.__version__})")
+    print(f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}")
+    per_variant(study, args.study, args.repeat, args.cvodes)
+    solve_phase(study, args.study)
+    many_runs(study, args.runs)
+    if args.e2e:
+        end_to_end(args.study)
+    print(f"machine at the end: {machine()}")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,131 @@
+"""The system layer: wiring by port name, the chain-rule Jacobian, chunked SX functions, the cache."""
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from pm3rrr.study import compiled
+from pm3rrr.study.plant import _plant_functions
+from pm3rrr.study.parameters import PlantParameters
+from pm3rrr.study.sxsplit import split
+from pm3rrr.study.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
+
+from helpers import central_difference
+
+
+def _mass_spring(name, k):
+    """x = (position, velocity); input force; outputs position (no feedthrough)."""
+    def build():
+        t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 1)
+        return make_system_functions(name, (t, x, u, p), ca.vertcat(x[1], -p[0] * x[0] + u[0]), x[0:1],
+                                     feedthrough=False)
+    return System(name, (Signal("pos", "m"), Signal("vel", "m/s")), (vector_port("force", "N", "force", 1),),
+                  (vector_port("position", "m", "position", 1),), (Signal("k", "N/m"),), {"k": k}, build,
+                  feedthrough=False)
+
+
+def _nonlinear_controller():
+    """u = -tanh(3 y) - x_c^2, x_c' = y - x_c (feedthrough)."""
+    def build():
+        t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
+        return make_system_functions("ctrl", (t, x, u, p), u - x, -ca.tanh(3 * u) - x**2)
+    return System("ctrl", (Signal("integral"),), (vector_port("measured", "m", "y", 1),),
+                  (vector_port("force", "N", "u", 1),), (), {"ctrl": 1}, build)
+
+
+def _loop():
+    return connect("toy", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+                   {"controller.measured": "plant.position", "plant.force": "controller.force"})
+
+
+def test_connect_wires_by_name_and_its_chain_rule_jacobian_equals_finite_differences():
+    loop = _loop()
+    dyn, jac = loop.functions["dynamics"], loop.functions["state_jacobian"]
+    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
+    xdot = np.array(dyn(0.0, x, np.zeros(0), p)[0]).ravel()
+    force = -np.tanh(3 * 0.3) - 0.1**2
+    np.testing.assert_allclose(xdot, [-0.2, -2.0 * 0.3 + force, 0.3 - 0.1], rtol=1e-14)
+    exact = np.array(jac(0.0, x, np.zeros(0), p)[0])
+    fd = central_difference(lambda z: np.array(dyn(0.0, z, np.zeros(0), p)[0]).ravel(), x)
+    np.testing.assert_allclose(exact, fd, rtol=1e-7, atol=1e-9)
+    assert loop.state_names == ("plant.pos", "plant.vel", "controller.integral")
+    assert loop.output_names == ["plant.position", "controller.force"]
+
+
+def test_unknown_ports_and_algebraic_loops_are_refused():
+    with pytest.raises(KeyError, match="no input port 'speed'"):
+        connect("bad", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+                {"controller.speed": "plant.position"})
+    a, b = _nonlinear_controller(), _nonlinear_controller()
+    with pytest.raises(ValueError, match="algebraic loop"):
+        connect("loop", {"a": a, "b": b}, {"a.measured": "b.force", "b.measured": "a.force"})
+
+
+def test_jacobian_function_selects_output_ports():
+    ctrl = _nonlinear_controller()
+    a, b, c, d = jacobian_function(ctrl, ("force",))(0.0, [0.2], [0.5], [])
+    assert float(d) == pytest.approx(-3 / np.cosh(1.5) ** 2)
+    assert float(c) == pytest.approx(-0.4)
+    assert np.array(jacobian_function(ctrl, ())(0.0, [0.2], [0.5], [])[2]).shape == (0, 1)
+
+
+def test_split_functions_are_bit_identical():
+    fn = _plant_functions()["dynamics"]
+    chunked = split(fn, 1500)
+    assert chunked.is_a("MXFunction") and fn.n_instructions() > 1500
+    rng = np.random.default_rng(3)
+    p = PlantParameters().to_vector()
+    for _ in range(3):
+        x = np.r_[0.19, 0.11, 0.01, rng.uniform(-0.2, 0.2, 3), rng.uniform(-1, 1, 6)]
+        u = rng.uniform(-3, 3, 3)
+        for a, b in zip(fn(0.0, x, u, p), chunked(0.0, x, u, p)):
+            assert np.array_equal(np.array(a), np.array(b))
+    # sparse outputs keep their pattern
+    z = ca.SX.sym("z", 3)
+    sparse = ca.Function("s", [z], [ca.diag(ca.sin(z) * z[0] + ca.cos(z[1]) ** 2)])
+    np.testing.assert_array_equal(np.array(split(sparse, 4)([0.3, 0.5, 0.7])[0]), np.array(sparse([0.3, 0.5, 0.7])[0]))
+
+
+def test_cache_reuses_entries_and_rebuilds_corrupt_ones(tmp_path, monkeypatch):
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    loop = _loop()
+    first = compiled.load_functions(loop)
+    assert first.origin == "built"
+    entry = compiled.entry_dir(loop)
+    assert json.loads((entry / "manifest.json").read_text())["files"]
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    again = compiled.load_functions(_loop())
+    assert again.origin == "cache"
+    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
+    np.testing.assert_array_equal(np.array(again.functions["dynamics"](0, x, [], p)[0]),
+                                  np.array(first.functions["dynamics"](0, x, [], p)[0]))
+    blob = entry / "dynamics.casadi"
+    data = bytearray(blob.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte
+    blob.write_bytes(bytes(data))
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    assert compiled.load_functions(_loop()).origin == "built"  # rebuilt, not trusted
+    other = connect("toy", {"plant": _mass_spring("plant", 2), "controller": _nonlinear_controller()},
+                    {"controller.measured": "plant.position", "plant.force": "controller.force"})
+    assert compiled.entry_dir(other) != entry  # another structure key, another entry
+
+
+def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    loop = _loop()
+    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
+    report = compiled.compile_system(loop, p, x)
+    assert report.c_lines > 0 and not report.already
+    monkeypatch.setattr(compiled, "_LOADED", {})
+    loaded = compiled.load_functions(_loop())
+    assert loaded.compiled and not loaded.functions["dynamics"].is_a("MXFunction")
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        z = rng.uniform(-1, 1, 3)
+        got = np.array(loaded.functions["dynamics"](0.0, z, [], p)[0])
+        want = np.array(loop.functions["dynamics"](0.0, z, [], p)[0])
+        np.testing.assert_array_equal(got, want)
+    assert compiled.compile_system(_loop(), p, x).already
