@@ -25,6 +25,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
+from .compiled import cached_parts
 from .backstepping import backstepping_torque, designed_acceleration
 from .ctrlmodel import ControllerModel
 from .kinematics import forward_rigid_expression
@@ -96,6 +97,12 @@ _CSE = {"cse": True}
 
 @lru_cache(maxsize=None)
 def _slow_functions(with_correction: bool, chunked: bool = False) -> dict[str, ca.Function]:
+    """The controllers' SX parts (:func:`_build_slow_functions`), from the disk cache when there."""
+    return cached_parts("controller_parts", {"with_correction": with_correction, "chunked": chunked},
+                        lambda: _build_slow_functions(with_correction, chunked))
+
+
+def _build_slow_functions(with_correction: bool, chunked: bool) -> dict[str, ca.Function]:
     """The slow part as CSE-reduced SX functions of (eta, eta_dot, t, params) (SPEC 4).
 
     ``slow``: tau0, h10, h10', h10'' (exact derivatives along the slow closed loop, by AD) and the

@@ -13,6 +13,7 @@ import numpy as np
 
 from functools import lru_cache
 
+from .compiled import cached_parts
 from .kinematics import Kinematics, forward_rigid_expression, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
 from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
@@ -206,6 +207,11 @@ class RigidModel(MechanicalModel):
 
 @lru_cache(maxsize=None)
 def _plant_functions() -> dict[str, ca.Function]:
+    """The plant system's SX functions (dynamics, outputs), from the disk cache when there."""
+    return cached_parts("plant_parts", {"modes": 1}, _build_plant_functions)
+
+
+def _build_plant_functions() -> dict[str, ca.Function]:
     model = PlantModel(PlantParameters(), tunable=True)
     t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 12), ca.SX.sym("u", 3), ca.SX.sym("p", N_PARAMETERS)
     theta, theta_dot = model.motor_function(x, p)

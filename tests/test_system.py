@@ -87,29 +87,33 @@ def test_split_functions_are_bit_identical():
     np.testing.assert_array_equal(np.array(split(sparse, 4)([0.3, 0.5, 0.7])[0]), np.array(sparse([0.3, 0.5, 0.7])[0]))
 
 
-def test_cache_reuses_entries_and_rebuilds_corrupt_ones(tmp_path, monkeypatch):
+def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypatch):
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(compiled, "_LOADED", {})
-    loop = _loop()
-    first = compiled.load_functions(loop)
-    assert first.origin == "built"
-    entry = compiled.entry_dir(loop)
-    assert json.loads((entry / "manifest.json").read_text())["files"]
-    monkeypatch.setattr(compiled, "_LOADED", {})
-    again = compiled.load_functions(_loop())
-    assert again.origin == "cache"
-    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
-    np.testing.assert_array_equal(np.array(again.functions["dynamics"](0, x, [], p)[0]),
-                                  np.array(first.functions["dynamics"](0, x, [], p)[0]))
+    builds = []
+
+    def build():
+        builds.append(1)
+        return _mass_spring("plant", 1).functions
+
+    first = compiled.cached_parts("toy", {"k": 1}, build)
+    again = compiled.cached_parts("toy", {"k": 1}, build)
+    assert len(builds) == 1  # the second call loaded the entry
+    x, p = np.array([0.3, -0.2]), np.array([2.0])
+    np.testing.assert_array_equal(np.array(again["dynamics"](0, x, [0.5], p)[0]),
+                                  np.array(first["dynamics"](0, x, [0.5], p)[0]))
+    (entry,) = [d for d in tmp_path.iterdir() if d.name.startswith("toy-")]
+    assert set(json.loads((entry / "manifest.json").read_text())["files"]) == {"dynamics.casadi", "outputs.casadi"}
     blob = entry / "dynamics.casadi"
     data = bytearray(blob.read_bytes())
     data[len(data) // 2] ^= 0xFF  # one flipped byte
     blob.write_bytes(bytes(data))
-    monkeypatch.setattr(compiled, "_LOADED", {})
-    assert compiled.load_functions(_loop()).origin == "built"  # rebuilt, not trusted
-    other = connect("toy", {"plant": _mass_spring("plant", 2), "controller": _nonlinear_controller()},
-                    {"controller.measured": "plant.position", "plant.force": "controller.force"})
-    assert compiled.entry_dir(other) != entry  # another structure key, another entry
+    compiled.cached_parts("toy", {"k": 1}, build)
+    assert len(builds) == 2  # rebuilt, not trusted
+    (entry / "manifest.json").write_text("{")  # a torn manifest
+    compiled.cached_parts("toy", {"k": 1}, build)
+    compiled.cached_parts("toy", {"k": 2}, build)  # another key, another entry
+    assert len(builds) == 4
+    assert len([d for d in tmp_path.iterdir() if d.name.startswith("toy-")]) == 2
 
 
 def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
