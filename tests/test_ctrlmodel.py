@@ -1,4 +1,5 @@
 """The controllers' model (SPEC 3) against the plant and the rigid model."""
+import casadi as ca
 import numpy as np
 
 from helpers import central_difference, random_poses
@@ -74,3 +75,19 @@ def test_epsilon_derivatives_match_finite_differences(ctrl_model, plant):
     h = np.array([0.5, -0.2, 0.1])
     fd = (f_terms(1e-6 * h, z)[2] - f_terms(-1e-6 * h, z)[2]) / 2e-6
     np.testing.assert_allclose(np.array(ctrl_model.dj22_dm_along(eta, h)), fd, rtol=1e-5, atol=1e-6)
+
+
+def test_reduced_h10_equals_the_papers_eq9(ctrl_model, plant, rng):
+    """h10 = ((J22)0 k~)^-1 [(J12)0' J' tau0 - (J12)0' (f1)0 - (J22)0 (f2)0] (eq. 9, tau0 of eq. 20)
+    equals the reduced form -((M12)0' eta'' + (f2)0) / k~ the controllers evaluate."""
+    from pm3rrr.study.backstepping import backstepping_torque
+    from pm3rrr.study.manifold import h10, h10_reduced
+
+    for _ in range(5):
+        eta = plant.derived.home_pose + rng.uniform(-1, 1, 3) * np.array([0.01, 0.01, 0.05])
+        terms = ctrl_model.order0(eta, rng.uniform(-0.5, 0.5, 3))
+        accel = ca.DM(rng.uniform(-20, 20, 3))
+        k_tilde = rng.uniform(0.5, 2.0)
+        paper = np.array(h10(terms, backstepping_torque(terms, accel), k_tilde)).ravel()
+        reduced = np.array(h10_reduced(terms, accel, k_tilde)).ravel()
+        np.testing.assert_allclose(reduced, paper, rtol=1e-9, atol=1e-12 * np.abs(paper).max())
