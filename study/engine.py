@@ -68,15 +68,17 @@ class LoopEvaluator:
 
 def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray, tol: float = 1e-9) -> None:
     """The ground-truth eta along a run must solve IK_rigid(eta) = theta and be regular."""
-    theta_ik, cosine = kinematics._ik_rigid.map(len(eta))(eta.T)
-    residual = np.abs(wrap_angle(np.asarray(theta_ik).T - theta)).max(axis=1)
-    bad = np.flatnonzero(~(residual < tol) | np.any(np.abs(np.asarray(cosine)) > 1.0, axis=0))
+    theta_ik, cosine = kinematics.inverse_rigid_along(eta)
+    residual = np.abs(wrap_angle(theta_ik - theta)).max(axis=1)
+    bad = np.flatnonzero(~(residual < tol) | np.any(np.abs(cosine) > 1.0, axis=1))
     if bad.size:
         k = int(bad[0])
         raise KinematicsError(f"rigid forward kinematics failed at sample {k} (theta={theta[k]} rad; "
                               f"IK residual {residual[k]:.3g} rad)")
-    for k in np.linspace(0, len(eta) - 1, min(len(eta), 101)).astype(int):
-        kinematics.check_pose(eta[k])
+    cond = kinematics.condition_numbers_along(eta)
+    worst = int(np.argmax(np.nan_to_num(cond, nan=np.inf)))
+    if not cond[worst] <= kinematics.condition_limit:
+        kinematics.check_pose(eta[worst])  # raises with the pose and the limit
 
 
 def sample_timeseries(study: Study, loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec,

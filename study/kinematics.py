@@ -163,6 +163,13 @@ class Kinematics:
         jac = np.array(self._jac_eta(np.asarray(pose, float)))
         return float(np.linalg.cond(jac @ self._scale))
 
+    def condition_numbers_along(self, poses: np.ndarray) -> np.ndarray:
+        """:meth:`condition_number` of many poses (n, 3), one mapped call."""
+        n = len(poses)
+        jac = np.asarray(self._jac_eta.map(n)(np.asarray(poses, float).T))  # (3, 3n), blocks side by side
+        stack = jac.reshape(3, n, 3).transpose(1, 0, 2) @ self._scale
+        return np.linalg.cond(stack)
+
     def check_pose(self, pose) -> None:
         """Raise :class:`UnreachablePoseError` or :class:`SingularPoseError` for a bad rigid pose."""
         pose = np.asarray(pose, dtype=float)
@@ -182,6 +189,12 @@ class Kinematics:
         theta, cosine = self._ik_rigid(pose)
         self._check_closure(np.array(cosine), pose)
         return np.array(theta).ravel()
+
+    def inverse_rigid_along(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """theta = IK_rigid(eta) [rad] and the closure cosines for many poses (n, 3), one mapped call;
+        no checks (the caller checks the cosines)."""
+        theta, cosine = self._ik_rigid.map(len(poses))(np.asarray(poses, float).T)
+        return np.asarray(theta).T, np.asarray(cosine).T
 
     def inverse_flexible(self, pose, curvature) -> np.ndarray:
         """theta = IK(p, m) of the bent legs [rad] (SPEC 2.1)."""
