@@ -133,3 +133,13 @@ def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
         want = np.array(loop.functions["dynamics"](0.0, z, [], p)[0])
         np.testing.assert_array_equal(got, want)
     assert compiled.compile_system(_loop(), p, x).already
+
+
+def test_compile_command_checks_its_variants_before_work():
+    from typer.testing import CliRunner
+
+    from pm3rrr.cli.main import app
+
+    result = CliRunner().invoke(app, ["compile", "configs/paper.yaml", "--variant", "nope"])
+    assert result.exit_code == 2
+    assert "--variant 'nope' is not a controller" in result.output and "Fix: use one of" in result.output
