@@ -42,8 +42,22 @@ GROUPS: dict[str, list[str]] = {
 }
 
 
+#: exact time keys beside the floating-point ``t_s``: ``sample`` (0, 1, 2, ... on the output grid) and
+#: ``t_ns`` (int64 nanoseconds), so ``WHERE t_ns = 60000000`` or ``sample = 600`` finds t = 0.06 s
+TIME_COLUMNS = ["sample", "t_ns", "t_s"]
+
+
+def time_key_columns(times_s) -> dict:
+    """The time columns of one run on its output grid ``times_s`` [s]: sample index, t [ns] (int64), t [s]."""
+    import numpy as np
+
+    times_s = np.asarray(times_s, dtype=float)
+    return {"sample": np.arange(len(times_s), dtype=np.int64),
+            "t_ns": np.rint(times_s * 1e9).astype(np.int64), "t_s": times_s}
+
+
 def timeseries_columns() -> list[str]:
-    cols = ["variant", "t_s"]
+    cols = ["variant", *TIME_COLUMNS]
     for names in GROUPS.values():
         cols += names
     return cols
@@ -52,17 +66,21 @@ def timeseries_columns() -> list[str]:
 def unit_of(column: str) -> str:
     """Unit of a time-series column, read off its suffix."""
     for suffix, unit in (("_per_m_s", "1/(m s)"), ("_per_m", "1/m"), ("_rad_s", "rad/s"), ("_rad", "rad"),
-                         ("_m", "m"), ("_nm", "N m"), ("_s", "s"), ("_j", "J"), ("_w", "W")):
+                         ("_m", "m"), ("_nm", "N m"), ("_ns", "ns"), ("_s", "s"), ("_j", "J"), ("_w", "W")):
         if column.endswith(suffix):
             return unit
-    return "1"  # fast variables X_f1, X_f2 are scaled curvatures (paper eq. 2, 11)
+    return "1"  # also the sample index  # fast variables X_f1, X_f2 are scaled curvatures (paper eq. 2, 11)
 
 
 # Columns of metrics.parquet (long form, one value per row):
 #   variant, signal (tracking | elastic), metric, direction, value, unit, window
-#   metric: max_abs (over [0, t_d]), end_value (at t = t_d), mean (t_M / r_M, eq. 72, over [0, t_d]),
-#           residual_max (max |.| over [t_d, t_stop])
-#   direction: x | y | phi for max_abs, end_value, residual_max; translation | rotation for mean
+#   metric: max_abs      max |.| over the move [0, t_d] (the paper's maxima; the paper comparison uses these)
+#           max_abs_run  max |.| over the whole run [0, t_stop] (includes the settling; NOT the paper's maxima)
+#           end_value    |.| at t = t_d
+#           mean         t_M / r_M (eq. 72) over [0, t_d]
+#           residual_max max |.| over the settling window [t_d, t_stop]
+#   window: the interval in words, e.g. "[0, 0.06] s", "t = 0.06 s"
+#   direction: x | y | phi for every metric but mean; translation | rotation for mean
 METRIC_COLUMNS = ["variant", "signal", "metric", "direction", "value", "unit", "window"]
 COMPARISON_COLUMNS = ["better", "baseline", "signal", "metric", "direction", "better_value", "baseline_value",
                       "unit", "reduction_pct"]

@@ -57,7 +57,7 @@ def sample_timeseries(study: Study, loop: ClosedLoop, times: np.ndarray, states:
     kin, pot = (np.array(e).ravel() for e in plant._energy.map(len(times))(x.T, *plant._extra_values))
     no_fast = spec.kind == "bs"
     nan3 = np.full((len(times), 3), np.nan)
-    data = {"t_s": times}
+    data = C.time_key_columns(times)
     blocks = {
         "ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid, "error": pose - ref,
     }

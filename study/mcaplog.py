@@ -126,7 +126,7 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
         for values in numeric.to_numpy(dtype=float):
             row = dict(zip(names, values.tolist()))  # plain floats: much faster than pandas rows
             t = row["t_s"]
-            ns = int(round(t * 1e9))
+            ns = int(row["t_ns"])  # the exact time key of the time series: log time = t_ns
             for group, cols in C.GROUPS.items():
                 msg = {"timestamp": _stamp(t), "variant": variant, **{c: _clean(row[c]) for c in cols}}
                 writer.add_message(channel_id=channels[group], log_time=ns, publish_time=ns,

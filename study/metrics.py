@@ -5,8 +5,11 @@ the move [0, t_d]:
   max_abs    max |.| per direction (paper t_r, v_i)
   end_value  |.| at t = t_d per direction (paper t_end, v_end)
   mean       t_M = sqrt(1/t_d int (e_x^2 + e_y^2) dt), r_M = sqrt(1/t_d int e_phi^2 dt) (eq. 72; v_m)
-and beyond the paper, over the settling window [t_d, t_stop]:
-  residual_max   max |.| per direction (undamped links: depends on t_stop, reported with it)
+and beyond the paper:
+  max_abs_run    max |.| per direction over the whole run [0, t_stop] (move and settling; not the
+                 paper's maxima, which are max_abs)
+  residual_max   max |.| per direction over the settling window [t_d, t_stop] (undamped links:
+                 depends on t_stop, reported with it)
 Integrals use the trapezoidal rule on the output grid.
 Reduction of A against B: (M_B - M_A) / M_B * 100 [%].
 """
@@ -47,6 +50,7 @@ def variant_metrics(frame: pd.DataFrame, t_d: float, t_stop: float) -> list[dict
             v = frame[col].to_numpy()
             unit = C.AXIS_UNITS[axis]
             add(signal, "max_abs", axis, np.max(np.abs(v[move])), unit, f"[0, {t_d:g}] s")
+            add(signal, "max_abs_run", axis, np.max(np.abs(v)), unit, f"[0, {t_stop:g}] s")
             add(signal, "end_value", axis, abs(v[end]), unit, f"t = {t_d:g} s")
             add(signal, "residual_max", axis, np.max(np.abs(v[settle])), unit, f"[{t_d:g}, {t_stop:g}] s")
         vx, vy, vphi = (frame[cols[a]].to_numpy()[move] for a in C.AXES)

@@ -9,7 +9,7 @@ import math
 import pandas as pd
 
 DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad")}
-METRIC_ORDER = ["max_abs", "mean", "end_value", "residual_max"]
+METRIC_ORDER = ["max_abs", "mean", "end_value", "residual_max", "max_abs_run"]
 DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation"]
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.columns import AXES, COMPARISON_COLUMNS, METRIC_COLUMNS, GROUPS, timeseries_columns
+from pm3rrr.study.columns import AXES, COMPARISON_COLUMNS, METRIC_COLUMNS, GROUPS, time_key_columns, timeseries_columns
 
 T_D = 0.06
 T_STOP = 0.10
@@ -95,6 +95,8 @@ def _metrics(ts: pd.DataFrame) -> pd.DataFrame:
                 unit = "rad" if a == "phi" else "m"
                 rows.append((variant, signal, "max_abs", a, float(np.max(np.abs(vals[a][move]))), unit,
                              "[0, t_d]"))
+                rows.append((variant, signal, "max_abs_run", a, float(np.max(np.abs(vals[a]))), unit,
+                             "[0, t_stop]"))
                 rows.append((variant, signal, "end_value", a, float(vals[a][i_end]), unit, "t = t_d"))
                 rows.append((variant, signal, "residual_max", a, float(np.max(np.abs(vals[a][settle]))), unit,
                              "[t_d, t_stop]"))
@@ -194,7 +196,7 @@ def write_synthetic_results(directory: Path, study: str = "synthetic", n_samples
         if v in failed:
             continue
         cols = _variant_frame(v, t)
-        frame = pd.DataFrame({"variant": v, "t_s": t, **cols})
+        frame = pd.DataFrame({"variant": v, **time_key_columns(t), **cols})
         frames.append(frame[timeseries_columns()])
     ts = pd.concat(frames, ignore_index=True)
     assert set(ts.columns) == set(timeseries_columns()) and all(c in ts for g in GROUPS.values() for c in g)

@@ -9,13 +9,13 @@ from pm3rrr.study.metrics import compare, compute_metrics, reduction_pct
 def _frame(name, amp):
     t = np.linspace(0.0, 0.1, 1001)
     td = 0.06
-    data = {c: np.zeros_like(t) for c in C.timeseries_columns() if c not in ("variant", "t_s")}
+    data = {c: np.zeros_like(t) for c in C.timeseries_columns() if c not in ("variant", *C.TIME_COLUMNS)}
     move = t <= td
     data["error_x_m"] = np.where(move, amp * np.sin(np.pi * t / td), 0.0)
     data["error_y_m"] = np.where(move, amp * 0.5, 0.0)
     data["error_phi_rad"] = -2 * amp * t
     data["elastic_x_m"] = amp * np.sin(2 * np.pi * 40 * t)
-    frame = pd.DataFrame({"variant": name, "t_s": t, **data})
+    frame = pd.DataFrame({"variant": name, **C.time_key_columns(t), **data})
     return frame[C.timeseries_columns()]
 
 
@@ -31,6 +31,9 @@ def test_metrics_of_known_signals():
     assert m[("tracking", "mean", "rotation")] == pytest.approx(2 * amp * 0.06 / np.sqrt(3), rel=1e-4)
     assert m[("tracking", "residual_max", "phi")] == pytest.approx(2 * amp * 0.1)
     assert m[("elastic", "residual_max", "x")] == pytest.approx(amp, rel=1e-3)
+    # the whole-run maximum sees the ramp's end at t_stop, the move's maximum only its value at t_d
+    assert m[("tracking", "max_abs_run", "phi")] == pytest.approx(2 * amp * 0.1)
+    assert m[("tracking", "max_abs", "phi")] == pytest.approx(2 * amp * 0.06)
     w, td = 2 * np.pi * 40, 0.06
     mean_sq = 0.5 - np.sin(2 * w * td) / (4 * w * td)  # (1/t_d) int_0^t_d sin^2(w t) dt
     assert m[("elastic", "mean", "translation")] == pytest.approx(amp * np.sqrt(mean_sq), rel=1e-3)
@@ -50,3 +53,12 @@ def test_grid_without_t_d_is_an_error():
     frame = _frame("a", 1e-3)
     with pytest.raises(ValueError, match="t_d"):
         compute_metrics(frame, 0.06005, 0.1)
+
+
+def test_time_keys_are_exact():
+    t = np.arange(1001) * 1e-4  # the float grid: t_s == 0.06 matches no sample here
+    keys = C.time_key_columns(t)
+    assert keys["t_ns"].dtype == np.int64 and keys["sample"].dtype == np.int64
+    assert keys["t_ns"][600] == 60_000_000 and keys["sample"][600] == 600
+    assert list(keys["t_ns"]) == [k * 100_000 for k in range(1001)]
+    assert C.unit_of("t_ns") == "ns" and C.unit_of("t_s") == "s" and C.unit_of("sample") == "1"

@@ -302,4 +302,4 @@ def test_report_of_a_failed_variant_shows_its_error(tmp_path, monkeypatch):
     parser.feed((directory / "report.html").read_text(encoding="utf-8"))
     rows = {r[0]: r for r in parser.tables["variants"][1:]}
     assert rows["im_nc"][3] == "failed" and "step size below 1e-14 s (at t = 0.031 s)" in rows["im_nc"][4]
-    assert [r[-1] for r in parser.tables["metrics_elastic"][1:]] == ["–"] * 11  # no metrics for it
+    assert [r[-1] for r in parser.tables["metrics_elastic"][1:]] == ["–"] * 14  # no metrics for it

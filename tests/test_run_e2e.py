@@ -53,7 +53,7 @@ def test_files_and_schema(results_dir):
     assert units["pose_x_m"] == "m" and units["tau1_nm"] == "N m"
     m = res.metrics
     assert list(m.columns) == C.METRIC_COLUMNS
-    assert len(m) == len(VARIANTS) * 2 * (3 * 3 + 2)
+    assert len(m) == len(VARIANTS) * 2 * (3 * 4 + 2)
     manifest = res.manifest
     for name in VARIANTS:
         info = manifest["variants"][name]
@@ -68,9 +68,15 @@ def test_files_and_schema(results_dir):
 def test_metrics_agree_with_the_time_series(results_dir):
     res = load_results(results_dir)
     ts, m = res.timeseries, res.metrics
-    bs = ts[(ts.variant == "bs") & (ts.t_s <= 0.02 + 1e-12)]
-    value = m[(m.variant == "bs") & (m.signal == "elastic") & (m.metric == "max_abs") & (m.direction == "x")].value
-    assert float(value.iloc[0]) == pytest.approx(np.abs(bs.elastic_x_m).max())
+    bs_run = ts[ts.variant == "bs"]
+    bs = bs_run[bs_run.t_ns <= 20_000_000]  # the exact time key: t_d = 0.02 s
+    assert list(bs_run["sample"]) == list(range(len(bs_run))) and len(bs) == 201
+
+    def metric(name):
+        sel = m[(m.variant == "bs") & (m.signal == "elastic") & (m.metric == name) & (m.direction == "x")]
+        return float(sel.value.iloc[0])
+    assert metric("max_abs") == pytest.approx(np.abs(bs.elastic_x_m).max())
+    assert metric("max_abs_run") == pytest.approx(np.abs(bs_run.elastic_x_m).max())
     # elastic displacement really is p - FK_rigid(theta), and the error p - Xd
     np.testing.assert_allclose(ts.elastic_x_m, ts.pose_x_m - ts.rigid_x_m, atol=1e-15)
     np.testing.assert_allclose(ts.error_y_m, ts.pose_y_m - ts.ref_y_m, atol=1e-15)
