@@ -11,19 +11,19 @@ from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, run_check, write_
 
 from .common import console, fail, study_or_exit
 
-app = typer.Typer(help="FMI 2.0 FMUs (Model Exchange + Co-Simulation) of the plant and each controller.",
+app = typer.Typer(help="Build and check FMI 2.0 FMUs (Model Exchange and Co-Simulation) of the plant and each controller.",
                   no_args_is_help=True)
 
-STUDY = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml")
-OUT = typer.Option(None, "--out", help="directory of the FMUs (default results/<study>/fmu)")
-VARIANTS = typer.Option(None, "--variant", help="controller variant (repeatable; default: all)")
+STUDY = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml.")
+OUT = typer.Option(None, "--out", help="The folder of the FMUs (default: results/STUDY_NAME/fmu).")
+VARIANTS = typer.Option(None, "--variant", help="Only this controller variant (repeatable; default: all of the study's variants).")
 
 
 @app.command("build")
 def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
-          opt: str = typer.Option("auto", "--opt", help="gcc optimisation of the generated model code "
-                                  "(auto: -O1 for small files, -O0 for the large controller code)")) -> None:
-    """Generate, compile (gcc, linux64) and package plant.fmu and one <variant>.fmu per controller."""
+          opt: str = typer.Option("auto", "--opt", help="The gcc optimisation of the generated model code "
+                                  "(auto: -O1 for small files, -O0 for the large controller code).")) -> None:
+    """Generate, compile (gcc, linux64) and package plant.fmu and one VARIANT.fmu per controller."""
     study = study_or_exit(study_file)
     out = out or default_out_dir(study)
     try:
@@ -41,11 +41,11 @@ def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
 
 @app.command("check")
 def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
-          steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="communication step [s] (repeatable)"),
+          steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="A communication step [s] (repeatable)."),
           couplings: list[str] = typer.Option(list(DEFAULT_COUPLINGS), "--coupling",
-                                              help="hold | sensor_derivatives | extrapolated_torque (repeatable)"),
-          build_missing: bool = typer.Option(True, help="build FMUs that are not there yet")) -> None:
-    """Validate the FMUs, compare the plant open loop and the co-simulation with the Python engine.
+                                              help="A coupling: hold, sensor_derivatives or extrapolated_torque (repeatable)."),
+          build_missing: bool = typer.Option(True, help="Build the FMUs that are not there yet.")) -> None:
+    """Validate the FMUs and compare the plant open loop and the co-simulation with the Python engine.
 
     Writes cosim_check.parquet/.md, cosim_metrics.parquet and openloop_check.parquet next to the
     FMUs; exits 1 if a check fails."""

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from importlib import metadata
 
 import typer
 
@@ -10,10 +11,15 @@ from pm3rrr.study.spec import study_json_schema
 from . import fmu, model, run
 from . import plot, report
 
+#: -h beside --help on every command (sub-commands inherit the root's context settings)
+CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
+
 app = typer.Typer(
     help="Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
+    context_settings=CONTEXT_SETTINGS,
+    rich_markup_mode="markdown",  # docstring paragraphs reflow to the terminal width
 )
 app.add_typer(model.app, name="model")
 app.add_typer(fmu.app, name="fmu")
@@ -21,6 +27,26 @@ app.command("run")(run.run)
 app.command("compare")(run.compare)
 app.command("plot")(plot.plot)
 app.command("report")(report.report)
+
+
+def package_version() -> str:
+    """The installed version of pm3rrr."""
+    try:
+        return metadata.version("pm3rrr")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"pm3rrr {package_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
+                                      help="Print the version of pm3rrr and exit.")) -> None:
+    """Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator."""
 
 
 @app.command("schema")

@@ -16,12 +16,12 @@ app = typer.Typer(help="Inspect the plant model of a study.", no_args_is_help=Tr
 
 @app.command("info")
 def info(
-    study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
-    as_json: bool = typer.Option(False, "--json", help="print JSON instead of tables"),
+    study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
 ) -> None:
-    """Derived plant parameters, the home pose and the elastic-mode frequencies.
+    """Print the derived plant parameters, the home pose and the elastic-mode frequencies.
 
-    Derived: k_s, phi_l, J_h, epsilon and more; frequencies of the flexible modes linearised at
+    Derived: k_s, phi_l, J_h, epsilon and more. Frequencies of the flexible modes linearised at
     the home pose with the motors locked and free [Hz]."""
     study = study_or_exit(study_file)
     info = model_info(study.plant)

@@ -17,14 +17,14 @@ from .common import console, fail, study_or_exit
 
 
 def run(
-    study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
-    out: Path = typer.Option(None, "--out", help="results folder (default: results/STUDY_NAME)"),
-    variant: list[str] = typer.Option(None, "--variant", help="run only this controller variant (repeatable)"),
-    report: bool = typer.Option(True, "--report/--no-report", help="also draw the figures and write report.md/html"),
+    study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
+    out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
+    variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 
-    Writes timeseries/metrics/comparison parquet tables, a manifest, one MCAP log per run and
+    Writes the time-series, metrics and comparison tables (parquet), a manifest, one MCAP log per run and
     (unless --no-report) the figures and report.html. Exit code 1 if any variant failed (the
     others are still written), 2 for bad input."""
     study = study_or_exit(study_file)

@@ -8,7 +8,47 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-PAPER_COLUMNS = ["quantity", "paper", "ours", "agrees", "note", "paper_value", "ours_value"]
+PAPER_COLUMNS = ["quantity", "paper", "ours", "agrees", "note", "paper_value", "ours_value", "reason"]
+
+#: the known reasons why a row disagrees: key -> (short name, explanation); the ``reason`` column holds the key
+DISAGREEMENT_REASONS = {
+    "A": ("the ε-expansion at ε ≈ 0.48",
+          "At the paper's ε ≈ 0.48, with the move's content near the 38 Hz mode, the expansion in ε converges "
+          "poorly: mid-move ε²h12 is several times h10. SP's fast loop pulls the curvatures towards ε²h10 alone, so "
+          "its τf (with the stiffness-cancelling term) works against part of the true slow motion and excites the "
+          "rotation mode. SP therefore vibrates more in rotation than BS, and its residual vibration stays well above "
+          "a quarter of BS's instead of near zero. SP without that term (sp_nc in configs/ablations.yaml) has a mean "
+          "elastic rotation below BS's."),
+    "B": ("IM's stiffness-cancelling term",
+          "The term (J22)0·k̃·X̂f1 of τf cancels the 41–54 Hz elastic stiffness and leaves a much softer fast loop "
+          "(a double pole at −K_f/ε ≈ −124 1/s). It turns every error of the manifold model into torque; the "
+          "largest of these errors are in rotation, where a slow φ error builds up (6.9 mrad at 0.07 s in the "
+          "paper's study). IM is then worse than BS and SP in rotation tracking. Our variant im_nc, IM without "
+          "that term, agrees with the paper on every one of these rows."),
+}
+
+
+def disagreement_reason(quantity: str, agrees: bool) -> str:
+    """The key of :data:`DISAGREEMENT_REASONS` that explains a disagreeing row ("" if it agrees or is unexplained)."""
+    if agrees:
+        return ""
+    rotation = "rotation" in quantity or " phi" in quantity
+    if "tracking" in quantity and "IM vs" in quantity and rotation:
+        return "B"
+    if quantity.startswith("mean elastic displacement, rotation") or ("residual" in quantity and "SP vs BS" in quantity):
+        return "A"
+    return ""
+
+
+def agreement(metrics: pd.DataFrame) -> dict:
+    """How many of the paper's claims agree: as reproduced (bs, sp, im) and with our im_nc in im's place."""
+    ours = paper_comparison(metrics)
+    out = {"rows": len(ours), "agree": int(ours["agrees"].sum())}
+    if "im_nc" in set(metrics["variant"]):
+        swapped = metrics[metrics["variant"] != "im"].replace({"variant": {"im_nc": "im"}})
+        with_nc = paper_comparison(swapped)
+        out.update(rows_with_im_nc=len(with_nc), agree_with_im_nc=int(with_nc["agrees"].sum()))
+    return out
 
 #: reductions the paper reports [%]: (signal, metric, direction, better, baseline) -> value
 PAPER_REDUCTIONS = {
@@ -73,7 +113,8 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
 
     def add(quantity, paper, ours, agrees, note="", paper_value=np.nan, ours_value=np.nan):
         rows.append({"quantity": quantity, "paper": paper, "ours": ours, "agrees": bool(agrees), "note": note,
-                     "paper_value": paper_value, "ours_value": ours_value})
+                     "paper_value": paper_value, "ours_value": ours_value,
+                     "reason": disagreement_reason(quantity, bool(agrees))})
 
     if {"bs", "sp", "im"} <= have:
         for kind, paper_vals in PAPER_MEAN_ELASTIC.items():

@@ -1,10 +1,15 @@
 """The study report: ``report.md`` and a self-contained ``report.html`` from a results directory.
 
-Sections: the variants (the paper's three are the reproduction; ``reproduction: false`` ones,
-such as ``im_nc``, are marked as our additions), the study definition, the derived plant
-parameters and natural frequencies, the metrics and reduction tables, the paper-versus-ours
-table, the figures, the solver statistics, and the package versions and study hash.
-Translations are shown in mm, rotations in rad (values in the files stay SI).
+It reads top-down as a reproduction report: a summary first (how many of the paper's claims
+agree, with and without our variant im_nc, the main findings with numbers, the key figure); then
+the paper against ours with the reason for each disagreeing row; the figures with captions that
+say what to look at; the metrics; the methods (model, parameters with their sources, solver);
+the study file as YAML in an appendix; versions and the study hash last.  ``reproduction: false``
+variants such as ``im_nc`` are marked † (defined once, in the introduction).  Translations are
+shown in mm, rotations in rad (values in the files stay SI).
+
+Both renderings come from one list of blocks (:func:`report_blocks`), so the markdown and the
+HTML say the same thing once each.
 
 The HTML embeds the figures as PNG data URIs and its style inline: it references nothing
 outside itself (no CDN, no remote image, no link to the figure files).  Both files are
@@ -14,35 +19,27 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
+
+import yaml
 
 from . import tables as display_tables
-from .figures import (FIGURES, FIGURES_DIR, Results, atomic_write_bytes, display_unit,
-                      load_results, write_figures)
+from .figures import (FIGURES, FIGURES_DIR, STEP_WINDOW_S, Results, atomic_write_bytes, display_unit, load_results,
+                      observed_variants, steps_at_t_d, write_figures)
+from .paper import DISAGREEMENT_REASONS, agreement, disagreement_reason
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
 MISSING = "–"
 OURS_MARK = "†"
 
-FIGURE_CAPTIONS = {
-    "fig4_elastic_displacement": "Elastic displacement of the platform p − η in x, y and rotation (paper Fig. 4).",
-    "fig5_vibration_summary": "Vibration summary: maximum and mean elastic displacement over the move, residual "
-                              "after it (paper Fig. 5).",
-    "fig6_tracking_error": "Tracking error p − X_d in x, y and rotation (paper Fig. 6).",
-    "fig7_tracking_summary": "Tracking error summary: maximum, mean, end point and residual (paper Fig. 7).",
-    "torques": "Applied motor torques and their parts τ0 (slow), τ2 (manifold correction), τf (fast).",
-    "curvatures": "Root curvature of each active link against its manifold value ε²(h10 + ε²h12).",
-    "observer": "High-gain observer estimates of the fast variables against their true values.",
-    "platform_path": "Path of the platform in the plane: reference against each variant.",
-}
 #: names of the metrics in tables (the window column says over which interval)
-METRIC_NAMES = {"max_abs": "max |·|", "mean": "mean (eq. 72)", "end_value": "value at t_d", "residual_max":
-                "residual max |·|"}
+METRIC_NAMES = {"max_abs": "max |·| over the move", "mean": "mean (eq. 72)", "end_value": "|value| at t_d",
+                "residual_max": "residual max |·|", "max_abs_run": "max |·| over the whole run"}
 SIGNAL_TITLES = {"elastic": "elastic displacement v = p − η", "tracking": "tracking error e = p − X_d"}
 SOLVER_FIELDS = ("method", "steps", "nfev", "njev", "nlu", "wall_time_s", "success", "message")
 
@@ -99,8 +96,19 @@ def variants_table(results: Results) -> Table:
         error = str(info.get("error") or "") + (f" (at t = {failed_at:g} s)" if failed_at is not None else "")
         rows.append([v, results.label(v), "yes" if results.is_reproduction(v) else "no: our addition",
                      str(info.get("status", MISSING)), error])
-    return Table("variants", "Variants", ["variant", "label", "reproduction of the paper?", "status", "error"], rows,
-                 _ours_note(results))
+    return Table("variants", "Controller variants", ["variant", "label", "reproduction of the paper?", "status",
+                                                     "error"], rows)
+
+
+def parameters_table(results: Results) -> Table:
+    """The study's plant parameters with their values and sources (assumed = not published in the paper)."""
+    plant = (results.manifest.get("study_definition") or {}).get("plant") or {}
+    sources = (results.manifest.get("model_info") or {}).get("sources") or {}
+    rows = [[name, ", ".join(fmt(x) for x in value) if isinstance(value, list) else fmt(value),
+             str(sources.get(name, MISSING))] for name, value in plant.items()]
+    return Table("parameters", "Plant parameters (SI; each name ends in its unit)", ["parameter", "value", "source"],
+                 rows or [[MISSING, "not recorded in manifest.json", MISSING]],
+                 "source: paper = published in the paper; assumed = not published, chosen and calibrated by us.")
 
 
 def plant_tables(results: Results) -> list[Table]:
@@ -113,20 +121,17 @@ def plant_tables(results: Results) -> list[Table]:
             derived.append([f"{name} [{unit}]", fmt(home[key] * factor)])
     if "phi_rad" in home:
         derived.append(["home pose φ [rad]", fmt(home["phi_rad"])])
-    tables = [Table("derived", "Derived plant parameters (SI; names end in their unit)", ["quantity", "value"],
+    tables = [parameters_table(results),
+              Table("derived", "Derived plant parameters (SI; names end in their unit)", ["quantity", "value"],
                     derived or [[MISSING, "not recorded in manifest.json"]])]
-    sources = info.get("sources") or {}
-    if sources:
-        tables.append(Table("sources", "Parameter sources (assumed = not published in the paper)",
-                            ["parameter", "source"], [[k, str(v)] for k, v in sources.items()]))
     modes = []
     for key, name in (("frequencies_motors_locked_hz", "motors locked"), ("frequencies_motors_free_hz",
                                                                            "motors free")):
         if key in info:
             modes.append([name] + [fmt(f) for f in info[key]])
     n = max((len(r) - 1 for r in modes), default=3)
-    tables.append(Table("frequencies", "Natural frequencies of the elastic modes at the home pose [Hz]",
-                        ["motors"] + [f"mode {k + 1}" for k in range(n)],
+    tables.append(Table("frequencies", "Natural frequencies of the elastic modes at the home pose",
+                        ["motors"] + [f"mode {k + 1} [Hz]" for k in range(n)],
                         modes or [["not recorded"] + [MISSING] * n]))
     return tables
 
@@ -139,11 +144,15 @@ def metrics_table(results: Results, signal: str) -> Table:
     wide = wide[wide["signal"] == signal]
     rows = [[METRIC_NAMES.get(r["metric"], r["metric"]), r["direction"], r["unit"], str(r["window"])]
             + [fmt(r[v]) for v in variants] for _, r in wide.iterrows()]
-    note = (f"Residual maxima are over [t_d, t_stop] = [{results.t_d:g}, {results.t_stop:g}] s; without structural "
-            "damping they do not decay, so they depend on t_stop. End values are signed. " + _ours_note(results))
+    note = ""
+    if signal == "elastic":
+        note = (f"The paper's maxima are over the move [0, t_d]; the whole-run maxima over [0, t_stop] = "
+                f"[0, {results.t_stop:g}] s include the settling. Residual maxima are over [t_d, t_stop] = "
+                f"[{results.t_d:g}, {results.t_stop:g}] s; without structural damping they do not decay, so they "
+                "depend on t_stop. End values are |value| at t = t_d.")
     return Table(f"metrics_{signal}", f"Metrics: {SIGNAL_TITLES.get(signal, signal)}",
                  ["metric", "direction", "unit", "window"] + [variant_heading(results, v) for v in variants],
-                 rows, note.strip())
+                 rows, note)
 
 
 def reductions_table(results: Results) -> Table:
@@ -154,8 +163,8 @@ def reductions_table(results: Results) -> Table:
             + [fmt(r.get(f"{a} vs {b}")) for a, b in pairs] for _, r in wide.iterrows()]
     return Table("reductions", "Reductions in %: A vs baseline B, (M_B − M_A)/M_B·100 (positive: A is better)",
                  ["signal", "metric", "direction"]
-                 + [f"{variant_heading(results, a)} vs {variant_heading(results, b)}" for a, b in pairs],
-                 rows, _ours_note(results))
+                 + [f"{variant_heading(results, a)} vs {variant_heading(results, b)} [%]" for a, b in pairs],
+                 rows)
 
 
 def _absent(value) -> bool:
@@ -166,13 +175,22 @@ def _agrees(value) -> str:
     return MISSING if _absent(value) else fmt(bool(value))
 
 
+def _reason(row) -> str:
+    """The reason key of a paper-comparison row (from its ``reason`` column, or worked out for older results)."""
+    reason = getattr(row, "reason", None)
+    if _absent(reason) or reason is None:
+        reason = disagreement_reason(str(row.quantity), bool(row.agrees)) if not _absent(row.agrees) else ""
+    return str(reason)
+
+
 def paper_table(results: Results) -> Table:
-    rows = [[str(r.quantity), fmt(r.paper), fmt(r.ours), _agrees(r.agrees), "" if _absent(r.note) else str(r.note)]
+    rows = [[str(r.quantity), fmt(r.paper), fmt(r.ours), _agrees(r.agrees), _reason(r),
+             "" if _absent(r.note) else str(r.note)]
             for r in results.paper_comparison.itertuples(index=False)]
     agree = sum(row[3] == "yes" for row in rows)
-    return Table("paper", "The paper against ours (ordering and direction; absolute values depend on assumed "
-                 "parameters)", ["quantity", "paper", "ours", "agrees?", "note"], rows,
-                 f"{agree} of {len(rows)} rows agree.")
+    return Table("paper", "The paper against ours", ["quantity", "paper", "ours", "agrees?", "reason", "note"], rows,
+                 f"{agree} of {len(rows)} rows agree (same ordering or direction; absolute values depend on the "
+                 "assumed parameters). The reasons are explained below the table.")
 
 
 def solver_table(results: Results) -> Table:
@@ -197,26 +215,245 @@ def reproducibility_table(results: Results) -> Table:
             ["created (UTC)", str(m.get("created_utc", MISSING))],
             ["t_d [s]", fmt(results.t_d)], ["t_stop [s]", fmt(results.t_stop)]]
     rows += [[f"package {k}", str(v)] for k, v in (m.get("package_versions") or {}).items()]
-    return Table("reproducibility", "Reproducibility: study hash and package versions", ["item", "value"], rows)
+    return Table("reproducibility", "Versions and study hash", ["item", "value"], rows)
 
 
 def report_tables(results: Results) -> list[Table]:
-    """Every table of the report, in order."""
-    return ([variants_table(results)] + plant_tables(results)
-            + [metrics_table(results, "elastic"), metrics_table(results, "tracking"), reductions_table(results),
-               paper_table(results), solver_table(results), reproducibility_table(results)])
+    """Every table of the report, in the report's order."""
+    return ([paper_table(results), metrics_table(results, "elastic"), metrics_table(results, "tracking"),
+             reductions_table(results), variants_table(results)] + plant_tables(results)
+            + [solver_table(results), reproducibility_table(results)])
 
 
 # ---------------------------------------------------------------------------------------------
-# rendering
+# the words: introduction, summary, captions, methods
+
+
+def _ours(results: Results) -> list[str]:
+    return [v for v in results.all_variants() if not results.is_reproduction(v)]
+
+
+def _reproduced(results: Results) -> list[str]:
+    return [v for v in results.all_variants() if results.is_reproduction(v)]
+
+
+def intro(results: Results) -> str:
+    """The introduction: the study's description, what is ours, units, and the one definition of †."""
+    definition = results.manifest.get("study_definition") or {}
+    description = " ".join(str(definition.get("description", "")).split())
+    ours = _ours(results)
+    dagger = (f" {OURS_MARK} marks our additions ({', '.join(f'{v}: {results.label(v)}' for v in ours)}); they are "
+              "not part of the reproduction.") if ours else ""
+    return (f"{description} The reproduction is {', '.join(_reproduced(results))}; every number comes from our own "
+            f"simulation of the flexible plant. Translations in mm, rotations in rad.{dagger}").strip()
+
+
+def _pct(value: float) -> str:
+    return f"{value:+.1f} %"
+
+
+def summary_paragraphs(results: Results) -> list[str]:
+    """How well the paper is reproduced: the count of agreeing claims, with and without im_nc."""
+    count = agreement(results.metrics)  # for im_nc in im's place; as reproduced, the table's own verdicts:
+    verdicts = results.paper_comparison["agrees"]
+    count.update(rows=len(verdicts), agree=int(verdicts.fillna(False).astype(bool).sum()))
+    text = (f"{count['agree']} of {count['rows']} of the paper's claims agree with our reproduction "
+            f"({', '.join(v for v in ('bs', 'sp', 'im') if v in results.all_variants())})")
+    if "agree_with_im_nc" in count:
+        text += (f"; with our variant im_nc {OURS_MARK} in place of im, {count['agree_with_im_nc']} of "
+                 f"{count['rows_with_im_nc']} agree")
+    text += (". A claim agrees when the ordering or the direction (lower or higher) is the paper's; the absolute "
+             "values differ because the paper does not publish all plant parameters.")
+    out = [text]
+    failed = [v for v in results.all_variants() if results.variant_info(v).get("status") != "ok"]
+    if failed:
+        out.append(f"Failed runs (no metrics): {', '.join(failed)}; see the controller variants under Methods.")
+    return out
+
+
+_AXIS_TOKENS = (" x,", " y,", " phi,")
+
+
+def _family(quantity: str) -> tuple[str, str]:
+    """(claim without its direction, the direction) for rows that differ only in x / y / phi."""
+    for token in _AXIS_TOKENS:
+        if token in quantity:
+            return quantity.replace(token, ","), token.strip(" ,")
+    return quantity, ""
+
+
+def findings(results: Results) -> tuple[list, list]:
+    """(what agrees, what does not) as list items: a line per quantity with our numbers and the paper's;
+    the disagreeing rows grouped by their reason, each group a lead line with the rows beneath it."""
+    rows = [r for r in results.paper_comparison.itertuples(index=False) if not _absent(r.agrees)]
+    groups: dict[str, dict[str, list]] = {}
+    for r in rows:
+        if bool(r.agrees):
+            family, _ = _family(str(r.quantity))
+            head, _, pair = family.partition(", ")
+            groups.setdefault(head, {}).setdefault(pair, []).append(r)
+    positive = []
+    for head, pairs in groups.items():
+        entries = []
+        for pair, members in pairs.items():
+            ours = ", ".join(f"{_family(str(r.quantity))[1]} {r.ours}".strip() for r in members)
+            papers = " / ".join(dict.fromkeys(str(r.paper) for r in members))
+            entries.append(f"{pair + ': ' if pair else ''}{ours} (paper: {papers})")
+        positive.append(f"{head}: " + "; ".join(entries) + ".")
+    negative = []
+    by_reason: dict[str, list] = {}
+    for r in rows:
+        if not bool(r.agrees):
+            by_reason.setdefault(_reason(r), []).append(r)
+    for key, members in sorted(by_reason.items(), key=lambda item: -len(item[1])):  # the largest group first
+        valued = [r for r in members if not _absent(getattr(r, "ours_value", None))]
+        worst = max(valued, key=lambda r: abs(r.ours_value)) if valued else members[0]
+        if key == "B":
+            lead = (f"IM is worse than BS and SP in rotation tracking, up to {worst.ours} ({worst.quantity}); "
+                    f"im_nc {OURS_MARK} agrees with the paper on each of these rows")
+        elif key == "A":
+            lead = "SP vibrates more in rotation, and longer after the move, than the paper reports"
+        else:
+            lead = "Not explained yet"
+        reason = f" (reason {key}: {DISAGREEMENT_REASONS[key][0]})" if key in DISAGREEMENT_REASONS else ""
+        negative.append((f"{lead}{reason}:", [f"{r.quantity}: {r.ours} (paper: {r.paper})" for r in members]))
+    return positive, negative
+
+
+def _step_sentence(results: Results) -> str:
+    """The steps at t_d in numbers (see :func:`~pm3rrr.study.figures.steps_at_t_d`)."""
+    steps = steps_at_t_d(results)
+    parts = []
+    for r in steps:
+        text = f"{r['variant']}, motor {r['motor']}: "
+        if r["tau2_slope_before_nm_s"] != 0:
+            text += (f"ε²τ2 falls from {r['tau2_before_nm']:.3g} N·m {r['before_s'] * 1e3:.2g} ms before t_d to "
+                     f"{r['tau2_at_t_d_nm']:.3g} N·m at t_d and then stays (slope {r['tau2_slope_before_nm_s']:.3g} "
+                     f"N·m/s before, {r['tau2_slope_after_nm_s']:.3g} N·m/s after); ")
+        text += (f"τf steps by {r['tauf_step_nm']:+.3g} N·m in the sample after t_d (second difference; at most "
+                 f"{r['tauf_other_max_step_nm']:.3g} N·m elsewhere within {STEP_WINDOW_S * 1e3:g} ms)")
+        parts.append(text)
+    return ("; ".join(parts) + ". ") if parts else ""
+
+
+STEPS_EXPLAINED = ("Why: the poly9 trajectory is C⁴ only at its ends, its 5th derivative jumps at t_d. ε²τ2 "
+                   "contains ḧ10 and so X_d⁽⁴⁾, whose slope X_d⁽⁵⁾ jumps: a kink. X_f1 contains ε²h12, which "
+                   "contains ḧ10 and so X_d⁽⁴⁾, and the high-gain observer differentiates X_f1 once more, so X̂f2 "
+                   "and τf see the jump of X_d⁽⁵⁾ itself: a step. This is a property of the paper's design (it asks "
+                   "for a C⁴ trajectory), kept as is.")
+
+
+def figure_caption(results: Results, name: str) -> str:
+    """What the figure shows and what to look at."""
+    ours = ", ".join(f"{v} {OURS_MARK}" for v in _ours(results))
+    dashed = f" {ours} is dashed and drawn beneath the reproduction." if ours else ""
+    _, unobserved = observed_variants(results)
+    captions = {
+        "key_findings": "The reductions the paper reports for IM against SP and BS (grey) beside ours (green) and "
+                        f"{ours or 'im_nc'} (pink, hatched); positive means IM is better. Look at the rotation rows: "
+                        "where our IM is negative, it is worse than the baseline. Bars beyond the cut of the axis are "
+                        "labelled with their value.",
+        "fig4_elastic_displacement": "Elastic displacement of the platform p − η in x, y and rotation (paper Fig. 4). "
+                                     "Look at the amplitude during the move (left of the dotted line at t_d) and the "
+                                     "oscillation that remains after it." + dashed,
+        "fig5_vibration_summary": "Vibration summary (paper Fig. 5): maximum and mean elastic displacement over the "
+                                  "move, and the residual maximum over [t_d, t_stop], with their values. The residual "
+                                  "depends on t_stop because the links are undamped.",
+        "fig6_tracking_error": "Tracking error p − X_d in x, y and rotation (paper Fig. 6). Compare the rotation "
+                               "panel with the translation panels: the rotation findings of the summary come from "
+                               "it." + dashed,
+        "fig7_tracking_summary": "Tracking error summary (paper Fig. 7): maximum, mean, end point and residual, with "
+                                 "their values.",
+        "torques": "Applied motor torques τ = τ0 + ε²τ2 + τf and their parts. Look at ε²τ2 and τf at t_d: ε²τ2 "
+                   "(im) falls steeply at the end of the move and stops at t_d, and τf steps just after it; "
+                   "the figure of the steps zooms in." + dashed,
+        "steps_at_t_d": "ε²τ2 and τf (less its value at t_d) around t = t_d, with a marker at each output sample. "
+                        + _step_sentence(results) + STEPS_EXPLAINED,
+        "curvatures": "Root curvature of each active link (solid) against its manifold value ε²(h10 + ε²h12) (dashed; "
+                      "bs has none). Look at how far the plant's curvature strays from the manifold mid-move.",
+        "observer": "High-gain observer estimates (dashed) against the true fast variables (solid). "
+                    + (f"{', '.join(unobserved)} has no observer and is not drawn. " if unobserved else "")
+                    + "The estimates settle within a millisecond; X̂f2 steps at t_d (see the figure of the steps).",
+        "platform_path": "Path of the platform in the plane: the reference X_d against each variant over the whole "
+                         "move (left) and after t_d around the end point, at equal scales (right).",
+    }
+    return captions.get(name, name)
+
+
+def methods_paragraphs(results: Results) -> list[str]:
+    definition = results.manifest.get("study_definition") or {}
+    sim = definition.get("simulation") or {}
+    traj = definition.get("trajectory") or {}
+    solver = (f"Solver: scipy solve_ivp, method {sim.get('method', MISSING)}, rtol {fmt(sim.get('rtol'))}, absolute "
+              f"tolerance per state = atol_scale {fmt(sim.get('atol_scale'))} × the state's typical size, with the "
+              "exact closed-loop Jacobian from CasADi; the solution is sampled every "
+              f"{fmt(sim.get('output_step_s'))} s up to t_stop = {fmt(sim.get('t_stop_s'))} s.")
+    return [
+        "Model: a planar 3RRR whose three active links are flexible (one assumed mode each, ψ(s) = s²(3l1 − s)/"
+        "(6 l1), so the root curvature m_i is the elastic coordinate) and whose passive links and platform are rigid. "
+        "The plant's coordinates are q = (p, m), p = (x, y, φ) the platform pose; the motor angles follow from q by "
+        "the flexible inverse kinematics. The equations of motion come from one Lagrangian (hubs, bending links, "
+        "passive bars, platform; strain energy ½ k_s Σ m_i²) by automatic differentiation. The controllers measure "
+        "θ, θ̇ and m, never p.",
+        f"Trajectory: {traj.get('kind', MISSING)} rest-to-rest move by {traj.get('displacement', MISSING)} (m, m, "
+        f"rad) in t_d = {fmt(traj.get('duration_s'))} s, then a hold. Controllers: bs = backstepping on the rigid "
+        "model (τ0, eq. 20); sp = τ0 + τf (sliding mode, eq. 49, on high-gain observer estimates, eq. 39); im = "
+        "τ0 + ε²τ2 + τf with the integral manifold h10 + ε²h12 (eqs. 9, 29).",
+        solver,
+        "The project's docs/ folder describes the model, the controllers with the paper's equation numbers, the "
+        "metrics and every departure from the printed paper.",
+    ]
+
+
+def study_yaml(results: Results) -> str:
+    """The study as run (the typed definition from manifest.json) as YAML."""
+    definition = results.manifest.get("study_definition")
+    if not definition:
+        return "not recorded in manifest.json"
+    return yaml.safe_dump(definition, sort_keys=False, allow_unicode=True, width=100)
+
+
+# ---------------------------------------------------------------------------------------------
+# blocks and their rendering
+
+
+def report_blocks(results: Results, tables: list[Table], figure_names: list[str]) -> list[tuple[str, object]]:
+    """The report as ordered blocks: ("h1" | "h2" | "h3" | "p" | "ul" | "table" | "figure" | "pre", content)."""
+    by_key = {t.key: t for t in tables}
+    numbers = {name: k for k, name in enumerate(figure_names, start=1)}
+    positive, negative = findings(results)
+    blocks: list[tuple[str, object]] = [("h1", f"Reproduction report: {results.study}"), ("p", intro(results)),
+                                        ("h2", "Summary")]
+    blocks += [("p", text) for text in summary_paragraphs(results)]
+    if positive:
+        blocks += [("h3", "What agrees with the paper"), ("ul", positive)]
+    if negative:
+        blocks += [("h3", "What does not"), ("ul", negative)]
+    if "key_findings" in numbers:
+        blocks.append(("figure", "key_findings"))
+    blocks += [("h2", "The paper against ours"), ("bare_table", by_key["paper"]), ("h3", "Reasons for the disagreeing rows"),
+               ("ul", [f"{key}: {name}. {text}" for key, (name, text) in DISAGREEMENT_REASONS.items()])]
+    blocks.append(("h2", "Figures"))
+    blocks += [("figure", name) for name in figure_names if name != "key_findings"]
+    blocks += [("h2", "Metrics"), ("table", by_key["metrics_elastic"]), ("table", by_key["metrics_tracking"]),
+               ("table", by_key["reductions"])]
+    blocks += [("h2", "Methods")] + [("p", text) for text in methods_paragraphs(results)]
+    blocks += [("table", by_key[k]) for k in ("variants", "parameters", "derived", "frequencies", "solver")]
+    blocks += [("h2", "Appendix: the study file"), ("pre", study_yaml(results)),
+               ("h2", "Versions and study hash"), ("bare_table", by_key["reproducibility"])]
+    return blocks
+
+
+def _figure_label(figure_names: list[str], name: str) -> str:
+    return f"Figure {figure_names.index(name) + 1}"
 
 
 def _md_cell(text: str) -> str:
     return text.replace("|", "\\|").replace("\n", " ")
 
 
-def table_markdown(table: Table) -> str:
-    lines = [f"### {table.title}", "", "| " + " | ".join(_md_cell(c) for c in table.columns) + " |",
+def table_markdown(table: Table, titled: bool = True) -> str:
+    lines = ([f"### {table.title}", ""] if titled else []) + ["| " + " | ".join(_md_cell(c) for c in table.columns) + " |",
              "|" + "|".join("---" for _ in table.columns) + "|"]
     lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in table.rows]
     if table.note:
@@ -224,93 +461,129 @@ def table_markdown(table: Table) -> str:
     return "\n".join(lines) + "\n"
 
 
-def table_html(table: Table) -> str:
+def table_html(table: Table, titled: bool = True) -> str:
     e = html.escape
+    title = f"<h3>{e(table.title)}</h3>" if titled else ""
     head = "".join(f"<th>{e(c)}</th>" for c in table.columns)
     body = "\n".join("<tr>" + "".join(f"<td>{e(c)}</td>" for c in row) + "</tr>" for row in table.rows)
     note = f'<p class="note">{e(table.note)}</p>' if table.note else ""
-    return (f'<section id="{e(table.key)}"><h3>{e(table.title)}</h3>\n'
-            f"<table><thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody></table>{note}</section>\n")
+    return (f'<section id="{e(table.key)}">{title}\n<div class="wide">'
+            f"<table><thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody></table></div>{note}</section>\n")
 
 
-def _intro(results: Results) -> str:
-    definition = results.manifest.get("study_definition") or {}
-    description = str(definition.get("description", "")).strip()
-    return (f"{description}\n\nReproduction of section 8 of *Trajectory tracking control of parallel manipulator "
-            "with integral manifold and observer* (variants bs, sp, im), from our own runs. "
-            "Translations in mm, rotations in rad. " + _ours_note(results)).strip()
-
-
-def _definition_json(results: Results) -> str:
-    return json.dumps(results.manifest.get("study_definition", "not recorded"), indent=2, ensure_ascii=False)
-
-
-def render_markdown(results: Results, tables: list[Table], figure_files: dict[str, Path]) -> str:
-    by_key = {t.key: t for t in tables}
-    parts = [f"# Study report: {results.study}\n", _intro(results) + "\n", "## Variants\n",
-             table_markdown(by_key["variants"]), "## Study definition\n", "```json\n" + _definition_json(results)
-             + "\n```\n", "## Plant\n"]
-    parts += [table_markdown(t) for t in tables if t.key in ("derived", "sources", "frequencies")]
-    parts += ["## Metrics\n", table_markdown(by_key["metrics_elastic"]), table_markdown(by_key["metrics_tracking"]),
-              table_markdown(by_key["reductions"]), "## The paper against ours\n", table_markdown(by_key["paper"]),
-              "## Figures\n"]
-    for name, path in figure_files.items():
-        parts.append(f"![{FIGURE_CAPTIONS.get(name, name)}]({FIGURES_DIR}/{path.name})\n\n"
-                     f"*{FIGURE_CAPTIONS.get(name, name)}*\n")
-    parts += ["## Solver\n", table_markdown(by_key["solver"]), "## Reproducibility\n",
-              table_markdown(by_key["reproducibility"])]
+def render_markdown(results: Results, blocks, figure_files: dict[str, Path]) -> str:
+    names = list(figure_files)
+    parts = []
+    for kind, content in blocks:
+        if kind in ("h1", "h2", "h3"):
+            parts.append("#" * int(kind[1]) + f" {content}\n")
+        elif kind == "p":
+            parts.append(f"{content}\n")
+        elif kind == "ul":
+            lines = []
+            for item in content:
+                text, sub = item if isinstance(item, tuple) else (item, [])
+                lines += [f"- {text}"] + [f"  - {line}" for line in sub]
+            parts.append("\n".join(lines) + "\n")
+        elif kind in ("table", "bare_table"):
+            parts.append(table_markdown(content, titled=kind == "table"))
+        elif kind == "figure":
+            label = _figure_label(names, content)
+            parts.append(f"![{label}]({FIGURES_DIR}/{figure_files[content].name})\n\n"
+                         f"{label}. {figure_caption(results, content)}\n")
+        elif kind == "pre":
+            parts.append(f"```yaml\n{content.rstrip()}\n```\n")
     return "\n".join(parts)
 
 
 _CSS = """
-body { font-family: system-ui, sans-serif; max-width: 72rem; margin: 2rem auto; padding: 0 1rem; color: #222; }
-table { border-collapse: collapse; margin: 0.5rem 0; font-size: 0.9rem; }
-th, td { border: 1px solid #ccc; padding: 0.2rem 0.5rem; text-align: left; }
+body { font-family: system-ui, sans-serif; max-width: 72rem; margin: 2rem auto; padding: 0 1rem; color: #222;
+       line-height: 1.45; }
+h1 { font-size: 1.7rem; margin-bottom: 0.3rem; } h2 { border-bottom: 1px solid #ccc; margin-top: 2rem; }
+h3 { font-size: 1.05rem; margin: 1rem 0 0.3rem; }
+.wide { overflow-x: auto; }
+table { border-collapse: collapse; margin: 0.5rem 0; font-size: 0.85rem; }
+th, td { border: 1px solid #ccc; padding: 0.2rem 0.45rem; text-align: left; vertical-align: top; }
 th { background: #f0f0f0; }
 td { font-variant-numeric: tabular-nums; }
-pre { background: #f7f7f7; padding: 0.5rem; overflow-x: auto; font-size: 0.85rem; }
+pre { background: #f7f7f7; padding: 0.5rem; font-size: 0.8rem; white-space: pre-wrap; overflow-wrap: anywhere; }
 .note { color: #555; font-size: 0.85rem; }
-.ours { border-left: 4px solid #CC79A7; padding-left: 0.5rem; }
+.lead { font-size: 1.05rem; }
+#summary-block { background: #f6f9fc; border: 1px solid #d6e2ee; padding: 0.2rem 1rem 0.6rem; }
 figure { margin: 1rem 0; } figure img { max-width: 100%; height: auto; }
+figcaption { font-size: 0.9rem; color: #333; max-width: 60rem; }
+@media print {
+  body { max-width: none; margin: 0; font-size: 10pt; }
+  h2 { break-after: avoid; } h3 { break-after: avoid; }
+  figure, table, pre { break-inside: avoid; }
+  .wide { overflow: visible; }
+  table { font-size: 7.5pt; }
+  figure img { max-height: 24cm; }
+  #summary-block { border: none; background: none; padding: 0; }
+}
 """
 
 
-def render_html(results: Results, tables: list[Table], figure_files: dict[str, Path]) -> str:
+def render_html(results: Results, blocks, figure_files: dict[str, Path]) -> str:
     e = html.escape
-    by_key = {t.key: t for t in tables}
-    intro = "".join(f"<p>{e(p)}</p>" for p in _intro(results).split("\n\n") if p.strip())
-    ours = _ours_note(results)
-    figures = []
-    for name, path in figure_files.items():
-        data = base64.b64encode(path.read_bytes()).decode("ascii")
-        caption = FIGURE_CAPTIONS.get(name, name)
-        figures.append(f'<figure id="figure-{e(name)}"><img src="data:image/png;base64,{data}" alt="{e(caption)}">'
-                       f"<figcaption>{e(caption)}</figcaption></figure>")
-    body = [f"<h1>Study report: {e(results.study)}</h1>", intro,
-            f'<p class="ours">{e(ours)}</p>' if ours else "",
-            "<h2>Variants</h2>", table_html(by_key["variants"]),
-            "<h2>Study definition</h2>", f"<pre>{e(_definition_json(results))}</pre>", "<h2>Plant</h2>"]
-    body += [table_html(t) for t in tables if t.key in ("derived", "sources", "frequencies")]
-    body += ["<h2>Metrics</h2>", table_html(by_key["metrics_elastic"]), table_html(by_key["metrics_tracking"]),
-             table_html(by_key["reductions"]), "<h2>The paper against ours</h2>", table_html(by_key["paper"]),
-             "<h2>Figures</h2>", "\n".join(figures), "<h2>Solver</h2>", table_html(by_key["solver"]),
-             "<h2>Reproducibility</h2>", table_html(by_key["reproducibility"])]
+    names = list(figure_files)
+    body, in_summary = [], False
+    for kind, content in blocks:
+        if kind == "h2" and in_summary:
+            body.append("</div>")
+            in_summary = False
+        if kind in ("h1", "h3"):
+            body.append(f"<{kind}>{e(content)}</{kind}>")
+        elif kind == "h2":
+            anchor = "-".join(str(content).lower().replace(":", "").split())
+            body.append(f'<h2 id="{e(anchor)}">{e(content)}</h2>')
+            if content == "Summary":
+                body.append('<div id="summary-block">')
+                in_summary = True
+        elif kind == "p":
+            body.append(f"<p>{e(content)}</p>")
+        elif kind == "ul":
+            items = []
+            for item in content:
+                text, sub = item if isinstance(item, tuple) else (item, [])
+                nested = "<ul>" + "".join(f"<li>{e(line)}</li>" for line in sub) + "</ul>" if sub else ""
+                items.append(f"<li>{e(text)}{nested}</li>")
+            body.append("<ul>" + "".join(items) + "</ul>")
+        elif kind in ("table", "bare_table"):
+            body.append(table_html(content, titled=kind == "table"))
+        elif kind == "figure":
+            data = base64.b64encode(figure_files[content].read_bytes()).decode("ascii")
+            label = _figure_label(names, content)
+            caption = figure_caption(results, content)
+            body.append(f'<figure id="figure-{e(content)}"><img src="data:image/png;base64,{data}" '
+                        f'alt="{e(label)}"><figcaption><b>{e(label)}.</b> {e(caption)}</figcaption></figure>')
+        elif kind == "pre":
+            body.append(f"<pre>{e(content)}</pre>")
+    if in_summary:
+        body.append("</div>")
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<title>Study report: {e(results.study)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
-            + "\n".join(b for b in body if b) + "\n</body>\n</html>\n")
+            '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+            f"<title>Reproduction report: {e(results.study)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+            + "\n".join(body) + "\n</body>\n</html>\n")
 
 
-def write_report(results_dir: Path | str) -> list[Path]:
-    """Draw the figures, then write report.md and report.html into ``results_dir``; returns both paths."""
+def write_report(results_dir: Path | str, svg: bool = False,
+                 progress: Callable[[str], None] | None = None) -> list[Path]:
+    """Draw the figures (PNG; SVG too if ``svg``), then write report.md and report.html into ``results_dir``.
+
+    ``progress(step)`` is called before each figure and before the report is written; returns both paths."""
     results = load_results(results_dir)
-    written = write_figures(results.directory)
+    written = write_figures(results, svg=svg, progress=progress)
     pngs = {p.stem: p for p in written if p.suffix == ".png"}
     figure_files = {name: pngs[name] for name in FIGURES if name in pngs}
+    if progress:
+        progress("report")
     tables = report_tables(results)
+    blocks = report_blocks(results, tables, list(figure_files))
     md = atomic_write_bytes(results.directory / REPORT_MD,
-                            render_markdown(results, tables, figure_files).encode("utf-8"))
+                            render_markdown(results, blocks, figure_files).encode("utf-8"))
     page = atomic_write_bytes(results.directory / REPORT_HTML,
-                              render_html(results, tables, figure_files).encode("utf-8"))
+                              render_html(results, blocks, figure_files).encode("utf-8"))
     return [md, page]
 
 

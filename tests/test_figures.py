@@ -8,10 +8,11 @@ import pandas as pd
 import pytest
 from matplotlib.colors import to_hex
 from matplotlib.container import BarContainer
+from matplotlib.patches import Patch
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.figures import (FIGURE_FORMATS, FIGURES, PALETTE, ResultsError, load_results, make_figures,
+from pm3rrr.study.figures import (FIGURES, PALETTE, ResultsError, load_results, make_figures,
                                   variant_color, write_figures)
 from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
@@ -42,15 +43,13 @@ def labels(ax):
 
 # --- files ---------------------------------------------------------------------------------------------------
 
-def test_every_figure_is_written_as_png_and_svg(results_dir):
+def test_every_figure_is_written_as_png(results_dir):
     out = results_dir / "figures"
     for name in FIGURES:
         png = (out / f"{name}.png").read_bytes()
-        svg = (out / f"{name}.svg").read_text()
         assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000, name
-        assert "<svg" in svg and svg.rstrip().endswith("</svg>") and len(svg) > 10_000, name
-    # atomic writes leave no temporary files behind
-    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}.{f}" for n in FIGURES for f in FIGURE_FORMATS)
+    # atomic writes leave no temporary files behind; SVG only on request
+    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}.png" for n in FIGURES)
 
 
 def test_write_figures_returns_the_paths_and_is_repeatable(tmp_path, monkeypatch):
@@ -58,12 +57,14 @@ def test_write_figures_returns_the_paths_and_is_repeatable(tmp_path, monkeypatch
 
     monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path})  # one figure: fast
     directory = write_synthetic_results(tmp_path / "s", n_samples=41)
-    first = write_figures(directory)
+    first = write_figures(directory, svg=True)
     assert first == [directory / "figures" / "platform_path.png", directory / "figures" / "platform_path.svg"]
-    svg = first[1].read_bytes()
-    second = write_figures(directory)
+    svg = first[1].read_text()
+    assert "<svg" in svg and svg.rstrip().endswith("</svg>") and len(svg) > 10_000
+    second = write_figures(directory, svg=True, workers=1)  # drawn here, not in a forked process
     assert second == first and all(p.stat().st_size > 0 for p in first)
-    assert first[1].read_bytes() == svg  # no dates, fixed ids: the same results give the same file
+    assert first[1].read_text() == svg  # no dates, fixed ids: the same results give the same file
+    assert write_figures(directory) == first[:1] and not first[1].exists()  # no stale SVG beside a new PNG
 
 
 # --- the paper's Figures 4 and 6 -----------------------------------------------------------------------------
@@ -176,12 +177,15 @@ def test_platform_path_in_mm_with_reference(figures, results):
 
 
 def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, results):
+    expected = {"observer": ["sp", "im", "im_nc"], "key_findings": ["im", "im_nc"], "steps_at_t_d": ["im", "im_nc"]}
     for name, fig in figures.items():
-        assert fig.get_suptitle().startswith("synthetic: "), name
+        title = fig.get_suptitle()
+        assert title and not title.lower().startswith(results.study), name  # not "synthetic: ..." ("from the paper")
+        assert title[0].isupper() or not title[0].isascii(), name  # a sentence (or a symbol such as ε²τ2)
         (legend,) = fig.legends
         texts = [t.get_text() for t in legend.get_texts()]
         shown = [v for v in VARIANTS if any(t.startswith(f"{v}: ") for t in texts)]
-        assert shown == ([v for v in VARIANTS if v != "bs"] if name == "observer" else list(VARIANTS)), name
+        assert shown == expected.get(name, list(VARIANTS)), name
         ours = [t for t in texts if "our addition" in t]
         assert len(ours) == 1 and ours[0].startswith("im_nc: "), name
 
@@ -197,11 +201,14 @@ def test_one_colour_per_variant_across_every_figure(figures):
                 if variant in seen:
                     seen[variant].add(to_hex(line.get_color()))
             for container in ax.containers:
+                if container.get_label() == "paper":
+                    continue  # the paper's bars in the key figure are grey
                 seen[container.get_label()].update(to_hex(p.get_facecolor()) for p in container.patches)
         for text, handle in zip(fig.legends[0].get_texts(), fig.legends[0].legend_handles):
             variant = text.get_text().split(":")[0]
             if variant in seen:
-                seen[variant].add(to_hex(handle.get_color()))
+                colour = handle.get_facecolor() if isinstance(handle, Patch) else handle.get_color()
+                seen[variant].add(to_hex(colour))
     assert {v: sorted(c) for v, c in seen.items()} == {v: [PALETTE[v].lower()] for v in VARIANTS}
     assert len({PALETTE[v] for v in VARIANTS}) == len(VARIANTS)
 
@@ -247,3 +254,56 @@ def test_cli_plot_exits_2_with_the_message(tmp_path):
     result = CliRunner().invoke(app, ["plot", str(tmp_path / "absent")])
     assert result.exit_code == 2
     assert "absent: no such results directory" in " ".join(result.output.split())  # rich wraps lines
+
+
+# --- our additions never hide the reproduction; bars carry their values; the steps at t_d -------------------
+
+@pytest.mark.parametrize("name, panel", [("fig4_elastic_displacement", 0), ("torques", 2)])  # torques: eps^2 tau2
+def test_im_nc_is_dashed_and_beneath_im(figures, name, panel):
+    lines = {line.get_label(): line for line in data_lines(figures[name].axes[panel])}
+    im, im_nc = lines["im"], lines["im_nc"]
+    assert im.get_linestyle() == "-" and im_nc.get_linestyle() != "-"
+    assert im.get_zorder() > im_nc.get_zorder()
+
+
+@pytest.mark.parametrize("name", ["fig5_vibration_summary", "fig7_tracking_summary", "key_findings"])
+def test_bars_carry_value_labels(figures, name):
+    for ax in figures[name].axes:
+        bars = [p for c in ax.containers for p in c.patches]
+        values = [t.get_text() for t in ax.texts]
+        assert bars and len(values) == len(bars), name
+
+
+def test_summary_bar_labels_are_the_bar_heights(figures):
+    ax = figures["fig5_vibration_summary"].axes[0]
+    heights = [f"{p.get_height():.3g}" for c in ax.containers for p in c.patches]
+    assert [t.get_text() for t in ax.texts] == heights
+
+
+def test_key_figure_shows_ours_beside_the_papers_reductions(figures, results):
+    from pm3rrr.study.figures import key_claims
+
+    ax = figures["key_findings"].axes[0]
+    claims = key_claims(results)[::-1]
+    bars = {c.get_label(): c for c in ax.containers}
+    assert set(bars) == {"paper", "im", "im_nc"}
+    assert [p.get_width() for p in bars["paper"].patches] == pytest.approx([c["paper"] for c in claims])
+    low, high = -200.0, 100.0
+    assert [p.get_width() for p in bars["im"].patches] == pytest.approx([min(max(c["im"], low), high) for c in claims])
+
+
+def test_observer_figure_says_bs_has_no_observer(figures):
+    assert "bs: no observer, not drawn" in figures["observer"].get_suptitle()
+
+
+def test_steps_at_t_d_are_measured_on_the_sample_after_t_d(tmp_path):
+    from pm3rrr.study.figures import steps_at_t_d
+
+    directory = write_synthetic_results(tmp_path / "s", n_samples=201)  # 0.5 ms grid, t_d = 0.06 s at sample 120
+    frame = pd.read_parquet(directory / "timeseries.parquet")
+    after = (frame["variant"] == "im") & (frame["sample"] > 120)
+    frame.loc[after, "tauf_2_nm"] += 0.25  # a step of 0.25 N m on motor 2 just after t_d
+    frame.to_parquet(directory / "timeseries.parquet", index=False)
+    steps = {r["variant"]: r for r in steps_at_t_d(load_results(directory, tables=("timeseries", "metrics")))}
+    assert steps["im"]["motor"] == 2 and steps["im"]["tauf_step_nm"] == pytest.approx(0.25, abs=0.01)
+    assert abs(steps["sp"]["tauf_step_nm"]) < 0.05 and "bs" not in steps

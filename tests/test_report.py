@@ -177,9 +177,10 @@ def test_html_reductions_equal_comparisons_parquet(page, results_dir):
     _, parser = page
     comparisons = pd.read_parquet(results_dir / "comparisons.parquet")
     header, *rows = parser.tables["reductions"]
-    pairs = [tuple(h.replace(" †", "").split(" vs ")) for h in header[3:]]
+    assert all(h.endswith(" [%]") for h in header[3:])  # the unit in every header
+    pairs = [tuple(h.removesuffix(" [%]").replace(" †", "").split(" vs ")) for h in header[3:]]
     assert pairs == [("im", "bs"), ("im", "sp"), ("sp", "bs"), ("im_nc", "bs")]
-    assert "im_nc † vs bs" in header
+    assert "im_nc † vs bs [%]" in header
     seen = 0
     for row in rows:
         metric = {v: k for k, v in METRIC_NAMES.items()}[row[1]]
@@ -196,9 +197,10 @@ def test_html_paper_table_keeps_the_agrees_column(page, results_dir):
     _, parser = page
     paper = pd.read_parquet(results_dir / "paper_comparison.parquet")
     header, *rows = parser.tables["paper"]
-    assert header == ["quantity", "paper", "ours", "agrees?", "note"]
+    assert header == ["quantity", "paper", "ours", "agrees?", "reason", "note"]
     assert [r[0] for r in rows] == list(paper["quantity"])
     assert [r[3] for r in rows] == ["yes" if a else "no" for a in paper["agrees"]]
+    assert all((r[4] == "") == (r[3] == "yes") or r[4] == "" for r in rows)  # reasons only on disagreeing rows
     assert cell_value(rows[0][1]) == pytest.approx(paper["paper"].iloc[0], rel=1e-3)
 
 
@@ -210,7 +212,7 @@ def test_html_marks_im_nc_as_our_addition(page, results_dir):
     assert marks == {v: "yes" if manifest["variants"][v]["reproduction"] else "no: our addition" for v in VARIANTS}
     assert marks["im_nc"] == "no: our addition"
     assert parser.tables["metrics_elastic"][0][-1] == "im_nc †"
-    assert "im_nc: our addition, not part of the paper&#x27;s reproduction" in text
+    assert "† marks our additions (im_nc: integral manifold" in html.unescape(text)
 
 
 def test_html_has_plant_solver_and_reproducibility(page, results_dir):
@@ -230,7 +232,7 @@ def test_html_has_plant_solver_and_reproducibility(page, results_dir):
     assert repro["study hash (sha256)"] == manifest["study_hash"]
     assert {k.removeprefix("package "): v for k, v in repro.items() if k.startswith("package ")} == \
         manifest["package_versions"]
-    assert '"duration_s": 0.06' in html.unescape(text)  # the study definition
+    assert "  duration_s: 0.06" in html.unescape(text)  # the study definition, as YAML
 
 
 # --- markdown and stdout -------------------------------------------------------------------------------------
@@ -303,3 +305,51 @@ def test_report_of_a_failed_variant_shows_its_error(tmp_path, monkeypatch):
     rows = {r[0]: r for r in parser.tables["variants"][1:]}
     assert rows["im_nc"][3] == "failed" and "step size below 1e-14 s (at t = 0.031 s)" in rows["im_nc"][4]
     assert [r[-1] for r in parser.tables["metrics_elastic"][1:]] == ["–"] * 14  # no metrics for it
+
+
+# --- the reading order: summary first, nothing twice ----------------------------------------------------------
+
+def _headings(text: str) -> list[str]:
+    return [h for h in (html.unescape(m.split(">", 1)[1]) for m in text.split("<h")[1:] if m[:1] in "123")]
+
+
+def test_summary_first_with_the_claims_count_from_paper_comparison(page, results_dir):
+    text, _ = page
+    paper = pd.read_parquet(results_dir / "paper_comparison.parquet")
+    body = html.unescape(text)
+    summary = body[body.index('id="summary"'):body.index('id="the-paper-against-ours"')]
+    assert f"{int(paper['agrees'].sum())} of {len(paper)} of the paper's claims agree" in summary
+    assert "with our variant im_nc † in place of im" in summary
+    assert '<figure id="figure-key_findings"' in summary  # the key figure is in the summary
+    order = [body.index(f'id="{k}"') for k in ("summary", "the-paper-against-ours", "figures", "metrics", "methods",
+                                                 "appendix-the-study-file", "versions-and-study-hash")]
+    assert order == sorted(order)
+
+
+def test_nothing_is_said_twice(page, results_dir):
+    text, parser = page
+    titles = [t.split("</h")[0] for t in _headings(text)]
+    assert len(titles) == len(set(titles)), [t for t in titles if titles.count(t) > 1]
+    body = html.unescape(text)
+    assert body.count("† marks our additions") == 1
+    description = json.loads((results_dir / "manifest.json").read_text())["study_definition"]["description"]
+    prose = body.split("</style>")[1].split("<pre>")[0]  # the study file itself is quoted once, in the appendix
+    assert prose.count(description) == 1
+    assert "*" not in prose  # no markdown leftovers
+    images = [value for tag, name, value in parser.urls if tag == "img"]
+    assert len(images) == len(set(images))  # no figure twice
+
+
+def test_figure_captions_say_what_to_look_at(page):
+    text, _ = page
+    body = html.unescape(text)
+    steps = body[body.index('id="figure-steps_at_t_d"'):]
+    steps = steps[:steps.index("</figure>")]
+    assert "C⁴ only at its ends" in steps and "X_d⁽⁵⁾" in steps and "τf steps by" in steps
+    observer = body[body.index('id="figure-observer"'):]
+    assert "bs has no observer and is not drawn" in observer[:observer.index("</figure>")]
+
+
+def test_html_is_printable(page):
+    text, _ = page
+    assert "@media print" in text and "break-inside: avoid" in text
