@@ -1,4 +1,4 @@
-"""`pm3rrr plot RESULTS_DIR`: the paper's Figures 4-7 and more, as PNG and SVG."""
+"""`pm3rrr plot RESULTS_DIR`: the paper's Figures 4-7 and more, as PNG (and SVG on request)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,20 +6,34 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.figures import FIGURES_DIR, ResultsError, write_figures
+from pm3rrr.study.figures import FIGURES, FIGURES_DIR, ResultsError, write_figures
 
-from .common import fail
+from .common import console, fail
+
+RESULTS_DIR = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper.")
+SVG = typer.Option(False, "--svg", help="Also write each figure as SVG (slower; PNG is always written).")
 
 
-def plot(
-    results_dir: Path = typer.Argument(..., help="a results directory written by `pm3rrr run`, e.g. results/paper"),
-) -> None:
-    """Draw the figures of a results directory into RESULTS_DIR/figures/ (PNG and SVG).
+def figure_progress(status, total: int):
+    """A callback for :func:`write_figures` that counts the figures on a rich status line."""
+    done = []
 
-    Elastic displacement and tracking error with their summaries (paper Figs. 4-7), torques,
-    curvatures against their manifold values, observer estimates, the platform path."""
+    def progress(name: str) -> None:
+        done.append(name)
+        status.update(f"figures: {name} ({min(len(done), total)} of {total})" if name in FIGURES
+                      else f"writing the {name}")
+    return progress
+
+
+def plot(results_dir: Path = RESULTS_DIR, svg: bool = SVG) -> None:
+    """Draw the figures of a results folder into RESULTS_DIR/figures/ as PNG (and SVG with --svg).
+
+    The figures are the key findings against the paper, the elastic displacement and the tracking
+    error with their summaries (paper Figs. 4-7), the torques, the curvatures against their manifold
+    values, the observer estimates, the steps at t_d and the platform path."""
     try:
-        paths = write_figures(results_dir)
+        with console.status("figures") as status:
+            paths = write_figures(results_dir, svg=svg, progress=figure_progress(status, len(FIGURES)))
     except ResultsError as exc:
         fail(escape(str(exc)))
     typer.echo(f"wrote {len(paths)} figure files to {results_dir / FIGURES_DIR}")

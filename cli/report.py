@@ -6,22 +6,26 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.figures import ResultsError
+from pm3rrr.study.figures import FIGURES, ResultsError
 from pm3rrr.study.report import print_report_tables, write_report
 
-from .common import fail
+from .common import err_console, fail
+from .plot import RESULTS_DIR, SVG, figure_progress
 
 
 def report(
-    results_dir: Path = typer.Argument(..., help="a results directory written by `pm3rrr run`, e.g. results/paper"),
+    results_dir: Path = RESULTS_DIR,
     print_tables: bool = typer.Option(False, "--print-tables",
-                                      help="also print the report's tables (markdown) to stdout, e.g. for CI logs"),
+                                      help="Also print the report's tables (markdown) to stdout, e.g. for CI logs."),
+    svg: bool = SVG,
 ) -> None:
     """Write RESULTS_DIR/report.md and a self-contained RESULTS_DIR/report.html.
 
-    Draws the figures first and embeds them; the HTML references nothing outside itself."""
+    Draws the figures first and embeds them; the HTML references nothing outside itself and prints
+    well. The summary comes first: how many of the paper's claims agree, and the main findings."""
     try:
-        paths = write_report(results_dir)
+        with err_console.status("figures") as status:  # on stderr: stdout stays for the tables
+            paths = write_report(results_dir, svg=svg, progress=figure_progress(status, len(FIGURES)))
         for path in paths:
             typer.echo(f"wrote {path}", err=print_tables)  # keep stdout for the tables
         if print_tables:

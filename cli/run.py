@@ -1,17 +1,20 @@
 """`pm3rrr run` and `pm3rrr compare`: run a study, show its tables."""
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import typer
+from rich import box
+from rich.markup import escape
 from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from pm3rrr.study.engine import run_study
 from pm3rrr.study.report import write_report
 from pm3rrr.study.results import ResultsError, load_results, write_results
-from pm3rrr.study.tables import comparison_markdown, metrics_table, reductions_table
+from pm3rrr.study.tables import compare_tables, comparison_markdown
 
 from .common import console, fail, study_or_exit
 
@@ -49,12 +52,11 @@ def run(
         bar.update(task, description=f"{study.name}: writing results")
         write_results(study, runs, out_dir, study_file)
         if report and any(r.status == "ok" for r in runs):
-            bar.update(task, description=f"{study.name}: drawing figures, writing the report")
-            write_report(out_dir)
+            write_report(out_dir, progress=lambda step: bar.update(task, description=f"{study.name}: {step}"))
     console.print(f"wrote {out_dir}/ in {time.perf_counter() - started:.1f} s")
     table = Table(title="solver statistics")
-    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):
-        table.add_column(col, justify="right" if col not in ("variant", "status") else "left")
+    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):  # counts: no unit
+        table.add_column(escape(col), justify="right" if col not in ("variant", "status") else "left")  # [s] is markup
     for r in runs:
         s = r.stats
         table.add_row(r.name, r.status, *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
@@ -67,33 +69,66 @@ def run(
         raise typer.Exit(1)
 
 
+COMPARE_FORMATS = ("table", "markdown", "csv", "json")
+
+
 def _rich_table(frame, title: str, digits: int = 4) -> Table:
-    table = Table(title=title)
-    for col in frame.columns:
-        table.add_column(str(col))
-    for row in frame.itertuples(index=False):
-        table.add_row(*[f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False
-                                                                        else str(v)) for v in row])
+    """A rich table that wraps instead of cutting: words wrap, a word or number wider than its column folds."""
+    cells = [[f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False else str(v))
+              for v in row] for row in frame.itertuples(index=False)]
+    table = Table(title=title, box=box.SIMPLE_HEAD)
+    for col in frame.columns:  # no min_width: rich then crops instead of folding when the table is too wide
+        table.add_column(escape(str(col)), justify="right" if frame[col].dtype.kind in "fi" else "left",
+                         overflow="fold")
+    for row in cells:
+        table.add_row(*map(escape, row))  # "[s]" would be rich markup
     return table
 
 
+def _print_compare(tables: dict, output_format: str) -> None:
+    """The compare tables on stdout in ``output_format`` (plain text for markdown, CSV and JSON: pipe-safe)."""
+    if output_format == "json":
+        typer.echo(json.dumps({name: json.loads(frame.to_json(orient="records")) for name, frame in tables.items()},
+                   indent=2, ensure_ascii=False))
+    elif output_format == "csv":
+        typer.echo("\n".join(f"# {name}\n{frame.to_csv(index=False)}" for name, frame in tables.items()))
+    else:
+        titles = {"metrics": "metrics", "reductions": "reduction of A vs B [%]",
+                  "paper_versus_ours": "paper versus ours"}
+        for name, frame in tables.items():
+            if name == "metrics":  # one table per signal, the window beside the metric: fits 80 columns
+                for signal, part in frame.groupby("signal", sort=False):
+                    part = part.assign(metric=part["metric"] + " " + part["window"],
+                                       direction=part["direction"] + " [" + part["unit"] + "]")
+                    part = part.drop(columns=["signal", "window", "unit"]).rename(columns={"direction": "direction [unit]"})
+                    console.print(_rich_table(part, f"{signal}: {titles[name]}"))
+            else:
+                console.print(_rich_table(frame, titles.get(name, name), 3 if name == "reductions" else 4))
+
+
 def compare(
-    results_dir: Path = typer.Argument(..., help="folder written by `pm3rrr run`, e.g. results/paper"),
+    results_dir: Path = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper."),
+    output_format: str = typer.Option("table", "--format", "-f",
+                                      help="The output format: table (wraps to the terminal), markdown, csv or json."),
 ) -> None:
     """Print the metrics, reductions and paper-versus-ours tables of a results folder.
 
-    Translations in mm, rotations in rad; the same tables go to RESULTS_DIR/comparison.md."""
+    Translations in mm, rotations in rad, reductions in %. Numbers are never cut: the table wraps to
+    the terminal, and markdown, csv and json give every digit. The markdown also goes to
+    RESULTS_DIR/comparison.md."""
+    if output_format not in COMPARE_FORMATS:
+        fail(f"--format {output_format!r} is not known. Fix: use one of {', '.join(COMPARE_FORMATS)}")
     try:
         results = load_results(results_dir)
     except ResultsError as exc:
         fail(str(exc))
-    order = list(results.manifest["variants"])
-    console.print(_rich_table(metrics_table(results.metrics, order), "metrics"))
-    console.print(_rich_table(reductions_table(results.comparisons), "reduction [%] of A vs B", 3))
-    paper = results.paper_comparison[["quantity", "paper", "ours", "agrees", "note"]]
-    console.print(_rich_table(paper, "paper versus ours"))
+    markdown = comparison_markdown(results)
+    if output_format == "markdown":
+        typer.echo(markdown)
+    else:
+        _print_compare(compare_tables(results), output_format)
     target = Path(results_dir) / "comparison.md"
     tmp = target.with_suffix(".md.tmp")
-    tmp.write_text(comparison_markdown(results))
+    tmp.write_text(markdown)
     tmp.replace(target)
-    console.print(f"wrote {target}")
+    typer.echo(f"wrote {target}", err=output_format != "table")  # keep a piped csv/json clean

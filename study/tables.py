@@ -1,6 +1,8 @@
 """Display tables of a results folder (mm and rad, as the paper shows them) and their markdown.
 
-Used by `pm3rrr compare` (rich on the terminal, ``comparison.md`` on disk).
+Used by `pm3rrr compare` (a wrapping table on the terminal, markdown, CSV or JSON on request;
+``comparison.md`` on disk).  Every header carries its unit: the metrics' unit column says mm or
+rad per row, reductions are in %.
 """
 from __future__ import annotations
 
@@ -65,6 +67,20 @@ def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
     return "\n".join([head, rule, *body])
 
 
+PAPER_DISPLAY_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
+
+
+def compare_tables(results) -> dict[str, pd.DataFrame]:
+    """The tables `pm3rrr compare` shows, by name, in display units with the unit in each header."""
+    order = list(results.manifest["variants"])
+    reductions = reductions_table(results.comparisons)
+    reductions = reductions.rename(columns={c: f"{c} [%]" for c in reductions.columns
+                                            if c not in ("signal", "metric", "direction")})
+    paper = results.paper_comparison
+    return {"metrics": metrics_table(results.metrics, order), "reductions": reductions,
+            "paper_versus_ours": paper[[c for c in PAPER_DISPLAY_COLUMNS if c in paper.columns]]}
+
+
 def comparison_markdown(results: dict) -> str:
     """The whole `pm3rrr compare` output as markdown."""
     manifest = results.manifest
@@ -78,8 +94,8 @@ def comparison_markdown(results: dict) -> str:
     failed = {v: info["error"] for v, info in manifest["variants"].items() if info["status"] != "ok"}
     for v, err in failed.items():
         parts += [f"**{v} failed**: {err}", ""]
-    parts += ["## Metrics", "", to_markdown(metrics_table(results.metrics, order)), "",
-              "## Reductions", "", to_markdown(reductions_table(results.comparisons), 3), "",
-              "## Paper versus ours", "",
-              to_markdown(results.paper_comparison[["quantity", "paper", "ours", "agrees", "note"]]), ""]
+    tables = compare_tables(results)
+    parts += ["## Metrics (unit per row)", "", to_markdown(tables["metrics"]), "",
+              "## Reductions [%]", "", to_markdown(tables["reductions"], 3), "",
+              "## Paper versus ours", "", to_markdown(tables["paper_versus_ours"]), ""]
     return "\n".join(parts)
