@@ -51,7 +51,7 @@ PALETTE = {"bs": "#0072B2", "sp": "#E69F00", "im": "#009E73", "im_nc": "#CC79A7"
 _EXTRA_COLORS = ("#D55E00", "#56B4E9", "#882255", "#999933", "#44AA99", "#AA4499")
 REFERENCE_COLOR = "#000000"
 DIRECTION_NAMES = {"x": "x", "y": "y", "phi": "rotation φ", "translation": "translation", "rotation": "rotation"}
-#: SI unit -> (factor, unit shown): translations in mm, rotations in rad (SPEC, "Units")
+#: SI unit -> (factor, unit shown): translations in mm, rotations in rad (docs/README.md)
 DISPLAY_UNITS = {**DISPLAY_SCALE, "N m": (1.0, "N·m"), "1/m": (1.0, "1/m"), "s": (1.0, "s"), "1": (1.0, "–")}
 
 

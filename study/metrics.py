@@ -1,4 +1,4 @@
-"""Performance metrics of paper section 8 (SPEC 6), from plant ground truth.
+"""Performance metrics of paper section 8 (docs/metrics.md), from plant ground truth.
 
 For the tracking error e = p - Xd and the elastic displacement v = p - eta, over
 the move [0, t_d]:

@@ -1,4 +1,4 @@
-"""The paper's reported results (SPEC 7) set beside ours, row by row, with an "agrees?" verdict.
+"""The paper's reported results (docs/metrics.md) set beside ours, row by row, with an "agrees?" verdict.
 
 The paper's plant is only partly published, so absolute numbers differ; a row
 agrees when the ordering or the direction (lower / higher) is the same.
@@ -107,7 +107,7 @@ def _fmt_mean(value: float, kind: str) -> str:
 
 
 def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
-    """The SPEC 7 table: one row per reported quantity, ours beside it, and whether they agree."""
+    """The paper-versus-ours table (docs/metrics.md): one row per reported quantity, ours beside it, and whether they agree."""
     rows = []
     have = set(metrics["variant"])
 
