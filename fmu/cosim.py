@@ -224,7 +224,7 @@ def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.Data
         return raw[names].to_numpy()
 
     pose, eta, ref = (block([f"{p}_{a}" for a in C.AXES]) for p in ("pose", "eta", "ref"))
-    data = {"t_s": times}
+    data = C.time_key_columns(times)
     for prefix, arr in {"ref": ref, "pose": pose, "rigid": eta, "elastic": pose - eta, "error": pose - ref}.items():
         data.update(dict(zip(C.pose_columns(prefix), arr.T)))
     legs = {("theta", "rad"): "theta", ("theta_dot", "rad_s"): "theta_dot", ("curvature", "per_m"): "m",

@@ -474,6 +474,10 @@ def make_figures(results: Results) -> dict[str, Figure]:
 
 #: at most this many processes draw figures at once
 MAX_FIGURE_WORKERS = 4
+#: relative cost of drawing each figure (about its number of axes): the costliest are handed out first,
+#: so the processes finish together
+FIGURE_COST = {"torques": 12, "fig7_tracking_summary": 8, "fig5_vibration_summary": 6, "observer": 6,
+               "key_findings": 5}
 _SHARED: dict[str, Results] = {}  # the results a forked worker draws from (inherited, never pickled)
 
 
@@ -509,7 +513,7 @@ def _render_shared(name: str, formats) -> dict[str, bytes]:
 
 def _render_all(results: Results, formats, workers: int, progress) -> dict[str, dict[str, bytes]]:
     """Every figure's files, drawn in ``workers`` forked processes (or here when 1); ``progress(name)`` per figure."""
-    names = list(FIGURES)
+    names = sorted(FIGURES, key=lambda n: -FIGURE_COST.get(n, 3))
     if workers > 1 and len(names) > 1:
         _SHARED["results"] = results
         try:

@@ -33,7 +33,7 @@ def test_cosimulation_at_1e_5_matches_the_monolithic_run(short_study, monolithic
     assert diffs["max_diff_pose_x_m"] < 5e-6 and diffs["max_diff_pose_y_m"] < 5e-6
     assert diffs["max_diff_tau_nm"] < 0.05
     metrics = metric_differences(study_metrics(run.timeseries, short_study), study_metrics(monolithic, short_study))
-    assert len(metrics) == 22 and metrics["diff_pct"].max() < 2.0, metrics.sort_values("diff_pct").tail()
+    assert len(metrics) == 28 and metrics["diff_pct"].max() < 2.0, metrics.sort_values("diff_pct").tail()
     # the torque the controller FMU computes is the engine's: tau0 + eps^2 tau2 + tauf
     ts = run.timeseries
     for i in (1, 2, 3):
