@@ -291,6 +291,8 @@ def findings(results: Results) -> tuple[list, list]:
         if bool(r.agrees):
             family, _ = _family(str(r.quantity))
             head, _, pair = family.partition(", ")
+            if " vs " not in pair:  # e.g. "mean elastic displacement, translation": one quantity
+                head, pair = family, ""
             groups.setdefault(head, {}).setdefault(pair, []).append(r)
     positive = []
     for head, pairs in groups.items():
