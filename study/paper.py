@@ -40,13 +40,19 @@ def disagreement_reason(quantity: str, agrees: bool) -> str:
     return ""
 
 
+def paper_comparison_with(metrics: pd.DataFrame, variant: str = "im_nc") -> pd.DataFrame | None:
+    """The paper comparison with ``variant`` in im's place (None if the metrics have no such variant)."""
+    if variant not in set(metrics["variant"]):
+        return None
+    return paper_comparison(metrics[metrics["variant"] != "im"].replace({"variant": {variant: "im"}}))
+
+
 def agreement(metrics: pd.DataFrame) -> dict:
     """How many of the paper's claims agree: as reproduced (bs, sp, im) and with our im_nc in im's place."""
     ours = paper_comparison(metrics)
     out = {"rows": len(ours), "agree": int(ours["agrees"].sum())}
-    if "im_nc" in set(metrics["variant"]):
-        swapped = metrics[metrics["variant"] != "im"].replace({"variant": {"im_nc": "im"}})
-        with_nc = paper_comparison(swapped)
+    with_nc = paper_comparison_with(metrics)
+    if with_nc is not None:
         out.update(rows_with_im_nc=len(with_nc), agree_with_im_nc=int(with_nc["agrees"].sum()))
     return out
 

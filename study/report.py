@@ -30,7 +30,7 @@ import yaml
 from . import tables as display_tables
 from .figures import (FIGURES, FIGURES_DIR, STEP_WINDOW_S, Results, atomic_write_bytes, display_unit, load_results,
                       observed_variants, steps_at_t_d, write_figures)
-from .paper import DISAGREEMENT_REASONS, agreement, disagreement_reason
+from .paper import DISAGREEMENT_REASONS, agreement, disagreement_reason, paper_comparison_with
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
@@ -302,6 +302,8 @@ def findings(results: Results) -> tuple[list, list]:
             papers = " / ".join(dict.fromkeys(str(r.paper) for r in members))
             entries.append(f"{pair + ': ' if pair else ''}{ours} (paper: {papers})")
         positive.append(f"{head}: " + "; ".join(entries) + ".")
+    with_nc = paper_comparison_with(results.metrics)
+    nc_agrees = {} if with_nc is None else dict(zip(with_nc["quantity"], with_nc["agrees"]))
     negative = []
     by_reason: dict[str, list] = {}
     for r in rows:
@@ -311,12 +313,14 @@ def findings(results: Results) -> tuple[list, list]:
         valued = [r for r in members if not _absent(getattr(r, "ours_value", None))]
         worst = max(valued, key=lambda r: abs(r.ours_value)) if valued else members[0]
         if key == "B":
-            lead = (f"IM is worse than BS and SP in rotation tracking, up to {worst.ours} ({worst.quantity}); "
-                    f"im_nc {OURS_MARK} agrees with the paper on each of these rows")
+            lead = f"IM is worse than BS and SP in rotation tracking, up to {worst.ours} ({worst.quantity})"
         elif key == "A":
             lead = "SP vibrates more in rotation, and longer after the move, than the paper reports"
         else:
             lead = "Not explained yet"
+        if nc_agrees and any("IM vs" in str(r.quantity) for r in members):
+            fixed = sum(bool(nc_agrees.get(r.quantity)) for r in members)
+            lead += f"; with im_nc {OURS_MARK} in im's place {fixed} of {len(members)} of these rows agree"
         reason = f" (reason {key}: {DISAGREEMENT_REASONS[key][0]})" if key in DISAGREEMENT_REASONS else ""
         negative.append((f"{lead}{reason}:", [f"{r.quantity}: {r.ours} (paper: {r.paper})" for r in members]))
     return positive, negative
@@ -473,6 +477,11 @@ def table_html(table: Table, titled: bool = True) -> str:
             f"<table><thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody></table></div>{note}</section>\n")
 
 
+def _list_items(content) -> list[tuple[str, list[str]]]:
+    """A list block's items as (text, sub-items): an item is a string or a (lead, [lines]) pair."""
+    return [item if isinstance(item, tuple) else (item, []) for item in content]
+
+
 def render_markdown(results: Results, blocks, figure_files: dict[str, Path]) -> str:
     names = list(figure_files)
     parts = []
@@ -482,11 +491,8 @@ def render_markdown(results: Results, blocks, figure_files: dict[str, Path]) -> 
         elif kind == "p":
             parts.append(f"{content}\n")
         elif kind == "ul":
-            lines = []
-            for item in content:
-                text, sub = item if isinstance(item, tuple) else (item, [])
-                lines += [f"- {text}"] + [f"  - {line}" for line in sub]
-            parts.append("\n".join(lines) + "\n")
+            parts.append("\n".join(f"- {text}" + "".join(f"\n  - {line}" for line in sub)
+                                   for text, sub in _list_items(content)) + "\n")
         elif kind in ("table", "bare_table"):
             parts.append(table_markdown(content, titled=kind == "table"))
         elif kind == "figure":
@@ -545,12 +551,9 @@ def render_html(results: Results, blocks, figure_files: dict[str, Path]) -> str:
         elif kind == "p":
             body.append(f"<p>{e(content)}</p>")
         elif kind == "ul":
-            items = []
-            for item in content:
-                text, sub = item if isinstance(item, tuple) else (item, [])
-                nested = "<ul>" + "".join(f"<li>{e(line)}</li>" for line in sub) + "</ul>" if sub else ""
-                items.append(f"<li>{e(text)}{nested}</li>")
-            body.append("<ul>" + "".join(items) + "</ul>")
+            nested = {text: "<ul>" + "".join(f"<li>{e(line)}</li>" for line in sub) + "</ul>" if sub else ""
+                      for text, sub in _list_items(content)}
+            body.append("<ul>" + "".join(f"<li>{e(text)}{more}</li>" for text, more in nested.items()) + "</ul>")
         elif kind in ("table", "bare_table"):
             body.append(table_html(content, titled=kind == "table"))
         elif kind == "figure":
