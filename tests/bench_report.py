@@ -10,7 +10,9 @@ the time to render and embed the report, and end to end (figures + report.md + r
 * ``one process``: PNG only, drawn here
 * ``baseline --svg``: PNG and SVG, drawn here (the way before: every figure also as SVG)
 
-Each end-to-end figure is the best of N runs on a copy of the folder (the original is not touched).
+Each end-to-end figure is the best of N runs on a copy of the folder (the original is not touched),
+as wall time and as CPU time (this process and the drawing processes): on a loaded machine the
+CPU time is the steadier number.
 """
 from __future__ import annotations
 
@@ -42,13 +44,20 @@ def machine() -> str:
            f"matplotlib {matplotlib.__version__}"
 
 
-def best(n: int, fun) -> float:
-    times = []
+def _cpu_s() -> float:
+    """CPU seconds of this process and its finished children (the drawing processes)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def best(n: int, fun) -> tuple[float, float]:
+    """(wall, CPU) seconds of the fastest of ``n`` calls."""
+    runs = []
     for _ in range(n):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), _cpu_s()
         fun()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        runs.append((time.perf_counter() - start, _cpu_s() - cpu))
+    return min(runs)
 
 
 def main() -> None:
@@ -94,7 +103,8 @@ def main() -> None:
               f"(parallel: {figures.figure_workers()} processes):")
         for label, kwargs in (("default (PNG, parallel)", {}), ("one process (PNG)", {"workers": 1}),
                               ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1})):
-            print(f"  {label:42s} {best(args.repeat, lambda: report.write_report(folder, **kwargs)):.2f} s")
+            wall, cpu = best(args.repeat, lambda: report.write_report(folder, **kwargs))
+            print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU")
     print(f"load afterwards: {os.getloadavg()[0]:.2f} (1 min)")
 
 
