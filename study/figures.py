@@ -466,6 +466,8 @@ FIGURE_FORMATS = ("png", "svg")
 FIGURES_DIR = "figures"
 #: PNG resolution [dots per inch]: sharp in a browser at 100 % and in print, small enough to embed
 PNG_DPI = 100
+#: zlib level of the PNGs: 1 costs a fifth of the default's time for files about 6 % larger
+PNG_COMPRESS_LEVEL = 1
 
 
 def make_figures(results: Results) -> dict[str, Figure]:
@@ -502,7 +504,8 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
         for fmt in formats:
             buffer = io.BytesIO()
             metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-            fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata)
+            extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
+            fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata, **extra)
             out[fmt] = buffer.getvalue()
     return out
 
