@@ -105,7 +105,8 @@ def parameters_table(results: Results) -> Table:
     plant = (results.manifest.get("study_definition") or {}).get("plant") or {}
     sources = (results.manifest.get("model_info") or {}).get("sources") or {}
     rows = [[name, ", ".join(fmt(x) for x in value) if isinstance(value, list) else fmt(value),
-             str(sources.get(name, MISSING))] for name, value in plant.items()]
+             str(sources.get(name, MISSING))] for name, value in plant.items()
+            if not isinstance(value, dict)]  # the plant's own table of sources is the source column
     return Table("parameters", "Plant parameters (SI; each name ends in its unit)", ["parameter", "value", "source"],
                  rows or [[MISSING, "not recorded in manifest.json", MISSING]],
                  "source: paper = published in the paper; assumed = not published, chosen and calibrated by us.")
@@ -416,6 +417,8 @@ def study_yaml(results: Results) -> str:
     definition = results.manifest.get("study_definition")
     if not definition:
         return "not recorded in manifest.json"
+    if isinstance(definition.get("description"), str):  # a folded YAML block ends in a newline: one line here
+        definition = {**definition, "description": " ".join(definition["description"].split())}
     return yaml.safe_dump(definition, sort_keys=False, allow_unicode=True, width=100)
 
 
