@@ -484,15 +484,20 @@ _SHARED: dict[str, Results] = {}  # the results a forked worker draws from (inhe
 
 
 def figure_workers() -> int:
-    """How many processes draw figures: the CPUs this process may use (at most :data:`MAX_FIGURE_WORKERS`),
-    1 where processes cannot be forked."""
+    """How many processes draw figures: the idle CPUs this process may use, counting itself as idle
+    (the CPUs less the 1-minute load average, plus one; at most :data:`MAX_FIGURE_WORKERS`).  1 where
+    processes cannot be forked; on a busy machine more processes would only compete for the same CPUs."""
     if "fork" not in multiprocessing.get_all_start_methods():
         return 1
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:
         cpus = os.cpu_count() or 1
-    return max(1, min(cpus, MAX_FIGURE_WORKERS))
+    try:
+        idle = cpus - os.getloadavg()[0] + 1.0
+    except OSError:
+        idle = cpus
+    return max(1, min(cpus, MAX_FIGURE_WORKERS, int(round(idle))))
 
 
 def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:

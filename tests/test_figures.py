@@ -307,3 +307,16 @@ def test_steps_at_t_d_are_measured_on_the_sample_after_t_d(tmp_path):
     steps = {r["variant"]: r for r in steps_at_t_d(load_results(directory, tables=("timeseries", "metrics")))}
     assert steps["im"]["motor"] == 2 and steps["im"]["tauf_step_nm"] == pytest.approx(0.25, abs=0.01)
     assert abs(steps["sp"]["tauf_step_nm"]) < 0.05 and "bs" not in steps
+
+
+def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, monkeypatch):
+    from pm3rrr.study import figures as module
+
+    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
+                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    directory = write_synthetic_results(tmp_path / "p", n_samples=41)
+    done = []
+    parallel = {p.name: p.read_bytes() for p in write_figures(directory, workers=2, progress=done.append)}
+    assert sorted(done) == ["platform_path", "steps_at_t_d"]  # progress per figure, from the parent
+    here = {p.name: p.read_bytes() for p in write_figures(directory, workers=1)}
+    assert parallel == here and len(here) == 2
