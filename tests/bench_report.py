@@ -6,7 +6,8 @@ Prints the machine and its load (nproc, uptime), the import time of matplotlib a
 module, then per figure the time to draw it and to encode it as PNG and as SVG (one process),
 the time to render and embed the report, and end to end (figures + report.md + report.html):
 
-* ``default``: PNG only, drawn in parallel processes (what `pm3rrr run` and `pm3rrr report` do)
+* ``default``: PNG only, drawn in as many processes as there are idle CPUs (what `pm3rrr run` and
+  `pm3rrr report` do)
 * ``one process``: PNG only, drawn here
 * ``baseline --svg``: PNG and SVG, drawn here (the way before: every figure also as SVG)
 
@@ -99,9 +100,9 @@ def main() -> None:
         page = report.render_html(results, blocks, pngs)
         print(f"report tables, text, HTML with base64 figures: {time.perf_counter() - start:.3f} s "
               f"({len(page) / 1e6:.2f} MB)")
-        print(f"\nfigures + report.md + report.html, best of {args.repeat} "
-              f"(parallel: {figures.figure_workers()} processes):")
-        for label, kwargs in (("default (PNG, parallel)", {}), ("one process (PNG)", {"workers": 1}),
+        print(f"\nfigures + report.md + report.html, best of {args.repeat} (the default draws in "
+              f"{figures.figure_workers()} process(es) at this load):")
+        for label, kwargs in (("default (PNG, idle CPUs)", {}), ("one process (PNG)", {"workers": 1}),
                               ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1})):
             wall, cpu = best(args.repeat, lambda: report.write_report(folder, **kwargs))
             print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU")
