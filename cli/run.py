@@ -1,10 +1,12 @@
 """`pm3rrr run` and `pm3rrr compare`: run a study, show its tables."""
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
 import typer
+from rich import box
 from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -13,7 +15,7 @@ from pm3rrr.study.execution import RunOutcome, run_and_write
 from pm3rrr.study.report import write_report
 from pm3rrr.study.outdir import OutputError, check_output_dir
 from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
-from pm3rrr.study.tables import comparison_markdown, metrics_table, reductions_table
+from pm3rrr.study.tables import compare_tables, comparison_markdown
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 
@@ -47,8 +49,8 @@ def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path) -> RunO
 
 def _solver_table(runs) -> Table:
     table = Table(title="solver statistics")
-    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):
-        table.add_column(col, justify="right" if col not in ("variant", "status") else "left")
+    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):  # counts: no unit
+        table.add_column(escape(col), justify="right" if col not in ("variant", "status") else "left")  # [s] is markup
     for r in runs:
         s = r.stats
         table.add_row(r.name, r.status, *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
@@ -57,14 +59,14 @@ def _solver_table(runs) -> Table:
 
 
 def run(
-    study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
-    out: Path = typer.Option(None, "--out", help="results folder (default: results/STUDY_NAME)"),
-    variant: list[str] = typer.Option(None, "--variant", help="run only this controller variant (repeatable)"),
-    report: bool = typer.Option(True, "--report/--no-report", help="also draw the figures and write report.md/html"),
+    study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
+    out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
+    variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
+    report: bool = typer.Option(True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 
-    Writes timeseries/metrics/comparison parquet tables, a manifest, one MCAP log per run and
+    Writes the time-series, metrics and comparison tables (parquet), a manifest, one MCAP log per run and
     (unless --no-report) the figures and report.html. Results replace the previous ones only if
     at least one variant succeeded; Ctrl-C keeps the variants that had finished. Exit code 1 if
     any variant failed (the others are still written), 2 for bad input, 130 when interrupted."""
@@ -82,8 +84,8 @@ def run(
     started = time.perf_counter()
     outcome = _simulate(study, study_file, wanted, out_dir)
     if outcome.written and report and not outcome.interrupted:
-        with console.status("drawing figures, writing the report"):
-            write_report(out_dir)
+        with console.status("drawing figures, writing the report") as status:
+            write_report(out_dir, progress=lambda step: status.update(f"{study.name}: {step}"))
     console.print(_solver_table(outcome.runs))
     for r in outcome.runs:
         if r.status != "ok":
@@ -101,30 +103,63 @@ def run(
         raise typer.Exit(EXIT_FAILED)
 
 
+COMPARE_FORMATS = ("table", "markdown", "csv", "json")
+
+
 def _rich_table(frame, title: str, digits: int = 4) -> Table:
-    table = Table(title=title)
-    for col in frame.columns:
-        table.add_column(str(col))
-    for row in frame.itertuples(index=False):
-        table.add_row(*[f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False
-                                                                        else str(v)) for v in row])
+    """A rich table that wraps instead of cutting: words wrap, a word or number wider than its column folds."""
+    cells = [[f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False else str(v))
+              for v in row] for row in frame.itertuples(index=False)]
+    table = Table(title=title, box=box.SIMPLE_HEAD)
+    for col in frame.columns:  # no min_width: rich then crops instead of folding when the table is too wide
+        table.add_column(escape(str(col)), justify="right" if frame[col].dtype.kind in "fi" else "left",
+                         overflow="fold")
+    for row in cells:
+        table.add_row(*map(escape, row))  # "[s]" would be rich markup
     return table
 
 
+def _print_compare(tables: dict, output_format: str) -> None:
+    """The compare tables on stdout in ``output_format`` (plain text for markdown, CSV and JSON: pipe-safe)."""
+    if output_format == "json":
+        typer.echo(json.dumps({name: json.loads(frame.to_json(orient="records")) for name, frame in tables.items()},
+                   indent=2, ensure_ascii=False))
+    elif output_format == "csv":
+        typer.echo("\n".join(f"# {name}\n{frame.to_csv(index=False)}" for name, frame in tables.items()))
+    else:
+        titles = {"metrics": "metrics", "reductions": "reduction of A vs B [%]",
+                  "paper_versus_ours": "paper versus ours"}
+        for name, frame in tables.items():
+            if name == "metrics":  # one table per signal, the window beside the metric: fits 80 columns
+                for signal, part in frame.groupby("signal", sort=False):
+                    part = part.assign(metric=part["metric"] + " " + part["window"],
+                                       direction=part["direction"] + " [" + part["unit"] + "]")
+                    part = part.drop(columns=["signal", "window", "unit"]).rename(columns={"direction": "direction [unit]"})
+                    console.print(_rich_table(part, f"{signal}: {titles[name]}"))
+            else:
+                console.print(_rich_table(frame, titles.get(name, name), 3 if name == "reductions" else 4))
+
+
 def compare(
-    results_dir: Path = typer.Argument(..., help="folder written by `pm3rrr run`, e.g. results/paper"),
+    results_dir: Path = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper."),
+    output_format: str = typer.Option("table", "--format", "-f",
+                                      help="The output format: table (wraps to the terminal), markdown, csv or json."),
 ) -> None:
     """Print the metrics, reductions and paper-versus-ours tables of a results folder.
 
-    Translations in mm, rotations in rad; the same tables go to RESULTS_DIR/comparison.md."""
+    Translations in mm, rotations in rad, reductions in %. Numbers are never cut: the table wraps to
+    the terminal, and markdown, csv and json give every digit. The markdown also goes to
+    RESULTS_DIR/comparison.md."""
+    if output_format not in COMPARE_FORMATS:
+        fail(f"--format {output_format!r} is not known. Fix: use one of {', '.join(COMPARE_FORMATS)}")
     try:
         results = load_results(results_dir)
     except ResultsError as exc:
         fail(escape(str(exc)))
-    order = list(results.manifest["variants"])
-    console.print(_rich_table(metrics_table(results.metrics, order), "metrics"))
-    console.print(_rich_table(reductions_table(results.comparisons), "reduction [%] of A vs B", 3))
-    paper = results.paper_comparison[["quantity", "paper", "ours", "agrees", "note"]]
-    console.print(_rich_table(paper, "paper versus ours"))
-    target = atomic_write_bytes(Path(results_dir) / "comparison.md", comparison_markdown(results).encode("utf-8"))
-    console.print(f"wrote {target}")
+    markdown = comparison_markdown(results)
+    if output_format == "markdown":
+        typer.echo(markdown)
+    else:
+        _print_compare(compare_tables(results), output_format)
+    target = atomic_write_bytes(Path(results_dir) / "comparison.md", markdown.encode("utf-8"))
+    typer.echo(f"wrote {target}", err=output_format != "table")  # keep a piped csv/json clean

@@ -88,7 +88,7 @@ def sample_timeseries(study: Study, loop: LoopEvaluator, kinematics: Kinematics,
     ref = study.trajectory.build().evaluate(times)[:, 0, :]
     pose, rigid = out["plant.pose"], out["plant.rigid_pose"]
     check_rigid_poses(kinematics, rigid, out["plant.theta"])
-    data = {"t_s": times}
+    data = C.time_key_columns(times)
     for prefix, arr in {"ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid,
                         "error": pose - ref}.items():
         data.update(dict(zip(C.pose_columns(prefix), arr.T)))
