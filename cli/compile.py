@@ -13,15 +13,15 @@ from .common import EXIT_FAILED, console, fail, study_or_exit
 
 
 def compile_(
-    study_file: Path = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml"),
-    variant: list[str] = typer.Option(None, "--variant", help="compile only this controller variant (repeatable)"),
+    study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
+    variant: list[str] = typer.Option(None, "--variant", help="Compile only this controller variant (repeatable)."),
 ) -> None:
     """Compile each variant's closed-loop right-hand side to C (gcc -O2) into the function cache.
 
     Later runs of any study with the same controller structures evaluate the compiled code
-    (about 3 times faster solves); the results are the same to the last bit. The cache lives
-    in $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). Compiling takes about 10 s for bs and sp and
-    about a minute for im on 2 cores."""
+    (bs and sp solve about twice as fast); the results are the same to the last bit. The cache
+    lives in $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). Compiling takes about 40 s for bs and sp
+    and over 10 minutes for im on 2 cores, and does not speed im up (its Jacobian dominates)."""
     from pm3rrr.study.engine import compile_study
 
     study = study_or_exit(study_file)
