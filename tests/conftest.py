@@ -1,8 +1,17 @@
-"""Shared fixtures: models are built once per test session (CasADi build ~0.5 s each)."""
+"""Shared fixtures: models are built once per test session (CasADi build ~0.5 s each).
+
+The function cache goes to a folder of this test session unless PM3RRR_CACHE_DIR is set, so the
+tests never write into a user's ~/.cache (and always exercise the build as well as the load)."""
 from __future__ import annotations
+
+import os
+import tempfile
 
 import numpy as np
 import pytest
+
+if "PM3RRR_CACHE_DIR" not in os.environ:  # before any model is built (subprocesses inherit it)
+    os.environ["PM3RRR_CACHE_DIR"] = tempfile.mkdtemp(prefix="pm3rrr-test-cache-")
 
 from pm3rrr.study.ctrlmodel import ControllerModel
 from pm3rrr.study.parameters import PlantParameters
