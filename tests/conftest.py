@@ -4,7 +4,9 @@ The function cache goes to a folder of this test session unless PM3RRR_CACHE_DIR
 tests never write into a user's ~/.cache (and always exercise the build as well as the load)."""
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 
 import numpy as np
@@ -12,6 +14,7 @@ import pytest
 
 if "PM3RRR_CACHE_DIR" not in os.environ:  # before any model is built (subprocesses inherit it)
     os.environ["PM3RRR_CACHE_DIR"] = tempfile.mkdtemp(prefix="pm3rrr-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["PM3RRR_CACHE_DIR"], ignore_errors=True)
 
 from pm3rrr.study.ctrlmodel import ControllerModel
 from pm3rrr.study.parameters import PlantParameters
