@@ -9,6 +9,7 @@ parameter.
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -37,6 +38,10 @@ class VariantRun:
     failed_at_s: float | None = None
 
 
+#: threads that evaluate the outputs along a run (CasADi's map; the samples are independent)
+SAMPLING_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
 class LoopEvaluator:
     """Numeric views of a closed-loop system with its parameter values bound."""
 
@@ -60,7 +65,7 @@ class LoopEvaluator:
     def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports along a run, one mapped call: port -> (n, size) array."""
         n = len(times)
-        mapped = self._dynamics.map(n)
+        mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
         y = np.asarray(mapped(np.reshape(times, (1, -1)), np.asarray(states).T, np.zeros((self.system.n_inputs, n)),
                               np.repeat(self.params[:, None], n, axis=1))[1])
         return {k: v.T for k, v in self.system.split_outputs(y).items()}
