@@ -15,8 +15,9 @@ from pathlib import Path
 
 from pm3rrr.study.spec import Study
 
-from .codegen import write_sources
+from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition
+from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
 
 PLATFORM = "linux64"
@@ -56,18 +57,32 @@ def _run(cmd: list[str], what: str) -> None:
         raise FmuBuildError(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{proc.stderr[-4000:]}")
 
 
+def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
+    """Run the compiler commands ``jobs`` side by side (the model files dominate the build time)."""
+    procs = [(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
+             for cmd, what in jobs]
+    failed = []
+    for proc, cmd, what in procs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            failed.append(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{err[-4000:]}")
+    if failed:
+        raise FmuBuildError("\n".join(failed))
+
+
 def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
                    compiler: str = "gcc", optimisation: str = "auto") -> None:
     """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``."""
     target.parent.mkdir(parents=True, exist_ok=True)
     objects_dir.mkdir(parents=True, exist_ok=True)
-    objects = []
+    objects, jobs = [], []
     for name in sources:
         opt = model_optimisation(src / name, optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        _run([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c", str(src / name),
-              "-o", str(obj)], name)
+        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c",
+                      str(src / name), "-o", str(obj)], name))
         objects.append(str(obj))
+    _run_parallel(jobs)
     _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)
 
 
@@ -92,7 +107,9 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
         (package / "modelDescription.xml").write_text(model_description(defn, guid, sources))
         (src / "buildDescription.xml").write_text(build_description(defn, sources))
         (src / "CMakeLists.txt").write_text(cmake_lists(defn, sources))
-        compile_binary(src, sources, [sources[0]], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
+        (package / "documentation").mkdir()
+        (package / "documentation" / "index.html").write_text(documentation_html(defn, guid))
+        compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
                        Path(tmp) / "objects", compiler, optimisation)
         path = out_dir / f"{defn.identifier}.fmu"
         _zip_directory(package, path)

@@ -9,20 +9,27 @@ pose is also the FK's first Newton start.
 """
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
+import numpy as np
 
 from pm3rrr.study.closedloop import TYPICAL_SIZE
 from pm3rrr.study.controller import N_OBSERVER, OUTPUT_NAMES, build_controller
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
+from .bounds import controller_bounds
 from .definition import FmuDefinition, c_identifier, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .plant_fmu import plant_parameter_variables
 from .units import unit_of_name
 
 CONTROLLER_MAX_SUBSTEP_S = 1e-5
 CONTROLLER_STEP_SIZE_S = 1e-5
-GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}
+GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}  # the others act on the scaled fast subsystem: "1"
+#: X_f1 = m / eps^2 - h is in N m^2 (eps^2 = scale / k_s, k_s = E I l1 / 3 in N m^3); X_f2 = mdot / eps - ...
+#: is in N^(1/2) m^(1/2) / s, which FMI 2.0's integer unit exponents cannot express
+XF2_UNIT = " (unit N^(1/2).m^(1/2)/s; written as 1: FMI 2.0 units have integer exponents)"
 POSE_UNITS = ("m", "m", "rad")
 
 
@@ -34,6 +41,16 @@ def _parameter_unit(name: str) -> str:
     return unit_of_name(name)
 
 
+def home_sensor_values(study: Study) -> np.ndarray:
+    """The motor angles theta [rad] of the plant at rest at the trajectory start (straight links); the
+    rates and curvatures there are zero."""
+    from pm3rrr.study.plant import PlantModel
+
+    plant = PlantModel(study.plant, condition_limit=study.condition_limit)
+    theta, _ = plant.motor(plant.rest_state(study.trajectory.build().start))
+    return np.asarray(theta, dtype=float)
+
+
 def controller_parameter_variables(study: Study, spec: ControllerSpec, names, values, descriptions) -> list[Variable]:
     """The controller's tunable vector as FMU parameters (gains tunable, the rest fixed)."""
     model = {v.name: v for v in plant_parameter_variables(spec.controller_plant(study.plant), prefix="model_")}
@@ -43,8 +60,7 @@ def controller_parameter_variables(study: Study, spec: ControllerSpec, names, va
             base = model[name]
             out.append(Variable(name, text, base.unit, float(value), base.minimum, base.maximum))
             continue
-        positive = name.startswith("gain_") or name in ("epsilon_sq_scale", "trajectory_duration_s")
-        out.append(Variable(name, text, _parameter_unit(name), float(value), 0.0 if positive else -float("inf"),
+        out.append(Variable(name, text, _parameter_unit(name), float(value), *controller_bounds(name),
                             tunable=name.startswith("gain_")))
     return out
 
@@ -55,9 +71,11 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     parameters = controller_parameter_variables(study, spec, ctrl.param_names, ctrl.param_values,
                                                 ctrl.param_descriptions)
     index = {n: k for k, n in enumerate(ctrl.param_names)}
-    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)", start=0.0)
+    theta0 = home_sensor_values(study)  # start values: the plant at rest at the home pose
+    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)")
               + vector_variables("theta_dot", "rad/s", "motor rate of leg {i} (encoder)", start=0.0)
               + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)", start=0.0))
+    inputs[0:3] = [dataclasses.replace(v, start=float(theta0[k])) for k, v in enumerate(inputs[0:3])]
     if not spec.observer:
         inputs += vector_variables("m_dot", "1/(m.s)", "true curvature rate of link {i} (observer-off ablation)",
                                    start=0.0)
@@ -67,15 +85,15 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         ("tau0", vector_variables("tau0", "N.m", "backstepping (slow) torque of leg {i}")),
         ("tau2", vector_variables("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}")),
         ("tauf", vector_variables("tauf", "N.m", "sliding-mode fast torque of leg {i}")),
-        ("xf1", vector_variables("xf1_hat", "", "fast variable X_f1 used by the control law, leg {i}" + fast)),
-        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast)),
-        ("xf1_measured", vector_variables("xf1_measured", "", "X_f1 from the strain gauges, leg {i}")),
+        ("xf1", vector_variables("xf1_hat", "N.m2", "fast variable X_f1 used by the control law, leg {i}" + fast)),
+        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast + XF2_UNIT)),
+        ("xf1_measured", vector_variables("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}")),
         ("eta", pose_variables("eta", "rigid pose FK_rigid(theta) seen by the controller")),
         ("manifold_curvature", vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}")),
     ]
     outputs = [v for _, block in output_blocks for v in block] + pose_variables("ref", "desired pose X_d(t)")
-    states = (vector_variables("observer_xf1", "", "observer state X^f1 of leg {i}", nominal=float(TYPICAL_SIZE[12]))
-              + vector_variables("observer_xf2", "", "observer state X^f2 of leg {i}", nominal=float(TYPICAL_SIZE[15])))
+    states = (vector_variables("observer_xf1", "N.m2", "observer state X^f1 of leg {i}", nominal=float(TYPICAL_SIZE[12]))
+              + vector_variables("observer_xf2", "", "observer state X^f2 of leg {i}" + XF2_UNIT, nominal=float(TYPICAL_SIZE[15])))
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     n_u = len(inputs)

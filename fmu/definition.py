@@ -9,7 +9,7 @@ one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
 
 ``d`` is discrete memory updated at every accepted step or event (the Newton start of the rigid
 forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: parameters (model
-parameters, then the solver's ``cs_max_substep_s``), inputs, outputs, states, derivatives, memory.
+parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs, states, derivatives, memory.
 """
 from __future__ import annotations
 
@@ -23,6 +23,9 @@ import casadi as ca
 FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
 OPTIONAL_FUNCTIONS = ("outputs_dot",)  # dy/dt along xdot: fmi2GetRealOutputDerivatives (order 1)
 MAX_SUBSTEP_NAME = "cs_max_substep_s"
+MAX_SUBSTEPS_NAME = "cs_max_substeps"
+#: default limit of the internal sub-steps of one fmi2DoStep (the importer may raise it)
+DEFAULT_MAX_SUBSTEPS = 1e6
 
 
 @dataclass(frozen=True)
@@ -86,9 +89,14 @@ class FmuDefinition:
                         "uses ceil(step / this) equal sub-steps", "s", self.max_substep_s, 1e-9, 1.0,
                         tunable=True)
 
+    def substep_limit_parameter(self) -> Variable:
+        return Variable(MAX_SUBSTEPS_NAME, "Co-Simulation: most internal sub-steps one fmi2DoStep may take; a "
+                        "longer communication step is refused with fmi2Error (raise this, or cs_max_substep_s)",
+                        "1", DEFAULT_MAX_SUBSTEPS, 1.0, 1e12, tunable=True)
+
     def all_parameters(self) -> list[Variable]:
-        """Model parameters, then the solver parameter (value references 0 ...)."""
-        return [*self.parameters, self.solver_parameter()]
+        """Model parameters, then the solver parameters (value references 0 ...)."""
+        return [*self.parameters, self.solver_parameter(), self.substep_limit_parameter()]
 
     def layout(self) -> dict[str, int]:
         """First value reference of each block, and the total count."""

@@ -10,13 +10,14 @@ import xml.etree.ElementTree as ET
 import casadi as ca
 
 from .definition import FmuDefinition, Variable
+from .structure import dependencies, provides_directional_derivative
 from .units import UNIT_DEFINITIONS, check_unit
 
 #: unit of the time derivative of a state unit
 RATE_UNITS = {"m": "m/s", "rad": "rad/s", "1/m": "1/(m.s)", "m/s": "m/s2", "rad/s": "rad/s2",
-              "1/(m.s)": "1/(m.s2)", "": "1/s"}
+              "1/(m.s)": "1/(m.s2)", "": "1/s", "1": "1/s", "N.m2": "N.m2/s"}
 EXTRA_UNITS = {"m/s2": ({"m": 1, "s": -2}, 1.0), "rad/s2": ({"rad": 1, "s": -2}, 1.0),
-               "1/(m.s2)": ({"m": -1, "s": -2}, 1.0)}
+               "1/(m.s2)": ({"m": -1, "s": -2}, 1.0), "N.m2/s": ({"kg": 1, "m": 3, "s": -3}, 1.0)}
 LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information"}
 
 
@@ -24,10 +25,14 @@ def _fmt(value: float) -> str:
     return repr(float(value))
 
 
+def unit_attribute(unit: str) -> str:
+    """The unit written for a variable: every variable has one, ``1`` where dimensionless."""
+    unit = unit or "1"
+    return check_unit(unit) if unit not in EXTRA_UNITS else unit
+
+
 def _real(parent: ET.Element, unit: str = "", **attrs: str) -> ET.Element:
-    if unit:
-        attrs = {"unit": check_unit(unit) if unit not in EXTRA_UNITS else unit, **attrs}
-    return ET.SubElement(parent, "Real", attrs)
+    return ET.SubElement(parent, "Real", {"unit": unit_attribute(unit), **attrs})
 
 
 def _scalar(parent: ET.Element, var: Variable, vr: int, **attrs: str) -> ET.Element:
@@ -45,19 +50,26 @@ def _bounds(var: Variable) -> dict[str, str]:
 
 
 def _used_units(defn: FmuDefinition) -> list[str]:
-    units = {v.unit for v in defn.all_parameters() + defn.inputs + defn.outputs + defn.states + defn.memory}
+    units = {unit_attribute(v.unit) for v in defn.all_parameters() + defn.inputs + defn.outputs + defn.states
+             + defn.memory}
     units |= {RATE_UNITS[v.unit] for v in defn.states}
-    return sorted(u for u in units if u)
+    return sorted(units)
 
 
 def _interface(root: ET.Element, tag: str, defn: FmuDefinition, sources: list[str], **attrs: str) -> None:
     common = {"modelIdentifier": defn.identifier, "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
               "canNotUseMemoryManagementFunctions": "false", "canBeInstantiatedOnlyOncePerProcess": "false",
-              "providesDirectionalDerivative": "false", "needsExecutionTool": "false"}
+              "providesDirectionalDerivative": str(provides_directional_derivative(defn)).lower(),
+              "needsExecutionTool": "false"}
     element = ET.SubElement(root, tag, {**common, **attrs})
     files = ET.SubElement(element, "SourceFiles")
     for name in sources:
         ET.SubElement(files, "File", {"name": name})
+
+
+def _unknown(parent: ET.Element, index: int, depends_on: list[int]) -> None:
+    """An Unknown with its dependencies (an empty list: it depends on none of the knowns)."""
+    ET.SubElement(parent, "Unknown", {"index": str(index), "dependencies": " ".join(str(i) for i in depends_on)})
 
 
 def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str:
@@ -106,17 +118,17 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     for k, var in enumerate(defn.memory):
         _real(_scalar(variables, var, lay["memory"] + k, causality="local", variability="discrete",
                       initial="calculated"), var.unit)
+    deps = dependencies(defn)
     structure = ET.SubElement(root, "ModelStructure")
     outputs = ET.SubElement(structure, "Outputs")
     for k in range(len(defn.outputs)):
-        ET.SubElement(outputs, "Unknown", {"index": str(lay["outputs"] + k + 1)})
+        _unknown(outputs, lay["outputs"] + k + 1, deps.outputs[k])
     derivatives = ET.SubElement(structure, "Derivatives")
     for k in range(len(defn.states)):
-        ET.SubElement(derivatives, "Unknown", {"index": str(lay["derivatives"] + k + 1)})
+        _unknown(derivatives, lay["derivatives"] + k + 1, deps.derivatives[k])
     initial = ET.SubElement(structure, "InitialUnknowns")
-    for k in list(range(lay["outputs"], lay["outputs"] + len(defn.outputs))) + \
-            list(range(lay["states"], lay["derivatives"] + len(defn.states))):
-        ET.SubElement(initial, "Unknown", {"index": str(k + 1)})
+    for index in sorted(deps.initial):
+        _unknown(initial, index, deps.initial[index])
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 

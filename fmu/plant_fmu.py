@@ -15,6 +15,7 @@ from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters
 from pm3rrr.study.plant import STATE_NAMES, PlantModel, symbolic_parameters
 from pm3rrr.study.spec import Study
 
+from .bounds import POSE_BOUNDS, plant_bounds
 from .definition import FmuDefinition, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .units import unit_of_name
 
@@ -44,7 +45,8 @@ def plant_parameter_variables(params: PlantParameters, prefix: str = "") -> list
     out, k = [], 0
     for field_name, n in VECTOR_FIELDS:
         field = PlantParameters.model_fields[field_name]
-        lo, hi = (-1.0, 1.0) if field_name == "working_mode" else (_lower_bound(field_name), float("inf"))
+        lo, hi = plant_bounds(field_name)
+        lo = max(lo, _lower_bound(field_name))
         for _ in range(n):
             out.append(Variable(prefix + names[k], field.description or field_name, unit_of_name(names[k]),
                                 float(values[k]), lo, hi))
@@ -57,9 +59,10 @@ def plant_definition(study: Study) -> FmuDefinition:
     plant = PlantModel(study.plant, condition_limit=study.condition_limit, tunable=True)
     start_pose = study.trajectory.build().start
     parameters = plant_parameter_variables(study.plant) + [
-        Variable("initial_x_m", "initial platform x (at rest, straight links)", "m", float(start_pose[0])),
-        Variable("initial_y_m", "initial platform y", "m", float(start_pose[1])),
-        Variable("initial_phi_rad", "initial platform rotation", "rad", float(start_pose[2])),
+        Variable("initial_x_m", "initial platform x (at rest, straight links)", "m", float(start_pose[0]),
+                 *POSE_BOUNDS[0]),
+        Variable("initial_y_m", "initial platform y", "m", float(start_pose[1]), *POSE_BOUNDS[1]),
+        Variable("initial_phi_rad", "initial platform rotation", "rad", float(start_pose[2]), *POSE_BOUNDS[2]),
     ]
     inputs = vector_variables("tau", "N.m", "joint torque of leg {i} at the reducer output", start=0.0)
     outputs = (

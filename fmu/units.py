@@ -8,6 +8,7 @@ import math
 
 #: unit name -> (SI base-unit exponents, factor to SI, offset)
 UNIT_DEFINITIONS: dict[str, tuple[dict[str, int], float]] = {
+    "1": ({}, 1.0),  # dimensionless (FMI 2.0: every unit a variable names must be defined here)
     "m": ({"m": 1}, 1.0),
     "rad": ({"rad": 1}, 1.0),
     "deg": ({"rad": 1}, math.pi / 180.0),
@@ -18,6 +19,7 @@ UNIT_DEFINITIONS: dict[str, tuple[dict[str, int], float]] = {
     "1/m": ({"m": -1}, 1.0),
     "1/(m.s)": ({"m": -1, "s": -1}, 1.0),
     "N.m": ({"kg": 1, "m": 2, "s": -2}, 1.0),
+    "N.m2": ({"kg": 1, "m": 3, "s": -2}, 1.0),
     "kg": ({"kg": 1}, 1.0),
     "kg/m3": ({"kg": 1, "m": -3}, 1.0),
     "kg.m2": ({"kg": 1, "m": 2}, 1.0),

@@ -9,6 +9,8 @@
  *                     outputs: y[NY], xdot[NX] (one evaluation for both)
  *                     update:  d_next[ND]        (discrete memory, e.g. the Newton start of the rigid FK)
  *                     init:    x0[NX], d0[ND]    (initial state from parameters and inputs)
+ *                   and, with HAS_DIRECTIONAL_DERIVATIVE, in <id>_dirder.c
+ *                     dirder:  (.., dx[NX], du[NU]) -> dy[NY], dxdot[NX]  (forward-mode derivative of outputs)
  *
  * All variables live in one array r[] indexed by value reference.  Co-Simulation steps with fixed
  * sub-steps of 3-stage Radau IIA (radau5.c) on the generated Jacobian; a sub-step whose Newton
@@ -23,6 +25,9 @@
 #include "fmi2Functions.h"
 #include "model_config.h"
 #include MODEL_CASADI_HEADER
+#if HAS_DIRECTIONAL_DERIVATIVE
+#include MODEL_DIRDER_HEADER
+#endif
 #include "radau5.h"
 
 #define MAX_HALVINGS 12
@@ -42,9 +47,16 @@ typedef enum {
 
 #define ST_ANY_RUNNING (ST_INIT | ST_EVENT | ST_CONTINUOUS | ST_STEP_COMPLETE | ST_TERMINATED)
 #define SNAPSHOT_MAGIC 0x504d3352u /* "PM3R" */
+#define INSTANCE_MAGIC 0x504d3349u /* "PM3I": a live instance */
+#define INSTANCE_FREED 0x46524545u /* "FREE": set just before the memory is released */
+#define GUID_CHARS 48
 
+/* An FMU state is only loaded into an instance of the FMU that saved it: magic, size and GUID are
+ * checked; they come first, so they can be read from the (smaller) state of any pm3rrr FMU. */
 typedef struct {
     unsigned magic;
+    unsigned size;
+    char guid[GUID_CHARS];
     ModelState state;
     double time, start_time, stop_time;
     int stop_defined;
@@ -56,6 +68,7 @@ typedef struct {
 } Snapshot;
 
 typedef struct {
+    unsigned magic; /* INSTANCE_MAGIC while the instance lives */
     char *name;
     fmi2Type type;
     fmi2CallbackFunctions cb;
@@ -83,6 +96,9 @@ static const casadi_work_fn WORK_FUNCTIONS[] = {
     CASADI_FN(init_work),
 #if HAS_OUTPUT_DERIVATIVES
     CASADI_FN(outputs_dot_work),
+#endif
+#if HAS_DIRECTIONAL_DERIVATIVE
+    CASADI_FN(dirder_work),
 #endif
 };
 #define N_FUNCTIONS (sizeof WORK_FUNCTIONS / sizeof WORK_FUNCTIONS[0])
@@ -128,9 +144,20 @@ static const char *state_name(ModelState s) {
     return "unknown";
 }
 
+/* A null, freed or foreign instance pointer (as far as the magic number can tell: a freed block is
+ * read once more, which the C standard leaves undefined; the importer broke the FMI rules first).
+ * Its callbacks cannot be trusted, so the message goes to stderr. */
+static int dead(const Instance *c, const char *function) {
+    if (!c) return 1;
+    if (c->magic == INSTANCE_MAGIC) return 0;
+    fprintf(stderr, "pm3rrr FMU %s: %s called on an instance that was freed (fmi2FreeInstance) or is not an "
+            "instance of this FMU; the call is ignored and returns fmi2Error\n", MODEL_IDENTIFIER_STRING, function);
+    return 1;
+}
+
 /* Wrong call sequences: report and return fmi2Error without changing the state further. */
 static int not_allowed(Instance *c, const char *function, int allowed) {
-    if (!c) return 1;
+    if (dead(c, function)) return 1;
     if (c->s.state & allowed) return 0;
     log_message(c, fmi2Error, "logStatusError", "%s must not be called in state '%s'", function,
                 state_name(c->s.state));
@@ -194,18 +221,35 @@ static fmi2Status check_parameters(Instance *c) {
     return fmi2OK;
 }
 
-/* Initial states and memory from parameters and inputs (initialization mode). */
+/* "name = value, ..." of all inputs (for messages). */
+static void describe_inputs(const Instance *c, char *buf, size_t size) {
+    size_t used = 0;
+    buf[0] = 0;
+    for (int i = 0; i < N_INPUTS && used + 1 < size; ++i)
+        used += (size_t)snprintf(buf + used, size - used, "%s%s = %.9g", i ? ", " : "", VARIABLE_NAMES[VR_INPUTS + i],
+                                 c->s.r[VR_INPUTS + i]);
+}
+
+/* Why the initial state is not finite: with inputs, they are the likely cause (an unreachable pose). */
+static fmi2Status initial_state_failed(Instance *c, const char *what) {
+    char inputs[640];
+    if (N_INPUTS == 0) return fail(c, "initial value of %s is not finite (check the parameters)", what);
+    describe_inputs(c, inputs, sizeof inputs);
+    return fail(c, "initial value of %s is not finite: the inputs (%s) are no reachable sensor values (the rigid "
+                "forward kinematics has no solution near the trajectory start), or the parameters are bad; set the "
+                "inputs to the plant's sensor values at its initial pose before fmi2ExitInitializationMode (their "
+                "start values are the study's home pose)", what, inputs);
+}
+
+/* Initial states and memory from parameters and the current inputs (initialization mode). */
 static fmi2Status compute_initial_state(Instance *c) {
     double *x = c->s.r + VR_STATES, *d = c->s.r + VR_MEMORY;
     int k;
     if (check_parameters(c) != fmi2OK) return fmi2Error;
     if (call(c, CASADI_FN(init), c->s.time, x, d, c->x_start, c->d_start))
         return fail(c, "evaluation of the initial state failed");
-    if (!all_finite(c->x_start, N_STATES, &k))
-        return fail(c, "initial value of state %s is not finite (check the parameters)", VARIABLE_NAMES[VR_STATES + k]);
-    if (!all_finite(c->d_start, N_MEMORY, &k))
-        return fail(c, "initial value of %s is not finite (check the parameters and inputs)",
-                    VARIABLE_NAMES[VR_MEMORY + k]);
+    if (!all_finite(c->x_start, N_STATES, &k)) return initial_state_failed(c, VARIABLE_NAMES[VR_STATES + k]);
+    if (!all_finite(c->d_start, N_MEMORY, &k)) return initial_state_failed(c, VARIABLE_NAMES[VR_MEMORY + k]);
     memcpy(x, c->x_start, sizeof(double) * N_STATES);
     memcpy(d, c->d_start, sizeof(double) * N_MEMORY);
     return fmi2OK;
@@ -241,10 +285,12 @@ static fmi2Status update_memory(Instance *c) {
 }
 
 static void set_start_values(Instance *c) {
-    memset(c->s.r, 0, sizeof c->s.r);
+    memset(&c->s, 0, sizeof c->s);
     memcpy(c->s.r + VR_PARAMETERS, PARAMETER_START, sizeof(double) * N_PARAMETERS);
     memcpy(c->s.r + VR_INPUTS, INPUT_START, sizeof(double) * N_INPUTS);
     c->s.magic = SNAPSHOT_MAGIC;
+    c->s.size = (unsigned)sizeof(Snapshot);
+    strncpy(c->s.guid, MODEL_GUID, GUID_CHARS - 1);
     c->s.state = ST_INSTANTIATED;
     c->s.time = c->s.start_time = 0.0;
     c->s.stop_time = 0.0;
@@ -322,6 +368,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     strcpy(c->name, instanceName);
+    c->magic = INSTANCE_MAGIC;
     radau_bind(&c->radau, N_STATES, c->radau_doubles_block, c->radau_ints_block);
     set_start_values(c);
     log_message(c, fmi2OK, "logAll", "instantiated %s (%s)", MODEL_IDENTIFIER_STRING,
@@ -329,7 +376,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     return c;
 }
 
-void fmi2FreeInstance(fmi2Component comp) { free_instance((Instance *)comp); }
+void fmi2FreeInstance(fmi2Component comp) {
+    Instance *c = (Instance *)comp;
+    if (dead(c, "fmi2FreeInstance")) return;
+    c->magic = INSTANCE_FREED; /* a second fmi2FreeInstance, or any call after this one, is detected */
+    free_instance(c);
+}
 
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
@@ -337,7 +389,8 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t nCategories,
                                const fmi2String categories[]) {
     Instance *c = (Instance *)comp;
-    if (!c) return fmi2Error;
+    if (dead(c, "fmi2SetDebugLogging")) return fmi2Error;
+    if (nCategories > 0 && !categories) return fail(c, "fmi2SetDebugLogging: null category array");
     for (size_t i = 0; i < nCategories; ++i) {
         if (!categories[i] || (strcmp(categories[i], "logStatusError") && strcmp(categories[i], "logAll"))) {
             return fail(c, "fmi2SetDebugLogging: unknown log category %s", categories[i] ? categories[i] : "(null)");
@@ -392,7 +445,7 @@ fmi2Status fmi2Terminate(fmi2Component comp) {
 
 fmi2Status fmi2Reset(fmi2Component comp) {
     Instance *c = (Instance *)comp;
-    if (!c) return fmi2Error;
+    if (dead(c, "fmi2Reset")) return fmi2Error;
     set_start_values(c);
     return fmi2OK;
 }
@@ -503,17 +556,27 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     return fmi2OK;
 }
 
+/* Why a saved state does not belong to this FMU, or NULL if it does. */
+static const char *foreign_state(const Snapshot *s) {
+    if (s->magic != SNAPSHOT_MAGIC) return "it is no FMU state of a pm3rrr FMU";
+    if (s->size != sizeof(Snapshot) || strncmp(s->guid, MODEL_GUID, GUID_CHARS) != 0)
+        return "it was saved by another FMU (GUID or size differ from " MODEL_IDENTIFIER_STRING " " MODEL_GUID ")";
+    return NULL;
+}
+
 fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     Instance *c = (Instance *)comp;
+    const char *why;
     if (not_allowed(c, "fmi2SetFMUstate", STATE_CALLS)) return fmi2Error;
-    if (!FMUstate || ((Snapshot *)FMUstate)->magic != SNAPSHOT_MAGIC) return fail(c, "fmi2SetFMUstate: not a state of this FMU");
+    if (!FMUstate) return fail(c, "fmi2SetFMUstate: null FMU state");
+    if ((why = foreign_state((const Snapshot *)FMUstate)) != NULL) return fail(c, "fmi2SetFMUstate: refused: %s", why);
     memcpy(&c->s, FMUstate, sizeof(Snapshot));
     return fmi2OK;
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
-    if (!c) return fmi2Error;
+    if (dead(c, "fmi2FreeFMUstate")) return fmi2Error;
     if (FMUstate && *FMUstate) {
         c->cb.freeMemory(*FMUstate);
         *FMUstate = NULL;
@@ -524,14 +587,15 @@ fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate, size_t *size) {
     Instance *c = (Instance *)comp;
     (void)FMUstate;
-    if (!c || !size) return fmi2Error;
+    if (dead(c, "fmi2SerializedFMUstateSize")) return fmi2Error;
+    if (!size) return fail(c, "fmi2SerializedFMUstateSize: null size pointer");
     *size = sizeof(Snapshot);
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate, fmi2Byte bytes[], size_t size) {
     Instance *c = (Instance *)comp;
-    if (!c) return fmi2Error;
+    if (dead(c, "fmi2SerializeFMUstate")) return fmi2Error;
     if (!FMUstate || !bytes || size < sizeof(Snapshot)) return fail(c, "fmi2SerializeFMUstate: bad arguments");
     memcpy(bytes, FMUstate, sizeof(Snapshot));
     return fmi2OK;
@@ -540,10 +604,14 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate, fmi2
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte bytes[], size_t size, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
     Snapshot probe;
-    if (!c) return fmi2Error;
-    if (!bytes || !FMUstate || size != sizeof(Snapshot)) return fail(c, "fmi2DeSerializeFMUstate: wrong size");
+    const char *why;
+    if (dead(c, "fmi2DeSerializeFMUstate")) return fmi2Error;
+    if (!bytes || !FMUstate) return fail(c, "fmi2DeSerializeFMUstate: null pointer");
+    if (size != sizeof(Snapshot))
+        return fail(c, "fmi2DeSerializeFMUstate: refused: %u bytes, but a state of this FMU has %u (it was saved by "
+                    "another FMU)", (unsigned)size, (unsigned)sizeof(Snapshot));
     memcpy(&probe, bytes, sizeof probe);
-    if (probe.magic != SNAPSHOT_MAGIC) return fail(c, "fmi2DeSerializeFMUstate: not a state of this FMU");
+    if ((why = foreign_state(&probe)) != NULL) return fail(c, "fmi2DeSerializeFMUstate: refused: %s", why);
     if (!*FMUstate) {
         *FMUstate = c->cb.allocateMemory(1, sizeof(Snapshot));
         if (!*FMUstate) return fail(c, "fmi2DeSerializeFMUstate: out of memory");
@@ -552,11 +620,60 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte bytes[], s
     return fmi2OK;
 }
 
+/* d(outputs, derivatives)/d(states, inputs) along a seed, from CasADi's forward-mode derivative of the
+ * generated outputs function (exact, at the current time, states, inputs and memory).  Knowns: states and
+ * inputs; unknowns: outputs and state derivatives.  Not in initialization mode (the initial state there
+ * is itself a function of the inputs). */
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
                                         const fmi2ValueReference vKnown_ref[], size_t nKnown,
                                         const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
+    Instance *c = (Instance *)comp;
+    if (not_allowed(c, "fmi2GetDirectionalDerivative", ST_EVENT | ST_CONTINUOUS | ST_STEP_COMPLETE | ST_TERMINATED))
+        return fmi2Error;
+#if HAS_DIRECTIONAL_DERIVATIVE
+    double seed_x[ARRAY_SIZE(N_STATES)] = {0}, seed_u[ARRAY_SIZE(N_INPUTS)] = {0};
+    double dy[ARRAY_SIZE(N_OUTPUTS)], dxdot[ARRAY_SIZE(N_STATES)];
+    int k;
+    if ((nKnown && (!vKnown_ref || !dvKnown)) || (nUnknown && (!vUnknown_ref || !dvUnknown)))
+        return fail(c, "fmi2GetDirectionalDerivative: null array");
+    for (size_t i = 0; i < nKnown; ++i) {
+        fmi2ValueReference v = vKnown_ref[i];
+        if (!isfinite(dvKnown[i])) return fail(c, "fmi2GetDirectionalDerivative: seed %u is not finite", (unsigned)i);
+        if (v >= VR_STATES && v < VR_STATES + N_STATES) seed_x[v - VR_STATES] += dvKnown[i];
+        else if (v >= VR_INPUTS && v < VR_OUTPUTS) seed_u[v - VR_INPUTS] += dvKnown[i];
+        else return fail(c, "fmi2GetDirectionalDerivative: known vr %u (%s) is no state or input", v,
+                         v < N_VARIABLES ? VARIABLE_NAMES[v] : "?");
+    }
+    for (size_t i = 0; i < nUnknown; ++i) {
+        fmi2ValueReference v = vUnknown_ref[i];
+        if (!((v >= VR_OUTPUTS && v < VR_STATES) || (v >= VR_DERIVATIVES && v < VR_DERIVATIVES + N_STATES)))
+            return fail(c, "fmi2GetDirectionalDerivative: unknown vr %u (%s) is no output or state derivative", v,
+                        v < N_VARIABLES ? VARIABLE_NAMES[v] : "?");
+    }
+    for (int i = 0; i < N_INPUTS; ++i)
+        c->u_now[i] = c->s.r[VR_INPUTS + i] + c->s.input_rate[i] * (c->s.time - c->s.input_time);
+    double t = c->s.time;
+    c->arg[0] = &t;
+    c->arg[1] = c->s.r + VR_STATES;
+    c->arg[2] = c->u_now;
+    c->arg[3] = c->s.r + VR_PARAMETERS;
+    c->arg[4] = c->s.r + VR_MEMORY;
+    c->arg[5] = seed_x;
+    c->arg[6] = seed_u;
+    c->res[0] = dy;
+    c->res[1] = dxdot;
+    if (CASADI_FN(dirder)(c->arg, c->res, c->iw, c->w, 0) || !all_finite(dy, N_OUTPUTS, &k) ||
+        !all_finite(dxdot, N_STATES, &k))
+        return fail(c, "fmi2GetDirectionalDerivative: evaluation failed at t = %.17g s", c->s.time);
+    for (size_t i = 0; i < nUnknown; ++i) {
+        fmi2ValueReference v = vUnknown_ref[i];
+        dvUnknown[i] = v < VR_STATES ? dy[v - VR_OUTPUTS] : dxdot[v - VR_DERIVATIVES];
+    }
+    return fmi2OK;
+#else
     (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown; (void)dvUnknown;
-    return fail((Instance *)comp, "fmi2GetDirectionalDerivative is not provided by this FMU");
+    return fail(c, "fmi2GetDirectionalDerivative is not provided by this FMU");
+#endif
 }
 
 /* ------------------------------------------------------------------------------------------ */
@@ -711,12 +828,18 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
     if (c->s.stop_defined && t0 + step > c->s.stop_time + 1e-9 * fmax(1.0, fabs(c->s.stop_time)))
         return fail(c, "fmi2DoStep: step to %.17g s goes past the stop time %.17g s", t0 + step, c->s.stop_time);
     if (check_parameters(c) != fmi2OK) return fmi2Error;
-    double max_substep = c->s.r[VR_MAX_SUBSTEP];
-    int n = (int)ceil(step / max_substep - 1e-9);
-    if (n < 1) n = 1;
-    double h = step / n;
-    for (int k = 0; k < n; ++k) {
-        if (integrate_interval(c, t0 + k * h, h, 0) != fmi2OK) return fmi2Error;
+    double max_substep = c->s.r[VR_MAX_SUBSTEP], limit = c->s.r[VR_MAX_SUBSTEPS];
+    double wanted = ceil(step / max_substep - 1e-9); /* in double: no int overflow for any step */
+    if (wanted < 1.0) wanted = 1.0;
+    if (!(wanted <= limit))
+        return fail(c, "fmi2DoStep: the communication step %g s needs %.17g sub-steps of at most cs_max_substep_s = %g s, "
+                    "more than the limit cs_max_substeps = %.17g; take shorter communication steps, or raise the "
+                    "parameter cs_max_substeps (or cs_max_substep_s, at some loss of accuracy)",
+                    step, wanted, max_substep, limit);
+    long long n = (long long)wanted;
+    double h = step / (double)n;
+    for (long long k = 0; k < n; ++k) {
+        if (integrate_interval(c, t0 + (double)k * h, h, 0) != fmi2OK) return fmi2Error;
     }
     c->s.time = t0 + step;
     c->s.outputs_valid = 0; /* outputs are evaluated when read, usually after the next inputs are set */
@@ -724,6 +847,7 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
 }
 
 fmi2Status fmi2CancelStep(fmi2Component comp) {
+    if (dead((Instance *)comp, "fmi2CancelStep")) return fmi2Error;
     return fail((Instance *)comp, "fmi2CancelStep: steps are never pending (doStep is synchronous)");
 }
 

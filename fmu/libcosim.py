@@ -1,0 +1,103 @@
+"""Run the FMUs in a second importer: DNV's libcosim (``libcosimpy`` from PyPI), fixed-step master.
+
+libcosim does its own initialisation (it reads outputs before it sets inputs, then iterates), holds
+every connected signal over a step (zero-order hold) and steps all slaves with one step size.  The
+samples are read with a last-value observer after every step, so the table starts at the first
+communication point after t = 0.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .cosim import MDOT, SENSORS, TORQUES, Fmu, to_timeseries
+
+NANO = 1_000_000_000
+
+
+class LibcosimError(RuntimeError):
+    """libcosim refused the system or a step (its log says why)."""
+
+
+def available() -> bool:
+    try:
+        import libcosimpy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass
+class LibcosimRun:
+    times: np.ndarray
+    values: dict[str, pd.DataFrame]  # instance name -> sampled variables (columns: variable names)
+
+
+def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str]], record: dict[str, list[str]],
+               step_s: float, t_stop: float) -> LibcosimRun:
+    """Simulate the FMUs ``fmus`` (instance name -> path) coupled by ``connections`` (from instance,
+    output, to instance, input) on [0, t_stop] at ``step_s``; returns the ``record``ed variables."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    from libcosimpy.CosimSlave import CosimLocalSlave
+
+    log_output_level(CosimLogLevel.ERROR)
+    step_ns = int(round(step_s * NANO))
+    execution = CosimExecution.from_step_size(step_size=step_ns)
+    refs, index = {}, {}
+    for name, path in fmus.items():
+        refs[name] = Fmu.open(path).refs
+        slave = CosimLocalSlave(fmu_path=str(Path(path).resolve()), instance_name=name)
+        index[name] = execution.add_local_slave(local_slave=slave)
+        if index[name] < 0:
+            raise LibcosimError(f"libcosim could not load {path}")
+    for src, out, dst, inp in connections:
+        if execution.connect_real_variables(index[src], refs[src][out], index[dst], refs[dst][inp]) < 0:
+            raise LibcosimError(f"libcosim could not connect {src}.{out} -> {dst}.{inp}")
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer=observer)
+    n = int(round(t_stop / step_s))
+    rows = {name: [] for name in record}
+    times = []
+    for k in range(1, n + 1):
+        if not execution.step():
+            raise LibcosimError(f"libcosim: step {k} (t = {(k - 1) * step_s:.6g} s) failed; status "
+                                f"{execution.status()}")
+        times.append(k * step_s)
+        for name, variables in record.items():
+            rows[name].append(observer.last_real_values(index[name], [refs[name][v] for v in variables]))
+    execution.stop()
+    return LibcosimRun(np.array(times), {name: pd.DataFrame(rows[name], columns=record[name]) for name in record})
+
+
+# --- the project's systems ---------------------------------------------------------------------
+
+PLANT_RECORD = SENSORS + MDOT + ["pose_x", "pose_y", "pose_phi", "eta_x", "eta_y", "eta_phi"]
+CONTROLLER_RECORD = (TORQUES + [f"{k}[{i}]" for k in ("tau0", "tau2", "tauf", "xf1_hat", "xf2_hat", "xf1_measured",
+                                                      "manifold_curvature") for i in (1, 2, 3)]
+                     + ["ref_x", "ref_y", "ref_phi"])
+
+
+def plant_controller(plant_path: Path, controller_path: Path, variant: str, step_s: float,
+                     t_stop: float) -> pd.DataFrame:
+    """Plant + controller FMUs in libcosim: the study's time-series table (samples after t = 0)."""
+    controller = Fmu.open(controller_path)
+    sensors = SENSORS + (MDOT if all(n in controller.refs for n in MDOT) else [])
+    connections = [("plant", s, "controller", s) for s in sensors] + [("controller", t, "plant", t) for t in TORQUES]
+    run = run_system({"plant": plant_path, "controller": controller_path}, connections,
+                     {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD}, step_s, t_stop)
+    raw = pd.concat([run.values["plant"], run.values["controller"]], axis=1)
+    return to_timeseries(raw, run.times, variant)
+
+
+def closed_loop(path: Path, variant: str, step_s: float, t_stop: float) -> pd.DataFrame:
+    """A closed-loop FMU alone in libcosim: the study's time-series table (samples after t = 0)."""
+    from .closedloop_fmu import TIMESERIES_OUTPUTS
+
+    run = run_system({"loop": path}, [], {"loop": TIMESERIES_OUTPUTS}, step_s, t_stop)
+    return to_timeseries(run.values["loop"], run.times, variant)
