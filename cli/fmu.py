@@ -6,28 +6,42 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
-from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, run_check, write_check
+from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir, unknown_variants
+from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, check_arguments, run_check, write_check
 
 from .common import console, fail, study_or_exit
 
-app = typer.Typer(help="FMI 2.0 FMUs (Model Exchange + Co-Simulation) of the plant and each controller.",
+app = typer.Typer(help="FMI 2.0 FMUs (Model Exchange + Co-Simulation) of the plant, each controller and each "
+                  "closed loop.",
                   no_args_is_help=True)
 
 STUDY = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml")
 OUT = typer.Option(None, "--out", help="directory of the FMUs (default results/<study>/fmu)")
 VARIANTS = typer.Option(None, "--variant", help="controller variant (repeatable; default: all)")
+CLOSED_LOOP = typer.Option(True, "--closed-loop/--no-closed-loop",
+                           help="also build one closed-loop FMU (plant + controller) per variant")
+
+
+def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> None:
+    """Exit 2 before any work if a --variant is no controller of the study (as `pm3rrr run` does)."""
+    bad = unknown_variants(study, variants)
+    if bad:
+        known = ", ".join(c.name for c in study.controllers)
+        fail(f"{study_file}: --variant {bad[0]!r} is not a controller of this study. Fix: use one of {known}")
 
 
 @app.command("build")
 def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
           opt: str = typer.Option("auto", "--opt", help="gcc optimisation of the generated model code "
-                                  "(auto: -O1 for small files, -O0 for the large controller code)")) -> None:
-    """Generate, compile (gcc, linux64) and package plant.fmu and one <variant>.fmu per controller."""
+                                  "(auto: -O1 for small files, -O0 for the large controller code)"),
+          closed_loop: bool = CLOSED_LOOP) -> None:
+    """Generate, compile (gcc, linux64) and package plant.fmu, one <variant>.fmu per controller and one
+    closedloop_<variant>.fmu per controller."""
     study = study_or_exit(study_file)
+    _variants_or_exit(study_file, study, variants)
     out = out or default_out_dir(study)
     try:
-        built = build_study(study, out, variants or None, optimisation=opt,
+        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop,
                             progress=lambda name, event: event == "start" and console.print(f"building {name} ..."))
     except (FmuBuildError, KeyError) as exc:
         fail(str(exc), code=1)
@@ -44,26 +58,43 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
           steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="communication step [s] (repeatable)"),
           couplings: list[str] = typer.Option(list(DEFAULT_COUPLINGS), "--coupling",
                                               help="hold | sensor_derivatives | extrapolated_torque (repeatable)"),
-          build_missing: bool = typer.Option(True, help="build FMUs that are not there yet")) -> None:
+          build_missing: bool = typer.Option(True, help="build FMUs that are not there yet"),
+          closed_loop: bool = CLOSED_LOOP,
+          other_importers: bool = typer.Option(True, "--other-importers/--no-other-importers",
+                                               help="also run every FMU with fmpy.simulate_fmu at default options, "
+                                               "plant + controller in libcosim at 1e-5 s and each closed-loop FMU in "
+                                               "fmpy CS/ME and libcosim at 1e-3 s")) -> None:
     """Validate the FMUs, compare the plant open loop and the co-simulation with the Python engine.
 
-    Writes cosim_check.parquet/.md, cosim_metrics.parquet and openloop_check.parquet next to the
-    FMUs; exits 1 if a check fails."""
+    Writes cosim_check.parquet/.md, cosim_metrics.parquet, openloop_check.parquet and
+    importer_check.parquet next to the FMUs; exits 1 if a check fails."""
     study = study_or_exit(study_file)
+    _variants_or_exit(study_file, study, variants)
+    try:
+        check_arguments(tuple(steps), tuple(couplings))
+    except ValueError as exc:
+        fail(str(exc))
     out = out or default_out_dir(study)
     names = variants or [c.name for c in study.controllers]
-    wanted = ["plant"] + names
+    from pm3rrr.fmu.closedloop_fmu import identifier_of
+
+    wanted = ["plant"] + names + ([identifier_of(study.controller(n)) for n in names] if closed_loop else [])
     if build_missing and not all((out / f"{n}.fmu").is_file() for n in wanted):
         console.print("building the missing FMUs first ...")
-        build_study(study, out, names)
+        try:
+            build_study(study, out, names, closed_loop=closed_loop)
+        except FmuBuildError as exc:
+            fail(str(exc), code=1)
     try:
         report = run_check(study, out, names, tuple(steps), tuple(couplings),
-                           progress=lambda *a: console.print("checking", *a))
+                           progress=lambda *a: console.print("checking", *a), other_importers=other_importers)
     except (FileNotFoundError, ValueError) as exc:
         fail(str(exc))
     files = write_check(report, out, study)
     console.print(report.open_loop.to_string(index=False))
     console.print(report.cosim.to_string(index=False))
+    if len(report.importers):
+        console.print(report.importers.to_string(index=False))
     for name, ok in report.verdicts().items():
         console.print(f"{name}: {'pass' if ok else '[bold red]FAIL[/]'}")
     console.print("wrote " + ", ".join(str(f) for f in files))

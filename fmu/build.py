@@ -1,7 +1,8 @@
 """Build FMUs: write sources and descriptions, compile with the system C compiler, zip.
 
 ``build_fmu`` turns one :class:`~pm3rrr.fmu.definition.FmuDefinition` into ``<out>/<id>.fmu``;
-``build_study`` builds the plant and one FMU per controller variant of a study.
+``build_study`` builds the plant, one FMU per controller variant of a study and one closed-loop
+FMU (plant + controller) per variant.
 """
 from __future__ import annotations
 
@@ -116,22 +117,38 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
 
 
-def study_definitions(study: Study, variants: list[str] | None = None) -> list[FmuDefinition]:
-    """The plant definition and one per controller variant (default: all)."""
+def study_definitions(study: Study, variants: list[str] | None = None,
+                      closed_loop: bool = False) -> list[FmuDefinition]:
+    """The plant definition, one per controller variant (default: all), and with ``closed_loop`` one
+    closed-loop FMU (plant + controller) per variant."""
+    from .closedloop_fmu import closedloop_definition
     from .controller_fmu import controller_definition
     from .plant_fmu import plant_definition
 
     wanted = variants if variants is not None else [c.name for c in study.controllers]
-    return [plant_definition(study)] + [controller_definition(study, study.controller(n)) for n in wanted]
+    defs = [plant_definition(study)] + [controller_definition(study, study.controller(n)) for n in wanted]
+    if closed_loop:
+        defs += [closedloop_definition(study, study.controller(n)) for n in wanted]
+    return defs
+
+
+def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
+    """The names in ``variants`` that are no controller of ``study``."""
+    known = {c.name for c in study.controllers}
+    return [v for v in variants or [] if v not in known]
 
 
 def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
-                optimisation: str = "auto", progress=None) -> list[BuiltFmu]:
-    """Build plant.fmu and <variant>.fmu for the study's controller variants into ``out_dir``."""
+                optimisation: str = "auto", progress=None, closed_loop: bool = True) -> list[BuiltFmu]:
+    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``."""
+    bad = unknown_variants(study, variants)
+    if bad:
+        raise KeyError(f"no controller variant {bad[0]!r} in study {study.name}; known: "
+                       f"{[c.name for c in study.controllers]}")
     if shutil.which(compiler) is None:
         raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
     built = []
-    for defn in study_definitions(study, variants):
+    for defn in study_definitions(study, variants, closed_loop):
         if progress:
             progress(defn.identifier, "start")
         built.append(build_fmu(defn, out_dir, compiler, optimisation))

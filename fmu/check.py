@@ -9,7 +9,7 @@
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -213,6 +213,7 @@ class CheckReport:
     open_loop: pd.DataFrame
     cosim: pd.DataFrame
     cosim_metrics: pd.DataFrame
+    importers: pd.DataFrame = field(default_factory=pd.DataFrame)  # other importers (fmu/importers.py)
 
     def verdicts(self) -> dict[str, bool]:
         """The issue's acceptance: valid FMUs, open loop within 1e-6 m, and at the smallest step every
@@ -222,27 +223,84 @@ class CheckReport:
         if len(self.cosim):
             smallest = self.cosim[self.cosim["step_s"] == self.cosim["step_s"].min()]
             out["cosim_smallest_step"] = bool(smallest.groupby("variant")["metrics_within_2pct"].any().all())
+        if len(self.importers):
+            imp = self.importers
+            defaults = imp[imp["importer"] == "fmpy.simulate_fmu (defaults)"]
+            out["fmpy_defaults_start_and_finish"] = bool((defaults["started"] & defaults["finished"]).all())
+            others = imp[imp["importer"] != "fmpy.simulate_fmu (defaults)"]
+            if len(others):
+                out["other_importers_match_engine"] = bool(others["passed"].astype(bool).all())
         return out
 
     def passed(self) -> bool:
         return all(self.verdicts().values())
 
 
+def check_arguments(steps_s, couplings) -> None:
+    """Reject bad communication steps and couplings before any work (ValueError naming the option)."""
+    for step in steps_s:
+        if not (np.isfinite(step) and step > 0.0):
+            raise ValueError(f"--step {step!r}: a communication step must be a positive finite number of seconds, "
+                             f"e.g. --step 1e-5")
+    unknown = [c for c in couplings if c not in COUPLINGS]
+    if unknown:
+        raise ValueError(f"--coupling {unknown[0]!r} is unknown. Fix: use one of {list(COUPLINGS)}")
+
+
+def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=engine_timeseries,
+                   progress=None, libcosim_variants: list[str] | None = None) -> pd.DataFrame:
+    """fmpy.simulate_fmu at defaults on every FMU; libcosim on plant + controller at 1e-5 s; each closed-loop
+    FMU in fmpy CS/ME and libcosim at 1e-3 s, against the monolithic run (see fmu/importers.py)."""
+    from . import importers
+    from .closedloop_fmu import identifier_of
+
+    fmu_dir = Path(fmu_dir)
+    loops = {n: fmu_dir / f"{identifier_of(study.controller(n))}.fmu" for n in names}
+    paths = [fmu_dir / "plant.fmu"] + [fmu_dir / f"{c_identifier(n)}.fmu" for n in names] + \
+        [p for p in loops.values() if p.is_file()]
+    rows = []
+    for path in paths:
+        if progress:
+            progress("fmpy defaults", path.name, 0.0)
+        rows.append(importers.default_simulation(path))
+    pair_variants = names if libcosim_variants is None else libcosim_variants
+    for name in names:
+        if name not in pair_variants and not loops[name].is_file():
+            continue
+        mono = monolithic(study, study.controller(name))
+        if name in pair_variants:
+            if progress:
+                progress("libcosim", name, importers.LIBCOSIM_STEP_S)
+            rows.append(importers.libcosim_pair_row(study, fmu_dir / "plant.fmu", fmu_dir / f"{c_identifier(name)}.fmu",
+                                                    name, mono))
+        if loops[name].is_file():
+            if progress:
+                progress("closed loop", name, importers.CLOSEDLOOP_STEP_S)
+            rows += importers.closed_loop_rows(study, loops[name], name, mono)
+    return pd.DataFrame(rows)
+
+
 def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
               steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
-              progress=None) -> CheckReport:
-    """Validation, open loop and co-simulation of the FMUs in ``fmu_dir``."""
+              progress=None, other_importers: bool = True) -> CheckReport:
+    """Validation, open loop, co-simulation and (``other_importers``) the importer checks of the FMUs
+    in ``fmu_dir`` (closed-loop FMUs where they were built)."""
+    from .closedloop_fmu import identifier_of
+
+    check_arguments(steps_s, couplings)
     names = variants if variants is not None else [c.name for c in study.controllers]
     paths = [Path(fmu_dir) / "plant.fmu"] + [Path(fmu_dir) / f"{c_identifier(n)}.fmu" for n in names]
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"missing FMUs {missing}; build them with `pm3rrr fmu build`")
-    validation = validate_all(paths)
+    loops = [Path(fmu_dir) / f"{identifier_of(study.controller(n))}.fmu" for n in names]
+    validation = validate_all(paths + [p for p in loops if p.is_file()])
     if progress:
         progress("open loop", "", 0.0)
     open_loop = open_loop_check(study, paths[0])
     cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, progress=progress)
-    return CheckReport(validation, open_loop, cosim, metrics)
+    imp = importer_check(study, fmu_dir, names, progress=progress) if other_importers else pd.DataFrame()
+    return CheckReport(validation, open_loop, cosim, metrics, imp)
 
 
 def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
@@ -251,6 +309,8 @@ def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {"cosim_check.parquet": report.cosim, "cosim_metrics.parquet": report.cosim_metrics,
              "openloop_check.parquet": report.open_loop}
+    if len(report.importers):
+        files["importer_check.parquet"] = report.importers
     for name, frame in files.items():
         frame.to_parquet(out_dir / name, index=False)
     md = [f"# FMU check of study `{study.name}`", "",
@@ -265,7 +325,15 @@ def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
            "when smaller). Couplings: `hold` = zero-order hold of all signals; `sensor_derivatives` = the "
            "plant's exact sensor derivatives passed as FMI input derivatives, torque held; "
            "`extrapolated_torque` = as before and the torque extrapolated from its last two values.", "",
-           markdown_table(report.cosim), "## Verdicts", ""]
+           markdown_table(report.cosim)]
+    if len(report.importers):
+        md += ["## Other importers", "",
+               "`fmpy.simulate_fmu` with no options on every FMU; DNV libcosim (libcosimpy) on plant + controller "
+               "at 1e-5 s; each closed-loop FMU in fmpy (CS at 1e-3 s, ME with CVode) and libcosim at 1e-3 s. "
+               "Metric differences on the FMU run's sample times (`max_metric_diff_pct`) and against the engine's "
+               "full output grid (`max_metric_diff_full_grid_pct`, includes the coarser sampling).", "",
+               markdown_table(report.importers)]
+    md += ["## Verdicts", ""]
     md += [f"- {k}: {'pass' if v else 'FAIL'}" for k, v in report.verdicts().items()]
     (out_dir / "cosim_check.md").write_text("\n".join(md) + "\n")
     return [out_dir / n for n in files] + [out_dir / "cosim_check.md"]

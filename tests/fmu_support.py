@@ -23,7 +23,7 @@ def study():
 def fmu_dir() -> Path:
     """plant.fmu and im.fmu of the paper study, built once into a temporary directory."""
     out = Path(tempfile.mkdtemp(prefix="pm3rrr_test_fmu_"))
-    build_study(study(), out, [TEST_VARIANT])
+    build_study(study(), out, [TEST_VARIANT], closed_loop=False)
     return out
 
 

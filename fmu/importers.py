@@ -1,0 +1,123 @@
+"""Checks with importers the project does not drive itself: ``fmpy.simulate_fmu`` at its default
+options, and DNV's libcosim (libcosimpy), against the monolithic engine.
+
+* every FMU: ``fmpy.simulate_fmu(path)`` with no options must start and reach the stop time;
+* plant + controller in libcosim at a fixed step (zero-order hold of every signal), and each
+  closed-loop FMU in libcosim and in fmpy (CS at the communication step, ME with fmpy's CVode),
+  compared with the monolithic run: SPEC 6 metrics on the same sample times (the FMU run's), and on
+  the engine's full output grid for reference.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pm3rrr.study.metrics import study_metrics
+from pm3rrr.study.spec import Study
+
+from . import libcosim
+from .closedloop_fmu import TIMESERIES_OUTPUTS
+from .cosim import to_timeseries
+
+CLOSEDLOOP_STEP_S = 1e-3
+CLOSEDLOOP_TOLERANCE_PCT = 0.5
+LIBCOSIM_STEP_S = 1e-5
+LIBCOSIM_TOLERANCE_PCT = 2.0
+
+
+def default_simulation(path: Path) -> dict:
+    """``fmpy.simulate_fmu(path)`` at default options: did it start, did it reach the stop time?"""
+    from fmpy import read_model_description, simulate_fmu
+
+    md = read_model_description(str(path))
+    stop = float(md.defaultExperiment.stopTime)
+    row = {"fmu": Path(path).name, "importer": "fmpy.simulate_fmu (defaults)", "started": False, "finished": False,
+           "samples": 0, "t_end_s": np.nan, "error": ""}
+    wall = time.perf_counter()
+    try:
+        result = simulate_fmu(str(path))
+    except Exception as exc:  # any importer failure is a finding, reported in the table
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        return row
+    row.update(started=len(result) > 0, samples=len(result), t_end_s=float(result["time"][-1]),
+               wall_time_s=time.perf_counter() - wall)
+    row["finished"] = bool(abs(row["t_end_s"] - stop) <= 1e-9 * max(1.0, stop))
+    return row
+
+
+def on_grid(mono: pd.DataFrame, times: np.ndarray, grid_s: float = 1e-7) -> pd.DataFrame:
+    """The monolithic samples at ``times`` (which must be on its output grid)."""
+    keys = np.round(mono["t_s"].to_numpy() / grid_s).astype(np.int64)
+    wanted = np.round(np.asarray(times) / grid_s).astype(np.int64)
+    sub = mono[np.isin(keys, wanted)]
+    if len(sub) != len(wanted):
+        raise ValueError(f"{len(wanted) - len(sub)} FMU sample times are not on the engine's output grid")
+    return sub.reset_index(drop=True)
+
+
+def metric_comparison(run: pd.DataFrame, mono: pd.DataFrame, study: Study) -> dict:
+    """Worst metric difference [%] on the same samples, and against the engine's full output grid."""
+    from .check import metric_differences
+
+    keys = set(np.round(mono["t_s"].to_numpy() / 1e-7).astype(np.int64))
+    run = run[[k in keys for k in np.round(run["t_s"].to_numpy() / 1e-7).astype(np.int64)]].reset_index(drop=True)
+    same = metric_differences(study_metrics(run, study), study_metrics(on_grid(mono, run["t_s"]), study))
+    full = metric_differences(study_metrics(run, study), study_metrics(mono, study))
+    worst = same.loc[same["diff_pct"].idxmax()]
+    return {"max_metric_diff_pct": float(worst["diff_pct"]),
+            "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
+            "max_metric_diff_full_grid_pct": float(full["diff_pct"].max()), "samples": len(run)}
+
+
+def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop: float) -> pd.DataFrame:
+    """A closed-loop FMU in fmpy: Co-Simulation at ``step_s`` or Model Exchange (CVode), sampled every step."""
+    from fmpy import simulate_fmu
+
+    result = simulate_fmu(str(path), fmi_type=kind, stop_time=t_stop, step_size=step_s if kind == "CoSimulation"
+                          else None, output_interval=step_s, output=TIMESERIES_OUTPUTS)
+    raw = pd.DataFrame({k: result[k] for k in TIMESERIES_OUTPUTS})
+    return to_timeseries(raw, np.asarray(result["time"]), variant)
+
+
+def closed_loop_rows(study: Study, path: Path, variant: str, mono: pd.DataFrame, step_s: float = CLOSEDLOOP_STEP_S,
+                     importers=("fmpy CS", "fmpy ME", "libcosim")) -> list[dict]:
+    """One closed-loop FMU in each importer against the monolithic run."""
+    t_stop = study.simulation.t_stop_s
+    rows = []
+    for importer in importers:
+        head = {"fmu": Path(path).name, "variant": variant, "importer": importer, "step_s": step_s}
+        wall = time.perf_counter()
+        try:
+            if importer == "libcosim":
+                run = libcosim.closed_loop(path, variant, step_s, t_stop)
+            else:
+                run = fmpy_closed_loop(path, variant, "CoSimulation" if importer == "fmpy CS" else "ModelExchange",
+                                       step_s, t_stop)
+        except Exception as exc:  # reported, and the verdict fails
+            rows.append({**head, "status": f"failed: {type(exc).__name__}: {exc}", "passed": False})
+            continue
+        cmp = metric_comparison(run, mono, study)
+        rows.append({**head, "status": "ok", "t_end_s": float(run["t_s"].iloc[-1]), **cmp,
+                     "passed": bool(cmp["max_metric_diff_pct"] <= CLOSEDLOOP_TOLERANCE_PCT
+                                    and abs(run["t_s"].iloc[-1] - t_stop) < 1e-9),
+                     "wall_time_s": time.perf_counter() - wall})
+    return rows
+
+
+def libcosim_pair_row(study: Study, plant: Path, controller: Path, variant: str, mono: pd.DataFrame,
+                      step_s: float = LIBCOSIM_STEP_S) -> dict:
+    """Plant + controller FMUs in libcosim against the monolithic run."""
+    head = {"fmu": f"{Path(plant).name} + {Path(controller).name}", "variant": variant, "importer": "libcosim",
+            "step_s": step_s}
+    wall = time.perf_counter()
+    try:
+        run = libcosim.plant_controller(plant, controller, variant, step_s, study.simulation.t_stop_s)
+    except Exception as exc:
+        return {**head, "status": f"failed: {type(exc).__name__}: {exc}", "passed": False}
+    cmp = metric_comparison(run, mono, study)
+    return {**head, "status": "ok", "t_end_s": float(run["t_s"].iloc[-1]), **cmp,
+            "passed": bool(cmp["max_metric_diff_pct"] <= LIBCOSIM_TOLERANCE_PCT),
+            "wall_time_s": time.perf_counter() - wall}
