@@ -26,7 +26,12 @@ _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"
 _POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT},
          "required": ["position", "orientation"]}
 
-#: the subset of foxglove.SceneUpdate we write (field names and types as Foxglove defines them)
+#: primitive lists of a foxglove.SceneEntity that we leave empty (Foxglove's schema requires them all)
+_EMPTY_PRIMITIVES = ("arrows", "cubes", "cylinders", "triangles", "texts", "models")
+_LIST = {"type": "array"}
+
+#: foxglove.SceneUpdate: every field of Foxglove's schema is present and required (as in Foxglove's own
+#: JSON schemas); the primitives we draw (lines, spheres) are spelled out, the others are empty lists
 SCENE_UPDATE_SCHEMA = {
     "title": "foxglove.SceneUpdate",
     "type": "object",
@@ -38,6 +43,10 @@ SCENE_UPDATE_SCHEMA = {
                 "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
                 "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
                 "frame_locked": {"type": "boolean"},
+                "metadata": {"type": "array", "items": {
+                    "type": "object", "properties": {"key": {"type": "string"}, "value": {"type": "string"}},
+                    "required": ["key", "value"]}},
+                **{name: _LIST for name in _EMPTY_PRIMITIVES},
                 "lines": {"type": "array", "items": {
                     "type": "object",
                     "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE,
@@ -49,7 +58,8 @@ SCENE_UPDATE_SCHEMA = {
                     "type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
                     "required": ["pose", "size", "color"]}},
             },
-            "required": ["timestamp", "frame_id", "id", "lines", "spheres"]}},
+            "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes",
+                         "spheres", "cylinders", "lines", "triangles", "texts", "models"]}},
     },
     "required": ["deletions", "entities"],
 }
@@ -99,7 +109,9 @@ def mechanism_scene(d: DerivedPlant, t: float, row) -> dict:
     sphere = {"pose": {"position": _pt(ref[:2]), "orientation": _IDENTITY["orientation"]},
               "size": {"x": 0.006, "y": 0.006, "z": 0.006}, "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}}
     entity = {"timestamp": _stamp(t), "frame_id": "world", "id": "mechanism",
-              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False, "lines": lines, "spheres": [sphere]}
+              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+              "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines, "spheres": [sphere],
+              **{name: [] for name in _EMPTY_PRIMITIVES}}
     return {"deletions": [], "entities": [entity]}
 
 

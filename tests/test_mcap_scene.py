@@ -1,0 +1,130 @@
+"""The /mechanism channel of the MCAP logs against Foxglove's official foxglove.SceneUpdate schema.
+
+The schema comes from Foxglove's own package on PyPI (foxglove-schemas-protobuf, in the `test` extra;
+no network): its message descriptors are the definitions Foxglove's JSON schemas are generated from.
+A JSON message is valid when, recursively, it has exactly the schema's fields (Foxglove's JSON
+schemas require every field), each with its JSON type: time and duration as {sec, nsec}, enums as
+integers, repeated fields as arrays.
+"""
+from __future__ import annotations
+
+import json
+
+import pytest
+from mcap.reader import make_reader
+
+from pm3rrr.study import engine
+from pm3rrr.study.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
+from pm3rrr.study.spec import load_study
+
+# the test extra installs these (pip install -e .[test]); a missing package fails, it is never skipped
+from foxglove_schemas_protobuf import SceneUpdate_pb2 as scene_pb2  # noqa: E402
+from google.protobuf.descriptor import FieldDescriptor as F  # noqa: E402  (installed with the schemas)
+
+NUMBER = (F.TYPE_DOUBLE, F.TYPE_FLOAT)
+INTEGER = (F.TYPE_INT32, F.TYPE_INT64, F.TYPE_SINT32, F.TYPE_SINT64, F.TYPE_SFIXED32, F.TYPE_SFIXED64)
+UNSIGNED = (F.TYPE_UINT32, F.TYPE_UINT64, F.TYPE_FIXED32, F.TYPE_FIXED64)
+TIME_TYPES = ("google.protobuf.Timestamp", "google.protobuf.Duration")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def schema_errors(value, descriptor, path: str = "") -> list[str]:
+    """Where ``value`` (decoded JSON) breaks the message ``descriptor`` (empty: valid)."""
+    if descriptor.full_name in TIME_TYPES:
+        ok = (isinstance(value, dict) and set(value) == {"sec", "nsec"} and _is_int(value["sec"])
+              and _is_int(value["nsec"]) and 0 <= value["nsec"] < 1_000_000_000)
+        return [] if ok else [f"{path}: {descriptor.full_name} must be {{sec, nsec}} integers, got {value!r}"]
+    if not isinstance(value, dict):
+        return [f"{path}: {descriptor.full_name} must be an object, got {type(value).__name__}"]
+    fields = {f.name: f for f in descriptor.fields}
+    errors = [f"{path}.{k}: not a field of {descriptor.full_name}" for k in value if k not in fields]
+    errors += [f"{path}.{k}: required field of {descriptor.full_name} is missing" for k in fields if k not in value]
+    for name, field in fields.items():
+        if name not in value:
+            continue
+        items = value[name]
+        where = f"{path}.{name}"
+        if field.is_repeated:
+            if not isinstance(items, list):
+                errors.append(f"{where}: must be an array")
+                continue
+            for k, item in enumerate(items):
+                errors += _field_errors(item, field, f"{where}[{k}]")
+        else:
+            errors += _field_errors(items, field, where)
+    return errors
+
+
+def _field_errors(v, field, where: str) -> list[str]:
+    t = field.type
+    if t == F.TYPE_MESSAGE:
+        return schema_errors(v, field.message_type, where)
+    if t == F.TYPE_ENUM:
+        ok = _is_int(v) and v in {e.number for e in field.enum_type.values}
+    elif t in NUMBER:
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool)
+    elif t in INTEGER:
+        ok = _is_int(v)
+    elif t in UNSIGNED:
+        ok = _is_int(v) and v >= 0
+    elif t == F.TYPE_BOOL:
+        ok = isinstance(v, bool)
+    elif t in (F.TYPE_STRING, F.TYPE_BYTES):  # bytes: base64 text in JSON
+        ok = isinstance(v, str)
+    else:
+        ok = False
+    return [] if ok else [f"{where}: {v!r} is not a valid {field.name} ({field.type})"]
+
+
+@pytest.fixture(scope="module")
+def mcap_file(tmp_path_factory):
+    """The MCAP of a short bs run of the paper study (0.02 s move, 0.03 s)."""
+    study = load_study("configs/paper.yaml")
+    study = study.model_copy(update={
+        "trajectory": study.trajectory.model_copy(update={"duration_s": 0.02}),
+        "simulation": study.simulation.model_copy(update={"t_stop_s": 0.03})})
+    run = engine.run_variant(study, study.controller("bs"))
+    assert run.status == "ok", run.error
+    path = tmp_path_factory.mktemp("mcap") / "bs.mcap"
+    write_mcap(path, run.timeseries, study.plant.derived())
+    return path, len(run.timeseries)
+
+
+def test_the_validator_catches_what_the_issue_found():
+    """The entity of before (no metadata, arrows, cubes ...) fails; a wrong type fails too."""
+    desc = scene_pb2.SceneUpdate.DESCRIPTOR
+    old = {"deletions": [], "entities": [{"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world", "id": "m",
+                                          "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
+                                          "lines": [], "spheres": []}]}
+    missing = schema_errors(old, desc)
+    for name in ("metadata", "arrows", "cubes", "cylinders", "triangles", "texts", "models"):
+        assert any(f".entities[0].{name}: required" in e for e in missing), name
+    bad_time = {"deletions": [], "entities": [{**old["entities"][0], "timestamp": 1.5}]}
+    assert any("Timestamp" in e for e in schema_errors(bad_time, desc))
+
+
+def test_every_mechanism_message_of_a_run_is_a_valid_foxglove_scene_update(mcap_file):
+    path, n_samples = mcap_file
+    desc = scene_pb2.SceneUpdate.DESCRIPTOR
+    count = 0
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(topics=["/mechanism"]):
+            assert schema.name == "foxglove.SceneUpdate" and schema.encoding == "jsonschema"
+            payload = json.loads(message.data)
+            errors = schema_errors(payload, desc)
+            assert not errors, errors[:5]
+            assert payload["entities"][0]["lines"] and payload["entities"][0]["spheres"]  # it draws something
+            count += 1
+    assert count == n_samples > 100
+
+
+def test_the_written_json_schema_requires_every_foxglove_field():
+    """The jsonschema stored in the MCAP names exactly Foxglove's fields, all required."""
+    update = scene_pb2.SceneUpdate.DESCRIPTOR
+    entity = update.fields_by_name["entities"].message_type
+    assert set(SCENE_UPDATE_SCHEMA["required"]) == {f.name for f in update.fields}
+    written = SCENE_UPDATE_SCHEMA["properties"]["entities"]["items"]
+    assert set(written["required"]) == set(written["properties"]) == {f.name for f in entity.fields}
