@@ -26,6 +26,9 @@ GLUE_OPT = "-O2"
 #: generated model files longer than this compile with -O0: gcc's optimiser needs minutes and GBs on
 #: CasADi's single-function output for the larger controllers (-O1 on 160k lines: > 6 min, 7 GB)
 AUTO_O1_MAX_LINES = 40_000
+#: the directional derivatives (fmi2GetDirectionalDerivative, called at Jacobian updates only) compile with
+#: -O0 under 'auto': at -O1 gcc needs ten times longer on CasADi's forward-mode code
+DIRDER_OPT = "-O0"
 WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
             "-Wno-unused-but-set-variable"]
 
@@ -47,6 +50,8 @@ def model_optimisation(source: Path, requested: str = "auto") -> str:
     """Optimisation flag of one generated file: ``requested``, or for 'auto' by its length."""
     if requested != "auto":
         return requested
+    if source.name.endswith("_dirder.c"):
+        return DIRDER_OPT
     with source.open() as handle:
         lines = sum(1 for _ in handle)
     return "-O1" if lines <= AUTO_O1_MAX_LINES else "-O0"
