@@ -11,7 +11,11 @@ import subprocess
 import tempfile
 import time
 import zipfile
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
+from typing import Callable
 from pathlib import Path
 
 from pm3rrr.study.spec import Study
@@ -22,6 +26,7 @@ from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
 
 PLATFORM = "linux64"
+PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
 #: generated model files longer than this compile with -O0: gcc's optimiser needs minutes and GBs on
 #: CasADi's single-function output for the larger controllers (-O1 on 160k lines: > 6 min, 7 GB)
@@ -43,7 +48,7 @@ class BuiltFmu:
     path: Path
     guid: str
     build_time_s: float
-    definition: FmuDefinition
+    definition: FmuDefinition | None  # None when built in a worker process
 
 
 def model_optimisation(source: Path, requested: str = "auto") -> str:
@@ -122,19 +127,26 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
 
 
-def study_definitions(study: Study, variants: list[str] | None = None,
-                      closed_loop: bool = False) -> list[FmuDefinition]:
-    """The plant definition, one per controller variant (default: all), and with ``closed_loop`` one
-    closed-loop FMU (plant + controller) per variant."""
+def definition_factories(study: Study, variants: list[str] | None = None,
+                         closed_loop: bool = False) -> list[Callable[[], FmuDefinition]]:
+    """Functions that make the plant definition, one per controller variant (default: all), and with
+    ``closed_loop`` one closed-loop definition (plant + controller) per variant."""
     from .closedloop_fmu import closedloop_definition
     from .controller_fmu import controller_definition
     from .plant_fmu import plant_definition
 
     wanted = variants if variants is not None else [c.name for c in study.controllers]
-    defs = [plant_definition(study)] + [controller_definition(study, study.controller(n)) for n in wanted]
+    makers = [partial(plant_definition, study)]
+    makers += [partial(controller_definition, study, study.controller(n)) for n in wanted]
     if closed_loop:
-        defs += [closedloop_definition(study, study.controller(n)) for n in wanted]
-    return defs
+        makers += [partial(closedloop_definition, study, study.controller(n)) for n in wanted]
+    return makers
+
+
+def study_definitions(study: Study, variants: list[str] | None = None,
+                      closed_loop: bool = False) -> list[FmuDefinition]:
+    """The definitions of :func:`definition_factories`."""
+    return [make() for make in definition_factories(study, variants, closed_loop)]
 
 
 def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
@@ -152,14 +164,32 @@ def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, 
                        f"{[c.name for c in study.controllers]}")
     if shutil.which(compiler) is None:
         raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
-    built = []
-    for defn in study_definitions(study, variants, closed_loop):
-        if progress:
-            progress(defn.identifier, "start")
-        built.append(build_fmu(defn, out_dir, compiler, optimisation))
-        if progress:
-            progress(defn.identifier, "ok")
+    makers = definition_factories(study, variants, closed_loop)
+    if PARALLEL_BUILDS < 2 or len(makers) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [_build_one(make, out_dir, compiler, optimisation, progress) for make in makers]
+    # separate processes (CasADi's model building holds the GIL): one builds its model and C code
+    # while another's compiler runs
+    with ProcessPoolExecutor(max_workers=PARALLEL_BUILDS, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation) for make in makers]
+        built = []
+        for future in futures:
+            result = future.result()
+            if progress:
+                progress(result.identifier, "ok")
+            built.append(result)
     return built
+
+
+def _build_one(make: Callable[[], FmuDefinition], out_dir: Path, compiler: str, optimisation: str,
+               progress=None) -> BuiltFmu:
+    defn = make()
+    if progress:
+        progress(defn.identifier, "start")
+    result = build_fmu(defn, out_dir, compiler, optimisation)
+    if progress:
+        progress(defn.identifier, "ok")
+    result.definition = None  # CasADi functions stay in the process that built them
+    return result
 
 
 def default_out_dir(study: Study) -> Path:

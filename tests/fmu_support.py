@@ -5,7 +5,11 @@ import functools
 import tempfile
 from pathlib import Path
 
-from pm3rrr.fmu.build import build_study
+import multiprocessing
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+
+from pm3rrr.fmu.build import build_fmu, build_study, definition_factories
 from pm3rrr.fmu.cosim import Fmu
 from pm3rrr.study.spec import load_study
 
@@ -42,3 +46,43 @@ class LogCapture:
 
     def text(self) -> str:
         return "\n".join(self.messages)
+
+
+SMALL_VARIANTS = ("bs", "sp")
+
+
+@functools.cache
+def short_study():
+    """The paper study up to the end of the move (t_stop = t_d = 0.06 s), to keep the runs short."""
+    s = study()
+    return s.model_copy(update={"simulation": s.simulation.model_copy(update={"t_stop_s": s.trajectory.duration_s})})
+
+
+@functools.cache
+def small_fmu_dir() -> Path:
+    """bs.fmu, sp.fmu, closedloop_bs.fmu and closedloop_sp.fmu of the short study, built once (two at a
+    time), and the session's plant.fmu."""
+    out = Path(tempfile.mkdtemp(prefix="pm3rrr_test_small_fmu_"))
+    makers = definition_factories(short_study(), list(SMALL_VARIANTS), closed_loop=True)[1:]  # all but the plant
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
+        list(pool.map(_build, makers, [out] * len(makers)))
+    shutil.copy(fmu_dir() / "plant.fmu", out / "plant.fmu")  # the same plant (its stop time is 0.1 s)
+    return out
+
+
+def _build(make, out: Path) -> None:
+    build_fmu(make(), out)
+
+
+def small_fmu(name: str) -> Fmu:
+    return Fmu.open(small_fmu_dir() / f"{name}.fmu")
+
+
+@functools.cache
+def monolithic_short(variant: str):
+    """The engine's time series of ``variant`` on the short study."""
+    from pm3rrr.study.engine import run_variant
+
+    run = run_variant(short_study(), short_study().controller(variant))
+    assert run.status == "ok", run.error
+    return run.timeseries
