@@ -226,3 +226,109 @@ def test_no_leaks_over_instantiate_free_cycles(tmp_path):
                            str(f.refs["tau[1]"]), str(f.refs["pose_x"])], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "definitely lost: 0 bytes" in proc.stderr or "no leaks are possible" in proc.stderr
+
+
+# --- issue 10: items 7, 20, 21, 22 -----------------------------------------------------------------
+
+def test_huge_communication_step_is_refused_with_the_limit_named():
+    """Item 7: doStep with h = 1e5 s (2e9 sub-steps) or 2e5 s (past INT_MAX) is fmi2Error with a message
+    naming the overridable limit; raising the limit lets a long step through."""
+    for h in (1e5, 2e5, 1e300):
+        log = LogCapture()
+        f, inst = _instance(logger=log)
+        try:
+            inst.setupExperiment(startTime=0.0)  # no stop time: only the sub-step limit stands in the way
+            inst.enterInitializationMode()
+            inst.exitInitializationMode()
+            with pytest.raises(FMICallException):
+                inst.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
+            assert "cs_max_substeps" in log.text() and "sub-steps" in log.text(), log.text()
+            assert inst.getReal(f.vrs(["pose_x"]))[0] == float(f.description.modelVariables[f.refs["initial_x_m"]].start)
+        finally:
+            inst.freeInstance()
+    log = LogCapture()
+    f, inst = _instance(logger=log)
+    try:
+        start(inst, 1.0)
+        inst.setReal(f.vrs(["cs_max_substeps"]), [10.0])
+        with pytest.raises(FMICallException):  # 1e-3 s needs 20 sub-steps of 5e-5 s
+            inst.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+        assert "more than the limit cs_max_substeps = 10" in log.text()
+        inst.reset()
+        start(inst, 1.0)
+        inst.setReal(f.vrs(["cs_max_substeps"]), [20.0])
+        inst.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)  # within the raised limit
+    finally:
+        inst.freeInstance()
+    var = {v.name: v for v in f.description.modelVariables}["cs_max_substeps"]
+    assert var.variability == "tunable" and float(var.start) == 1e6 and var.unit == "1"
+
+
+def test_fmu_state_of_another_fmu_does_not_load():
+    """Item 20: a plant state into the controller (and back), raw or serialized, is refused."""
+    log = LogCapture()
+    fp, plant = _instance()
+    fc, ctrl = _instance(TEST_VARIANT, logger=log)
+    try:
+        start(plant, 1.0)
+        start(ctrl, 1.0)
+        plant_state = plant.getFMUState()
+        with pytest.raises(FMICallException):
+            ctrl.setFMUState(plant_state)
+        assert "saved by another FMU" in log.text() and "GUID" in log.text()
+        serialized = plant.serializeFMUstate(plant_state)
+        ctrl.reset()
+        with pytest.raises(FMICallException):
+            ctrl.deSerializeFMUstate(serialized)
+        assert "another FMU" in log.text()
+        plant.freeFMUState(plant_state)
+        ctrl.reset()
+        start(ctrl, 1.0)
+        ctrl_state = ctrl.getFMUState()
+        plant_log = LogCapture()
+        _, plant2 = _instance(logger=plant_log)
+        try:
+            with pytest.raises(FMICallException):
+                plant2.setFMUState(ctrl_state)
+            assert "saved by another FMU" in plant_log.text()
+        finally:
+            plant2.freeInstance()
+        ctrl.freeFMUState(ctrl_state)
+    finally:
+        plant.freeInstance()
+        ctrl.freeInstance()
+
+
+def test_calls_after_free_instance_are_detected(capfd):
+    """Item 21: a second fmi2FreeInstance and a call after it are detected (magic number): no crash,
+    fmi2Error, a message on stderr (the importer's logger went with the instance)."""
+    f, inst = _instance()
+    start(inst, 1.0)
+    component = inst.component
+    free = inst.dll.fmi2FreeInstance
+    free.argtypes, free.restype = [c_void_p], None
+    do_step = inst.dll.fmi2DoStep
+    do_step.argtypes, do_step.restype = [c_void_p, c_double, c_double, c_int], c_int
+    free(component)
+    free(component)  # second free: detected, ignored
+    status = do_step(component, 0.0, 1e-3, 1)
+    assert status == 3  # fmi2Error
+    err = capfd.readouterr().err
+    assert err.count("was freed (fmi2FreeInstance)") == 2 and "fmi2FreeInstance called" in err
+    assert "fmi2DoStep called" in err
+
+
+@pytest.mark.parametrize("name,value", [("platform_joint_angles_deg[1]", -1e30), ("platform_joint_angles_deg[2]", 400.0),
+                                        ("base_side_m", 1e6), ("initial_phi_rad", 10.0)])
+def test_parameters_outside_their_bounds_are_refused(name, value):
+    """Item 22: every parameter has min/max; a value outside is fmi2Error naming the parameter and range."""
+    log = LogCapture()
+    f, inst = _instance(logger=log)
+    try:
+        with pytest.raises(FMICallException):
+            inst.setReal(f.vrs([name]), [value])
+        assert name in log.text() and "outside [" in log.text()
+    finally:
+        inst.freeInstance()
+    var = {v.name: v for v in f.description.modelVariables}[name]
+    assert var.min is not None and var.max is not None and float(var.min) <= float(var.start) <= float(var.max)
