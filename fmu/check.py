@@ -5,7 +5,10 @@
    in Co-Simulation (own Radau IIA sub-steps) and in Model Exchange (fmpy's CVode);
 3. plant + controller FMUs co-simulated through fmpy at several communication steps match the
    monolithic engine run (``study.engine.run_variant``): max trajectory differences and the
-   SPEC 6 metrics.
+   SPEC 6 metrics;
+4. other importers (``fmu/importers.py``): every FMU in ``fmpy.simulate_fmu`` at default options,
+   plant + controller in libcosim at 1e-5 s, each closed-loop FMU in fmpy CS/ME and libcosim at
+   1e-3 s against the engine.
 """
 from __future__ import annotations
 

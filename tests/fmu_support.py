@@ -15,7 +15,9 @@ from pm3rrr.study.spec import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY_FILE = ROOT / "configs" / "paper.yaml"
-TEST_VARIANT = "im"  # the largest controller: every term of SPEC 4
+#: sp: an observer-based controller that builds in seconds; im (~160k lines of model code, ~670k with its
+#: directional derivatives) is checked by `pm3rrr fmu check` and the engine tests, not built here
+TEST_VARIANT = "sp"
 
 
 @functools.cache
@@ -25,7 +27,7 @@ def study():
 
 @functools.cache
 def fmu_dir() -> Path:
-    """plant.fmu and im.fmu of the paper study, built once into a temporary directory."""
+    """plant.fmu and sp.fmu of the paper study, built once into a temporary directory."""
     out = Path(tempfile.mkdtemp(prefix="pm3rrr_test_fmu_"))
     build_study(study(), out, [TEST_VARIANT], closed_loop=False)
     return out
@@ -60,13 +62,16 @@ def short_study():
 
 @functools.cache
 def small_fmu_dir() -> Path:
-    """bs.fmu, sp.fmu, closedloop_bs.fmu and closedloop_sp.fmu of the short study, built once (two at a
-    time), and the session's plant.fmu."""
+    """bs.fmu, closedloop_bs.fmu and closedloop_sp.fmu of the short study, built once (two at a time),
+    and the session's plant.fmu and sp.fmu."""
     out = Path(tempfile.mkdtemp(prefix="pm3rrr_test_small_fmu_"))
-    makers = definition_factories(short_study(), list(SMALL_VARIANTS), closed_loop=True)[1:]  # all but the plant
+    makers = [make for make in definition_factories(short_study(), list(SMALL_VARIANTS), closed_loop=True)
+              if make.func.__name__ != "plant_definition"
+              and not (make.func.__name__ == "controller_definition" and make.args[1].name == TEST_VARIANT)]
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
         list(pool.map(_build, makers, [out] * len(makers)))
-    shutil.copy(fmu_dir() / "plant.fmu", out / "plant.fmu")  # the same plant (its stop time is 0.1 s)
+    for name in ("plant", TEST_VARIANT):  # the session's: same model (their stop time is the paper's 0.1 s)
+        shutil.copy(fmu_dir() / f"{name}.fmu", out / f"{name}.fmu")
     return out
 
 

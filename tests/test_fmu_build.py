@@ -69,8 +69,9 @@ def test_sources_rebuild_into_a_working_binary(tmp_path):
     sources = [str(tmp_path / "sources" / f) for f in config.sourceFileSets[0].sourceFiles]
     binary = tmp_path / "binaries" / "linux64" / "plant.so"
     binary.unlink()
-    subprocess.run(["gcc", "-std=c99", "-O0", "-shared", "-fPIC", f"-I{tmp_path / 'sources'}", *sources, "-o",
-                    str(binary), "-lm"], check=True, capture_output=True)
+    proc = subprocess.run(["gcc", "-std=c99", "-O0", "-shared", "-fPIC", f"-I{tmp_path / 'sources'}", *sources, "-o",
+                           str(binary), "-lm"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     rebuilt = fmu("plant")
     rebuilt.unzipdir = str(tmp_path)
     inst = rebuilt.instantiate("rebuilt")
