@@ -19,7 +19,8 @@ STUDY = typer.Argument(..., help="study YAML, e.g. configs/paper.yaml")
 OUT = typer.Option(None, "--out", help="directory of the FMUs (default results/<study>/fmu)")
 VARIANTS = typer.Option(None, "--variant", help="controller variant (repeatable; default: all)")
 CLOSED_LOOP = typer.Option(True, "--closed-loop/--no-closed-loop",
-                           help="also build one closed-loop FMU (plant + controller) per variant")
+                           help="also build one closed-loop FMU (plant + controller) per variant (bs, sp: seconds; "
+                           "im, im_nc: today ~10 min and ~2.5 GB each, the Jacobian of the whole loop)")
 
 
 def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> None:
