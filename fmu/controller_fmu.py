@@ -1,7 +1,9 @@
 """A controller FMU: one variant of ``study/controller.py`` (bs, sp, im ...), sensors in, torques out.
 
 Continuous states: the 6 observer states (X^f1, X^f2); for ``bs`` they stay at zero.  Inputs: theta,
-theta_dot, m (and the true mdot when the variant's observer is switched off).  Discrete memory: the
+theta_dot, m (and the true mdot when the variant's observer is switched off); their start values are
+the plant's sensor values at rest at the home pose (the trajectory start), so the FMU initialises in
+any importer; the observer's initial state follows the inputs set by fmi2ExitInitializationMode.  Discrete memory: the
 last rigid pose eta, the Newton start of the controller's rigid FK, updated at every accepted step.
 Parameters: the controller's tunable vector (gains -- tunable --, eps^2 scale, trajectory, the
 controller-model plant parameters -- fixed).  The trajectory lives in the controller; its start

@@ -9,7 +9,8 @@ one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
 
 ``d`` is discrete memory updated at every accepted step or event (the Newton start of the rigid
 forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: parameters (model
-parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs, states, derivatives, memory.
+parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs,
+states, derivatives, memory.
 """
 from __future__ import annotations
 
