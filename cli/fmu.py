@@ -88,7 +88,8 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
             fail(str(exc), code=1)
     try:
         report = run_check(study, out, names, tuple(steps), tuple(couplings),
-                           progress=lambda *a: console.print("checking", *a), other_importers=other_importers)
+                           progress=lambda *a: console.print("checking", *a), other_importers=other_importers,
+                           closed_loop=closed_loop)
     except (FileNotFoundError, ValueError) as exc:
         fail(str(exc))
     files = write_check(report, out, study)

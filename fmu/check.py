@@ -251,7 +251,7 @@ def check_arguments(steps_s, couplings) -> None:
 
 
 def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=engine_timeseries,
-                   progress=None, libcosim_variants: list[str] | None = None) -> pd.DataFrame:
+                   progress=None, libcosim_variants: list[str] | None = None, closed_loop: bool = True) -> pd.DataFrame:
     """fmpy.simulate_fmu at defaults on every FMU; libcosim on plant + controller at 1e-5 s; each closed-loop
     FMU in fmpy CS/ME and libcosim at 1e-3 s, against the monolithic run (see fmu/importers.py)."""
     from . import importers
@@ -259,6 +259,8 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
 
     fmu_dir = Path(fmu_dir)
     loops = {n: fmu_dir / f"{identifier_of(study.controller(n))}.fmu" for n in names}
+    if not closed_loop:
+        loops = {n: fmu_dir / "no closed loop requested" for n in names}
     paths = [fmu_dir / "plant.fmu"] + [fmu_dir / f"{c_identifier(n)}.fmu" for n in names] + \
         [p for p in loops.values() if p.is_file()]
     rows = []
@@ -285,7 +287,7 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
 
 def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
               steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
-              progress=None, other_importers: bool = True) -> CheckReport:
+              progress=None, other_importers: bool = True, closed_loop: bool = True) -> CheckReport:
     """Validation, open loop, co-simulation and (``other_importers``) the importer checks of the FMUs
     in ``fmu_dir`` (closed-loop FMUs where they were built)."""
     from .closedloop_fmu import identifier_of
@@ -296,13 +298,14 @@ def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise FileNotFoundError(f"missing FMUs {missing}; build them with `pm3rrr fmu build`")
-    loops = [Path(fmu_dir) / f"{identifier_of(study.controller(n))}.fmu" for n in names]
+    loops = [Path(fmu_dir) / f"{identifier_of(study.controller(n))}.fmu" for n in names] if closed_loop else []
     validation = validate_all(paths + [p for p in loops if p.is_file()])
     if progress:
         progress("open loop", "", 0.0)
     open_loop = open_loop_check(study, paths[0])
     cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, progress=progress)
-    imp = importer_check(study, fmu_dir, names, progress=progress) if other_importers else pd.DataFrame()
+    imp = importer_check(study, fmu_dir, names, progress=progress, closed_loop=closed_loop) \
+        if other_importers else pd.DataFrame()
     return CheckReport(validation, open_loop, cosim, metrics, imp)
 
 
