@@ -258,11 +258,9 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
     from .closedloop_fmu import identifier_of
 
     fmu_dir = Path(fmu_dir)
-    loops = {n: fmu_dir / f"{identifier_of(study.controller(n))}.fmu" for n in names}
-    if not closed_loop:
-        loops = {n: fmu_dir / "no closed loop requested" for n in names}
-    paths = [fmu_dir / "plant.fmu"] + [fmu_dir / f"{c_identifier(n)}.fmu" for n in names] + \
-        [p for p in loops.values() if p.is_file()]
+    loops = {n: fmu_dir / f"{identifier_of(study.controller(n))}.fmu" for n in names} if closed_loop else {}
+    loops = {n: p for n, p in loops.items() if p.is_file()}  # closed-loop FMUs where they were built
+    paths = [fmu_dir / "plant.fmu"] + [fmu_dir / f"{c_identifier(n)}.fmu" for n in names] + list(loops.values())
     rows = []
     for path in paths:
         if progress:
@@ -270,7 +268,7 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
         rows.append(importers.default_simulation(path))
     pair_variants = names if libcosim_variants is None else libcosim_variants
     for name in names:
-        if name not in pair_variants and not loops[name].is_file():
+        if name not in pair_variants and name not in loops:
             continue
         mono = monolithic(study, study.controller(name))
         if name in pair_variants:
@@ -278,7 +276,7 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
                 progress("libcosim", name, importers.LIBCOSIM_STEP_S)
             rows.append(importers.libcosim_pair_row(study, fmu_dir / "plant.fmu", fmu_dir / f"{c_identifier(name)}.fmu",
                                                     name, mono))
-        if loops[name].is_file():
+        if name in loops:
             if progress:
                 progress("closed loop", name, importers.CLOSEDLOOP_STEP_S)
             rows += importers.closed_loop_rows(study, loops[name], name, mono)
@@ -303,8 +301,15 @@ def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
     if progress:
         progress("open loop", "", 0.0)
     open_loop = open_loop_check(study, paths[0])
-    cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, progress=progress)
-    imp = importer_check(study, fmu_dir, names, progress=progress, closed_loop=closed_loop) \
+    runs: dict[str, pd.DataFrame] = {}  # one monolithic run per variant serves both checks
+
+    def monolithic(study_, spec):
+        if spec.name not in runs:
+            runs[spec.name] = engine_timeseries(study_, spec)
+        return runs[spec.name]
+
+    cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, monolithic=monolithic, progress=progress)
+    imp = importer_check(study, fmu_dir, names, monolithic=monolithic, progress=progress, closed_loop=closed_loop) \
         if other_importers else pd.DataFrame()
     return CheckReport(validation, open_loop, cosim, metrics, imp)
 
