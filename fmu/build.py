@@ -1,7 +1,8 @@
 """Build FMUs: write sources and descriptions, compile with the system C compiler, zip.
 
 ``build_fmu`` turns one :class:`~pm3rrr.fmu.definition.FmuDefinition` into ``<out>/<id>.fmu``;
-``build_study`` builds the plant and one FMU per controller variant of a study.
+``build_study`` builds the plant, one FMU per controller variant of a study and one closed-loop
+FMU (plant + controller) per variant.
 """
 from __future__ import annotations
 
@@ -10,20 +11,29 @@ import subprocess
 import tempfile
 import time
 import zipfile
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
+from typing import Callable
 from pathlib import Path
 
 from pm3rrr.study.spec import Study
 
-from .codegen import write_sources
+from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition
+from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
 
 PLATFORM = "linux64"
+PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
 #: generated model files longer than this compile with -O0: gcc's optimiser needs minutes and GBs on
 #: CasADi's single-function output for the larger controllers (-O1 on 160k lines: > 6 min, 7 GB)
 AUTO_O1_MAX_LINES = 40_000
+#: the directional derivatives (fmi2GetDirectionalDerivative, called at Jacobian updates only) compile with
+#: -O0 under 'auto': at -O1 gcc needs ten times longer on CasADi's forward-mode code
+DIRDER_OPT = "-O0"
 WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
             "-Wno-unused-but-set-variable"]
 
@@ -38,13 +48,15 @@ class BuiltFmu:
     path: Path
     guid: str
     build_time_s: float
-    definition: FmuDefinition
+    definition: FmuDefinition | None  # None when built in a worker process
 
 
 def model_optimisation(source: Path, requested: str = "auto") -> str:
     """Optimisation flag of one generated file: ``requested``, or for 'auto' by its length."""
     if requested != "auto":
         return requested
+    if source.name.endswith("_dirder.c"):
+        return DIRDER_OPT
     with source.open() as handle:
         lines = sum(1 for _ in handle)
     return "-O1" if lines <= AUTO_O1_MAX_LINES else "-O0"
@@ -56,18 +68,32 @@ def _run(cmd: list[str], what: str) -> None:
         raise FmuBuildError(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{proc.stderr[-4000:]}")
 
 
+def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
+    """Run the compiler commands ``jobs`` side by side (the model files dominate the build time)."""
+    procs = [(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
+             for cmd, what in jobs]
+    failed = []
+    for proc, cmd, what in procs:
+        _, err = proc.communicate()
+        if proc.returncode != 0:
+            failed.append(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{err[-4000:]}")
+    if failed:
+        raise FmuBuildError("\n".join(failed))
+
+
 def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
                    compiler: str = "gcc", optimisation: str = "auto") -> None:
     """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``."""
     target.parent.mkdir(parents=True, exist_ok=True)
     objects_dir.mkdir(parents=True, exist_ok=True)
-    objects = []
+    objects, jobs = [], []
     for name in sources:
         opt = model_optimisation(src / name, optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        _run([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c", str(src / name),
-              "-o", str(obj)], name)
+        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c",
+                      str(src / name), "-o", str(obj)], name))
         objects.append(str(obj))
+    _run_parallel(jobs)
     _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)
 
 
@@ -92,35 +118,78 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
         (package / "modelDescription.xml").write_text(model_description(defn, guid, sources))
         (src / "buildDescription.xml").write_text(build_description(defn, sources))
         (src / "CMakeLists.txt").write_text(cmake_lists(defn, sources))
-        compile_binary(src, sources, [sources[0]], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
+        (package / "documentation").mkdir()
+        (package / "documentation" / "index.html").write_text(documentation_html(defn, guid))
+        compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
                        Path(tmp) / "objects", compiler, optimisation)
         path = out_dir / f"{defn.identifier}.fmu"
         _zip_directory(package, path)
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
 
 
-def study_definitions(study: Study, variants: list[str] | None = None) -> list[FmuDefinition]:
-    """The plant definition and one per controller variant (default: all)."""
+def definition_factories(study: Study, variants: list[str] | None = None,
+                         closed_loop: bool = False) -> list[Callable[[], FmuDefinition]]:
+    """Functions that make the plant definition, one per controller variant (default: all), and with
+    ``closed_loop`` one closed-loop definition (plant + controller) per variant."""
+    from .closedloop_fmu import closedloop_definition
     from .controller_fmu import controller_definition
     from .plant_fmu import plant_definition
 
     wanted = variants if variants is not None else [c.name for c in study.controllers]
-    return [plant_definition(study)] + [controller_definition(study, study.controller(n)) for n in wanted]
+    makers = [partial(plant_definition, study)]
+    makers += [partial(controller_definition, study, study.controller(n)) for n in wanted]
+    if closed_loop:
+        makers += [partial(closedloop_definition, study, study.controller(n)) for n in wanted]
+    return makers
+
+
+def study_definitions(study: Study, variants: list[str] | None = None,
+                      closed_loop: bool = False) -> list[FmuDefinition]:
+    """The definitions of :func:`definition_factories`."""
+    return [make() for make in definition_factories(study, variants, closed_loop)]
+
+
+def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
+    """The names in ``variants`` that are no controller of ``study``."""
+    known = {c.name for c in study.controllers}
+    return [v for v in variants or [] if v not in known]
 
 
 def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
-                optimisation: str = "auto", progress=None) -> list[BuiltFmu]:
-    """Build plant.fmu and <variant>.fmu for the study's controller variants into ``out_dir``."""
+                optimisation: str = "auto", progress=None, closed_loop: bool = True) -> list[BuiltFmu]:
+    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``."""
+    bad = unknown_variants(study, variants)
+    if bad:
+        raise KeyError(f"no controller variant {bad[0]!r} in study {study.name}; known: "
+                       f"{[c.name for c in study.controllers]}")
     if shutil.which(compiler) is None:
         raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
-    built = []
-    for defn in study_definitions(study, variants):
-        if progress:
-            progress(defn.identifier, "start")
-        built.append(build_fmu(defn, out_dir, compiler, optimisation))
-        if progress:
-            progress(defn.identifier, "ok")
+    makers = definition_factories(study, variants, closed_loop)
+    if PARALLEL_BUILDS < 2 or len(makers) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return [_build_one(make, out_dir, compiler, optimisation, progress) for make in makers]
+    # separate processes (CasADi's model building holds the GIL): one builds its model and C code
+    # while another's compiler runs
+    with ProcessPoolExecutor(max_workers=PARALLEL_BUILDS, mp_context=multiprocessing.get_context("fork")) as pool:
+        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation) for make in makers]
+        built = []
+        for future in futures:
+            result = future.result()
+            if progress:
+                progress(result.identifier, "ok")
+            built.append(result)
     return built
+
+
+def _build_one(make: Callable[[], FmuDefinition], out_dir: Path, compiler: str, optimisation: str,
+               progress=None) -> BuiltFmu:
+    defn = make()
+    if progress:
+        progress(defn.identifier, "start")
+    result = build_fmu(defn, out_dir, compiler, optimisation)
+    if progress:
+        progress(defn.identifier, "ok")
+    result.definition = None  # CasADi functions stay in the process that built them
+    return result
 
 
 def default_out_dir(study: Study) -> Path:

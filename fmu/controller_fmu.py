@@ -1,7 +1,9 @@
 """A controller FMU: one variant of ``study/controller.py`` (bs, sp, im ...), sensors in, torques out.
 
 Continuous states: the 6 observer states (X^f1, X^f2); for ``bs`` they stay at zero.  Inputs: theta,
-theta_dot, m (and the true mdot when the variant's observer is switched off).  Discrete memory: the
+theta_dot, m (and the true mdot when the variant's observer is switched off); their start values are
+the plant's sensor values at rest at the home pose (the trajectory start), so the FMU initialises in
+any importer; the observer's initial state follows the inputs set by fmi2ExitInitializationMode.  Discrete memory: the
 last rigid pose eta, the Newton start of the controller's rigid FK, updated at every accepted step.
 Parameters: the controller's tunable vector (gains -- tunable --, eps^2 scale, trajectory, the
 controller-model plant parameters -- fixed).  The trajectory lives in the controller; its start
@@ -9,19 +11,26 @@ pose is also the FK's first Newton start.
 """
 from __future__ import annotations
 
-import casadi as ca
+import dataclasses
 
-from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller
+import casadi as ca
+import numpy as np
+
+from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller, initial_observer_state
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
+from .bounds import controller_bounds
 from .definition import FmuDefinition, c_identifier, Variable, make_functions, pose_variables, standard_symbols, vector_variables
 from .plant_fmu import plant_parameter_variables
 from .units import unit_of_name
 
 CONTROLLER_MAX_SUBSTEP_S = 1e-5
 CONTROLLER_STEP_SIZE_S = 1e-5
-GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}
+GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}  # the others act on the scaled fast subsystem: "1"
+#: X_f1 = m / eps^2 - h is in N m^2 (eps^2 = scale / k_s, k_s = E I l1 / 3 in N m^3); X_f2 = mdot / eps - ...
+#: is in N^(1/2) m^(1/2) / s, which FMI 2.0's integer unit exponents cannot express
+XF2_UNIT = " (unit N^(1/2).m^(1/2)/s; written as 1: FMI 2.0 units have integer exponents)"
 POSE_UNITS = ("m", "m", "rad")
 
 
@@ -33,6 +42,16 @@ def _parameter_unit(name: str) -> str:
     return unit_of_name(name)
 
 
+def home_sensor_values(study: Study) -> np.ndarray:
+    """The motor angles theta [rad] of the plant at rest at the trajectory start (straight links); the
+    rates and curvatures there are zero."""
+    from pm3rrr.study.plant import PlantModel
+
+    plant = PlantModel(study.plant, condition_limit=study.condition_limit)
+    theta, _ = plant.motor(plant.rest_state(study.trajectory.build().start))
+    return np.asarray(theta, dtype=float)
+
+
 def controller_parameter_variables(study: Study, spec: ControllerSpec, names, values, descriptions) -> list[Variable]:
     """The controller's tunable vector as FMU parameters (gains tunable, the rest fixed)."""
     model = {v.name: v for v in plant_parameter_variables(spec.controller_plant(study.plant), prefix="model_")}
@@ -42,8 +61,7 @@ def controller_parameter_variables(study: Study, spec: ControllerSpec, names, va
             base = model[name]
             out.append(Variable(name, text, base.unit, float(value), base.minimum, base.maximum))
             continue
-        positive = name.startswith("gain_") or name in ("epsilon_sq_scale", "trajectory_duration_s")
-        out.append(Variable(name, text, _parameter_unit(name), float(value), 0.0 if positive else -float("inf"),
+        out.append(Variable(name, text, _parameter_unit(name), float(value), *controller_bounds(name),
                             tunable=name.startswith("gain_")))
     return out
 
@@ -54,9 +72,11 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     parameters = controller_parameter_variables(study, spec, ctrl.param_names, ctrl.param_values,
                                                 ctrl.param_descriptions)
     index = {n: k for k, n in enumerate(ctrl.param_names)}
-    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)", start=0.0)
+    theta0 = home_sensor_values(study)  # start values: the plant at rest at the home pose
+    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)")
               + vector_variables("theta_dot", "rad/s", "motor rate of leg {i} (encoder)", start=0.0)
               + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)", start=0.0))
+    inputs[0:3] = [dataclasses.replace(v, start=float(theta0[k])) for k, v in enumerate(inputs[0:3])]
     if not spec.observer:
         inputs += vector_variables("m_dot", "1/(m.s)", "true curvature rate of link {i} (observer-off ablation)",
                                    start=0.0)
@@ -66,14 +86,15 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         ("tau0", vector_variables("tau0", "N.m", "backstepping (slow) torque of leg {i}")),
         ("tau2", vector_variables("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}")),
         ("tauf", vector_variables("tauf", "N.m", "sliding-mode fast torque of leg {i}")),
-        ("xf1", vector_variables("xf1_hat", "", "fast variable X_f1 used by the control law, leg {i}" + fast)),
-        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast)),
-        ("xf1_measured", vector_variables("xf1_measured", "", "X_f1 from the strain gauges, leg {i}")),
+        ("xf1", vector_variables("xf1_hat", "N.m2", "fast variable X_f1 used by the control law, leg {i}" + fast)),
+        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast + XF2_UNIT)),
+        ("xf1_measured", vector_variables("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}")),
         ("eta", pose_variables("eta", "rigid pose FK_rigid(theta) seen by the controller")),
         ("manifold_curvature", vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}")),
     ]
     outputs = [v for _, block in output_blocks for v in block] + pose_variables("ref", "desired pose X_d(t)")
-    states = [Variable(s.name, s.description, "", nominal=s.typical) for s in OBSERVER_STATES]
+    states = [Variable(s.name, s.description + (XF2_UNIT if "xf2" in s.name else ""),
+                       "N.m2" if "xf1" in s.name else "", nominal=s.typical) for s in OBSERVER_STATES]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     n_u = len(inputs)
@@ -86,17 +107,15 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     ref = reference_expressions(t, start, disp, p[index["trajectory_duration_s"]])[0]
     y = ca.vertcat(*[outs[key] for key, _ in output_blocks], ref)
     measured = slice(sum(len(b) for k, b in output_blocks[:6]), sum(len(b) for k, b in output_blocks[:7]))
-    observer = spec.kind != "bs"
 
     def initial(core, t, x, u, p, d):
-        """Two warm-started FK solves from the trajectory start, then X^f1 = X_f1(t0), X^f2 = 0 (SPEC 4)."""
+        """Two warm-started FK solves from the trajectory start, then the one initial observer rule."""
         zero = ca.MX.zeros(N_OBSERVER)
         eta = p[index["trajectory_start[1]"]:index["trajectory_start[1]"] + 3]
         for _ in range(2):
             eta = core(t, zero, u, p, eta)[2]
         y0 = core(t, zero, u, p, eta)[1]
-        xhat0 = ca.vertcat(y0[measured], ca.MX.zeros(3)) if observer else zero
-        return xhat0, eta
+        return initial_observer_state(spec.kind, y0[measured]), eta
 
     identifier = c_identifier(spec.name)
     functions = make_functions(f"pm3_{identifier}_", (t, x, u, p, d), xdot=outs["xhat_dot"],
