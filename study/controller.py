@@ -278,8 +278,9 @@ def _observer_jacobian(fn: ca.Function) -> ca.Function:
 # --- the controller as a system ---------------------------------------------------------------------
 #: typical sizes of the observer states X^f1, X^f2 (atol scale, FMU nominal)
 OBSERVER_TYPICAL = (1.0, 1.0, 1.0, 10.0, 10.0, 10.0)
-OBSERVER_STATES = tuple(Signal(f"observer_xf{k}[{i}]", "1", f"observer state X^f{k} of leg {i}", typical)
-                        for k, typ in ((1, 1.0), (2, 10.0)) for i, typical in zip((1, 2, 3), (typ,) * 3))
+#: X_f1 = m/eps^2 - ... is in N m^2 (m [1/m] times k_s [N m^3]); X_f2 = eps dX_f1/dt in N^(1/2) m^(1/2) / s
+OBSERVER_STATES = tuple(Signal(f"observer_xf{k}[{i}]", unit, f"observer state X^f{k} of leg {i}", typical)
+                        for k, unit, typical in ((1, "N.m2", 1.0), (2, "N^(1/2).m^(1/2)/s", 10.0)) for i in (1, 2, 3))
 CONTROLLER_INPUTS = (
     vector_port("theta", "rad", "motor angle of leg {i} (encoder)"),
     vector_port("theta_dot", "rad/s", "motor rate of leg {i} (encoder)"),
@@ -294,10 +295,10 @@ CONTROLLER_OUTPUTS = (
     vector_port("tauf", "N.m", "sliding-mode fast torque of leg {i}"),
     pose_port("eta", "rigid pose FK_rigid(theta) seen by the controller"),
     vector_port("manifold_curvature", "1/m", "curvature on the manifold, leg {i}"),
-    vector_port("xf1", "1", "fast variable X_f1 used by the control law, leg {i}"),
-    vector_port("xf2", "1", "fast velocity X_f2 used by the control law, leg {i}"),
-    vector_port("xf1_measured", "1", "X_f1 from the strain gauges, leg {i}"),
-    vector_port("xf2_true", "1", "z2 - eps h10' from the true curvature rate, leg {i}"),
+    vector_port("xf1", "N.m2", "fast variable X_f1 used by the control law, leg {i}"),
+    vector_port("xf2", "N^(1/2).m^(1/2)/s", "fast velocity X_f2 used by the control law, leg {i}"),
+    vector_port("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}"),
+    vector_port("xf2_true", "N^(1/2).m^(1/2)/s", "z2 - eps h10' from the true curvature rate, leg {i}"),
 )
 
 
