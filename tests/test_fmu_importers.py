@@ -190,9 +190,9 @@ def _engine_jacobian(name, u0):
     if name == "plant":
         return lambda x: plant.jacobian(x, u0)
     if name.startswith("closedloop_"):
-        from pm3rrr.study.closedloop import ClosedLoop
+        from pm3rrr.study.engine import prepare_variant
 
-        loop = ClosedLoop(plant, build_controller(study, study.controller(name.split("_", 1)[1])))
+        loop, _ = prepare_variant(study, study.controller(name.split("_", 1)[1]))
         return lambda y: loop.jacobian(0.0, y)
     return None
 
