@@ -48,12 +48,13 @@ class LoopEvaluator:
     def __init__(self, system: System, loaded: LoadedFunctions, params: np.ndarray):
         self.system = system
         self.params = np.asarray(params, float)
-        self._dynamics = loaded.functions["dynamics"]
+        self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
+        self._derivative = loaded.functions["derivative"]  # xdot alone: the solver
         self._jacobian = loaded.functions["state_jacobian"]
         self._u = np.zeros(system.n_inputs)
 
     def derivative(self, t: float, y: np.ndarray) -> np.ndarray:
-        return np.asarray(self._dynamics(t, y, self._u, self.params)[0]).ravel()
+        return np.asarray(self._derivative(t, y, self._u, self.params)).ravel()
 
     def jacobian(self, t: float, y: np.ndarray) -> np.ndarray:
         return np.asarray(self._jacobian(t, y, self._u, self.params)[0])

@@ -218,6 +218,48 @@ def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) ->
     return cache[outputs]
 
 
+def _restricted(system: System, key, make):
+    cache = system.__dict__.setdefault("_restricted", {})
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
+
+
+def xdot_function(system: System, functions: dict | None = None) -> ca.Function:
+    """(t, x, u, p) -> xdot alone (an SX system's other outputs are pruned away)."""
+    dyn = (functions or system.functions)["dynamics"]
+
+    def make():
+        sym = dyn.sx_in() if dyn.is_a("SXFunction") else dyn.mx_in()
+        return ca.Function(f"{dyn.name()}_xdot", sym, [dyn.call(sym)[0]], dyn.name_in(), ["xdot"])
+    return _restricted(system, ("xdot", dyn.name()), make)
+
+
+def output_function(system: System, ports: tuple[str, ...], functions: dict | None = None) -> ca.Function:
+    """(t, x, p) -> the named output ports, concatenated (systems without feedthrough)."""
+    out = (functions or system.functions)["outputs"]
+
+    def make():
+        sym = out.sx_in() if out.is_a("SXFunction") else out.mx_in()
+        y = out.call(sym)[0]
+        rows = [y[system.output_slice(port)] for port in ports]
+        return ca.Function(f"{out.name()}_{len(ports)}", sym, [ca.vertcat(*rows) if rows else ca.DM(0, 1)],
+                           out.name_in(), ["y"])
+    return _restricted(system, ("outputs", out.name(), ports), make)
+
+
+def _scatter(system: System, ports: tuple[str, ...], values) -> ca.MX:
+    """Full-size output vector with ``values`` (the named ports, concatenated) in place, zeros elsewhere."""
+    pieces, k = [], 0
+    for port in system.outputs:
+        if port.name in ports:
+            pieces.append(values[k:k + port.size])
+            k += port.size
+        else:
+            pieces.append(ca.MX.zeros(port.size))
+    return ca.vertcat(*pieces)
+
+
 # --- composition ----------------------------------------------------------------------------------
 def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> System:
     """Wire ``systems`` by port name into one system.
@@ -304,29 +346,46 @@ def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u,
                 pieces.append(signals[spart][systems[spart].output_slice(sport), :])
         return ca.vertcat(*pieces) if pieces else signals["empty"]
 
-    # phase 1, values: outputs in evaluation order (a part without feedthrough needs no inputs)
-    y_of, u_of, xdot_of = {"external": lambda k, n: u[k:k + n], "empty": ca.MX.zeros(0, 1)}, {}, {}
-    for part in order:
-        s = systems[part]
-        if s.feedthrough:
-            u_of[part] = inputs_of(part, y_of)
-            xdot_of[part], y_of[part] = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
-        else:
-            y_of[part] = functions[part]["outputs"](t, x_of[part], p_of[part])
-    for part in order:
-        if part not in u_of:
-            u_of[part] = inputs_of(part, y_of)
-            xdot_of[part], _ = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
-    names = ["t", "x", "u", "p"]
-    parts = list(systems)
-    xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
-    dynamics = ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"])
-    if not with_jacobian:
-        return {"dynamics": dynamics}
-
-    # phase 2, derivatives by the chain rule, in the same order
     wired = {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values()
                                        if src.split(".", 1)[0] == part)) for part in systems}
+
+    def evaluate(only_wired: bool):
+        """Phase 1, values: outputs in evaluation order (a part without feedthrough needs no inputs).
+        ``only_wired``: the outputs of parts without feedthrough only where wired, and each part's
+        xdot alone (the solver's right-hand side needs no ground-truth outputs)."""
+        y_of, u_of, xdot_of = {"external": lambda k, n: u[k:k + n], "empty": ca.MX.zeros(0, 1)}, {}, {}
+        for part in order:
+            sys_ = systems[part]
+            if sys_.feedthrough:
+                u_of[part] = inputs_of(part, y_of)
+                xdot_of[part], y_of[part] = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
+            elif only_wired:
+                y_of[part] = _scatter(sys_, wired[part],
+                                      output_function(sys_, wired[part], functions[part])(t, x_of[part], p_of[part]))
+            else:
+                y_of[part] = functions[part]["outputs"](t, x_of[part], p_of[part])
+        for part in order:
+            if part not in u_of:
+                u_of[part] = inputs_of(part, y_of)
+                if only_wired:
+                    xdot_of[part] = xdot_function(systems[part], functions[part])(t, x_of[part], u_of[part],
+                                                                                   p_of[part])
+                else:
+                    xdot_of[part], _ = functions[part]["dynamics"](t, x_of[part], u_of[part], p_of[part])
+        return y_of, u_of, xdot_of
+
+    names = ["t", "x", "u", "p"]
+    parts = list(systems)
+    y_of, u_of, xdot_of = evaluate(only_wired=False)
+    xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
+    dynamics = ca.Function(f"{name}_dynamics", [t, x, u, p], [xdot, y], names, ["xdot", "y"])
+    _, _, xdot_wired = evaluate(only_wired=True)
+    derivative = ca.Function(f"{name}_derivative", [t, x, u, p], [ca.vertcat(*[xdot_wired[q] for q in parts])],
+                             names, ["xdot"])
+    if not with_jacobian:
+        return {"dynamics": dynamics, "derivative": derivative}
+
+    # phase 2, derivatives by the chain rule, in the same order
     jac_of = {part: jacobian_function(systems[part], wired[part])(t, x_of[part], u_of[part], p_of[part])
               for part in order}
     dx_of = {"external": lambda k, n: ca.MX.zeros(n, n_x), "empty": ca.MX.zeros(0, n_x)}
@@ -353,6 +412,7 @@ def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u,
 
     return {
         "dynamics": dynamics,
+        "derivative": derivative,
         "state_jacobian": ca.Function(f"{name}_state_jacobian", [t, x, u, p],
                                       [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)], names, ["A", "B"]),
     }

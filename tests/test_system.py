@@ -42,6 +42,8 @@ def _loop():
 def test_connect_wires_by_name_and_its_chain_rule_jacobian_equals_finite_differences():
     loop = _loop()
     dyn, jac = loop.functions["dynamics"], loop.functions["state_jacobian"]
+    np.testing.assert_array_equal(np.array(loop.functions["derivative"](0.0, [0.3, -0.2, 0.1], [], [2.0])),
+                                  np.array(dyn(0.0, [0.3, -0.2, 0.1], [], [2.0])[0]))
     x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
     xdot = np.array(dyn(0.0, x, np.zeros(0), p)[0]).ravel()
     force = -np.tanh(3 * 0.3) - 0.1**2
@@ -125,11 +127,11 @@ def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     assert report.c_lines > 0 and not report.already
     monkeypatch.setattr(compiled, "_LOADED", {})
     loaded = compiled.load_functions(_loop())
-    assert loaded.compiled and not loaded.functions["dynamics"].is_a("MXFunction")
+    assert loaded.compiled and not loaded.functions["derivative"].is_a("MXFunction")
     rng = np.random.default_rng(5)
     for _ in range(5):
         z = rng.uniform(-1, 1, 3)
-        got = np.array(loaded.functions["dynamics"](0.0, z, [], p)[0])
+        got = np.array(loaded.functions["derivative"](0.0, z, [], p))
         want = np.array(loop.functions["dynamics"](0.0, z, [], p)[0])
         np.testing.assert_array_equal(got, want)
     assert compiled.compile_system(_loop(), p, x).already
