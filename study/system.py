@@ -191,31 +191,42 @@ def make_system_functions(name: str, symbols: tuple, xdot, y, feedthrough: bool 
 
 def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) -> ca.Function:
     """(t, x, u, p) -> (A = dxdot/dx, B = dxdot/du, C = dy/dx, D = dy/du), C and D for the named
-    output ports only (default: all), by AD of ``dynamics`` (SX for SX systems); cached."""
+    output ports only (default: all), by AD of ``dynamics`` (SX for SX systems); cached in the
+    process and, for SX systems (whose Jacobians serialise compactly), on disk."""
+    from .compiled import cached_parts  # the cache module builds on this one
+
     outputs = tuple(system.output_names) if outputs is None else tuple(outputs)
     cache = system.__dict__.setdefault("_jacobians", {})
     if outputs not in cache:
-        dyn = system.functions["dynamics"]
-        kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
-        t, x, _, p = system_symbols(system, kind)
-        # one symbol and one AD sweep per input port: a port that reaches no expensive part is cheap
-        ports = [kind.sym(port.name, port.size) for port in system.inputs]
-        u = ca.vertcat(*ports) if ports else kind.zeros(0, 1)
-        xdot, y = dyn(t, x, u, p)
-        rows = [y[system.output_slice(name)] for name in outputs]
-        ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
-
-        def by_port(e):
-            return ca.horzcat(*[ca.densify(ca.jacobian(e, v)) for v in ports]) if ports else kind.zeros(e.numel(), 0)
-
-        jac = [ca.densify(ca.jacobian(xdot, x)), by_port(xdot), ca.densify(ca.jacobian(ysel, x)), by_port(ysel)]
-        opts = {"cse": True} if kind is ca.SX else {}
-        inner = ca.Function(f"{dyn.name()}_jac_ports", [t, x, *ports, p], jac, opts)
-        t2, x2, u2, p2 = system_symbols(system, kind)
-        pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
-        cache[outputs] = ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2], inner(t2, x2, *pieces, p2),
-                                     ["t", "x", "u", "p"], ["A", "B", "C", "D"])
+        if system.functions["dynamics"].is_a("SXFunction"):
+            cache[outputs] = cached_parts(f"jacobian_{system.name}", {"key": system.key, "outputs": outputs},
+                                          lambda: {"jacobian": _build_jacobian(system, outputs)})["jacobian"]
+        else:
+            cache[outputs] = _build_jacobian(system, outputs)
     return cache[outputs]
+
+
+def _build_jacobian(system: System, outputs: tuple[str, ...]) -> ca.Function:
+    dyn = system.functions["dynamics"]
+    kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
+    t, x, _, p = system_symbols(system, kind)
+    # one symbol and one AD sweep per input port: a port that reaches no expensive part is cheap
+    ports = [kind.sym(port.name, port.size) for port in system.inputs]
+    u = ca.vertcat(*ports) if ports else kind.zeros(0, 1)
+    xdot, y = dyn(t, x, u, p)
+    rows = [y[system.output_slice(name)] for name in outputs]
+    ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
+
+    def by_port(e):
+        return ca.horzcat(*[ca.densify(ca.jacobian(e, v)) for v in ports]) if ports else kind.zeros(e.numel(), 0)
+
+    jac = [ca.densify(ca.jacobian(xdot, x)), by_port(xdot), ca.densify(ca.jacobian(ysel, x)), by_port(ysel)]
+    opts = {"cse": True} if kind is ca.SX else {}
+    inner = ca.Function(f"{dyn.name()}_jac_ports", [t, x, *ports, p], jac, opts)
+    t2, x2, u2, p2 = system_symbols(system, kind)
+    pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
+    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2], inner(t2, x2, *pieces, p2),
+                       ["t", "x", "u", "p"], ["A", "B", "C", "D"])
 
 
 def _restricted(system: System, key, make):
