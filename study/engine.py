@@ -63,6 +63,12 @@ class LoopEvaluator:
         """Output ports at one state."""
         return {k: v.ravel() for k, v in self.system.split_outputs(self._dynamics(t, y, self._u, self.params)[1]).items()}
 
+    def xf1_measured_at(self, plant_state: np.ndarray) -> np.ndarray:
+        """The controller's X_f1 from the gauges at a plant state, the observer at zero (the input of
+        the initial-observer rule)."""
+        x = np.concatenate([plant_state, np.zeros(self.system.n_states - len(plant_state))])
+        return self.outputs(0.0, x)["controller.xf1_measured"]
+
     def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports along a run, one mapped call: port -> (n, size) array."""
         n = len(times)
@@ -121,23 +127,18 @@ def prepare_variant(study: Study, spec: ControllerSpec) -> tuple[LoopEvaluator, 
     return LoopEvaluator(system, loaded, params), loaded.seconds
 
 
-def run_variant(study: Study, spec: ControllerSpec, plant=None, *,
+def run_variant(study: Study, spec: ControllerSpec, *,
                 on_time: Callable[[float], None] | None = None) -> VariantRun:
     """Build (or load) and integrate one controller variant on the study's plant.
 
-    ``on_time(t)`` is called now and then with the simulated time [s] reached; ``plant`` is
-    accepted for compatibility and not needed."""
+    ``on_time(t)`` is called now and then with the simulated time [s] reached."""
     loop, build = prepare_variant(study, spec)
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()
     sim = study.simulation
 
-    def xf1_measured_at(x0):
-        y = loop.outputs(0.0, np.concatenate([x0, np.zeros(loop.system.n_states - x0.size)]))
-        return y["controller.xf1_measured"]
-
     try:
-        y0 = initial_state(study, spec, kinematics, xf1_measured_at)
+        y0 = initial_state(study, spec, kinematics, loop.xf1_measured_at)
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
                          rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
                          state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)

@@ -120,14 +120,6 @@ class System:
     def output_slice(self, name: str) -> slice:
         return _lookup(_slices(self.outputs), name, self.name, "output")
 
-    def output_port(self, name: str) -> Port:
-        return next(p for p in self.outputs if p.name == name) if name in self.output_names else \
-            _lookup({}, name, self.name, "output")
-
-    @property
-    def input_names(self) -> list[str]:
-        return [p.name for p in self.inputs]
-
     @property
     def output_names(self) -> list[str]:
         return [p.name for p in self.outputs]

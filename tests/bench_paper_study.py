@@ -43,10 +43,7 @@ def machine() -> str:
 def _solve(study, spec, loop, jac=True):
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
 
-    def xf1(x0):
-        return loop.outputs(0.0, np.concatenate([x0, np.zeros(6)]))["controller.xf1_measured"]
-
-    y0 = initial_state(study, spec, kin, xf1)
+    y0 = initial_state(study, spec, kin, loop.xf1_measured_at)
     sim = study.simulation
     traj = integrate(loop.derivative, loop.jacobian if jac else None, y0, sim.t_stop_s, t_eval=study.output_times(),
                      method=sim.method, rtol=sim.rtol, atol=engine.absolute_tolerances(study, loop.system))
@@ -106,7 +103,7 @@ def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
     integ = ca.integrator("cv", "cvodes", {"x": ca.vertcat(y, tau), "ode": ode}, 0.0, grid,
                           {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3})
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
-    x0 = initial_state(study, spec, kin, lambda x: loop.outputs(0.0, np.r_[x, np.zeros(6)])["controller.xf1_measured"])
+    x0 = initial_state(study, spec, kin, loop.xf1_measured_at)
     try:
         xs = np.array(integ(x0=np.r_[x0, 0.0])["xf"]).T[:, :-1]
     except RuntimeError as exc:
