@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -17,7 +18,14 @@ from pm3rrr.study.outdir import OutputError, check_output_dir
 from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
 from pm3rrr.study.tables import compare_tables, comparison_markdown
 
+from pm3rrr.study.compiled import CompileError
+
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
+from .compile import compile_variants
+
+
+#: the most worker processes `pm3rrr run` starts (each holds its variants' functions, ~0.3 GB for im)
+MAX_WORKERS = 16
 
 
 def _progress_bar() -> Progress:
@@ -27,7 +35,7 @@ def _progress_bar() -> Progress:
                     console=console, transient=False)
 
 
-def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path) -> RunOutcome:
+def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers: int) -> RunOutcome:
     """Run with a progress bar of simulated time per variant; Ctrl-C or SIGTERM keeps the finished ones."""
     t_stop = study.simulation.t_stop_s
     with _progress_bar() as bar, sigterm_as_interrupt():
@@ -44,7 +52,7 @@ def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path) -> RunO
         def on_time(name: str, t: float) -> None:
             bar.update(tasks[name], completed=t)
 
-        return run_and_write(study, wanted, out_dir, study_file, progress=progress, on_time=on_time)
+        return run_and_write(study, wanted, out_dir, study_file, progress=progress, on_time=on_time, workers=workers)
 
 
 def _solver_table(runs) -> Table:
@@ -63,6 +71,10 @@ def run(
     out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
     variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
     report: bool = typer.Option(True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."),
+    workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
+                                help="Processes running variants side by side (default: the cores, at most the variants)."),
+    compile_first: bool = typer.Option(False, "--compile", help="Compile the closed loops to C first (gcc -O2, "
+                                       "cached; about a minute once, then every run is faster; see `pm3rrr compile`)."),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 
@@ -82,7 +94,12 @@ def run(
     except OutputError as exc:
         fail(escape(str(exc)))
     started = time.perf_counter()
-    outcome = _simulate(study, study_file, wanted, out_dir)
+    if compile_first:
+        try:
+            compile_variants(study, wanted)
+        except CompileError as exc:
+            console.print(f"[yellow]warning:[/] {escape(str(exc))}; running interpreted")
+    outcome = _simulate(study, study_file, wanted, out_dir, workers or min(os.cpu_count() or 1, len(wanted)))
     if outcome.written and report and not outcome.interrupted:
         with console.status("drawing figures, writing the report") as status:
             write_report(out_dir, progress=lambda step: status.update(f"{study.name}: {step}"))

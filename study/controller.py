@@ -33,7 +33,7 @@ from .manifold import along_flow, corrective_torque, h10_reduced, h12
 from .observer import observer_derivative
 from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
 from .sliding import sliding_torque
-from .sxsplit import split
+from .symbolic import solve
 from .spec import ControllerSpec, Gains, Study
 from .system import Port, Signal, System, make_system_functions, pose_port, vector_port
 from .trajectory import reference_expressions
@@ -96,13 +96,13 @@ _CSE = {"cse": True}
 
 
 @lru_cache(maxsize=None)
-def _slow_functions(with_correction: bool, chunked: bool = False) -> dict[str, ca.Function]:
+def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     """The controllers' SX parts (:func:`_build_slow_functions`), from the disk cache when there."""
-    return cached_parts("controller_parts", {"with_correction": with_correction, "chunked": chunked},
-                        lambda: _build_slow_functions(with_correction, chunked))
+    return cached_parts("controller_parts", {"with_correction": with_correction},
+                        lambda: _build_slow_functions(with_correction))
 
 
-def _build_slow_functions(with_correction: bool, chunked: bool) -> dict[str, ca.Function]:
+def _build_slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     """The slow part as CSE-reduced SX functions of (eta, eta_dot, t, params) (SPEC 4).
 
     ``slow``: tau0, h10, h10', h10'' (exact derivatives along the slow closed loop, by AD) and the
@@ -135,10 +135,7 @@ def _build_slow_functions(with_correction: bool, chunked: bool) -> dict[str, ca.
     block_names = ["j12", "j22", "jac"]
     if with_correction:  # h10'' and d/dt J^-1 only where tau2 and h12 need them
         blocks, block_names = [h_ddot, jinv_dot, *blocks], ["h10_ddot", "jinv_dot", *block_names]
-    # ``chunked``: split into chunks of a few thousand instructions, so generated C compiles fast
-    # at -O2 (bit-identical; interpreted and differentiated, the unsplit functions are faster)
-    cut = split if chunked else (lambda fn: fn)
-    out = {"slow": cut(ca.Function("ctrl_slow" + ("_im" if with_correction else ""), args,
+    out = {"slow": (ca.Function("ctrl_slow" + ("_im" if with_correction else ""), args,
                                      [tau0, h, h_dot, *blocks], names, ["tau0", "h10", "h10_dot", *block_names], _CSE))}
     if with_correction:
         hs, hds, hdds = ca.SX.sym("h", 3), ca.SX.sym("h_dot", 3), ca.SX.sym("h_ddot", 3)
@@ -147,7 +144,7 @@ def _build_slow_functions(with_correction: bool, chunked: bool) -> dict[str, ca.
         tau2 = corrective_torque(terms, first, hs, hds, hdds, jd, k_tilde, c1, c2, derived.tip_shape_m2,
                                  derived.l1_m)
         h2 = h12(terms, first, tau2, hs, hdds, k_tilde)
-        out["correction"] = cut(ca.Function("ctrl_correction", [eta, eta_dot, hs, hds, hdds, jd, psym], [tau2, h2],
+        out["correction"] = (ca.Function("ctrl_correction", [eta, eta_dot, hs, hds, hdds, jd, psym], [tau2, h2],
                                               ["eta", "eta_dot", "h10", "h10_dot", "h10_ddot", "jinv_dot", "params"],
                                               ["tau2", "h12"], _CSE))
     th, guess = ca.SX.sym("theta", 3), ca.SX.sym("eta_guess", 3)
@@ -161,13 +158,13 @@ def _build_slow_functions(with_correction: bool, chunked: bool) -> dict[str, ca.
 
 
 @lru_cache(maxsize=None)
-def controller_function(structure: ControllerStructure, sym=ca.MX, chunked: bool = False) -> ca.Function:
+def controller_function(structure: ControllerStructure, sym=ca.MX) -> ca.Function:
     """The sensors -> torque map of one structure (inputs :data:`INPUT_NAMES` + params, outputs
     :data:`OUTPUT_NAMES`): with ``sym=ca.MX`` a graph calling the SX parts of
     :func:`_slow_functions` (small C functions for the FMUs), with ``ca.SX`` those parts inlined
     (one SX function, whose Jacobian AD reduces best)."""
     kind = structure.kind
-    parts = _slow_functions(kind == "im", chunked)
+    parts = _slow_functions(kind == "im")
     t = sym.sym("t")
     theta, theta_dot, m = sym.sym("theta", 3), sym.sym("theta_dot", 3), sym.sym("m", 3)
     xhat, guess, mdot_true = sym.sym("xhat", N_OBSERVER), sym.sym("eta_guess", 3), sym.sym("mdot_true", 3)
@@ -181,7 +178,7 @@ def controller_function(structure: ControllerStructure, sym=ca.MX, chunked: bool
     # the converged Newton FK depends on theta alone (SPEC 2.5, implicit function theorem): its
     # start value carries no derivative, so the Jacobian needs no sweep through the guess
     eta, jac = parts["fk"](theta, ca.stop_diff(guess, 1) if sym is ca.MX else guess, plant_vec)
-    eta_dot = ca.solve(jac, theta_dot)
+    eta_dot = solve(jac, theta_dot)
     slow = parts["slow"](eta=eta, eta_dot=eta_dot, t=t, params=p)
     h_v, h_dot_v = slow["h10"], slow["h10_dot"]
     if kind == "im":
@@ -308,8 +305,8 @@ def controller_system(study: Study, spec: ControllerSpec) -> tuple[System, np.nd
     names, descriptions = controller_parameter_names(), _descriptions()
     params = tuple(Signal(n, "", d) for n, d in zip(names, descriptions))
 
-    def build(chunked: bool = False):
-        fn = controller_function(structure, ca.MX, chunked)
+    def build():
+        fn = controller_function(structure, ca.MX)
         t, x, u, p = ca.MX.sym("t"), ca.MX.sym("x", N_OBSERVER), ca.MX.sym("u", 15), ca.MX.sym("p", len(params))
         outs = dict(zip(OUTPUT_NAMES, fn(t, u[0:3], u[3:6], u[6:9], x, u[12:15], u[9:12], p)))
         y = ca.vertcat(*[outs[port.name] for port in CONTROLLER_OUTPUTS])
@@ -317,7 +314,7 @@ def controller_system(study: Study, spec: ControllerSpec) -> tuple[System, np.nd
 
     key = {"structure": structure.__dict__}
     system = System(f"controller_{spec.name}", OBSERVER_STATES, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, params,
-                    key, build, codegen=lambda: build(chunked=True))
+                    key, build)
     return system, controller_parameter_values(study, spec)
 
 

@@ -120,19 +120,22 @@ def absolute_tolerances(study: Study, system: System) -> np.ndarray:
     return study.simulation.atol_scale * system.typical_sizes
 
 
-def prepare_variant(study: Study, spec: ControllerSpec) -> tuple[LoopEvaluator, float]:
-    """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s]."""
+def prepare_variant(study: Study, spec: ControllerSpec, compiled: bool = True) -> tuple[LoopEvaluator, float]:
+    """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s].
+
+    ``compiled``: evaluate the right-hand side by its compiled library when the cache has one."""
     system, params = closed_loop_system(study, spec)
-    loaded = load_functions(system)
+    loaded = load_functions(system, compiled)
     return LoopEvaluator(system, loaded, params), loaded.seconds
 
 
-def run_variant(study: Study, spec: ControllerSpec, *,
-                on_time: Callable[[float], None] | None = None) -> VariantRun:
+def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None,
+                compiled: bool = True) -> VariantRun:
     """Build (or load) and integrate one controller variant on the study's plant.
 
-    ``on_time(t)`` is called now and then with the simulated time [s] reached."""
-    loop, build = prepare_variant(study, spec)
+    ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
+    :func:`prepare_variant`."""
+    loop, build = prepare_variant(study, spec, compiled)
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()
     sim = study.simulation
@@ -154,16 +157,21 @@ def run_variant(study: Study, spec: ControllerSpec, *,
 def run_study(study: Study, variants: list[str] | None = None,
               progress: Callable[[str, str], None] | None = None, *,
               on_time: Callable[[str, float], None] | None = None,
-              on_done: Callable[[VariantRun], None] | None = None) -> list[VariantRun]:
-    """Run the named variants (default: all, each once) in the study's order.
+              on_done: Callable[[VariantRun], None] | None = None, workers: int = 1) -> list[VariantRun]:
+    """Run the named variants (default: all, each once); the runs come back in the study's order.
 
     ``progress(name, event)`` is called with event "start" and then "ok" or "failed";
     ``on_time(name, t)`` with the simulated time [s] reached; ``on_done(run)`` with each
-    finished run (so a caller keeps the finished ones if the rest is interrupted).
+    finished run (so a caller keeps the finished ones if the rest is interrupted).  With
+    ``workers`` > 1 the variants run side by side in that many processes (:mod:`~pm3rrr.study.parallel`).
     """
     wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     for name in wanted:
         study.controller(name)  # raises KeyError naming the known variants
+    if workers > 1 and len(wanted) > 1:
+        from .parallel import run_in_processes  # imports this module
+
+        return run_in_processes(study, wanted, min(workers, len(wanted)), progress, on_time, on_done)
     runs = []
     for name in wanted:
         if progress:

@@ -32,17 +32,17 @@ class RunOutcome:
 
 def run_and_write(study: Study, variants: list[str], out_dir: Path, study_file: Path | str = "", *,
                   progress: Callable[[str, str], None] | None = None,
-                  on_time: Callable[[str, float], None] | None = None) -> RunOutcome:
+                  on_time: Callable[[str, float], None] | None = None, workers: int = 1) -> RunOutcome:
     """Run ``variants`` (each once) and write their results to ``out_dir`` if any succeeded.
 
-    On KeyboardInterrupt the finished variants are written (if one succeeded) and the
+    ``workers``: processes running variants side by side.  On KeyboardInterrupt the finished variants are written (if one succeeded) and the
     outcome says ``interrupted``; an unexpected error is raised again after the finished
     variants are written; errors of writing (OutputError) propagate."""
     wanted = list(dict.fromkeys(variants))
     outcome = RunOutcome()
     crash: Exception | None = None
     try:
-        run_study(study, wanted, progress, on_time=on_time, on_done=outcome.runs.append)
+        run_study(study, wanted, progress, on_time=on_time, on_done=outcome.runs.append, workers=workers)
     except KeyboardInterrupt:
         outcome.interrupted = True
     except Exception as exc:  # an unexpected error in one variant: keep the finished ones, then report it

@@ -17,7 +17,6 @@ from .compiled import cached_parts
 from .kinematics import Kinematics, forward_rigid_expression, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
 from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
-from .sxsplit import split
 from .system import Port, Signal, System, make_system_functions, pose_port, vector_port
 
 STATE_NAMES = (
@@ -226,6 +225,5 @@ def plant_system(params: PlantParameters) -> tuple[System, np.ndarray]:
     """The flexible plant as a system (SPEC 2): joint torques in, sensors and ground truth out."""
     parameters = tuple(Signal(n) for n in vector_names())
     system = System("plant", PLANT_STATES, PLANT_INPUTS, PLANT_OUTPUTS, parameters, {"plant": "flexible, 1 mode"},
-                    _plant_functions, feedthrough=False,
-                    codegen=lambda: {name: split(fn) for name, fn in _plant_functions().items()})
+                    _plant_functions, feedthrough=False)
     return system, params.to_vector()

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import casadi as ca
 
+from .symbolic import solve
+
 
 def saturation(s):
     """sat of eq. 38 applied to s = S / Delta2: clipped to [-1, 1] elementwise."""
@@ -22,4 +24,4 @@ def sliding_torque(terms, xf1_hat, xf2_hat, k_tilde, k_f, delta1, delta2, switch
     if stiffness_cancelling:
         body = body + terms.j22 @ (k_tilde * xf1_hat)
     gain = ca.transpose(terms.j12) @ ca.transpose(terms.jac_theta_eta)
-    return ca.solve(gain, body)
+    return solve(gain, body)

@@ -92,9 +92,6 @@ class System:
     key: dict
     build: Callable[[], dict[str, ca.Function]]
     feedthrough: bool = True  # whether y depends on u (False for a plant whose outputs are states)
-    #: the same ``dynamics`` written for C code generation (large SX parts split into chunks, see
-    #: :mod:`~pm3rrr.study.sxsplit`); None: ``functions`` serve as they are
-    codegen: Callable[[], dict[str, ca.Function]] | None = field(default=None, repr=False)
     _functions: dict | None = field(default=None, repr=False)
 
     # --- layout ------------------------------------------------------------
@@ -201,24 +198,19 @@ def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) ->
 def _build_jacobian(system: System, outputs: tuple[str, ...]) -> ca.Function:
     dyn = system.functions["dynamics"]
     kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
-    t, x, _, p = system_symbols(system, kind)
-    # one symbol and one AD sweep per input port: a port that reaches no expensive part is cheap
-    ports = [kind.sym(port.name, port.size) for port in system.inputs]
-    u = ca.vertcat(*ports) if ports else kind.zeros(0, 1)
+    t, x, u, p = system_symbols(system, kind)
     xdot, y = dyn(t, x, u, p)
     rows = [y[system.output_slice(name)] for name in outputs]
     ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
-
-    def by_port(e):
-        return ca.horzcat(*[ca.densify(ca.jacobian(e, v)) for v in ports]) if ports else kind.zeros(e.numel(), 0)
-
-    jac = [ca.densify(ca.jacobian(xdot, x)), by_port(xdot), ca.densify(ca.jacobian(ysel, x)), by_port(ysel)]
+    # one AD sweep for all rows and columns: the seeds that reach an expensive part are only the
+    # columns it depends on (CasADi drops structurally zero directions), so each part is swept
+    # once per such column and not once per output block
+    jac = ca.densify(ca.jacobian(ca.vertcat(xdot, ysel), ca.vertcat(x, u)))
+    n_x, n_xdot = system.n_states, xdot.numel()
     opts = {"cse": True} if kind is ca.SX else {}
-    inner = ca.Function(f"{dyn.name()}_jac_ports", [t, x, *ports, p], jac, opts)
-    t2, x2, u2, p2 = system_symbols(system, kind)
-    pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
-    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2], inner(t2, x2, *pieces, p2),
-                       ["t", "x", "u", "p"], ["A", "B", "C", "D"])
+    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t, x, u, p],
+                       [jac[:n_xdot, :n_x], jac[:n_xdot, n_x:], jac[n_xdot:, :n_x], jac[n_xdot:, n_x:]],
+                       ["t", "x", "u", "p"], ["A", "B", "C", "D"], opts)
 
 
 def _restricted(system: System, key, make):
@@ -300,11 +292,7 @@ def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> Sys
     def build() -> dict[str, ca.Function]:
         return _compose(name, {q: s.functions for q, s in systems.items()}, systems, wires, order, external, *sizes)
 
-    def codegen() -> dict[str, ca.Function]:
-        parts = {q: (s.codegen() if s.codegen else s.functions) for q, s in systems.items()}
-        return _compose(name, parts, systems, wires, order, external, *sizes, with_jacobian=False)
-
-    return System(name, states, inputs, outputs, params, key, build, codegen=codegen)
+    return System(name, states, inputs, outputs, params, key, build)
 
 
 def _evaluation_order(systems: dict[str, System], wires: dict[str, str]) -> list[str]:
@@ -322,8 +310,7 @@ def _evaluation_order(systems: dict[str, System], wires: dict[str, str]) -> list
     return order
 
 
-def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u,
-             with_jacobian: bool = True) -> dict[str, ca.Function]:
+def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u) -> dict[str, ca.Function]:
     t, x, u, p = ca.MX.sym("t"), ca.MX.sym("x", n_x), ca.MX.sym("u", n_u), ca.MX.sym("p", n_p)
     x_of, p_of, sel_of, k_x, k_p = {}, {}, {}, 0, 0
     for part, s in systems.items():
@@ -385,8 +372,6 @@ def _compose(name, functions, systems, wires, order, external, n_x, n_p, n_u,
     _, _, xdot_wired = evaluate(only_wired=True)
     derivative = ca.Function(f"{name}_derivative", [t, x, u, p], [ca.vertcat(*[xdot_wired[q] for q in parts])],
                              names, ["xdot"])
-    if not with_jacobian:
-        return {"dynamics": dynamics, "derivative": derivative}
 
     # phase 2, derivatives by the chain rule, in the same order
     jac_of = {part: jacobian_function(systems[part], wired[part])(t, x_of[part], u_of[part], p_of[part])

@@ -134,7 +134,7 @@ def test_03_interruption_keeps_the_finished_variants(error, code, said, short, p
         return real(study_, wanted, progress_, **kw)
 
     monkeypatch.setattr(execution, "run_study", interrupted_at_second)
-    result, message = _invoke("run", study, "--out", out)
+    result, message = _invoke("run", study, "--out", out, "--workers", "1")  # one after the other
     assert result.exit_code == code, message
     assert said in message and (code == 1 or "finished variants were written" in message)
     manifest = json.loads((out / "manifest.json").read_text())

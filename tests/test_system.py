@@ -1,4 +1,4 @@
-"""The system layer: wiring by port name, the chain-rule Jacobian, chunked SX functions, the cache."""
+"""The system layer: wiring by port name, the chain-rule Jacobian, the cache, compiled systems."""
 import json
 
 import casadi as ca
@@ -6,9 +6,6 @@ import numpy as np
 import pytest
 
 from pm3rrr.study import compiled
-from pm3rrr.study.plant import _plant_functions
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.sxsplit import split
 from pm3rrr.study.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
 
 from helpers import central_difference
@@ -72,23 +69,6 @@ def test_jacobian_function_selects_output_ports():
     assert np.array(jacobian_function(ctrl, ())(0.0, [0.2], [0.5], [])[2]).shape == (0, 1)
 
 
-def test_split_functions_are_bit_identical():
-    fn = _plant_functions()["dynamics"]
-    chunked = split(fn, 1500)
-    assert chunked.is_a("MXFunction") and fn.n_instructions() > 1500
-    rng = np.random.default_rng(3)
-    p = PlantParameters().to_vector()
-    for _ in range(3):
-        x = np.r_[0.19, 0.11, 0.01, rng.uniform(-0.2, 0.2, 3), rng.uniform(-1, 1, 6)]
-        u = rng.uniform(-3, 3, 3)
-        for a, b in zip(fn(0.0, x, u, p), chunked(0.0, x, u, p)):
-            assert np.array_equal(np.array(a), np.array(b))
-    # sparse outputs keep their pattern
-    z = ca.SX.sym("z", 3)
-    sparse = ca.Function("s", [z], [ca.diag(ca.sin(z) * z[0] + ca.cos(z[1]) ** 2)])
-    np.testing.assert_array_equal(np.array(split(sparse, 4)([0.3, 0.5, 0.7])[0]), np.array(sparse([0.3, 0.5, 0.7])[0]))
-
-
 def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypatch):
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
     builds = []
@@ -120,20 +100,21 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
 
 def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(compiled, "_LOADED", {})
+    monkeypatch.setattr(compiled, "_LIBRARIES", {})
     loop = _loop()
     x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
     report = compiled.compile_system(loop, p, x)
     assert report.c_lines > 0 and not report.already
-    monkeypatch.setattr(compiled, "_LOADED", {})
+    monkeypatch.setattr(compiled, "_LIBRARIES", {})
     loaded = compiled.load_functions(_loop())
-    assert loaded.compiled and not loaded.functions["derivative"].is_a("MXFunction")
+    assert loaded.compiled and loaded.functions["dynamics"].class_name() == "External"
     rng = np.random.default_rng(5)
     for _ in range(5):
         z = rng.uniform(-1, 1, 3)
-        got = np.array(loaded.functions["derivative"](0.0, z, [], p))
-        want = np.array(loop.functions["dynamics"](0.0, z, [], p)[0])
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(np.array(loaded.functions["derivative"](0.0, z, [], p)),
+                                      np.array(loop.functions["dynamics"](0.0, z, [], p)[0]))
+        for got, want in zip(loaded.functions["dynamics"](0.0, z, [], p), loop.functions["dynamics"](0.0, z, [], p)):
+            np.testing.assert_array_equal(np.array(got), np.array(want))
     assert compiled.compile_system(_loop(), p, x).already
 
 

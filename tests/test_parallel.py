@@ -1,0 +1,40 @@
+"""Variants side by side in processes give the very same runs as one after the other."""
+import multiprocessing
+
+import numpy as np
+import pytest
+
+from pm3rrr.study.engine import run_study
+
+from fmu_support import short_study
+
+
+def test_parallel_runs_equal_sequential_ones_in_the_study_order():
+    study = short_study()  # to the end of the move
+    names = ["sp", "bs", "im"]
+    events = []
+    sequential = run_study(study, names)
+    parallel = run_study(study, names, progress=lambda n, e: events.append((n, e)), workers=2)
+    assert [r.name for r in parallel] == names
+    for a, b in zip(sequential, parallel):
+        assert a.status == b.status == "ok"
+        assert a.stats.steps == b.stats.steps and a.stats.nfev == b.stats.nfev
+        np.testing.assert_array_equal(a.timeseries.select_dtypes("number").to_numpy(),
+                                      b.timeseries.select_dtypes("number").to_numpy())
+    for name in names:  # each variant starts once and ends once, in that order
+        mine = [e for n, e in events if n == name]
+        assert mine == ["start", "ok"]
+
+
+def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
+    study = short_study()
+    kept = []
+
+    def on_done(run):
+        kept.append(run)
+        raise KeyboardInterrupt  # Ctrl-C right after the first run finished
+
+    with pytest.raises(KeyboardInterrupt):
+        run_study(study, ["bs", "im"], on_done=on_done, workers=2)
+    assert [r.status for r in kept] == ["ok"]
+    assert multiprocessing.active_children() == []
