@@ -34,7 +34,7 @@ def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> No
 @app.command("build")
 def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
           opt: str = typer.Option("auto", "--opt", help="The gcc optimisation of the generated model code "
-                                  "(auto: -O1 for small files, -O0 for the large controller code)."),
+                                  "(auto: -O2; the code is written in small functions, so -O2 stays fast)."),
           closed_loop: bool = CLOSED_LOOP) -> None:
     """Generate, compile (gcc, linux64) and package plant.fmu, one VARIANT.fmu per controller and one
     closedloop_VARIANT.fmu per controller."""

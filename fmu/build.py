@@ -6,6 +6,7 @@ FMU (plant + controller) per variant.
 """
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import tempfile
@@ -28,12 +29,10 @@ from .model_description import build_description, cmake_lists, model_description
 PLATFORM = "linux64"
 PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
-#: generated model files longer than this compile with -O0: gcc's optimiser needs minutes and GBs on
-#: CasADi's single-function output for the larger controllers (-O1 on 160k lines: > 6 min, 7 GB)
-AUTO_O1_MAX_LINES = 40_000
-#: the directional derivatives (fmi2GetDirectionalDerivative, called at Jacobian updates only) compile with
-#: -O0 under 'auto': at -O1 gcc needs ten times longer on CasADi's forward-mode code
-DIRDER_OPT = "-O0"
+#: the generated model code: written in small chunks (pm3rrr.study.ccode), so -O2 stays fast
+MODEL_OPT = "-O2"
+#: compiler processes at once per FMU (each unit needs up to ~0.3 GB at -O2)
+COMPILE_JOBS = max(1, os.cpu_count() or 1)
 WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
             "-Wno-unused-but-set-variable"]
 
@@ -51,15 +50,9 @@ class BuiltFmu:
     definition: FmuDefinition | None  # None when built in a worker process
 
 
-def model_optimisation(source: Path, requested: str = "auto") -> str:
-    """Optimisation flag of one generated file: ``requested``, or for 'auto' by its length."""
-    if requested != "auto":
-        return requested
-    if source.name.endswith("_dirder.c"):
-        return DIRDER_OPT
-    with source.open() as handle:
-        lines = sum(1 for _ in handle)
-    return "-O1" if lines <= AUTO_O1_MAX_LINES else "-O0"
+def model_optimisation(requested: str = "auto") -> str:
+    """Optimisation flag of the generated model files: ``requested``, or -O2 for 'auto'."""
+    return MODEL_OPT if requested == "auto" else requested
 
 
 def _run(cmd: list[str], what: str) -> None:
@@ -69,11 +62,13 @@ def _run(cmd: list[str], what: str) -> None:
 
 
 def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
-    """Run the compiler commands ``jobs`` side by side (the model files dominate the build time)."""
-    procs = [(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
-             for cmd, what in jobs]
-    failed = []
-    for proc, cmd, what in procs:
+    """Run the compiler commands ``jobs``, :data:`COMPILE_JOBS` at a time."""
+    failed, running, queue_ = [], [], list(jobs)
+    while queue_ or running:
+        while queue_ and len(running) < COMPILE_JOBS:
+            cmd, what = queue_.pop(0)
+            running.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what))
+        proc, cmd, what = running.pop(0)
         _, err = proc.communicate()
         if proc.returncode != 0:
             failed.append(f"{cmd[0]} failed ({proc.returncode}) on {what}:\n{err[-4000:]}")
@@ -88,10 +83,10 @@ def compile_binary(src: Path, sources: list[str], generated: list[str], target: 
     objects_dir.mkdir(parents=True, exist_ok=True)
     objects, jobs = [], []
     for name in sources:
-        opt = model_optimisation(src / name, optimisation) if name in generated else GLUE_OPT
+        opt = model_optimisation(optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", *WARNINGS, f"-I{src}", "-c",
-                      str(src / name), "-o", str(obj)], name))
+        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", "-DPM3RRR_EXPORT=", *WARNINGS,
+                      f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
         objects.append(str(obj))
     _run_parallel(jobs)
     _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)

@@ -104,7 +104,7 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         return ca.vertcat(x0, initial_observer_state(spec.kind, out0[first_measured:first_measured + 3])), ca.MX(0, 1)
 
     identifier = identifier_of(spec)
-    functions = make_functions(f"pm3_{identifier}_", (t, y, u, p, d), xdot=ydot, jac=ca.jacobian(ydot, y), y=y_out,
+    functions = make_functions(f"pm3_{identifier}_", (t, y, u, p, d), xdot=ydot, y=y_out,
                                d_next=ca.SX(0, 1), initial=initial)
     return FmuDefinition(
         identifier=identifier, model_name=f"pm3rrr_{study.name}_closedloop_{spec.name}",

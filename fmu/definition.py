@@ -63,7 +63,7 @@ class FmuDefinition:
     extra: dict = field(default_factory=dict)  # anything the checks want to know (not written out)
 
     def __post_init__(self) -> None:
-        missing = set(FUNCTION_NAMES) - set(self.functions)
+        missing = set(FUNCTION_NAMES) - set(self.functions)  # (a ``core`` they call may be there too)
         if missing:
             raise ValueError(f"FMU {self.identifier}: missing functions {sorted(missing)}")
         sizes = [1, len(self.states), len(self.inputs), len(self.parameters), len(self.memory)]
@@ -154,31 +154,39 @@ def cse_function(name: str, inputs: list, outputs: list, in_names: list[str], ou
 InitialState = Callable[[ca.Function, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], tuple[ca.MX, ca.MX]]
 
 
-def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, jac: ca.SX, y: ca.SX, d_next: ca.SX,
-                   initial: InitialState, output_derivatives: bool = False) -> dict[str, ca.Function]:
-    """The five functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
+#: the model functions that are outputs of the core, by the core's output names (the code generator
+#: writes these as calls of the core, and :func:`make_functions` builds them the same way)
+CORE_SELECTIONS = {"ode": ("xdot",), "outputs": ("y", "xdot"), "update": ("d_next",), "outputs_dot": ("ydot",)}
+CORE = "core"  # key of the core in a definition's ``functions`` (not an FMU function itself)
+
+
+def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: ca.SX,
+                   initial: InitialState, output_derivatives: bool = False,
+                   jac: ca.SX | None = None) -> dict[str, ca.Function]:
+    """The model functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
 
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
-    and ``update`` are thin MX wrappers around it, so the generated C holds it once.  ``initial``
-    builds (x0, d0) from ``core`` and MX symbols (t, x, u, p, d): it may call ``core`` (the controller
-    evaluates its fast variable at t0).  ``ode_jac`` is its own SX function.  With
-    ``output_derivatives`` the core also returns dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and
-    an ``outputs_dot`` wrapper serves it.
+    and ``update`` select its outputs (:data:`CORE_SELECTIONS`), so the generated C holds it once.
+    ``initial`` builds (x0, d0) from ``core`` and MX symbols (t, x, u, p, d): it may call ``core``
+    (the controller evaluates its fast variable at t0).  ``ode_jac`` is dxdot/dx: ``jac`` if given
+    (an SX expression), else by AD of the core; the generated C computes it column by column from
+    the directional derivative.  With ``output_derivatives`` the core also returns
+    dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and ``outputs_dot`` serves it.
     """
     names = ["t", "x", "u", "p", "d"]
     t, x = symbols[0], symbols[1]
     extra = [ca.jtimes(y, x, xdot) + ca.jacobian(y, t)] if output_derivatives else []
-    core = cse_function(f"{prefix}core", list(symbols), [xdot, y, d_next, *extra], names,
-                        ["xdot", "y", "d_next", *(["ydot"] if extra else [])])
-    ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(jac)], names, ["dxdot_dx"])
+    out_names = ["xdot", "y", "d_next", *(["ydot"] if extra else [])]
+    core = cse_function(f"{prefix}{CORE}", list(symbols), [xdot, y, d_next, *extra], names, out_names)
     mx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.MX)
-    xdot_mx, y_mx, d_mx, *ydot_mx = core(*mx)
+    core_out = dict(zip(out_names, core(*mx)))
+    if jac is not None:
+        ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(jac)], names, ["dxdot_dx"])
+    else:
+        ode_jac = ca.Function(f"{prefix}ode_jac", list(mx), [ca.densify(ca.jacobian(core_out["xdot"], mx[1]))],
+                              names, ["dxdot_dx"])
     x0, d0 = initial(core, *mx)
-    optional = {"outputs_dot": ca.Function(f"{prefix}outputs_dot", list(mx), ydot_mx, names, ["ydot"])} if extra else {}
-    return {**optional,
-        "ode": ca.Function(f"{prefix}ode", list(mx), [xdot_mx], names, ["xdot"]),
-        "ode_jac": ode_jac,
-        "outputs": ca.Function(f"{prefix}outputs", list(mx), [y_mx, xdot_mx], names, ["y", "xdot"]),
-        "update": ca.Function(f"{prefix}update", list(mx), [d_mx], names, ["d_next"]),
-        "init": ca.Function(f"{prefix}init", list(mx), [x0, d0], names, ["x0", "d0"]),
-    }
+    selected = {key: ca.Function(f"{prefix}{key}", list(mx), [core_out[o] for o in outs], names, list(outs))
+                for key, outs in CORE_SELECTIONS.items() if all(o in core_out for o in outs)}
+    return {**selected, CORE: core, "ode_jac": ode_jac,
+            "init": ca.Function(f"{prefix}init", list(mx), [x0, d0], names, ["x0", "d0"])}

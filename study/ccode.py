@@ -51,10 +51,12 @@ extern "C" {
 #ifndef casadi_int
 #define casadi_int long long int
 #endif
+#ifndef PM3RRR_EXPORT
 #if defined(_WIN32)
 #define PM3RRR_EXPORT __declspec(dllexport)
 #else
 #define PM3RRR_EXPORT __attribute__((visibility("default")))
+#endif
 #endif
 #if defined(__GNUC__)
 #define PM3RRR_CHUNK __attribute__((noinline, visibility("hidden")))
@@ -214,6 +216,18 @@ PM3RRR_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int
 #endif
 """)
     return ["\n".join(lines), *("\n".join([_PRELUDE, *body, _EPILOGUE]) for body in bodies[1:])]
+
+
+def header(names: list[str]) -> str:
+    """Declarations of the interface of the functions ``names`` written by :func:`function_sources`
+    (the calls and work sizes CasADi's generated headers declare), for C that calls them."""
+    lines = ["#ifndef casadi_real", "#define casadi_real double", "#endif", "#ifndef casadi_int",
+             "#define casadi_int long long int", "#endif", "#ifdef __cplusplus", 'extern "C" {', "#endif"]
+    for name in names:
+        lines += [f"int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);",
+                  f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);",
+                  f"casadi_int {name}_n_in(void);", f"casadi_int {name}_n_out(void);"]
+    return "\n".join([*lines, "#ifdef __cplusplus", "}", "#endif", ""])
 
 
 def _names(names: list[str]) -> str:

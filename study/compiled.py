@@ -228,7 +228,7 @@ def compile_system(system: System, params, check_state) -> CompileReport:
         return CompileReport(system.name, 0, 0.0, already=True)
     start = time.perf_counter()
     fn = system.functions["dynamics"]
-    fn = fn if fn.is_a("SXFunction") else fn.expand()
+    fn = fn if fn.is_a("SXFunction") else fn.expand(fn.name(), {"cse": True})
     entry.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", dir=entry.parent))
     try:

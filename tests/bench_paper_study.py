@@ -1,15 +1,20 @@
 """Benchmark (not a test): the paper study's solve phase, its baselines, and build-once-run-many.
 
-    .venv/bin/python tests/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e]
+    .venv/bin/python tests/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e] [--fmu]
 
 Prints, in one run on this machine (so the ratios hold under its load):
-* per variant: load/build time, solve time (best of N), steps, nfev, njev, nlu, the cost of one
-  closed-loop derivative and one Jacobian; beside it the same loop with a finite-difference
-  Jacobian (scipy's) and, with ``--cvodes``, SUNDIALS CVODES through CasADi, each with the largest
-  relative difference of its metrics;
-* the solve phase of all variants run one after another and in two processes;
-* N im runs with the platform mass varied (one structure, built or loaded once): runs/s;
-* with ``--e2e``: ``pm3rrr run`` end to end with an empty and with a warm function cache.
+* the compile time of each variant's closed loop (``pm3rrr compile``; once, into the cache);
+* per variant: load/build time, solve time (best of N) interpreted and compiled, steps, nfev, njev,
+  nlu, the cost of one closed-loop derivative (both ways) and one Jacobian; beside it the same loop
+  with a finite-difference Jacobian (scipy's) and, with ``--cvodes``, SUNDIALS CVODES through
+  CasADi, each with the largest relative difference of its metrics;
+* the solve phase of all variants one after another and in two worker processes (``--workers 2``);
+* N im runs with the platform mass varied (one structure, built or loaded once), compiled and
+  interpreted: runs/s;
+* with ``--e2e``: ``pm3rrr run`` end to end with an empty cache, a warm one, and a warm one with
+  the compiled loops, and the phase split;
+* with ``--fmu``: ``pm3rrr fmu build --no-closed-loop`` (plant, bs, sp, im, im_nc): per FMU its
+  build time and lines of C, the wall time and the largest compiler's peak memory.
 """
 from __future__ import annotations
 
@@ -19,7 +24,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -56,39 +60,39 @@ def _metric_diff(study, a: pd.DataFrame, b: pd.DataFrame) -> float:
     return float(rel.max())
 
 
-def _solve_one(args):
-    path, name = args
-    study = load_study(path)
-    loop, _ = engine.prepare_variant(study, study.controller(name))
-    t0 = time.perf_counter()
-    _solve(study, study.controller(name), loop)
-    return time.perf_counter() - t0
-
-
 def per_variant(study, path, repeat: int, cvodes: bool) -> None:
-    print(f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'steps':>6} {'nfev':>6} {'njev':>5} {'nlu':>5} "
-          f"{'rhs us':>7} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}")
+    print(f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'compiled':>8} {'steps':>6} {'nfev':>6} {'njev':>5} "
+          f"{'nlu':>5} {'rhs us':>7} {'compiled':>8} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}")
     for spec in study.controllers:
-        loop, load_s = engine.prepare_variant(study, spec)
+        loop, load_s = engine.prepare_variant(study, spec, compiled=False)
+        fast, _ = engine.prepare_variant(study, spec, compiled=True)
         best, frame = None, None
         for _ in range(repeat):
             traj, frame = _solve(study, spec, loop)
             best = traj.stats if best is None or traj.stats.wall_time_s < best.wall_time_s else best
+        compiled_s = min(_solve(study, spec, fast)[0].stats.wall_time_s for _ in range(repeat))
         y = np.r_[study.trajectory.build().start, np.zeros(15)]
-        t0 = time.perf_counter()
-        for _ in range(200):
-            loop.derivative(0.03, y)
-        rhs_us = (time.perf_counter() - t0) / 200 * 1e6
-        t0 = time.perf_counter()
-        for _ in range(5):
-            loop.jacobian(0.03, y)
-        jac_ms = (time.perf_counter() - t0) / 5 * 1e3
+        rhs_us = [_time(lambda: lp.derivative(0.03, y), 200) * 1e6 for lp in (loop, fast)]
+        jac_ms = _time(lambda: loop.jacobian(0.03, y), 5) * 1e3
         fd_traj, fd_frame = _solve(study, spec, loop, jac=False)
-        print(f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {best.steps:6d} {best.nfev:6d} {best.njev:5d} "
-              f"{best.nlu:5d} {rhs_us:7.0f} {jac_ms:7.1f} | {fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} "
-              f"{_metric_diff(study, fd_frame, frame):9.1e}")
+        print(f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {compiled_s:8.2f} {best.steps:6d} {best.nfev:6d} "
+              f"{best.njev:5d} {best.nlu:5d} {rhs_us[0]:7.0f} {rhs_us[1]:8.0f} {jac_ms:7.1f} | "
+              f"{fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} {_metric_diff(study, fd_frame, frame):9.1e}")
         if cvodes:
             print(f"{'':8} CVODES: {_cvodes(study, spec, loop, frame)}")
+
+
+def _time(call, n: int) -> float:
+    t0 = time.perf_counter()
+    for _ in range(n):
+        call()
+    return (time.perf_counter() - t0) / n
+
+
+def compile_all(study) -> None:
+    reports = engine.compile_study(study)
+    print("\ncompile (gcc -O2, once per structure): " + ", ".join(
+        f"{r.system} {'cached' if r.already else f'{r.seconds:.1f} s, {r.c_lines} lines'}" for r in reports))
 
 
 def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
@@ -113,37 +117,34 @@ def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
     return f"{wall:.2f} s (incl. setup), d metric {_metric_diff(study, frame, reference):.1e}"
 
 
-def solve_phase(study, path) -> None:
+def solve_phase(study) -> None:
     names = [c.name for c in study.controllers]
     for n in names:  # warm this process's and the disk cache first
         engine.prepare_variant(study, study.controller(n))
-    t0 = time.perf_counter()
-    seq = [_solve_one((path, n)) for n in names]
-    wall_seq = time.perf_counter() - t0
-    with ProcessPoolExecutor(2) as pool:
-        list(pool.map(_solve_one, [(path, n) for n in names[:2]]))  # workers load their functions
+    for workers in (1, 2):
         t0 = time.perf_counter()
-        par = list(pool.map(_solve_one, [(path, n) for n in sorted(names, key=lambda n: -seq[names.index(n)])]))
-        wall_par = time.perf_counter() - t0
-    print(f"\nsolve phase, all {len(names)} variants: sequential {sum(seq):.2f} s; in 2 processes {wall_par:.2f} s "
-          f"wall (per-variant solves {', '.join(f'{s:.2f}' for s in par)} s; includes each worker's first load)"
-          f"  [sequential wall incl. sampling {wall_seq:.2f} s]")
+        runs = engine.run_study(study, names, workers=workers)
+        wall = time.perf_counter() - t0
+        print(f"\nsolve phase, all {len(names)} variants (compiled where cached), {workers} worker(s): {wall:.2f} s "
+              f"wall including sampling; solves {', '.join(f'{r.name} {r.stats.wall_time_s:.2f}' for r in runs)} s")
 
 
 def many_runs(study, runs: int) -> None:
     spec = study.controller("im")
     t0 = time.perf_counter()
-    loop, _ = engine.prepare_variant(study, spec)
+    engine.prepare_variant(study, spec)
     first = time.perf_counter() - t0
     masses = np.linspace(0.4, 0.6, runs)
-    t0 = time.perf_counter()
-    for mass in masses:
-        varied = study.model_copy(update={"plant": study.plant.scaled(platform_mass_kg=float(mass))})
-        run = engine.run_variant(varied, spec)
-        assert run.status == "ok", run.error
-    per = (time.perf_counter() - t0) / runs
-    print(f"\n{runs} im runs, platform mass {masses[0]:.2f}..{masses[-1]:.2f} kg: first load/build {first:.2f} s, "
-          f"then {per:.2f} s per run ({1 / per:.2f} runs/s; each solves and samples the full 0.1 s)")
+    for compiled in (True, False):
+        t0 = time.perf_counter()
+        for mass in masses:
+            varied = study.model_copy(update={"plant": study.plant.scaled(platform_mass_kg=float(mass))})
+            run = engine.run_variant(varied, spec, compiled=compiled)
+            assert run.status == "ok", run.error
+        per = (time.perf_counter() - t0) / runs
+        print(f"\n{runs} im runs {'compiled' if compiled else 'interpreted'}, platform mass {masses[0]:.2f}.."
+              f"{masses[-1]:.2f} kg: first load/build {first:.2f} s, then {per:.2f} s per run ({1 / per:.2f} runs/s; "
+              f"each solves and samples the full 0.1 s)")
 
 
 _PHASES = """
@@ -176,16 +177,44 @@ print(f"imports {t1 - t0:.2f} | build/load {build:.2f} | solve {solve:.2f} | sam
 
 
 def end_to_end(path: str) -> None:
+    cli = str(Path(sys.executable).with_name("pm3rrr"))
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
         env = {**os.environ, "PM3RRR_CACHE_DIR": cache}
-        for label in ("empty cache", "warm cache"):
+        for label, extra in (("empty cache", []), ("warm cache", []), ("warm cache, one worker", ["--workers", "1"])):
             t0 = time.perf_counter()
-            cli = str(Path(sys.executable).with_name("pm3rrr"))
-            subprocess.run([cli, "run", path, "--out", out], env=env, check=True, capture_output=True)
+            subprocess.run([cli, "run", path, "--out", out, *extra], env=env, check=True, capture_output=True)
             print(f"pm3rrr run {path}, {label}: {time.perf_counter() - t0:.1f} s")
         phases = subprocess.run([sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True,
                                 capture_output=True, text=True).stdout.strip()
-        print(f"phase split, warm cache: {phases}")
+        print(f"phase split, warm cache, one process: {phases}")
+        t0 = time.perf_counter()
+        subprocess.run([cli, "compile", path], env=env, check=True, capture_output=True)
+        print(f"pm3rrr compile {path}: {time.perf_counter() - t0:.1f} s")
+        t0 = time.perf_counter()
+        subprocess.run([cli, "run", path, "--out", out], env=env, check=True, capture_output=True)
+        print(f"pm3rrr run {path}, warm cache with the compiled loops: {time.perf_counter() - t0:.1f} s")
+        phases = subprocess.run([sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True,
+                                capture_output=True, text=True).stdout.strip()
+        print(f"phase split, compiled, one process: {phases}")
+
+
+def fmu_build(path: str) -> None:
+    import resource
+    cli = str(Path(sys.executable).with_name("pm3rrr"))
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        done = subprocess.run([cli, "fmu", "build", path, "--out", out, "--no-closed-loop"], check=True,
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
+        print(f"\npm3rrr fmu build --no-closed-loop: {wall:.1f} s wall, largest process {peak_gb:.2f} GB")
+        import zipfile
+        for fmu in sorted(Path(out).glob("*.fmu")):
+            with zipfile.ZipFile(fmu) as zf:
+                lines = sum(zf.read(n).count(b"\n") for n in zf.namelist() if n.startswith("sources/pm3")
+                            or (n.startswith("sources/") and n.endswith(".c") and "glue" not in n and "radau" not in n))
+            print(f"  {fmu.name}: {lines} lines of generated C")
+        print("  " + " ".join(line.strip() for line in done.stdout.splitlines() if ".fmu" in line))
 
 
 def main() -> None:
@@ -195,16 +224,20 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20)
     parser.add_argument("--cvodes", action="store_true")
     parser.add_argument("--e2e", action="store_true")
+    parser.add_argument("--fmu", action="store_true")
     args = parser.parse_args()
     study = load_study(args.study)
     print(f"machine: {machine()}")
     sim = study.simulation
     print(f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}")
+    compile_all(study)
     per_variant(study, args.study, args.repeat, args.cvodes)
-    solve_phase(study, args.study)
+    solve_phase(study)
     many_runs(study, args.runs)
     if args.e2e:
         end_to_end(args.study)
+    if args.fmu:
+        fmu_build(args.study)
     print(f"machine at the end: {machine()}")
 
 
