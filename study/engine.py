@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+import casadi as ca
 import numpy as np
 import pandas as pd
 
@@ -42,6 +43,34 @@ class VariantRun:
 SAMPLING_THREADS = max(1, min(4, os.cpu_count() or 1))
 
 
+class _BufferedCall:
+    """``fn(t, x, u, p)``'s first output as a dense array, called through CasADi's buffer interface:
+    the inputs and outputs are bound once to numpy arrays, so a call converts nothing (the solver
+    calls the right-hand side thousands of times; the conversions cost more than bs's arithmetic)."""
+
+    def __init__(self, fn: ca.Function, n_x: int, u: np.ndarray, params: np.ndarray):
+        if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
+            args = fn.mx_in()
+            fn = ca.Function(fn.name() + "_dense", args, [ca.densify(o) for o in fn.call(args)])
+        self.name = fn.name()
+        self._t, self._x = np.zeros(1), np.zeros(n_x)
+        self._inputs = [self._t, self._x, np.array(u, float), np.array(params, float)]
+        self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._shape = fn.size_out(0)
+        self._buffer, self._evaluate = fn.buffer()
+        for i, arr in enumerate(self._inputs):
+            self._buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(arr))
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        self._t[0] = t
+        self._x[:] = x
+        self._evaluate()
+        out = self._outputs[0]
+        return out.copy() if self._shape[1] == 1 else out.reshape(self._shape, order="F").copy()
+
+
 class LoopEvaluator:
     """Numeric views of a closed-loop system with its parameter values bound."""
 
@@ -49,15 +78,11 @@ class LoopEvaluator:
         self.system = system
         self.params = np.asarray(params, float)
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
-        self._derivative = loaded.functions["derivative"]  # xdot alone: the solver
-        self._jacobian = loaded.functions["state_jacobian"]
         self._u = np.zeros(system.n_inputs)
-
-    def derivative(self, t: float, y: np.ndarray) -> np.ndarray:
-        return np.asarray(self._derivative(t, y, self._u, self.params)).ravel()
-
-    def jacobian(self, t: float, y: np.ndarray) -> np.ndarray:
-        return np.asarray(self._jacobian(t, y, self._u, self.params)[0])
+        self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params)
+        """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
+        self.jacobian = _BufferedCall(loaded.functions["state_jacobian"], system.n_states, self._u, self.params)
+        """d xdot / d x at (t, y), dense: the solver's Jacobian"""
 
     def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports at one state."""

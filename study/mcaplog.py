@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -146,3 +149,16 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
             writer.add_message(channel_id=scene, log_time=ns, publish_time=ns,
                                data=json.dumps(mechanism_scene(derived, t, row)).encode())
         writer.finish()
+
+
+def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None) -> None:
+    """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
+    encoding is pure Python, so threads would not help); one after the other where fork is missing."""
+    workers = min(len(runs), workers or os.cpu_count() or 1)
+    if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        for path, frame in runs:
+            write_mcap(path, frame, derived)
+        return
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
+        for done in [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]:
+            done.result()

@@ -32,7 +32,7 @@ import pyarrow.parquet as pq
 from . import columns as C
 from .columns import COMPARISON_COLUMNS, METRIC_COLUMNS, timeseries_columns
 from .engine import VariantRun
-from .mcaplog import write_mcap
+from .mcaplog import write_mcaps
 from .metrics import compare, study_metrics
 from .modelinfo import model_info
 from .outdir import (RUN_FILES, NothingToWrite, OutputError, check_output_dir, check_output_entries,  # noqa: F401
@@ -100,8 +100,7 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
     _write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
     _write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
     derived = study.plant.derived()
-    for r in ok:
-        write_mcap(folder / f"{r.name}.mcap", r.timeseries, derived)
+    write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], derived)
     files = run_file_names([r.name for r in ok])
     manifest = _manifest(study, runs, study_file, files, not_run)
     (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))

@@ -348,7 +348,7 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
         raise common.Terminated()
 
     with monkeypatch.context() as m:
-        m.setattr(results, "write_mcap", killed)
+        m.setattr(results, "write_mcaps", killed)
         with pytest.raises(KeyboardInterrupt):
             write_results(short["study"], short["runs"], out)
     assert _snapshot(out) == before and not [p for p in out.iterdir() if p.name.startswith(".")]

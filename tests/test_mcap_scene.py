@@ -128,3 +128,14 @@ def test_the_written_json_schema_requires_every_foxglove_field():
     assert set(SCENE_UPDATE_SCHEMA["required"]) == {f.name for f in update.fields}
     written = SCENE_UPDATE_SCHEMA["properties"]["entities"]["items"]
     assert set(written["required"]) == set(written["properties"]) == {f.name for f in entity.fields}
+
+
+def test_logs_written_side_by_side_equal_those_written_one_by_one(tmp_path):
+    from pm3rrr.study.mcaplog import write_mcaps
+    study = load_study("configs/paper.yaml")
+    run = engine.run_variant(study, study.controller("bs"))
+    frames = [(tmp_path / f"{k}.mcap", run.timeseries) for k in range(2)]
+    write_mcaps(frames, study.plant.derived(), workers=2)
+    write_mcap(tmp_path / "alone.mcap", run.timeseries, study.plant.derived())
+    alone = (tmp_path / "alone.mcap").read_bytes()
+    assert all(path.read_bytes() == alone for path, _ in frames)

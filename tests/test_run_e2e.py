@@ -124,7 +124,7 @@ def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkey
     real = engine.integrate
 
     def flaky(fun, jac, x0, t_stop, **kw):
-        if fun.__self__.system.name == "loop_bs":  # fun is LoopEvaluator.derivative
+        if fun.name.startswith("loop_bs_"):  # fun is LoopEvaluator.derivative
             raise SolverFailure("Radau failed at t = 0.0123 s: test", 0.0123, ["x_m"], None)
         return real(fun, jac, x0, t_stop, **kw)
 
