@@ -308,7 +308,8 @@ def controller_system(study: Study, spec: ControllerSpec) -> tuple[System, np.nd
     def build():
         fn = controller_function(structure, ca.MX)
         t, x, u, p = ca.MX.sym("t"), ca.MX.sym("x", N_OBSERVER), ca.MX.sym("u", 15), ca.MX.sym("p", len(params))
-        outs = dict(zip(OUTPUT_NAMES, fn(t, u[0:3], u[3:6], u[6:9], x, u[12:15], u[9:12], p)))
+        # inlined (no call of an MX function): AD then sees which parts a seed reaches
+        outs = dict(zip(OUTPUT_NAMES, fn.call([t, u[0:3], u[3:6], u[6:9], x, u[12:15], u[9:12], p], True, False)))
         y = ca.vertcat(*[outs[port.name] for port in CONTROLLER_OUTPUTS])
         return make_system_functions(fn.name(), (t, x, u, p), outs["xhat_dot"], y)
 

@@ -198,19 +198,27 @@ def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) ->
 def _build_jacobian(system: System, outputs: tuple[str, ...]) -> ca.Function:
     dyn = system.functions["dynamics"]
     kind = ca.SX if dyn.is_a("SXFunction") else ca.MX
-    t, x, u, p = system_symbols(system, kind)
-    xdot, y = dyn(t, x, u, p)
+    t, x, _, p = system_symbols(system, kind)
+    ports = [kind.sym(port.name, port.size) for port in system.inputs]
+    u = ca.vertcat(*ports) if ports else kind.zeros(0, 1)
+    xdot, y = dyn.call([t, x, u, p], True, False)  # inlined, so AD sees the parts a seed reaches
     rows = [y[system.output_slice(name)] for name in outputs]
-    ysel = ca.vertcat(*rows) if rows else kind.zeros(0, 1)
-    # one AD sweep for all rows and columns: the seeds that reach an expensive part are only the
-    # columns it depends on (CasADi drops structurally zero directions), so each part is swept
-    # once per such column and not once per output block
-    jac = ca.densify(ca.jacobian(ca.vertcat(xdot, ysel), ca.vertcat(x, u)))
+    e = ca.vertcat(xdot, *rows)
+    # one AD sweep per column group (the states, then each input port), all rows at once: CasADi
+    # skips a called part whose seeds are all zero, so an expensive part is swept only for the
+    # columns that reach it (an MX controller's slow part: theta and theta_dot, 6 directions, where
+    # one sweep over all columns would carry 12)
+    groups = [x, *ports]
+    jac = ca.horzcat(*[ca.densify(ca.jacobian(e, g)) for g in groups if g.numel()]) if e.numel() else \
+        kind.zeros(0, x.numel() + u.numel())
     n_x, n_xdot = system.n_states, xdot.numel()
-    opts = {"cse": True} if kind is ca.SX else {}
-    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t, x, u, p],
-                       [jac[:n_xdot, :n_x], jac[:n_xdot, n_x:], jac[n_xdot:, :n_x], jac[n_xdot:, n_x:]],
-                       ["t", "x", "u", "p"], ["A", "B", "C", "D"], opts)
+    inner = ca.Function(f"{dyn.name()}_jac_groups", [t, x, *ports, p],
+                        [jac[:n_xdot, :n_x], jac[:n_xdot, n_x:], jac[n_xdot:, :n_x], jac[n_xdot:, n_x:]],
+                        {"cse": True} if kind is ca.SX else {})
+    t2, x2, u2, p2 = system_symbols(system, kind)
+    pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
+    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2], inner(t2, x2, *pieces, p2),
+                       ["t", "x", "u", "p"], ["A", "B", "C", "D"])
 
 
 def _restricted(system: System, key, make):
