@@ -107,10 +107,19 @@ def _read_entry(entry: Path) -> dict[str, ca.Function] | None:
         return None
 
 
+def _parts_entry(builder: str, key) -> Path:
+    digest = hashlib.sha256(json.dumps([builder, key], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return cache_root() / f"{builder}-{digest}-{source_hash()}"
+
+
+def has_cached_parts(builder: str, key) -> bool:
+    """Whether :func:`cached_parts` would find an entry (its manifest; the files are checked on load)."""
+    return (_parts_entry(builder, key) / "manifest.json").exists()
+
+
 def cached_parts(builder: str, key, build) -> dict[str, ca.Function]:
     """``build()`` (a dict of CasADi functions), from the disk cache when a valid entry exists."""
-    digest = hashlib.sha256(json.dumps([builder, key], sort_keys=True, default=str).encode()).hexdigest()[:16]
-    entry = cache_root() / f"{builder}-{digest}-{source_hash()}"
+    entry = _parts_entry(builder, key)
     functions = _read_entry(entry)
     if functions is None:
         functions = build()

@@ -25,7 +25,7 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from .compiled import cached_parts
+from .compiled import cached_parts, has_cached_parts
 from .backstepping import backstepping_torque, designed_acceleration
 from .ctrlmodel import ControllerModel
 from .kinematics import forward_rigid_expression
@@ -98,8 +98,26 @@ _CSE = {"cse": True}
 @lru_cache(maxsize=None)
 def _slow_functions(with_correction: bool) -> dict[str, ca.Function]:
     """The controllers' SX parts (:func:`_build_slow_functions`), from the disk cache when there."""
-    return cached_parts("controller_parts", {"with_correction": with_correction},
-                        lambda: _build_slow_functions(with_correction))
+    return cached_parts("controller_parts", _parts_key(with_correction), lambda: _build_slow_functions(with_correction))
+
+
+def _parts_key(with_correction: bool) -> dict:
+    return {"with_correction": with_correction}
+
+
+def missing_parts(structures) -> list[ControllerStructure]:
+    """One of ``structures`` per set of SX parts not in the disk cache yet (im and im_nc share
+    theirs): what :func:`build_parts` should build, e.g. side by side."""
+    groups = {}
+    for structure in structures:
+        groups.setdefault(structure.kind == "im", structure)
+    return [s for with_correction, s in groups.items()
+            if not has_cached_parts("controller_parts", _parts_key(with_correction))]
+
+
+def build_parts(structure: ControllerStructure) -> None:
+    """Build (or load) the SX parts of ``structure`` into the disk cache."""
+    _slow_functions(structure.kind == "im")
 
 
 def _build_slow_functions(with_correction: bool) -> dict[str, ca.Function]:

@@ -1,6 +1,7 @@
 """Variants of one study side by side in worker processes (``pm3rrr run --workers``).
 
-The closed loops are assembled in this process first (variants share parts and the derivative
+On an empty cache the controllers' SX parts are first built side by side (each into the disk
+cache).  The closed loops are then assembled in this process (variants share parts and the derivative
 functions CasADi generates for them, so the second im-like variant costs almost nothing), then
 the workers are forked and only solve; the heaviest structures (im) are handed out first.
 Progress events come back through a queue, read while waiting; a finished run comes back whole (time series
@@ -15,6 +16,7 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable
 
+from .controller import ControllerStructure, build_parts, missing_parts
 from .engine import prepare_variant, run_variant
 from .spec import Study
 
@@ -57,6 +59,10 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                 on_time(name, value)
 
     order = sorted(wanted, key=lambda n: -COST.get(study.controller(n).kind, 1))
+    missing = missing_parts([ControllerStructure.of(study.controller(n)) for n in order])
+    if len(missing) > 1:  # an empty cache: the SX parts side by side, each into the disk cache
+        with ProcessPoolExecutor(min(workers, len(missing)), mp_context=context) as pool:
+            list(pool.map(build_parts, missing))
     build_s = {}  # assembled here once: the variants share parts and their derivatives, which
     for name in order:  # forked workers inherit
         build_s[name] = prepare_variant(study, study.controller(name))[1]

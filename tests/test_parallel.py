@@ -38,3 +38,12 @@ def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
         run_study(study, ["bs", "im"], on_done=on_done, workers=2)
     assert [r.status for r in kept] == ["ok"]
     assert multiprocessing.active_children() == []
+
+
+def test_an_empty_cache_builds_each_set_of_parts_once(tmp_path, monkeypatch):
+    from pm3rrr.study.controller import ControllerStructure, missing_parts
+    study = short_study()
+    structures = [ControllerStructure.of(c) for c in study.controllers]
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    groups = missing_parts(structures)
+    assert len(groups) == 2 and {s.kind == "im" for s in groups} == {True, False}  # im and im_nc share
