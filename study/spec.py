@@ -21,6 +21,7 @@ from pydantic_core import PydanticCustomError
 from .kinematics import DEFAULT_CONDITION_LIMIT
 from .parameters import PlantParameters, Source
 from .solver import SolverLimits
+from .sweepspec import SweepSpec, check_sweep
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .pathcheck import PathError, check_trajectory_reachable
 from .trajectory import Trajectory
@@ -233,6 +234,8 @@ class Study(BaseModel):
     condition_limit: float = Field(DEFAULT_CONDITION_LIMIT, gt=1,
                                    description="largest acceptable cond(dtheta/deta) along the trajectory")
     limits: LimitsSpec = Field(default_factory=LimitsSpec, description="bounds on the work of one run")
+    sweep: SweepSpec | None = Field(None, exclude=True, description="`pm3rrr sweep`: the fields to vary "
+                                    "(docs/sweeps.md); `pm3rrr run` runs the study as written")
 
     @model_validator(mode="after")
     def _names_are_consistent(self) -> "Study":
@@ -253,6 +256,13 @@ class Study(BaseModel):
                     raise _rule(f"controllers.{i}.model_mismatch", "not a valid set of plant parameters: "
                                 f"{exc.errors()[0]['msg']}", "change the mismatched values") from None
         self._check_output_grid()
+        return self
+
+    @model_validator(mode="after")
+    def _sweep_fits_study(self) -> "Study":
+        problem = check_sweep(self.sweep, self.model_dump(mode="json")) if self.sweep is not None else None
+        if problem:
+            raise _rule(*problem)
         return self
 
     def _check_output_grid(self) -> None:

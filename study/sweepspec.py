@@ -1,0 +1,292 @@
+"""The ``sweep:`` section of a study file: what to vary, and how (docs/sweeps.md).
+
+Three kinds, exactly one per sweep:
+
+* ``grid``: the Cartesian product of a list of values per field (explicit, ``linspace`` or
+  ``logspace``); the first field varies slowest;
+* ``random``: ``samples`` draws with a ``seed`` and a distribution per field (uniform, normal,
+  lognormal; the spread relative to the field's nominal value or absolute);
+* ``margin``: per variant, the value of one field at which the closed loop stops meeting a
+  criterion, found by bisection (:mod:`.margin`).
+
+A *field* is a path to a numeric leaf of the study: ``plant.platform_mass_kg``,
+``trajectory.displacement[0]``, ``controllers[im].gains.k_f``,
+``controllers[im].model_mismatch.platform_mass_kg`` (a controller by name, a list entry by
+index).  This module knows the grammar and how to read and set a path in a study's plain data
+(``Study.model_dump(mode="json")``); :mod:`.sweep` turns the section into concrete studies.
+It imports nothing of :mod:`.spec` (which imports it).
+"""
+from __future__ import annotations
+
+import math
+import re
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
+
+_STRICT = ConfigDict(extra="forbid")
+MAX_RUNS = 10_000  # runs (points x variants) of one sweep, unless sweep.max_runs raises it
+MAX_GRID_VALUES = 1_000  # values of one grid axis
+_SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\[\]]+)\])?$")
+PATH_EXAMPLES = ("plant.platform_mass_kg, trajectory.displacement[0], controllers[im].gains.k_f, "
+                 "controllers[im].model_mismatch.platform_mass_kg")
+
+
+def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
+    return PydanticCustomError("study_rule", "{field}: {problem}. Fix: {fix}",
+                               {"field": field, "problem": problem, "fix": fix})
+
+
+class Linspace(BaseModel):
+    """``num`` evenly spaced values from ``start`` to ``stop`` (both included)."""
+
+    model_config = _STRICT
+    linspace: tuple[float, float, int] = Field(description="[start, stop, num]")
+
+
+class Logspace(BaseModel):
+    """``num`` values from ``start`` to ``stop`` (both included, both > 0), evenly spaced on a log scale.
+
+    The endpoints are the values themselves (numpy's geomspace), not exponents."""
+
+    model_config = _STRICT
+    logspace: tuple[float, float, int] = Field(description="[start, stop, num], start and stop > 0")
+
+
+GridAxis = list[float] | Linspace | Logspace
+
+
+def axis_values(axis: GridAxis) -> list[float]:
+    """The values of one grid axis, in order."""
+    import numpy as np
+
+    if isinstance(axis, Linspace):
+        return [float(v) for v in np.linspace(*axis.linspace[:2], axis.linspace[2])]
+    if isinstance(axis, Logspace):
+        return [float(v) for v in np.geomspace(*axis.logspace[:2], axis.logspace[2])]
+    return [float(v) for v in axis]
+
+
+class Distribution(BaseModel):
+    """How one field is drawn: ``center`` (default: the field's nominal value) and ``spread``.
+
+    The spread ``s`` is ``spread x |center|`` when ``relative`` (the default), else ``spread``:
+    uniform draws from [center - s, center + s], normal from N(center, s^2), lognormal
+    center x exp(N(0, (s / |center|)^2)) (so a relative spread is the sigma of ln(value))."""
+
+    model_config = _STRICT
+    distribution: Literal["uniform", "normal", "lognormal"]
+    spread: float = Field(gt=0, description="half-width (uniform) or standard deviation; see relative")
+    relative: bool = Field(True, description="spread as a fraction of |center| (true) or in the field's unit")
+    center: float | None = Field(None, description="the middle of the distribution (default: the nominal value)")
+
+
+class RandomSpec(BaseModel):
+    model_config = _STRICT
+    samples: int = Field(gt=0, description="number of draws (each draws every field)")
+    seed: int = Field(0, ge=0, description="seed; draw i depends only on the seed and i")
+    fields: dict[str, Distribution] = Field(min_length=1, description="field path -> distribution")
+
+
+class MarginCriterion(BaseModel):
+    """When a run counts as meeting the criterion (a failed solve never does)."""
+
+    model_config = _STRICT
+    kind: Literal["solver_fails", "tracking_error", "elastic_growth"] = Field(
+        description="solver_fails: the run solves; tracking_error: max |e| over the run (translation "
+        "direction x or y) stays at most threshold_m; elastic_growth: the elastic displacement after the "
+        "move stays at most growth_factor x its maximum during the move")
+    threshold_m: float | None = Field(None, gt=0, description="tracking_error: the bound on max |e_x|, |e_y| [m]")
+    growth_factor: float = Field(1.5, gt=0, description="elastic_growth: allowed residual / move maximum")
+
+    @model_validator(mode="after")
+    def _threshold_given(self) -> "MarginCriterion":
+        if self.kind == "tracking_error" and self.threshold_m is None:
+            raise _error("threshold_m", "kind tracking_error needs a threshold", "add threshold_m, e.g. 1.0e-3")
+        return self
+
+
+class MarginSpec(BaseModel):
+    """Bisect ``field`` between ``passes_at`` (the criterion holds) and ``fails_at`` for each variant."""
+
+    model_config = _STRICT
+    field: str = Field(description="the field searched, e.g. plant.stiffness_scale")
+    passes_at: float = Field(description="a value where the criterion is expected to hold (e.g. 1.0)")
+    fails_at: float = Field(description="a value where it is expected to fail (e.g. 0.05)")
+    criterion: MarginCriterion
+    scale: Literal["log", "linear"] = Field("log", description="bisect in log (geometric mean) or linear steps")
+    tolerance: float = Field(0.02, gt=0, lt=1, description="stop when the bracket is this fraction of its ends")
+    max_probes: int = Field(24, gt=2, le=200, description="runs per variant at most (two ends + bisection)")
+
+    @model_validator(mode="after")
+    def _bracket(self) -> "MarginSpec":
+        if self.passes_at == self.fails_at:
+            raise _error("fails_at", "equals passes_at", "give two different ends of the search")
+        if self.scale == "log" and (self.passes_at <= 0 or self.fails_at <= 0):
+            raise _error("scale", "a log-scale search needs positive ends", "use positive ends or scale: linear")
+        return self
+
+
+class SweepSpec(BaseModel):
+    """What a sweep varies; exactly one of grid, random or margin."""
+
+    model_config = _STRICT
+    grid: dict[str, GridAxis] | None = Field(None, description="field path -> values (list, linspace or "
+                                             "logspace); the product of all")
+    random: RandomSpec | None = None
+    margin: MarginSpec | None = None
+    variants: list[str] | None = Field(None, min_length=1, description="controllers to run (default: all)")
+    controller_model: Literal["follows_plant", "nominal"] = Field(
+        "follows_plant", description="nominal: a swept plant.<name> leaves each controller's model at the "
+        "study's value (model mismatch); follows_plant: the controllers' model sees the swept plant")
+    max_runs: int = Field(MAX_RUNS, gt=0, description="limit on points x variants")
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> "SweepSpec":
+        given = [k for k in ("grid", "random", "margin") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise _error("sweep", f"gives {', '.join(given) or 'none'} of grid, random, margin",
+                         "give exactly one kind of sweep")
+        for path, axis in (self.grid or {}).items():
+            check_axis(path, axis)
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in ("grid", "random", "margin") if getattr(self, k) is not None)
+
+    def field_paths(self) -> list[str]:
+        """The fields this sweep sets, in their order in the file."""
+        if self.grid is not None:
+            return list(self.grid)
+        if self.random is not None:
+            return list(self.random.fields)
+        return [self.margin.field]
+
+    def section(self, path: str) -> str:
+        """Where ``path`` is given in the study file (for messages)."""
+        return {"grid": f"sweep.grid.{path}", "random": f"sweep.random.fields.{path}",
+                "margin": "sweep.margin.field"}[self.kind]
+
+
+def check_axis(path: str, axis: GridAxis) -> None:
+    where = f"sweep.grid.{path}"
+    if isinstance(axis, (Linspace, Logspace)):
+        start, stop, num = axis.linspace if isinstance(axis, Linspace) else axis.logspace
+        if not 1 <= num <= MAX_GRID_VALUES:
+            raise _error(where, f"num = {num} values", f"use between 1 and {MAX_GRID_VALUES} values")
+        if isinstance(axis, Logspace) and (start <= 0 or stop <= 0):
+            raise _error(where, "logspace needs positive start and stop", "use linspace, or positive ends")
+    else:
+        if not 1 <= len(axis) <= MAX_GRID_VALUES:
+            raise _error(where, f"{len(axis)} values", f"give between 1 and {MAX_GRID_VALUES} values")
+    if not all(math.isfinite(v) for v in axis_values(axis)):
+        raise _error(where, "a value is not finite", "give finite numbers")
+
+
+# --- field paths -----------------------------------------------------------------------------
+
+class PathProblem(ValueError):
+    """A path that does not name a numeric leaf; the message says which segment and why."""
+
+
+def parse_path(path: str) -> list[tuple[str, str | None]]:
+    """``controllers[im].gains.k_f`` -> [("controllers", "im"), ("gains", None), ("k_f", None)]."""
+    parts = []
+    for segment in path.split("."):
+        match = _SEGMENT.match(segment)
+        if not match:
+            raise PathProblem(f"{segment!r} is not a name or name[key]")
+        parts.append((match.group(1), match.group(2)))
+    return parts
+
+
+def _step(node: Any, name: str, key: str | None, data: dict, where: str) -> tuple[Any, Any, Any]:
+    """Go down one segment; returns (container, key, value) of the segment's last step."""
+    if not isinstance(node, dict) or name not in node:
+        known = sorted(k for k in node if k != "sources") if isinstance(node, dict) else []
+        if isinstance(node, dict) and where.endswith("model_mismatch") and name in data.get("plant", {}):
+            return node, name, data["plant"][name]  # not given yet: the controller's model uses the plant's value
+        raise PathProblem(f"{where + '.' if where else ''}{name} is not a field of the study"
+                          + (f" (known here: {', '.join(known)})" if known else ""))
+    container, index, value = node, name, node[name]
+    if key is None:
+        return container, index, value
+    if not isinstance(value, list):
+        raise PathProblem(f"{where + '.' if where else ''}{name} is not a list, so [{key}] does not apply")
+    if key.lstrip("-").isdigit():
+        i = int(key)
+        if not 0 <= i < len(value):
+            raise PathProblem(f"{name}[{i}] is out of range (it has {len(value)} entries, from 0)")
+        return value, i, value[i]
+    names = [item.get("name") for item in value if isinstance(item, dict)]
+    if key not in names:
+        raise PathProblem(f"{name}[{key}]: no entry named {key!r} (known: {', '.join(map(str, names))})")
+    i = names.index(key)
+    return value, i, value[i]
+
+
+def resolve(data: dict, path: str) -> tuple[Any, Any, float]:
+    """Where ``path`` points in ``data``: (container, key, current value); the leaf must be a number."""
+    node: Any = data
+    container, index, where = None, None, ""
+    for name, key in parse_path(path):
+        container, index, node = _step(node, name, key, data, where)
+        where = f"{where}.{name}" if where else name
+        if key is not None:
+            where += f"[{key}]"
+    if isinstance(node, bool) or not isinstance(node, (int, float)):
+        raise PathProblem(f"{path} is {type(node).__name__}, not a number")
+    return container, index, float(node)
+
+
+def nominal_value(data: dict, path: str) -> float:
+    """The value ``path`` has in the study (a model_mismatch not given: the plant's value)."""
+    return resolve(data, path)[2]
+
+
+def set_value(data: dict, path: str, value: float) -> None:
+    """Set the numeric leaf ``path`` of ``data`` (in place); a whole-number field stays an int."""
+    container, index, _ = resolve(data, path)
+    leaf = container[index] if isinstance(container, list) or index in container else 0.0
+    whole = isinstance(leaf, int) and not isinstance(leaf, bool) and float(value).is_integer()
+    container[index] = int(value) if whole else float(value)  # the study's validation judges a fraction
+
+
+def controller_names(data: dict) -> list[str]:
+    return [c.get("name") for c in data.get("controllers", []) if isinstance(c, dict)]
+
+
+def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
+    """The first problem of ``sweep`` against the study ``data`` (model_dump, mode json) as
+    (field, problem, fix), or None: every path names a numeric leaf, the variants exist, the
+    run count is within the limit.  Each point's own study is validated when the sweep expands."""
+    paths = sweep.field_paths()
+    for path in paths:
+        try:
+            resolve(data, path)
+        except PathProblem as exc:
+            return (sweep.section(path), str(exc),
+                    f"give the path of a number in the study, e.g. {PATH_EXAMPLES}")
+    if sweep.controller_model == "nominal" and not any(p.startswith("plant.") for p in paths):
+        return ("sweep.controller_model", "nominal keeps the controllers' model at the study's plant, but no "
+                "plant field is swept", "sweep a plant.<name> field, or remove controller_model")
+    known = controller_names(data)
+    for name in sweep.variants or []:
+        if name not in known:
+            return "sweep.variants", f"{name!r} is not a controller of the study", f"use some of {known}"
+    runs = sweep_point_count(sweep) * len(sweep.variants or known)
+    if runs > sweep.max_runs:
+        return ("sweep", f"{runs} runs (points x variants) exceed sweep.max_runs = {sweep.max_runs}",
+                "use fewer values or samples, fewer variants, or raise sweep.max_runs")
+    return None
+
+
+def sweep_point_count(sweep: SweepSpec) -> int:
+    """Points of a grid or random sweep; for a margin, the most probes per variant."""
+    if sweep.grid is not None:
+        return math.prod(len(axis_values(a)) for a in sweep.grid.values())
+    if sweep.random is not None:
+        return sweep.random.samples
+    return sweep.margin.max_probes
