@@ -11,6 +11,7 @@ from pm3rrr.study.spec import study_json_schema
 from . import compile as compile_cmd
 from . import fmu, model, run
 from . import plot, report
+from . import sweep as sweep_cmd
 from .common import DEBUG, GuardedGroup
 
 #: -h beside --help on every command (sub-commands inherit the root's context settings)
@@ -31,6 +32,7 @@ app.command("compare")(run.compare)
 app.command("plot")(plot.plot)
 app.command("report")(report.report)
 app.command("compile")(compile_cmd.compile_)
+app.command("sweep")(sweep_cmd.sweep)
 
 
 def package_version() -> str:

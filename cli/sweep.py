@@ -1,0 +1,88 @@
+"""`pm3rrr sweep STUDY.yaml`: run a study's sweep (grid, random or margin) on dask, resumable."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.markup import escape
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from pm3rrr.study.margin import run_margin
+from pm3rrr.study.outdir import OutputError
+from pm3rrr.study.spec import StudyError
+from pm3rrr.study.sweep import load_sweep
+from pm3rrr.study.sweeprun import SweepError, run_sweep
+from pm3rrr.study.sweepstore import check_sweep_dir
+
+from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
+
+SHOWN_FAILURES = 10
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("[red]{task.fields[failed]} failed[/]"), TimeElapsedColumn(),
+                    TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=False)
+
+
+def sweep(
+    study_file: Path = typer.Argument(..., help="A study file with a `sweep:` section, e.g. configs/sweep_payload.yaml."),
+    out: Path = typer.Option(None, "--out", help="The sweep folder (default: results/STUDY_NAME)."),
+    workers: int = typer.Option(None, "--workers", help="Local worker processes (default: the cores)."),
+    scheduler: str = typer.Option(None, "--scheduler",
+                                  help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."),
+    timeseries: bool = typer.Option(False, "--timeseries", help="Also keep each run's time series."),
+) -> None:
+    """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
+
+    Writes OUT/runs.parquet (a dataset, one row per run: swept values, status, reason, solver statistics,
+    metrics), OUT/manifest.json and, for a margin, OUT/margins.parquet. Runs the folder already holds
+    (same study, same variant) are reused, so an interrupted sweep resumes where it stopped. A run that
+    fails is recorded and the sweep goes on. Exit code 1 if a task crashed, 2 for bad input, 130 when
+    interrupted (the finished runs are kept)."""
+    try:
+        plan = load_sweep(study_file)
+        out_dir = check_sweep_dir(out or Path("results") / plan.base.name)
+    except (StudyError, OutputError) as exc:
+        fail(escape(str(exc)))
+    margin = plan.spec.kind == "margin"
+    with _progress() as bar, sigterm_as_interrupt():
+        task = bar.add_task(f"{plan.base.name}: starting the cluster", total=None, failed=0)
+
+        def on_start(to_run: int, reused: int) -> None:
+            what = "probes" if margin else "runs"
+            bar.update(task, total=to_run or None, description=f"{plan.base.name}: {what} ({reused} reused)")
+
+        def on_result(row: dict) -> None:
+            bar.advance(task)
+            if row["status"] != "ok":
+                bar.update(task, failed=bar.tasks[task].fields["failed"] + 1)
+
+        try:
+            runner = run_margin if margin else run_sweep
+            outcome = runner(plan, out_dir, workers=workers, scheduler=scheduler, timeseries=timeseries,
+                             on_start=on_start, on_result=on_result)
+        except SweepError as exc:
+            fail(escape(str(exc)))
+    _print_summary(outcome)
+    if outcome.interrupted:
+        fail(f"interrupted; {outcome.ok + outcome.failed + outcome.error} finished runs were kept in {out_dir}, "
+             f"{outcome.not_run} were not run. Fix: run the same command again to complete", EXIT_INTERRUPTED)
+    if outcome.error:
+        raise typer.Exit(EXIT_FAILED)
+
+
+def _print_summary(outcome) -> None:
+    console.print(f"{outcome.planned} runs planned: {outcome.reused} reused from {outcome.out_dir}, "
+                  f"{outcome.ran} run ({outcome.ok} ok, {outcome.failed} failed, {outcome.error} crashed)"
+                  + (f" in {outcome.wall_time_s:.1f} s" if outcome.ran else ""))
+    if outcome.cluster:
+        c = outcome.cluster
+        console.print(f"cluster: {c.kind} {c.address}, {c.workers} workers x {c.threads_per_worker} thread")
+    for f in outcome.failures[:SHOWN_FAILURES]:
+        console.print(f"[red]point {f['point']} {f['variant']} {f['status']}:[/] {escape(str(f['reason']))}")
+    if len(outcome.failures) > SHOWN_FAILURES:
+        console.print(f"... and {len(outcome.failures) - SHOWN_FAILURES} more (status and reason in runs.parquet)")
+    for line in getattr(outcome, "margin_lines", []):
+        console.print(escape(line))
+    console.print(f"wrote {outcome.out_dir}/ (report: `pm3rrr report {outcome.out_dir}`)")
