@@ -24,6 +24,7 @@ from .sweepstore import SweepStore, check_sweep_dir, finished_runs
 from .sweeptask import error_row, run_task
 
 MAX_WORKERS = 256  # local worker processes at most
+CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler
 
 
 class SweepError(RuntimeError):
@@ -67,7 +68,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     cluster = None
     if scheduler:
         try:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise SweepError(f"cannot reach the dask scheduler at {scheduler} ({exc}). Fix: start it "
                              "(`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "

@@ -1,0 +1,165 @@
+"""Sweeps on a dask LocalCluster of two worker processes: rows equal separate runs, resume,
+failures recorded, interruption keeps finished runs (short horizon: a 0.06 s move, no settling)."""
+import copy
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from pm3rrr.cli.main import app
+from pm3rrr.study import sweeprun
+from pm3rrr.study.sweep import load_sweep
+from pm3rrr.study.sweeprun import dask_client, run_sweep
+from pm3rrr.study.sweepstore import current_table, read_manifest, read_runs
+from pm3rrr.study.sweeptask import metric_column, metric_names
+
+runner = CliRunner()
+SHORT = {"name": "grid", "trajectory": {"kind": "poly9", "duration_s": 0.06},
+         "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001}, "limits": {"max_wall_time_s": 60}}
+GRID = {"grid": {"plant.platform_mass_kg": [0.4, 0.6], "controllers[sp].gains.k_f": [50.0, 70.0]},
+        "variants": ["bs", "sp"]}
+
+
+def _study_file(tmp_path, sweep, name="sweep.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump({**copy.deepcopy(SHORT), "sweep": sweep}, sort_keys=False))
+    return path
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    """One LocalCluster of 2 single-threaded processes for the module (workers load each structure once)."""
+    with dask_client(workers=2) as (client, info):
+        assert info.kind == "local" and info.workers == 2 and info.threads_per_worker == 1
+        assert len(client.scheduler_info()["workers"]) == 2
+        yield info.address
+
+
+@pytest.fixture(scope="module")
+def grid_sweep(tmp_path_factory, scheduler):
+    tmp = tmp_path_factory.mktemp("grid")
+    path = _study_file(tmp, GRID)
+    plan = load_sweep(path)
+    outcome = run_sweep(plan, tmp / "out", scheduler=scheduler)
+    return tmp, path, plan, outcome
+
+
+def test_grid_rows_equal_separate_runs_of_the_same_points(grid_sweep):
+    tmp, _, plan, outcome = grid_sweep
+    assert (outcome.planned, outcome.ok, outcome.failed, outcome.error, outcome.reused) == (8, 8, 0, 0, 0)
+    assert outcome.ran == 6  # bs does not read sp's k_f: its two runs per mass are one task
+    table = current_table(outcome.out_dir)
+    assert len(table) == 8 and set(table["status"]) == {"ok"}
+    assert sorted(zip(table["point"], table["variant"])) == sorted((p, v) for p in range(4) for v in ("bs", "sp"))
+    for point in plan.points:
+        point_file = tmp / f"point{point.index}.yaml"
+        point_file.write_text(yaml.safe_dump(point.study.model_dump(mode="json")))
+        result = runner.invoke(app, ["run", str(point_file), "--out", str(tmp / f"run{point.index}"), "--no-report",
+                                     "--variant", "bs", "--variant", "sp"])
+        assert result.exit_code == 0, result.output
+        metrics = pd.read_parquet(tmp / f"run{point.index}" / "metrics.parquet")
+        assert len(metrics) == 2 * len(metric_names())
+        for variant in ("bs", "sp"):
+            row = table[(table.point == point.index) & (table.variant == variant)].iloc[0]
+            assert row["plant.platform_mass_kg"] == point.values["plant.platform_mass_kg"]
+            for m in metrics[metrics.variant == variant].itertuples():
+                stored = row[metric_column(m.signal, m.metric, m.direction, m.unit)]
+                # the workers' BLAS is single-threaded, this process's is not: LU round-off differs and
+                # grows through the adaptive steps to ~1e-8 (exact equality: the next test)
+                assert stored == pytest.approx(m.value, rel=1e-6, abs=1e-12), (point.index, variant, m)
+    # the points differ: a heavier platform moves the elastic vibration
+    bs = table[table.variant == "bs"].sort_values("point")
+    assert bs["elastic_max_abs_x_m"].nunique() == 2
+
+
+def test_a_row_equals_a_separate_run_exactly_with_the_workers_blas_threads(grid_sweep):
+    tmp, _, plan, outcome = grid_sweep
+    point = plan.points[3]
+    point_file = tmp / "exact.yaml"
+    point_file.write_text(yaml.safe_dump(point.study.model_dump(mode="json")))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    subprocess.run([sys.executable, "-c", "from pm3rrr.cli.main import app; app()", "run", str(point_file), "--out", str(tmp / "exact"),
+                    "--no-report", "--variant", "sp"], env=env, check=True, capture_output=True)
+    metrics = pd.read_parquet(tmp / "exact" / "metrics.parquet")
+    row = current_table(outcome.out_dir).query("point == 3 and variant == 'sp'").iloc[0]
+    for m in metrics.itertuples():
+        assert row[metric_column(m.signal, m.metric, m.direction, m.unit)] == m.value, m
+
+
+def test_manifest_records_the_sweep_the_versions_and_the_cluster(grid_sweep):
+    _, _, plan, outcome = grid_sweep
+    manifest = read_manifest(outcome.out_dir)
+    assert manifest["sweep"]["grid"] == {"plant.platform_mass_kg": [0.4, 0.6], "controllers[sp].gains.k_f": [50.0, 70.0]}
+    assert manifest["cluster"]["workers"] == 2 and manifest["cluster"]["kind"] == "scheduler"
+    assert "dask" in manifest["package_versions"] and "distributed" in manifest["package_versions"]
+    assert len(manifest["planned"]) == 8 and not manifest["interrupted"]
+    parts = list((outcome.out_dir / "runs.parquet").glob("*.parquet"))
+    assert parts and not list((outcome.out_dir / "runs.parquet").glob(".*"))  # no temporary left
+
+
+def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid_sweep, scheduler):
+    tmp, path, plan, first = grid_sweep
+    again = run_sweep(load_sweep(path), first.out_dir, scheduler="tcp://127.0.0.1:1")  # never contacted
+    assert (again.reused, again.ran, again.cluster) == (8, 0, None)
+    wider = copy.deepcopy(GRID)
+    wider["grid"]["plant.platform_mass_kg"] = [0.4, 0.6, 0.8]
+    more = run_sweep(load_sweep(_study_file(tmp, wider, "wider.yaml")), first.out_dir, scheduler=scheduler)
+    assert (more.planned, more.reused, more.ran, more.ok) == (12, 8, 3, 4)
+    table = current_table(first.out_dir)
+    assert len(table) == 12 and table["plant.platform_mass_kg"].max() == 0.8
+    assert len(read_runs(first.out_dir)) == 12  # nothing stored twice
+    result = runner.invoke(app, ["sweep", str(path), "--out", str(first.out_dir)])
+    assert result.exit_code == 0, result.output
+    assert "8 reused" in result.output
+
+
+def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
+    sweep = {"grid": {"limits.max_solver_steps": [20, 100_000], "plant.platform_mass_kg": [0.5, 0.6]},
+             "variants": ["sp"]}
+    outcome = run_sweep(load_sweep(_study_file(tmp_path, sweep)), tmp_path / "out", scheduler=scheduler)
+    assert (outcome.ok, outcome.failed, outcome.error) == (2, 2, 0)
+    table = current_table(tmp_path / "out").sort_values("point")
+    failed = table[table.status == "failed"]
+    assert list(failed["limits.max_solver_steps"]) == [20, 20]
+    assert failed["reason"].str.contains("limits.max_solver_steps").all()
+    assert failed["elastic_max_abs_x_m"].isna().all() and (failed["solver_steps"] > 0).all()
+    ok = table[table.status == "ok"]
+    assert ok["elastic_max_abs_x_m"].notna().all() and ok["reason"].isna().all()
+
+
+def test_an_interruption_keeps_the_finished_runs(tmp_path, scheduler):
+    sweep = {"grid": {"plant.platform_mass_kg": [0.45, 0.55, 0.65]}, "variants": ["bs"]}
+    plan = load_sweep(_study_file(tmp_path, sweep))
+    seen = []
+
+    def interrupt(row):
+        seen.append(row)
+        raise KeyboardInterrupt
+
+    outcome = run_sweep(plan, tmp_path / "out", scheduler=scheduler, on_result=interrupt)
+    assert outcome.interrupted and outcome.ok == 1 and outcome.not_run == 2
+    stored = read_runs(tmp_path / "out")
+    assert list(stored["run_key"]) == [seen[0]["run_key"]]
+    assert read_manifest(tmp_path / "out")["interrupted"]
+    rest = run_sweep(plan, tmp_path / "out", scheduler=scheduler)
+    assert (rest.reused, rest.ran, rest.interrupted) == (1, 2, False)
+    assert len(current_table(tmp_path / "out")) == 3
+
+
+def test_unreachable_scheduler_and_a_folder_of_another_kind_are_refused(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweeprun, "CONNECT_TIMEOUT_S", 0.5)
+    path = _study_file(tmp_path, {"grid": {"plant.platform_mass_kg": [0.45]}, "variants": ["bs"]})
+    result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "a"), "--scheduler", "tcp://127.0.0.1:9"])
+    assert result.exit_code == 2 and "cannot reach the dask scheduler" in result.output and "Fix:" in result.output
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "manifest.json").write_text('{"study": "paper", "study_hash": "x"}')
+    result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "b")])
+    assert result.exit_code == 2 and "not a sweep's manifest" in result.output
+    assert (tmp_path / "b" / "manifest.json").read_text() == '{"study": "paper", "study_hash": "x"}'
+    result = runner.invoke(app, ["sweep", "configs/paper.yaml", "--out", str(tmp_path / "c")])
+    assert result.exit_code == 2 and "has no sweep section" in result.output
