@@ -8,6 +8,8 @@ from rich.markup import escape
 
 from pm3rrr.study.figures import FIGURES, ResultsError
 from pm3rrr.study.report import print_report_tables, write_report
+from pm3rrr.study.sweepreport import sweep_comparison_markdown, write_sweep_report
+from pm3rrr.study.sweepstore import is_sweep_folder
 
 from .common import err_console, fail
 from .plot import RESULTS_DIR, SVG, figure_progress
@@ -22,7 +24,18 @@ def report(
     """Write RESULTS_DIR/report.md and a self-contained RESULTS_DIR/report.html.
 
     Draws the figures first and embeds them; the HTML references nothing outside itself and prints
-    well. The summary comes first: how many of the paper's claims agree, and the main findings."""
+    well. The summary comes first: how many of the paper's claims agree, and the main findings.
+    On a folder of `pm3rrr sweep`: the sweep's tables (metrics against the swept fields, IM's
+    reductions, distributions, margins, where each claim of the paper stops holding) and figures."""
+    if is_sweep_folder(results_dir):
+        try:
+            for path in write_sweep_report(results_dir):
+                typer.echo(f"wrote {path}", err=print_tables)
+            if print_tables:
+                typer.echo(sweep_comparison_markdown(results_dir))
+        except ResultsError as exc:
+            fail(escape(str(exc)))
+        return
     try:
         with err_console.status("figures") as status:  # on stderr: stdout stays for the tables
             paths = write_report(results_dir, svg=svg, progress=figure_progress(status, len(FIGURES)))

@@ -15,8 +15,10 @@ from pm3rrr.study.execution import RunOutcome, run_and_write
 from pm3rrr.study.report import write_report
 from pm3rrr.study.outdir import OutputError, check_output_dir
 from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
+from pm3rrr.study.sweepstore import is_sweep_folder
 from pm3rrr.study.tables import compare_tables, comparison_markdown
 
+from .sweep import compare_sweep
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 
 
@@ -152,6 +154,8 @@ def compare(
     RESULTS_DIR/comparison.md."""
     if output_format not in COMPARE_FORMATS:
         fail(f"--format {output_format!r} is not known. Fix: use one of {', '.join(COMPARE_FORMATS)}")
+    if is_sweep_folder(results_dir):  # a `pm3rrr sweep` folder: its tables as markdown
+        return compare_sweep(results_dir)
     try:
         results = load_results(results_dir)
     except ResultsError as exc:

@@ -12,6 +12,8 @@ from pm3rrr.study.outdir import OutputError
 from pm3rrr.study.spec import StudyError
 from pm3rrr.study.sweep import load_sweep
 from pm3rrr.study.sweeprun import SweepError, run_sweep
+from pm3rrr.study.results import ResultsError, atomic_write_bytes
+from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown
 from pm3rrr.study.sweepstore import check_sweep_dir
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
@@ -86,3 +88,14 @@ def _print_summary(outcome) -> None:
     for line in getattr(outcome, "margin_lines", []):
         console.print(escape(line))
     console.print(f"wrote {outcome.out_dir}/ (report: `pm3rrr report {outcome.out_dir}`)")
+
+
+def compare_sweep(results_dir: Path) -> None:
+    """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
+    try:
+        markdown = sweep_comparison_markdown(results_dir)
+    except ResultsError as exc:
+        fail(escape(str(exc)))
+    typer.echo(markdown)
+    target = atomic_write_bytes(Path(results_dir) / COMPARISON_MD, markdown.encode("utf-8"))
+    typer.echo(f"wrote {target}", err=True)

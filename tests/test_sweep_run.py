@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study import sweeprun
+from pm3rrr.study.margin import run_margin
 from pm3rrr.study.sweep import load_sweep
 from pm3rrr.study.sweeprun import dask_client, run_sweep
 from pm3rrr.study.sweepstore import current_table, read_manifest, read_runs
@@ -163,3 +164,25 @@ def test_unreachable_scheduler_and_a_folder_of_another_kind_are_refused(tmp_path
     assert (tmp_path / "b" / "manifest.json").read_text() == '{"study": "paper", "study_hash": "x"}'
     result = runner.invoke(app, ["sweep", "configs/paper.yaml", "--out", str(tmp_path / "c")])
     assert result.exit_code == 2 and "has no sweep section" in result.output
+
+
+def test_margin_sweep_brackets_the_criterion_and_resumes(tmp_path, scheduler):
+    sweep = {"margin": {"field": "trajectory.displacement[0]", "passes_at": 0.002, "fails_at": 0.03,
+                        "criterion": {"kind": "tracking_error", "threshold_m": 1e-3}, "scale": "linear",
+                        "tolerance": 0.05}, "variants": ["bs"]}
+    plan = load_sweep(_study_file(tmp_path, sweep))
+    outcome = run_margin(plan, tmp_path / "out", scheduler=scheduler)
+    margins = pd.read_parquet(tmp_path / "out" / "margins.parquet")
+    bs = margins.iloc[0]
+    assert bs["status"] == "bracketed" and bs["margin"] < bs["fails_at"]
+    assert (bs["fails_at"] - bs["margin"]) <= 0.05 * bs["fails_at"]
+    table = current_table(tmp_path / "out")
+    assert len(table) == bs["probes"] == outcome.ok
+    worst = table[["tracking_max_abs_run_x_m", "tracking_max_abs_run_y_m"]].max(axis=1)
+    at = dict(zip(table["trajectory.displacement[0]"], worst))
+    assert at[bs["margin"]] <= 1e-3 < at[bs["fails_at"]]
+    # every probe agrees with the bracket: a longer move, a larger error
+    assert all((value <= bs["margin"]) == (error <= 1e-3) for value, error in at.items())
+    again = run_margin(plan, tmp_path / "out", scheduler="tcp://127.0.0.1:1")  # every probe reused
+    assert again.ran == 0 and again.reused == bs["probes"]
+    assert pd.read_parquet(tmp_path / "out" / "margins.parquet").iloc[0]["margin"] == bs["margin"]
