@@ -11,7 +11,7 @@ from pm3rrr.study.margin import run_margin
 from pm3rrr.study.outdir import OutputError
 from pm3rrr.study.spec import StudyError
 from pm3rrr.study.sweep import load_sweep
-from pm3rrr.study.sweeprun import SweepError, run_sweep
+from pm3rrr.study.sweeprun import MAX_WORKERS, SweepError, run_sweep
 from pm3rrr.study.results import ResultsError, atomic_write_bytes
 from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown
 from pm3rrr.study.sweepstore import check_sweep_dir
@@ -42,6 +42,8 @@ def sweep(
     (same study, same variant) are reused, so an interrupted sweep resumes where it stopped. A run that
     fails is recorded and the sweep goes on. Exit code 1 if a task crashed, 2 for bad input, 130 when
     interrupted (the finished runs are kept)."""
+    if workers is not None and not 1 <= workers <= MAX_WORKERS:
+        fail(f"--workers {workers}: use between 1 and {MAX_WORKERS} worker processes")
     try:
         plan = load_sweep(study_file)
         out_dir = check_sweep_dir(out or Path("results") / plan.base.name)

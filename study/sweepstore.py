@@ -36,6 +36,8 @@ MARGINS_FILE = "margins.parquet"
 SWEEP_KIND = "sweep"  # manifest["kind"]; a `pm3rrr run` manifest has none
 REUSED_STATUSES = ("ok", "failed")  # a run that raised ("error") is run again
 SWEEP_PACKAGES = ("dask", "distributed")
+STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "status": "string", "reason": "string",
+                  "worker": "string", "point": "int64"}  # every other column is float64
 
 
 def sweep_versions() -> dict[str, str]:
@@ -136,7 +138,9 @@ class SweepStore:
         for column in self.columns:
             if column not in frame:
                 frame[column] = math.nan
-        frame = frame[self.columns].astype({"reason": "string", "worker": "string", "kind": "string"})
+        # one schema for every part (a column of None alone would be typed null), so the folder
+        # reads as one dataset: pd.read_parquet("runs.parquet")
+        frame = frame[self.columns].astype({c: STRING_COLUMNS.get(c, "float64") for c in self.columns})
         self._parts += 1
         path = self.out_dir / RUNS_DIR / f"part-{self._token}-{self._parts:05d}.parquet"
         sink = pa.BufferOutputStream()

@@ -101,6 +101,8 @@ def test_manifest_records_the_sweep_the_versions_and_the_cluster(grid_sweep):
     assert len(manifest["planned"]) == 8 and not manifest["interrupted"]
     parts = list((outcome.out_dir / "runs.parquet").glob("*.parquet"))
     assert parts and not list((outcome.out_dir / "runs.parquet").glob(".*"))  # no temporary left
+    dataset = pd.read_parquet(outcome.out_dir / "runs.parquet")  # the folder reads as one dataset
+    assert len(dataset) == 8 and dataset["solver_steps"].dtype == float and dataset["reason"].isna().all()
 
 
 def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid_sweep, scheduler):
@@ -186,3 +188,21 @@ def test_margin_sweep_brackets_the_criterion_and_resumes(tmp_path, scheduler):
     again = run_margin(plan, tmp_path / "out", scheduler="tcp://127.0.0.1:1")  # every probe reused
     assert again.ran == 0 and again.reused == bs["probes"]
     assert pd.read_parquet(tmp_path / "out" / "margins.parquet").iloc[0]["margin"] == bs["margin"]
+
+
+def test_report_and_compare_read_a_sweep_folder(grid_sweep):
+    _, _, plan, outcome = grid_sweep
+    folder = outcome.out_dir
+    result = runner.invoke(app, ["report", str(folder)])
+    assert result.exit_code == 0, result.output
+    md = (folder / "report.md").read_text()
+    html = (folder / "report.html").read_text()
+    assert "elastic max_abs x [mm] per point" in md and "The paper's claims across the sweep" in md
+    assert "data:image/png;base64," in html and "http" not in html.split("<body>")[1]
+    assert (folder / "figures" / "sweep_heatmaps.png").stat().st_size > 1000  # a 2-field grid
+    table = current_table(folder)
+    bs = table[(table.point == 0) & (table.variant == "bs")].iloc[0]
+    assert f"{bs['elastic_max_abs_x_m'] * 1e3:.4g}" in md  # the value, in mm
+    result = runner.invoke(app, ["compare", str(folder)])
+    assert result.exit_code == 0 and "sweep tables" in result.output
+    assert (folder / "comparison.md").read_text().strip() in result.output

@@ -126,6 +126,7 @@ def test_sweep_section_does_not_change_the_study_hash(tmp_path):
     ({"grid": {"plant.stiffness_scale": {"logspace": [0.0, 4.0, 3]}}}, ["logspace needs positive"]),
     ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 0]}}}, ["num = 0 values"]),
     ({"grid": {"plant.stiffness_scale": []}}, ["0 values"]),
+    ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 1001]}}}, ["num = 1001 values", "between 1 and 1000"]),
     ({"grid": {"plant.stiffness_scale": [1.0]}, "random": {"samples": 2, "fields": {
         "plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}}}}, ["gives grid, random"]),
     ({"variants": ["bs"]}, ["gives none of grid, random, margin"]),
@@ -199,3 +200,15 @@ def test_schema_and_loader_agree_on_the_sweep_section(case, tmp_path):
     except StudyError:
         loaded = False
     assert loaded is valid
+
+
+def test_worker_count_is_checked_before_anything_runs(tmp_path):
+    from typer.testing import CliRunner
+
+    from pm3rrr.cli.main import app
+
+    path = _write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4]}})
+    for bad in ("0", "257"):
+        result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", bad])
+        assert result.exit_code == 2 and "use between 1 and 256 worker processes" in result.output
+    assert not (tmp_path / "o").exists()
