@@ -359,8 +359,11 @@ def _check_plant_records(data: dict, path: Path) -> None:
                 raise StudyError(_format_validation(path, exc, ("plant", name))) from None
 
 
-def parse_study(data: Any, path: Path | str = "<study>") -> Study:
-    """Validate a mapping as a study; raises :class:`StudyError`."""
+def parse_study(data: Any, path: Path | str = "<study>", check_path: bool = True) -> Study:
+    """Validate a mapping as a study; raises :class:`StudyError`.
+
+    ``check_path=False`` skips the reachability check of the trajectory (a sweep point whose
+    geometry, move and condition limit are the base study's, which was checked)."""
     path = Path(path)
     if not isinstance(data, dict):
         raise StudyError(f"{path}: a study file must be a YAML mapping (key: value), not "
@@ -371,7 +374,8 @@ def parse_study(data: Any, path: Path | str = "<study>") -> Study:
     except ValidationError as exc:
         raise StudyError(_format_validation(path, exc)) from None
     try:
-        check_trajectory_reachable(study)
+        if check_path:
+            check_trajectory_reachable(study)
     except PathError as exc:
         raise StudyError(f"{path}: trajectory: {exc}") from None
     return study

@@ -101,6 +101,17 @@ def _describe(values: dict[str, float]) -> str:
     return ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
 
 
+#: what the trajectory's reachability depends on: the kinematics (geometry), the move, the limit
+PATH_FIELDS = ("plant.base_side_m", "plant.platform_radius_m", "plant.platform_joint_angles_deg",
+               "plant.active_length_m", "plant.passive_length_m", "plant.working_mode", "trajectory.",
+               "condition_limit")
+
+
+def touches_path(path: str) -> bool:
+    """Whether a swept field can change the trajectory check (else the base study's check holds)."""
+    return path.startswith(PATH_FIELDS)
+
+
 def point_study(base: Study, spec: SweepSpec, values: dict[str, float], path: Path | str, index: int) -> Study:
     """The base study with ``values`` set (and, for ``controller_model: nominal``, each controller's
     model pinned to the base plant's values of the swept plant fields); validated like a study file."""
@@ -115,7 +126,7 @@ def point_study(base: Study, spec: SweepSpec, values: dict[str, float], path: Pa
         set_value(data, p, v)
     data["name"] = base.name
     try:
-        return parse_study(data, path)
+        return parse_study(data, path, check_path=any(touches_path(p) for p in values))
     except StudyError as exc:
         detail = str(exc).split("\n", 1)[-1] if "\n" in str(exc) else str(exc)
         raise StudyError(f"{path}: sweep point {index} ({_describe(values)}) is not a valid study:\n{detail}\n"

@@ -126,6 +126,9 @@ def test_sweep_section_does_not_change_the_study_hash(tmp_path):
     ({"grid": {"plant.stiffness_scale": {"logspace": [0.0, 4.0, 3]}}}, ["logspace needs positive"]),
     ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 0]}}}, ["num = 0 values"]),
     ({"grid": {"plant.stiffness_scale": []}}, ["0 values"]),
+    ({"grid": {"plant.passive_length_m": [0.05]}}, ["sweep point 0 (plant.passive_length_m = 0.05)", "trajectory:",
+                                                    "out of reach"]),
+    ({"grid": {"trajectory.displacement[0]": [0.3]}}, ["sweep point 0", "trajectory:"]),
     ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 1001]}}}, ["num = 1001 values", "between 1 and 1000"]),
     ({"grid": {"plant.stiffness_scale": [1.0]}, "random": {"samples": 2, "fields": {
         "plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}}}}, ["gives grid, random"]),
