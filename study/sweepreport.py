@@ -98,6 +98,12 @@ class SweepResults:
         return fields.join(frame).sort_index()
 
 
+def present_pairs(res: "SweepResults") -> list[tuple[str, str]]:
+    """IM against BS and SP where the sweep ran them; else its last variant against its first."""
+    pairs = [p for p in PAIRS if p[0] in res.variants and p[1] in res.variants]
+    return pairs or ([(res.variants[-1], res.variants[0])] if len(res.variants) > 1 else [])
+
+
 def reductions(wide: pd.DataFrame, better: str, baseline: str) -> pd.Series:
     """Reduction of ``better`` against ``baseline`` [%] at each point (NaN where either is missing)."""
     if better not in wide or baseline not in wide:
@@ -129,7 +135,7 @@ def grid_table(res: SweepResults, signal: str, metric: str, direction: str) -> T
     wide = res.wide(signal, metric, direction)
     scale, unit = display(signal, metric, direction)
     variants = [v for v in res.variants if v in wide]
-    pairs = [p for p in PAIRS if p[0] in wide and p[1] in wide]
+    pairs = present_pairs(res)
     rows = []
     for point, row in wide.iterrows():
         rows.append([fmt(row[f]) for f in res.fields] + [fmt(row[v] * scale) for v in variants]
@@ -258,7 +264,7 @@ def fig_metric_vs_field(res: SweepResults) -> bytes:
             if v in wide:
                 axes[0, k].plot(wide[field], wide[v] * scale, marker="o", ms=3, label=v)
         axes[0, k].set_title(metric_label(*h), fontsize=8)
-        for better, baseline in PAIRS:
+        for better, baseline in present_pairs(res):
             axes[1, k].plot(wide[field], reductions(wide, better, baseline), marker="o", ms=3,
                             label=f"{better} vs {baseline}")
         axes[1, k].axhline(0.0, color="k", lw=0.6)
@@ -273,11 +279,12 @@ def fig_metric_vs_field(res: SweepResults) -> bytes:
 
 def fig_heatmaps(res: SweepResults) -> bytes:
     fx, fy = res.fields[:2]
-    fig, axes = plt.subplots(len(PAIRS), len(HEADLINE), figsize=(3.2 * len(HEADLINE), 3.0 * len(PAIRS)),
+    pairs = present_pairs(res)
+    fig, axes = plt.subplots(len(pairs), len(HEADLINE), figsize=(3.2 * len(HEADLINE), 3.0 * len(pairs)),
                              squeeze=False)
     for k, h in enumerate(HEADLINE):
         wide = res.wide(*h)
-        for j, (better, baseline) in enumerate(PAIRS):
+        for j, (better, baseline) in enumerate(pairs):
             grid = wide.assign(r=reductions(wide, better, baseline)).pivot_table(index=fy, columns=fx, values="r")
             ax = axes[j, k]
             image = ax.imshow(grid.to_numpy(), origin="lower", aspect="auto", cmap="RdBu", vmin=-100, vmax=100)
@@ -312,7 +319,7 @@ def sweep_figures(res: SweepResults) -> dict[str, bytes]:
         return {"distributions": fig_distributions(res)}
     if res.kind == "grid" and len(res.fields) == 1:
         return {"metrics_vs_field": fig_metric_vs_field(res)}
-    if res.kind == "grid" and len(res.fields) >= 2:
+    if res.kind == "grid" and len(res.fields) >= 2 and present_pairs(res):
         return {"metrics_vs_field": fig_metric_vs_field(res), "heatmaps": fig_heatmaps(res)}
     return {}
 

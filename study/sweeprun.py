@@ -81,8 +81,8 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         n = workers or default_workers()
         if not 1 <= n <= MAX_WORKERS:
             raise SweepError(f"--workers {n}: use between 1 and {MAX_WORKERS} worker processes")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
+                               dashboard_address=":0")  # a free port: two sweeps at once do not clash
         client = Client(cluster)
         cluster_info = ClusterInfo("local", cluster.scheduler_address, n, 1)
     try:

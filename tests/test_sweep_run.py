@@ -124,7 +124,8 @@ def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid
 def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
     sweep = {"grid": {"limits.max_solver_steps": [20, 100_000], "plant.platform_mass_kg": [0.5, 0.6]},
              "variants": ["sp"]}
-    outcome = run_sweep(load_sweep(_study_file(tmp_path, sweep)), tmp_path / "out", scheduler=scheduler)
+    outcome = run_sweep(load_sweep(_study_file(tmp_path, sweep)), tmp_path / "out", scheduler=scheduler,
+                        timeseries=True)
     assert (outcome.ok, outcome.failed, outcome.error) == (2, 2, 0)
     table = current_table(tmp_path / "out").sort_values("point")
     failed = table[table.status == "failed"]
@@ -133,6 +134,11 @@ def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
     assert failed["elastic_max_abs_x_m"].isna().all() and (failed["solver_steps"] > 0).all()
     ok = table[table.status == "ok"]
     assert ok["elastic_max_abs_x_m"].notna().all() and ok["reason"].isna().all()
+    series = sorted((tmp_path / "out" / "timeseries").glob("*.parquet"))  # --timeseries: the ok runs only
+    assert [p.name for p in series] == sorted(f"sp-{k[:16]}.parquet" for k in ok["run_key"])
+    frame = pd.read_parquet(series[0])
+    assert frame["error_x_m"].abs().max() == pytest.approx(
+        ok[ok.run_key.str.startswith(series[0].stem[3:])]["tracking_max_abs_run_x_m"].iloc[0], rel=1e-12)
 
 
 def test_an_interruption_keeps_the_finished_runs(tmp_path, scheduler):
