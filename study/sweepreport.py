@@ -173,8 +173,17 @@ def reduction_percentile_table(res: SweepResults) -> Table:
 
 
 def _where(res: SweepResults, wide: pd.DataFrame, points) -> str:
-    """The field values of ``points`` in a few words (one field: its values; more: each point's)."""
+    """The field values of ``points`` in a few words (one field: its values; a random sweep: the field
+    whose values differ most between those points and the others; a grid: each point's)."""
     rows = wide.loc[list(points), res.fields]
+    if res.kind == "random":
+        others = wide.drop(index=list(points))[res.fields]
+        spread = wide[res.fields].std().replace(0.0, math.nan)
+        shift = ((rows.median() - others.median()) / spread).abs().dropna()
+        if len(others) and len(shift):
+            f = shift.idxmax()
+            return (f"{len(rows)} samples; {f} differs most there: median {fmt(rows[f].median())} "
+                    f"against {fmt(others[f].median())} where it holds")
     if len(res.fields) == 1:
         values = [fmt(v) for v in rows[res.fields[0]]]
         return f"{res.fields[0]} = " + ", ".join(values[:12]) + (f" and {len(values) - 12} more" if len(values) > 12

@@ -212,3 +212,20 @@ def test_report_and_compare_read_a_sweep_folder(grid_sweep):
     result = runner.invoke(app, ["compare", str(folder)])
     assert result.exit_code == 0 and "sweep tables" in result.output
     assert (folder / "comparison.md").read_text().strip() in result.output
+
+
+def test_a_monte_carlo_sweep_reports_percentiles_and_claims(tmp_path, scheduler):
+    sweep = {"random": {"samples": 3, "seed": 5, "fields": {"plant.platform_mass_kg": {
+        "distribution": "uniform", "spread": 0.1}}}, "controller_model": "nominal", "variants": ["bs", "sp"]}
+    plan = load_sweep(_study_file(tmp_path, sweep))
+    outcome = run_sweep(plan, tmp_path / "out", scheduler=scheduler)
+    assert outcome.ok == 6
+    result = runner.invoke(app, ["report", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "Distribution over the samples" in md and "| p5 | p25 | p50 | p75 | p95 |" in md
+    assert (tmp_path / "out" / "figures" / "sweep_distributions.png").is_file()
+    table = current_table(tmp_path / "out")
+    sp = table[table.variant == "sp"]["elastic_max_abs_x_m"].to_numpy() * 1e3
+    median_row = next(line for line in md.splitlines() if line.startswith("| elastic max_abs x [mm] | sp | 3 |"))
+    assert f"{np.percentile(sp, 50):.4g}" in median_row.split("|")[6]
