@@ -12,16 +12,17 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pm3rrr.study.execution import RunOutcome, run_and_write
-from pm3rrr.study.report import write_report
-from pm3rrr.study.outdir import OutputError, check_output_dir
-from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
-from pm3rrr.study.tables import compare_tables, comparison_markdown
-
 from pm3rrr.study.compiled import CompileError
+from pm3rrr.study.execution import RunOutcome, run_and_write
+from pm3rrr.study.outdir import OutputError, check_output_dir
+from pm3rrr.study.report import write_report
+from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
+from pm3rrr.study.sweepstore import is_sweep_folder
+from pm3rrr.study.tables import compare_tables, comparison_markdown
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 from .compile import compile_variants
+from .sweep import compare_sweep
 
 
 #: the most worker processes `pm3rrr run` starts (each holds its variants' functions, ~0.3 GB for im)
@@ -169,6 +170,8 @@ def compare(
     RESULTS_DIR/comparison.md."""
     if output_format not in COMPARE_FORMATS:
         fail(f"--format {output_format!r} is not known. Fix: use one of {', '.join(COMPARE_FORMATS)}")
+    if is_sweep_folder(results_dir):  # a `pm3rrr sweep` folder: its tables as markdown
+        return compare_sweep(results_dir)
     try:
         results = load_results(results_dir)
     except ResultsError as exc:
