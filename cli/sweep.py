@@ -7,6 +7,7 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from pm3rrr.study.compiled import CompileError
 from pm3rrr.study.margin import run_margin
 from pm3rrr.study.outdir import OutputError
 from pm3rrr.study.spec import StudyError
@@ -17,6 +18,7 @@ from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown
 from pm3rrr.study.sweepstore import check_sweep_dir
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
+from .compile import compile_variants
 
 SHOWN_FAILURES = 10
 
@@ -34,6 +36,9 @@ def sweep(
     scheduler: str = typer.Option(None, "--scheduler",
                                   help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."),
     timeseries: bool = typer.Option(False, "--timeseries", help="Also keep each run's time series."),
+    compile_first: bool = typer.Option(True, "--compile/--no-compile",
+                                       help="Compile the variants' closed loops to C first (gcc -O2, cached, about a "
+                                       "minute once; every run then solves about twice as fast). Local cluster only."),
 ) -> None:
     """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
 
@@ -49,6 +54,11 @@ def sweep(
         out_dir = check_sweep_dir(out or Path("results") / plan.base.name)
     except (StudyError, OutputError) as exc:
         fail(escape(str(exc)))
+    if compile_first and scheduler is None:  # a remote cluster's workers need not share this cache
+        try:
+            compile_variants(plan.base, None)
+        except CompileError as exc:
+            console.print(f"[yellow]warning:[/] {escape(str(exc))}; the runs are interpreted")
     margin = plan.spec.kind == "margin"
     with _progress() as bar, sigterm_as_interrupt():
         task = bar.add_task(f"{plan.base.name}: starting the cluster", total=None, failed=0)
