@@ -68,15 +68,21 @@ def leg_geometry(d: DerivedPlant, pose, curvature) -> LegGeometry:
     gamma_i = atan2(phi_l m_i, l1) ahead of the motor, and at distance l2 from C_i.
     With ``curvature = 0`` this is the rigid inverse kinematics.
     """
+    return leg_geometry_at_tips(d, pose, [d.l1_m] * 3, [d.tip_shape_m2 * curvature[i] for i in range(3)])
+
+
+def leg_geometry_at_tips(d: DerivedPlant, pose, axial, lateral) -> LegGeometry:
+    """:func:`leg_geometry` for tips anywhere: tip i at (axial_i, lateral_i) [m] in the frame turning
+    with theta_i (the paper's (l1, phi_l m_i); a richer plant's foreshortened, many-mode tip)."""
     joints = platform_joints(d, pose)
     thetas, elbows, cosines = [], [], []
     for i in range(3):
         a = _column(d.base_joints_m[i])
         diff = ca.transpose(joints[i, :]) - a
         dist = ca.norm_2(diff)
-        tip = d.tip_shape_m2 * curvature[i]
-        rho = ca.sqrt(d.l1_m**2 + tip**2)
-        gamma = ca.atan2(tip, d.l1_m)
+        tip = lateral[i]
+        rho = ca.sqrt(axial[i]**2 + tip**2)
+        gamma = ca.atan2(tip, axial[i])
         cosine = (rho**2 + dist**2 - d.l2_m**2) / (2 * rho * dist)
         chi = ca.atan2(diff[1], diff[0]) + d.sigma[i] * ca.acos(cosine)
         thetas.append(chi - gamma)

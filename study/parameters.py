@@ -16,6 +16,8 @@ import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from .modes import MAX_MODES_PER_LINK
+
 Source = Literal["paper", "assumed", "user"]
 
 
@@ -32,7 +34,7 @@ def _split_sourced(data: Any) -> tuple[dict, dict]:
     """Turn ``{name: Sourced-or-number}`` into plain values and a provenance map."""
     values, sources = {}, {}
     for key, item in data.items():
-        if isinstance(item, dict) and "value" in item:
+        if isinstance(item, dict) and "value" in item and key not in STRUCTURE_FIELDS:  # options are plain
             s = Sourced.model_validate(item)
             values[key], sources[key] = s.value, s.source
         else:
@@ -64,6 +66,11 @@ class PlantParameters(BaseModel):
     structural_damping_ratio: float = Field(0.0, ge=0, description="zeta_s of each clamped link")
     joint_friction_nm_s_per_rad: float = Field(0.0, ge=0, description="viscous motor friction b_theta")
     stiffness_scale: float = Field(1.0, gt=0, description="multiplies k_s (rigid-limit studies)")
+    # the plant's structure (not numbers of the parameter vector): the richer plant of docs/fidelity.md
+    modes_per_link: int = Field(1, ge=1, le=MAX_MODES_PER_LINK, description="assumed modes per active link "
+                                "(1: the paper's psi; more: a Rayleigh-Ritz polynomial basis, docs/model.md)")
+    foreshortening: bool = Field(False, description="the active links' axial shortening at the elbow, "
+                                 "1/2 int w'^2 ds, and its geometric stiffening, to second order")
 
     # provenance of each value; filled from the YAML, not a physical parameter
     sources: dict[str, Source] = Field(default_factory=dict, exclude=False)
@@ -101,6 +108,9 @@ class PlantParameters(BaseModel):
         """A validated copy with some values changed (e.g. ``stiffness_scale=1e6``)."""
         return PlantParameters.model_validate({**self.model_dump(), **changes})
 
+
+#: Fields that set the plant's structure (its state size and equations), not numbers of the vector.
+STRUCTURE_FIELDS = ("modes_per_link", "foreshortening")
 
 #: Order of the physical parameters in the vector form (CasADi functions and FMUs take it as input).
 VECTOR_FIELDS: tuple[tuple[str, int], ...] = (

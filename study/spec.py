@@ -19,7 +19,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 from pydantic_core import PydanticCustomError
 
 from .kinematics import DEFAULT_CONDITION_LIMIT
-from .parameters import PlantParameters, Source
+from .parameters import STRUCTURE_FIELDS, PlantParameters, Source
 from .solver import SolverLimits
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .pathcheck import PathError, check_trajectory_reachable
@@ -113,7 +113,7 @@ def _plant_field(name: str) -> Any:
     return Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
 
 
-PLANT_FIELDS = tuple(n for n in PlantParameters.model_fields if n != "sources")
+PLANT_FIELDS = tuple(n for n in PlantParameters.model_fields if n != "sources" and n not in STRUCTURE_FIELDS)
 
 #: ``{value, source, note}`` record of each plant parameter, with that parameter's type and bounds.
 PLANT_RECORDS: dict[str, type[BaseModel]] = {
