@@ -1,7 +1,9 @@
 """The closed loop: plant, sensors and controller wired by port name (SPEC 2.5, 4, 8).
 
-State (x, xhat): the plant's 12 states and the observer's 6.  The controller sees
-only theta, theta_dot and m (and, in the "observer off" ablation, the true mdot).
+State (x, xhat): the plant's 12 states (6 + 6 n with n modes per link) and the observer's 6.
+The controller sees only theta, theta_dot and the strain gauges' m (and, in the "observer off"
+ablation, their rate); on a richer plant m is the curvature at the gauge read as the one-mode
+coordinate (:func:`~pm3rrr.study.plant.gauge_readings`), so the wiring is the same for every plant.
 Its rigid forward kinematics starts Newton from the plant pose p: only a start
 value within a few mm of the answer; the converged eta depends on theta alone.
 The Jacobian is the chain rule over the plant's and the controller's Jacobians
@@ -49,5 +51,5 @@ def initial_state(study: Study, spec: ControllerSpec, kinematics: Kinematics,
     initial observer rule of :func:`~pm3rrr.study.controller.initial_observer_state` reads it)."""
     pose = study.trajectory.build().evaluate([0.0])[0, 0]
     kinematics.check_pose(pose)
-    x0 = rest_state(pose)
+    x0 = rest_state(pose, study.plant.modes_per_link)
     return np.concatenate([x0, initial_observer_state(spec.kind, np.asarray(xf1_measured_at(x0), float).ravel())])
