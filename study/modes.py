@@ -8,7 +8,7 @@ power of l1, and a symbolic l1 works as well as a numeric one):
 * P_2, P_3, P_4 from xi^3, xi^4, xi^5 by Gram-Schmidt in the strain-energy inner product
   <f, g> = int f'' g'' dxi, each scaled to int P_k''^2 dxi = 1/3 like P_1.
 
-The spaces span{P_1..P_n} = span{xi^2..xi^(n+1)} are nested, so the Rayleigh-Ritz
+The spaces span{P_1..P_n} (= span{xi^2..xi^(n+1)} for n >= 2) are nested, so the Rayleigh-Ritz
 frequencies fall monotonically towards the Euler-Bernoulli values as modes are added, and the
 strain energy stays 1/2 k_s sum_k a_ik^2 with the paper's k_s = E I l1 / 3 for every mode.
 The amplitudes a_ik carry the unit 1/m (a_i1 is the root curvature when n = 1).

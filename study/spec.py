@@ -19,6 +19,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_mode
 from pydantic_core import PydanticCustomError
 
 from .kinematics import DEFAULT_CONDITION_LIMIT
+from .modes import MAX_MODES_PER_LINK
 from .parameters import STRUCTURE_FIELDS, PlantParameters, Source
 from .solver import SolverLimits
 from .studyfile import StudyFileError, read_study_data, short_repr
@@ -29,6 +30,7 @@ _STRICT = ConfigDict(extra="forbid")
 NAME_PATTERN = r"^[A-Za-z0-9_\-]+$"
 MAX_NAME_LENGTH = 64  # names become file and folder names
 MIN_WINDOW_SAMPLES = 10  # output samples in [0, t_d] needed for meaningful metrics
+MAX_PLANT_VARIANTS = 12  # plants of one fidelity study (each runs every controller)
 
 
 def _rule(field: str, problem: str, fix: str) -> PydanticCustomError:
@@ -213,6 +215,16 @@ class ComparisonSpec(BaseModel):
     baseline: str
 
 
+class PlantVariantSpec(BaseModel):
+    """A plant structure to run every controller on (`pm3rrr fidelity`, docs/fidelity.md)."""
+
+    model_config = _STRICT
+    name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH, description="names the results subfolder")
+    label: str = ""
+    modes_per_link: int = Field(1, ge=1, le=MAX_MODES_PER_LINK, description="assumed modes per active link")
+    foreshortening: bool = Field(False, description="the links' second-order axial shortening at the elbow")
+
+
 def _default_controllers() -> list[ControllerSpec]:
     return [
         ControllerSpec(name="bs", kind="bs", label="backstepping (rigid model)"),
@@ -233,13 +245,17 @@ class Study(BaseModel):
     condition_limit: float = Field(DEFAULT_CONDITION_LIMIT, gt=1,
                                    description="largest acceptable cond(dtheta/deta) along the trajectory")
     limits: LimitsSpec = Field(default_factory=LimitsSpec, description="bounds on the work of one run")
+    plants: list[PlantVariantSpec] = Field(default_factory=list, max_length=MAX_PLANT_VARIANTS,
+                                           description="plant structures `pm3rrr fidelity` runs every controller "
+                                           "on (empty: the plant above alone)")
 
     @model_validator(mode="after")
     def _names_are_consistent(self) -> "Study":
         names = [c.name for c in self.controllers]
-        dup = {n for n in names if names.count(n) > 1}
-        if dup:
-            raise _rule("controllers", f"names must be unique; repeated: {sorted(dup)}", "rename the copies")
+        for field, given in (("controllers", names), ("plants", [p.name for p in self.plants])):
+            dup = {n for n in given if given.count(n) > 1}
+            if dup:
+                raise _rule(field, f"names must be unique; repeated: {sorted(dup)}", "rename the copies")
         for i, comp in enumerate(self.comparisons):
             for side in ("better", "baseline"):
                 if getattr(comp, side) not in names:
@@ -284,7 +300,14 @@ class Study(BaseModel):
 
     def digest(self) -> str:
         """SHA-256 of the canonical JSON of the study (what the results depend on; the limits do not)."""
-        text = json.dumps(self.model_dump(mode="json", exclude={"limits"}), sort_keys=True)
+        data = self.model_dump(mode="json", exclude={"limits"})
+        # options added later leave the hash of a study that does not use them as it was
+        if not data["plants"]:
+            del data["plants"]
+        for field in STRUCTURE_FIELDS:
+            if data["plant"][field] == PlantParameters.model_fields[field].default:
+                del data["plant"][field]
+        text = json.dumps(data, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
 
     def output_times(self) -> np.ndarray:
