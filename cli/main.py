@@ -9,6 +9,7 @@ import typer
 from pm3rrr.study.spec import study_json_schema
 
 from . import compile as compile_cmd
+from . import fidelity as fidelity_cmd
 from . import fmu, model, run
 from . import plot, report
 from .common import DEBUG, GuardedGroup
@@ -31,6 +32,7 @@ app.command("compare")(run.compare)
 app.command("plot")(plot.plot)
 app.command("report")(report.report)
 app.command("compile")(compile_cmd.compile_)
+app.command("fidelity")(fidelity_cmd.fidelity)
 
 
 def package_version() -> str:

@@ -37,6 +37,8 @@ def _split_sourced(data: Any) -> tuple[dict, dict]:
         if isinstance(item, dict) and "value" in item and key not in STRUCTURE_FIELDS:  # options are plain
             s = Sourced.model_validate(item)
             values[key], sources[key] = s.value, s.source
+        elif key in STRUCTURE_FIELDS:  # the plant's structure, not a number with a provenance
+            values[key] = item
         else:
             values[key], sources[key] = item, "user"
     return values, sources
