@@ -5,7 +5,8 @@ plant state through the plant's motor map), m, its observer state and the plant 
 start of its rigid FK (so there is no discrete memory), and the true mdot (read only by the
 observer-off ablation); its torque, plus an optional disturbance input per motor, drives the plant.
 
-States: the plant's 12 and the observer's 6.  Parameters: the plant's physical parameters (fixed),
+States: the plant's 12 (6 + 6 n with n modes per link; the controller reads its strain gauges) and the
+observer's 6.  Parameters: the plant's physical parameters (fixed),
 then the controller's tunable vector (gains tunable; trajectory and controller-model parameters
 fixed).  The plant starts at rest at the trajectory start (``trajectory_start``), straight links,
 the observer per SPEC 4.  Co-Simulation integrates each communication step with internal Radau IIA
@@ -17,7 +18,7 @@ import casadi as ca
 
 from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller, initial_observer_state
 from pm3rrr.study.parameters import N_PARAMETERS
-from pm3rrr.study.plant import PLANT_STATES, PlantModel
+from pm3rrr.study.plant import PlantModel, gauge_readings, plant_states
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
@@ -29,7 +30,6 @@ from .units import unit_of_name
 
 CLOSEDLOOP_MAX_SUBSTEP_S = 5e-5
 CLOSEDLOOP_STEP_SIZE_S = 1e-3
-N_PLANT_STATES = 12
 
 #: the outputs the study's time-series table is made of (fmu.cosim.to_timeseries)
 TIMESERIES_OUTPUTS = (
@@ -75,16 +75,19 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}"),
     ]
     outputs = [v for block in output_blocks for v in block]
-    states = ([Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in PLANT_STATES]
+    n, n_q = plant.modes_per_link, plant.n_q  # the study's plant structure: 2 n_q plant states
+    n_plant_states = 2 * n_q
+    states = ([Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in plant_states(n)]
               + [Variable(s.name, s.description + (XF2_UNIT if "xf2" in s.name else ""),
                           "N.m2" if "xf1" in s.name else "", nominal=s.typical) for s in OBSERVER_STATES])
 
-    n_y = N_PLANT_STATES + N_OBSERVER
+    n_y = n_plant_states + N_OBSERVER
     t, y, u, p, d = standard_symbols((n_y, len(inputs), len(parameters), 0))
     physical, pc = p[:N_PARAMETERS], p[N_PARAMETERS:]
-    x, xhat = y[:N_PLANT_STATES], y[N_PLANT_STATES:]
+    x, xhat = y[:n_plant_states], y[n_plant_states:]
     theta, theta_dot = plant.motor_function(x, physical)
-    outs = dict(zip(OUTPUT_NAMES, ctrl.function(t, theta, theta_dot, x[3:6], xhat, x[0:3], x[9:12], pc)))
+    gauges, gauge_rates = gauge_readings(x[3:n_q], n), gauge_readings(x[n_q + 3:], n)  # the strain gauges
+    outs = dict(zip(OUTPUT_NAMES, ctrl.function(t, theta, theta_dot, gauges, xhat, x[0:3], gauge_rates, pc)))
     xdot = plant.rhs(x, outs["tau"] + u, physical)
     ydot = ca.vertcat(xdot, outs["xhat_dot"])
     start_at = index["trajectory_start[1]"]
@@ -92,14 +95,14 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     disp = p[index["trajectory_displacement[1]"]:index["trajectory_displacement[1]"] + 3]
     ref = reference_expressions(t, start, disp, p[index["trajectory_duration_s"]])[0]
     pose, eta = x[0:3], outs["eta"]
-    values = [pose, ref, pose - eta, pose - ref, outs["tau"], x[3:6], x[9:12], theta, theta_dot, eta, outs["tau0"],
+    values = [pose, ref, pose - eta, pose - ref, outs["tau"], gauges, gauge_rates, theta, theta_dot, eta, outs["tau0"],
               outs["tau2"], outs["tauf"], outs["xf1"], outs["xf2"], outs["xf1_measured"], outs["manifold_curvature"]]
     y_out = ca.vertcat(*values)
     first_measured = sum(len(b) for b in output_blocks[:15])
 
     def initial(core, t, y, u, p, d):
         """At rest at the trajectory start, straight links; the observer by the one initial rule."""
-        x0 = ca.vertcat(p[start_at:start_at + 3], ca.MX.zeros(9))
+        x0 = ca.vertcat(p[start_at:start_at + 3], ca.MX.zeros(n_plant_states - 3))
         out0 = core(t, ca.vertcat(x0, ca.MX.zeros(N_OBSERVER)), u, p, d)[1]
         return ca.vertcat(x0, initial_observer_state(spec.kind, out0[first_measured:first_measured + 3])), ca.MX(0, 1)
 

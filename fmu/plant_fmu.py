@@ -1,5 +1,8 @@
 """The plant FMU: the flexible 3RRR of ``study/plant.py`` (SPEC 2), torques in, sensors and pose out.
 
+Its structure is the study's plant (``plant.modes_per_link`` and ``plant.foreshortening``): the states
+are the plant's (:func:`~pm3rrr.study.plant.plant_states`), and m, mdot are the strain gauges' readings
+(:func:`~pm3rrr.study.plant.gauge_readings`), as the controllers read them.
 Parameters: the plant's physical parameters (``PlantParameters`` vector, fixed) and the initial pose
 (at rest, straight links, SPEC 2.3).  Inputs: the joint torques.  Outputs: theta, theta_dot, m, mdot,
 the platform pose p, the rigid pose eta = FK_rigid(theta) (unrolled Newton started from the last
@@ -12,7 +15,7 @@ import casadi as ca
 
 from pm3rrr.study import kinematics
 from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
-from pm3rrr.study.plant import PLANT_STATES, PlantModel, symbolic_parameters
+from pm3rrr.study.plant import PLANT_OUTPUTS, PlantModel, gauge_readings, plant_description, plant_states, symbolic_parameters
 from pm3rrr.study.spec import Study
 
 from .bounds import POSE_BOUNDS, plant_bounds
@@ -47,6 +50,12 @@ def plant_parameter_variables(params: PlantParameters, prefix: str = "") -> list
     return out
 
 
+def _description(port: str) -> str:
+    """The FMU variable's description: the plant system's port's (one fact, one place), leg as {i}."""
+    signal = next(p for p in PLANT_OUTPUTS if p.name == port).signals[0]
+    return signal.description.replace("link 1", "link {i}")
+
+
 def plant_definition(study: Study) -> FmuDefinition:
     """The plant FMU of a study (its plant parameters and the trajectory's start pose as start values)."""
     plant = PlantModel(study.plant, condition_limit=study.condition_limit, tunable=True)
@@ -61,16 +70,17 @@ def plant_definition(study: Study) -> FmuDefinition:
     outputs = (
         vector_variables("theta", "rad", "motor angle of leg {i}")
         + vector_variables("theta_dot", "rad/s", "motor rate of leg {i}")
-        + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)")
-        + vector_variables("m_dot", "1/(m.s)", "root curvature rate of active link {i}")
+        + vector_variables("m", "1/m", _description("m"))
+        + vector_variables("m_dot", "1/(m.s)", _description("m_dot"))
         + pose_variables("pose", "platform pose p")
         + pose_variables("eta", "rigid pose FK_rigid(theta)")
         + pose_variables("elastic", "elastic displacement p - eta")
     )
-    states = [Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in PLANT_STATES]
+    n, n_q = plant.modes_per_link, plant.n_q
+    states = [Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in plant_states(n)]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
-    t, x, u, p, d = standard_symbols((12, 3, len(parameters), 3))
+    t, x, u, p, d = standard_symbols((2 * n_q, 3, len(parameters), 3))
     physical = p[:N_PARAMETERS]
     theta_fn = ca.Function("motor", [plant.state, plant.param_symbols], [plant.terms.theta, plant.terms.theta_dot])
     fk_params, fk_derived = symbolic_parameters()
@@ -79,18 +89,20 @@ def plant_definition(study: Study) -> FmuDefinition:
     fk = ca.Function("fk_rigid", [theta_sym, guess_sym, fk_params], [eta_expr])
     theta, theta_dot = theta_fn(x, physical)
     eta = fk(theta, d, physical)
-    y = ca.vertcat(theta, theta_dot, x[3:6], x[9:12], x[0:3], eta, x[0:3] - eta)
+    y = ca.vertcat(theta, theta_dot, gauge_readings(x[3:n_q], n), gauge_readings(x[n_q + 3:], n), x[0:3], eta,
+                   x[0:3] - eta)
 
     def initial(core, t, x, u, p, d):  # at rest at the initial pose, straight links: eta = p
         pose0 = p[N_PARAMETERS:N_PARAMETERS + 3]
-        return ca.vertcat(pose0, ca.MX.zeros(9)), pose0
+        return ca.vertcat(pose0, ca.MX.zeros(2 * n_q - 3)), pose0
 
     functions = make_functions("pm3_plant_", (t, x, u, p, d), xdot=plant.rhs(x, u, physical),
                                jac=plant.rhs_jacobian(x, u, physical)[0], y=y, d_next=eta, initial=initial,
                                output_derivatives=True)
     return FmuDefinition(
         identifier="plant", model_name=f"pm3rrr_{study.name}_plant",
-        description=f"Flexible-link planar 3RRR manipulator (study {study.name}): joint torques in, motor "
+        description=f"Flexible-link planar 3RRR manipulator ({plant_description(study.plant)}; study {study.name}): "
+                    "joint torques in, motor "
                     "angles, curvatures, platform pose, rigid pose and elastic displacement out",
         parameters=parameters, inputs=inputs, outputs=outputs, states=states, memory=memory,
         functions=functions, max_substep_s=PLANT_MAX_SUBSTEP_S, stop_time_s=study.simulation.t_stop_s,

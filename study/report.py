@@ -387,6 +387,20 @@ def figure_caption(results: Results, name: str) -> str:
     return captions.get(name, name)
 
 
+def _richer_plant_sentence(plant: dict) -> str:
+    """What this study's plant adds to the paper's (docs/fidelity.md), or nothing for the paper's plant."""
+    n, fs = int(plant.get("modes_per_link", 1)), bool(plant.get("foreshortening", False))
+    if n == 1 and not fs:
+        return ""
+    parts = [f"{n} assumed modes per link (a polynomial Rayleigh–Ritz basis whose first mode is the paper's ψ)"] \
+        if n > 1 else []
+    parts += ["the links' foreshortening (the elbow moves inward by ½∫w′² ds) and its geometric stiffening, to "
+              "second order"] if fs else []
+    return (" This study's plant is richer than the paper's and than the controllers' model: it has "
+            + " and ".join(parts) + "; the controllers keep their one-mode model and read the strain gauges at the "
+            "links' roots (docs/fidelity.md).")
+
+
 def methods_paragraphs(results: Results) -> list[str]:
     definition = results.manifest.get("study_definition") or {}
     sim = definition.get("simulation") or {}
@@ -401,7 +415,7 @@ def methods_paragraphs(results: Results) -> list[str]:
         "The plant's coordinates are q = (p, m), p = (x, y, φ) the platform pose; the motor angles follow from q by "
         "the flexible inverse kinematics. The equations of motion come from one Lagrangian (hubs, bending links, "
         "passive bars, platform; strain energy ½ k_s Σ m_i²) by automatic differentiation. The controllers measure "
-        "θ, θ̇ and m, never p.",
+        "θ, θ̇ and m, never p." + _richer_plant_sentence(definition.get("plant") or {}),
         f"Trajectory: {traj.get('kind', MISSING)} rest-to-rest move by {traj.get('displacement', MISSING)} (m, m, "
         f"rad) in t_d = {fmt(traj.get('duration_s'))} s, then a hold. Controllers: bs = backstepping on the rigid "
         "model (τ0, eq. 20); sp = τ0 + τf (sliding mode, eq. 49, on high-gain observer estimates, eq. 39); im = "

@@ -256,6 +256,10 @@ class Study(BaseModel):
             dup = {n for n in given if given.count(n) > 1}
             if dup:
                 raise _rule(field, f"names must be unique; repeated: {sorted(dup)}", "rename the copies")
+        for i, plant in enumerate(self.plants):  # each plant runs as the study "<name>_<plant>"
+            if len(self.name) + 1 + len(plant.name) > MAX_NAME_LENGTH:
+                raise _rule(f"plants.{i}.name", f"'{self.name}_{plant.name}' (the study on this plant) is longer "
+                            f"than {MAX_NAME_LENGTH} characters", "use a shorter plant or study name")
         for i, comp in enumerate(self.comparisons):
             for side in ("better", "baseline"):
                 if getattr(comp, side) not in names:

@@ -86,7 +86,7 @@ def _open_loop(plant, scale, t_stop=0.01):
     x0 = plant.rest_state(plant.derived.home_pose)
     typical = np.r_[[1e-3] * 3, [0.1] * plant.n_elastic, [1.0] * 3, [10.0] * plant.n_elastic]
     return simulate_open_loop(plant, _torque(scale), x0, t_stop, t_eval=grid, rtol=1e-10,
-                              atol=1e-10 * scale * typical).x
+                              atol=1e-10 * scale * typical, method="LSODA").x
 
 
 def test_small_amplitudes_follow_the_linear_model(rich, rng):
