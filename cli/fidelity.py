@@ -17,6 +17,8 @@ def fidelity(
     study_file: Path = typer.Argument(..., help="A study file with a `plants` list, e.g. configs/fidelity.yaml."),
     out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
     variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
+    plant: list[str] = typer.Option(None, "--plant", help="Run only this plant of `plants` (repeatable); the summary "
+                                    "covers every plant folder in OUT."),
     report: bool = typer.Option(True, "--report/--no-report", help="Also write each plant's report.md and report.html."),
 ) -> None:
     """Run every controller variant on each plant of the study's `plants` list.
@@ -34,6 +36,10 @@ def fidelity(
     for name in variant or []:
         if name not in known:
             fail(escape(f"{study_file}: --variant {name!r} is not a controller of this study. Fix: use one of {known}"))
+    plants = [p.name for p in study.plants]
+    for name in plant or []:
+        if name not in plants:
+            fail(escape(f"{study_file}: --plant {name!r} is not one of the study's plants. Fix: use one of {plants}"))
     started = time.perf_counter()
 
     def progress(plant: str, name: str, event: str) -> None:
@@ -42,7 +48,7 @@ def fidelity(
     try:
         with sigterm_as_interrupt():
             outcome = run_fidelity(study, out or Path("results") / study.name, study_file, variant,
-                                   progress=progress, report=report)
+                                   plants=plant or None, progress=progress, report=report)
     except OutputError as exc:
         fail(escape(str(exc)))
     failed = [f"{plant}/{r.name}" for plant, o in outcome.outcomes.items() for r in o.runs if r.status != "ok"]

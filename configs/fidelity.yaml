@@ -39,6 +39,9 @@ simulation:
   rtol: 1.0e-6
   atol_scale: 1.0e-6
 
+limits:
+  max_wall_time_s: 3600   # im on the three-mode plants takes over 600 s on a busy 2-core machine
+
 controllers:
   - name: bs
     kind: bs

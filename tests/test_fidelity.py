@@ -121,3 +121,9 @@ def test_cli_fidelity_refuses_a_study_without_plants(tmp_path):
     result = runner.invoke(app, ["fidelity", "configs/paper.yaml", "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "plants" in result.output
     assert not (tmp_path / "o").exists()
+
+
+def test_cli_fidelity_refuses_an_unknown_plant(tmp_path):
+    result = runner.invoke(app, ["fidelity", "configs/fidelity.yaml", "--plant", "modes9", "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2 and "modes9" in result.output and "modes3_fs" in result.output
+    assert not (tmp_path / "o").exists()
