@@ -55,7 +55,8 @@ def fidelity(
     if outcome.summary:
         console.print(f"wrote {outcome.summary} in {time.perf_counter() - started:.1f} s")
     if outcome.interrupted:
-        fail("interrupted; the plants that had finished were written. Fix: run again to complete", EXIT_INTERRUPTED)
+        kept = "the variants that had finished were written" if outcome.summary else "nothing was written"
+        fail(f"interrupted; {kept}, other results are as they were. Fix: run again to complete", EXIT_INTERRUPTED)
     if failed:
         console.print(f"[red]failed:[/] {', '.join(failed)}")
         raise typer.Exit(EXIT_FAILED)
