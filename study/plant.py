@@ -161,7 +161,8 @@ class MechanicalModel:
         functions = make_system_functions(f"{type(self).__name__.lower()}_work", (t, x, u, p), xdot, y)
         return System(f"{type(self).__name__.lower()}_work", states, PLANT_INPUTS, outputs,
                       tuple(Signal(v) for v in (vector_names() if self.tunable else ())),
-                      {"model": type(self).__name__, "tunable": self.tunable,
+                      {"model": type(self).__name__, "tunable": self.tunable, "n_q": self.n_q,
+                       "foreshortening": self.params.foreshortening,  # the structure, not only the numbers
                        "constants": [] if self.tunable else self.params.to_vector().tolist()}, lambda: functions)
 
     # numeric helpers -------------------------------------------------------

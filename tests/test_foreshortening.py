@@ -1,5 +1,7 @@
 """Physics of the richer plant with foreshortening: the elbow's inward shift, energy conservation and the
 work balance, the small-amplitude limit, the square law of the effect, and the 120 deg symmetry."""
+import json
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -152,3 +154,9 @@ def test_a_120_degree_turn_is_a_symmetry_of_the_rich_plant(rich):
     turned_rate = _turn_vector(rich, rich.derivative(x, tau))
     np.testing.assert_allclose(rich.derivative(y, np.roll(tau, 1)), turned_rate, rtol=1e-9,
                                atol=1e-9 * np.abs(turned_rate).max())
+
+
+def test_each_plant_structure_has_its_own_work_system_key(rich, flat, plant):
+    """The open-loop work systems (and so their cached Jacobians) differ by structure, not only by numbers."""
+    keys = [json.dumps(p.work_system().key, sort_keys=True) for p in (rich, flat, plant)]
+    assert len(set(keys)) == 3
