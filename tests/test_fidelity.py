@@ -127,3 +127,28 @@ def test_cli_fidelity_refuses_an_unknown_plant(tmp_path):
     result = runner.invoke(app, ["fidelity", "configs/fidelity.yaml", "--plant", "modes9", "--out", str(tmp_path / "o")])
     assert result.exit_code == 2 and "modes9" in result.output and "modes3_fs" in result.output
     assert not (tmp_path / "o").exists()
+
+
+def test_plant_fmu_definition_exports_the_richer_plant():
+    """The plant FMU's states come from the plant's table and its functions are the richer plant's (the C
+    code is generated from these functions, as for the paper's plant)."""
+    from pm3rrr.fmu.plant_fmu import plant_definition
+    from pm3rrr.study.plant import PlantModel, plant_states
+
+    study = load_study("configs/fidelity.yaml")
+    sub = plant_study(study, study.plants[3])  # 2 modes, foreshortening
+    defn = plant_definition(sub)
+    assert [v.name for v in defn.states] == [s.name for s in plant_states(2)]
+    assert "2 modes, foreshortening" in defn.description
+    plant = PlantModel(sub.plant)
+    rng = np.random.default_rng(5)
+    x = plant.rest_state(sub.trajectory.build().start)
+    x[3:9] = rng.normal(size=6) * 0.1
+    x[9:] = rng.normal(size=9)
+    tau = rng.normal(size=3)
+    p = [v.start for v in defn.parameters]
+    xdot = np.asarray(defn.functions["ode"](0.0, x, tau, p, x[0:3])).ravel()
+    np.testing.assert_allclose(xdot, plant.derivative(x, tau), rtol=1e-12, atol=1e-12 * np.abs(xdot).max())
+    y = np.asarray(defn.functions["outputs"](0.0, x, tau, p, x[0:3])[0]).ravel()
+    names = [v.name for v in defn.outputs]
+    np.testing.assert_allclose(y[names.index("m[1]"):names.index("m[1]") + 3], gauge_readings(x[3:9], 2), rtol=1e-14)
