@@ -114,8 +114,12 @@ def claims_table(study: Study, results: dict[str, Results]) -> Table:
         return "–" if value is None or (isinstance(value, float) and np.isnan(value)) else fmt(bool(value))
 
     rows = [[q] + [cell(verdicts[name].get(q)) for name in plants] for q in quantities]
-    counts = [sum(verdicts[name].get(q) is True or verdicts[name].get(q) == 1 for q in quantities) for name in plants]
-    rows.append(["claims that hold"] + [f"{c} of {len(quantities)}" for c in counts])
+    total = []
+    for k in range(len(plants)):
+        cells = [row[k + 1] for row in rows]
+        open_ = cells.count("–")  # a variant it needs failed or did not run
+        total.append(f"{cells.count('yes')} of {len(cells)}" + (f" ({open_} without a verdict)" if open_ else ""))
+    rows.append(["claims that hold"] + total)
     return Table("claims", "The paper's claims on each plant (does our result agree with the paper's?)",
                  ["claim"] + plants, rows,
                  "A claim holds when the ordering or the direction (lower or higher) is the paper's, as in each plant's "
