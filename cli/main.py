@@ -9,6 +9,7 @@ import typer
 from pm3rrr.study.spec import study_json_schema
 
 from . import compile as compile_cmd
+from . import fidelity as fidelity_cmd
 from . import fmu, model, run
 from . import plot, report
 from . import sweep as sweep_cmd
@@ -33,6 +34,7 @@ app.command("plot")(plot.plot)
 app.command("report")(report.report)
 app.command("compile")(compile_cmd.compile_)
 app.command("sweep")(sweep_cmd.sweep)
+app.command("fidelity")(fidelity_cmd.fidelity)
 
 
 def package_version() -> str:
