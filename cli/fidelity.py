@@ -1,6 +1,7 @@
 """`pm3rrr fidelity`: every controller of a study on each of its `plants`, and the summary."""
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from pm3rrr.study.fidelity import run_fidelity
 from pm3rrr.study.outdir import OutputError
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
+from .run import MAX_WORKERS
 
 
 def fidelity(
@@ -20,6 +22,9 @@ def fidelity(
     plant: list[str] = typer.Option(None, "--plant", help="Run only this plant of `plants` (repeatable); the summary "
                                     "covers every plant folder in OUT."),
     report: bool = typer.Option(True, "--report/--no-report", help="Also write each plant's report.md and report.html."),
+    workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
+                                help="Processes running a plant's variants side by side (default: the cores, at most "
+                                "the variants)."),
 ) -> None:
     """Run every controller variant on each plant of the study's `plants` list.
 
@@ -48,7 +53,8 @@ def fidelity(
     try:
         with sigterm_as_interrupt():
             outcome = run_fidelity(study, out or Path("results") / study.name, study_file, variant,
-                                   plants=plant or None, progress=progress, report=report)
+                                   plants=plant or None, progress=progress, report=report,
+                                   workers=workers or min(os.cpu_count() or 1, len(variant or known)))
     except OutputError as exc:
         fail(escape(str(exc)))
     failed = [f"{plant}/{r.name}" for plant, o in outcome.outcomes.items() for r in o.runs if r.status != "ok"]

@@ -65,12 +65,13 @@ class FidelityOutcome:
 
 def run_fidelity(study: Study, out_dir: Path, study_file: Path | str = "", variants: list[str] | None = None, *,
                  plants: list[str] | None = None, progress: Callable[[str, str, str], None] | None = None,
-                 report: bool = True) -> FidelityOutcome:
+                 report: bool = True, workers: int = 1) -> FidelityOutcome:
     """Run ``variants`` (default: every controller) on each plant of ``study.plants`` (or the named
     ``plants``), each into ``out_dir/<plant>/`` (checked before anything runs), then write the summary
     of every plant folder there is.
 
-    ``progress(plant, variant, event)`` as :func:`~pm3rrr.study.engine.run_study`'s.  An interruption
+    ``progress(plant, variant, event)`` as :func:`~pm3rrr.study.engine.run_study`'s; ``workers``: the
+    processes running a plant's variants side by side.  An interruption
     keeps what finished (each plant folder is written as ``pm3rrr run`` writes one) and stops."""
     wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     chosen = [p for p in study.plants if plants is None or p.name in plants]
@@ -78,7 +79,8 @@ def run_fidelity(study: Study, out_dir: Path, study_file: Path | str = "", varia
     result = FidelityOutcome()
     for plant in chosen:
         tick = (lambda name, event, plant=plant.name: progress(plant, name, event)) if progress else None
-        outcome = run_and_write(plant_study(study, plant), wanted, folders[plant.name], study_file, progress=tick)
+        outcome = run_and_write(plant_study(study, plant), wanted, folders[plant.name], study_file, progress=tick,
+                                workers=workers)
         result.outcomes[plant.name] = outcome
         if outcome.written and report and not outcome.interrupted:
             write_report(outcome.written)
