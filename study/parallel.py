@@ -66,6 +66,7 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
     build_s = {}  # assembled here once: the variants share parts and their derivatives, which
     for name in order:  # forked workers inherit
         build_s[name] = prepare_variant(study, study.controller(name))[1]
+    others = set(multiprocessing.active_children())  # children that are not this pool's workers
     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init, initargs=(events,))
     try:
         pending = {pool.submit(_run, study, name): name for name in order}
@@ -82,12 +83,15 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                 if progress:
                     progress(name, run.status)
     except BaseException:
-        workers_alive = multiprocessing.active_children()
-        for process in workers_alive:
-            process.terminate()  # an interrupted run must not leave workers behind
         pool.shutdown(wait=False, cancel_futures=True)
-        for process in workers_alive:
-            process.join(timeout=10)
+        for _ in range(50):  # an interrupted run must not leave workers behind
+            workers_alive = set(multiprocessing.active_children()) - others
+            if not workers_alive:
+                break
+            for process in workers_alive:
+                process.terminate()
+            for process in workers_alive:
+                process.join(timeout=0.2)
         raise
     pool.shutdown(wait=True)
     return [done[name] for name in wanted]

@@ -34,10 +34,11 @@ def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
         kept.append(run)
         raise KeyboardInterrupt  # Ctrl-C right after the first run finished
 
+    before = set(multiprocessing.active_children())  # another test's processes may still be ending
     with pytest.raises(KeyboardInterrupt):
         run_study(study, ["bs", "im"], on_done=on_done, workers=2)
     assert [r.status for r in kept] == ["ok"]
-    assert multiprocessing.active_children() == []
+    assert set(multiprocessing.active_children()) - before == set()
 
 
 def test_an_empty_cache_builds_each_set_of_parts_once(tmp_path, monkeypatch):
