@@ -291,9 +291,8 @@ def _observer_jacobian(fn: ca.Function) -> ca.Function:
 
 
 # --- the controller as a system ---------------------------------------------------------------------
-#: typical sizes of the observer states X^f1, X^f2 (atol scale, FMU nominal)
-OBSERVER_TYPICAL = (1.0, 1.0, 1.0, 10.0, 10.0, 10.0)
-#: X_f1 = m/eps^2 - ... is in N m^2 (m [1/m] times k_s [N m^3]); X_f2 = eps dX_f1/dt in N^(1/2) m^(1/2) / s
+#: the observer states with their units and typical sizes (atol scale, FMU nominal): X_f1 = m/eps^2 - ...
+#: is in N m^2 (m [1/m] times k_s [N m^3]); X_f2 = eps dX_f1/dt in N^(1/2) m^(1/2) / s
 OBSERVER_STATES = tuple(Signal(f"observer_xf{k}[{i}]", unit, f"observer state X^f{k} of leg {i}", typical)
                         for k, unit, typical in ((1, "N.m2", 1.0), (2, "N^(1/2).m^(1/2)/s", 10.0)) for i in (1, 2, 3))
 CONTROLLER_INPUTS = (

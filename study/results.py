@@ -42,9 +42,10 @@ from .spec import Study
 
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
 
-def package_versions() -> dict[str, str]:
+def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    """Python's and the installed versions of :data:`PACKAGES` and ``extra`` ("not installed" if missing)."""
     out = {"python": platform.python_version()}
-    for name in PACKAGES:
+    for name in (*PACKAGES, *extra):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -52,7 +53,7 @@ def package_versions() -> dict[str, str]:
     return out
 
 
-def _write_parquet(frame: pd.DataFrame, path: Path, description: str, units: bool = False) -> None:
+def write_parquet(frame: pd.DataFrame, path: Path, description: str, units: bool = False) -> None:
     """Parquet with a description and (for the time series) each column's unit in the schema metadata."""
     table = pa.Table.from_pandas(frame, preserve_index=False)
     meta = {**(table.schema.metadata or {}), b"pm3rrr.description": description.encode()}
@@ -94,11 +95,11 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
     metrics = study_metrics(timeseries, study)
     comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
     paper = paper_comparison(metrics)
-    _write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
+    write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
                    units=True)
-    _write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
-    _write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
-    _write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+    write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
+    write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
+    write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
     derived = study.plant.derived()
     write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], derived)
     files = run_file_names([r.name for r in ok])

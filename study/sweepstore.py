@@ -18,7 +18,6 @@ import math
 import os
 import uuid
 from datetime import datetime, timezone
-from importlib import metadata
 from pathlib import Path
 
 import pandas as pd
@@ -26,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from .outdir import OutputError
-from .results import ResultsError, _write_parquet, atomic_write_bytes, package_versions
+from .results import ResultsError, write_parquet, atomic_write_bytes, package_versions
 from .sweeptask import RUN_COLUMNS, metric_names
 
 RUNS_DIR = "runs.parquet"
@@ -41,13 +40,7 @@ STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "s
 
 
 def sweep_versions() -> dict[str, str]:
-    out = package_versions()
-    for name in SWEEP_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    return package_versions(SWEEP_PACKAGES)
 
 
 def is_sweep_folder(directory: Path | str) -> bool:
@@ -159,7 +152,7 @@ class SweepStore:
         path = folder / f"{variant}-{key[:16]}.parquet"
         tmp = folder / f".{path.name}.{uuid.uuid4().hex[:6]}.tmp"
         try:
-            _write_parquet(frame, tmp, "one run's time series; SI units", units=True)
+            write_parquet(frame, tmp, "one run's time series; SI units", units=True)
             os.replace(tmp, path)
         finally:
             if tmp.exists():

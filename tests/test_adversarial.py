@@ -323,7 +323,7 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
 
     with monkeypatch.context() as m:
-        m.setattr(results, "_write_parquet", full)
+        m.setattr(results, "write_parquet", full)
         result, message = _invoke("run", short["path"], "--out", out, "--no-report")
     assert result.exit_code == 1 and "No space left on device" in message and "previous results" in message
     assert _snapshot(out) == before and not [p for p in out.iterdir() if p.name.startswith(".")]
