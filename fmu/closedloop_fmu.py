@@ -102,9 +102,9 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
 
     def initial(core, t, y, u, p, d):
         """At rest at the trajectory start, straight links; the observer by the one initial rule."""
-        x0 = ca.vertcat(p[start_at:start_at + 3], ca.MX.zeros(n_plant_states - 3))
-        out0 = core(t, ca.vertcat(x0, ca.MX.zeros(N_OBSERVER)), u, p, d)[1]
-        return ca.vertcat(x0, initial_observer_state(spec.kind, out0[first_measured:first_measured + 3])), ca.MX(0, 1)
+        x0 = ca.vertcat(p[start_at:start_at + 3], ca.SX.zeros(n_plant_states - 3))
+        out0 = core(t, ca.vertcat(x0, ca.SX.zeros(N_OBSERVER)), u, p, d)[1]
+        return ca.vertcat(x0, initial_observer_state(spec.kind, out0[first_measured:first_measured + 3])), ca.SX(0, 1)
 
     identifier = identifier_of(spec)
     functions = make_functions(f"pm3_{identifier}_", (t, y, u, p, d), xdot=ydot, y=y_out,

@@ -110,7 +110,7 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
 
     def initial(core, t, x, u, p, d):
         """Two warm-started FK solves from the trajectory start, then the one initial observer rule."""
-        zero = ca.MX.zeros(N_OBSERVER)
+        zero = ca.SX.zeros(N_OBSERVER)
         eta = p[index["trajectory_start[1]"]:index["trajectory_start[1]"] + 3]
         for _ in range(2):
             eta = core(t, zero, u, p, eta)[2]

@@ -151,7 +151,7 @@ def cse_function(name: str, inputs: list, outputs: list, in_names: list[str], ou
     return ca.Function(name, inputs, outputs, in_names, out_names, {"cse": True})
 
 
-InitialState = Callable[[ca.Function, ca.MX, ca.MX, ca.MX, ca.MX, ca.MX], tuple[ca.MX, ca.MX]]
+InitialState = Callable[[ca.Function, ca.SX, ca.SX, ca.SX, ca.SX, ca.SX], tuple[ca.SX, ca.SX]]
 
 
 #: the model functions that are outputs of the core, by the core's output names (the code generator
@@ -167,8 +167,8 @@ def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: c
 
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
     and ``update`` select its outputs (:data:`CORE_SELECTIONS`), so the generated C holds it once.
-    ``initial`` builds (x0, d0) from ``core`` and MX symbols (t, x, u, p, d): it may call ``core``
-    (the controller evaluates its fast variable at t0).  ``ode_jac`` is dxdot/dx: ``jac`` if given
+    ``initial`` builds (x0, d0) from ``core`` and SX symbols (t, x, u, p, d): it may call ``core``
+    (the controller evaluates its fast variable at t0), and those calls stay calls.  ``ode_jac`` is dxdot/dx: ``jac`` if given
     (an SX expression), else by AD of the core; the generated C computes it column by column from
     the directional derivative.  With ``output_derivatives`` the core also returns
     dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and ``outputs_dot`` serves it.
@@ -185,8 +185,12 @@ def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: c
     else:
         ode_jac = ca.Function(f"{prefix}ode_jac", list(mx), [ca.densify(ca.jacobian(core_out["xdot"], mx[1]))],
                               names, ["dxdot_dx"])
-    x0, d0 = initial(core, *mx)
+    # init calls the core (the controllers evaluate their fast variable at t0): an SX function
+    # whose calls stay calls, so its C is a few lines calling the core's, not a second copy
+    sx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.SX)
+    called_core = ca.Function(core.name(), sx, core(*sx), names, out_names, {"never_inline": True})
+    x0, d0 = initial(called_core, *sx)
     selected = {key: ca.Function(f"{prefix}{key}", list(mx), [core_out[o] for o in outs], names, list(outs))
                 for key, outs in CORE_SELECTIONS.items() if all(o in core_out for o in outs)}
     return {**selected, CORE: core, "ode_jac": ode_jac,
-            "init": ca.Function(f"{prefix}init", list(mx), [x0, d0], names, ["x0", "d0"])}
+            "init": ca.Function(f"{prefix}init", list(sx), [x0, d0], names, ["x0", "d0"])}

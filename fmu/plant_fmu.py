@@ -94,7 +94,7 @@ def plant_definition(study: Study) -> FmuDefinition:
 
     def initial(core, t, x, u, p, d):  # at rest at the initial pose, straight links: eta = p
         pose0 = p[N_PARAMETERS:N_PARAMETERS + 3]
-        return ca.vertcat(pose0, ca.MX.zeros(2 * n_q - 3)), pose0
+        return ca.vertcat(pose0, ca.SX.zeros(2 * n_q - 3)), pose0
 
     functions = make_functions("pm3_plant_", (t, x, u, p, d), xdot=plant.rhs(x, u, physical),
                                jac=plant.rhs_jacobian(x, u, physical)[0], y=y, d_next=eta, initial=initial,

@@ -16,6 +16,8 @@ agree to the last bit with CasADi's generated code (and to rounding with the int
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import casadi as ca
 
 DEFAULT_CHUNK = 400
@@ -92,9 +94,9 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
     if not fn.is_a("SXFunction"):
         raise TypeError(f"{fn.name()} is not an SX function (expand it first)")
     name = name or fn.name()
-    called = set(fn.get_function())
-    if called - {"FS"}:
-        raise UnsupportedOperation(f"{fn.name()} calls {sorted(called)}; only stop_diff is written here")
+    # a call of another function is a C call of it by name (it must be linked into the same
+    # library); stop_diff ("FS") is the identity in value
+    calls = fn.instructions_sx() if set(fn.get_function()) - {"FS"} else None
     # virtual instructions (op, operand values, data); a value is the index of its instruction.
     # CasADi's work slots are reused, so operands are resolved to values in program order
     ops: list[int] = []
@@ -103,11 +105,21 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
     current: dict[int, int] = {}
     for k in range(fn.n_instructions()):
         op, ins, outs = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
-        if op == ca.OP_CALL:  # stop_diff: the identity in value, one copy per output
+        if op == ca.OP_CALL:
             sources = [current[w] for w in ins]
-            for w, v in zip(outs, sources):
-                ops.append(ca.OP_ASSIGN), operands.append([v]), data.append(None)
-                current[w] = len(ops) - 1
+            callee = calls[k].which_function() if calls is not None else None
+            if callee is None or callee.name() == "FS":  # stop_diff: one copy per output
+                for w, v in zip(outs, sources):
+                    ops.append(ca.OP_ASSIGN), operands.append([v]), data.append(None)
+                    current[w] = len(ops) - 1
+                continue
+            call = _Call(callee, [])
+            ops.append(op), operands.append(sources), data.append(call)
+            for j, w in enumerate(outs):
+                if w >= 0:  # an unused output has no work element
+                    ops.append(_RESULT), operands.append([]), data.append(None)
+                    current[w] = len(ops) - 1
+                    call.results.append((j, len(ops) - 1))
             continue
         if op == ca.OP_OUTPUT:
             ops.append(op), operands.append([current[ins[0]]]), data.append(tuple(outs))
@@ -128,7 +140,7 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
             last_use[v] = k
 
     chunk_of = [k // chunk for k in range(n)]
-    crossing = [False] * n
+    crossing = [op == _RESULT for op in ops]  # a call writes its results to work slots
     for k in range(n):
         for v in operands[k]:
             if chunk_of[v] != chunk_of[k]:
@@ -164,8 +176,12 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
                 o, nz = data[k]
                 body.append(f"  if (res[{o}]) res[{o}][{nz}] = {ref(operands[k][0])};")
                 continue
-            if last_use[k] < 0:
-                continue  # defined but never used
+            if op == ca.OP_CALL:
+                body.extend(_call_lines(data[k], [ref(v) for v in operands[k]],
+                                        [(j, ref(r)) for j, r in data[k].results], n_slots))
+                continue
+            if last_use[k] < 0 or op == _RESULT:
+                continue  # defined but never used; or written by its call
             if op == ca.OP_INPUT:
                 i, nz = data[k]
                 rhs = f"(arg[{i}] ? arg[{i}][{nz}] : 0)"
@@ -178,7 +194,9 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
         body.append("}")
     declarations = [f"PM3RRR_CHUNK void {name}_chunk{c}(const casadi_real** arg, casadi_real** res, casadi_real* w);"
                     for c in range(n_chunks)]
-    lines = [_PRELUDE, *declarations, *bodies[0]]
+    callees = sorted({d.function.name(): d.function for d in data if isinstance(d, _Call)}.items())
+    callee_declarations = header([c for c, _ in callees], guard=False)
+    lines = [_PRELUDE, callee_declarations, *declarations, *bodies[0]]
     sp_in = [_sparsity(fn.sparsity_in(i)) for i in range(fn.n_in())]
     sp_out = [_sparsity(fn.sparsity_out(i)) for i in range(fn.n_out())]
     for kind, sps in (("in", sp_in), ("out", sp_out)):
@@ -209,25 +227,70 @@ PM3RRR_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int
   if (sz_res) *sz_res = {fn.n_out()};
   if (sz_iw) *sz_iw = 0;
   if (sz_w) *sz_w = {max(n_slots, 1)};
+{_callee_work(n_slots, [c for c, _ in callees])}
   return 0;
 }}
 #ifdef __cplusplus
 }}
 #endif
 """)
-    return ["\n".join(lines), *("\n".join([_PRELUDE, *body, _EPILOGUE]) for body in bodies[1:])]
+    return ["\n".join(lines), *("\n".join([_PRELUDE, callee_declarations, *body, _EPILOGUE]) for body in bodies[1:])]
 
 
-def header(names: list[str]) -> str:
+def header(names: list[str], guard: bool = True) -> str:
     """Declarations of the interface of the functions ``names`` written by :func:`function_sources`
     (the calls and work sizes CasADi's generated headers declare), for C that calls them."""
     lines = ["#ifndef casadi_real", "#define casadi_real double", "#endif", "#ifndef casadi_int",
-             "#define casadi_int long long int", "#endif", "#ifdef __cplusplus", 'extern "C" {', "#endif"]
+             "#define casadi_int long long int", "#endif"]
+    if guard:
+        lines += ["#ifdef __cplusplus", 'extern "C" {', "#endif"]
     for name in names:
         lines += [f"int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);",
                   f"int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w);",
                   f"casadi_int {name}_n_in(void);", f"casadi_int {name}_n_out(void);"]
-    return "\n".join([*lines, "#ifdef __cplusplus", "}", "#endif", ""])
+    return "\n".join([*lines, *(["#ifdef __cplusplus", "}", "#endif"] if guard else []), ""])
+
+
+_RESULT = -1  # the virtual operation "a result of the preceding call"
+
+
+@dataclass
+class _Call:
+    """A call of another written function: its results as (flat output nonzero, value)."""
+
+    function: ca.Function
+    results: list[tuple[int, int]]
+
+
+def _call_lines(call: _Call, args: list[str], results: list[tuple[int, str]], n_slots: int) -> list[str]:
+    """C block calling ``call.function``: inputs gathered, outputs scattered, its work after ours."""
+    fn = call.function
+    n_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+    n_out = [fn.nnz_out(i) for i in range(fn.n_out())]
+    used = {j for j, _ in results}
+    offsets_in = [sum(n_in[:i]) for i in range(len(n_in))]
+    offsets_out = [sum(n_out[:i]) for i in range(len(n_out))]
+    # an output none of whose nonzeros is used is not computed (a null result pointer)
+    wanted = [any(o <= j < o + m for j in used) for o, m in zip(offsets_out, n_out)]
+    lines = ["  {", f"    casadi_real in_[{max(len(args), 1)}], out_[{max(sum(n_out), 1)}];"]
+    lines += [f"    in_[{i}] = {a};" for i, a in enumerate(args)]
+    pointers_in = ", ".join(f"in_ + {o}" for o in offsets_in) or "0"
+    pointers_out = ", ".join(f"out_ + {o}" if w else "0" for o, w in zip(offsets_out, wanted)) or "0"
+    lines += [f"    const casadi_real* a_[{max(fn.n_in(), 1)}] = {{{pointers_in}}};",
+              f"    casadi_real* r_[{max(fn.n_out(), 1)}] = {{{pointers_out}}};",
+              f"    {fn.name()}(a_, r_, 0, w + {n_slots}, 0);"]
+    lines += [f"    {target} = out_[{j}];" for j, target in results]
+    return lines + ["  }"]
+
+
+def _callee_work(n_slots: int, callees: list[str]) -> str:
+    """The work vector holds our slots, then the largest callee's."""
+    if not callees:
+        return ""
+    lines = ["  if (sz_w) {", "    casadi_int s;"]
+    for name in callees:
+        lines.append(f"    {name}_work(0, 0, 0, &s); if ({n_slots} + s > *sz_w) *sz_w = {n_slots} + s;")
+    return "\n".join(lines + ["  }"])
 
 
 def _names(names: list[str]) -> str:

@@ -266,10 +266,10 @@ def initial_observer_state(kind: str, xf1_measured):
 
     Works on numbers and CasADi expressions (the FMUs evaluate it in C)."""
     if kind == "bs":
-        return np.zeros(N_OBSERVER) if isinstance(xf1_measured, np.ndarray) else ca.MX.zeros(N_OBSERVER)
+        return np.zeros(N_OBSERVER) if isinstance(xf1_measured, np.ndarray) else type(xf1_measured).zeros(N_OBSERVER)
     if isinstance(xf1_measured, np.ndarray):
         return np.concatenate([xf1_measured, np.zeros(3)])
-    return ca.vertcat(xf1_measured, ca.MX.zeros(3))
+    return ca.vertcat(xf1_measured, type(xf1_measured).zeros(3))
 
 
 def build_controller(study: Study, spec: ControllerSpec, tunable: bool = True, sym=ca.SX) -> ControllerFunctions:

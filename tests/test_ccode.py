@@ -72,11 +72,28 @@ def test_sparse_outputs_and_stop_diff_keep_their_meaning(tmp_path):
         np.testing.assert_array_equal(np.array(got), np.array(want))
 
 
-def test_unknown_calls_are_refused():
-    x = ca.MX.sym("x")
-    inner = ca.Function("inner", [x], [x**2], {"never_inline": True})
-    sx_with_call = ca.Function("outer", [x], [inner(x) + 1]).expand()
-    if not sx_with_call.get_function():
-        pytest.skip("this CasADi inlines the call on expand")
-    with pytest.raises(ccode.UnsupportedOperation, match="inner"):
-        ccode.function_source(sx_with_call)
+def test_calls_of_written_functions_are_c_calls(tmp_path):
+    """A never-inlined call (the FMUs' init calls their core) becomes a C call of the written
+    callee, with its work after the caller's; unused outputs are not requested; a call's results
+    cross chunk boundaries."""
+    x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2)
+    inner = ca.Function("inner", [x, y], [ca.sin(x) * y[0], ca.vertcat(ca.exp(x), y**2), x[1] * y[1]],
+                        {"never_inline": True})
+    a = ca.SX.sym("a", 3)
+    first = inner(a, a[:2])
+    second = inner(first[0] + 1, first[1][3:])  # its second output is not used
+    outer = ca.Function("outer", [a], [first[0] * second[0] + second[2], first[1][3:]])
+    assert outer.get_function() == ["inner"]
+    for chunk in (1, 4, 1000):
+        sources = [ccode.function_source(inner, chunk=2), ccode.function_source(outer, chunk=chunk)]
+        files = []
+        for k, text in enumerate(sources):
+            files.append(tmp_path / f"unit{chunk}_{k}.c")
+            files[-1].write_text(text)
+        library = tmp_path / f"outer{chunk}.so"
+        subprocess.run(["gcc", *C_FLAGS, "-shared", "-o", str(library), *map(str, files), "-lm"], check=True)
+        lib = ca.external("outer", str(library))
+        assert lib.sz_w() >= ca.external("inner", str(library)).sz_w()
+        for value in ([0.3, 0.5, 0.7], [-1.0, 2.0, 0.1]):
+            for want, got in zip(outer(value), lib(value)):
+                np.testing.assert_array_equal(np.array(got), np.array(want))
