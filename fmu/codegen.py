@@ -105,8 +105,11 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
     are expanded to SX and written in small chunks by :mod:`pm3rrr.study.ccode` (the writer of the
     engine's compiled closed loops), in translation units of about :data:`INSTRUCTIONS_PER_UNIT`
     so they compile side by side at -O2.  ``ode``, ``outputs``, ``update`` and ``outputs_dot`` are
-    C calls of the core; ``ode_jac`` is the directional derivative along each state's unit vector
-    (exact, and no second copy of the model's derivative code)."""
+    C calls of the core, unless one needs only a small part of it (:data:`ALONE_SHARE`): then it is
+    written on its own.  ``ode_jac`` is written as given when the model supplies its Jacobian
+    expression (the plant's; a controller's, a few dozen instructions for its observer), else it is
+    the directional derivative along each state's unit vector (exact, and no second copy of the
+    model's derivative code: the closed loops)."""
     prefix = function_prefix(defn)
     for key in defn.function_names():
         if defn.functions[key].name() != prefix + key:
@@ -119,9 +122,11 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
         files += _write_function(core, directory, f"{defn.identifier}_{CORE}")
     for key in defn.function_names():
         fn = defn.functions[key]
-        if core is not None and key in CORE_SELECTIONS:
+        if core is not None and key in CORE_SELECTIONS and not _cheaper_alone(fn, core):
             wrappers.append(_selection_wrapper(fn.name(), core, CORE_SELECTIONS[key]))
-        elif key == "ode_jac" and dirder is not None:
+        elif key == "ode_jac" and dirder is not None and not fn.is_a("SXFunction"):
+            # no Jacobian expression of the model's own: AD of the whole core would be a second,
+            # larger copy of the derivative code, so columns come from the directional derivative
             wrappers.append(_jacobian_wrapper(fn.name(), dirder.name(), defn))
         else:
             files += _write_function(fn, directory, f"{defn.identifier}_{key}")
@@ -143,6 +148,14 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
 
 #: the size of one generated translation unit (about 10 s of gcc -O2)
 INSTRUCTIONS_PER_UNIT = 60_000
+#: a selection of the core is written on its own when it needs at most this share of the core's
+#: instructions (the controllers' ``update``, their rigid FK, is 2 % of the core and is called
+#: after every sub-step; the plant's ``ode`` is 64 %): a little more C for a much cheaper call
+ALONE_SHARE = 0.75
+
+
+def _cheaper_alone(fn: ca.Function, core: ca.Function) -> bool:
+    return fn.expand(fn.name(), {"cse": True}).n_instructions() <= ALONE_SHARE * core.n_instructions()
 
 
 def _write_function(fn: ca.Function, directory: Path, stem: str) -> list[str]:

@@ -17,7 +17,7 @@ import pandas as pd
 from fmpy import extract, read_model_description
 from fmpy import calloc, free
 from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
 
 from pm3rrr.study import columns as C
 
@@ -155,6 +155,34 @@ def open_loop_me(plant: Fmu, torque_zoh, t_stop: float, hold_s: float, sample_s:
     return np.array(times), np.array(poses)
 
 
+class Exchange:
+    """Outputs of one instance to inputs of another through arrays allocated once (fmpy's
+    ``getReal``/``setReal`` build new ctypes arrays at every call: most of the master's cost at
+    10,000 steps)."""
+
+    def __init__(self, source_vrs: list[int], target_vrs: list[int]):
+        n = len(source_vrs)
+        self.n, self.source, self.target = n, source_vrs, target_vrs
+        self._source = (fmi2ValueReference * n)(*source_vrs)
+        self._target = (fmi2ValueReference * n)(*target_vrs)
+        self._orders = (fmi2Integer * n)(*([1] * n))
+        self._value = (fmi2Real * n)()
+
+    def values(self, source, target) -> None:
+        """Copy the values across."""
+        source.fmi2GetReal(source.component, self._source, self.n, self._value)
+        target.fmi2SetReal(target.component, self._target, self.n, self._value)
+
+    def last(self) -> np.ndarray:
+        """The values (or derivatives) copied last."""
+        return np.array(self._value[:])
+
+    def derivatives(self, source, target) -> None:
+        """Copy the first time derivatives across (fmi2GetRealOutputDerivatives -> fmi2SetRealInputDerivatives)."""
+        source.fmi2GetRealOutputDerivatives(source.component, self._source, self.n, self._orders, self._value)
+        target.fmi2SetRealInputDerivatives(target.component, self._target, self.n, self._orders, self._value)
+
+
 @dataclass
 class CosimRun:
     timeseries: pd.DataFrame
@@ -187,23 +215,24 @@ def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s:
         start(p_inst, t_stop)
         py = p_inst.getReal(plant.vrs(plant_out))
         start(c_inst, t_stop, dict(zip(sensor_names, py[:len(sensor_names)])), controller)
-        sensor_vr, tau_vr, p_out_vr, c_out_vr = (controller.vrs(sensor_names), plant.vrs(TORQUES),
-                                                  plant.vrs(plant_out), controller.vrs(ctrl_out))
-        p_sensor_vr, orders = plant.vrs(sensor_names), [1] * len(sensor_names)
+        sensors = Exchange(plant.vrs(sensor_names), controller.vrs(sensor_names))
+        torques = Exchange(controller.vrs(TORQUES), plant.vrs(TORQUES))
+        p_out_vr, c_out_vr = plant.vrs(plant_out), controller.vrs(ctrl_out)
+        last_tau = None
         for k in range(n + 1):
-            if k > 0:
-                py = p_inst.getReal(p_out_vr)
-                c_inst.setReal(sensor_vr, py[:len(sensor_names)])
+            if k > 0:  # every step exchanges only what couples; the rest is read at output times
+                sensors.values(p_inst, c_inst)
             if input_derivatives:
-                c_inst.setRealInputDerivatives(sensor_vr, orders, p_inst.getRealOutputDerivatives(p_sensor_vr, orders))
-            cy = c_inst.getReal(c_out_vr)
-            p_inst.setReal(tau_vr, cy[:3])
-            if torque_extrapolation and k > 0:
-                p_inst.setRealInputDerivatives(tau_vr, [1, 1, 1], list((np.array(cy[:3]) - last_tau) / step_s))
-            last_tau = np.array(cy[:3])
+                sensors.derivatives(p_inst, c_inst)
             if k in wanted:
                 times.append(wanted[k])
-                rows.append(list(py) + list(cy))
+                rows.append(p_inst.getReal(p_out_vr) + c_inst.getReal(c_out_vr))
+            torques.values(c_inst, p_inst)
+            if torque_extrapolation:
+                tau = torques.last()
+                if k > 0:
+                    p_inst.setRealInputDerivatives(torques.target, [1, 1, 1], list((tau - last_tau) / step_s))
+                last_tau = tau
             if k < n:
                 t = k * step_s
                 p_inst.doStep(currentCommunicationPoint=t, communicationStepSize=step_s)

@@ -168,9 +168,9 @@ def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: c
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
     and ``update`` select its outputs (:data:`CORE_SELECTIONS`), so the generated C holds it once.
     ``initial`` builds (x0, d0) from ``core`` and SX symbols (t, x, u, p, d): it may call ``core``
-    (the controller evaluates its fast variable at t0), and those calls stay calls.  ``ode_jac`` is dxdot/dx: ``jac`` if given
-    (an SX expression), else by AD of the core; the generated C computes it column by column from
-    the directional derivative.  With ``output_derivatives`` the core also returns
+    (the controller evaluates its fast variable at t0), and those calls stay calls.  ``ode_jac`` is
+    dxdot/dx: ``jac`` if given (an SX expression), else by AD of the core; the generated C writes
+    ``jac`` as is, and computes the AD one column by column from the directional derivative.  With ``output_derivatives`` the core also returns
     dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and ``outputs_dot`` serves it.
     """
     names = ["t", "x", "u", "p", "d"]

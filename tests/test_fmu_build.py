@@ -83,3 +83,18 @@ def test_sources_rebuild_into_a_working_binary(tmp_path):
     finally:
         inst.freeInstance()
     assert np.isfinite(theta_dot) and theta_dot > 0.0  # torque on motor 1 speeds it up
+
+
+def test_generated_functions_share_the_core_and_small_parts_stand_alone():
+    """init calls the core (no second copy of the control law); update (the rigid FK) is written on
+    its own, not as a call of the whole core; ode_jac is the model's own Jacobian expression."""
+    name = TEST_VARIANT
+    with zipfile.ZipFile(fmu_dir() / f"{name}.fmu") as zf:
+        files = {n.removeprefix("sources/"): zf.read(n).decode() for n in zf.namelist() if n.startswith("sources/")}
+    core_lines = sum(text.count("\n") for f, text in files.items() if f.startswith(f"{name}_core"))
+    assert f"pm3_{name}_core(a_, r_" in files[f"{name}_init.c"]
+    assert files[f"{name}_init.c"].count("\n") < 0.05 * core_lines
+    assert f"{name}_update.c" in files and files[f"{name}_update.c"].count("\n") < 0.2 * core_lines
+    calls = files[f"{name}_calls.c"]
+    assert f"int pm3_{name}_outputs(" in calls and f"int pm3_{name}_update(" not in calls
+    assert f"{name}_ode_jac.c" in files and f"pm3_{name}_dirder(a, r" not in calls

@@ -62,6 +62,8 @@ typedef struct {
     int stop_defined;
     int outputs_valid;
     double newton_rate; /* Radau's theta/(1-theta) carried from step to step (see radau5.h) */
+    double z_last[ARRAY_SIZE(3 * N_STATES)]; /* the last sub-step's stage increments (Newton start) */
+    double h_last;      /* ... and its length; 0: none yet */
     double input_time;  /* when the inputs were last set; Co-Simulation extrapolates from here */
     double input_rate[ARRAY_SIZE(N_INPUTS)]; /* fmi2SetRealInputDerivatives, order 1 (0 if not given) */
     double r[N_VARIABLES];
@@ -796,10 +798,16 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nomi
 /* Integrate [t, t + h] with Radau IIA, halving on Newton failure; updates time, states, memory. */
 static fmi2Status integrate_interval(Instance *c, double t, double h, int depth) {
     int iterations;
+    double z_start[ARRAY_SIZE(3 * N_STATES)];
     c->radau.eta = c->s.newton_rate;
+    if (c->s.h_last > 0.0) radau_extrapolate(N_STATES, c->s.z_last, c->s.h_last, h, z_start);
     int rc = radau_step(&c->radau, rhs, rhs_jac, c, t, h, c->s.r + VR_STATES, STATE_NOMINAL, NEWTON_TOL,
-                        NEWTON_MAX_ITERATIONS, &iterations);
+                        NEWTON_MAX_ITERATIONS, c->s.h_last > 0.0 ? z_start : NULL, &iterations);
     c->s.newton_rate = c->radau.eta;
+    if (rc == RADAU_OK) {
+        memcpy(c->s.z_last, c->radau.z, sizeof(double) * 3 * N_STATES);
+        c->s.h_last = h;
+    }
     log_message(c, fmi2OK, "logAll", "Radau sub-step t = %.9g s, h = %.3g s: %d Newton iterations, rate %.3g", t, h,
                 iterations, c->radau.eta);
     if (rc == RADAU_NEWTON_FAILED && depth < MAX_HALVINGS) {

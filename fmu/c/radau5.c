@@ -72,8 +72,24 @@ static void lu_solve(const double *a, int m, const int *piv, double *b) {
     }
 }
 
+void radau_extrapolate(int n, const double *z_last, double h_last, double h, double *z_start) {
+    static const double nodes[4] = {0.0, (4.0 - SQ6) / 10.0, (4.0 + SQ6) / 10.0, 1.0};
+    for (int i = 0; i < 3; ++i) {
+        double s = 1.0 + RADAU_C[i] * h / h_last, weight[3];
+        for (int j = 1; j <= 3; ++j) { /* Lagrange basis of node j (node 0 carries the value 0) */
+            double l = 1.0;
+            for (int m = 0; m <= 3; ++m)
+                if (m != j) l *= (s - nodes[m]) / (nodes[j] - nodes[m]);
+            weight[j - 1] = l;
+        }
+        for (int a = 0; a < n; ++a)
+            z_start[i * n + a] = weight[0] * z_last[a] + weight[1] * z_last[n + a] + weight[2] * z_last[2 * n + a]
+                                 - z_last[2 * n + a];
+    }
+}
+
 int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, double h, double *x,
-               const double *nominal, double tol, int max_iterations, int *iterations) {
+               const double *nominal, double tol, int max_iterations, const double *z_start, int *iterations) {
     const int n = w->n, m = 3 * n;
     *iterations = 0;
     if (jac(ctx, t, x, w->jac)) return RADAU_EVAL_FAILED;
@@ -86,7 +102,10 @@ int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, do
                     row[j * n + b] = (i == j && a == b ? 1.0 : 0.0) - h * RADAU_A[i][j] * w->jac[(size_t)b * n + a];
         }
     if (lu_factor(w->mat, m, w->piv)) return RADAU_NEWTON_FAILED;
-    memset(w->z, 0, sizeof(double) * m);
+    if (z_start)
+        memcpy(w->z, z_start, sizeof(double) * m);
+    else
+        memset(w->z, 0, sizeof(double) * m);
     double previous = INFINITY;
     /* the rate carried from the last step grows each step (Hairer's FACCON = max(FACCON, u)^0.8),
      * so a problem that turns more nonlinear is re-measured within a few steps */

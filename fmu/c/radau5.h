@@ -38,9 +38,16 @@ void radau_bind(RadauWork *w, int n, double *doubles, int *ints);
  * of state i.  With the scaled increment norm |dz| = max_i |dz_i| / (nominal_i + |x_i|) and the
  * contraction rate theta = |dz_k| / |dz_k-1|, Newton stops when theta/(1-theta) |dz_k| < tol (the
  * estimated remaining error; the first iteration uses the rate of the previous step, so a linear
- * problem costs one iteration) and fails when it stops contracting.  *iterations receives the
- * number of Newton iterations. */
+ * problem costs one iteration) and fails when it stops contracting.  Newton starts from z_start
+ * (3n stage increments, see radau_extrapolate) or, if it is NULL, from zero.  *iterations receives
+ * the number of Newton iterations. */
 int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, double h, double *x,
-               const double *nominal, double tol, int max_iterations, int *iterations);
+               const double *nominal, double tol, int max_iterations, const double *z_start, int *iterations);
+
+/* The Newton start of the next step: the last step's collocation polynomial (through 0 and its
+ * stage increments z_last, step h_last) extrapolated to the stages of a step h that starts where
+ * the last one ended (Hairer & Wanner, Solving ODEs II, IV.8), as increments from its start.  On
+ * RADAU_OK, w->z holds the step's own stage increments for the next call. */
+void radau_extrapolate(int n, const double *z_last, double h_last, double h, double *z_start);
 
 #endif
