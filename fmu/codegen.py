@@ -23,7 +23,7 @@ import fmpy
 from pm3rrr.study.ccode import function_sources, header
 
 from .definition import CORE, CORE_SELECTIONS, FmuDefinition
-from .structure import directional_derivative_function, provides_directional_derivative
+from .structure import directional_derivative_function, ode_affine_in_states, provides_directional_derivative
 
 GLUE_DIR = Path(__file__).parent / "c"
 GLUE_SOURCES = ("fmi2_glue.c", "radau5.c")
@@ -85,6 +85,7 @@ def config_header(defn: FmuDefinition, guid: str) -> str:
         f"#define N_VARIABLES {lay['total']}",
         f"#define HAS_OUTPUT_DERIVATIVES {int(defn.has_output_derivatives)}",
         f"#define HAS_DIRECTIONAL_DERIVATIVE {int(provides_directional_derivative(defn))}",
+        f"#define ODE_AFFINE_IN_STATES {int(ode_affine_in_states(defn))} /* 1: dxdot/dx depends on the parameters only */",
         f"#define MODEL_DIRDER_HEADER {_c_string(defn.identifier + '_dirder.h')}", "",
     ]
     text = "\n".join(lines) + "\n"

@@ -27,6 +27,19 @@ def provides_directional_derivative(defn: FmuDefinition) -> bool:
     return bool(defn.extra.get("directional_derivative", True))
 
 
+def ode_affine_in_states(defn: FmuDefinition) -> bool:
+    """Whether xdot is affine in x with a Jacobian that depends on the parameters only (the
+    controllers' observers): the FMU's Radau then solves its linear stage equations in one
+    iteration and keeps the factored matrix while the step and the parameters stay.  Decided on the
+    Jacobian's expression (an AD Jacobian, not written as an expression, counts as not affine)."""
+    jac = defn.functions.get("ode_jac")
+    if jac is None or not jac.is_a("SXFunction"):
+        return False
+    symbols = jac.sx_in()
+    dxdot_dx = jac.call(symbols)[0]
+    return not any(ca.depends_on(dxdot_dx, symbols[i]) for i, name in enumerate(jac.name_in()) if name != "p")
+
+
 def _symbols(defn: FmuDefinition) -> tuple:
     return standard_symbols((len(defn.states), len(defn.inputs), len(defn.parameters), len(defn.memory)), ca.MX)
 

@@ -32,8 +32,9 @@ static int vdp_jac(void *ctx, double t, const double *x, double *j) {
     (void)ctx; (void)t; j[0] = 0.0; j[1] = -10.0 * x[0] * x[1] - 1.0; j[2] = 1.0; j[3] = 5.0 * (1.0 - x[0] * x[0]);
     return 0; }
 
-/* n_steps steps of h from x (2 states); returns the status; *iterations sums Newton iterations */
-int run(int problem, int n_steps, double h, int extrapolate, double *x, int *iterations) {
+/* n_steps steps of h from x (2 states); returns the status; *iterations sums Newton iterations.
+ * affine: the linear problem with RADAU_AFFINE, and the factored matrix reused after the first step */
+int run(int problem, int n_steps, double h, int extrapolate, int affine, double *x, int *iterations) {
     RadauWork w;
     double *d = calloc(radau_doubles(2), sizeof(double)), z_last[6], z_start[6], nominal[2] = {1.0, 1.0};
     int *ints = calloc(radau_ints(2), sizeof(int)), rc = RADAU_OK, its;
@@ -42,7 +43,8 @@ int run(int problem, int n_steps, double h, int extrapolate, double *x, int *ite
     for (int k = 0; k < n_steps && rc == RADAU_OK; ++k) {
         if (extrapolate && k > 0) radau_extrapolate(2, z_last, h, h, z_start);
         rc = radau_step(&w, problem ? vdp : linear, problem ? vdp_jac : linear_jac, NULL, k * h, h, x, nominal,
-                        1e-10, 10, extrapolate && k > 0 ? z_start : NULL, &its);
+                        1e-10, 10, extrapolate && k > 0 ? z_start : NULL,
+                        affine ? RADAU_AFFINE | (k > 0 ? RADAU_REUSE_MATRIX : 0) : 0, &its);
         *iterations += its;
         for (int i = 0; i < 6; ++i) z_last[i] = w.z[i];
     }
@@ -60,16 +62,16 @@ def radau(tmp_path_factory):
     subprocess.run(["gcc", "-O2", "-shared", "-fPIC", f"-I{C_DIR}", str(folder / "driver.c"), str(C_DIR / "radau5.c"),
                     "-o", str(library), "-lm"], check=True)
     lib = ctypes.CDLL(str(library))
-    lib.run.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int,
+    lib.run.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int,
                         np.ctypeslib.ndpointer(np.float64, flags="C"), ctypes.POINTER(ctypes.c_int)]
     lib.radau_extrapolate.argtypes = [ctypes.c_int, np.ctypeslib.ndpointer(np.float64, flags="C"), ctypes.c_double,
                                       ctypes.c_double, np.ctypeslib.ndpointer(np.float64, flags="C")]
     return lib
 
 
-def _run(radau, problem, n_steps, h, extrapolate, x0):
+def _run(radau, problem, n_steps, h, extrapolate, x0, affine=0):
     x, its = np.array(x0, float), ctypes.c_int()
-    assert radau.run(problem, n_steps, h, extrapolate, x, ctypes.byref(its)) == 0
+    assert radau.run(problem, n_steps, h, extrapolate, affine, x, ctypes.byref(its)) == 0
     return x, its.value
 
 
@@ -85,6 +87,17 @@ def test_stiff_linear_system_is_exact_to_fifth_order_and_costs_one_iteration_per
         assert its <= 1.25 * n + 1, (n, its)
     order = np.log2(errors[0] / errors[1])
     assert order > 4.5, errors  # order 5 on the smooth component; the stiff one is damped (L-stable)
+
+
+def test_affine_problem_takes_one_iteration_with_the_matrix_factored_once(radau):
+    """The controllers' observers are affine in their states with a constant Jacobian: one
+    iteration per step, the factored matrix reused, and the same solution as iterating to
+    convergence (to round-off)."""
+    x0 = [1.0, 1.0]
+    iterated, _ = _run(radau, 0, 200, 1e-3, 1, x0)
+    affine, its = _run(radau, 0, 200, 1e-3, 1, x0, affine=1)
+    assert its == 200
+    np.testing.assert_allclose(affine, iterated, rtol=1e-12, atol=1e-15)
 
 
 def test_extrapolated_start_saves_iterations_and_keeps_the_solution(radau):

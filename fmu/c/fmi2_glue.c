@@ -87,6 +87,9 @@ typedef struct {
     int *radau_ints_block;
     double u_now[ARRAY_SIZE(N_INPUTS)]; /* inputs at the evaluation time */
     double x_start[ARRAY_SIZE(N_STATES)];
+    /* ODE_AFFINE_IN_STATES: > 0 while radau.mat holds the factored iteration matrix of sub-steps of
+     * this length for the current parameters (the Jacobian depends on nothing else) */
+    double factored_h;
     double d_start[ARRAY_SIZE(N_MEMORY)];
 } Instance;
 
@@ -288,6 +291,7 @@ static fmi2Status update_memory(Instance *c) {
 
 static void set_start_values(Instance *c) {
     memset(&c->s, 0, sizeof c->s);
+    c->factored_h = 0.0;
     memcpy(c->s.r + VR_PARAMETERS, PARAMETER_START, sizeof(double) * N_PARAMETERS);
     memcpy(c->s.r + VR_INPUTS, INPUT_START, sizeof(double) * N_INPUTS);
     c->s.magic = SNAPSHOT_MAGIC;
@@ -516,6 +520,7 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     for (size_t i = 0; i < nvr; ++i) {
         c->s.r[vr[i]] = value[i];
         if (vr[i] >= VR_INPUTS && vr[i] < VR_OUTPUTS) c->s.input_rate[vr[i] - VR_INPUTS] = 0.0;
+        if (vr[i] < VR_INPUTS) c->factored_h = 0.0; /* the Jacobian depends on the parameters */
     }
     if (nvr) c->s.outputs_valid = 0;
     return fmi2OK;
@@ -573,6 +578,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     if (!FMUstate) return fail(c, "fmi2SetFMUstate: null FMU state");
     if ((why = foreign_state((const Snapshot *)FMUstate)) != NULL) return fail(c, "fmi2SetFMUstate: refused: %s", why);
     memcpy(&c->s, FMUstate, sizeof(Snapshot));
+    c->factored_h = 0.0;
     return fmi2OK;
 }
 
@@ -799,11 +805,13 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nomi
 static fmi2Status integrate_interval(Instance *c, double t, double h, int depth) {
     int iterations;
     double z_start[ARRAY_SIZE(3 * N_STATES)];
+    int flags = ODE_AFFINE_IN_STATES ? RADAU_AFFINE | (c->factored_h == h ? RADAU_REUSE_MATRIX : 0) : 0;
     c->radau.eta = c->s.newton_rate;
     if (c->s.h_last > 0.0) radau_extrapolate(N_STATES, c->s.z_last, c->s.h_last, h, z_start);
     int rc = radau_step(&c->radau, rhs, rhs_jac, c, t, h, c->s.r + VR_STATES, STATE_NOMINAL, NEWTON_TOL,
-                        NEWTON_MAX_ITERATIONS, c->s.h_last > 0.0 ? z_start : NULL, &iterations);
+                        NEWTON_MAX_ITERATIONS, c->s.h_last > 0.0 ? z_start : NULL, flags, &iterations);
     c->s.newton_rate = c->radau.eta;
+    c->factored_h = ODE_AFFINE_IN_STATES && rc == RADAU_OK ? h : 0.0;
     if (rc == RADAU_OK) {
         memcpy(c->s.z_last, c->radau.z, sizeof(double) * 3 * N_STATES);
         c->s.h_last = h;

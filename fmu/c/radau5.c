@@ -89,19 +89,22 @@ void radau_extrapolate(int n, const double *z_last, double h_last, double h, dou
 }
 
 int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, double h, double *x,
-               const double *nominal, double tol, int max_iterations, const double *z_start, int *iterations) {
+               const double *nominal, double tol, int max_iterations, const double *z_start, int flags,
+               int *iterations) {
     const int n = w->n, m = 3 * n;
     *iterations = 0;
-    if (jac(ctx, t, x, w->jac)) return RADAU_EVAL_FAILED;
-    /* iteration matrix I - h (A kron J), row-major */
-    for (int i = 0; i < 3; ++i)
-        for (int a = 0; a < n; ++a) {
-            double *row = w->mat + (size_t)(i * n + a) * m;
-            for (int j = 0; j < 3; ++j)
-                for (int b = 0; b < n; ++b)
-                    row[j * n + b] = (i == j && a == b ? 1.0 : 0.0) - h * RADAU_A[i][j] * w->jac[(size_t)b * n + a];
-        }
-    if (lu_factor(w->mat, m, w->piv)) return RADAU_NEWTON_FAILED;
+    if (!(flags & RADAU_REUSE_MATRIX)) {
+        if (jac(ctx, t, x, w->jac)) return RADAU_EVAL_FAILED;
+        /* iteration matrix I - h (A kron J), row-major */
+        for (int i = 0; i < 3; ++i)
+            for (int a = 0; a < n; ++a) {
+                double *row = w->mat + (size_t)(i * n + a) * m;
+                for (int j = 0; j < 3; ++j)
+                    for (int b = 0; b < n; ++b)
+                        row[j * n + b] = (i == j && a == b ? 1.0 : 0.0) - h * RADAU_A[i][j] * w->jac[(size_t)b * n + a];
+            }
+        if (lu_factor(w->mat, m, w->piv)) return RADAU_NEWTON_FAILED;
+    }
     if (z_start)
         memcpy(w->z, z_start, sizeof(double) * m);
     else
@@ -134,6 +137,7 @@ int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, do
                 if (r > norm) norm = r;
             }
         if (!isfinite(norm)) return RADAU_EVAL_FAILED;
+        if (flags & RADAU_AFFINE) break; /* linear stage equations, exact matrix: solved */
         double eta = w->eta;
         if (k > 0) {
             double theta = norm / previous;

@@ -42,7 +42,15 @@ void radau_bind(RadauWork *w, int n, double *doubles, int *ints);
  * (3n stage increments, see radau_extrapolate) or, if it is NULL, from zero.  *iterations receives
  * the number of Newton iterations. */
 int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, double h, double *x,
-               const double *nominal, double tol, int max_iterations, const double *z_start, int *iterations);
+               const double *nominal, double tol, int max_iterations, const double *z_start, int flags,
+               int *iterations);
+
+/* flags of radau_step.  RADAU_AFFINE: f is affine in x with a Jacobian that does not change over
+ * the step (it depends on no time, state or input), so the stage equations are linear and the
+ * first simplified-Newton iteration, with the exact matrix, solves them: it is the only one.
+ * RADAU_REUSE_MATRIX: w->mat already holds the factored iteration matrix for this h (the caller
+ * knows the Jacobian has not changed since it was factored); jac is not called. */
+enum { RADAU_AFFINE = 1, RADAU_REUSE_MATRIX = 2 };
 
 /* The Newton start of the next step: the last step's collocation polynomial (through 0 and its
  * stage increments z_last, step h_last) extrapolated to the stages of a step h that starts where
