@@ -16,6 +16,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from functools import cached_property
+
 import casadi as ca
 import numpy as np
 
@@ -106,7 +108,9 @@ class ControllerModel:
         pnames = ["params"] if tunable else []
 
         full_inputs = [eta, curv, eta_dot, curv_dot, *extra]
-        self.blocks = ca.Function(
+        # the full blocks (checks only) and the first-order terms (im only) are built when first
+        # used: together they are two thirds of the build
+        self._make_blocks = lambda: ca.Function(  # noqa: E731
             "ctrl_blocks", full_inputs, [m11, m12, m22, f1, f2, j11, j12, j22],
             ["eta", "m", "eta_dot", "m_dot", *pnames], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"], cse,
         )
@@ -116,12 +120,23 @@ class ControllerModel:
         at0 = lambda e: ca.substitute(e, ca.vertcat(curv, curv_dot), ca.vertcat(zero, zero))  # noqa: E731
         outs = [m11, m12, m22, j11, j12, j22, f1, f2, jac, ca.inv(jac)]
         self._order0 = ca.Function("ctrl_order0", [eta, eta_dot, *extra], [at0(o) for o in outs], cse)
-        h, v = ca.SX.sym("h", 3), ca.SX.sym("v", 3)
-        df1 = ca.jtimes(f1, curv, h) + ca.jtimes(f1, curv_dot, v)
-        df2 = ca.jtimes(f2, curv_dot, v)
-        dj22 = ca.reshape(ca.jtimes(ca.vec(j22), curv, h), 3, 3)
-        self._first = ca.Function("ctrl_first_order", [eta, eta_dot, h, v, *extra],
-                                  [at0(df1), at0(df2), at0(dj22)], cse)
+
+        def first():
+            h, v = ca.SX.sym("h", 3), ca.SX.sym("v", 3)
+            df1 = ca.jtimes(f1, curv, h) + ca.jtimes(f1, curv_dot, v)
+            df2 = ca.jtimes(f2, curv_dot, v)
+            dj22 = ca.reshape(ca.jtimes(ca.vec(j22), curv, h), 3, 3)
+            return ca.Function("ctrl_first_order", [eta, eta_dot, h, v, *extra], [at0(df1), at0(df2), at0(dj22)], cse)
+        self._make_first = first
+
+    @cached_property
+    def blocks(self) -> ca.Function:
+        """(eta, m, eta_dot, m_dot[, params]) -> the blocks M11 ... J22 of the full model."""
+        return self._make_blocks()
+
+    @cached_property
+    def _first(self) -> ca.Function:
+        return self._make_first()
 
     def _params(self, params):
         return ([self._extra[0] if params is None else params]) if self.tunable else []
