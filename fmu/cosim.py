@@ -166,16 +166,22 @@ class Exchange:
         self._source = (fmi2ValueReference * n)(*source_vrs)
         self._target = (fmi2ValueReference * n)(*target_vrs)
         self._orders = (fmi2Integer * n)(*([1] * n))
-        self._value = (fmi2Real * n)()
+        self._value, self._rate, self._previous = (fmi2Real * n)(), (fmi2Real * n)(), None
 
     def values(self, source, target) -> None:
         """Copy the values across."""
         source.fmi2GetReal(source.component, self._source, self.n, self._value)
         target.fmi2SetReal(target.component, self._target, self.n, self._value)
 
-    def last(self) -> np.ndarray:
-        """The values (or derivatives) copied last."""
-        return np.array(self._value[:])
+    def rates_since_last(self, target, step_s: float) -> None:
+        """Hand the target the rates (values copied now - values copied a step before) / step_s
+        (fmi2SetRealInputDerivatives): the linear extrapolation of a held input."""
+        now = self._value[:]
+        if self._previous is not None:
+            for i in range(self.n):
+                self._rate[i] = (now[i] - self._previous[i]) / step_s
+            target.fmi2SetRealInputDerivatives(target.component, self._target, self.n, self._orders, self._rate)
+        self._previous = now
 
     def derivatives(self, source, target) -> None:
         """Copy the first time derivatives across (fmi2GetRealOutputDerivatives -> fmi2SetRealInputDerivatives)."""
@@ -218,7 +224,6 @@ def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s:
         sensors = Exchange(plant.vrs(sensor_names), controller.vrs(sensor_names))
         torques = Exchange(controller.vrs(TORQUES), plant.vrs(TORQUES))
         p_out_vr, c_out_vr = plant.vrs(plant_out), controller.vrs(ctrl_out)
-        last_tau = None
         for k in range(n + 1):
             if k > 0:  # every step exchanges only what couples; the rest is read at output times
                 sensors.values(p_inst, c_inst)
@@ -229,10 +234,7 @@ def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s:
                 rows.append(p_inst.getReal(p_out_vr) + c_inst.getReal(c_out_vr))
             torques.values(c_inst, p_inst)
             if torque_extrapolation:
-                tau = torques.last()
-                if k > 0:
-                    p_inst.setRealInputDerivatives(torques.target, [1, 1, 1], list((tau - last_tau) / step_s))
-                last_tau = tau
+                torques.rates_since_last(p_inst, step_s)
             if k < n:
                 t = k * step_s
                 p_inst.doStep(currentCommunicationPoint=t, communicationStepSize=step_s)

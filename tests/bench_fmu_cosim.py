@@ -90,9 +90,9 @@ def main() -> None:
             print(f"built plant.fmu and {c_identifier(spec.name)}.fmu in {time.perf_counter() - t0:.1f} s")
         plant, controller = Fmu.open(fmu_dir / "plant.fmu"), Fmu.open(fmu_dir / f"{c_identifier(spec.name)}.fmu")
         output_times = np.round(np.arange(0.0, t_stop + STEP_S / 2, 1e-4), 10)
-        run = cosimulate(plant, controller, spec.name, t_stop, STEP_S, output_times)
-        print(f"\nco-simulation through fmpy (cosimulate, sensor derivatives handed over): "
-              f"{run.wall_time_s:.2f} s wall (target <= 2 s)")
+        run = cosimulate(plant, controller, spec.name, t_stop, STEP_S, output_times, torque_extrapolation=True)
+        print(f"\nco-simulation through fmpy (cosimulate: sensor derivatives handed over, torque extrapolated, "
+              f"the coupling docs/fmu.md recommends at 1e-5 s): {run.wall_time_s:.2f} s wall (target <= 2 s)")
         costs = per_step_costs(plant, controller, t_stop, STEP_S)
         total = sum(costs.values())
         print("per communication step, timed call by call: "
@@ -101,11 +101,11 @@ def main() -> None:
     mono = run_variant(study, spec, compiled=True)
     wall = time.perf_counter() - t0
     diffs = metric_differences(study_metrics(run.timeseries, study), study_metrics(mono.timeseries, study))
-    worst = diffs.iloc[int(diffs["diff_pct"].to_numpy().argmax())]
     print(f"baseline: the engine's monolithic run of {spec.name} (compiled closed loop, Radau): {wall:.2f} s wall "
           f"including the load or build")
-    print(f"largest metric difference, co-simulation vs engine: {worst['diff_pct']:.3g} % "
-          f"({worst['signal']} {worst['metric']})")
+    worst = diffs.sort_values("diff_pct", ascending=False).head(3)
+    print("largest metric differences, co-simulation vs engine: " + "; ".join(
+        f"{row.signal} {row.metric} {row.diff_pct:.3g} %" for row in worst.itertuples()))
     print(f"machine at the end: {machine()}")
 
 

@@ -332,3 +332,36 @@ def test_parameters_outside_their_bounds_are_refused(name, value):
         inst.freeInstance()
     var = {v.name: v for v in f.description.modelVariables}[name]
     assert var.min is not None and var.max is not None and float(var.min) <= float(var.start) <= float(var.max)
+
+
+@pytest.mark.parametrize("name", ["plant", TEST_VARIANT])
+def test_a_restored_state_steps_exactly_as_the_original(name):
+    """The Radau matrix kept from step to step (reused while Newton converges) and the Newton start
+    are part of the FMU state: repeating steps from a saved state, raw or serialized, gives the same
+    outputs to the last bit."""
+    f, inst = _instance(name)
+    inputs = TORQUES if name == "plant" else [f"theta_dot[{i}]" for i in (1, 2, 3)]
+    outputs = POSE if name == "plant" else TORQUES
+    levels = [[0.8, -0.4, 0.2], [1.0, -0.2, 0.1], [0.6, 0.0, -0.3], [0.9, -0.5, 0.4]]
+
+    def steps(first: int) -> list[list[float]]:
+        out = []
+        for k, level in enumerate(levels, start=first):
+            inst.setReal(f.vrs(inputs), level)
+            inst.doStep(currentCommunicationPoint=k * 1e-4, communicationStepSize=1e-4)
+            out.append(inst.getReal(f.vrs(outputs)))
+        return out
+
+    try:
+        start(inst, 1.0)
+        steps(0)
+        saved = inst.getFMUstate()
+        serialized = inst.serializeFMUstate(saved)
+        first = steps(len(levels))
+        inst.setFMUstate(saved)
+        assert steps(len(levels)) == first
+        inst.setFMUstate(inst.deSerializeFMUstate(serialized))
+        assert steps(len(levels)) == first
+        inst.freeFMUstate(saved)
+    finally:
+        inst.freeInstance()

@@ -33,6 +33,7 @@
 #define MAX_HALVINGS 12
 #define NEWTON_TOL 1e-10
 #define NEWTON_MAX_ITERATIONS 10
+#define REUSE_ITERATIONS 2
 #define ARRAY_SIZE(n) ((n) > 0 ? (n) : 1)
 
 typedef enum {
@@ -64,6 +65,14 @@ typedef struct {
     double newton_rate; /* Radau's theta/(1-theta) carried from step to step (see radau5.h) */
     double z_last[ARRAY_SIZE(3 * N_STATES)]; /* the last sub-step's stage increments (Newton start) */
     double h_last;      /* ... and its length; 0: none yet */
+    /* the factored Radau iteration matrix, kept while sub-steps keep their length: exact for an
+     * ODE affine in its states (ODE_AFFINE_IN_STATES), else reused while Newton converges in at
+     * most REUSE_ITERATIONS iterations (Hairer's rule); saved with the state so a restored state
+     * steps exactly as the original did */
+    double factored_h;  /* the sub-step of radau_mat; 0: none */
+    int last_iterations;
+    double radau_mat[ARRAY_SIZE(9 * N_STATES * N_STATES)];
+    int radau_piv[ARRAY_SIZE(3 * N_STATES)];
     double input_time;  /* when the inputs were last set; Co-Simulation extrapolates from here */
     double input_rate[ARRAY_SIZE(N_INPUTS)]; /* fmi2SetRealInputDerivatives, order 1 (0 if not given) */
     double r[N_VARIABLES];
@@ -87,9 +96,6 @@ typedef struct {
     int *radau_ints_block;
     double u_now[ARRAY_SIZE(N_INPUTS)]; /* inputs at the evaluation time */
     double x_start[ARRAY_SIZE(N_STATES)];
-    /* ODE_AFFINE_IN_STATES: > 0 while radau.mat holds the factored iteration matrix of sub-steps of
-     * this length for the current parameters (the Jacobian depends on nothing else) */
-    double factored_h;
     double d_start[ARRAY_SIZE(N_MEMORY)];
 } Instance;
 
@@ -291,7 +297,6 @@ static fmi2Status update_memory(Instance *c) {
 
 static void set_start_values(Instance *c) {
     memset(&c->s, 0, sizeof c->s);
-    c->factored_h = 0.0;
     memcpy(c->s.r + VR_PARAMETERS, PARAMETER_START, sizeof(double) * N_PARAMETERS);
     memcpy(c->s.r + VR_INPUTS, INPUT_START, sizeof(double) * N_INPUTS);
     c->s.magic = SNAPSHOT_MAGIC;
@@ -376,6 +381,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     strcpy(c->name, instanceName);
     c->magic = INSTANCE_MAGIC;
     radau_bind(&c->radau, N_STATES, c->radau_doubles_block, c->radau_ints_block);
+    radau_bind_matrix(&c->radau, c->s.radau_mat, c->s.radau_piv);
     set_start_values(c);
     log_message(c, fmi2OK, "logAll", "instantiated %s (%s)", MODEL_IDENTIFIER_STRING,
                 fmuType == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
@@ -520,7 +526,7 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     for (size_t i = 0; i < nvr; ++i) {
         c->s.r[vr[i]] = value[i];
         if (vr[i] >= VR_INPUTS && vr[i] < VR_OUTPUTS) c->s.input_rate[vr[i] - VR_INPUTS] = 0.0;
-        if (vr[i] < VR_INPUTS) c->factored_h = 0.0; /* the Jacobian depends on the parameters */
+        if (vr[i] < VR_INPUTS) c->s.factored_h = 0.0; /* the Jacobian depends on the parameters */
     }
     if (nvr) c->s.outputs_valid = 0;
     return fmi2OK;
@@ -578,7 +584,6 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     if (!FMUstate) return fail(c, "fmi2SetFMUstate: null FMU state");
     if ((why = foreign_state((const Snapshot *)FMUstate)) != NULL) return fail(c, "fmi2SetFMUstate: refused: %s", why);
     memcpy(&c->s, FMUstate, sizeof(Snapshot));
-    c->factored_h = 0.0;
     return fmi2OK;
 }
 
@@ -805,13 +810,20 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nomi
 static fmi2Status integrate_interval(Instance *c, double t, double h, int depth) {
     int iterations;
     double z_start[ARRAY_SIZE(3 * N_STATES)];
-    int flags = ODE_AFFINE_IN_STATES ? RADAU_AFFINE | (c->factored_h == h ? RADAU_REUSE_MATRIX : 0) : 0;
-    c->radau.eta = c->s.newton_rate;
+    int reuse = c->s.factored_h == h && (ODE_AFFINE_IN_STATES || c->s.last_iterations <= REUSE_ITERATIONS);
+    int rc;
     if (c->s.h_last > 0.0) radau_extrapolate(N_STATES, c->s.z_last, c->s.h_last, h, z_start);
-    int rc = radau_step(&c->radau, rhs, rhs_jac, c, t, h, c->s.r + VR_STATES, STATE_NOMINAL, NEWTON_TOL,
-                        NEWTON_MAX_ITERATIONS, c->s.h_last > 0.0 ? z_start : NULL, flags, &iterations);
+    for (;;) {
+        c->radau.eta = c->s.newton_rate;
+        rc = radau_step(&c->radau, rhs, rhs_jac, c, t, h, c->s.r + VR_STATES, STATE_NOMINAL, NEWTON_TOL,
+                        NEWTON_MAX_ITERATIONS, c->s.h_last > 0.0 ? z_start : NULL,
+                        (ODE_AFFINE_IN_STATES ? RADAU_AFFINE : 0) | (reuse ? RADAU_REUSE_MATRIX : 0), &iterations);
+        if (rc != RADAU_NEWTON_FAILED || !reuse) break;
+        reuse = 0; /* the kept matrix no longer converges: a fresh Jacobian, the same step */
+    }
     c->s.newton_rate = c->radau.eta;
-    c->factored_h = ODE_AFFINE_IN_STATES && rc == RADAU_OK ? h : 0.0;
+    c->s.factored_h = rc == RADAU_OK ? h : 0.0;
+    c->s.last_iterations = iterations;
     if (rc == RADAU_OK) {
         memcpy(c->s.z_last, c->radau.z, sizeof(double) * 3 * N_STATES);
         c->s.h_last = h;

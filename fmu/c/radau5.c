@@ -29,6 +29,11 @@ void radau_bind(RadauWork *w, int n, double *d, int *ints) {
     w->eta = INFINITY;
 }
 
+void radau_bind_matrix(RadauWork *w, double *mat, int *piv) {
+    w->mat = mat;
+    w->piv = piv;
+}
+
 /* LU with partial pivoting of a row-major m x m matrix; returns 0, or 1 if singular. */
 static int lu_factor(double *a, int m, int *piv) {
     for (int k = 0; k < m; ++k) {

@@ -33,6 +33,9 @@ size_t radau_doubles(int n);
 size_t radau_ints(int n);
 /* Point the work arrays into caller-owned blocks of radau_doubles(n) doubles and radau_ints(n) ints. */
 void radau_bind(RadauWork *w, int n, double *doubles, int *ints);
+/* Keep the factored iteration matrix ((3n)^2 doubles) and its pivots (3n ints) elsewhere: in
+ * memory the caller saves with its state, so a restored state reuses exactly the same matrix. */
+void radau_bind_matrix(RadauWork *w, double *mat, int *piv);
 
 /* One step of size h from (t, x); on RADAU_OK, x holds x(t + h).  nominal[i] > 0 is the typical size
  * of state i.  With the scaled increment norm |dz| = max_i |dz_i| / (nominal_i + |x_i|) and the
@@ -48,8 +51,9 @@ int radau_step(RadauWork *w, radau_rhs f, radau_jac jac, void *ctx, double t, do
 /* flags of radau_step.  RADAU_AFFINE: f is affine in x with a Jacobian that does not change over
  * the step (it depends on no time, state or input), so the stage equations are linear and the
  * first simplified-Newton iteration, with the exact matrix, solves them: it is the only one.
- * RADAU_REUSE_MATRIX: w->mat already holds the factored iteration matrix for this h (the caller
- * knows the Jacobian has not changed since it was factored); jac is not called. */
+ * RADAU_REUSE_MATRIX: w->mat already holds the factored iteration matrix for this h; jac is not
+ * called.  Exact for RADAU_AFFINE; otherwise a simplified Newton iteration with an older Jacobian,
+ * which converges more slowly, or fails, and the caller then retries with a fresh one. */
 enum { RADAU_AFFINE = 1, RADAU_REUSE_MATRIX = 2 };
 
 /* The Newton start of the next step: the last step's collocation polynomial (through 0 and its
