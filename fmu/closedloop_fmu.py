@@ -16,17 +16,17 @@ from __future__ import annotations
 
 import casadi as ca
 
-from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller, initial_observer_state
+from pm3rrr.study.controller import (CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller,
+                                     initial_observer_state)
 from pm3rrr.study.parameters import N_PARAMETERS
-from pm3rrr.study.plant import PlantModel, gauge_readings, plant_states
+from pm3rrr.study.plant import PLANT_OUTPUTS, PlantModel, gauge_readings, plant_states
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
-from .controller_fmu import XF2_UNIT, controller_parameter_variables
-from .definition import (FmuDefinition, Variable, c_identifier, make_functions, pose_variables, standard_symbols,
-                         vector_variables)
+from .controller_fmu import FMU_NAMES, controller_parameter_variables
+from .definition import (FmuDefinition, c_identifier, make_functions, port_variables, pose_variables, signal_variable,
+                         standard_symbols, vector_variables)
 from .plant_fmu import plant_parameter_variables
-from .units import unit_of_name
 
 CLOSEDLOOP_MAX_SUBSTEP_S = 5e-5
 CLOSEDLOOP_STEP_SIZE_S = 1e-3
@@ -55,31 +55,24 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     inputs = vector_variables("tau_disturbance", "N.m", "torque disturbance added to the controller's torque at "
                               "motor {i} (optional; 0 = the paper's system)", start=0.0)
     fast = " (zero for bs)" if spec.kind == "bs" else ""
-    output_blocks = [
-        pose_variables("pose", "platform pose p"),
+    plant_port = {port.name: port for port in PLANT_OUTPUTS}
+    ctrl_port = {port.name: port for port in CONTROLLER_OUTPUTS}
+    output_blocks = [  # the parts' ports where the loop passes them on; the loop's own signals
+        port_variables(plant_port["pose"]),
         pose_variables("ref", "desired pose X_d(t)"),
         pose_variables("elastic", "elastic displacement p - eta"),
         pose_variables("error", "tracking error p - X_d"),
-        vector_variables("tau", "N.m", "joint torque command of leg {i} (without the disturbance)"),
-        vector_variables("m", "1/m", "root curvature of active link {i}"),
-        vector_variables("m_dot", "1/(m.s)", "root curvature rate of active link {i}"),
-        vector_variables("theta", "rad", "motor angle of leg {i}"),
-        vector_variables("theta_dot", "rad/s", "motor rate of leg {i}"),
+        port_variables(ctrl_port["tau"], note=" (without the disturbance)"),
+        *(port_variables(plant_port[name]) for name in ("m", "m_dot", "theta", "theta_dot")),
         pose_variables("eta", "rigid pose FK_rigid(theta)"),
-        vector_variables("tau0", "N.m", "backstepping (slow) torque of leg {i}"),
-        vector_variables("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}"),
-        vector_variables("tauf", "N.m", "sliding-mode fast torque of leg {i}"),
-        vector_variables("xf1_hat", "N.m2", "fast variable X_f1 used by the control law, leg {i}" + fast),
-        vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast + XF2_UNIT),
-        vector_variables("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}"),
-        vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}"),
+        *(port_variables(ctrl_port[name], FMU_NAMES.get(name), fast if name in FMU_NAMES else "")
+          for name in ("tau0", "tau2", "tauf", "xf1", "xf2", "xf1_measured", "manifold_curvature")),
     ]
     outputs = [v for block in output_blocks for v in block]
     n, n_q = plant.modes_per_link, plant.n_q  # the study's plant structure: 2 n_q plant states
     n_plant_states = 2 * n_q
-    states = ([Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in plant_states(n)]
-              + [Variable(s.name, s.description + (XF2_UNIT if "xf2" in s.name else ""),
-                          "N.m2" if "xf1" in s.name else "", nominal=s.typical) for s in OBSERVER_STATES])
+    states = ([signal_variable(s, nominal=s.typical) for s in plant_states(n)]
+              + [signal_variable(s, nominal=s.typical) for s in OBSERVER_STATES])
 
     n_y = n_plant_states + N_OBSERVER
     t, y, u, p, d = standard_symbols((n_y, len(inputs), len(parameters), 0))

@@ -16,21 +16,22 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
-from pm3rrr.study.controller import N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller, initial_observer_state
+from pm3rrr.study.controller import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES,
+                                     build_controller, initial_observer_state)
 from pm3rrr.study.spec import ControllerSpec, Study
 from pm3rrr.study.trajectory import reference_expressions
 
 from .bounds import controller_bounds
-from .definition import FmuDefinition, c_identifier, Variable, make_functions, pose_variables, standard_symbols, vector_variables
+from .definition import (FmuDefinition, c_identifier, Variable, make_functions, port_variables, pose_variables,
+                         signal_variable, standard_symbols)
 from .plant_fmu import plant_parameter_variables
 from .units import unit_of_name
 
 CONTROLLER_MAX_SUBSTEP_S = 1e-5
 CONTROLLER_STEP_SIZE_S = 1e-5
 GAIN_UNITS = {"gain_c1": "1/s", "gain_c2": "1/s"}  # the others act on the scaled fast subsystem: "1"
-#: X_f1 = m / eps^2 - h is in N m^2 (eps^2 = scale / k_s, k_s = E I l1 / 3 in N m^3); X_f2 = mdot / eps - ...
-#: is in N^(1/2) m^(1/2) / s, which FMI 2.0's integer unit exponents cannot express
-XF2_UNIT = " (unit N^(1/2).m^(1/2)/s; written as 1: FMI 2.0 units have integer exponents)"
+#: FMU names of the controller ports whose FMU variables are named otherwise
+FMU_NAMES = {"xf1": "xf1_hat", "xf2": "xf2_hat"}
 POSE_UNITS = ("m", "m", "rad")
 
 
@@ -73,28 +74,20 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
                                                 ctrl.param_descriptions)
     index = {n: k for k, n in enumerate(ctrl.param_names)}
     theta0 = home_sensor_values(study)  # start values: the plant at rest at the home pose
-    inputs = (vector_variables("theta", "rad", "motor angle of leg {i} (encoder)")
-              + vector_variables("theta_dot", "rad/s", "motor rate of leg {i} (encoder)", start=0.0)
-              + vector_variables("m", "1/m", "root curvature of active link {i} (strain gauge)", start=0.0))
+    port = {p.name: p for p in (*CONTROLLER_INPUTS, *CONTROLLER_OUTPUTS)}
+    inputs = (port_variables(port["theta"])
+              + port_variables(port["theta_dot"], start=0.0) + port_variables(port["m"], start=0.0))
     inputs[0:3] = [dataclasses.replace(v, start=float(theta0[k])) for k, v in enumerate(inputs[0:3])]
     if not spec.observer:
-        inputs += vector_variables("m_dot", "1/(m.s)", "true curvature rate of link {i} (observer-off ablation)",
-                                   start=0.0)
+        inputs += port_variables(port["m_dot"], start=0.0)
     fast = " (zero for bs)" if spec.kind == "bs" else ""
-    output_blocks = [
-        ("tau", vector_variables("tau", "N.m", "joint torque command of leg {i}")),
-        ("tau0", vector_variables("tau0", "N.m", "backstepping (slow) torque of leg {i}")),
-        ("tau2", vector_variables("tau2", "N.m", "applied eps^2 tau2 corrective torque of leg {i}")),
-        ("tauf", vector_variables("tauf", "N.m", "sliding-mode fast torque of leg {i}")),
-        ("xf1", vector_variables("xf1_hat", "N.m2", "fast variable X_f1 used by the control law, leg {i}" + fast)),
-        ("xf2", vector_variables("xf2_hat", "", "fast velocity X_f2 used by the control law, leg {i}" + fast + XF2_UNIT)),
-        ("xf1_measured", vector_variables("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}")),
-        ("eta", pose_variables("eta", "rigid pose FK_rigid(theta) seen by the controller")),
-        ("manifold_curvature", vector_variables("manifold_curvature", "1/m", "curvature on the manifold, leg {i}")),
-    ]
+    # the controller system's output ports, in the FMU's order (its value references); X_f1, X_f2
+    # carry the estimate's hat in their FMU names
+    output_blocks = [(name, port_variables(port[name], FMU_NAMES.get(name), fast if name in FMU_NAMES else ""))
+                     for name in ("tau", "tau0", "tau2", "tauf", "xf1", "xf2", "xf1_measured", "eta",
+                                  "manifold_curvature")]
     outputs = [v for _, block in output_blocks for v in block] + pose_variables("ref", "desired pose X_d(t)")
-    states = [Variable(s.name, s.description + (XF2_UNIT if "xf2" in s.name else ""),
-                       "N.m2" if "xf1" in s.name else "", nominal=s.typical) for s in OBSERVER_STATES]
+    states = [signal_variable(s, nominal=s.typical) for s in OBSERVER_STATES]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     n_u = len(inputs)

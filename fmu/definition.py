@@ -21,6 +21,10 @@ from typing import Callable
 
 import casadi as ca
 
+from pm3rrr.study.system import Port, Signal
+
+from .units import UNIT_DEFINITIONS
+
 FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
 OPTIONAL_FUNCTIONS = ("outputs_dot",)  # dy/dt along xdot: fmi2GetRealOutputDerivatives (order 1)
 MAX_SUBSTEP_NAME = "cs_max_substep_s"
@@ -127,6 +131,23 @@ def c_identifier(name: str) -> str:
     """A variant name as a C identifier / modelIdentifier (other characters become '_')."""
     ident = re.sub(r"[^A-Za-z0-9_]", "_", name)
     return ident if ident[:1].isalpha() else f"c_{ident}"
+
+
+def signal_variable(signal: Signal, name: str | None = None, note: str = "", **kwargs) -> Variable:
+    """The FMU variable of a system's signal (a state or a port entry): its name (or ``name``), unit
+    and description (+ ``note``).  A unit FMI 2.0 cannot write (a fractional exponent: the
+    observer's X_f2) becomes dimensionless with the unit named in the description."""
+    unit, text = signal.unit, signal.description + note
+    if unit not in UNIT_DEFINITIONS:
+        unit, text = "", f"{text} (unit {signal.unit}; written as 1: FMI 2.0 units have integer exponents)"
+    return Variable(name or signal.name, text, unit, **kwargs)
+
+
+def port_variables(port: Port, prefix: str | None = None, note: str = "", **kwargs) -> list[Variable]:
+    """A system port's entries as FMU variables (one fact, one place: the FMUs describe their
+    variables as the systems describe their ports), named ``prefix`` instead of the port's name."""
+    return [signal_variable(sig, prefix + sig.name[len(port.name):] if prefix else None, note, **kwargs)
+            for sig in port.signals]
 
 
 def vector_variables(prefix: str, unit: str, description: str, count: int = 3, **kwargs) -> list[Variable]:

@@ -15,11 +15,11 @@ import casadi as ca
 
 from pm3rrr.study import kinematics
 from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
-from pm3rrr.study.plant import PLANT_OUTPUTS, PlantModel, gauge_readings, plant_description, plant_states, symbolic_parameters
+from pm3rrr.study.plant import PLANT_INPUTS, PLANT_OUTPUTS, PlantModel, gauge_readings, plant_description, plant_states, symbolic_parameters
 from pm3rrr.study.spec import Study
 
 from .bounds import POSE_BOUNDS, plant_bounds
-from .definition import FmuDefinition, Variable, make_functions, pose_variables, standard_symbols, vector_variables
+from .definition import FmuDefinition, Variable, make_functions, port_variables, pose_variables, signal_variable, standard_symbols
 from .units import unit_of_name
 
 PLANT_MAX_SUBSTEP_S = 5e-5
@@ -50,12 +50,6 @@ def plant_parameter_variables(params: PlantParameters, prefix: str = "") -> list
     return out
 
 
-def _description(port: str) -> str:
-    """The FMU variable's description: the plant system's port's (one fact, one place), leg as {i}."""
-    signal = next(p for p in PLANT_OUTPUTS if p.name == port).signals[0]
-    return signal.description.replace("link 1", "link {i}")
-
-
 def plant_definition(study: Study) -> FmuDefinition:
     """The plant FMU of a study (its plant parameters and the trajectory's start pose as start values)."""
     plant = PlantModel(study.plant, condition_limit=study.condition_limit, tunable=True)
@@ -66,18 +60,15 @@ def plant_definition(study: Study) -> FmuDefinition:
         Variable("initial_y_m", "initial platform y", "m", float(start_pose[1]), *POSE_BOUNDS[1]),
         Variable("initial_phi_rad", "initial platform rotation", "rad", float(start_pose[2]), *POSE_BOUNDS[2]),
     ]
-    inputs = vector_variables("tau", "N.m", "joint torque of leg {i} at the reducer output", start=0.0)
-    outputs = (
-        vector_variables("theta", "rad", "motor angle of leg {i}")
-        + vector_variables("theta_dot", "rad/s", "motor rate of leg {i}")
-        + vector_variables("m", "1/m", _description("m"))
-        + vector_variables("m_dot", "1/(m.s)", _description("m_dot"))
-        + pose_variables("pose", "platform pose p")
+    inputs = port_variables(PLANT_INPUTS[0], start=0.0)
+    port = {p.name: p for p in PLANT_OUTPUTS}
+    outputs = (  # the plant system's ports; the FMU's FK starts from its memory, not from p
+        [v for name in ("theta", "theta_dot", "m", "m_dot", "pose") for v in port_variables(port[name])]
         + pose_variables("eta", "rigid pose FK_rigid(theta)")
         + pose_variables("elastic", "elastic displacement p - eta")
     )
     n, n_q = plant.modes_per_link, plant.n_q
-    states = [Variable(s.name, s.description, unit_of_name(s.name), nominal=s.typical) for s in plant_states(n)]
+    states = [signal_variable(s, nominal=s.typical) for s in plant_states(n)]
     memory = pose_variables("eta_memory", "last rigid pose (Newton start of the rigid FK)")
 
     t, x, u, p, d = standard_symbols((2 * n_q, 3, len(parameters), 3))
