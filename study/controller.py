@@ -105,19 +105,24 @@ def _parts_key(with_correction: bool) -> dict:
     return {"with_correction": with_correction}
 
 
+def part_set(structure: ControllerStructure) -> bool:
+    """Which set of SX parts a structure is made of (im and im_nc share theirs): with the correction."""
+    return structure.kind == "im"
+
+
 def missing_parts(structures) -> list[ControllerStructure]:
-    """One of ``structures`` per set of SX parts not in the disk cache yet (im and im_nc share
-    theirs): what :func:`build_parts` should build, e.g. side by side."""
+    """One of ``structures`` per set of SX parts not in the disk cache yet: what
+    :func:`build_parts` should build, e.g. side by side."""
     groups = {}
     for structure in structures:
-        groups.setdefault(structure.kind == "im", structure)
+        groups.setdefault(part_set(structure), structure)
     return [s for with_correction, s in groups.items()
             if not has_cached_parts("controller_parts", _parts_key(with_correction))]
 
 
 def build_parts(structure: ControllerStructure) -> None:
     """Build (or load) the SX parts of ``structure`` into the disk cache."""
-    _slow_functions(structure.kind == "im")
+    _slow_functions(part_set(structure))
 
 
 def _build_slow_functions(with_correction: bool) -> dict[str, ca.Function]:

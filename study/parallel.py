@@ -1,12 +1,14 @@
 """Variants of one study side by side in worker processes (``pm3rrr run --workers``).
 
-On an empty cache the controllers' SX parts are first built side by side (each into the disk
-cache).  The closed loops are then assembled in this process (variants share parts and the derivative
-functions CasADi generates for them, so the second im-like variant costs almost nothing), then
-the workers are forked and only solve; the heaviest structures (im) are handed out first.
-Progress events come back through a queue, read while waiting; a finished run comes back whole (time series
-included) and is handed to ``on_done`` at once, so an interruption keeps every finished run.
-On Linux the workers are forked (they start in milliseconds, with the parent's imports).
+On an empty cache the controllers' sets of SX parts are first built side by side, each into the
+disk cache.  The variants whose parts are there start at once: their closed loops are assembled
+in this process (variants share parts and the derivative functions CasADi generates for them, so
+the second im-like variant costs almost nothing), then a pool of workers is forked that inherits
+them and only solves, the heaviest structures (im) first.  So bs and sp run while im's larger set
+is still being built, and im's variants follow in a second pool.  Progress events come back
+through a queue, read while waiting; a finished run comes back whole (time series included) and
+is handed to ``on_done`` at once, so an interruption keeps every finished run.  On Linux the
+workers are forked (they start in milliseconds, with the parent's imports).
 """
 from __future__ import annotations
 
@@ -16,7 +18,7 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable
 
-from .controller import ControllerStructure, build_parts, missing_parts
+from .controller import ControllerStructure, build_parts, missing_parts, part_set
 from .engine import prepare_variant, run_variant
 from .spec import Study
 
@@ -59,21 +61,40 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                 on_time(name, value)
 
     order = sorted(wanted, key=lambda n: -COST.get(study.controller(n).kind, 1))
-    missing = missing_parts([ControllerStructure.of(study.controller(n)) for n in order])
-    if len(missing) > 1:  # an empty cache: the SX parts side by side, each into the disk cache
-        with ProcessPoolExecutor(min(workers, len(missing)), mp_context=context) as pool:
-            list(pool.map(build_parts, missing))
-    build_s = {}  # assembled here once: the variants share parts and their derivatives, which
-    for name in order:  # forked workers inherit
-        build_s[name] = prepare_variant(study, study.controller(name))[1]
-    others = set(multiprocessing.active_children())  # children that are not this pool's workers
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init, initargs=(events,))
+    structures = {name: ControllerStructure.of(study.controller(name)) for name in order}
+    missing = missing_parts(structures.values())
+    others = set(multiprocessing.active_children())  # children that are not ours
+    builders = None
+    building: dict = {}  # future -> the part set it builds
+    if len(missing) > 1 or (missing and len({part_set(s) for s in structures.values()}) > 1):
+        builders = ProcessPoolExecutor(min(workers, len(missing)), mp_context=context)
+        building = {builders.submit(build_parts, s): part_set(s) for s in missing}
+    pools: list[ProcessPoolExecutor] = []
+    pending: dict = {}  # future -> variant
+    build_s: dict[str, float] = {}
+    waiting = list(order)
+
+    def launch(names: list[str]) -> None:  # assembled here, then workers forked that inherit them
+        for name in names:
+            build_s[name] = prepare_variant(study, study.controller(name))[1]
+        pool = ProcessPoolExecutor(min(workers, len(names)), mp_context=context, initializer=_init,
+                                   initargs=(events,))
+        pools.append(pool)
+        pending.update({pool.submit(_run, study, name): name for name in names})
+
     try:
-        pending = {pool.submit(_run, study, name): name for name in order}
-        while pending:
-            finished, _ = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+        while waiting or pending or building:
+            ready = [n for n in waiting if part_set(structures[n]) not in building.values()]
+            if ready:
+                launch(ready)
+                waiting = [n for n in waiting if n not in ready]
+            finished, _ = wait([*pending, *building], timeout=0.05, return_when=FIRST_COMPLETED)
             drain()
             for future in finished:
+                if future in building:
+                    future.result()
+                    del building[future]
+                    continue
                 name = pending.pop(future)
                 run = future.result()
                 run.build_time_s += build_s[name]
@@ -83,7 +104,8 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                 if progress:
                     progress(name, run.status)
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        for pool in [*pools, *([builders] if builders else [])]:
+            pool.shutdown(wait=False, cancel_futures=True)
         for _ in range(50):  # an interrupted run must not leave workers behind
             workers_alive = set(multiprocessing.active_children()) - others
             if not workers_alive:
@@ -93,5 +115,6 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
             for process in workers_alive:
                 process.join(timeout=0.2)
         raise
-    pool.shutdown(wait=True)
+    for pool in [*pools, *([builders] if builders else [])]:
+        pool.shutdown(wait=True)
     return [done[name] for name in wanted]
