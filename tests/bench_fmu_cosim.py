@@ -3,7 +3,8 @@
 Prints the co-simulation's wall time (issue target: at most 2 s for the paper study's 0.1 s at
 1e-5 s, 10,000 communication steps) and, from the same run, its split: the per-step cost of each
 FMU's ``fmi2DoStep``, of the fmpy get/set calls around them, and, as the baseline, the engine's
-monolithic run of the same variant (compiled closed loop) and its metric differences.
+monolithic run of the same variant (compiled closed loop) and its metric differences, and the
+same exchange through fmpy's convenience calls (the way before).
 
     .venv/bin/python tests/bench_fmu_cosim.py [configs/paper.yaml] [--variant im] [--fmu-dir DIR]
 
@@ -70,6 +71,29 @@ def per_step_costs(plant: Fmu, controller: Fmu, t_stop: float, step_s: float) ->
     return {key: value / n for key, value in spent.items()}
 
 
+def fmpy_calls_per_step(plant: Fmu, controller: Fmu, t_stop: float, step_s: float, steps: int = 2000) -> float:
+    """Baseline, the way before: seconds per step of the same exchange through fmpy's convenience
+    calls (``getReal``/``setReal``/... build ctypes arrays at every call), the first ``steps``."""
+    p_inst, c_inst = plant.instantiate("plant_fmpy"), controller.instantiate("controller_fmpy")
+    sensors_p, sensors_c = plant.vrs(SENSORS), controller.vrs(SENSORS)
+    tau_c, tau_p, orders = controller.vrs(TORQUES), plant.vrs(TORQUES), [1] * len(SENSORS)
+    try:
+        start(p_inst, t_stop)
+        start(c_inst, t_stop, dict(zip(SENSORS, p_inst.getReal(sensors_p))), controller)
+        t0 = time.perf_counter()
+        for k in range(steps):
+            if k > 0:
+                c_inst.setReal(sensors_c, p_inst.getReal(sensors_p))
+            c_inst.setRealInputDerivatives(sensors_c, orders, p_inst.getRealOutputDerivatives(sensors_p, orders))
+            p_inst.setReal(tau_p, c_inst.getReal(tau_c))
+            p_inst.doStep(currentCommunicationPoint=k * step_s, communicationStepSize=step_s)
+            c_inst.doStep(currentCommunicationPoint=k * step_s, communicationStepSize=step_s)
+        return (time.perf_counter() - t0) / steps
+    finally:
+        p_inst.freeInstance()
+        c_inst.freeInstance()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("study", nargs="?", default="configs/paper.yaml")
@@ -97,6 +121,8 @@ def main() -> None:
         total = sum(costs.values())
         print("per communication step, timed call by call: "
               + " | ".join(f"{k} {v * 1e6:.1f} us" for k, v in costs.items()) + f" | sum {total * 1e6:.1f} us")
+        print(f"baseline: the same exchange through fmpy's getReal/setReal calls: "
+              f"{fmpy_calls_per_step(plant, controller, t_stop, STEP_S) * 1e6:.1f} us per step")
     t0 = time.perf_counter()
     mono = run_variant(study, spec, compiled=True)
     wall = time.perf_counter() - t0
