@@ -107,10 +107,10 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
     engine's compiled closed loops), in translation units of about :data:`INSTRUCTIONS_PER_UNIT`
     so they compile side by side at -O2.  ``ode``, ``outputs``, ``update`` and ``outputs_dot`` are
     C calls of the core, unless one needs only a small part of it (:data:`ALONE_SHARE`): then it is
-    written on its own.  ``ode_jac`` is written as given when the model supplies its Jacobian
-    expression (the plant's; a controller's, a few dozen instructions for its observer), else it is
-    the directional derivative along each state's unit vector (exact, and no second copy of the
-    model's derivative code: the closed loops)."""
+    written on its own.  ``ode_jac`` is written as given when the model supplies a small Jacobian
+    expression (a controller's observer: a few dozen instructions), else it is the directional
+    derivative along each state's unit vector (exact, and no second copy of the model's
+    derivative code: the plant's expression is five times its core, the closed loops have none)."""
     prefix = function_prefix(defn)
     for key in defn.function_names():
         if defn.functions[key].name() != prefix + key:
@@ -125,9 +125,11 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
         fn = defn.functions[key]
         if core is not None and key in CORE_SELECTIONS and not _cheaper_alone(fn, core):
             wrappers.append(_selection_wrapper(fn.name(), core, CORE_SELECTIONS[key]))
-        elif key == "ode_jac" and dirder is not None and not fn.is_a("SXFunction"):
-            # no Jacobian expression of the model's own: AD of the whole core would be a second,
-            # larger copy of the derivative code, so columns come from the directional derivative
+        elif key == "ode_jac" and dirder is not None and not _small_expression(fn, core):
+            # a large Jacobian expression (the plant's, 5x its core) or none of the model's own
+            # (the closed loops: AD of the whole core) would be a second, larger copy of the
+            # derivative code; columns from the directional derivative cost no code, and the
+            # integrator keeps its factored matrix for many steps
             wrappers.append(_jacobian_wrapper(fn.name(), dirder.name(), defn))
         else:
             files += _write_function(fn, directory, f"{defn.identifier}_{key}")
@@ -153,6 +155,11 @@ INSTRUCTIONS_PER_UNIT = 60_000
 #: instructions (the controllers' ``update``, their rigid FK, is 2 % of the core and is called
 #: after every sub-step; the plant's ``ode`` is 64 %): a little more C for a much cheaper call
 ALONE_SHARE = 0.75
+
+
+def _small_expression(fn: ca.Function, core: ca.Function | None) -> bool:
+    """An SX function (a model's own Jacobian expression) within :data:`ALONE_SHARE` of the core."""
+    return fn.is_a("SXFunction") and (core is None or fn.n_instructions() <= ALONE_SHARE * core.n_instructions())
 
 
 def _cheaper_alone(fn: ca.Function, core: ca.Function) -> bool:

@@ -98,3 +98,12 @@ def test_generated_functions_share_the_core_and_small_parts_stand_alone():
     calls = files[f"{name}_calls.c"]
     assert f"int pm3_{name}_outputs(" in calls and f"int pm3_{name}_update(" not in calls
     assert f"{name}_ode_jac.c" in files and f"pm3_{name}_dirder(a, r" not in calls
+
+
+def test_a_large_jacobian_expression_is_replaced_by_directional_derivatives():
+    """The plant's own Jacobian expression is five times its core: its ode_jac is the loop over the
+    directional derivative instead (no second copy of the derivative code)."""
+    with zipfile.ZipFile(fmu_dir() / "plant.fmu") as zf:
+        names = {n.removeprefix("sources/") for n in zf.namelist()}
+        calls = zf.read("sources/plant_calls.c").decode()
+    assert "plant_ode_jac.c" not in names and "pm3_plant_dirder(a, r" in calls
