@@ -38,7 +38,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from .results import FIX, TABLE_FILES, Results, ResultsError, atomic_write_bytes, load_results  # noqa: F401
-from .metrics import reduction_pct
+from .metrics import metric_lookup, metric_value, reduction_pct
 from .paper import PAPER_REDUCTIONS
 from .tables import DISPLAY_SCALE
 from .columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
@@ -185,18 +185,6 @@ SUMMARY_METRICS = {"elastic": ("max_abs", "mean", "residual_max"),
 def summary_directions(metric: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(translation directions, rotation directions) of a metric."""
     return (("translation",), ("rotation",)) if metric == "mean" else (("x", "y"), ("phi",))
-
-
-def metric_lookup(metrics: pd.DataFrame) -> dict[tuple[str, str, str, str], float]:
-    """(variant, signal, metric, direction) -> value (SI) of metrics.parquet, for many look-ups."""
-    keys = zip(metrics["variant"], metrics["signal"], metrics["metric"], metrics["direction"])
-    return dict(zip(keys, metrics["value"].astype(float)))
-
-
-def metric_value(metrics: pd.DataFrame | dict, variant: str, signal: str, metric: str, direction: str) -> float:
-    """One value of metrics.parquet (SI), NaN where the table has none (``metrics`` may be a :func:`metric_lookup`)."""
-    lookup = metrics if isinstance(metrics, dict) else metric_lookup(metrics)
-    return lookup.get((variant, signal, metric, direction), float("nan"))
 
 
 def _summary_figure(results: Results, signal: str, quantity: str, title: str) -> Figure:

@@ -7,14 +7,15 @@ the manipulator.
 """
 from __future__ import annotations
 
-import json
-import math
+import gc
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
+import orjson
 import pandas as pd
 from mcap.writer import Writer
 
@@ -76,89 +77,133 @@ def group_schema(group: str) -> dict:
             "required": ["timestamp", "variant", *cols], "additionalProperties": False}
 
 
-def _stamp(t: float) -> dict:
-    ns = int(round(t * 1e9))
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _pt(xy) -> dict:
-    return {"x": float(xy[0]), "y": float(xy[1]), "z": 0.0}
-
-
+#: points drawn along each bent active link
+LINK_POINTS = 12
 _IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+_LINK_COLOR = {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}
+_PASSIVE_COLOR = {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0}
+_PLATFORM_COLOR = {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}
+_REF_SIZE = {"x": 0.006, "y": 0.006, "z": 0.006}
+_REF_COLOR = {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}
+_NO_LIFETIME = {"sec": 0, "nsec": 0}
+_EMPTY = {name: [] for name in _EMPTY_PRIMITIVES}
 
 
-def _line(points, color, thickness=0.004) -> dict:
+def stamps(t_s: np.ndarray) -> list[dict]:
+    """Foxglove times {sec, nsec} of times ``t_s`` [s], rounded to the nanosecond."""
+    sec, nsec = np.divmod(np.rint(np.asarray(t_s, float) * 1e9).astype(np.int64), 1_000_000_000)
+    return [{"sec": s, "nsec": n} for s, n in zip(sec.tolist(), nsec.tolist())]
+
+
+def group_messages(frame: pd.DataFrame, variant: str, times: list[dict]) -> dict[str, list[bytes]]:
+    """Group -> its JSON messages, one per row of ``frame`` (a time series); NaN and inf become null
+    (orjson's rule, which the schemas' ``["number", "null"]`` allows)."""
+    out = {}
+    for group, cols in C.GROUPS.items():
+        keys = ["timestamp", "variant", *cols]
+        rows = frame[cols].to_numpy(dtype=float).tolist()  # plain floats: orjson's fast path
+        out[group] = [orjson.dumps(dict(zip(keys, (stamp, variant, *row)))) for stamp, row in zip(times, rows)]
+    return out
+
+
+def _rotate(cos: np.ndarray, sin: np.ndarray, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) turned by the angles whose cosines and sines are given (broadcasting)."""
+    return cos * x - sin * y, sin * x + cos * y
+
+
+def mechanism_geometry(d: DerivedPlant, frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The drawn manipulator at every row of ``frame`` [m]: ``links`` (n, 3, LINK_POINTS, 2), the bent
+    active links from base to elbow; ``joints`` (n, 3, 2), the platform joints; ``ref`` (n, 2)."""
+    x, y, phi = (frame[c].to_numpy(float)[:, None] for c in C.pose_columns("pose"))
+    plat = np.asarray(d.platform_joints_m, float)
+    jx, jy = _rotate(np.cos(phi), np.sin(phi), plat[None, :, 0], plat[None, :, 1])
+    s = np.linspace(0.0, d.l1_m, LINK_POINTS)
+    psi = s**2 * (3 * d.l1_m - s) / (6 * d.l1_m)  # the assumed mode shape, root curvature 1
+    th = frame[[f"theta{i}_rad" for i in C.LEGS]].to_numpy(float)[:, :, None]
+    w = psi * frame[[f"curvature{i}_per_m" for i in C.LEGS]].to_numpy(float)[:, :, None]
+    lx, ly = _rotate(np.cos(th), np.sin(th), s, w)
+    base = np.asarray(d.base_joints_m, float)
+    return {"links": np.stack([base[None, :, None, 0] + lx, base[None, :, None, 1] + ly], axis=-1),
+            "joints": np.stack([x + jx, y + jy], axis=-1),
+            "ref": frame[C.pose_columns("ref")[:2]].to_numpy(float)}
+
+
+def _points(xy: list) -> list[dict]:
+    return [{"x": px, "y": py, "z": 0.0} for px, py in xy]
+
+
+def _line(points: list, color: dict, thickness: float = 0.004) -> dict:
     return {"type": 0, "pose": _IDENTITY, "thickness": thickness, "scale_invariant": False,
-            "points": [_pt(p) for p in points], "color": color, "colors": [], "indices": []}
+            "points": _points(points), "color": color, "colors": [], "indices": []}
 
 
-def mechanism_scene(d: DerivedPlant, t: float, row) -> dict:
-    """A SceneUpdate drawing the manipulator at one sample (units: m)."""
-    pose = np.array([row[c] for c in C.pose_columns("pose")])
-    ref = np.array([row[c] for c in C.pose_columns("ref")])
-    rot = np.array([[np.cos(pose[2]), -np.sin(pose[2])], [np.sin(pose[2]), np.cos(pose[2])]])
-    joints = [pose[:2] + rot @ np.asarray(c) for c in d.platform_joints_m]
-    s = np.linspace(0.0, d.l1_m, 12)
-    psi = s**2 * (3 * d.l1_m - s) / (6 * d.l1_m)
-    lines = []
-    for i in range(3):
-        th, m = row[f"theta{i + 1}_rad"], row[f"curvature{i + 1}_per_m"]
-        link_rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-        shape = np.asarray(d.base_joints_m[i]) + (link_rot @ np.vstack([s, psi * m])).T
-        lines.append(_line(shape, {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}, 0.006))
-        lines.append(_line([shape[-1], joints[i]], {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0}))
-    lines.append(_line(joints + [joints[0]], {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}, 0.005))
-    sphere = {"pose": {"position": _pt(ref[:2]), "orientation": _IDENTITY["orientation"]},
-              "size": {"x": 0.006, "y": 0.006, "z": 0.006}, "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}}
-    entity = {"timestamp": _stamp(t), "frame_id": "world", "id": "mechanism",
-              "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-              "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines, "spheres": [sphere],
-              **{name: [] for name in _EMPTY_PRIMITIVES}}
-    return {"deletions": [], "entities": [entity]}
-
-
-def _clean(v: float) -> float | None:
-    return v if math.isfinite(v) else None
+def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: list[dict]) -> list[bytes]:
+    """One foxglove.SceneUpdate (JSON) per row of ``frame`` drawing the manipulator (units: m)."""
+    geometry = mechanism_geometry(d, frame)
+    out = []
+    for stamp, t, links, joints, ref in zip(times, frame["t_s"].tolist(), geometry["links"].tolist(),
+                                            geometry["joints"].tolist(), geometry["ref"].tolist()):
+        lines = []
+        for shape, joint in zip(links, joints):
+            lines.append(_line(shape, _LINK_COLOR, 0.006))
+            lines.append(_line([shape[-1], joint], _PASSIVE_COLOR))
+        lines.append(_line(joints + joints[:1], _PLATFORM_COLOR, 0.005))
+        sphere = {"pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
+                  "size": _REF_SIZE, "color": _REF_COLOR}
+        entity = {"timestamp": stamp, "frame_id": "world", "id": "mechanism", "lifetime": _NO_LIFETIME,
+                  "frame_locked": False, "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines,
+                  "spheres": [sphere], **_EMPTY}
+        out.append(orjson.dumps({"deletions": [], "entities": [entity]}))
+    return out
 
 
 def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
-    """Write one run's time series as an MCAP file at ``path`` (overwritten)."""
+    """Write one run's time series as an MCAP file at ``path`` (overwritten).
+
+    Every message is encoded first (whole columns at a time), then handed to the writer in time
+    order: per sample the groups of :data:`~pm3rrr.study.columns.GROUPS`, then ``/mechanism``;
+    log and publish time are the sample's exact time key ``t_ns`` [ns]."""
+    variant = str(frame["variant"].iloc[0])
+    times = stamps(frame["t_s"].to_numpy(float))
+    messages = [*group_messages(frame, variant, times).values(), scene_messages(derived, frame, times)]
+    log_times = frame["t_ns"].to_numpy(np.int64).tolist()
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start(profile="", library="pm3rrr")
-        channels = {}
+        channels = []
         for group in C.GROUPS:
             sid = writer.register_schema(name=f"pm3rrr.{group}", encoding="jsonschema",
-                                         data=json.dumps(group_schema(group)).encode())
-            channels[group] = writer.register_channel(topic=f"/{group}", message_encoding="json", schema_id=sid)
+                                         data=orjson.dumps(group_schema(group)))
+            channels.append(writer.register_channel(topic=f"/{group}", message_encoding="json", schema_id=sid))
         sid = writer.register_schema(name="foxglove.SceneUpdate", encoding="jsonschema",
-                                     data=json.dumps(SCENE_UPDATE_SCHEMA).encode())
-        scene = writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid)
-        variant = str(frame["variant"].iloc[0])
-        numeric = frame.drop(columns=["variant"])
-        names = list(numeric.columns)
-        for values in numeric.to_numpy(dtype=float):
-            row = dict(zip(names, values.tolist()))  # plain floats: much faster than pandas rows
-            t = row["t_s"]
-            ns = int(row["t_ns"])  # the exact time key of the time series: log time = t_ns
-            for group, cols in C.GROUPS.items():
-                msg = {"timestamp": _stamp(t), "variant": variant, **{c: _clean(row[c]) for c in cols}}
-                writer.add_message(channel_id=channels[group], log_time=ns, publish_time=ns,
-                                   data=json.dumps(msg).encode())
-            writer.add_message(channel_id=scene, log_time=ns, publish_time=ns,
-                               data=json.dumps(mechanism_scene(derived, t, row)).encode())
+                                     data=orjson.dumps(SCENE_UPDATE_SCHEMA))
+        channels.append(writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid))
+        add = writer.add_message  # about 44k calls: bound once
+        for ns, sample in zip(log_times, zip(*messages)):
+            for channel, data in zip(channels, sample):
+                add(channel, ns, data, ns)
         writer.finish()
 
 
-def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None) -> None:
+def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None,
+                meanwhile: Callable[[], None] | None = None) -> None:
     """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
-    encoding is pure Python, so threads would not help); one after the other where fork is missing."""
+    encoding is pure Python, so threads would not help); one after the other where fork is missing.
+
+    ``meanwhile()`` runs in this process while the forked processes write (after the logs where
+    they are written here), so other files are written at the same time."""
     workers = min(len(runs), workers or os.cpu_count() or 1)
     if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
         for path, frame in runs:
             write_mcap(path, frame, derived)
+        if meanwhile:
+            meanwhile()
         return
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork")) as pool:
-        for done in [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]:
+    # no cyclic garbage collection in the short-lived workers: a collection would touch every object
+    # inherited from this process, and so copy their pages (about 0.1 s a worker)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.disable) as pool:
+        futures = [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]
+        if meanwhile:
+            meanwhile()
+        for done in futures:
             done.result()

@@ -68,6 +68,18 @@ def compute_metrics(timeseries: pd.DataFrame, t_d: float, t_stop: float) -> pd.D
     return pd.DataFrame(rows, columns=C.METRIC_COLUMNS)
 
 
+def metric_lookup(metrics: pd.DataFrame) -> dict[tuple[str, str, str, str], float]:
+    """(variant, signal, metric, direction) -> value (SI) of a metrics table, for many look-ups."""
+    keys = zip(metrics["variant"], metrics["signal"], metrics["metric"], metrics["direction"])
+    return dict(zip(keys, metrics["value"].astype(float)))
+
+
+def metric_value(metrics: pd.DataFrame | dict, variant: str, signal: str, metric: str, direction: str) -> float:
+    """One value of a metrics table (SI), NaN where the table has none (``metrics`` may be a :func:`metric_lookup`)."""
+    lookup = metrics if isinstance(metrics, dict) else metric_lookup(metrics)
+    return lookup.get((variant, signal, metric, direction), float("nan"))
+
+
 def reduction_pct(better: float, baseline: float) -> float:
     """(M_B - M_A) / M_B * 100; NaN when the baseline is zero."""
     return float((baseline - better) / baseline * 100.0) if baseline != 0 else float("nan")

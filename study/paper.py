@@ -8,6 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from .metrics import metric_lookup, metric_value
+
 PAPER_COLUMNS = ["quantity", "paper", "ours", "agrees", "note", "paper_value", "ours_value", "reason"]
 
 #: the known reasons why a row disagrees: key -> (short name, explanation); the ``reason`` column holds the key
@@ -87,14 +89,8 @@ NEAR_ZERO_FRACTION = 0.25
 METRIC_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end-point", "residual_max": "residual"}
 
 
-def _value(metrics: pd.DataFrame, variant, signal, metric, direction) -> float:
-    sel = metrics[(metrics.variant == variant) & (metrics.signal == signal) & (metrics.metric == metric)
-                  & (metrics.direction == direction)]
-    return float(sel["value"].iloc[0]) if len(sel) else float("nan")
-
-
-def _reduction(metrics, signal, metric, direction, better, baseline) -> float:
-    a, b = (_value(metrics, v, signal, metric, direction) for v in (better, baseline))
+def _reduction(values: dict, signal, metric, direction, better, baseline) -> float:
+    a, b = (metric_value(values, v, signal, metric, direction) for v in (better, baseline))
     return (b - a) / b * 100.0 if b else float("nan")
 
 
@@ -116,6 +112,7 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
     """The paper-versus-ours table (docs/metrics.md): one row per reported quantity, ours beside it, and whether they agree."""
     rows = []
     have = set(metrics["variant"])
+    values = metric_lookup(metrics)  # a dict: a hundred look-ups in a frame cost a tenth of a second
 
     def add(quantity, paper, ours, agrees, note="", paper_value=np.nan, ours_value=np.nan):
         rows.append({"quantity": quantity, "paper": paper, "ours": ours, "agrees": bool(agrees), "note": note,
@@ -124,24 +121,24 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
 
     if {"bs", "sp", "im"} <= have:
         for kind, paper_vals in PAPER_MEAN_ELASTIC.items():
-            ours = {v: _value(metrics, v, "elastic", "mean", kind) for v in ("bs", "sp", "im")}
+            ours = {v: metric_value(values, v, "elastic", "mean", kind) for v in ("bs", "sp", "im")}
             paper_order = sorted(paper_vals, key=paper_vals.get)
             our_order = sorted(ours, key=ours.get)
             nc = ""
             if "im_nc" in have:
-                nc = f"; our im_nc: {_fmt_mean(_value(metrics, 'im_nc', 'elastic', 'mean', kind), kind)}"
+                nc = f"; our im_nc: {_fmt_mean(metric_value(values, 'im_nc', 'elastic', 'mean', kind), kind)}"
             add(f"mean elastic displacement, {kind}",
                 ", ".join(f"{v.upper()} {_fmt_mean(paper_vals[v], kind)}" for v in ("bs", "sp", "im")),
                 ", ".join(f"{v.upper()} {_fmt_mean(ours[v], kind)}" for v in ("bs", "sp", "im")),
                 paper_order == our_order,
                 f"ordering, lowest first: paper {' < '.join(paper_order)}, ours {' < '.join(our_order)}" + nc)
         for axis in ("x", "y", "phi"):
-            r = _reduction(metrics, "elastic", "max_abs", axis, "im", "bs")
+            r = _reduction(values, "elastic", "max_abs", axis, "im", "bs")
             add(f"max elastic displacement {axis}, IM vs BS", "> 28 % lower", _pct(r), r > 0,
                 "direction agrees" + ("" if r > 28 else "; smaller than the paper's 28 %") if r > 0
                 else "IM is worse than BS here", 28.0, r)
         for kind, axes in (("translation", ("x", "y")), ("rotation", ("phi",))):
-            res = {v: max(_value(metrics, v, "elastic", "residual_max", a) for a in axes) for v in have}
+            res = {v: max(metric_value(values, v, "elastic", "residual_max", a) for a in axes) for v in have}
             scale, unit = (1e3, "mm") if kind == "translation" else (1.0, "rad")
             for v in ("im", "sp"):
                 near_zero = res[v] < NEAR_ZERO_FRACTION * res["bs"]
@@ -153,10 +150,10 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
     for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
         if not {better, baseline} <= have:
             continue
-        r = _reduction(metrics, signal, metric, direction, better, baseline)
+        r = _reduction(values, signal, metric, direction, better, baseline)
         note = "direction agrees" if r > 0 else f"{better.upper()} is worse than {baseline.upper()} here"
         if better == "im" and "im_nc" in have:
-            r_nc = _reduction(metrics, signal, metric, direction, "im_nc", baseline)
+            r_nc = _reduction(values, signal, metric, direction, "im_nc", baseline)
             note += f"; our im_nc: {_pct(r_nc)}"
         add(f"{METRIC_WORDS[metric]} {signal} error {direction}, {better.upper()} vs {baseline.upper()}"
             if signal == "tracking" else
@@ -164,7 +161,7 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
             f"{paper_pct:.2f} % lower", _pct(r), r > 0, note, paper_pct, r)
     if {"sp", "bs"} <= have:
         for axis in ("x", "y", "phi"):
-            r = _reduction(metrics, "tracking", "end_value", axis, "sp", "bs")
+            r = _reduction(values, "tracking", "end_value", axis, "sp", "bs")
             add(f"end-point tracking error {axis}, SP vs BS", "SP worse than BS",
                 f"SP {abs(r):.1f} % {'higher' if r < 0 else 'lower'}", r < 0, "", np.nan, r)
     return pd.DataFrame(rows, columns=PAPER_COLUMNS)

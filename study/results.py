@@ -92,19 +92,21 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
     """Write every result file of ``runs`` into ``folder``; returns their names (manifest last)."""
     ok = [r for r in runs if r.status == "ok"]
     timeseries = pd.concat([r.timeseries for r in ok], ignore_index=True)
-    metrics = study_metrics(timeseries, study)
-    comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
-    paper = paper_comparison(metrics)
-    write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
-                   units=True)
-    write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
-    write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
-    write_parquet(paper, folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
-    derived = study.plant.derived()
-    write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], derived)
     files = run_file_names([r.name for r in ok])
-    manifest = _manifest(study, runs, study_file, files, not_run)
-    (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
+
+    def tables_and_manifest() -> None:  # here, while other processes write the MCAP logs
+        metrics = study_metrics(timeseries, study)
+        comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
+        write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
+                      units=True)
+        write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
+        write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
+        write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+        manifest = _manifest(study, runs, study_file, files, not_run)
+        (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
+
+    write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], study.plant.derived(),
+                meanwhile=tables_and_manifest)
     return files
 
 

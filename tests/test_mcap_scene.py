@@ -139,3 +139,96 @@ def test_logs_written_side_by_side_equal_those_written_one_by_one(tmp_path):
     write_mcap(tmp_path / "alone.mcap", run.timeseries, study.plant.derived())
     alone = (tmp_path / "alone.mcap").read_bytes()
     assert all(path.read_bytes() == alone for path, _ in frames)
+
+
+# --- the logs written whole columns at a time against the per-sample encoding they replaced ---------------
+
+
+def _reference_messages(frame, derived) -> list[tuple[str, int, dict]]:
+    """(topic, log time [ns], message) of every sample as the per-sample writer encoded them (before
+    the columns were encoded at once): the groups in their order, then the scene; non-finite as null."""
+    import numpy as np
+
+    from pm3rrr.study import columns as C
+
+    def clean(v):
+        return v if np.isfinite(v) else None
+
+    def point(xy):
+        return {"x": float(xy[0]), "y": float(xy[1]), "z": 0.0}
+
+    identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+
+    def line(points, color, thickness=0.004):
+        return {"type": 0, "pose": identity, "thickness": thickness, "scale_invariant": False,
+                "points": [point(p) for p in points], "color": color, "colors": [], "indices": []}
+
+    out = []
+    for row in frame.drop(columns=["variant"]).to_dict("records"):
+        t, ns = row["t_s"], int(row["t_ns"])
+        stamp = {"sec": int(round(t * 1e9)) // 10**9, "nsec": int(round(t * 1e9)) % 10**9}
+        for group, cols in C.GROUPS.items():
+            out.append((f"/{group}", ns, {"timestamp": stamp, "variant": frame["variant"].iloc[0],
+                                          **{c: clean(row[c]) for c in cols}}))
+        x, y, phi = (row[c] for c in C.pose_columns("pose"))
+        rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
+        joints = [np.array([x, y]) + rot @ np.asarray(c) for c in derived.platform_joints_m]
+        s = np.linspace(0.0, derived.l1_m, 12)
+        psi = s**2 * (3 * derived.l1_m - s) / (6 * derived.l1_m)
+        lines = []
+        for i in range(3):
+            th, m = row[f"theta{i + 1}_rad"], row[f"curvature{i + 1}_per_m"]
+            link_rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+            shape = np.asarray(derived.base_joints_m[i]) + (link_rot @ np.vstack([s, psi * m])).T
+            lines += [line(shape, {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}, 0.006),
+                      line([shape[-1], joints[i]], {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0})]
+        lines.append(line(joints + [joints[0]], {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}, 0.005))
+        sphere = {"pose": {"position": point([row["ref_x_m"], row["ref_y_m"]]), "orientation": identity["orientation"]},
+                  "size": {"x": 0.006, "y": 0.006, "z": 0.006}, "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}}
+        entity = {"timestamp": stamp, "frame_id": "world", "id": "mechanism", "lifetime": {"sec": 0, "nsec": 0},
+                  "frame_locked": False, "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines,
+                  "spheres": [sphere], "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [],
+                  "models": []}
+        out.append(("/mechanism", ns, {"deletions": [], "entities": [entity]}))
+    return out
+
+
+def _differences(a, b, where: str = "") -> list[str]:
+    """Where two decoded JSON values differ: same keys in the same order, same types, floats to 1e-15
+    (a coordinate computed for all samples at once may differ from one computed alone in its last bit)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if list(a) != list(b):
+            return [f"{where}: keys {list(a)} != {list(b)}"]
+        return [d for k in a for d in _differences(a[k], b[k], f"{where}.{k}")]
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return [f"{where}: {len(a)} items != {len(b)}"]
+        return [d for k, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{where}[{k}]")]
+    if type(a) is not type(b):
+        return [f"{where}: {a!r} != {b!r}"]
+    if isinstance(a, float):
+        return [] if abs(a - b) <= 1e-15 else [f"{where}: {a!r} != {b!r}"]
+    return [] if a == b else [f"{where}: {a!r} != {b!r}"]
+
+
+def test_a_log_decodes_to_the_messages_of_the_per_sample_encoding(tmp_path):
+    """Every message, in the order written, with its log and publish time; NaN and inf as null."""
+    import pandas as pd
+    from synthetic_results import write_synthetic_results
+
+    from pm3rrr.study.parameters import PlantParameters
+
+    folder = write_synthetic_results(tmp_path / "results", n_samples=41)
+    frame = pd.read_parquet(folder / "timeseries.parquet").query("variant == 'bs'").reset_index(drop=True)
+    assert frame["xf1_hat1"].isna().all()  # bs has no observer: null in the log
+    frame.loc[3, "tau1_nm"] = float("inf")
+    derived = PlantParameters().derived()
+    write_mcap(tmp_path / "bs.mcap", frame, derived)
+    with open(tmp_path / "bs.mcap", "rb") as f:
+        written = [(channel.topic, message.log_time, message.publish_time, json.loads(message.data))
+                   for _, channel, message in make_reader(f).iter_messages(log_time_order=False)]
+    expected = _reference_messages(frame, derived)
+    assert [(topic, ns, ns) for topic, ns, _ in expected] == [w[:3] for w in written]
+    errors = [d for (_, _, want), (*_, got) in zip(expected, written) for d in _differences(got, want)]
+    assert not errors, errors[:5]
+    assert written[3 * 11 + 7][3]["tau1_nm"] is None  # the inf of sample 3 on /torques
