@@ -10,6 +10,8 @@ import math
 
 import pandas as pd
 
+from .metrics import metric_lookup, metric_value
+
 DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad")}
 METRIC_ORDER = ["max_abs", "mean", "end_value", "residual_max", "max_abs_run"]
 DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation"]
@@ -29,14 +31,13 @@ def _sorted(frame: pd.DataFrame) -> pd.DataFrame:
 def metrics_table(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFrame:
     """Rows (signal, metric, direction, unit), one column per variant, in display units."""
     rows = []
+    values = metric_lookup(metrics)  # a dict: a boolean mask per cell costs a tenth of a second
     base = _sorted(metrics.drop_duplicates(["signal", "metric", "direction"]))
-    for _, r in base.iterrows():
-        sel = metrics[(metrics.signal == r.signal) & (metrics.metric == r.metric) & (metrics.direction == r.direction)]
+    for r in base.itertuples(index=False):
         row = {"signal": r.signal, "metric": r.metric, "direction": r.direction,
                "unit": _display(1.0, r.unit)[1], "window": r.window}
         for v in variant_order:
-            vals = sel[sel.variant == v]["value"]
-            row[v] = _display(float(vals.iloc[0]), r.unit)[0] if len(vals) else math.nan
+            row[v] = _display(metric_value(values, v, r.signal, r.metric, r.direction), r.unit)[0]
         rows.append(row)
     return pd.DataFrame(rows)
 
