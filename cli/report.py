@@ -8,7 +8,6 @@ from rich.markup import escape
 
 from pm3rrr.study.figures import FIGURES, ResultsError
 from pm3rrr.study.report import print_report_tables, write_report
-from pm3rrr.study.sweepreport import sweep_comparison_markdown, write_sweep_report
 from pm3rrr.study.sweepstore import is_sweep_folder
 
 from .common import err_console, fail
@@ -28,6 +27,8 @@ def report(
     On a folder of `pm3rrr sweep`: the sweep's tables (metrics against the swept fields, IM's
     reductions, distributions, margins, where each claim of the paper stops holding) and figures."""
     if is_sweep_folder(results_dir):
+        from pm3rrr.study.sweepreport import sweep_comparison_markdown, write_sweep_report  # pyplot: only here
+
         try:
             for path in write_sweep_report(results_dir):
                 typer.echo(f"wrote {path}", err=print_tables)

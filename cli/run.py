@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import typer
@@ -14,6 +15,7 @@ from rich.table import Table
 
 from pm3rrr.study.compiled import CompileError
 from pm3rrr.study.execution import RunOutcome, run_and_write
+from pm3rrr.study.figures import drawing_processes
 from pm3rrr.study.outdir import OutputError, check_output_dir
 from pm3rrr.study.report import write_report
 from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
@@ -95,15 +97,16 @@ def run(
     except OutputError as exc:
         fail(escape(str(exc)))
     started = time.perf_counter()
-    if compile_first:
-        try:
-            compile_variants(study, wanted)
-        except CompileError as exc:
-            console.print(f"[yellow]warning:[/] {escape(str(exc))}; running interpreted")
-    outcome = _simulate(study, study_file, wanted, out_dir, workers or min(os.cpu_count() or 1, len(wanted)))
-    if outcome.written and report and not outcome.interrupted:
-        with console.status("drawing figures, writing the report") as status:
-            write_report(out_dir, progress=lambda step: status.update(f"{study.name}: {step}"))
+    with drawing_processes() if report else nullcontext() as figure_pool:  # they import matplotlib meanwhile
+        if compile_first:
+            try:
+                compile_variants(study, wanted)
+            except CompileError as exc:
+                console.print(f"[yellow]warning:[/] {escape(str(exc))}; running interpreted")
+        outcome = _simulate(study, study_file, wanted, out_dir, workers or min(os.cpu_count() or 1, len(wanted)))
+        if outcome.written and report and not outcome.interrupted:
+            with console.status("drawing figures, writing the report") as status:
+                write_report(out_dir, progress=lambda step: status.update(f"{study.name}: {step}"), pool=figure_pool)
     console.print(_solver_table(outcome.runs))
     for r in outcome.runs:
         if r.status != "ok":

@@ -14,7 +14,6 @@ from pm3rrr.study.spec import StudyError
 from pm3rrr.study.sweep import load_sweep
 from pm3rrr.study.sweeprun import MAX_WORKERS, SweepError, run_sweep
 from pm3rrr.study.results import ResultsError, atomic_write_bytes
-from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown
 from pm3rrr.study.sweepstore import check_sweep_dir
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
@@ -104,6 +103,8 @@ def _print_summary(outcome) -> None:
 
 def compare_sweep(results_dir: Path) -> None:
     """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
+    from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
+
     try:
         markdown = sweep_comparison_markdown(results_dir)
     except ResultsError as exc:

@@ -13,31 +13,35 @@ Input is a ``results/<study>/`` directory written by ``pm3rrr run`` (schema:
   the platform path in the plane
 
 Every figure function takes a :class:`Results` and returns a matplotlib ``Figure`` (no pyplot,
-no global state; the canvas is Agg), so tests can inspect axes, lines and labels.  Each variant
+no global state; the canvas is Agg), so tests can inspect axes, lines and labels.  matplotlib is
+imported where a figure is drawn, not with this module: the report (and `pm3rrr run`) import this
+module without it, and the processes that draw (:func:`drawing_processes`) import it themselves.  Each variant
 has one colour in every figure (:func:`variant_color`); variants that are our additions
 (``reproduction: false``) are drawn dashed and beneath the reproduction (:func:`line_style`), so
 they never hide it.  The summary bars read ``metrics.parquet``, they do not recompute it.
 """
 from __future__ import annotations
 
+import gc
 import io
 import multiprocessing
 import os
+import signal
 import zlib
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 import pandas as pd
-from matplotlib import rc_context
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
-from .results import FIX, TABLE_FILES, Results, ResultsError, atomic_write_bytes, load_results  # noqa: F401
+from .results import (FIX, MANIFEST_FILE, TABLE_FILES, Results, ResultsError, atomic_write_bytes,  # noqa: F401
+                      load_results)
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 from .metrics import metric_lookup, metric_value, reduction_pct
 from .paper import PAPER_REDUCTIONS
 from .tables import DISPLAY_SCALE
@@ -91,6 +95,9 @@ def _new_figure(title: str, nrows: int, ncols: int, size: tuple[float, float], s
                 left_in: float = MARGINS_IN["left"], hspace: float = 0.25, wspace: float = 0.3):
     """A figure on the Agg canvas with a grid of axes in fixed margins; ``sharex`` keeps the time labels on the
     bottom row only; ``hspace``/``wspace`` are the gaps between axes as fractions of an axes' size."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, ncols, squeeze=False, sharex="col" if sharex else False,
@@ -102,10 +109,13 @@ def _new_figure(title: str, nrows: int, ncols: int, size: tuple[float, float], s
     return fig, axes
 
 
-def _legend(fig: Figure, results: Results, variants, extra=()) -> None:
+def _legend(fig: Figure, results: Results, variants, extra: tuple[dict, ...] = ()) -> None:
+    """The variants' lines, then one line per dict of ``extra`` (Line2D's keywords, a label among them)."""
+    from matplotlib.lines import Line2D
+
     handles = [Line2D([], [], **{**line_style(results, v), "lw": 2}, label=legend_label(results, v))
                for v in variants]
-    _figure_legend(fig, handles + list(extra))
+    _figure_legend(fig, handles + [Line2D([], [], **keywords) for keywords in extra])
 
 
 def _figure_legend(fig: Figure, handles, ncols: int | None = None) -> None:
@@ -135,8 +145,8 @@ def _finish_time_axes(ax, results: Results, ylabel: str) -> None:
 
 def _solid_dashed_legend(fig: Figure, results: Results, variants, solid: str, dashed: str) -> None:
     """The variants' colours, plus what a solid and a dashed line mean."""
-    _legend(fig, results, variants, [Line2D([], [], color="0.3", lw=1.2, label=solid),
-                                     Line2D([], [], color="0.3", lw=1.0, ls="--", label=dashed)])
+    _legend(fig, results, variants, ({"color": "0.3", "lw": 1.2, "label": solid},
+                                     {"color": "0.3", "lw": 1.0, "ls": "--", "label": dashed}))
 
 
 def _finite(values: np.ndarray) -> bool:
@@ -406,6 +416,8 @@ def fig_key_findings(results: Results) -> Figure:
     ax.axvline(0.0, color="0.2", lw=0.8)
     ax.set_xlabel(f"reduction [%] = (M_baseline − M_IM) / M_baseline · 100 (axis cut at {low:+.0f} %)")
     ax.grid(True, axis="x", alpha=0.3)
+    from matplotlib.patches import Patch
+
     _figure_legend(fig, [Patch(facecolor=color, label=label, **extra) for _, label, color, extra in series], ncols=1)
     return fig
 
@@ -432,7 +444,7 @@ def fig_platform_path(results: Results) -> Figure:
         _heading(ax, panel)
         ax.grid(True, alpha=0.3)
     axes[0, 1].set_aspect("equal", adjustable="datalim")
-    _legend(fig, results, variants, [Line2D([], [], color=REFERENCE_COLOR, ls="--", lw=1.5, label="reference X_d")])
+    _legend(fig, results, variants, ({"color": REFERENCE_COLOR, "ls": "--", "lw": 1.5, "label": "reference X_d"},))
     return fig
 
 
@@ -469,6 +481,7 @@ MAX_FIGURE_WORKERS = 4
 FIGURE_COST = {"torques": 12, "fig7_tracking_summary": 8, "fig5_vibration_summary": 6, "observer": 6,
                "key_findings": 5}
 _SHARED: dict[str, Results] = {}  # the results a forked worker draws from (inherited, never pickled)
+_READ: dict[tuple[str, int], Results] = {}  # a drawing process's results, read once per folder and manifest
 
 
 def figure_workers() -> int:
@@ -490,6 +503,8 @@ def figure_workers() -> int:
 
 def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:
     """Draw one figure of :data:`FIGURES` and encode it: format -> file bytes."""
+    from matplotlib import rc_context
+
     fig = FIGURES[name](results)
     out = {}
     # fixed SVG ids and no dates: the same results give the same files
@@ -503,29 +518,71 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     return out
 
 
+def _drawing_process() -> None:
+    """Set up a process that draws: no cyclic garbage collection (a collection would touch, and so copy,
+    every page inherited from the parent, and the process lives for a few figures), Ctrl-C left to the
+    parent, and matplotlib imported and its font loaded before the first figure is asked for."""
+    gc.disable()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
+
+
 def _render_shared(name: str, formats) -> dict[str, bytes]:
     return render_figure(_SHARED["results"], name, formats)
 
 
-def _render_all(results: Results, formats, workers: int, progress) -> dict[str, dict[str, bytes]]:
-    """Every figure's files, drawn in ``workers`` forked processes (or here when 1); ``progress(name)`` per figure."""
+def _render_read(directory: str, name: str, formats) -> dict[str, bytes]:
+    """In a process started before the results were written: read them (once per folder and manifest), draw."""
+    key = (directory, Path(directory, MANIFEST_FILE).stat().st_mtime_ns)
+    if key not in _READ:
+        _READ.clear()
+        _READ[key] = load_results(directory, tables=("timeseries", "metrics"))
+    return render_figure(_READ[key], name, formats)
+
+
+@contextmanager
+def drawing_processes(workers: int | None = None) -> Iterator[ProcessPoolExecutor | None]:
+    """Processes for :func:`write_figures` (its ``pool``), forked now so that each imports matplotlib while
+    this process does other work (in `pm3rrr run`, while it solves); ``workers`` default
+    :func:`figure_workers`.  Yields None where processes cannot be forked (the figures are drawn here)."""
+    if "fork" not in multiprocessing.get_all_start_methods():
+        yield None
+        return
+    workers = figure_workers() if workers is None else workers
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                             initializer=_drawing_process) as pool:
+        for _ in range(workers):  # a pool may fork on demand: ask each process for something now
+            pool.submit(int)
+        yield pool
+
+
+def _collect(futures: dict[Future, str], progress) -> dict[str, dict[str, bytes]]:
+    done = {}
+    for future in as_completed(futures):
+        done[futures[future]] = future.result()
+        if progress:
+            progress(futures[future])
+    return done
+
+
+def _render_all(results: Results, formats, workers: int, progress,
+                pool: ProcessPoolExecutor | None = None) -> dict[str, dict[str, bytes]]:
+    """Every figure's files, drawn in ``pool`` if given, else in ``workers`` processes forked now (or here
+    when 1); ``progress(name)`` per figure."""
     names = sorted(FIGURES, key=lambda n: -FIGURE_COST.get(n, 3))
-    if workers > 1 and len(names) > 1:
-        _SHARED["results"] = results
-        try:
-            with ProcessPoolExecutor(max_workers=min(workers, len(names)),
-                                     mp_context=multiprocessing.get_context("fork")) as pool:
-                futures = {pool.submit(_render_shared, name, formats): name for name in names}
-                done = {}
-                for future in as_completed(futures):
-                    done[futures[future]] = future.result()
-                    if progress:
-                        progress(futures[future])
-                return done
-        except (BrokenProcessPool, OSError):
-            pass  # no processes to be had: draw here
-        finally:
-            _SHARED.clear()
+    try:
+        if pool is not None:
+            directory = str(results.directory.resolve())
+            return _collect({pool.submit(_render_read, directory, name, formats): name for name in names}, progress)
+        if workers > 1 and len(names) > 1:
+            _SHARED["results"] = results
+            with ProcessPoolExecutor(max_workers=min(workers, len(names)), initializer=_drawing_process,
+                                     mp_context=multiprocessing.get_context("fork")) as forked:
+                return _collect({forked.submit(_render_shared, name, formats): name for name in names}, progress)
+    except (BrokenProcessPool, OSError):
+        pass  # no processes to be had: draw here
+    finally:
+        _SHARED.clear()
     done = {}
     for name in names:
         if progress:
@@ -535,17 +592,19 @@ def _render_all(results: Results, formats, workers: int, progress) -> dict[str, 
 
 
 def write_figures(results_dir: Path | str | Results, svg: bool = False,
-                  progress: Callable[[str], None] | None = None, workers: int | None = None) -> list[Path]:
+                  progress: Callable[[str], None] | None = None, workers: int | None = None,
+                  pool: ProcessPoolExecutor | None = None) -> list[Path]:
     """Draw every figure of ``results_dir`` and save it as PNG (and SVG if ``svg``) under ``figures/``.
 
-    The figures are drawn in parallel processes (``workers``, default :func:`figure_workers`);
-    ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier run is removed
-    when no SVG is written, so the folder never mixes figures of two runs."""
+    The figures are drawn in ``pool`` (from :func:`drawing_processes`) or in parallel processes forked
+    now (``workers``, default :func:`figure_workers`); ``progress(name)`` is called as each figure is
+    done.  A stale SVG of an earlier run is removed when no SVG is written, so the folder never mixes
+    figures of two runs."""
     results = results_dir if isinstance(results_dir, Results) else load_results(results_dir,
                                                                                 tables=("timeseries", "metrics"))
     out = results.directory / FIGURES_DIR
     formats = FIGURE_FORMATS if svg else ("png",)
-    files = _render_all(results, formats, figure_workers() if workers is None else workers, progress)
+    files = _render_all(results, formats, figure_workers() if workers is None else workers, progress, pool)
     paths = []
     for name in FIGURES:
         for fmt in formats:

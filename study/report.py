@@ -21,6 +21,7 @@ import base64
 import html
 import math
 import sys
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -590,13 +591,13 @@ def render_html(results: Results, blocks, figure_files: dict[str, Path]) -> str:
 
 
 def write_report(results_dir: Path | str, svg: bool = False, progress: Callable[[str], None] | None = None,
-                 workers: int | None = None) -> list[Path]:
-    """Draw the figures (PNG; SVG too if ``svg``; in ``workers`` processes, see
+                 workers: int | None = None, pool: ProcessPoolExecutor | None = None) -> list[Path]:
+    """Draw the figures (PNG; SVG too if ``svg``; in ``pool`` or in ``workers`` processes, see
     :func:`~pm3rrr.study.figures.write_figures`), then write report.md and report.html into ``results_dir``.
 
     ``progress(step)`` is called as each figure is done and before the report is written; returns both paths."""
     results = load_results(results_dir)
-    written = write_figures(results, svg=svg, progress=progress, workers=workers)
+    written = write_figures(results, svg=svg, progress=progress, workers=workers, pool=pool)
     pngs = {p.stem: p for p in written if p.suffix == ".png"}
     figure_files = {name: pngs[name] for name in FIGURES if name in pngs}
     if progress:

@@ -320,3 +320,26 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
     assert sorted(done) == ["platform_path", "steps_at_t_d"]  # progress per figure, from the parent
     here = {p.name: p.read_bytes() for p in write_figures(directory, workers=1)}
     assert parallel == here and len(here) == 2
+
+
+def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_folder_again(tmp_path, monkeypatch):
+    from pm3rrr.study import figures as module
+
+    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
+                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    with module.drawing_processes(workers=2) as pool:
+        def not_here(*args):
+            raise AssertionError("drawn in this process, not in the started ones")
+
+        monkeypatch.setattr(module, "render_figure", not_here)  # the started processes keep the real one
+        directory = write_synthetic_results(tmp_path / "early", n_samples=41)  # after the processes started
+        done = []
+        early = {p.name: p.read_bytes() for p in write_figures(directory, progress=done.append, pool=pool)}
+        assert sorted(done) == ["platform_path", "steps_at_t_d"]
+        write_synthetic_results(directory, n_samples=61)  # a new run in the same folder
+        again = {p.name: p.read_bytes() for p in write_figures(directory, pool=pool)}
+    monkeypatch.undo()
+    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
+                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    here = {p.name: p.read_bytes() for p in write_figures(directory, workers=1)}
+    assert again == here and again != early and len(here) == 2
