@@ -490,15 +490,19 @@ def figure_workers() -> int:
     processes cannot be forked; on a busy machine more processes would only compete for the same CPUs."""
     if "fork" not in multiprocessing.get_all_start_methods():
         return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:
-        cpus = os.cpu_count() or 1
+    cpus = _usable_cpus()
     try:
         idle = cpus - os.getloadavg()[0] + 1.0
     except OSError:
         idle = cpus
     return max(1, min(cpus, MAX_FIGURE_WORKERS, int(round(idle))))
+
+
+def _usable_cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
 
 
 def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:
@@ -519,10 +523,10 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
 
 
 def _drawing_process() -> None:
-    """Set up a process that draws: no cyclic garbage collection (a collection would touch, and so copy,
-    every page inherited from the parent, and the process lives for a few figures), Ctrl-C left to the
-    parent, and matplotlib imported and its font loaded before the first figure is asked for."""
-    gc.disable()
+    """Set up a process that draws: its garbage collections leave what it inherited alone (a collection
+    would touch, and so copy, every memory page inherited from the parent), Ctrl-C is the parent's to
+    handle, and matplotlib is imported and its font loaded before the first figure is asked for."""
+    gc.freeze()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
 
@@ -543,12 +547,14 @@ def _render_read(directory: str, name: str, formats) -> dict[str, bytes]:
 @contextmanager
 def drawing_processes(workers: int | None = None) -> Iterator[ProcessPoolExecutor | None]:
     """Processes for :func:`write_figures` (its ``pool``), forked now so that each imports matplotlib while
-    this process does other work (in `pm3rrr run`, while it solves); ``workers`` default
-    :func:`figure_workers`.  Yields None where processes cannot be forked (the figures are drawn here)."""
+    this process does other work (in `pm3rrr run`, while it builds and solves).  ``workers`` defaults to
+    the usable CPUs (at most :data:`MAX_FIGURE_WORKERS`), whatever the load: the imports use a CPU the
+    build leaves idle, and on a busy machine more processes still get a larger share of it.  Yields
+    None where processes cannot be forked (the figures are then drawn here)."""
     if "fork" not in multiprocessing.get_all_start_methods():
         yield None
         return
-    workers = figure_workers() if workers is None else workers
+    workers = workers or min(_usable_cpus(), MAX_FIGURE_WORKERS)
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
                              initializer=_drawing_process) as pool:
         for _ in range(workers):  # a pool may fork on demand: ask each process for something now

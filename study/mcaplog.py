@@ -199,9 +199,9 @@ def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, wo
         if meanwhile:
             meanwhile()
         return
-    # no cyclic garbage collection in the short-lived workers: a collection would touch every object
-    # inherited from this process, and so copy their pages (about 0.1 s a worker)
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.disable) as pool:
+    # the workers' garbage collections leave what they inherit alone: a collection would touch every
+    # inherited object, and so copy its memory page (about 0.1 s a worker)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.freeze) as pool:
         futures = [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]
         if meanwhile:
             meanwhile()
