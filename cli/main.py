@@ -2,6 +2,11 @@
 from __future__ import annotations
 
 import json
+import logging
+import multiprocessing
+import os
+import sys
+import threading
 from importlib import metadata
 
 import typer
@@ -65,3 +70,26 @@ def main(
 def schema() -> None:
     """Print the JSON Schema of study files (point your editor's YAML plugin at it)."""
     typer.echo(json.dumps(study_json_schema(), indent=2))
+
+
+def entry() -> None:
+    """The `pm3rrr` console script: :data:`app`, then an exit that skips the interpreter's teardown.
+
+    The teardown frees the run's objects one by one (CasADi's functions, pandas, scipy: 0.3-0.6 s)
+    after every file has been written and closed.  Where a thread or a child process is still
+    running, the usual exit waits for it instead."""
+    try:
+        app()
+        code = 0
+    except SystemExit as done:
+        code = done.code
+    if threading.active_count() > 1 or multiprocessing.active_children():
+        sys.exit(code)
+    if not isinstance(code, int):  # None is success; a message is printed and is a failure
+        if code is not None:
+            print(code, file=sys.stderr)
+        code = 0 if code is None else 1
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

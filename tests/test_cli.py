@@ -108,3 +108,22 @@ def test_compare_markdown_and_a_bad_format(results_dir):
     assert (results_dir / "comparison.md").read_text() in result.stdout
     bad = runner.invoke(app, ["compare", str(results_dir), "--format", "xml"])
     assert bad.exit_code == 2 and "table, markdown, csv, json" in " ".join(bad.output.split())
+
+
+def test_the_console_script_exits_with_the_command_s_code_and_all_its_output(tmp_path):
+    """`pm3rrr` leaves without the interpreter's teardown: the exit code and every line still arrive."""
+    import subprocess
+    import sys
+
+    def pm3rrr(*args):
+        script = "import sys; from pm3rrr.cli.main import entry; sys.argv[0] = 'pm3rrr'; entry()"
+        return subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=tmp_path)
+
+    done = pm3rrr("--version")
+    assert done.returncode == 0 and done.stdout == f"pm3rrr {package_version()}\n"
+    done = pm3rrr("schema")
+    assert done.returncode == 0 and json.loads(done.stdout)["title"]  # a long output, whole in a pipe
+    done = pm3rrr("run", "missing.yaml")
+    assert done.returncode == 2 and "missing.yaml: no such file" in done.stderr
+    done = pm3rrr("no-such-command")
+    assert done.returncode == 2 and "No such command" in done.stderr
