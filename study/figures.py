@@ -30,7 +30,7 @@ import signal
 import zlib
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterator
 
@@ -522,13 +522,15 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     return out
 
 
-def _drawing_process() -> None:
+def _drawing_process(warm_up_lock=None) -> None:
     """Set up a process that draws: its garbage collections leave what it inherited alone (a collection
     would touch, and so copy, every memory page inherited from the parent), Ctrl-C is the parent's to
-    handle, and matplotlib is imported and its font loaded before the first figure is asked for."""
+    handle, and matplotlib is imported and its font loaded before the first figure is asked for (one
+    process after the other with ``warm_up_lock``: on the one CPU the parent leaves idle)."""
     gc.freeze()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
+    with warm_up_lock or nullcontext():
+        _new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
 
 
 def _render_shared(name: str, formats) -> dict[str, bytes]:
@@ -548,15 +550,15 @@ def _render_read(directory: str, name: str, formats) -> dict[str, bytes]:
 def drawing_processes(workers: int | None = None) -> Iterator[ProcessPoolExecutor | None]:
     """Processes for :func:`write_figures` (its ``pool``), forked now so that each imports matplotlib while
     this process does other work (in `pm3rrr run`, while it builds and solves).  ``workers`` defaults to
-    the usable CPUs (at most :data:`MAX_FIGURE_WORKERS`), whatever the load: the imports use a CPU the
-    build leaves idle, and on a busy machine more processes still get a larger share of it.  Yields
+    the usable CPUs (at most :data:`MAX_FIGURE_WORKERS`), whatever the load: they import one after the
+    other on the CPU the build leaves idle, and on a busy machine more processes get a larger share of it.  Yields
     None where processes cannot be forked (the figures are then drawn here)."""
     if "fork" not in multiprocessing.get_all_start_methods():
         yield None
         return
     workers = workers or min(_usable_cpus(), MAX_FIGURE_WORKERS)
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                             initializer=_drawing_process) as pool:
+    fork = multiprocessing.get_context("fork")
+    with ProcessPoolExecutor(workers, mp_context=fork, initializer=_drawing_process, initargs=(fork.Lock(),)) as pool:
         for _ in range(workers):  # a pool may fork on demand: ask each process for something now
             pool.submit(int)
         yield pool

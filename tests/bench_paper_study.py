@@ -150,27 +150,29 @@ def many_runs(study, runs: int) -> None:
 _PHASES = """
 import time, sys
 t0 = time.perf_counter()
-import pm3rrr.cli.main  # noqa: F401  (typer, casadi, pandas, matplotlib: what the command imports)
+import pm3rrr.cli.main  # noqa: F401  (typer, casadi, pandas, scipy: what the command imports)
 from pm3rrr.study import engine
+from pm3rrr.study.figures import drawing_processes
 from pm3rrr.study.report import write_report
 from pm3rrr.study.results import write_results
 from pm3rrr.study.spec import load_study
 t1 = time.perf_counter()
-study = load_study(sys.argv[1])
-build = solve = 0.0
-runs = []
-for spec in study.controllers:
-    a = time.perf_counter()
-    engine.prepare_variant(study, spec)
-    b = time.perf_counter()
-    runs.append(engine.run_variant(study, spec))
-    build += b - a
-    solve += runs[-1].stats.wall_time_s
-t2 = time.perf_counter()
-write_results(study, runs, sys.argv[2], sys.argv[1])
-t3 = time.perf_counter()
-write_report(sys.argv[2])
-t4 = time.perf_counter()
+with drawing_processes() as pool:  # as `pm3rrr run`: they import matplotlib while this process solves
+    study = load_study(sys.argv[1])
+    build = solve = 0.0
+    runs = []
+    for spec in study.controllers:
+        a = time.perf_counter()
+        engine.prepare_variant(study, spec)
+        b = time.perf_counter()
+        runs.append(engine.run_variant(study, spec))
+        build += b - a
+        solve += runs[-1].stats.wall_time_s
+    t2 = time.perf_counter()
+    write_results(study, runs, sys.argv[2], sys.argv[1])
+    t3 = time.perf_counter()
+    write_report(sys.argv[2], pool=pool)
+    t4 = time.perf_counter()
 print(f"imports {t1 - t0:.2f} | build/load {build:.2f} | solve {solve:.2f} | sampling+checks "
       f"{t2 - t1 - build - solve:.2f} | writing {t3 - t2:.2f} | figures+report {t4 - t3:.2f} | total {t4 - t0:.2f} s")
 """
