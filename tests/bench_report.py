@@ -10,6 +10,8 @@ the time to render and embed the report, and end to end (figures + report.md + r
   `pm3rrr report` do)
 * ``one process``: PNG only, drawn here
 * ``baseline --svg``: PNG and SVG, drawn here (the way before: every figure also as SVG)
+* ``started before``: PNG, drawn by processes started (and warm: matplotlib imported) before, as
+  `pm3rrr run` starts them before it solves
 
 Each end-to-end figure is the best of N runs on a copy of the folder (the original is not touched),
 as wall time and as CPU time (this process and the drawing processes): on a loaded machine the
@@ -106,6 +108,14 @@ def main() -> None:
                               ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1})):
             wall, cpu = best(args.repeat, lambda: report.write_report(folder, **kwargs))
             print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU")
+        n = min(os.cpu_count() or 1, figures.MAX_FIGURE_WORKERS)
+        with figures.drawing_processes(n) as pool:  # as `pm3rrr run`: started (and warm) before the results exist
+            if pool:
+                for done in [pool.submit(int) for _ in range(n)]:
+                    done.result()  # each process has imported matplotlib
+            wall, cpu = best(args.repeat, lambda: report.write_report(folder, pool=pool))
+            label = f"started before, as pm3rrr run ({n if pool else 1} processes)"
+        print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU (this process only: the drawing processes still run)")
     print(f"load afterwards: {os.getloadavg()[0]:.2f} (1 min)")
 
 
