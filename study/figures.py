@@ -604,9 +604,9 @@ def write_figures(results_dir: Path | str | Results, svg: bool = False,
                   pool: ProcessPoolExecutor | None = None) -> list[Path]:
     """Draw every figure of ``results_dir`` and save it as PNG (and SVG if ``svg``) under ``figures/``.
 
-    The figures are drawn in ``pool`` (from :func:`drawing_processes`) or in parallel processes forked
-    now (``workers``, default :func:`figure_workers`); ``progress(name)`` is called as each figure is
-    done.  A stale SVG of an earlier run is removed when no SVG is written, so the folder never mixes
+    The figures are drawn in ``pool`` (from :func:`drawing_processes`; its processes read the results
+    from the folder) or in parallel processes forked now (``workers``, default :func:`figure_workers`);
+    ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier run is removed when no SVG is written, so the folder never mixes
     figures of two runs."""
     results = results_dir if isinstance(results_dir, Results) else load_results(results_dir,
                                                                                 tables=("timeseries", "metrics"))
