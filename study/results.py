@@ -14,6 +14,7 @@ FMUs, notes, files of their own whatever their names) stays where it is.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -31,6 +32,7 @@ import pyarrow.parquet as pq
 
 from . import columns as C
 from .columns import COMPARISON_COLUMNS, METRIC_COLUMNS, timeseries_columns
+from .compiled import cache_root, source_hash
 from .engine import VariantRun
 from .mcaplog import write_mcaps
 from .metrics import compare, study_metrics
@@ -38,6 +40,7 @@ from .modelinfo import model_info
 from .outdir import (RUN_FILES, NothingToWrite, OutputError, check_output_dir, check_output_entries,  # noqa: F401
                      new_staging, run_file_names, signals_held, swap_in, write_error)
 from .paper import paper_comparison
+from .parameters import PlantParameters
 from .spec import Study
 
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
@@ -62,6 +65,23 @@ def write_parquet(frame: pd.DataFrame, path: Path, description: str, units: bool
     pq.write_table(table.replace_schema_metadata(meta), path)
 
 
+def cached_model_info(plant: PlantParameters) -> dict:
+    """:func:`~pm3rrr.study.modelinfo.model_info` of ``plant``, kept in the function cache beside the model's
+    functions (keyed like them: the parameters and the model code), so a warm run does not build the
+    plant again to list its frequencies (about 0.1 s).  A cache that cannot be written is passed over."""
+    digest = hashlib.sha256(plant.model_dump_json().encode()).hexdigest()[:16]
+    path = cache_root() / f"model_info-{digest}-{source_hash()}.json"
+    try:
+        return json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        info = model_info(plant)
+    try:
+        atomic_write_bytes(path, json.dumps(info).encode())
+    except OSError:
+        pass
+    return info
+
+
 def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
               not_run: list[str]) -> dict:
     return {
@@ -71,7 +91,7 @@ def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, file
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "package_versions": package_versions(),
         "study_definition": study.model_dump(mode="json"),
-        "model_info": model_info(study.plant),
+        "model_info": cached_model_info(study.plant),
         "t_d_s": study.trajectory.duration_s,
         "t_stop_s": study.simulation.t_stop_s,
         "files": files,

@@ -157,3 +157,22 @@ def test_solver_failure_names_time_and_state():
                   state_names=("blows_up", "calm"))
     assert 0.9 < info.value.t_fail_s < 1.0 + 1e-6  # x' = x^2 from 1 blows up at t = 1
     assert info.value.diverged[0] == "blows_up"
+
+
+def test_the_manifest_s_model_info_is_computed_once_per_plant_and_then_read_from_the_cache(tmp_path, monkeypatch):
+    from pm3rrr.study import results
+    from pm3rrr.study.modelinfo import model_info
+    from pm3rrr.study.parameters import PlantParameters
+
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path / "cache"))
+    built = []
+    monkeypatch.setattr(results, "model_info", lambda plant: built.append(plant) or model_info(plant))
+    plant = PlantParameters()
+    first = results.cached_model_info(plant)
+    assert first == model_info(plant) and len(built) == 1
+    assert results.cached_model_info(plant) == first and len(built) == 1  # read, not built
+    heavier = plant.scaled(platform_mass_kg=0.6)
+    assert results.cached_model_info(heavier) == model_info(heavier) and len(built) == 2  # another key
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path / "a-file"))
+    (tmp_path / "a-file").write_text("not a folder")  # a cache that cannot be written is passed over
+    assert results.cached_model_info(plant) == first and len(built) == 3
