@@ -35,17 +35,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
-import pandas as pd
 
 from .results import (FIX, MANIFEST_FILE, TABLE_FILES, Results, ResultsError, atomic_write_bytes,  # noqa: F401
                       load_results)
-
-if TYPE_CHECKING:
-    from matplotlib.figure import Figure
 from .metrics import metric_lookup, metric_value, reduction_pct
 from .paper import PAPER_REDUCTIONS
 from .tables import DISPLAY_SCALE
 from .columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 # ---------------------------------------------------------------------------------------------
 # colours, units, labels
@@ -551,8 +550,8 @@ def drawing_processes(workers: int | None = None) -> Iterator[ProcessPoolExecuto
     """Processes for :func:`write_figures` (its ``pool``), forked now so that each imports matplotlib while
     this process does other work (in `pm3rrr run`, while it builds and solves).  ``workers`` defaults to
     the usable CPUs (at most :data:`MAX_FIGURE_WORKERS`), whatever the load: they import one after the
-    other on the CPU the build leaves idle, and on a busy machine more processes get a larger share of it.  Yields
-    None where processes cannot be forked (the figures are then drawn here)."""
+    other on the CPU the build leaves idle, and on a busy machine more processes get a larger share of
+    it.  Yields None where processes cannot be forked (the figures are then drawn here)."""
     if "fork" not in multiprocessing.get_all_start_methods():
         yield None
         return
