@@ -77,8 +77,9 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
     def launch(names: list[str]) -> None:  # assembled here, then workers forked that inherit them
         for name in names:
             build_s[name] = prepare_variant(study, study.controller(name))[1]
-        pool = ProcessPoolExecutor(min(workers, len(names)), mp_context=context, initializer=_init,
-                                   initargs=(events,))
+        # the cores a builder still holds are not the pool's: im's build is the longest path
+        size = max(1, min(workers - len(building), len(names)))
+        pool = ProcessPoolExecutor(size, mp_context=context, initializer=_init, initargs=(events,))
         pools.append(pool)
         pending.update({pool.submit(_run, study, name): name for name in names})
 
