@@ -38,6 +38,18 @@ def _run(study: Study, name: str):
     return run_variant(study, study.controller(name), on_time=lambda t: _events.put((name, "time", t)))
 
 
+def _stop_children(others: set) -> None:
+    """Terminate (then kill) every child process not in ``others`` and reap it."""
+    for attempt in range(50):
+        alive = set(multiprocessing.active_children()) - others
+        if not alive:
+            return
+        for process in alive:
+            process.terminate() if attempt < 5 else process.kill()
+        for process in alive:
+            process.join(timeout=0.2)
+
+
 def run_in_processes(study: Study, wanted: list[str], workers: int,
                      progress: Callable[[str, str], None] | None,
                      on_time: Callable[[str, float], None] | None,
@@ -104,17 +116,14 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                     on_done(run)
                 if progress:
                     progress(name, run.status)
-    except BaseException:
-        for pool in [*pools, *([builders] if builders else [])]:
+    except BaseException:  # an interrupted run must not leave workers behind
+        executors = [*pools, *([builders] if builders else [])]
+        for pool in executors:
             pool.shutdown(wait=False, cancel_futures=True)
-        for _ in range(50):  # an interrupted run must not leave workers behind
-            workers_alive = set(multiprocessing.active_children()) - others
-            if not workers_alive:
-                break
-            for process in workers_alive:
-                process.terminate()
-            for process in workers_alive:
-                process.join(timeout=0.2)
+        _stop_children(others)
+        for pool in executors:  # the pools' manager threads may replace a worker that died: join
+            pool.shutdown(wait=True)  # them, then stop what they started
+        _stop_children(others)
         raise
     for pool in [*pools, *([builders] if builders else [])]:
         pool.shutdown(wait=True)

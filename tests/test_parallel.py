@@ -1,5 +1,6 @@
 """Variants side by side in processes give the very same runs as one after the other."""
 import multiprocessing
+import time
 
 import numpy as np
 import pytest
@@ -38,6 +39,11 @@ def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
     with pytest.raises(KeyboardInterrupt):
         run_study(study, ["bs", "im"], on_done=on_done, workers=2)
     assert [r.status for r in kept] == ["ok"]
+    # a worker a pool's manager thread forks in its last moments (CPython replaces dead workers
+    # even under fork) ends by itself within moments; a left-behind worker would not
+    deadline = time.monotonic() + 5.0
+    while set(multiprocessing.active_children()) - before and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert set(multiprocessing.active_children()) - before == set()
 
 
