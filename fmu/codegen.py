@@ -123,16 +123,17 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
         files += _write_function(core, directory, f"{defn.identifier}_{CORE}")
     for key in defn.function_names():
         fn = defn.functions[key]
-        if core is not None and key in CORE_SELECTIONS and not _cheaper_alone(fn, core):
+        alone = _alone(fn, core) if core is not None and key in CORE_SELECTIONS else None
+        if core is not None and key in CORE_SELECTIONS and alone is None:
             wrappers.append(_selection_wrapper(fn.name(), core, CORE_SELECTIONS[key]))
-        elif key == "ode_jac" and dirder is not None and not _small_expression(fn, core):
+        elif key == "ode_jac" and dirder is not None and not (fn.is_a("SXFunction") and _small(fn, core)):
             # a large Jacobian expression (the plant's, 5x its core) or none of the model's own
             # (the closed loops: AD of the whole core) would be a second, larger copy of the
             # derivative code; columns from the directional derivative cost no code, and the
             # integrator keeps its factored matrix for many steps
             wrappers.append(_jacobian_wrapper(fn.name(), dirder.name(), defn))
         else:
-            files += _write_function(fn, directory, f"{defn.identifier}_{key}")
+            files += _write_function(alone or fn, directory, f"{defn.identifier}_{key}")
     declared = ([core.name()] if core is not None else []) + [defn.functions[k].name() for k in defn.function_names()]
     (directory / f"{defn.identifier}_casadi.h").write_text(header(declared))
     files.append(f"{defn.identifier}_casadi.h")
@@ -157,13 +158,15 @@ INSTRUCTIONS_PER_UNIT = 60_000
 ALONE_SHARE = 0.75
 
 
-def _small_expression(fn: ca.Function, core: ca.Function | None) -> bool:
-    """An SX function (a model's own Jacobian expression) within :data:`ALONE_SHARE` of the core."""
-    return fn.is_a("SXFunction") and (core is None or fn.n_instructions() <= ALONE_SHARE * core.n_instructions())
+def _small(sx: ca.Function, core: ca.Function | None) -> bool:
+    """Whether the SX function ``sx`` needs at most :data:`ALONE_SHARE` of the core's instructions."""
+    return core is None or sx.n_instructions() <= ALONE_SHARE * core.n_instructions()
 
 
-def _cheaper_alone(fn: ca.Function, core: ca.Function) -> bool:
-    return fn.expand(fn.name(), {"cse": True}).n_instructions() <= ALONE_SHARE * core.n_instructions()
+def _alone(fn: ca.Function, core: ca.Function) -> ca.Function | None:
+    """``fn`` expanded to SX (what :func:`_write_function` writes) if it is small beside the core."""
+    sx = fn if fn.is_a("SXFunction") else fn.expand(fn.name(), {"cse": True})
+    return sx if _small(sx, core) else None
 
 
 def _write_function(fn: ca.Function, directory: Path, stem: str) -> list[str]:
