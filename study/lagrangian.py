@@ -6,7 +6,8 @@ placement as CasADi expressions of q; :func:`lagrangian` turns it into the mass
 matrix M(q), the velocity terms c(q, qdot), the stiffness and damping forces and
 the torque input map, all by automatic differentiation of the body velocities:
 
-    M = d^2 T / d qdot^2,   c = (d(M qdot)/dq) qdot - 1/2 d(qdot' M qdot)/dq.
+    M = d^2 T / d qdot^2,   c = (d(dT/dqdot)/dq) qdot - dT/dq
+                              = (d(M qdot)/dq) qdot - 1/2 d(qdot' M qdot)/dq  (T = 1/2 qdot' M qdot).
 
 Bodies and their kinetic energies (SPEC 2.2):
   hub i            1/2 J_h theta_i'^2
@@ -180,8 +181,9 @@ def lagrangian(d: DerivedPlant, body: BodyMap) -> LagrangianTerms:
     potential = 0.5 * d.link_stiffness_nm3 * ca.sumsqr(curv)
 
     mass, _ = ca.hessian(kinetic, qdot)
-    momentum = mass @ qdot
-    velocity_terms = ca.jtimes(momentum, q, qdot) - 0.5 * ca.gradient(ca.dot(qdot, momentum), q)
+    # c from T itself (T is quadratic in qdot, so dT/dqdot = M qdot and dT/dq = 1/2 d(qdot' M qdot)/dq):
+    # differentiating M's expression again would make c five times larger, and its derivatives too
+    velocity_terms = ca.jtimes(ca.gradient(kinetic, qdot), q, qdot) - ca.gradient(kinetic, q)
 
     jac_theta = ca.jacobian(body.theta, q)
     jac_curv = ca.jacobian(curv, q)
