@@ -105,3 +105,24 @@ def test_tunable_plant_computes_the_same_dynamics(params, plant):
     vec = other.to_vector()
     np.testing.assert_allclose(np.array(tunable.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau),
                                rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("structure", [{}, {"modes_per_link": 2, "foreshortening": True}])
+def test_velocity_terms_equal_the_christoffel_form_of_the_mass_matrix(params, plant, rng, structure):
+    """c is built from T (d(dT/dqdot)/dq qdot - dT/dq); it must equal the textbook form from M,
+    (dM/dq qdot) qdot - 1/2 d(qdot' M qdot)/dq, at bent, moving states (to rounding)."""
+    import casadi as ca
+
+    model = PlantModel(params.model_copy(update=structure))
+    t = model.terms
+    momentum = t.mass_matrix @ t.qdot
+    textbook = ca.jtimes(momentum, t.q, t.qdot) - 0.5 * ca.gradient(ca.dot(t.qdot, momentum), t.q)
+    both = ca.Function("c", [t.q, t.qdot], [t.velocity_terms, textbook])
+    n = t.q.shape[0]
+    bent = bent_moving_state(plant)[:6]  # motor angles and curvatures; further amplitudes drawn below
+    for _ in range(5):
+        q = np.r_[bent, rng.uniform(-0.5, 0.5, n - 6)] + rng.normal(scale=1e-3, size=n)
+        qdot = rng.normal(scale=3.0, size=n)
+        ours, reference = (np.array(v).ravel() for v in both(q, qdot))
+        assert np.abs(reference).max() > 1.0  # not a trivial state
+        np.testing.assert_allclose(ours, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
