@@ -1,10 +1,10 @@
 """Variants of one study side by side in worker processes (``pm3rrr run --workers``).
 
 On an empty cache the controllers' sets of SX parts are first built side by side, each into the
-disk cache.  The variants whose parts are there start at once: their closed loops are assembled
-in this process (variants share parts and the derivative functions CasADi generates for them, so
-the second im-like variant costs almost nothing), then a pool of workers is forked that inherits
-them and only solves, the heaviest structures (im) first.  So bs and sp run while im's larger set
+disk cache.  The variants whose parts are there start at once: the heaviest one's closed loop is
+assembled in this process, then a pool of workers is forked that inherits it, solves it and
+assembles the others (variants share parts and the derivative functions CasADi generates for them,
+so the second im-like variant costs almost nothing), the heaviest structures (im) first.  So bs and sp run while im's larger set
 is still being built, and im's variants follow in a second pool.  Progress events come back
 through a queue, read while waiting; a finished run comes back whole (time series included) and
 is handed to ``on_done`` at once, so an interruption keeps every finished run.  On Linux the
@@ -86,9 +86,11 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
     build_s: dict[str, float] = {}
     waiting = list(order)
 
-    def launch(names: list[str]) -> None:  # assembled here, then workers forked that inherit them
-        for name in names:
-            build_s[name] = prepare_variant(study, study.controller(name))[1]
+    def launch(names: list[str]) -> None:
+        # the heaviest is assembled here, then workers are forked that inherit it: its siblings share
+        # its parts and derivative functions, so each worker assembles the others in a fraction of the
+        # time, side by side instead of one after the other here
+        build_s[names[0]] = prepare_variant(study, study.controller(names[0]))[1]
         # the cores a builder still holds are not the pool's: im's build is the longest path
         size = max(1, min(workers - len(building), len(names)))
         pool = ProcessPoolExecutor(size, mp_context=context, initializer=_init, initargs=(events,))
@@ -110,7 +112,7 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
                     continue
                 name = pending.pop(future)
                 run = future.result()
-                run.build_time_s += build_s[name]
+                run.build_time_s += build_s.get(name, 0.0)
                 done[name] = run
                 if on_done:
                     on_done(run)
