@@ -13,7 +13,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pm3rrr.study.compiled import CompileError
+from pm3rrr.study.compiled import CompileError, compiler_available
 from pm3rrr.study.execution import RunOutcome, run_and_write
 from pm3rrr.study.figures import drawing_processes
 from pm3rrr.study.outdir import OutputError, check_output_dir
@@ -60,13 +60,24 @@ def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers
 
 def _solver_table(runs) -> Table:
     table = Table(title="solver statistics")
-    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]"):  # counts: no unit
-        table.add_column(escape(col), justify="right" if col not in ("variant", "status") else "left")  # [s] is markup
-    for r in runs:
+    for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]", "evaluated"):
+        table.add_column(escape(col), justify="left" if col in ("variant", "status", "evaluated") else "right")
+    for r in runs:  # counts have no unit; escape: "[s]" is rich markup
         s = r.stats
         table.add_row(r.name, r.status, *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
-                      f"{s.wall_time_s:.2f}" if s else "", f"{r.build_time_s:.2f}")
+                      f"{s.wall_time_s:.2f}" if s else "", f"{r.build_time_s:.2f}",
+                      "compiled" if r.compiled else "interpreted")
     return table
+
+
+def _compile_hint(runs, study_file: Path) -> str | None:
+    """One line naming what ran interpreted and how to compile it, when a compiler would do it."""
+    interpreted = [r.name for r in runs if not r.compiled]
+    if not interpreted or not compiler_available():
+        return None
+    return (f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O2, once, cached; "
+            "about 15 s for the paper study's four) makes every later run of these structures solve and sample "
+            "about 3x faster")
 
 
 def run(
@@ -77,7 +88,7 @@ def run(
     workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
                                 help="Processes running variants side by side (default: the cores, at most the variants)."),
     compile_first: bool = typer.Option(False, "--compile", help="Compile the closed loops to C first (gcc -O2, "
-                                       "cached; about a minute once, then every run is faster; see `pm3rrr compile`)."),
+                                       "cached; about 15 s once, then every run is faster; see `pm3rrr compile`)."),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 
@@ -108,6 +119,9 @@ def run(
             with console.status("drawing figures, writing the report") as status:
                 write_report(out_dir, progress=lambda step: status.update(f"{study.name}: {step}"), pool=figure_pool)
     console.print(_solver_table(outcome.runs))
+    hint = _compile_hint(outcome.runs, study_file)
+    if hint:
+        console.print(f"[dim]{escape(hint)}[/]")
     for r in outcome.runs:
         if r.status != "ok":
             console.print(f"[red]{r.name} failed:[/] {escape(str(r.error))}")

@@ -37,6 +37,7 @@ class VariantRun:
     build_time_s: float
     error: str | None = None
     failed_at_s: float | None = None
+    compiled: bool = False  # the right-hand side and the sampling ran compiled C (else CasADi's virtual machine)
 
 
 #: threads that evaluate the outputs along a run (CasADi's map; the samples are independent)
@@ -77,6 +78,7 @@ class LoopEvaluator:
     def __init__(self, system: System, loaded: LoadedFunctions, params: np.ndarray):
         self.system = system
         self.params = np.asarray(params, float)
+        self.compiled = loaded.compiled
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
         self._u = np.zeros(system.n_inputs)
         self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params)
@@ -172,11 +174,11 @@ def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float]
                          state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)
         frame = sample_timeseries(study, loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
-        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s)
+        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled)
     except KinematicsError as exc:
         return VariantRun(spec.name, spec, "failed", None, None, build,
-                          f"the platform left the workspace: {exc}")
-    return VariantRun(spec.name, spec, "ok", frame, traj.stats, build)
+                          f"the platform left the workspace: {exc}", compiled=loop.compiled)
+    return VariantRun(spec.name, spec, "ok", frame, traj.stats, build, compiled=loop.compiled)
 
 
 def run_study(study: Study, variants: list[str] | None = None,

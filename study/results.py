@@ -100,7 +100,7 @@ def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, file
         "variants": {
             r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
                      "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
-                     "build_time_s": r.build_time_s,
+                     "build_time_s": r.build_time_s, "compiled": r.compiled,
                      "solver": r.stats.as_dict() if r.stats else None}
             for r in runs
         },

@@ -4,6 +4,7 @@ from __future__ import annotations
 import io
 import json
 import re
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -127,3 +128,17 @@ def test_the_console_script_exits_with_the_command_s_code_and_all_its_output(tmp
     assert done.returncode == 2 and "missing.yaml: no such file" in done.stderr
     done = pm3rrr("no-such-command")
     assert done.returncode == 2 and "No such command" in done.stderr
+
+
+def test_the_compile_hint_names_what_ran_interpreted_and_only_when_a_compiler_would_help(monkeypatch):
+    from types import SimpleNamespace
+
+    from pm3rrr.cli import run as run_cli
+
+    runs = [SimpleNamespace(name="im", compiled=False), SimpleNamespace(name="bs", compiled=True)]
+    monkeypatch.setattr(run_cli, "compiler_available", lambda: True)
+    hint = run_cli._compile_hint(runs, Path("configs/paper.yaml"))
+    assert hint.startswith("im ran interpreted") and "`pm3rrr compile configs/paper.yaml`" in hint and "bs" not in hint
+    assert run_cli._compile_hint(runs[1:], Path("configs/paper.yaml")) is None  # all compiled
+    monkeypatch.setattr(run_cli, "compiler_available", lambda: False)
+    assert run_cli._compile_hint(runs, Path("configs/paper.yaml")) is None  # compiling is not possible here

@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study import columns as C
-from pm3rrr.study import engine
+from pm3rrr.study import compiled, engine
+from pm3rrr.study.closedloop import closed_loop_system
 from pm3rrr.study.results import load_results, write_results
 from pm3rrr.study.solver import SolverFailure, integrate
 from pm3rrr.study.spec import load_study
@@ -42,7 +43,7 @@ def results_dir(short_study, tmp_path_factory):
     return out
 
 
-def test_files_and_schema(results_dir):
+def test_files_and_schema(results_dir, short_study):
     res = load_results(results_dir)
     ts = res.timeseries
     assert list(ts.columns) == C.timeseries_columns()
@@ -55,10 +56,12 @@ def test_files_and_schema(results_dir):
     assert list(m.columns) == C.METRIC_COLUMNS
     assert len(m) == len(VARIANTS) * 2 * (3 * 4 + 2)
     manifest = res.manifest
+    study = load_study(short_study)
     for name in VARIANTS:
         info = manifest["variants"][name]
         assert info["status"] == "ok"
         assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
+        assert info["compiled"] is compiled.is_compiled(closed_loop_system(study, study.controller(name))[0])
     assert len(manifest["study_hash"]) == 64
     assert manifest["package_versions"]["casadi"]
     assert set(res.comparisons.better) <= set(VARIANTS)
