@@ -123,8 +123,9 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
         files += _write_function(core, directory, f"{defn.identifier}_{CORE}")
     for key in defn.function_names():
         fn = defn.functions[key]
-        alone = _alone(fn, core) if core is not None and key in CORE_SELECTIONS else None
-        if core is not None and key in CORE_SELECTIONS and alone is None:
+        selection = core is not None and key in CORE_SELECTIONS
+        alone = _alone(fn, core) if selection else None
+        if selection and alone is None:
             wrappers.append(_selection_wrapper(fn.name(), core, CORE_SELECTIONS[key]))
         elif key == "ode_jac" and dirder is not None and not (fn.is_a("SXFunction") and _small(fn, core)):
             # a large Jacobian expression (the plant's, 5x its core) or none of the model's own

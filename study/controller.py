@@ -35,7 +35,7 @@ from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_name
 from .sliding import sliding_torque
 from .symbolic import solve
 from .spec import ControllerSpec, Gains, Study
-from .system import Port, Signal, System, make_system_functions, pose_port, vector_port
+from .system import Signal, System, make_system_functions, pose_port, vector_port
 from .trajectory import reference_expressions
 
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")

@@ -26,7 +26,7 @@ import gc
 import io
 import multiprocessing
 import os
-import signal
+import signal as _signal  # "signal" names a metric signal throughout this module
 import zlib
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -527,7 +527,7 @@ def _drawing_process(warm_up_lock=None) -> None:
     handle, and matplotlib is imported and its font loaded before the first figure is asked for (one
     process after the other with ``warm_up_lock``: on the one CPU the parent leaves idle)."""
     gc.freeze()
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _signal.signal(_signal.SIGINT, _signal.SIG_IGN)
     with warm_up_lock or nullcontext():
         _new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
 

@@ -113,7 +113,7 @@ def test_velocity_terms_equal_the_christoffel_form_of_the_mass_matrix(params, pl
     (dM/dq qdot) qdot - 1/2 d(qdot' M qdot)/dq, at bent, moving states (to rounding)."""
     import casadi as ca
 
-    model = PlantModel(params.model_copy(update=structure))
+    model = PlantModel(params.model_copy(update=structure)) if structure else plant
     t = model.terms
     momentum = t.mass_matrix @ t.qdot
     textbook = ca.jtimes(momentum, t.q, t.qdot) - 0.5 * ca.gradient(ca.dot(t.qdot, momentum), t.q)
