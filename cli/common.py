@@ -11,9 +11,9 @@ from rich.console import Console
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from pm3rrr.study.outdir import OutputError
-from pm3rrr.study.results import ResultsError
-from pm3rrr.study.spec import Study, StudyError, load_study
+from pm3rrr.study.output.outdir import OutputError
+from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.spec.study import Study, StudyError, load_study
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # never break file paths

@@ -7,14 +7,16 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.compiled import CompileError, cache_root, compiler_available
+from pm3rrr.study.systems.cache import cache_root
+
+from pm3rrr.study.systems.compiler import CompileError, compiler_available
 
 from .common import EXIT_FAILED, console, fail, study_or_exit
 
 
 def compile_variants(study, variants: list[str] | None) -> bool:
     """Compile the variants' closed loops (printing one line each); False when there is no compiler."""
-    from pm3rrr.study.engine import compile_study
+    from pm3rrr.study.run.batch import compile_study
 
     if not compiler_available():
         console.print("[yellow]warning:[/] no C compiler (gcc) on PATH: the closed loops run interpreted "

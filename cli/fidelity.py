@@ -8,7 +8,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.outdir import OutputError
+from pm3rrr.study.output.outdir import OutputError
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 from .run import MAX_WORKERS
@@ -44,7 +44,7 @@ def fidelity(
     for name in plant or []:
         if name not in plants:
             fail(escape(f"{study_file}: --plant {name!r} is not one of the study's plants. Fix: use one of {plants}"))
-    from pm3rrr.study.fidelity import run_fidelity  # matplotlib: only here
+    from pm3rrr.study.report.fidelity import run_fidelity  # matplotlib: only here
 
     started = time.perf_counter()
 

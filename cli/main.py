@@ -11,7 +11,7 @@ from importlib import metadata
 
 import typer
 
-from pm3rrr.study.spec import study_json_schema
+from pm3rrr.study.spec.study import study_json_schema
 
 from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd

@@ -7,8 +7,8 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from pm3rrr.study.modelinfo import model_info
-from pm3rrr.study.modes import MAX_MODES_PER_LINK
+from pm3rrr.study.model.modelinfo import model_info
+from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
 
 from .common import console, study_or_exit
 

@@ -6,7 +6,9 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.figures import FIGURES, FIGURES_DIR, ResultsError, write_figures
+from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.report.drawing import write_figures
+from pm3rrr.study.report.figures import FIGURES, FIGURES_DIR
 
 from .common import console, fail
 

@@ -13,14 +13,15 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pm3rrr.study.compiled import CompileError, compiler_available
-from pm3rrr.study.execution import RunOutcome, run_and_write
-from pm3rrr.study.figures import drawing_processes
-from pm3rrr.study.outdir import OutputError, check_output_dir
-from pm3rrr.study.report import write_report
-from pm3rrr.study.results import ResultsError, atomic_write_bytes, load_results
-from pm3rrr.study.sweepstore import is_sweep_folder
-from pm3rrr.study.tables import compare_tables, comparison_markdown
+from pm3rrr.study.systems.compiler import CompileError, compiler_available
+from pm3rrr.study.output.execution import RunOutcome, run_and_write
+from pm3rrr.study.report.drawing import drawing_processes
+from pm3rrr.study.output.outdir import OutputError, check_output_dir
+from pm3rrr.study.report.report import write_report
+from pm3rrr.study.output.read import ResultsError, load_results
+from pm3rrr.study.output.files import atomic_write_bytes
+from pm3rrr.study.sweep.store import is_sweep_folder
+from pm3rrr.study.report.tables import compare_tables, comparison_markdown
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 from .compile import compile_variants

@@ -7,14 +7,15 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from pm3rrr.study.compiled import CompileError
-from pm3rrr.study.margin import run_margin
-from pm3rrr.study.outdir import OutputError
-from pm3rrr.study.spec import StudyError
-from pm3rrr.study.sweep import load_sweep
-from pm3rrr.study.sweeprun import MAX_WORKERS, SweepError, run_sweep
-from pm3rrr.study.results import ResultsError, atomic_write_bytes
-from pm3rrr.study.sweepstore import check_sweep_dir
+from pm3rrr.study.systems.compiler import CompileError
+from pm3rrr.study.sweep.margin import run_margin
+from pm3rrr.study.output.outdir import OutputError
+from pm3rrr.study.spec.study import StudyError
+from pm3rrr.study.sweep.plan import load_sweep
+from pm3rrr.study.sweep.runner import MAX_WORKERS, SweepError, run_sweep
+from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.output.files import atomic_write_bytes
+from pm3rrr.study.sweep.store import check_sweep_dir
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants
@@ -103,7 +104,7 @@ def _print_summary(outcome) -> None:
 
 def compare_sweep(results_dir: Path) -> None:
     """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
-    from pm3rrr.study.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
+    from pm3rrr.study.report.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
 
     try:
         markdown = sweep_comparison_markdown(results_dir)

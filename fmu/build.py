@@ -19,7 +19,7 @@ from functools import partial
 from typing import Callable
 from pathlib import Path
 
-from pm3rrr.study.spec import Study
+from pm3rrr.study.spec.study import Study
 
 from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition
@@ -29,7 +29,7 @@ from .model_description import build_description, cmake_lists, model_description
 PLATFORM = "linux64"
 PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
-#: the generated model code: written in small chunks (pm3rrr.study.ccode), so -O2 stays fast
+#: the generated model code: written in small chunks (pm3rrr.study.systems.ccode), so -O2 stays fast
 MODEL_OPT = "-O2"
 #: compiler processes at once per FMU (each unit needs up to ~0.3 GB at -O2)
 COMPILE_JOBS = max(1, os.cpu_count() or 1)

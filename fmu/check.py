@@ -21,11 +21,16 @@ from fmpy.validation import validate_fmu
 from fmpy.fmi1 import FMICallException
 from scipy.integrate import solve_ivp
 
-from pm3rrr.study import columns as C
-from pm3rrr.study.metrics import study_metrics
-from pm3rrr.study.plant import PlantModel
-from pm3rrr.study.spec import Study
+from pm3rrr.study.run import columns as C
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.model.plant import PlantModel
+from pm3rrr.study.run.engine import run_variant
+from pm3rrr.study.spec.study import Study
 
+from . import importers
+from .closedloop_fmu import identifier_of
+
+from .comparison import METRIC_FLOOR_FRACTION, metric_differences, trajectory_differences
 from .cosim import Fmu, cosimulate, open_loop_cs, open_loop_me
 from .definition import c_identifier
 
@@ -44,9 +49,6 @@ COUPLINGS = {
 DEFAULT_COUPLINGS = ("sensor_derivatives", "extrapolated_torque")
 OPEN_LOOP_TOLERANCE_M = 1e-6
 METRIC_TOLERANCE_PCT = 2.0
-#: a metric is compared relative to itself, or to this fraction of the largest metric of the same
-#: variant, signal and unit when it is smaller (near-zero metrics such as y errors of an x move)
-METRIC_FLOOR_FRACTION = 0.01
 
 
 def validate_all(paths: list[Path]) -> dict[str, list[str]]:
@@ -116,29 +118,6 @@ def open_loop_check(study: Study, plant_fmu: Path, t_stop: float = 0.05, cs_step
 
 # --- co-simulation ----------------------------------------------------------------------------
 
-def metric_differences(cosim: pd.DataFrame, mono: pd.DataFrame) -> pd.DataFrame:
-    """Metric-by-metric comparison (long form) of two metric tables of one variant."""
-    keys = ["variant", "signal", "metric", "direction"]
-    merged = mono.merge(cosim, on=keys, suffixes=("_mono", "_cosim"))
-    largest = merged.groupby(["variant", "signal", "unit_mono"])["value_mono"].transform(lambda v: v.abs().max())
-    scale = np.maximum(merged["value_mono"].abs(), METRIC_FLOOR_FRACTION * largest)
-    merged["diff_pct"] = (merged["value_cosim"] - merged["value_mono"]).abs() / scale * 100.0
-    return merged[keys + ["unit_mono", "value_mono", "value_cosim", "diff_pct"]].rename(columns={"unit_mono": "unit"})
-
-
-def trajectory_differences(cosim: pd.DataFrame, mono: pd.DataFrame) -> dict[str, float]:
-    """Max |cosim - mono| of pose, elastic displacement and torque on the common time grid."""
-    merged = mono.merge(cosim, on="t_s", suffixes=("_mono", "_cosim"))
-    out = {}
-    for prefix in ("pose", "elastic"):
-        for col in C.pose_columns(prefix):
-            out[f"max_diff_{col}"] = float(np.max(np.abs(merged[f"{col}_mono"] - merged[f"{col}_cosim"])))
-    out["max_diff_tau_nm"] = float(max(np.max(np.abs(merged[f"{c}_mono"] - merged[f"{c}_cosim"]))
-                                       for c in C.leg_columns("tau", "nm")))
-    out["samples"] = len(merged)
-    return out
-
-
 def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics) -> tuple[dict, pd.DataFrame | None]:
     """One co-simulation against the monolithic run: a summary row and the metric table."""
     head = {"variant": name, "coupling": coupling, "step_s": step}
@@ -160,8 +139,6 @@ def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics)
 
 def engine_timeseries(study: Study, spec) -> pd.DataFrame:
     """The monolithic engine's time series of one variant (raises if the run failed)."""
-    from pm3rrr.study.engine import run_variant
-
     run = run_variant(study, spec)
     if run.status != "ok":
         raise RuntimeError(f"monolithic run of {spec.name} failed: {run.error}")
@@ -254,8 +231,6 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
                    progress=None, libcosim_variants: list[str] | None = None, closed_loop: bool = True) -> pd.DataFrame:
     """fmpy.simulate_fmu at defaults on every FMU; libcosim on plant + controller at 1e-5 s; each closed-loop
     FMU in fmpy CS/ME and libcosim at 1e-3 s, against the monolithic run (see fmu/importers.py)."""
-    from . import importers
-    from .closedloop_fmu import identifier_of
 
     fmu_dir = Path(fmu_dir)
     loops = {n: fmu_dir / f"{identifier_of(study.controller(n))}.fmu" for n in names} if closed_loop else {}
@@ -288,7 +263,6 @@ def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
               progress=None, other_importers: bool = True, closed_loop: bool = True) -> CheckReport:
     """Validation, open loop, co-simulation and (``other_importers``) the importer checks of the FMUs
     in ``fmu_dir`` (closed-loop FMUs where they were built)."""
-    from .closedloop_fmu import identifier_of
 
     check_arguments(steps_s, couplings)
     names = variants if variants is not None else [c.name for c in study.controllers]

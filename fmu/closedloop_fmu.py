@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import casadi as ca
 
-from pm3rrr.study.controller import (CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller,
+from pm3rrr.study.control.controller import (CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES, build_controller,
                                      initial_observer_state)
-from pm3rrr.study.parameters import N_PARAMETERS
-from pm3rrr.study.plant import PLANT_OUTPUTS, PlantModel, gauge_readings, plant_states
-from pm3rrr.study.spec import ControllerSpec, Study
-from pm3rrr.study.trajectory import reference_expressions
+from pm3rrr.study.model.parameters import N_PARAMETERS
+from pm3rrr.study.model.plant import PLANT_OUTPUTS, PlantModel, gauge_readings, plant_states
+from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.model.trajectory import reference_expressions
 
 from .controller_fmu import FMU_NAMES, controller_parameter_variables
 from .definition import (FmuDefinition, c_identifier, make_functions, port_variables, pose_variables, signal_variable,

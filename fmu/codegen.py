@@ -3,7 +3,7 @@
 :func:`write_sources` fills a ``sources/`` directory with
 
 * ``<id>_<function>[_partK].c``, ``<id>_casadi.h`` -- the definition's functions (ode, outputs, ...),
-  expanded to SX and written in small chunks by :mod:`pm3rrr.study.ccode`, compiled at -O2
+  expanded to SX and written in small chunks by :mod:`pm3rrr.study.systems.ccode`, compiled at -O2
 * ``<id>_dirder[_partK].c/.h``  -- their forward-mode derivative (``fmi2GetDirectionalDerivative``)
 * ``model_config.h``    -- sizes, value references, start values, bounds and names for the glue
 * ``fmi2_glue.c``, ``radau5.c/.h`` -- the model-independent FMI 2.0 glue and integrator (``fmu/c``)
@@ -20,7 +20,7 @@ from pathlib import Path
 import casadi as ca
 import fmpy
 
-from pm3rrr.study.ccode import function_sources, header
+from pm3rrr.study.systems.ccode import function_sources, header
 
 from .definition import CORE, CORE_SELECTIONS, FmuDefinition
 from .structure import directional_derivative_function, ode_affine_in_states, provides_directional_derivative
@@ -103,7 +103,7 @@ def generate_model_code(defn: FmuDefinition, directory: Path) -> list[str]:
     """Write the definition's functions (and their directional derivative) as C; returns the files.
 
     The core (:data:`~pm3rrr.fmu.definition.CORE`) and the functions that are not selections of it
-    are expanded to SX and written in small chunks by :mod:`pm3rrr.study.ccode` (the writer of the
+    are expanded to SX and written in small chunks by :mod:`pm3rrr.study.systems.ccode` (the writer of the
     engine's compiled closed loops), in translation units of about :data:`INSTRUCTIONS_PER_UNIT`
     so they compile side by side at -O2.  ``ode``, ``outputs``, ``update`` and ``outputs_dot`` are
     C calls of the core, unless one needs only a small part of it (:data:`ALONE_SHARE`): then it is

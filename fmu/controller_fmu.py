@@ -16,10 +16,10 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
-from pm3rrr.study.controller import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES,
+from pm3rrr.study.control.controller import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, OUTPUT_NAMES,
                                      build_controller, initial_observer_state)
-from pm3rrr.study.spec import ControllerSpec, Study
-from pm3rrr.study.trajectory import reference_expressions
+from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.model.trajectory import reference_expressions
 
 from .bounds import controller_bounds
 from .definition import (FmuDefinition, c_identifier, Variable, make_functions, port_variables, pose_variables,
@@ -46,7 +46,7 @@ def _parameter_unit(name: str) -> str:
 def home_sensor_values(study: Study) -> np.ndarray:
     """The motor angles theta [rad] of the plant at rest at the trajectory start (straight links); the
     rates and curvatures there are zero."""
-    from pm3rrr.study.plant import PlantModel
+    from pm3rrr.study.model.plant import PlantModel
 
     plant = PlantModel(study.plant, condition_limit=study.condition_limit)
     theta, _ = plant.motor(plant.rest_state(study.trajectory.build().start))

@@ -19,7 +19,7 @@ from fmpy import calloc, free
 from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
 
-from pm3rrr.study import columns as C
+from pm3rrr.study.run import columns as C
 
 SENSORS = [f"theta[{i}]" for i in (1, 2, 3)] + [f"theta_dot[{i}]" for i in (1, 2, 3)] + [f"m[{i}]" for i in (1, 2, 3)]
 TORQUES = [f"tau[{i}]" for i in (1, 2, 3)]

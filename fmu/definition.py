@@ -21,7 +21,7 @@ from typing import Callable
 
 import casadi as ca
 
-from pm3rrr.study.system import Port, Signal
+from pm3rrr.study.systems.system import Port, Signal
 
 from .units import UNIT_DEFINITIONS
 

@@ -15,11 +15,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.metrics import study_metrics
-from pm3rrr.study.spec import Study
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.spec.study import Study
 
 from . import libcosim
 from .closedloop_fmu import TIMESERIES_OUTPUTS
+from .comparison import metric_comparison
 from .cosim import to_timeseries
 
 CLOSEDLOOP_STEP_S = 1e-3
@@ -50,30 +51,6 @@ def default_simulation(path: Path) -> dict:
                wall_time_s=time.perf_counter() - wall)
     row["finished"] = bool(abs(row["t_end_s"] - stop) <= 1e-9 * max(1.0, stop))
     return row
-
-
-def on_grid(mono: pd.DataFrame, times: np.ndarray, grid_s: float = 1e-7) -> pd.DataFrame:
-    """The monolithic samples at ``times`` (which must be on its output grid)."""
-    keys = np.round(mono["t_s"].to_numpy() / grid_s).astype(np.int64)
-    wanted = np.round(np.asarray(times) / grid_s).astype(np.int64)
-    sub = mono[np.isin(keys, wanted)]
-    if len(sub) != len(wanted):
-        raise ValueError(f"{len(wanted) - len(sub)} FMU sample times are not on the engine's output grid")
-    return sub.reset_index(drop=True)
-
-
-def metric_comparison(run: pd.DataFrame, mono: pd.DataFrame, study: Study) -> dict:
-    """Worst metric difference [%] on the same samples, and against the engine's full output grid."""
-    from .check import metric_differences
-
-    keys = set(np.round(mono["t_s"].to_numpy() / 1e-7).astype(np.int64))
-    run = run[[k in keys for k in np.round(run["t_s"].to_numpy() / 1e-7).astype(np.int64)]].reset_index(drop=True)
-    same = metric_differences(study_metrics(run, study), study_metrics(on_grid(mono, run["t_s"]), study))
-    full = metric_differences(study_metrics(run, study), study_metrics(mono, study))
-    worst = same.loc[same["diff_pct"].idxmax()]
-    return {"max_metric_diff_pct": float(worst["diff_pct"]),
-            "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
-            "max_metric_diff_full_grid_pct": float(full["diff_pct"].max()), "samples": len(run)}
 
 
 def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop: float) -> pd.DataFrame:

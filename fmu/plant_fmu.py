@@ -1,8 +1,8 @@
 """The plant FMU: the flexible 3RRR of ``study/plant.py`` (SPEC 2), torques in, sensors and pose out.
 
 Its structure is the study's plant (``plant.modes_per_link`` and ``plant.foreshortening``): the states
-are the plant's (:func:`~pm3rrr.study.plant.plant_states`), and m, mdot are the strain gauges' readings
-(:func:`~pm3rrr.study.plant.gauge_readings`), as the controllers read them.
+are the plant's (:func:`~pm3rrr.study.model.plant.plant_states`), and m, mdot are the strain gauges' readings
+(:func:`~pm3rrr.study.model.plant.gauge_readings`), as the controllers read them.
 Parameters: the plant's physical parameters (``PlantParameters`` vector, fixed) and the initial pose
 (at rest, straight links, SPEC 2.3).  Inputs: the joint torques.  Outputs: theta, theta_dot, m, mdot,
 the platform pose p, the rigid pose eta = FK_rigid(theta) (unrolled Newton started from the last
@@ -13,10 +13,10 @@ from __future__ import annotations
 import annotated_types
 import casadi as ca
 
-from pm3rrr.study import kinematics
-from pm3rrr.study.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
-from pm3rrr.study.plant import PLANT_INPUTS, PLANT_OUTPUTS, PlantModel, gauge_readings, plant_description, plant_states, symbolic_parameters
-from pm3rrr.study.spec import Study
+from pm3rrr.study.model import kinematics
+from pm3rrr.study.model.parameters import N_PARAMETERS, VECTOR_FIELDS, PlantParameters, vector_names
+from pm3rrr.study.model.plant import PLANT_INPUTS, PLANT_OUTPUTS, PlantModel, gauge_readings, plant_description, plant_states, symbolic_parameters
+from pm3rrr.study.spec.study import Study
 
 from .bounds import POSE_BOUNDS, plant_bounds
 from .definition import FmuDefinition, Variable, make_functions, port_variables, pose_variables, signal_variable, standard_symbols

@@ -29,12 +29,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study import engine
-from pm3rrr.study.closedloop import initial_state
-from pm3rrr.study.kinematics import Kinematics
-from pm3rrr.study.metrics import study_metrics
-from pm3rrr.study.solver import integrate
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run import batch, engine
+from pm3rrr.study.control.closedloop import initial_state
+from pm3rrr.study.model.kinematics import Kinematics
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.systems.solver import integrate
+from pm3rrr.study.spec.study import load_study
 
 
 def machine() -> str:
@@ -90,7 +90,7 @@ def _time(call, n: int) -> float:
 
 
 def compile_all(study) -> None:
-    reports = engine.compile_study(study)
+    reports = batch.compile_study(study)
     print("\ncompile (gcc -O2, once per structure): " + ", ".join(
         f"{r.system} {'cached' if r.already else f'{r.seconds:.1f} s, {r.c_lines} lines'}" for r in reports))
 
@@ -123,7 +123,7 @@ def solve_phase(study) -> None:
         engine.prepare_variant(study, study.controller(n))
     for workers in (1, 2):
         t0 = time.perf_counter()
-        runs = engine.run_study(study, names, workers=workers)
+        runs = batch.run_study(study, names, workers=workers)
         wall = time.perf_counter() - t0
         print(f"\nsolve phase, all {len(names)} variants (compiled where cached), {workers} worker(s): {wall:.2f} s "
               f"wall including sampling; solves {', '.join(f'{r.name} {r.stats.wall_time_s:.2f}' for r in runs)} s")
@@ -151,11 +151,11 @@ _PHASES = """
 import time, sys
 t0 = time.perf_counter()
 import pm3rrr.cli.main  # noqa: F401  (typer, casadi, pandas, scipy: what the command imports)
-from pm3rrr.study import engine
-from pm3rrr.study.figures import drawing_processes
-from pm3rrr.study.report import write_report
-from pm3rrr.study.results import write_results
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run import engine
+from pm3rrr.study.report.drawing import drawing_processes
+from pm3rrr.study.report.report import write_report
+from pm3rrr.study.output.write import write_results
+from pm3rrr.study.spec.study import load_study
 t1 = time.perf_counter()
 with drawing_processes() as pool:  # as `pm3rrr run`: they import matplotlib while this process solves
     study = load_study(sys.argv[1])

@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import time
 
-from pm3rrr.study.modes import MAX_MODES_PER_LINK
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.plant import _build_plant_functions
+from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
+from pm3rrr.study.model.parameters import PlantParameters
+from pm3rrr.study.model.plant import _build_plant_functions
 
 
 def measure(n: int, foreshortening: bool) -> tuple[int, float]:

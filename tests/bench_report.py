@@ -34,7 +34,9 @@ _t0 = time.perf_counter()
 import matplotlib  # noqa: E402
 
 _t_matplotlib = time.perf_counter() - _t0
-from pm3rrr.study import figures, report  # noqa: E402
+from pm3rrr.study.report import drawing, figures
+from pm3rrr.study.report import report  # noqa: E402
+from pm3rrr.study.output.read import load_results  # noqa: E402
 
 _t_report_module = time.perf_counter() - _t0 - _t_matplotlib
 
@@ -71,13 +73,13 @@ def main() -> None:
     if not Path(args.results, "manifest.json").is_file():
         sys.exit(f"{args.results}: no results folder; run `pm3rrr run configs/paper.yaml` first")
     print(f"machine: {machine()}")
-    print(f"imports: matplotlib {_t_matplotlib:.2f} s, pm3rrr.study.report (pandas, casadi, ...) "
+    print(f"imports: matplotlib {_t_matplotlib:.2f} s, pm3rrr.study.report.report (pandas, casadi, ...) "
           f"{_t_report_module:.2f} s (once per process; not in the figures below)")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "results"
         shutil.copytree(args.results, folder, ignore=shutil.ignore_patterns("*.mcap", "fmu", "figures"))
         start = time.perf_counter()
-        results = figures.load_results(folder)
+        results = load_results(folder)
         print(f"load the results folder: {time.perf_counter() - start:.3f} s")
         print(f"{'figure':28s} {'draw [s]':>9s} {'PNG [s]':>8s} {'SVG [s]':>8s} {'PNG [kB]':>9s}")
         totals = [0.0, 0.0, 0.0]
@@ -94,7 +96,7 @@ def main() -> None:
             totals = [a + b for a, b in zip(totals, row)]
             print(f"{name:28s} {row[0]:9.3f} {row[1]:8.3f} {row[2]:8.3f} {len(png.getvalue()) / 1024:9.0f}")
         print(f"{'all (one process)':28s} {totals[0]:9.3f} {totals[1]:8.3f} {totals[2]:8.3f}")
-        pngs = {p.stem: p for p in figures.write_figures(results, workers=1)}
+        pngs = {p.stem: p for p in drawing.write_figures(results, workers=1)}
         tables = report.report_tables(results)
         start = time.perf_counter()
         blocks = report.report_blocks(results, tables, list(pngs))
@@ -103,13 +105,13 @@ def main() -> None:
         print(f"report tables, text, HTML with base64 figures: {time.perf_counter() - start:.3f} s "
               f"({len(page) / 1e6:.2f} MB)")
         print(f"\nfigures + report.md + report.html, best of {args.repeat} (the default draws in "
-              f"{figures.figure_workers()} process(es) at this load):")
+              f"{drawing.figure_workers()} process(es) at this load):")
         for label, kwargs in (("default (PNG, idle CPUs)", {}), ("one process (PNG)", {"workers": 1}),
                               ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1})):
             wall, cpu = best(args.repeat, lambda: report.write_report(folder, **kwargs))
             print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU")
-        n = min(os.cpu_count() or 1, figures.MAX_FIGURE_WORKERS)
-        with figures.drawing_processes(n) as pool:  # as `pm3rrr run`: started (and warm) before the results exist
+        n = min(os.cpu_count() or 1, drawing.MAX_FIGURE_WORKERS)
+        with drawing.drawing_processes(n) as pool:  # as `pm3rrr run`: started (and warm) before the results exist
             if pool:
                 for done in [pool.submit(int) for _ in range(n)]:
                     done.result()  # each process has imported matplotlib

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import yaml
 
-from pm3rrr.study.sweep import load_sweep
-from pm3rrr.study.sweeprun import dask_client, run_sweep
-from pm3rrr.study.sweeptask import run_task
+from pm3rrr.study.sweep.plan import load_sweep
+from pm3rrr.study.sweep.runner import dask_client, run_sweep
+from pm3rrr.study.sweep.task import run_task
 
 
 def _study_file(folder: Path, runs: int) -> Path:
@@ -40,7 +40,7 @@ def _study_file(folder: Path, runs: int) -> Path:
 
 def _warm(study) -> float:
     """Build im's closed loop in this worker (what the first run of a sweep pays)."""
-    from pm3rrr.study.engine import prepare_variant
+    from pm3rrr.study.run.engine import prepare_variant
 
     start = time.perf_counter()
     prepare_variant(study, study.controller("im"))

@@ -16,9 +16,9 @@ if "PM3RRR_CACHE_DIR" not in os.environ:  # before any model is built (subproces
     os.environ["PM3RRR_CACHE_DIR"] = tempfile.mkdtemp(prefix="pm3rrr-test-cache-")
     atexit.register(shutil.rmtree, os.environ["PM3RRR_CACHE_DIR"], ignore_errors=True)
 
-from pm3rrr.study.ctrlmodel import ControllerModel
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.plant import PlantModel, RigidModel
+from pm3rrr.study.model.ctrlmodel import ControllerModel
+from pm3rrr.study.model.parameters import PlantParameters
+from pm3rrr.study.model.plant import PlantModel, RigidModel
 
 
 @pytest.fixture(scope="session")

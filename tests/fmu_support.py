@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 from pm3rrr.fmu.build import build_fmu, build_study, definition_factories
 from pm3rrr.fmu.cosim import Fmu
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.spec.study import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY_FILE = ROOT / "configs" / "paper.yaml"
@@ -86,7 +86,7 @@ def small_fmu(name: str) -> Fmu:
 @functools.cache
 def monolithic_short(variant: str):
     """The engine's time series of ``variant`` on the short study."""
-    from pm3rrr.study.engine import run_variant
+    from pm3rrr.study.run.engine import run_variant
 
     run = run_variant(short_study(), short_study().controller(variant))
     assert run.status == "ok", run.error

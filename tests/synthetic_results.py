@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.columns import AXES, COMPARISON_COLUMNS, METRIC_COLUMNS, GROUPS, time_key_columns, timeseries_columns
+from pm3rrr.study.run.columns import AXES, COMPARISON_COLUMNS, METRIC_COLUMNS, GROUPS, time_key_columns, timeseries_columns
 
 T_D = 0.06
 T_STOP = 0.10
@@ -218,7 +218,7 @@ def reported_results(tmp_path_factory) -> Path:
     """One synthetic results dir with figures and report written, shared by the figure and report tests
     (drawing and saving every figure takes seconds; do it once per session)."""
     if "dir" not in _WRITTEN:
-        from pm3rrr.study.report import write_report
+        from pm3rrr.study.report.report import write_report
 
         directory = write_synthetic_results(tmp_path_factory.mktemp("results") / "synthetic")
         write_report(directory)

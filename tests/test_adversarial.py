@@ -22,14 +22,18 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli import common
 from pm3rrr.cli.main import app
-from pm3rrr.study import engine, execution, outdir, results
-from pm3rrr.study.outdir import OutputError, check_output_dir, remove_stale_staging
-from pm3rrr.study.results import write_results
-from pm3rrr.study.solver import SolverFailure, SolverLimits, integrate
-from pm3rrr.study.kinematics import Kinematics
-from pm3rrr.study.pathcheck import _condition_peak
-from pm3rrr.study.spec import StudyError, load_study
-from pm3rrr.study.studyfile import MAX_STUDY_FILE_BYTES
+from pm3rrr.study.run import batch, engine
+from pm3rrr.study.output import execution
+from pm3rrr.study.output import outdir
+from pm3rrr.study.output import read
+from pm3rrr.study.output import write as results
+from pm3rrr.study.output.outdir import OutputError, check_output_dir, remove_stale_staging
+from pm3rrr.study.output.write import write_results
+from pm3rrr.study.systems.solver import SolverFailure, SolverLimits, integrate
+from pm3rrr.study.model.kinematics import Kinematics
+from pm3rrr.study.spec.pathcheck import _condition_peak
+from pm3rrr.study.spec.study import StudyError, load_study
+from pm3rrr.study.spec.studyfile import MAX_STUDY_FILE_BYTES
 from synthetic_results import write_synthetic_results
 
 runner = CliRunner()
@@ -68,7 +72,7 @@ def short(tmp_path_factory):
     base = tmp_path_factory.mktemp("short")
     path = _write(base / "short.yaml", _short_data())
     study = load_study(path)
-    runs = engine.run_study(study)
+    runs = batch.run_study(study)
     assert [r.status for r in runs] == ["ok"]
     baseline = write_results(study, runs, base / "baseline", path)
     return {"path": path, "study": study, "runs": runs, "baseline": baseline}
@@ -271,7 +275,7 @@ def test_13_a_variant_given_twice_runs_once(short, tmp_path):
     assert result.exit_code == 0, message
     manifest = json.loads((out / "manifest.json").read_text())
     assert list(manifest["variants"]) == ["bs"]
-    assert results.load_results(out).timeseries.shape[0] == len(short["study"].output_times())
+    assert read.load_results(out).timeseries.shape[0] == len(short["study"].output_times())
 
 
 def test_14_long_names_and_huge_files_are_refused_before_solving(short, tmp_path):

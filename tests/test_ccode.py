@@ -6,11 +6,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pm3rrr.study import ccode
-from pm3rrr.study import compiled
-from pm3rrr.study.compiled import C_FLAGS
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.plant import _plant_functions
+from pm3rrr.study.systems import ccode
+from pm3rrr.study.systems import compiler
+from pm3rrr.study.systems.compiler import C_FLAGS
+from pm3rrr.study.model.parameters import PlantParameters
+from pm3rrr.study.model.plant import _plant_functions
 
 pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")
 
@@ -50,7 +50,7 @@ def test_plant_dynamics_are_bit_identical_in_small_chunks(tmp_path):
     """Thousands of values cross chunk boundaries through reused work slots, in three units."""
     fn = _plant_functions()["dynamics"]
     assert fn.n_instructions() > 4000
-    assert compiled.build_library(fn, tmp_path, "plant", units=3, chunk=200) > fn.n_instructions()
+    assert compiler.build_library(fn, tmp_path, "plant", units=3, chunk=200) > fn.n_instructions()
     assert not list(tmp_path.glob("*.c")) and not list(tmp_path.glob("*.o"))
     lib = ca.external(fn.name(), str(tmp_path / "plant.so"))
     rng = np.random.default_rng(3)

@@ -12,8 +12,8 @@ import typer
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app, package_version
-from pm3rrr.study.tables import compare_tables
-from pm3rrr.study.results import load_results
+from pm3rrr.study.report.tables import compare_tables
+from pm3rrr.study.output.read import load_results
 from synthetic_results import write_synthetic_results
 
 runner = CliRunner()

@@ -3,8 +3,8 @@ wiring against the parts evaluated by hand."""
 import numpy as np
 import pytest
 
-from pm3rrr.study.engine import prepare_variant
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run.engine import prepare_variant
+from pm3rrr.study.spec.study import load_study
 
 from helpers import central_difference
 

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from pm3rrr.study.engine import prepare_variant
-from pm3rrr.study.controller import build_controller
-from pm3rrr.study.observer import observer_derivative, observer_poles
-from pm3rrr.study.plant import PlantModel
-from pm3rrr.study.solver import integrate
-from pm3rrr.study.spec import ControllerSpec, load_study
+from pm3rrr.study.run.engine import prepare_variant
+from pm3rrr.study.control.controller import build_controller
+from pm3rrr.study.control.observer import observer_derivative, observer_poles
+from pm3rrr.study.model.plant import PlantModel
+from pm3rrr.study.systems.solver import integrate
+from pm3rrr.study.spec.study import ControllerSpec, load_study
 
 
 @pytest.fixture(scope="module")

@@ -80,8 +80,8 @@ def test_epsilon_derivatives_match_finite_differences(ctrl_model, plant):
 def test_reduced_h10_equals_the_papers_eq9(ctrl_model, plant, rng):
     """h10 = ((J22)0 k~)^-1 [(J12)0' J' tau0 - (J12)0' (f1)0 - (J22)0 (f2)0] (eq. 9, tau0 of eq. 20)
     equals the reduced form -((M12)0' eta'' + (f2)0) / k~ the controllers evaluate."""
-    from pm3rrr.study.backstepping import backstepping_torque
-    from pm3rrr.study.manifold import h10, h10_reduced
+    from pm3rrr.study.control.backstepping import backstepping_torque
+    from pm3rrr.study.control.manifold import h10, h10_reduced
 
     for _ in range(5):
         eta = plant.derived.home_pose + rng.uniform(-1, 1, 3) * np.array([0.01, 0.01, 0.05])

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from pm3rrr.study.modal import natural_frequencies_hz
-from pm3rrr.study.openloop import simulate_open_loop
-from pm3rrr.study.plant import PlantModel
+from pm3rrr.study.model.modal import natural_frequencies_hz
+from pm3rrr.study.run.openloop import simulate_open_loop
+from pm3rrr.study.model.plant import PlantModel
 
 from helpers import central_difference, random_poses
 

@@ -10,13 +10,13 @@ import yaml
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.closedloop import closed_loop_system
-from pm3rrr.study.compiled import load_functions
-from pm3rrr.study.engine import LoopEvaluator, run_variant
-from pm3rrr.study.fidelity import SUMMARY_JSON, SUMMARY_MD, amplitude_spectrum, plant_study, run_fidelity
-from pm3rrr.study.metrics import study_metrics
-from pm3rrr.study.plant import gauge_readings
-from pm3rrr.study.spec import StudyError, load_study, parse_study
+from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.systems.compiler import load_functions
+from pm3rrr.study.run.engine import LoopEvaluator, run_variant
+from pm3rrr.study.report.fidelity import SUMMARY_JSON, SUMMARY_MD, amplitude_spectrum, plant_study, run_fidelity
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.model.plant import gauge_readings
+from pm3rrr.study.spec.study import StudyError, load_study, parse_study
 
 runner = CliRunner()
 
@@ -133,7 +133,7 @@ def test_plant_fmu_definition_exports_the_richer_plant():
     """The plant FMU's states come from the plant's table and its functions are the richer plant's (the C
     code is generated from these functions, as for the paper's plant)."""
     from pm3rrr.fmu.plant_fmu import plant_definition
-    from pm3rrr.study.plant import PlantModel, plant_states
+    from pm3rrr.study.model.plant import PlantModel, plant_states
 
     study = load_study("configs/fidelity.yaml")
     sub = plant_study(study, study.plants[3])  # 2 modes, foreshortening

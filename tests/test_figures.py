@@ -12,8 +12,10 @@ from matplotlib.patches import Patch
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.figures import (FIGURES, PALETTE, ResultsError, load_results, make_figures,
-                                  variant_color, write_figures)
+from pm3rrr.study.output.read import ResultsError, load_results
+from pm3rrr.study.report import drawing
+from pm3rrr.study.report.drawing import write_figures
+from pm3rrr.study.report.figures import FIGURES, PALETTE, make_figures, variant_color
 from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
 
@@ -53,7 +55,7 @@ def test_every_figure_is_written_as_png(results_dir):
 
 
 def test_write_figures_returns_the_paths_and_is_repeatable(tmp_path, monkeypatch):
-    from pm3rrr.study import figures as module
+    from pm3rrr.study.report import figures as module
 
     monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path})  # one figure: fast
     directory = write_synthetic_results(tmp_path / "s", n_samples=41)
@@ -281,7 +283,7 @@ def test_summary_bar_labels_are_the_bar_heights(figures):
 
 
 def test_key_figure_shows_ours_beside_the_papers_reductions(figures, results):
-    from pm3rrr.study.figures import key_claims
+    from pm3rrr.study.report.figures import key_claims
 
     ax = figures["key_findings"].axes[0]
     claims = key_claims(results)[::-1]
@@ -297,7 +299,7 @@ def test_observer_figure_says_bs_has_no_observer(figures):
 
 
 def test_steps_at_t_d_are_measured_on_the_sample_after_t_d(tmp_path):
-    from pm3rrr.study.figures import steps_at_t_d
+    from pm3rrr.study.report.figures import steps_at_t_d
 
     directory = write_synthetic_results(tmp_path / "s", n_samples=201)  # 0.5 ms grid, t_d = 0.06 s at sample 120
     frame = pd.read_parquet(directory / "timeseries.parquet")
@@ -310,7 +312,7 @@ def test_steps_at_t_d_are_measured_on_the_sample_after_t_d(tmp_path):
 
 
 def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, monkeypatch):
-    from pm3rrr.study import figures as module
+    from pm3rrr.study.report import figures as module
 
     monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
                                             "steps_at_t_d": module.fig_steps_at_t_d})
@@ -323,11 +325,11 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
 
 
 def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_folder_again(tmp_path, monkeypatch):
-    from pm3rrr.study import figures as module
+    from pm3rrr.study.report import figures as module
 
     monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
                                             "steps_at_t_d": module.fig_steps_at_t_d})
-    with module.drawing_processes(workers=2) as pool:
+    with drawing.drawing_processes(workers=2) as pool:
         def not_here(*args):
             raise AssertionError("drawn in this process, not in the started ones")
 

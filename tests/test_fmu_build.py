@@ -11,7 +11,7 @@ from fmpy.validation import validate_fmu
 from fmu_support import TEST_VARIANT, fmu, fmu_dir, study
 
 from pm3rrr.fmu.cosim import start
-from pm3rrr.study.parameters import vector_names
+from pm3rrr.study.model.parameters import vector_names
 
 
 def test_fmpy_validation_reports_no_problems():

@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 from fmu_support import TEST_VARIANT, fmu, study
 
-from pm3rrr.fmu.check import COUPLINGS, metric_differences, trajectory_differences
+from pm3rrr.fmu.check import COUPLINGS
+from pm3rrr.fmu.comparison import metric_differences, trajectory_differences
 from pm3rrr.fmu.cosim import cosimulate
-from pm3rrr.study.engine import run_variant
-from pm3rrr.study.metrics import study_metrics
+from pm3rrr.study.run.engine import run_variant
+from pm3rrr.study.output.metrics import study_metrics
 
 
 @pytest.fixture(scope="module")

@@ -14,10 +14,10 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from fmu_support import (SMALL_VARIANTS, LogCapture, monolithic_short, short_study, small_fmu, small_fmu_dir)
 
-from pm3rrr.fmu import importers, libcosim
+from pm3rrr.fmu import comparison, importers, libcosim
 from pm3rrr.fmu.controller_fmu import home_sensor_values
-from pm3rrr.study.controller import build_controller
-from pm3rrr.study.plant import PlantModel
+from pm3rrr.study.control.controller import build_controller
+from pm3rrr.study.model.plant import PlantModel
 
 SMALL_FMUS = ["plant", *SMALL_VARIANTS, *(f"closedloop_{v}" for v in SMALL_VARIANTS)]
 
@@ -190,7 +190,7 @@ def _engine_jacobian(name, u0):
     if name == "plant":
         return lambda x: plant.jacobian(x, u0)
     if name.startswith("closedloop_"):
-        from pm3rrr.study.engine import prepare_variant
+        from pm3rrr.study.run.engine import prepare_variant
 
         loop, _ = prepare_variant(study, study.controller(name.split("_", 1)[1]))
         return lambda y: loop.jacobian(0.0, y)
@@ -248,5 +248,5 @@ def test_libcosim_plant_and_controller_follow_the_engine():
     ts = libcosim.plant_controller(small_fmu_dir() / "plant.fmu", small_fmu_dir() / "sp.fmu", "sp", 1e-5,
                                    short_study().simulation.t_stop_s)
     assert len(ts) == 6000 and abs(ts["t_s"].iloc[-1] - 0.06) < 1e-12
-    cmp = importers.metric_comparison(ts, monolithic_short("sp"), short_study())
+    cmp = comparison.metric_comparison(ts, monolithic_short("sp"), short_study())
     assert cmp["max_metric_diff_pct"] < importers.LIBCOSIM_TOLERANCE_PCT, cmp

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from pm3rrr.study.openloop import simulate_open_loop
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.plant import PlantModel, plant_body_map
+from pm3rrr.study.run.openloop import simulate_open_loop
+from pm3rrr.study.model.parameters import PlantParameters
+from pm3rrr.study.model.plant import PlantModel, plant_body_map
 
 RICH = PlantParameters(modes_per_link=2, foreshortening=True)
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pm3rrr.study.kinematics import KinematicsError, SingularPoseError, UnreachablePoseError, wrap_angle
+from pm3rrr.study.model.kinematics import KinematicsError, SingularPoseError, UnreachablePoseError, wrap_angle
 
 from helpers import central_difference, random_poses
 

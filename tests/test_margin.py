@@ -3,9 +3,9 @@ import math
 
 import pytest
 
-from pm3rrr.study.margin import Bisection, criterion_passes
-from pm3rrr.study.sweepspec import MarginCriterion
-from pm3rrr.study.sweeptask import metric_names
+from pm3rrr.study.sweep.margin import Bisection, criterion_passes
+from pm3rrr.study.spec.sweepspec import MarginCriterion
+from pm3rrr.study.sweep.task import metric_names
 
 
 def _search(bisection: Bisection, passes) -> Bisection:

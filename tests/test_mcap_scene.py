@@ -13,9 +13,9 @@ import json
 import pytest
 from mcap.reader import make_reader
 
-from pm3rrr.study import engine
-from pm3rrr.study.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run import engine
+from pm3rrr.study.output.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
+from pm3rrr.study.spec.study import load_study
 
 # the test extra installs these (pip install -e .[test]); a missing package fails, it is never skipped
 from foxglove_schemas_protobuf import SceneUpdate_pb2 as scene_pb2  # noqa: E402
@@ -131,7 +131,7 @@ def test_the_written_json_schema_requires_every_foxglove_field():
 
 
 def test_logs_written_side_by_side_equal_those_written_one_by_one(tmp_path):
-    from pm3rrr.study.mcaplog import write_mcaps
+    from pm3rrr.study.output.mcaplog import write_mcaps
     study = load_study("configs/paper.yaml")
     run = engine.run_variant(study, study.controller("bs"))
     frames = [(tmp_path / f"{k}.mcap", run.timeseries) for k in range(2)]
@@ -149,7 +149,7 @@ def _reference_messages(frame, derived) -> list[tuple[str, int, dict]]:
     the columns were encoded at once): the groups in their order, then the scene; non-finite as null."""
     import numpy as np
 
-    from pm3rrr.study import columns as C
+    from pm3rrr.study.run import columns as C
 
     def clean(v):
         return v if np.isfinite(v) else None
@@ -216,7 +216,7 @@ def test_a_log_decodes_to_the_messages_of_the_per_sample_encoding(tmp_path):
     import pandas as pd
     from synthetic_results import write_synthetic_results
 
-    from pm3rrr.study.parameters import PlantParameters
+    from pm3rrr.study.model.parameters import PlantParameters
 
     folder = write_synthetic_results(tmp_path / "results", n_samples=41)
     frame = pd.read_parquet(folder / "timeseries.parquet").query("variant == 'bs'").reset_index(drop=True)

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from numpy.polynomial import Polynomial
 
-from pm3rrr.study.beam import euler_bernoulli_frequencies_hz, frequency_equation, ritz_link_frequencies_hz
-from pm3rrr.study.lagrangian import link_shapes
-from pm3rrr.study.modal import natural_frequencies_hz
-from pm3rrr.study.modes import dimensionless_basis, gauge_weights, shape_integrals
-from pm3rrr.study.parameters import PlantParameters
-from pm3rrr.study.plant import (PLANT_STATES, STATE_NAMES, PlantModel, gauge_readings, plant_states, plant_system,
+from pm3rrr.study.model.beam import euler_bernoulli_frequencies_hz, frequency_equation, ritz_link_frequencies_hz
+from pm3rrr.study.model.lagrangian import link_shapes
+from pm3rrr.study.model.modal import natural_frequencies_hz
+from pm3rrr.study.model.modes import dimensionless_basis, gauge_weights, shape_integrals
+from pm3rrr.study.model.parameters import PlantParameters
+from pm3rrr.study.model.plant import (PLANT_STATES, STATE_NAMES, PlantModel, gauge_readings, plant_states, plant_system,
                                 rest_state)
 
 

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from pm3rrr.study.engine import run_study
+from pm3rrr.study.run.batch import run_study
 
 from fmu_support import short_study
 
@@ -48,7 +48,7 @@ def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
 
 
 def test_an_empty_cache_builds_each_set_of_parts_once(tmp_path, monkeypatch):
-    from pm3rrr.study.controller import ControllerStructure, missing_parts
+    from pm3rrr.study.control.controller import ControllerStructure, missing_parts
     study = short_study()
     structures = [ControllerStructure.of(c) for c in study.controllers]
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))

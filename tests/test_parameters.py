@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from pm3rrr.study.parameters import PlantParameters
+from pm3rrr.study.model.parameters import PlantParameters
 
 
 def test_derived_quantities_follow_their_formulas(params):

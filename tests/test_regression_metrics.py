@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pm3rrr.study.engine import run_study
-from pm3rrr.study.metrics import study_metrics
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run.batch import run_study
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.spec.study import load_study
 
 DATA = Path(__file__).parent / "data"
 KEYS = ["variant", "signal", "metric", "direction"]

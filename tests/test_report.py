@@ -13,9 +13,11 @@ import pytest
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study import figures as figures_module
-from pm3rrr.study.figures import FIGURES, ResultsError, atomic_write_bytes
-from pm3rrr.study.report import METRIC_NAMES, print_report_tables, write_report
+from pm3rrr.study.report import figures as figures_module
+from pm3rrr.study.output.files import atomic_write_bytes
+from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.report.figures import FIGURES
+from pm3rrr.study.report.report import METRIC_NAMES, print_report_tables, write_report
 from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "col", "source", "area", "base", "wbr"}

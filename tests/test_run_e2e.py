@@ -11,12 +11,14 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study import columns as C
-from pm3rrr.study import compiled, engine
-from pm3rrr.study.closedloop import closed_loop_system
-from pm3rrr.study.results import load_results, write_results
-from pm3rrr.study.solver import SolverFailure, integrate
-from pm3rrr.study.spec import load_study
+from pm3rrr.study.run import columns as C
+from pm3rrr.study.systems import compiler
+from pm3rrr.study.run import batch, engine
+from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.output.read import load_results
+from pm3rrr.study.output.write import write_results
+from pm3rrr.study.systems.solver import SolverFailure, integrate
+from pm3rrr.study.spec.study import load_study
 
 runner = CliRunner()
 VARIANTS = ["bs", "sp", "im"]
@@ -61,7 +63,7 @@ def test_files_and_schema(results_dir, short_study):
         info = manifest["variants"][name]
         assert info["status"] == "ok"
         assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
-        assert info["compiled"] is compiled.is_compiled(closed_loop_system(study, study.controller(name))[0])
+        assert info["compiled"] is compiler.is_compiled(closed_loop_system(study, study.controller(name))[0])
     assert len(manifest["study_hash"]) == 64
     assert manifest["package_versions"]["casadi"]
     assert set(res.comparisons.better) <= set(VARIANTS)
@@ -117,8 +119,8 @@ def test_compare_prints_and_writes_markdown(results_dir):
 
 def test_runs_are_deterministic(short_study):
     study = load_study(short_study)
-    a = engine.run_study(study, ["sp"])
-    b = engine.run_study(study, ["sp"])
+    a = batch.run_study(study, ["sp"])
+    b = batch.run_study(study, ["sp"])
     pd.testing.assert_frame_equal(a[0].timeseries, b[0].timeseries, check_exact=True)
 
 
@@ -132,7 +134,7 @@ def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkey
         return real(fun, jac, x0, t_stop, **kw)
 
     monkeypatch.setattr(engine, "integrate", flaky)
-    runs = engine.run_study(study, ["bs", "sp"])
+    runs = batch.run_study(study, ["bs", "sp"])
     assert [r.status for r in runs] == ["failed", "ok"]
     assert runs[0].failed_at_s == pytest.approx(0.0123)
     out = write_results(study, runs, tmp_path / "r")
@@ -144,7 +146,7 @@ def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkey
 
 def test_rerun_is_atomic_and_keeps_what_the_user_had(short_study, tmp_path):
     study = load_study(short_study)
-    runs = engine.run_study(study, ["bs"])
+    runs = batch.run_study(study, ["bs"])
     out = write_results(study, runs, tmp_path / "r")
     (out / "my_notes.txt").write_text("keep me")
     first = (out / "manifest.json").read_text()
@@ -163,9 +165,9 @@ def test_solver_failure_names_time_and_state():
 
 
 def test_the_manifest_s_model_info_is_computed_once_per_plant_and_then_read_from_the_cache(tmp_path, monkeypatch):
-    from pm3rrr.study import results
-    from pm3rrr.study.modelinfo import model_info
-    from pm3rrr.study.parameters import PlantParameters
+    from pm3rrr.study.output import write as results
+    from pm3rrr.study.model.modelinfo import model_info
+    from pm3rrr.study.model.parameters import PlantParameters
 
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path / "cache"))
     built = []

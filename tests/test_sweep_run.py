@@ -12,12 +12,12 @@ import yaml
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study import sweeprun
-from pm3rrr.study.margin import run_margin
-from pm3rrr.study.sweep import load_sweep
-from pm3rrr.study.sweeprun import dask_client, run_sweep
-from pm3rrr.study.sweepstore import current_table, read_manifest, read_runs
-from pm3rrr.study.sweeptask import metric_column, metric_names
+from pm3rrr.study.sweep import runner as sweeprun
+from pm3rrr.study.sweep.margin import run_margin
+from pm3rrr.study.sweep.plan import load_sweep
+from pm3rrr.study.sweep.runner import dask_client, run_sweep
+from pm3rrr.study.sweep.store import current_table, read_manifest, read_runs
+from pm3rrr.study.sweep.task import metric_column, metric_names
 
 runner = CliRunner()
 SHORT = {"name": "grid", "trajectory": {"kind": "poly9", "duration_s": 0.06},

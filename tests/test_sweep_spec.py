@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import yaml
 
-from pm3rrr.study.spec import StudyError, load_study, study_json_schema
-from pm3rrr.study.sweep import load_sweep, point_values, run_key
-from pm3rrr.study.sweepspec import PathProblem, SweepSpec, resolve, set_value
+from pm3rrr.study.spec.study import StudyError, load_study, study_json_schema
+from pm3rrr.study.sweep.plan import load_sweep, point_values, run_key
+from pm3rrr.study.spec.sweepspec import PathProblem, SweepSpec, resolve, set_value
 
 SHORT = {"name": "s", "trajectory": {"kind": "poly9", "duration_s": 0.06},
          "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001}}

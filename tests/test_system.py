@@ -5,8 +5,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pm3rrr.study import compiled
-from pm3rrr.study.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
+from pm3rrr.study.systems import cache
+from pm3rrr.study.systems import compiler
+from pm3rrr.study.systems.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
 
 from helpers import central_difference
 
@@ -77,8 +78,8 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
         builds.append(1)
         return _mass_spring("plant", 1).functions
 
-    first = compiled.cached_parts("toy", {"k": 1}, build)
-    again = compiled.cached_parts("toy", {"k": 1}, build)
+    first = cache.cached_parts("toy", {"k": 1}, build)
+    again = cache.cached_parts("toy", {"k": 1}, build)
     assert len(builds) == 1  # the second call loaded the entry
     x, p = np.array([0.3, -0.2]), np.array([2.0])
     np.testing.assert_array_equal(np.array(again["dynamics"](0, x, [0.5], p)[0]),
@@ -89,24 +90,24 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
     data = bytearray(blob.read_bytes())
     data[len(data) // 2] ^= 0xFF  # one flipped byte
     blob.write_bytes(bytes(data))
-    compiled.cached_parts("toy", {"k": 1}, build)
+    cache.cached_parts("toy", {"k": 1}, build)
     assert len(builds) == 2  # rebuilt, not trusted
     (entry / "manifest.json").write_text("{")  # a torn manifest
-    compiled.cached_parts("toy", {"k": 1}, build)
-    compiled.cached_parts("toy", {"k": 2}, build)  # another key, another entry
+    cache.cached_parts("toy", {"k": 1}, build)
+    cache.cached_parts("toy", {"k": 2}, build)  # another key, another entry
     assert len(builds) == 4
     assert len([d for d in tmp_path.iterdir() if d.name.startswith("toy-")]) == 2
 
 
 def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(compiled, "_LIBRARIES", {})
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
     loop = _loop()
     x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
-    report = compiled.compile_system(loop, p, x)
+    report = compiler.compile_system(loop, p, x)
     assert report.c_lines > 0 and not report.already
-    monkeypatch.setattr(compiled, "_LIBRARIES", {})
-    loaded = compiled.load_functions(_loop())
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    loaded = compiler.load_functions(_loop())
     assert loaded.compiled and loaded.functions["dynamics"].class_name() == "External"
     rng = np.random.default_rng(5)
     for _ in range(5):
@@ -115,7 +116,7 @@ def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
                                       np.array(loop.functions["dynamics"](0.0, z, [], p)[0]))
         for got, want in zip(loaded.functions["dynamics"](0.0, z, [], p), loop.functions["dynamics"](0.0, z, [], p)):
             np.testing.assert_array_equal(np.array(got), np.array(want))
-    assert compiled.compile_system(_loop(), p, x).already
+    assert compiler.compile_system(_loop(), p, x).already
 
 
 def test_compile_command_checks_its_variants_before_work():

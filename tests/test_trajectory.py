@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pm3rrr.study.trajectory import Trajectory, poly9_blend
+from pm3rrr.study.model.trajectory import Trajectory, poly9_blend
 
 from helpers import central_difference
 

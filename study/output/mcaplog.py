@@ -1,0 +1,209 @@
+"""MCAP logs of one run in Foxglove's conventions (JSON messages with a JSON Schema, ns log times).
+
+Channels: one per signal group of :data:`~pm3rrr.study.run.columns.GROUPS` (topic
+``/<group>``), and ``/mechanism``, a ``foxglove.SceneUpdate`` that draws the
+bent active links, the passive links and the platform so the 3D panel animates
+the manipulator.
+"""
+from __future__ import annotations
+
+import gc
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import orjson
+import pandas as pd
+from mcap.writer import Writer
+
+from pm3rrr.study.run import columns as C
+from pm3rrr.study.model.parameters import DerivedPlant
+
+_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+         "required": ["sec", "nsec"]}
+_VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
+_QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
+_COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
+_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT},
+         "required": ["position", "orientation"]}
+
+#: primitive lists of a foxglove.SceneEntity that we leave empty (Foxglove's schema requires them all)
+_EMPTY_PRIMITIVES = ("arrows", "cubes", "cylinders", "triangles", "texts", "models")
+_LIST = {"type": "array"}
+
+#: foxglove.SceneUpdate: every field of Foxglove's schema is present and required (as in Foxglove's own
+#: JSON schemas); the primitives we draw (lines, spheres) are spelled out, the others are empty lists
+SCENE_UPDATE_SCHEMA = {
+    "title": "foxglove.SceneUpdate",
+    "type": "object",
+    "properties": {
+        "deletions": {"type": "array"},
+        "entities": {"type": "array", "items": {
+            "type": "object",
+            "properties": {
+                "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
+                "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+                "frame_locked": {"type": "boolean"},
+                "metadata": {"type": "array", "items": {
+                    "type": "object", "properties": {"key": {"type": "string"}, "value": {"type": "string"}},
+                    "required": ["key", "value"]}},
+                **{name: _LIST for name in _EMPTY_PRIMITIVES},
+                "lines": {"type": "array", "items": {
+                    "type": "object",
+                    "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE,
+                                   "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
+                                   "points": {"type": "array", "items": _VEC3}, "color": _COLOR,
+                                   "colors": {"type": "array"}, "indices": {"type": "array"}},
+                    "required": ["type", "pose", "thickness", "scale_invariant", "points", "color"]}},
+                "spheres": {"type": "array", "items": {
+                    "type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
+                    "required": ["pose", "size", "color"]}},
+            },
+            "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes",
+                         "spheres", "cylinders", "lines", "triangles", "texts", "models"]}},
+    },
+    "required": ["deletions", "entities"],
+}
+
+
+def group_schema(group: str) -> dict:
+    cols = C.GROUPS[group]
+    props = {"timestamp": _TIME, "variant": {"type": "string"}}
+    props.update({c: {"type": ["number", "null"], "description": f"unit: {C.unit_of(c)}"} for c in cols})
+    return {"title": f"pm3rrr.{group}", "type": "object", "properties": props,
+            "required": ["timestamp", "variant", *cols], "additionalProperties": False}
+
+
+#: points drawn along each bent active link
+LINK_POINTS = 12
+_IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+_LINK_COLOR = {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}
+_PASSIVE_COLOR = {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0}
+_PLATFORM_COLOR = {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}
+_REF_SIZE = {"x": 0.006, "y": 0.006, "z": 0.006}
+_REF_COLOR = {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}
+_NO_LIFETIME = {"sec": 0, "nsec": 0}
+_EMPTY = {name: [] for name in _EMPTY_PRIMITIVES}
+
+
+def stamps(t_s: np.ndarray) -> list[dict]:
+    """Foxglove times {sec, nsec} of times ``t_s`` [s], rounded to the nanosecond."""
+    sec, nsec = np.divmod(np.rint(np.asarray(t_s, float) * 1e9).astype(np.int64), 1_000_000_000)
+    return [{"sec": s, "nsec": n} for s, n in zip(sec.tolist(), nsec.tolist())]
+
+
+def group_messages(frame: pd.DataFrame, variant: str, times: list[dict]) -> dict[str, list[bytes]]:
+    """Group -> its JSON messages, one per row of ``frame`` (a time series); NaN and inf become null
+    (orjson's rule, which the schemas' ``["number", "null"]`` allows)."""
+    out = {}
+    for group, cols in C.GROUPS.items():
+        keys = ["timestamp", "variant", *cols]
+        rows = frame[cols].to_numpy(dtype=float).tolist()  # plain floats: orjson's fast path
+        out[group] = [orjson.dumps(dict(zip(keys, (stamp, variant, *row)))) for stamp, row in zip(times, rows)]
+    return out
+
+
+def _rotate(cos: np.ndarray, sin: np.ndarray, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(x, y) turned by the angles whose cosines and sines are given (broadcasting)."""
+    return cos * x - sin * y, sin * x + cos * y
+
+
+def mechanism_geometry(d: DerivedPlant, frame: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The drawn manipulator at every row of ``frame`` [m]: ``links`` (n, 3, LINK_POINTS, 2), the bent
+    active links from base to elbow; ``joints`` (n, 3, 2), the platform joints; ``ref`` (n, 2)."""
+    x, y, phi = (frame[c].to_numpy(float)[:, None] for c in C.pose_columns("pose"))
+    plat = np.asarray(d.platform_joints_m, float)
+    jx, jy = _rotate(np.cos(phi), np.sin(phi), plat[None, :, 0], plat[None, :, 1])
+    s = np.linspace(0.0, d.l1_m, LINK_POINTS)
+    psi = s**2 * (3 * d.l1_m - s) / (6 * d.l1_m)  # the assumed mode shape, root curvature 1
+    th = frame[[f"theta{i}_rad" for i in C.LEGS]].to_numpy(float)[:, :, None]
+    w = psi * frame[[f"curvature{i}_per_m" for i in C.LEGS]].to_numpy(float)[:, :, None]
+    lx, ly = _rotate(np.cos(th), np.sin(th), s, w)
+    base = np.asarray(d.base_joints_m, float)
+    return {"links": np.stack([base[None, :, None, 0] + lx, base[None, :, None, 1] + ly], axis=-1),
+            "joints": np.stack([x + jx, y + jy], axis=-1),
+            "ref": frame[C.pose_columns("ref")[:2]].to_numpy(float)}
+
+
+def _points(xy: list) -> list[dict]:
+    return [{"x": px, "y": py, "z": 0.0} for px, py in xy]
+
+
+def _line(points: list, color: dict, thickness: float = 0.004) -> dict:
+    return {"type": 0, "pose": _IDENTITY, "thickness": thickness, "scale_invariant": False,
+            "points": _points(points), "color": color, "colors": [], "indices": []}
+
+
+def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: list[dict]) -> list[bytes]:
+    """One foxglove.SceneUpdate (JSON) per row of ``frame`` drawing the manipulator (units: m)."""
+    geometry = mechanism_geometry(d, frame)
+    out = []
+    for stamp, t, links, joints, ref in zip(times, frame["t_s"].tolist(), geometry["links"].tolist(),
+                                            geometry["joints"].tolist(), geometry["ref"].tolist()):
+        lines = []
+        for shape, joint in zip(links, joints):
+            lines.append(_line(shape, _LINK_COLOR, 0.006))
+            lines.append(_line([shape[-1], joint], _PASSIVE_COLOR))
+        lines.append(_line(joints + joints[:1], _PLATFORM_COLOR, 0.005))
+        sphere = {"pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
+                  "size": _REF_SIZE, "color": _REF_COLOR}
+        entity = {"timestamp": stamp, "frame_id": "world", "id": "mechanism", "lifetime": _NO_LIFETIME,
+                  "frame_locked": False, "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines,
+                  "spheres": [sphere], **_EMPTY}
+        out.append(orjson.dumps({"deletions": [], "entities": [entity]}))
+    return out
+
+
+def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
+    """Write one run's time series as an MCAP file at ``path`` (overwritten).
+
+    Every message is encoded first (whole columns at a time), then handed to the writer in time
+    order: per sample the groups of :data:`~pm3rrr.study.run.columns.GROUPS`, then ``/mechanism``;
+    log and publish time are the sample's exact time key ``t_ns`` [ns]."""
+    variant = str(frame["variant"].iloc[0])
+    times = stamps(frame["t_s"].to_numpy(float))
+    messages = [*group_messages(frame, variant, times).values(), scene_messages(derived, frame, times)]
+    log_times = frame["t_ns"].to_numpy(np.int64).tolist()
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="", library="pm3rrr")
+        channels = []
+        for group in C.GROUPS:
+            sid = writer.register_schema(name=f"pm3rrr.{group}", encoding="jsonschema",
+                                         data=orjson.dumps(group_schema(group)))
+            channels.append(writer.register_channel(topic=f"/{group}", message_encoding="json", schema_id=sid))
+        sid = writer.register_schema(name="foxglove.SceneUpdate", encoding="jsonschema",
+                                     data=orjson.dumps(SCENE_UPDATE_SCHEMA))
+        channels.append(writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid))
+        add = writer.add_message  # about 44k calls: bound once
+        for ns, sample in zip(log_times, zip(*messages)):
+            for channel, data in zip(channels, sample):
+                add(channel, ns, data, ns)
+        writer.finish()
+
+
+def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None,
+                meanwhile: Callable[[], None] | None = None) -> None:
+    """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
+    encoding is pure Python, so threads would not help); one after the other where fork is missing.
+
+    ``meanwhile()`` runs in this process while the forked processes write (after the logs where
+    they are written here), so other files are written at the same time."""
+    workers = min(len(runs), workers or os.cpu_count() or 1)
+    if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        for path, frame in runs:
+            write_mcap(path, frame, derived)
+        if meanwhile:
+            meanwhile()
+        return
+    # the workers' garbage collections leave what they inherit alone: a collection would touch every
+    # inherited object, and so copy its memory page (about 0.1 s a worker)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.freeze) as pool:
+        futures = [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]
+        if meanwhile:
+            meanwhile()
+        for done in futures:
+            done.result()

@@ -1,0 +1,106 @@
+"""Performance metrics of paper section 8 (docs/metrics.md), from plant ground truth.
+
+For the tracking error e = p - Xd and the elastic displacement v = p - eta, over
+the move [0, t_d]:
+  max_abs    max |.| per direction (paper t_r, v_i)
+  end_value  |.| at t = t_d per direction (paper t_end, v_end)
+  mean       t_M = sqrt(1/t_d int (e_x^2 + e_y^2) dt), r_M = sqrt(1/t_d int e_phi^2 dt) (eq. 72; v_m)
+and beyond the paper:
+  max_abs_run    max |.| per direction over the whole run [0, t_stop] (move and settling; not the
+                 paper's maxima, which are max_abs)
+  residual_max   max |.| per direction over the settling window [t_d, t_stop] (undamped links:
+                 depends on t_stop, reported with it)
+Integrals use the trapezoidal rule on the output grid.
+Reduction of A against B: (M_B - M_A) / M_B * 100 [%].
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from pm3rrr.study.run import columns as C
+
+SIGNALS = {"tracking": "error", "elastic": "elastic"}
+
+
+def _end_index(t: np.ndarray, t_d: float) -> int:
+    idx = int(np.argmin(np.abs(t - t_d)))
+    if abs(t[idx] - t_d) > 1e-9 * max(1.0, t_d):
+        raise ValueError(f"the output grid has no sample at t_d = {t_d} s; make output_step_s divide t_d")
+    return idx
+
+
+def variant_metrics(frame: pd.DataFrame, t_d: float, t_stop: float) -> list[dict]:
+    """Metric rows (columns of :data:`~pm3rrr.study.run.columns.METRIC_COLUMNS`) of one variant's time series."""
+    frame = frame.sort_values("t_s")
+    t = frame["t_s"].to_numpy()
+    end = _end_index(t, t_d)
+    move = slice(0, end + 1)
+    settle = slice(end, len(t))
+    name = frame["variant"].iloc[0]
+    rows = []
+
+    def add(signal, metric, direction, value, unit, window):
+        rows.append({"variant": name, "signal": signal, "metric": metric, "direction": direction,
+                     "value": float(value), "unit": unit, "window": window})
+
+    for signal, prefix in SIGNALS.items():
+        cols = dict(zip(C.AXES, C.pose_columns(prefix)))
+        for axis, col in cols.items():
+            v = frame[col].to_numpy()
+            unit = C.AXIS_UNITS[axis]
+            add(signal, "max_abs", axis, np.max(np.abs(v[move])), unit, f"[0, {t_d:g}] s")
+            add(signal, "max_abs_run", axis, np.max(np.abs(v)), unit, f"[0, {t_stop:g}] s")
+            add(signal, "end_value", axis, abs(v[end]), unit, f"t = {t_d:g} s")
+            add(signal, "residual_max", axis, np.max(np.abs(v[settle])), unit, f"[{t_d:g}, {t_stop:g}] s")
+        vx, vy, vphi = (frame[cols[a]].to_numpy()[move] for a in C.AXES)
+        tm = t[move]
+        add(signal, "mean", "translation", np.sqrt(np.trapezoid(vx**2 + vy**2, tm) / t_d), "m", f"[0, {t_d:g}] s")
+        add(signal, "mean", "rotation", np.sqrt(np.trapezoid(vphi**2, tm) / t_d), "rad", f"[0, {t_d:g}] s")
+    return rows
+
+
+def compute_metrics(timeseries: pd.DataFrame, t_d: float, t_stop: float) -> pd.DataFrame:
+    """Metrics of every variant in a time-series table."""
+    rows = []
+    for _, frame in timeseries.groupby("variant", sort=False):
+        rows += variant_metrics(frame, t_d, t_stop)
+    return pd.DataFrame(rows, columns=C.METRIC_COLUMNS)
+
+
+def metric_lookup(metrics: pd.DataFrame) -> dict[tuple[str, str, str, str], float]:
+    """(variant, signal, metric, direction) -> value (SI) of a metrics table, for many look-ups."""
+    keys = zip(metrics["variant"], metrics["signal"], metrics["metric"], metrics["direction"])
+    return dict(zip(keys, metrics["value"].astype(float)))
+
+
+def metric_value(metrics: pd.DataFrame | dict, variant: str, signal: str, metric: str, direction: str) -> float:
+    """One value of a metrics table (SI), NaN where the table has none (``metrics`` may be a :func:`metric_lookup`)."""
+    lookup = metrics if isinstance(metrics, dict) else metric_lookup(metrics)
+    return lookup.get((variant, signal, metric, direction), float("nan"))
+
+
+def reduction_pct(better: float, baseline: float) -> float:
+    """(M_B - M_A) / M_B * 100; NaN when the baseline is zero."""
+    return float((baseline - better) / baseline * 100.0) if baseline != 0 else float("nan")
+
+
+def compare(metrics: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFrame:
+    """Reduction of every metric of ``better`` against ``baseline`` for each pair present."""
+    keyed = metrics.set_index(["variant", "signal", "metric", "direction"])
+    rows = []
+    present = set(metrics["variant"])
+    for better, baseline in pairs:
+        if better not in present or baseline not in present:
+            continue
+        for (signal, metric, direction), row in keyed.loc[better].iterrows():
+            base = keyed.loc[(baseline, signal, metric, direction)]
+            rows.append({"better": better, "baseline": baseline, "signal": signal, "metric": metric,
+                         "direction": direction, "better_value": row["value"], "baseline_value": base["value"],
+                         "unit": row["unit"], "reduction_pct": reduction_pct(row["value"], base["value"])})
+    return pd.DataFrame(rows, columns=C.COMPARISON_COLUMNS)
+
+
+def study_metrics(timeseries: pd.DataFrame, study) -> pd.DataFrame:
+    """:func:`compute_metrics` with the study's t_d and t_stop."""
+    return compute_metrics(timeseries, study.trajectory.duration_s, study.simulation.t_stop_s)

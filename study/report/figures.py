@@ -1,0 +1,481 @@
+"""Figures of a results directory: the paper's Figures 4-7 from our own runs, and what it lacks.
+
+Input is a ``results/<study>/`` directory written by ``pm3rrr run`` (schema:
+:mod:`~pm3rrr.study.run.columns`); output is PNG (and SVG on request) under ``results/<study>/figures/``.
+
+* key findings: the paper's reported reductions of IM against SP and BS beside ours and im_nc's
+* Fig. 4: elastic displacement of the platform (x, y in mm; rotation in rad) for every variant
+* Fig. 5: vibration summary bars (maximum and mean over the move, residual after it)
+* Fig. 6: tracking error (x, y, rotation)
+* Fig. 7: tracking summary bars (maximum, mean, end point, residual)
+* torques tau0, tau2, tauf and their sum per motor; curvatures against their manifold values;
+  the observer's estimates against the true fast variables; the steps of eps^2 tau2 and tau_f at t_d;
+  the platform path in the plane
+
+Every figure function takes a :class:`Results` and returns a matplotlib ``Figure`` (no pyplot,
+no global state; the canvas is Agg), so tests can inspect axes, lines and labels.  matplotlib is
+imported where a figure is drawn, not with this module: the report (and `pm3rrr run`) import this
+module without it, and the processes that draw (:mod:`.drawing`) import it themselves.  Each variant
+has one colour in every figure (:func:`variant_color`); variants that are our additions
+(``reproduction: false``) are drawn dashed and beneath the reproduction (:func:`line_style`), so
+they never hide it.  The summary bars read ``metrics.parquet``, they do not recompute it.
+"""
+from __future__ import annotations
+
+import io
+import zlib
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from pm3rrr.study.output.read import FIX, TABLE_FILES, Results, ResultsError
+from pm3rrr.study.output.metrics import metric_lookup, metric_value, reduction_pct
+from pm3rrr.study.output.paper import PAPER_REDUCTIONS
+from .tables import DISPLAY_SCALE
+from pm3rrr.study.run.columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+# ---------------------------------------------------------------------------------------------
+# colours, units, labels
+
+#: one colour per variant in every figure (Okabe-Ito, colour-blind safe); the reference is black
+PALETTE = {"bs": "#0072B2", "sp": "#E69F00", "im": "#009E73", "im_nc": "#CC79A7"}
+_EXTRA_COLORS = ("#D55E00", "#56B4E9", "#882255", "#999933", "#44AA99", "#AA4499")
+REFERENCE_COLOR = "#000000"
+DIRECTION_NAMES = {"x": "x", "y": "y", "phi": "rotation φ", "translation": "translation", "rotation": "rotation"}
+#: SI unit -> (factor, unit shown): translations in mm, rotations in rad (docs/README.md)
+DISPLAY_UNITS = {**DISPLAY_SCALE, "N m": (1.0, "N·m"), "1/m": (1.0, "1/m"), "s": (1.0, "s"), "1": (1.0, "–")}
+
+
+def variant_color(variant: str) -> str:
+    """The colour of ``variant`` everywhere (a fixed palette; other names hash into a spare list)."""
+    return PALETTE.get(variant) or _EXTRA_COLORS[zlib.crc32(variant.encode()) % len(_EXTRA_COLORS)]
+
+
+def display_unit(si_unit: str) -> tuple[float, str]:
+    """(factor, shown unit) that turns an SI value into what figures and tables show."""
+    return DISPLAY_UNITS.get(si_unit, (1.0, si_unit))
+
+
+def line_style(results: Results, variant: str) -> dict:
+    """Colour, line style, width and z-order of a variant's lines.
+
+    The reproduction's variants are solid and on top, later ones above earlier ones; our additions
+    are dashed, thinner, a little transparent and beneath, so they never hide the reproduction."""
+    order = results.all_variants().index(variant) if variant in results.all_variants() else 0
+    if results.is_reproduction(variant):
+        return {"color": variant_color(variant), "ls": "-", "lw": 1.3, "zorder": 3 + 0.01 * order}
+    return {"color": variant_color(variant), "ls": (0, (4, 2)), "lw": 1.0, "alpha": 0.85, "zorder": 2 + 0.01 * order}
+
+
+def legend_label(results: Results, variant: str) -> str:
+    text = f"{variant}: {results.label(variant)}"
+    return text if results.is_reproduction(variant) else f"{text} [our addition, not a reproduction]"
+
+
+#: fixed margins of every figure [inches]: no layout engine (a constrained layout costs more than the drawing)
+MARGINS_IN = {"left": 0.85, "right": 0.25, "top": 0.55, "bottom": 0.55}
+#: height of one legend row [inches]
+LEGEND_ROW_IN = 0.2
+
+
+def new_figure(title: str, nrows: int, ncols: int, size: tuple[float, float], sharex: bool = False,
+                left_in: float = MARGINS_IN["left"], hspace: float = 0.25, wspace: float = 0.3):
+    """A figure on the Agg canvas with a grid of axes in fixed margins; ``sharex`` keeps the time labels on the
+    bottom row only; ``hspace``/``wspace`` are the gaps between axes as fractions of an axes' size."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex="col" if sharex else False,
+                        gridspec_kw={"hspace": hspace, "wspace": wspace})
+    width, height = size
+    fig.subplots_adjust(left=left_in / width, right=1 - MARGINS_IN["right"] / width,
+                        top=1 - MARGINS_IN["top"] / height, bottom=MARGINS_IN["bottom"] / height)
+    fig.suptitle(title, y=1 - 0.12 / height, va="top")
+    return fig, axes
+
+
+def _legend(fig: Figure, results: Results, variants, extra: tuple[dict, ...] = ()) -> None:
+    """The variants' lines, then one line per dict of ``extra`` (Line2D's keywords, a label among them)."""
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], **{**line_style(results, v), "lw": 2}, label=legend_label(results, v))
+               for v in variants]
+    _figure_legend(fig, handles + [Line2D([], [], **keywords) for keywords in extra])
+
+
+def _figure_legend(fig: Figure, handles, ncols: int | None = None) -> None:
+    """The legend below the axes: the bottom margin grows by the legend's height."""
+    width, height = fig.get_size_inches()
+    ncols = ncols or (2 if width >= 11 else 1)  # the labels are long
+    rows = -(-len(handles) // ncols)
+    fig.subplots_adjust(bottom=(MARGINS_IN["bottom"] + rows * LEGEND_ROW_IN + 0.15) / height)
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / height), ncols=ncols,
+               fontsize="small")
+
+
+def _heading(ax, text: str) -> None:
+    """An axes title at a fixed height (matplotlib's automatic title placement costs a layout pass per draw)."""
+    ax.set_title(text, fontsize="medium", y=1.0, pad=4)
+
+
+def _finish_time_axes(ax, results: Results, ylabel: str) -> None:
+    """Mark the end of the move t_d, label the axes (time in s; with shared x only the bottom row shows
+    its tick labels), add a light grid."""
+    ax.axvline(results.t_d, color="0.6", ls=":", lw=0.8, label="_t_d")
+    ax.set_ylabel(ylabel)
+    ax.set_xlabel("t [s]")
+    ax.xaxis.label.set_visible(ax.get_subplotspec().is_last_row())
+    ax.grid(True, alpha=0.3)
+
+
+def _solid_dashed_legend(fig: Figure, results: Results, variants, solid: str, dashed: str) -> None:
+    """The variants' colours, plus what a solid and a dashed line mean."""
+    _legend(fig, results, variants, ({"color": "0.3", "lw": 1.2, "label": solid},
+                                     {"color": "0.3", "lw": 1.0, "ls": "--", "label": dashed}))
+
+
+def _finite(values: np.ndarray) -> bool:
+    return bool(np.isfinite(values).any())
+
+
+# ---------------------------------------------------------------------------------------------
+# the paper's Figures 4-7
+
+
+def _pose_time_figure(results: Results, prefix: str, quantity: str, title: str) -> Figure:
+    fig, axes = new_figure(title, 3, 1, (7.5, 7.4), sharex=True, hspace=0.12)
+    variants = results.ok_variants()
+    for ax, axis in zip(axes[:, 0], AXES):
+        column = f"{prefix}_{axis}_{AXIS_UNITS[axis]}"
+        factor, unit = display_unit(AXIS_UNITS[axis])
+        for v in variants:
+            frame = results.frame(v)
+            ax.plot(frame["t_s"], frame[column] * factor, **line_style(results, v), label=v)
+        _finish_time_axes(ax, results, f"{quantity} {DIRECTION_NAMES[axis]} [{unit}]")
+    _legend(fig, results, variants)
+    return fig
+
+
+def fig_elastic_displacement(results: Results) -> Figure:
+    """Paper Fig. 4: elastic displacement p - eta of the platform in x, y and rotation."""
+    return _pose_time_figure(results, "elastic", "elastic displacement",
+                             "Elastic displacement of the platform (paper Fig. 4)")
+
+
+def fig_tracking_error(results: Results) -> Figure:
+    """Paper Fig. 6: tracking error p - X_d in x, y and rotation."""
+    return _pose_time_figure(results, "error", "tracking error", "Tracking error of the platform (paper Fig. 6)")
+
+
+METRIC_TITLES = {
+    "max_abs": "max |·| over [0, t_d]",
+    "mean": "mean (eq. 72) over [0, t_d]",
+    "end_value": "|value| at the end point t = t_d",
+    "residual_max": "residual: max |·| over [t_d, t_stop]",
+}
+SUMMARY_METRICS = {"elastic": ("max_abs", "mean", "residual_max"),
+                   "tracking": ("max_abs", "mean", "end_value", "residual_max")}
+
+
+def summary_directions(metric: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(translation directions, rotation directions) of a metric."""
+    return (("translation",), ("rotation",)) if metric == "mean" else (("x", "y"), ("phi",))
+
+
+def _summary_figure(results: Results, signal: str, quantity: str, title: str) -> Figure:
+    metrics = results.metrics
+    lookup = metric_lookup(metrics)
+    present = set(metrics.loc[metrics["signal"] == signal, "metric"])
+    rows = [m for m in SUMMARY_METRICS[signal] if m in present]
+    if not rows:
+        raise ResultsError(f"{results.directory / TABLE_FILES['metrics'][0]}: no {signal} metrics; {FIX}")
+    fig, axes = new_figure(title, len(rows), 2, (9.0, 2.3 * len(rows) + 1.9), hspace=0.5, wspace=0.3)
+    variants = [v for v in results.ok_variants() if v in set(metrics["variant"])]
+    width = 0.8 / max(len(variants), 1)
+    for row, metric in zip(axes, rows):
+        for ax, directions, si_unit in zip(row, summary_directions(metric), ("m", "rad")):
+            factor, unit = display_unit(si_unit)
+            x = np.arange(len(directions))
+            for k, v in enumerate(variants):
+                heights = [abs(metric_value(lookup, v, signal, metric, d)) * factor for d in directions]
+                bars = ax.bar(x + (k - (len(variants) - 1) / 2) * width, heights, width, color=variant_color(v),
+                              label=v)
+                ax.bar_label(bars, fmt="%.3g", fontsize=6.5, padding=1)
+            ax.set_xticks(x, [DIRECTION_NAMES[d] for d in directions])
+            ax.set_ylabel(f"{quantity} [{unit}]")
+            window = f" = [{results.t_d:g}, {results.t_stop:g}] s" if metric == "residual_max" else ""
+            _heading(ax, METRIC_TITLES[metric] + window)
+            ax.grid(True, axis="y", alpha=0.3)
+            ax.margins(y=0.18)  # room for the value labels
+    _legend(fig, results, variants)
+    return fig
+
+
+def fig_vibration_summary(results: Results) -> Figure:
+    """Paper Fig. 5: maximum, mean and residual elastic displacement per direction (bars)."""
+    return _summary_figure(results, "elastic", "elastic displacement", "Vibration of the platform (paper Fig. 5)")
+
+
+def fig_tracking_summary(results: Results) -> Figure:
+    """Paper Fig. 7: maximum, mean, end-point and residual tracking error per direction (bars)."""
+    return _summary_figure(results, "tracking", "tracking error", "Tracking error summary (paper Fig. 7)")
+
+
+# ---------------------------------------------------------------------------------------------
+# beyond the paper
+
+#: (column prefix, y label, column title); the tau2 columns hold the applied part eps^2 tau2 (tau = tau0 + tau2 + tauf)
+TORQUE_PARTS = (("tau", "τ", "τ (applied)"), ("tau0_", "τ0", "τ0 (slow, backstepping)"),
+                ("tau2_", "ε²τ2", "ε²τ2 (manifold correction)"), ("tauf_", "τf", "τf (fast, sliding mode)"))
+
+
+def fig_torques(results: Results) -> Figure:
+    """Applied torque and its parts tau0, tau2, tauf per motor [N m]; parts a variant lacks are not drawn."""
+    fig, axes = new_figure("Motor torques and their parts", len(LEGS), len(TORQUE_PARTS), (13.0, 8.0), sharex=True,
+                            left_in=0.75, hspace=0.12, wspace=0.38)
+    variants = results.ok_variants()
+    for r, leg in enumerate(LEGS):
+        for c, (prefix, symbol, name) in enumerate(TORQUE_PARTS):
+            ax = axes[r, c]
+            column = f"{prefix}{leg}_nm"
+            for v in variants:
+                frame = results.frame(v)
+                if _finite(frame[column].to_numpy()):
+                    ax.plot(frame["t_s"], frame[column], **line_style(results, v), label=v)
+            _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
+            if r == 0:
+                _heading(ax, name)
+    _legend(fig, results, variants)
+    return fig
+
+
+def fig_curvatures(results: Results) -> Figure:
+    """Root curvature m_i of each active link (solid) against its manifold value eps^2(h10 + eps^2 h12) (dashed)."""
+    fig, axes = new_figure("Link curvatures against their manifold values", len(LEGS), 1, (7.5, 7.8), sharex=True,
+                            hspace=0.12)
+    variants = results.ok_variants()
+    for ax, leg in zip(axes[:, 0], LEGS):
+        for v in variants:
+            frame = results.frame(v)
+            style = {**line_style(results, v), "ls": "-"}  # here dashed means the manifold value
+            ax.plot(frame["t_s"], frame[f"curvature{leg}_per_m"], **style, label=v)
+            manifold = frame[f"manifold_curvature{leg}_per_m"]
+            if _finite(manifold.to_numpy()):
+                ax.plot(frame["t_s"], manifold, **{**style, "ls": "--", "lw": 1.0}, label=f"{v} manifold")
+        _finish_time_axes(ax, results, f"curvature m{leg} [1/m]")
+    _solid_dashed_legend(fig, results, variants, "plant curvature m_i", "manifold ε²(h10 + ε²h12)")
+    return fig
+
+
+def fig_observer(results: Results) -> Figure:
+    """High-gain observer: estimates of X_f1, X_f2 (dashed) against the true fast variables (solid)."""
+    observed, unobserved = observed_variants(results)
+    missing = f" ({', '.join(unobserved)}: no observer, not drawn)" if unobserved else ""
+    fig, axes = new_figure("Observer estimates against the true fast variables" + missing, len(LEGS), 2,
+                            (11.0, 7.8), sharex=True, hspace=0.12, wspace=0.25)
+    variants = observed
+    for r, leg in enumerate(LEGS):
+        for c, var in enumerate(("xf1", "xf2")):
+            ax = axes[r, c]
+            for v in variants:
+                frame = results.frame(v)
+                style = {**line_style(results, v), "ls": "-"}  # here dashed means the estimate
+                ax.plot(frame["t_s"], frame[f"{var}_true{leg}"], **style, label=f"{v} true")
+                ax.plot(frame["t_s"], frame[f"{var}_hat{leg}"], **{**style, "ls": "--", "lw": 1.0},
+                        label=f"{v} estimate")
+            _finish_time_axes(ax, results, f"X_f{c + 1},{leg} [–]")
+    _solid_dashed_legend(fig, results, variants, "true (plant)", "observer estimate")
+    return fig
+
+
+def observed_variants(results: Results) -> tuple[list[str], list[str]]:
+    """(variants with observer estimates, variants without: bs has no observer) among those that ran."""
+    has = {v: _finite(results.frame(v)[[f"xf1_hat{i}" for i in LEGS]].to_numpy()) for v in results.ok_variants()}
+    return [v for v, ok in has.items() if ok], [v for v, ok in has.items() if not ok]
+
+
+#: half-width of the window around t_d in the figure of the steps [s]
+STEP_WINDOW_S = 0.004
+
+
+def steps_at_t_d(results: Results) -> list[dict]:
+    """Per variant with a fast control: what eps^2 tau2 and tau_f do at t = t_d.
+
+    A step of tau_f is its change over the sample after t_d less its change over the sample before
+    (the second difference, so a steep but smooth signal shows none) [N m], on the motor where it is
+    largest, beside the largest second difference elsewhere within :data:`STEP_WINDOW_S` of t_d;
+    for eps^2 tau2 its value 0.5 ms before t_d and at t_d [N m] and its slope before and after [N m/s]."""
+    out = []
+    for v in results.ok_variants():
+        frame = results.frame(v)
+        t = frame["t_s"].to_numpy()
+        k = int(np.argmin(np.abs(t - results.t_d)))
+        back = max(1, int(round(5e-4 / (t[1] - t[0])))) if len(t) > 1 else 1
+        if k < back or k + 2 >= len(t):
+            continue
+        tauf = {leg: frame[f"tauf_{leg}_nm"].to_numpy() for leg in LEGS}
+        if not any(np.any(c != 0) for c in tauf.values()):
+            continue  # bs: no fast control
+        jumps = {leg: np.diff(c, 2) for leg, c in tauf.items()}  # jumps[leg][j] = c[j+2] - 2 c[j+1] + c[j]
+        leg = max(LEGS, key=lambda i: abs(jumps[i][k - 1]))
+        window = np.abs(t[1:-1] - results.t_d) <= STEP_WINDOW_S
+        window[k - 1:k + 1] = False  # a step between samples k and k + 1 shows in the two differences around it
+        others = np.abs(jumps[leg])[window]
+        tau2 = frame[f"tau2_{leg}_nm"].to_numpy()
+        dt = t[k] - t[k - 1]
+        out.append({"variant": v, "motor": leg, "tauf_step_nm": float(jumps[leg][k - 1]),
+                    "tauf_other_max_step_nm": float(others.max()) if others.size else float("nan"),
+                    "tau2_before_nm": float(tau2[k - back]), "tau2_at_t_d_nm": float(tau2[k]),
+                    "before_s": float(t[k] - t[k - back]),
+                    "tau2_slope_before_nm_s": float((tau2[k] - tau2[k - 1]) / dt),
+                    "tau2_slope_after_nm_s": float((tau2[k + 1] - tau2[k]) / dt)})
+    return out
+
+
+def fig_steps_at_t_d(results: Results) -> Figure:
+    """eps^2 tau2 and tau_f - tau_f(t_d) around t = t_d (markers at the samples) on the motor with the largest
+    step of tau_f, for the variants with a manifold correction (all fast-controlled ones if none has)."""
+    steps = steps_at_t_d(results)
+    corrected = [r for r in steps if r["tau2_slope_before_nm_s"] != 0] or steps
+    leg = max(corrected, key=lambda r: abs(r["tauf_step_nm"]))["motor"] if corrected else LEGS[0]
+    fig, axes = new_figure(f"ε²τ2 and τf around the end of the move t_d (motor {leg})", 1, 2, (11.0, 4.6),
+                            wspace=0.25)
+    variants = [r["variant"] for r in corrected]
+    for ax, (prefix, symbol) in zip(axes[0], (("tau2_", "ε²τ2"), ("tauf_", "τf − τf(t_d)"))):
+        for v in variants:
+            frame = results.frame(v)
+            near = (frame["t_s"] - results.t_d).abs() <= STEP_WINDOW_S
+            values = frame.loc[near, f"{prefix}{leg}_nm"].to_numpy()
+            if prefix == "tauf_":
+                k = int(np.argmin(np.abs(frame.loc[near, "t_s"].to_numpy() - results.t_d)))
+                values = values - values[k]
+            ax.plot(frame.loc[near, "t_s"], values, **line_style(results, v), marker=".", ms=3, label=v)
+        _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
+        _heading(ax, f"{symbol}: {'a kink at t_d' if prefix == 'tau2_' else 'a step one sample after t_d'}")
+    _legend(fig, results, variants)
+    return fig
+
+
+#: the paper's claims drawn in the key figure: (signal, metric, direction) words
+_CLAIM_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end point"}
+
+
+def key_claims(results: Results) -> list[dict]:
+    """The reductions the paper reports for IM (against SP and BS), ours and im_nc's beside them [%]."""
+    metrics = metric_lookup(results.metrics)
+    rows = []
+    for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
+        row = {"claim": f"{signal} {_CLAIM_WORDS[metric]} {DIRECTION_NAMES[direction]}, vs {baseline.upper()}",
+               "paper": paper_pct}
+        for v in (better, f"{better}_nc"):
+            row[v] = reduction_pct(metric_value(metrics, v, signal, metric, direction),
+                                   metric_value(metrics, baseline, signal, metric, direction))
+        rows.append(row)
+    return rows
+
+
+#: the key figure's axis range [%]; bars beyond it are cut and labelled with their value
+KEY_RANGE_PCT = (-200.0, 100.0)
+
+
+def fig_key_findings(results: Results) -> Figure:
+    """Reduction of IM against SP and BS [%] for every reduction the paper reports: the paper's, ours, im_nc's."""
+    rows = key_claims(results)[::-1]  # first claim on top
+    fig, axes = new_figure("Reduction of IM against SP and BS: the paper against ours (> 0: IM better)", 1, 1,
+                            (9.0, 0.3 * len(rows) + 2.2), left_in=2.55)
+    ax = axes[0, 0]
+    series = [("paper", "the paper", "0.55", {})] + [
+        (v, legend_label(results, v), variant_color(v), {"hatch": "///"} if not results.is_reproduction(v) else {})
+        for v in ("im", "im_nc") if v in results.ok_variants()]
+    height = 0.8 / len(series)
+    y = np.arange(len(rows))
+    low, high = KEY_RANGE_PCT
+    for k, (key, label, color, extra) in enumerate(series):
+        values = np.array([r[key] for r in rows], float)
+        shown = np.clip(np.nan_to_num(values), low, high)
+        bars = ax.barh(y + (k - (len(series) - 1) / 2) * height, shown, height, color=color, label=key,
+                       edgecolor="white", linewidth=0.3, **extra)
+        ax.bar_label(bars, labels=[f"{v:+.0f} %" if np.isfinite(v) else "–" for v in values], fontsize=6, padding=2)
+    ax.set_yticks(y, [r["claim"] for r in rows], fontsize="small")
+    ax.set_xlim(low * 1.12, high * 1.25)
+    ax.axvline(0.0, color="0.2", lw=0.8)
+    ax.set_xlabel(f"reduction [%] = (M_baseline − M_IM) / M_baseline · 100 (axis cut at {low:+.0f} %)")
+    ax.grid(True, axis="x", alpha=0.3)
+    from matplotlib.patches import Patch
+
+    _figure_legend(fig, [Patch(facecolor=color, label=label, **extra) for _, label, color, extra in series], ncols=1)
+    return fig
+
+
+def fig_platform_path(results: Results) -> Figure:
+    """Path of the platform's pose point in the plane [mm]: the reference against each variant, the whole
+    move (left) and the settling after t_d around the end point, equal scales (right)."""
+    fig, axes = new_figure("Platform path in the plane", 1, 2, (11.0, 5.2), wspace=0.25)
+    variants = results.ok_variants()
+    factor, unit = display_unit("m")
+    first = results.frame(variants[0])
+    for ax, panel in zip(axes[0], ("whole move", "after t_d, around the end point")):
+        settle = first["t_s"] >= results.t_d if panel != "whole move" else first["t_s"] >= 0
+        ax.plot(first.loc[settle, "ref_x_m"] * factor, first.loc[settle, "ref_y_m"] * factor,
+                color=REFERENCE_COLOR, ls="--", lw=1.5, marker="x" if panel != "whole move" else None,
+                label="reference")
+        for v in variants:
+            frame = results.frame(v)
+            keep = frame["t_s"] >= (results.t_d if panel != "whole move" else 0.0)
+            ax.plot(frame.loc[keep, "pose_x_m"] * factor, frame.loc[keep, "pose_y_m"] * factor,
+                    **line_style(results, v), label=v)
+        ax.set_xlabel(f"x [{unit}]")
+        ax.set_ylabel(f"y [{unit}]")
+        _heading(ax, panel)
+        ax.grid(True, alpha=0.3)
+    axes[0, 1].set_aspect("equal", adjustable="datalim")
+    _legend(fig, results, variants, ({"color": REFERENCE_COLOR, "ls": "--", "lw": 1.5, "label": "reference X_d"},))
+    return fig
+
+
+#: file stem -> figure function, in the report's order
+FIGURES = {
+    "key_findings": fig_key_findings,
+    "fig4_elastic_displacement": fig_elastic_displacement,
+    "fig5_vibration_summary": fig_vibration_summary,
+    "fig6_tracking_error": fig_tracking_error,
+    "fig7_tracking_summary": fig_tracking_summary,
+    "torques": fig_torques,
+    "curvatures": fig_curvatures,
+    "observer": fig_observer,
+    "steps_at_t_d": fig_steps_at_t_d,
+    "platform_path": fig_platform_path,
+}
+#: formats that can be written; PNG always (the report embeds it), SVG on request
+FIGURE_FORMATS = ("png", "svg")
+FIGURES_DIR = "figures"
+#: PNG resolution [dots per inch]: sharp in a browser at 100 % and in print, small enough to embed
+PNG_DPI = 100
+#: zlib level of the PNGs: 1 costs a fifth of the default's time for files about 6 % larger
+PNG_COMPRESS_LEVEL = 1
+
+
+def make_figures(results: Results) -> dict[str, Figure]:
+    return {name: build(results) for name, build in FIGURES.items()}
+
+
+def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:
+    """Draw one figure of :data:`FIGURES` and encode it: format -> file bytes."""
+    from matplotlib import rc_context
+
+    fig = FIGURES[name](results)
+    out = {}
+    # fixed SVG ids and no dates: the same results give the same files
+    with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path"}):
+        for fmt in formats:
+            buffer = io.BytesIO()
+            metadata = {"Date": None} if fmt == "svg" else {"Software": None}
+            extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
+            fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata, **extra)
+            out[fmt] = buffer.getvalue()
+    return out

@@ -1,0 +1,180 @@
+"""Run controller variants of a study: load the closed-loop system, integrate, sample (SPEC 8).
+
+``run_variant`` returns a :class:`VariantRun` holding the time series (columns of
+:mod:`~pm3rrr.study.run.columns`) and the solver statistics; a solver failure marks
+that run failed (with the time and the diverging states) without touching the
+others.  The closed loop's functions come from :mod:`~pm3rrr.study.systems.cache`
+(built once per structure, cached on disk); every number of the study enters as a
+parameter.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from . import columns as C
+from pm3rrr.study.control.closedloop import closed_loop_system, initial_state
+from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
+from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angle
+from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
+from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.systems.system import System
+
+
+@dataclass
+class VariantRun:
+    name: str
+    spec: ControllerSpec
+    status: str  # "ok" | "failed"
+    timeseries: pd.DataFrame | None
+    stats: SolverStats | None
+    build_time_s: float
+    error: str | None = None
+    failed_at_s: float | None = None
+    compiled: bool = False  # the right-hand side and the sampling ran compiled C (else CasADi's virtual machine)
+
+
+#: threads that evaluate the outputs along a run (CasADi's map; the samples are independent)
+SAMPLING_THREADS = max(1, min(4, os.cpu_count() or 1))
+
+
+class _BufferedCall:
+    """``fn(t, x, u, p)``'s first output as a dense array, called through CasADi's buffer interface:
+    the inputs and outputs are bound once to numpy arrays, so a call converts nothing (the solver
+    calls the right-hand side thousands of times; the conversions cost more than bs's arithmetic)."""
+
+    def __init__(self, fn: ca.Function, n_x: int, u: np.ndarray, params: np.ndarray):
+        if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
+            args = fn.mx_in()
+            fn = ca.Function(fn.name() + "_dense", args, [ca.densify(o) for o in fn.call(args)])
+        self.name = fn.name()
+        self._t, self._x = np.zeros(1), np.zeros(n_x)
+        self._inputs = [self._t, self._x, np.array(u, float), np.array(params, float)]
+        self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
+        self._shape = fn.size_out(0)
+        self._buffer, self._evaluate = fn.buffer()
+        for i, arr in enumerate(self._inputs):
+            self._buffer.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(arr))
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        self._t[0] = t
+        self._x[:] = x
+        self._evaluate()
+        out = self._outputs[0]
+        return out.copy() if self._shape[1] == 1 else out.reshape(self._shape, order="F").copy()
+
+
+class LoopEvaluator:
+    """Numeric views of a closed-loop system with its parameter values bound."""
+
+    def __init__(self, system: System, loaded: LoadedFunctions, params: np.ndarray):
+        self.system = system
+        self.params = np.asarray(params, float)
+        self.compiled = loaded.compiled
+        self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
+        self._u = np.zeros(system.n_inputs)
+        self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params)
+        """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
+        self.jacobian = _BufferedCall(loaded.functions["state_jacobian"], system.n_states, self._u, self.params)
+        """d xdot / d x at (t, y), dense: the solver's Jacobian"""
+
+    def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
+        """Output ports at one state."""
+        return {k: v.ravel() for k, v in self.system.split_outputs(self._dynamics(t, y, self._u, self.params)[1]).items()}
+
+    def xf1_measured_at(self, plant_state: np.ndarray) -> np.ndarray:
+        """The controller's X_f1 from the gauges at a plant state, the observer at zero (the input of
+        the initial-observer rule)."""
+        x = np.concatenate([plant_state, np.zeros(self.system.n_states - len(plant_state))])
+        return self.outputs(0.0, x)["controller.xf1_measured"]
+
+    def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
+        """Output ports along a run, one mapped call: port -> (n, size) array."""
+        n = len(times)
+        mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
+        y = np.asarray(mapped(np.reshape(times, (1, -1)), np.asarray(states).T, np.zeros((self.system.n_inputs, n)),
+                              np.repeat(self.params[:, None], n, axis=1))[1])
+        return {k: v.T for k, v in self.system.split_outputs(y).items()}
+
+
+def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray, tol: float = 1e-9) -> None:
+    """The ground-truth eta along a run must solve IK_rigid(eta) = theta and be regular."""
+    theta_ik, cosine = kinematics.inverse_rigid_along(eta)
+    residual = np.abs(wrap_angle(theta_ik - theta)).max(axis=1)
+    bad = np.flatnonzero(~(residual < tol) | np.any(np.abs(cosine) > 1.0, axis=1))
+    if bad.size:
+        k = int(bad[0])
+        raise KinematicsError(f"rigid forward kinematics failed at sample {k} (theta={theta[k]} rad; "
+                              f"IK residual {residual[k]:.3g} rad)")
+    cond = kinematics.condition_numbers_along(eta)
+    worst = int(np.argmax(np.nan_to_num(cond, nan=np.inf)))
+    if not cond[worst] <= kinematics.condition_limit:
+        kinematics.check_pose(eta[worst])  # raises with the pose and the limit
+
+
+def sample_timeseries(study: Study, loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec,
+                      times: np.ndarray, states: np.ndarray) -> pd.DataFrame:
+    """Turn closed-loop states on the output grid into the study's time-series table (vectorised)."""
+    out = loop.outputs_along(times, states)
+    ref = study.trajectory.build().evaluate(times)[:, 0, :]
+    pose, rigid = out["plant.pose"], out["plant.rigid_pose"]
+    check_rigid_poses(kinematics, rigid, out["plant.theta"])
+    data = C.time_key_columns(times)
+    for prefix, arr in {"ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid,
+                        "error": pose - ref}.items():
+        data.update(dict(zip(C.pose_columns(prefix), arr.T)))
+    no_fast = spec.kind == "bs"
+    for (prefix, unit), port in C.LEG_SOURCES.items():
+        arr = np.full((len(times), 3), np.nan) if no_fast and (prefix, unit) in C.FAST_PART_COLUMNS else out[port]
+        data.update(dict(zip(C.leg_columns(prefix, unit), arr.T)))
+    data["energy_j"] = out["plant.energy"].sum(axis=1)
+    data["power_w"] = np.einsum("ij,ij->i", out["controller.tau"], out["plant.theta_dot"])
+    frame = pd.DataFrame(data)
+    frame.insert(0, "variant", spec.name)
+    return frame[C.timeseries_columns()]
+
+
+def absolute_tolerances(study: Study, system: System) -> np.ndarray:
+    """atol per closed-loop state, scaled to each state's typical size (SPEC 8)."""
+    return study.simulation.atol_scale * system.typical_sizes
+
+
+def prepare_variant(study: Study, spec: ControllerSpec, compiled: bool = True) -> tuple[LoopEvaluator, float]:
+    """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s].
+
+    ``compiled``: evaluate the right-hand side by its compiled library when the cache has one."""
+    system, params = closed_loop_system(study, spec)
+    loaded = load_functions(system, compiled)
+    return LoopEvaluator(system, loaded, params), loaded.seconds
+
+
+def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None,
+                compiled: bool = True) -> VariantRun:
+    """Build (or load) and integrate one controller variant on the study's plant.
+
+    ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
+    :func:`prepare_variant`."""
+    loop, build = prepare_variant(study, spec, compiled)
+    kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+    times = study.output_times()
+    sim = study.simulation
+
+    try:
+        y0 = initial_state(study, spec, kinematics, loop.xf1_measured_at)
+        traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
+                         rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
+                         state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)
+        frame = sample_timeseries(study, loop, kinematics, spec, traj.t, traj.x)
+    except SolverFailure as exc:
+        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled)
+    except KinematicsError as exc:
+        return VariantRun(spec.name, spec, "failed", None, None, build,
+                          f"the platform left the workspace: {exc}", compiled=loop.compiled)
+    return VariantRun(spec.name, spec, "ok", frame, traj.stats, build, compiled=loop.compiled)

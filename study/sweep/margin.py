@@ -1,0 +1,218 @@
+"""Stability margins: per variant, the value of one field at which the closed loop stops meeting a
+criterion, found by bisection (a sweep of kind ``margin``, docs/sweeps.md).
+
+For ``plant.stiffness_scale`` this is the numerical counterpart of the paper's bound on epsilon
+(eq. 69): epsilon^2 = 1 / k_s and k_s scales with ``stiffness_scale``, so the softest scale at
+which a variant still meets the criterion gives its largest epsilon, epsilon_max =
+epsilon(1) / sqrt(scale).
+
+:class:`Bisection` is the search alone (values in, pass/fail in): it probes both ends first,
+then halves the bracket (geometric mean on a log scale) until it is within the tolerance.  It
+assumes one change of verdict between the ends; a criterion that flips back and forth inside the
+bracket gives one of its changes.  :func:`run_margin` runs the probes of every variant on the
+cluster at once; each probe is an ordinary sweep run (stored in runs.parquet, reused on resume).
+"""
+from __future__ import annotations
+
+import math
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import pandas as pd
+
+from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
+from pm3rrr.study.spec.sweepspec import MarginCriterion, MarginSpec
+from .runner import RunQueue, SweepOutcome, dask_client, planned_entry, sweep_manifest
+from .store import SweepStore, check_sweep_dir, finished_runs
+from .task import metric_column
+
+MARGIN_COLUMNS = ["variant", "status", "margin", "fails_at", "bracket_rel", "probes", "epsilon_max", "criterion"]
+MARGIN_STATUSES = {
+    "bracketed": "the criterion holds at margin and fails at fails_at, within the tolerance",
+    "holds_throughout": "the criterion holds at both ends: the margin lies beyond fails_at",
+    "fails_throughout": "the criterion fails at passes_at already: the margin lies beyond passes_at",
+    "not_converged": "max_probes reached before the bracket was within the tolerance",
+}
+
+
+@dataclass
+class Bisection:
+    """Bisect between ``passes_at`` (criterion expected to hold) and ``fails_at``."""
+
+    passes_at: float
+    fails_at: float
+    scale: str = "log"
+    tolerance: float = 0.02
+    max_probes: int = 24
+    probes: list[tuple[float, bool]] = field(default_factory=list)
+    status: str | None = None  # None while searching, else a key of MARGIN_STATUSES
+    good: float | None = None
+    bad: float | None = None
+
+    def wanted(self) -> list[float]:
+        """The values to probe next (empty when the search is over or waits for a verdict)."""
+        if self.status is not None:
+            return []
+        seen = {v for v, _ in self.probes}
+        if self.good is None:
+            return [v for v in (self.passes_at, self.fails_at) if v not in seen]
+        return [self.midpoint()]
+
+    def midpoint(self) -> float:
+        if self.scale == "log":
+            return math.sqrt(self.good * self.bad)
+        return 0.5 * (self.good + self.bad)
+
+    def converged(self) -> bool:
+        return abs(self.good - self.bad) <= self.tolerance * max(abs(self.good), abs(self.bad))
+
+    def record(self, value: float, passed: bool) -> None:
+        self.probes.append((value, passed))
+        verdicts = dict(self.probes)
+        if self.good is None:
+            if self.passes_at not in verdicts or self.fails_at not in verdicts:
+                return
+            if not verdicts[self.passes_at]:
+                self.status = "fails_throughout"
+            elif verdicts[self.fails_at]:
+                self.status = "holds_throughout"
+            self.good, self.bad = self.passes_at, self.fails_at
+        elif passed:
+            self.good = value
+        else:
+            self.bad = value
+        if self.status is None and self.converged():
+            self.status = "bracketed"
+        elif self.status is None and len(self.probes) >= self.max_probes:
+            self.status = "not_converged"
+
+    def bracket_rel(self) -> float:
+        return abs(self.good - self.bad) / max(abs(self.good), abs(self.bad))
+
+
+def criterion_passes(row: dict, criterion: MarginCriterion) -> bool:
+    """Whether a run's row meets the criterion; a run that did not solve never does."""
+    if row.get("status") != "ok":
+        return False
+    if criterion.kind == "solver_fails":
+        return True
+    if criterion.kind == "tracking_error":
+        worst = max(row[metric_column("tracking", "max_abs_run", d, "m")] for d in ("x", "y"))
+        return worst <= criterion.threshold_m
+    for direction, unit in (("x", "m"), ("y", "m"), ("phi", "rad")):
+        residual = row[metric_column("elastic", "residual_max", direction, unit)]
+        during = row[metric_column("elastic", "max_abs", direction, unit)]
+        if residual > criterion.growth_factor * during:
+            return False
+    return True
+
+
+def epsilon_at(plan: SweepPlan, scale: float) -> float | None:
+    """epsilon at a stiffness scale (epsilon^2 = epsilon_sq_scale / k_s; None if the field is another)."""
+    if plan.spec.margin.field != "plant.stiffness_scale":
+        return None
+    return float(plan.base.plant.scaled(stiffness_scale=scale).derived().epsilon)
+
+
+def margins_table(plan: SweepPlan, searches: dict[str, Bisection]) -> pd.DataFrame:
+    spec = plan.spec.margin
+    rows = []
+    for variant, b in searches.items():
+        bracketed = b.status in ("bracketed", "not_converged")
+        rows.append({"variant": variant, "status": b.status or "not_run",
+                     "margin": b.good if b.good is not None and b.status != "fails_throughout" else math.nan,
+                     "fails_at": b.bad if bracketed else math.nan,
+                     "bracket_rel": b.bracket_rel() if bracketed else math.nan, "probes": len(b.probes),
+                     "epsilon_max": (epsilon_at(plan, b.good) or math.nan) if bracketed else math.nan,
+                     "criterion": spec.criterion.kind})
+    return pd.DataFrame(rows, columns=MARGIN_COLUMNS)
+
+
+def margin_lines(table: pd.DataFrame, spec: MarginSpec) -> list[str]:
+    lines = [f"margin of {spec.field} ({spec.criterion.kind}), from {spec.passes_at:g} towards {spec.fails_at:g}:"]
+    for r in table.itertuples():
+        if r.status in ("bracketed", "not_converged"):
+            eps = f", epsilon_max = {r.epsilon_max:.4g}" if not math.isnan(r.epsilon_max) else ""
+            lines.append(f"  {r.variant}: holds at {r.margin:.5g}, fails at {r.fails_at:.5g}{eps} ({r.probes} probes"
+                         f"{', not converged' if r.status == 'not_converged' else ''})")
+        else:
+            lines.append(f"  {r.variant}: {MARGIN_STATUSES.get(r.status, r.status)} ({r.probes} probes)")
+    return lines
+
+
+def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = None, scheduler: str | None = None,
+               timeseries: bool = False, on_start: Callable[[int, int], None] | None = None,
+               on_result: Callable[[dict], None] | None = None) -> SweepOutcome:
+    """Bisect the margin of every variant; probes run on the cluster (started only if a probe is not
+    already in the folder).  The margins go to margins.parquet and the manifest."""
+    started = time.perf_counter()
+    out_dir = check_sweep_dir(out_dir)
+    spec = plan.spec.margin
+    outcome = SweepOutcome(out_dir)
+    store = SweepStore(out_dir, plan.fields, flush_every=1)
+    store.create()
+    done = finished_runs(out_dir)
+    searches = {v: Bisection(spec.passes_at, spec.fails_at, spec.scale, spec.tolerance, spec.max_probes)
+                for v in plan.variants}
+    planned: list[dict] = []
+    outstanding: dict[str, int] = {v: 0 for v in plan.variants}
+    stack = ExitStack()
+    queue: RunQueue | None = None
+
+    def probe(variant: str, value: float) -> PlannedRun:
+        index = len(searches[variant].probes) + outstanding[variant]
+        values = {spec.field: value}
+        point = SweepPoint(index, values, point_study(plan.base, plan.spec, values, plan.study_file, index))
+        run = PlannedRun(point, variant, run_key(point.study, variant))
+        planned.append(planned_entry(run))
+        return run
+
+    def advance(variant: str) -> None:
+        """Record reused probes at once; submit the first that is not in the folder."""
+        nonlocal queue
+        search = searches[variant]
+        while outstanding[variant] == 0 and search.wanted():
+            for value in search.wanted():
+                run = probe(variant, value)
+                outcome.planned += 1
+                if run.key in done:
+                    outcome.reused += 1
+                    search.record(value, criterion_passes(done[run.key], spec.criterion))
+                    continue
+                if queue is None:
+                    client, info = stack.enter_context(dask_client(workers, scheduler))
+                    outcome.cluster = info
+                    queue = RunQueue(client, store, outcome, timeseries, on_result)
+                    if on_start:
+                        on_start(0, outcome.reused)
+                queue.submit(run)
+                outstanding[variant] += 1
+
+    with stack:
+        try:
+            for variant in plan.variants:
+                advance(variant)
+            if queue is not None:
+                for run, row in queue.rows():
+                    outstanding[run.variant] -= 1
+                    searches[run.variant].record(run.point.values[spec.field], criterion_passes(row, spec.criterion))
+                    advance(run.variant)
+                    if on_start:  # the number of probes grows as the searches go on
+                        on_start(outcome.planned - outcome.reused, outcome.reused)
+        except KeyboardInterrupt:
+            outcome.interrupted = True
+            if queue is not None:
+                queue.cancel()
+        finally:
+            store.flush()
+            outcome.wall_time_s = time.perf_counter() - started
+            table = margins_table(plan, searches)
+            store.write_margins(table)
+            manifest = sweep_manifest(plan, outcome, planned)
+            manifest["margins"] = table.to_dict("records")
+            store.write_manifest(manifest)
+            outcome.margin_lines = margin_lines(table, spec)  # type: ignore[attr-defined]
+    return outcome

@@ -1,0 +1,217 @@
+"""Run a sweep on dask.distributed: a local cluster of worker processes, or an existing scheduler.
+
+:func:`run_sweep` skips the runs the folder already holds (same key), submits the others, one
+task per distinct run, and stores each row as it finishes (:class:`~.sweepstore.SweepStore`).  A run
+that fails is a row with its reason; the sweep goes on.  KeyboardInterrupt (Ctrl-C, or SIGTERM
+turned into one by the CLI) cancels what is queued, writes every finished run and the manifest
+(``interrupted: true``) and returns; running the same sweep again completes it.
+
+Each worker is a process with one thread (CasADi and numpy are not shared between threads of a
+run); N defaults to the machine's cores.  :func:`dask_client` is also used by :mod:`.margin`.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+from .plan import PlannedRun, SweepPlan
+from .store import SweepStore, check_sweep_dir, finished_runs
+from .task import error_row, run_task
+
+MAX_WORKERS = 256  # local worker processes at most
+CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler
+
+
+class SweepError(RuntimeError):
+    """The sweep could not start (no cluster); the message names the cause and the fix."""
+
+
+@dataclass
+class ClusterInfo:
+    kind: str  # "local" | "scheduler"
+    address: str
+    workers: int
+    threads_per_worker: int
+
+
+@dataclass
+class SweepOutcome:
+    out_dir: Path
+    planned: int = 0
+    reused: int = 0
+    ran: int = 0
+    ok: int = 0
+    failed: int = 0
+    error: int = 0
+    not_run: int = 0
+    interrupted: bool = False
+    cluster: ClusterInfo | None = None
+    wall_time_s: float = 0.0
+    failures: list[dict] = field(default_factory=list)  # {"point", "variant", "status", "reason"}
+
+
+def default_workers() -> int:
+    return max(1, os.cpu_count() or 1)
+
+
+@contextmanager
+def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[tuple[object, ClusterInfo]]:
+    """A dask Client: connected to ``scheduler`` (an address such as tcp://host:8786), or to a new
+    LocalCluster of ``workers`` single-threaded processes (default: the cores); closed afterwards."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise SweepError(f"cannot reach the dask scheduler at {scheduler} ({exc}). Fix: start it "
+                             "(`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "
+                             "pm3rrr installed), check the address, or leave out --scheduler for a local "
+                             "cluster") from None
+        info = client.scheduler_info()
+        threads = [w.get("nthreads", 1) for w in info.get("workers", {}).values()]
+        cluster_info = ClusterInfo("scheduler", scheduler, len(threads), max(threads, default=0))
+    else:
+        n = workers or default_workers()
+        if not 1 <= n <= MAX_WORKERS:
+            raise SweepError(f"--workers {n}: use between 1 and {MAX_WORKERS} worker processes")
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
+                               dashboard_address=":0")  # a free port: two sweeps at once do not clash
+        client = Client(cluster)
+        cluster_info = ClusterInfo("local", cluster.scheduler_address, n, 1)
+    try:
+        yield client, cluster_info
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def planned_entry(run: PlannedRun) -> dict:
+    return {"point": run.point.index, "variant": run.variant, "key": run.key, "values": run.point.values}
+
+
+def sweep_manifest(plan: SweepPlan, outcome: SweepOutcome, planned: list[dict]) -> dict:
+    """What the manifest records of a sweep (the store adds the kind, time and versions)."""
+    base = plan.base
+    return {
+        "study": base.name, "study_file": plan.study_file, "base_study_hash": base.digest(),
+        "base_study": base.model_dump(mode="json"), "sweep_kind": plan.spec.kind, "sweep": plan.definition(),
+        "fields": plan.fields, "variants": plan.variants,
+        "labels": {c.name: {"label": c.label, "kind": c.kind, "reproduction": c.reproduction}
+                   for c in base.controllers},
+        "t_d_s": base.trajectory.duration_s, "t_stop_s": base.simulation.t_stop_s,
+        "points": len(plan.points) if plan.points else None,
+        "counts": {k: getattr(outcome, k) for k in ("planned", "reused", "ran", "ok", "failed", "error", "not_run")},
+        "interrupted": outcome.interrupted, "wall_time_s": round(outcome.wall_time_s, 3),
+        "cluster": asdict(outcome.cluster) if outcome.cluster else None,
+        "planned": planned,
+    }
+
+
+class RunQueue:
+    """Submit runs to the cluster (one task per distinct key) and store each row as it finishes."""
+
+    def __init__(self, client, store: SweepStore, outcome: SweepOutcome, timeseries: bool,
+                 on_result: Callable[[dict], None] | None):
+        from dask.distributed import as_completed
+
+        self.client, self.store, self.outcome = client, store, outcome
+        self.timeseries, self.on_result = timeseries, on_result
+        self.waiting: dict[str, list[PlannedRun]] = {}  # key -> runs sharing it
+        self.futures: dict[object, str] = {}
+        self.completed = as_completed()
+
+    def submit(self, run: PlannedRun) -> None:
+        if run.key in self.waiting:
+            self.waiting[run.key].append(run)
+            return
+        self.waiting[run.key] = [run]
+        future = self.client.submit(run_task, run.point.study, run.variant, run.key, self.timeseries,
+                                    key=f"pm3rrr-{run.variant}-{run.key[:24]}", pure=False)
+        self.futures[future] = run.key
+        self.completed.add(future)
+
+    def pending(self) -> int:
+        return sum(len(runs) for runs in self.waiting.values())
+
+    def rows(self) -> Iterator[tuple[PlannedRun, dict]]:
+        """(run, row) for each planned run as its task finishes."""
+        for future in self.completed:
+            key = self.futures.pop(future)
+            runs = self.waiting.pop(key)
+            try:
+                result = future.result()
+            except Exception as exc:  # the task raised, or its worker was lost: recorded, the sweep goes on
+                result = error_row(key, runs[0].variant, runs[0].point.study.controller(runs[0].variant).kind, exc)
+            frame = result.pop("timeseries", None)
+            if frame is not None:
+                self.store.write_timeseries(runs[0].variant, key, frame)
+            self.outcome.ran += 1
+            for run in runs:
+                row = {**result, "point": run.point.index, **run.point.values}
+                self.store.add(row)
+                self._count(row)
+                if self.on_result:
+                    self.on_result(row)
+                yield run, row
+
+    def _count(self, row: dict) -> None:
+        status = row["status"]
+        setattr(self.outcome, status, getattr(self.outcome, status) + 1)
+        if status != "ok":
+            self.outcome.failures.append({k: row.get(k) for k in ("point", "variant", "status", "reason")})
+
+    def cancel(self) -> None:
+        if self.futures:
+            self.client.cancel(list(self.futures))
+        self.outcome.not_run = self.pending()
+
+
+def run_sweep(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = None, scheduler: str | None = None,
+              timeseries: bool = False, on_start: Callable[[int, int], None] | None = None,
+              on_result: Callable[[dict], None] | None = None, flush_every: int = 25) -> SweepOutcome:
+    """Run every (point, variant) of a grid or random sweep that ``out_dir`` does not already hold.
+
+    ``on_start(to_run, reused)`` is called once the cluster is up; ``on_result(row)`` with each
+    finished run's row.  Returns the counts; the rows, time series and manifest are on disk."""
+    started = time.perf_counter()
+    out_dir = check_sweep_dir(out_dir)
+    outcome = SweepOutcome(out_dir)
+    runs = plan.runs()
+    planned = [planned_entry(r) for r in runs]
+    outcome.planned = len(runs)
+    store = SweepStore(out_dir, plan.fields, flush_every)
+    store.create()
+    done = finished_runs(out_dir)
+    todo = [r for r in runs if r.key not in done]
+    outcome.reused = len(runs) - len(todo)
+    if not todo:
+        if on_start:
+            on_start(0, outcome.reused)
+        store.write_manifest(sweep_manifest(plan, outcome, planned))
+        return outcome
+    with dask_client(workers, scheduler) as (client, info):
+        outcome.cluster = info
+        queue = RunQueue(client, store, outcome, timeseries, on_result)
+        if on_start:
+            on_start(len(todo), outcome.reused)
+        try:
+            for run in todo:
+                queue.submit(run)
+            for _ in queue.rows():
+                pass
+        except KeyboardInterrupt:
+            outcome.interrupted = True
+            queue.cancel()
+        finally:
+            store.flush()
+            outcome.wall_time_s = time.perf_counter() - started
+            store.write_manifest(sweep_manifest(plan, outcome, planned))
+    return outcome

@@ -1,0 +1,82 @@
+"""One run of a sweep, as a dask task: run a variant of a point's study, return its row.
+
+:func:`run_task` runs in a worker process.  The row holds the run's status, the reason of a
+failure, the solver statistics and every metric of :mod:`.metrics` (one column per metric,
+named ``<signal>_<metric>_<direction>_<unit>``, e.g. ``elastic_max_abs_x_m``); the time series
+comes back only when asked for.  The worker keeps the closed loop's functions it loaded (see
+:mod:`.compiled`), so the many points of one variant pay the build once per process.
+"""
+from __future__ import annotations
+
+import os
+import time
+from functools import lru_cache
+
+import numpy as np
+import pandas as pd
+
+from pm3rrr.study.run import columns as C
+from pm3rrr.study.output.metrics import variant_metrics
+from pm3rrr.study.spec.study import Study
+
+STATUSES = ("ok", "failed", "error")  # error: the task itself raised (a bug, or a worker lost)
+SOLVER_COLUMNS = ["solver_steps", "solver_nfev", "solver_njev", "solver_nlu", "solve_time_s", "build_time_s",
+                  "run_time_s"]
+RUN_COLUMNS = ["run_key", "point", "variant", "kind", "status", "reason", "failed_at_s", *SOLVER_COLUMNS, "worker"]
+
+
+def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
+    return f"{signal}_{metric}_{direction}_{unit}"
+
+
+@lru_cache(maxsize=1)
+def metric_columns() -> tuple[tuple[str, tuple[str, str, str, str]], ...]:
+    """(column, (signal, metric, direction, unit)) of every metric :func:`variant_metrics` computes,
+    in its order (read off a two-sample series, so the list is the metrics module's, not a copy)."""
+    t = np.array([0.0, 1.0])
+    frame = pd.DataFrame({"variant": "v", "t_s": t, **{c: np.zeros(2) for p in ("error", "elastic")
+                                                        for c in C.pose_columns(p)}})
+    rows = variant_metrics(frame, 1.0, 1.0)
+    return tuple((metric_column(r["signal"], r["metric"], r["direction"], r["unit"]),
+                  (r["signal"], r["metric"], r["direction"], r["unit"])) for r in rows)
+
+
+def metric_names() -> list[str]:
+    return [name for name, _ in metric_columns()]
+
+
+def _single_threaded_sampling() -> None:
+    """One sampling thread per run: a cluster runs one worker process (one thread each) per core."""
+    from pm3rrr.study.run import engine
+
+    engine.SAMPLING_THREADS = 1
+
+
+def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> dict:
+    """Run ``variant`` of ``study``; returns the row (and ``"timeseries"``: the frame, if asked and ok)."""
+    from pm3rrr.study.run.engine import run_variant
+
+    _single_threaded_sampling()
+    start = time.perf_counter()
+    spec = study.controller(variant)
+    run = run_variant(study, spec)
+    row = {"run_key": key, "variant": variant, "kind": spec.kind, "status": run.status, "reason": run.error,
+           "failed_at_s": run.failed_at_s, "build_time_s": run.build_time_s,
+           "worker": f"{os.uname().nodename}:{os.getpid()}"}
+    if run.stats is not None:
+        s = run.stats
+        row.update(solver_steps=s.steps, solver_nfev=s.nfev, solver_njev=s.njev, solver_nlu=s.nlu,
+                   solve_time_s=s.wall_time_s)
+    if run.status == "ok":
+        for r in variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s):
+            row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
+        if timeseries:
+            row["timeseries"] = run.timeseries
+    row["run_time_s"] = time.perf_counter() - start
+    return row
+
+
+def error_row(key: str, variant: str, kind: str, exc: BaseException) -> dict:
+    """The row of a task that raised instead of returning (recorded, the sweep goes on)."""
+    return {"run_key": key, "variant": variant, "kind": kind, "status": "error",
+            "reason": f"{type(exc).__name__}: {exc}"}

@@ -1,0 +1,162 @@
+"""Compiled C of a system, and a system's functions loaded with it where the cache has one.
+
+:func:`compile_system` adds a shared library of a closed loop's ``dynamics`` to the system's
+entry of the function cache (:mod:`.cache`): the MX graph expanded to one SX function, written
+as C in small chunks (:mod:`.ccode`), compiled at -O2 by the system C compiler and used only
+after it agreed with the interpreted function.  :func:`load_functions` gives a system's functions
+(assembled once per process), with the compiled library in place of the interpreted ones when the
+entry has a valid one.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .cache import read_entry, file_sha, cache_root, source_hash
+from .ccode import DEFAULT_CHUNK, function_sources
+from .system import System
+
+COMPILER = "gcc"
+OPTIMISATION = "-O2"
+#: no fused multiply-add contraction, so compiled code rounds exactly like the interpreter
+C_FLAGS = (OPTIMISATION, "-ffp-contract=off", "-fPIC")
+
+
+class CompileError(RuntimeError):
+    """Generating or compiling C failed (the interpreted functions still serve)."""
+
+
+@dataclass
+class LoadedFunctions:
+    """A system's functions and where they came from."""
+
+    functions: dict[str, ca.Function]
+    origin: str  # "process" (loaded before in this process) | "cache" | "built"
+    compiled: bool  # the right-hand side evaluated by a compiled library
+    seconds: float  # build or load time
+
+
+def entry_dir(system: System) -> Path:
+    return cache_root() / f"{system.name}-{system.digest()}-{source_hash()}"
+
+
+_BUILT: dict[Path, dict[str, ca.Function]] = {}  # this process's systems: a sweep builds each once
+_LIBRARIES: dict[Path, ca.Function | None] = {}  # and loads each compiled right-hand side once
+
+
+def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
+    """The system's functions (assembled in this process once); with ``compiled`` and a library made
+    by :func:`compile_system`, ``dynamics`` and ``derivative`` evaluate compiled code."""
+    entry = entry_dir(system)
+    start = time.perf_counter()
+    origin = "process" if entry in _BUILT else "built"
+    if origin == "built":
+        _BUILT[entry] = dict(system.functions)
+    functions = dict(_BUILT[entry])
+    library = _library(entry) if compiled else None
+    if library is not None:
+        functions.update(library)
+    return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start)
+
+
+def _library(entry: Path) -> dict[str, ca.Function] | None:
+    """The compiled ``dynamics`` of an entry and ``derivative`` (its xdot), loaded once."""
+    if entry not in _LIBRARIES:
+        found = read_entry(entry) if (entry / "manifest.json").exists() else None
+        dynamics = (found or {}).get("dynamics")
+        _LIBRARIES[entry] = None if dynamics is None else {"dynamics": dynamics,
+                                                            "derivative": _first_output(dynamics)}
+    return _LIBRARIES[entry]
+
+
+def _first_output(fn: ca.Function) -> ca.Function:
+    args = [ca.MX.sym(fn.name_in(i), fn.sparsity_in(i)) for i in range(fn.n_in())]
+    return ca.Function(f"{fn.name()}_xdot", args, [fn.call(args)[0]], fn.name_in(), ["xdot"])
+
+
+def is_compiled(system: System) -> bool:
+    """Whether the cache holds a valid compiled library of ``system``."""
+    return _library(entry_dir(system)) is not None
+
+
+@dataclass
+class CompileReport:
+    system: str
+    c_lines: int
+    seconds: float
+    already: bool = False
+
+
+def compiler_available() -> bool:
+    """Whether the system C compiler is on PATH."""
+    return shutil.which(COMPILER) is not None
+
+
+def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = None,
+                  chunk: int = DEFAULT_CHUNK) -> int:
+    """Write ``fn`` (SX) as C in ``units`` translation units (default: one per core), compile them
+    side by side at -O2 and link ``folder/<stem>.so``; returns the lines of C.  The sources are
+    removed afterwards."""
+    if not compiler_available():
+        raise CompileError(f"no C compiler ({COMPILER}) on PATH; install gcc to compile")
+    units = function_sources(fn, chunk=chunk, files=units or os.cpu_count() or 1)
+    sources = [folder / f"{stem}_{k}.c" for k in range(len(units))]
+    for path, text in zip(sources, units):
+        path.write_text(text)
+    jobs = [subprocess.Popen([COMPILER, *C_FLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for src in sources]
+    errors = [err for job in jobs for _, err in [job.communicate()] if job.returncode != 0]
+    if not errors:
+        link = subprocess.run([COMPILER, "-shared", "-o", str(folder / f"{stem}.so"),
+                               *[str(src.with_suffix(".o")) for src in sources], "-lm"], capture_output=True, text=True)
+        errors = [link.stderr] if link.returncode != 0 else []
+    for src in sources:
+        src.unlink(missing_ok=True)
+        src.with_suffix(".o").unlink(missing_ok=True)
+    if errors:
+        raise CompileError(f"{COMPILER} failed: {errors[0].strip()[:300]}")
+    return sum(text.count("\n") for text in units)
+
+
+def compile_system(system: System, params, check_state) -> CompileReport:
+    """Compile the system's ``dynamics`` (xdot and every output: the solver's right-hand side and
+    the sampling) at -O2 into its cache entry.
+
+    The library is used only if it agrees with the interpreted function at ``check_state``
+    (with ``params``) to 1e-12 relative; the entry appears in one rename."""
+    entry = entry_dir(system)
+    if is_compiled(system):
+        return CompileReport(system.name, 0, 0.0, already=True)
+    start = time.perf_counter()
+    fn = system.functions["dynamics"]
+    fn = fn if fn.is_a("SXFunction") else fn.expand(fn.name(), {"cse": True})
+    entry.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", dir=entry.parent))
+    try:
+        lines = build_library(fn, tmp, "dynamics")
+        lib = ca.external(fn.name(), str(tmp / "dynamics.so"))
+        args = (0.0, np.asarray(check_state, float), np.zeros(system.n_inputs), np.asarray(params, float))
+        for got, want in zip(lib(*args), system.functions["dynamics"](*args)):
+            got, want = np.asarray(got), np.asarray(want)
+            if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
+                raise CompileError(f"compiled {system.name} disagrees with the interpreted function")
+        manifest = {"compiled": {"dynamics": [fn.name(), "dynamics.so"]},
+                    "files": {"dynamics.so": file_sha(tmp / "dynamics.so")}}
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        if entry.exists():
+            shutil.rmtree(entry)
+        tmp.rename(entry)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    _LIBRARIES.pop(entry, None)
+    return CompileReport(system.name, lines, time.perf_counter() - start)
