@@ -12,7 +12,7 @@ from rich.markup import escape
 from typer.core import TyperGroup
 
 from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.spec.study import Study, StudyError, load_study
 
 console = Console()

@@ -7,16 +7,14 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.systems.cache import cache_root
-
-from pm3rrr.study.systems.compiler import CompileError, compiler_available
-
 from .common import EXIT_FAILED, console, fail, study_or_exit
 
 
 def compile_variants(study, variants: list[str] | None) -> bool:
     """Compile the variants' closed loops (printing one line each); False when there is no compiler."""
     from pm3rrr.study.run.batch import compile_study
+    from pm3rrr.study.systems.cache import cache_root
+    from pm3rrr.study.systems.compiler import compiler_available
 
     if not compiler_available():
         console.print("[yellow]warning:[/] no C compiler (gcc) on PATH: the closed loops run interpreted "
@@ -46,6 +44,8 @@ def compile_(
     sampling about 3x faster); the results are the same to the last bit. The cache lives in
     $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). Compiling the paper study's four variants takes
     about 15 s on 2 cores (im: about 7 s); `pm3rrr run --compile` does the same before it runs."""
+    from pm3rrr.study.systems.compiler import CompileError, compiler_available
+
     study = study_or_exit(study_file)
     known = [c.name for c in study.controllers]
     for name in variant or []:

@@ -11,7 +11,7 @@ from rich.markup import escape
 from pm3rrr.study.output.outdir import OutputError
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
-from .run import MAX_WORKERS
+from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 
 def fidelity(
@@ -21,7 +21,7 @@ def fidelity(
     plant: list[str] = typer.Option(None, "--plant", help="Run only this plant of `plants` (repeatable); the summary "
                                     "covers every plant folder in OUT."),
     report: bool = typer.Option(True, "--report/--no-report", help="Also write each plant's report.md and report.html."),
-    workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
+    workers: int = typer.Option(None, "--workers", min=1, max=MAX_RUN_WORKERS,
                                 help="Processes running a plant's variants side by side (default: the cores, at most "
                                 "the variants)."),
 ) -> None:

@@ -6,8 +6,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir, unknown_variants
-from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, check_arguments, run_check, write_check
+from pm3rrr.fmu.couplings import COSIM_STEPS_S, DEFAULT_COUPLINGS
 
 from .common import console, fail, study_or_exit
 
@@ -25,6 +24,8 @@ CLOSED_LOOP = typer.Option(True, "--closed-loop/--no-closed-loop",
 
 def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> None:
     """Exit 2 before any work if a --variant is no controller of the study (as `pm3rrr run` does)."""
+    from pm3rrr.fmu.build import unknown_variants
+
     bad = unknown_variants(study, variants)
     if bad:
         known = ", ".join(c.name for c in study.controllers)
@@ -38,6 +39,8 @@ def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
           closed_loop: bool = CLOSED_LOOP) -> None:
     """Generate, compile (gcc, linux64) and package plant.fmu, one VARIANT.fmu per controller and one
     closedloop_VARIANT.fmu per controller."""
+    from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
+
     study = study_or_exit(study_file)
     _variants_or_exit(study_file, study, variants)
     out = out or default_out_dir(study)
@@ -69,6 +72,10 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
 
     Writes cosim_check.parquet/.md, cosim_metrics.parquet, openloop_check.parquet and
     importer_check.parquet next to the FMUs; exits 1 if a check fails."""
+    from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
+    from pm3rrr.fmu.check import check_arguments, run_check, write_check
+    from pm3rrr.fmu.study_fmus import identifier_of
+
     study = study_or_exit(study_file)
     _variants_or_exit(study_file, study, variants)
     try:
@@ -77,8 +84,6 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
         fail(str(exc))
     out = out or default_out_dir(study)
     names = variants or [c.name for c in study.controllers]
-    from pm3rrr.fmu.closedloop_fmu import identifier_of
-
     wanted = ["plant"] + names + ([identifier_of(study.controller(n)) for n in names] if closed_loop else [])
     if build_missing and not all((out / f"{n}.fmu").is_file() for n in wanted):
         console.print("building the missing FMUs first ...")

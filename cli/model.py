@@ -7,7 +7,6 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from pm3rrr.study.model.modelinfo import model_info
 from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
 
 from .common import console, study_or_exit
@@ -29,6 +28,8 @@ def info(
     Derived: k_s, phi_l, J_h, epsilon and more. Frequencies of the flexible modes linearised at
     the home pose with the motors locked and free [Hz], three per assumed mode; and one active
     link alone, clamped, against the Euler-Bernoulli beam."""
+    from pm3rrr.study.model.modelinfo import model_info  # CasADi: only when asked
+
     study = study_or_exit(study_file)
     changes = {k: v for k, v in (("modes_per_link", modes_per_link), ("foreshortening", foreshortening))
                if v is not None}

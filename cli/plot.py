@@ -6,9 +6,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.output.read import ResultsError
-from pm3rrr.study.report.drawing import write_figures
-from pm3rrr.study.report.figures import FIGURES, FIGURES_DIR
+from pm3rrr.study.output.outdir import ResultsError
 
 from .common import console, fail
 
@@ -18,6 +16,8 @@ SVG = typer.Option(False, "--svg", help="Also write each figure as SVG (slower; 
 
 def figure_progress(status, total: int):
     """A callback for :func:`write_figures` that counts the figures on a rich status line."""
+    from pm3rrr.study.report.figures import FIGURES
+
     done = []
 
     def progress(name: str) -> None:
@@ -33,6 +33,9 @@ def plot(results_dir: Path = RESULTS_DIR, svg: bool = SVG) -> None:
     The figures are the key findings against the paper, the elastic displacement and the tracking
     error with their summaries (paper Figs. 4-7), the torques, the curvatures against their manifold
     values, the observer estimates, the steps at t_d and the platform path."""
+    from pm3rrr.study.report.drawing import write_figures
+    from pm3rrr.study.report.figures import FIGURES, FIGURES_DIR
+
     try:
         with console.status("figures") as status:
             paths = write_figures(results_dir, svg=svg, progress=figure_progress(status, len(FIGURES)))

@@ -6,10 +6,7 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
-from pm3rrr.study.output.read import ResultsError
-from pm3rrr.study.report.figures import FIGURES
-from pm3rrr.study.report.report import print_report_tables, write_report
-from pm3rrr.study.sweep.store import is_sweep_folder
+from pm3rrr.study.output.outdir import ResultsError
 
 from .common import err_console, fail
 from .plot import RESULTS_DIR, SVG, figure_progress
@@ -27,6 +24,10 @@ def report(
     well. The summary comes first: how many of the paper's claims agree, and the main findings.
     On a folder of `pm3rrr sweep`: the sweep's tables (metrics against the swept fields, IM's
     reductions, distributions, margins, where each claim of the paper stops holding) and figures."""
+    from pm3rrr.study.report.figures import FIGURES
+    from pm3rrr.study.report.report import print_report_tables, write_report
+    from pm3rrr.study.sweep.store import is_sweep_folder
+
     if is_sweep_folder(results_dir):
         from pm3rrr.study.report.sweepreport import sweep_comparison_markdown, write_sweep_report  # pyplot: only here
 

@@ -13,23 +13,12 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from pm3rrr.study.systems.compiler import CompileError, compiler_available
-from pm3rrr.study.output.execution import RunOutcome, run_and_write
-from pm3rrr.study.report.drawing import drawing_processes
-from pm3rrr.study.output.outdir import OutputError, check_output_dir
-from pm3rrr.study.report.report import write_report
-from pm3rrr.study.output.read import ResultsError, load_results
-from pm3rrr.study.output.files import atomic_write_bytes
-from pm3rrr.study.sweep.store import is_sweep_folder
-from pm3rrr.study.report.tables import compare_tables, comparison_markdown
+from pm3rrr.study.output.outdir import OutputError, ResultsError, check_output_dir
+from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 from .compile import compile_variants
 from .sweep import compare_sweep
-
-
-#: the most worker processes `pm3rrr run` starts (each holds its variants' functions, ~0.3 GB for im)
-MAX_WORKERS = 16
 
 
 def _progress_bar() -> Progress:
@@ -39,8 +28,10 @@ def _progress_bar() -> Progress:
                     console=console, transient=False)
 
 
-def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers: int) -> RunOutcome:
+def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers: int):
     """Run with a progress bar of simulated time per variant; Ctrl-C or SIGTERM keeps the finished ones."""
+    from pm3rrr.study.output.execution import run_and_write
+
     t_stop = study.simulation.t_stop_s
     with _progress_bar() as bar, sigterm_as_interrupt():
         tasks = {name: bar.add_task(f"{name}: waiting", total=t_stop, start=False) for name in wanted}
@@ -73,6 +64,8 @@ def _solver_table(runs) -> Table:
 
 def _compile_hint(runs, study_file: Path) -> str | None:
     """One line naming what ran interpreted and how to compile it, when a compiler would do it."""
+    from pm3rrr.study.systems.compiler import compiler_available
+
     interpreted = [r.name for r in runs if not r.compiled]
     if not interpreted or not compiler_available():
         return None
@@ -86,7 +79,7 @@ def run(
     out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
     variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
     report: bool = typer.Option(True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."),
-    workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
+    workers: int = typer.Option(None, "--workers", min=1, max=MAX_RUN_WORKERS,
                                 help="Processes running variants side by side (default: the cores, at most the variants)."),
     compile_first: bool = typer.Option(False, "--compile", help="Compile the closed loops to C first (gcc -O2, "
                                        "cached; about 15 s once, then every run is faster; see `pm3rrr compile`)."),
@@ -97,6 +90,10 @@ def run(
     (unless --no-report) the figures and report.html. Results replace the previous ones only if
     at least one variant succeeded; Ctrl-C keeps the variants that had finished. Exit code 1 if
     any variant failed (the others are still written), 2 for bad input, 130 when interrupted."""
+    from pm3rrr.study.report.drawing import drawing_processes
+    from pm3rrr.study.report.report import write_report
+    from pm3rrr.study.systems.compiler import CompileError
+
     study = study_or_exit(study_file)
     known = [c.name for c in study.controllers]
     for name in variant or []:
@@ -186,6 +183,10 @@ def compare(
     Translations in mm, rotations in rad, reductions in %. Numbers are never cut: the table wraps to
     the terminal, and markdown, csv and json give every digit. The markdown also goes to
     RESULTS_DIR/comparison.md."""
+    from pm3rrr.study.output.read import load_results
+    from pm3rrr.study.report.tables import compare_tables, comparison_markdown
+    from pm3rrr.study.sweep.store import is_sweep_folder
+
     if output_format not in COMPARE_FORMATS:
         fail(f"--format {output_format!r} is not known. Fix: use one of {', '.join(COMPARE_FORMATS)}")
     if is_sweep_folder(results_dir):  # a `pm3rrr sweep` folder: its tables as markdown
@@ -199,5 +200,7 @@ def compare(
         typer.echo(markdown)
     else:
         _print_compare(compare_tables(results), output_format)
+    from pm3rrr.study.output.files import atomic_write_bytes
+
     target = atomic_write_bytes(Path(results_dir) / "comparison.md", markdown.encode("utf-8"))
     typer.echo(f"wrote {target}", err=output_format != "table")  # keep a piped csv/json clean

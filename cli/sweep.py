@@ -7,15 +7,9 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from pm3rrr.study.systems.compiler import CompileError
-from pm3rrr.study.sweep.margin import run_margin
-from pm3rrr.study.output.outdir import OutputError
+from pm3rrr.study.output.outdir import OutputError, ResultsError
+from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
 from pm3rrr.study.spec.study import StudyError
-from pm3rrr.study.sweep.plan import load_sweep
-from pm3rrr.study.sweep.runner import MAX_WORKERS, SweepError, run_sweep
-from pm3rrr.study.output.read import ResultsError
-from pm3rrr.study.output.files import atomic_write_bytes
-from pm3rrr.study.sweep.store import check_sweep_dir
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants
@@ -47,8 +41,14 @@ def sweep(
     (same study, same variant) are reused, so an interrupted sweep resumes where it stopped. A run that
     fails is recorded and the sweep goes on. Exit code 1 if a task crashed, 2 for bad input, 130 when
     interrupted (the finished runs are kept)."""
-    if workers is not None and not 1 <= workers <= MAX_WORKERS:
-        fail(f"--workers {workers}: use between 1 and {MAX_WORKERS} worker processes")
+    from pm3rrr.study.sweep.margin import run_margin
+    from pm3rrr.study.sweep.plan import load_sweep
+    from pm3rrr.study.sweep.runner import SweepError, run_sweep
+    from pm3rrr.study.sweep.store import check_sweep_dir
+    from pm3rrr.study.systems.compiler import CompileError
+
+    if workers is not None and not 1 <= workers <= MAX_SWEEP_WORKERS:
+        fail(f"--workers {workers}: use between 1 and {MAX_SWEEP_WORKERS} worker processes")
     try:
         plan = load_sweep(study_file)
         out_dir = check_sweep_dir(out or Path("results") / plan.base.name)
@@ -104,6 +104,7 @@ def _print_summary(outcome) -> None:
 
 def compare_sweep(results_dir: Path) -> None:
     """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
+    from pm3rrr.study.output.files import atomic_write_bytes
     from pm3rrr.study.report.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
 
     try:

@@ -25,6 +25,7 @@ from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition
 from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
+from .study_fmus import closedloop_definition, controller_definition, plant_definition
 
 PLATFORM = "linux64"
 PARALLEL_BUILDS = 2
@@ -126,10 +127,6 @@ def definition_factories(study: Study, variants: list[str] | None = None,
                          closed_loop: bool = False) -> list[Callable[[], FmuDefinition]]:
     """Functions that make the plant definition, one per controller variant (default: all), and with
     ``closed_loop`` one closed-loop definition (plant + controller) per variant."""
-    from .closedloop_fmu import closedloop_definition
-    from .controller_fmu import controller_definition
-    from .plant_fmu import plant_definition
-
     wanted = variants if variants is not None else [c.name for c in study.controllers]
     makers = [partial(plant_definition, study)]
     makers += [partial(controller_definition, study, study.controller(n)) for n in wanted]

@@ -23,30 +23,19 @@ from scipy.integrate import solve_ivp
 
 from pm3rrr.study.run import columns as C
 from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.report.tables import to_markdown
 from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.spec.study import Study
 
 from . import importers
-from .closedloop_fmu import identifier_of
 
+from .couplings import COSIM_STEPS_S, COUPLINGS, DEFAULT_COUPLINGS  # noqa: F401  (the check's settings)
 from .comparison import METRIC_FLOOR_FRACTION, metric_differences, trajectory_differences
 from .cosim import Fmu, cosimulate, open_loop_cs, open_loop_me
 from .definition import c_identifier
+from .study_fmus import identifier_of
 
-COSIM_STEPS_S = (1e-4, 5e-5, 1e-5)
-#: how the master couples the FMUs (see cosim.cosimulate):
-#:   hold                 zero-order hold of every signal (the simplest importer)
-#:   sensor_derivatives   the plant's exact sensor derivatives go to the controller (FMI input
-#:                        derivatives), the torque is held
-#:   extrapolated_torque  as sensor_derivatives, and the torque is extrapolated linearly from its
-#:                        last two communication points
-COUPLINGS = {
-    "hold": {"input_derivatives": False, "torque_extrapolation": False},
-    "sensor_derivatives": {"input_derivatives": True, "torque_extrapolation": False},
-    "extrapolated_torque": {"input_derivatives": True, "torque_extrapolation": True},
-}
-DEFAULT_COUPLINGS = ("sensor_derivatives", "extrapolated_torque")
 OPEN_LOOP_TOLERANCE_M = 1e-6
 METRIC_TOLERANCE_PCT = 2.0
 
@@ -173,18 +162,6 @@ def cosim_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
     return pd.DataFrame(summary), pd.concat(metrics, ignore_index=True) if metrics else pd.DataFrame()
 
 
-def markdown_table(frame: pd.DataFrame, float_format: str = ".3g") -> str:
-    """A plain markdown table (no extra dependency)."""
-    cols = list(frame.columns)
-
-    def cell(v):
-        return format(v, float_format) if isinstance(v, float) else str(v)
-
-    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
-    return "\n".join(lines) + "\n"
-
-
 # --- the whole check --------------------------------------------------------------------------
 
 @dataclass
@@ -303,21 +280,21 @@ def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
     md += [f"- {name}: {'no problems' if not problems else '; '.join(problems)}"
            for name, problems in report.validation.items()]
     md += ["", f"## Plant FMU open loop against the Python plant (tolerance {OPEN_LOOP_TOLERANCE_M:g} m)", "",
-           markdown_table(report.open_loop), "## Co-simulation against the monolithic engine", "",
+           to_markdown(report.open_loop, 3) + "\n", "## Co-simulation against the monolithic engine", "",
            "Plant and controller FMUs coupled through fmpy (FMU2Slave) at each communication step; "
            "differences are the maxima over the output grid, metric differences are relative to the "
            f"monolithic metric (or to {METRIC_FLOOR_FRACTION:g} of the largest metric of that signal and unit "
            "when smaller). Couplings: `hold` = zero-order hold of all signals; `sensor_derivatives` = the "
            "plant's exact sensor derivatives passed as FMI input derivatives, torque held; "
            "`extrapolated_torque` = as before and the torque extrapolated from its last two values.", "",
-           markdown_table(report.cosim)]
+           to_markdown(report.cosim, 3) + "\n"]
     if len(report.importers):
         md += ["## Other importers", "",
                "`fmpy.simulate_fmu` with no options on every FMU; DNV libcosim (libcosimpy) on plant + controller "
                "at 1e-5 s; each closed-loop FMU in fmpy (CS at 1e-3 s, ME with CVode) and libcosim at 1e-3 s. "
                "Metric differences on the FMU run's sample times (`max_metric_diff_pct`) and against the engine's "
                "full output grid (`max_metric_diff_full_grid_pct`, includes the coarser sampling).", "",
-               markdown_table(report.importers)]
+               to_markdown(report.importers, 3) + "\n"]
     md += ["## Verdicts", ""]
     md += [f"- {k}: {'pass' if v else 'FAIL'}" for k, v in report.verdicts().items()]
     (out_dir / "cosim_check.md").write_text("\n".join(md) + "\n")

@@ -19,11 +19,28 @@ from fmpy import calloc, free
 from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
 
+from pm3rrr.study.control.closedloop import LOOP_WIRES, loop_output_ports
+from pm3rrr.study.control.controller import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from pm3rrr.study.model.plant import PLANT_INPUTS, PLANT_OUTPUTS
 from pm3rrr.study.run import columns as C
 
-SENSORS = [f"theta[{i}]" for i in (1, 2, 3)] + [f"theta_dot[{i}]" for i in (1, 2, 3)] + [f"m[{i}]" for i in (1, 2, 3)]
-TORQUES = [f"tau[{i}]" for i in (1, 2, 3)]
-MDOT = [f"m_dot[{i}]" for i in (1, 2, 3)]
+
+def _signals(ports, name: str) -> list[str]:
+    return next(p.signal_names for p in ports if p.name == name)
+
+
+#: the sensors as the loop wires them: (plant FMU output, controller FMU input) variable pairs (a
+#: controller FMU keeps its Newton start in memory: the pose -> eta_guess wire has no variables there)
+SENSOR_PAIRS = [(out, inp) for dst, src in LOOP_WIRES.items()
+                if dst.startswith("controller.") and src.startswith("plant.") and dst != "controller.eta_guess"
+                for out, inp in zip(_signals(PLANT_OUTPUTS, src.split(".", 1)[1]),
+                                    _signals(CONTROLLER_INPUTS, dst.split(".", 1)[1]))]
+SENSORS = [out for out, _ in SENSOR_PAIRS]
+#: the torque: the controller's command to the plant's input (a co-simulation of the pair has no disturbance)
+TORQUE_PAIRS = list(zip(_signals(CONTROLLER_OUTPUTS, "tau"), _signals(PLANT_INPUTS, "tau")))
+TORQUES = [inp for _, inp in TORQUE_PAIRS]
+PLANT_RECORD = [s for port in PLANT_OUTPUTS for s in port.signal_names]
+CONTROLLER_RECORD = [s for port in CONTROLLER_OUTPUTS for s in port.signal_names]
 
 
 @dataclass
@@ -208,22 +225,16 @@ def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s:
     wall = time.perf_counter()
     n = int(round(t_stop / step_s))
     wanted = {int(round(t / step_s)): float(t) for t in output_times}  # step index -> output time
-    needs_mdot = all(name in controller.refs for name in MDOT)
-    sensor_names = SENSORS + (MDOT if needs_mdot else [])
-    plant_out = sensor_names + ["pose_x", "pose_y", "pose_phi", "eta_x", "eta_y", "eta_phi"] + \
-        ([] if needs_mdot else MDOT)
-    ctrl_out = (TORQUES + [f"{k}[{i}]" for k in ("tau0", "tau2", "tauf", "xf1_hat", "xf2_hat", "xf1_measured",
-                                                   "manifold_curvature") for i in (1, 2, 3)]
-                + ["ref_x", "ref_y", "ref_phi"])
+    pairs = [(out, inp) for out, inp in SENSOR_PAIRS if inp in controller.refs]
     p_inst, c_inst = plant.instantiate(f"plant_{variant}"), controller.instantiate(variant)
     rows, times = [], []
     try:
         start(p_inst, t_stop)
-        py = p_inst.getReal(plant.vrs(plant_out))
-        start(c_inst, t_stop, dict(zip(sensor_names, py[:len(sensor_names)])), controller)
-        sensors = Exchange(plant.vrs(sensor_names), controller.vrs(sensor_names))
-        torques = Exchange(controller.vrs(TORQUES), plant.vrs(TORQUES))
-        p_out_vr, c_out_vr = plant.vrs(plant_out), controller.vrs(ctrl_out)
+        py = p_inst.getReal(plant.vrs([out for out, _ in pairs]))
+        start(c_inst, t_stop, dict(zip([inp for _, inp in pairs], py)), controller)
+        sensors = Exchange(plant.vrs([out for out, _ in pairs]), controller.vrs([inp for _, inp in pairs]))
+        torques = Exchange(controller.vrs([out for out, _ in TORQUE_PAIRS]), plant.vrs(TORQUES))
+        p_out_vr, c_out_vr = plant.vrs(PLANT_RECORD), controller.vrs(CONTROLLER_RECORD)
         for k in range(n + 1):
             if k > 0:  # every step exchanges only what couples; the rest is read at output times
                 sensors.values(p_inst, c_inst)
@@ -244,29 +255,25 @@ def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s:
     finally:
         p_inst.freeInstance()
         c_inst.freeInstance()
-    raw = pd.DataFrame(rows, columns=plant_out + ctrl_out)
+    raw = pd.DataFrame(rows, columns=pair_columns())
     frame = to_timeseries(raw, np.array(times), variant)
     return CosimRun(frame, step_s, time.perf_counter() - wall)
 
 
-def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.DataFrame:
-    """FMU signals -> the study's time-series columns (energy is not an FMU output: NaN)."""
-    def block(names):
-        return raw[names].to_numpy()
+def pair_columns() -> list[str]:
+    """The plant FMU's and the controller FMU's recorded outputs, named as a closed-loop FMU names
+    them (``plant.<signal>``, ``controller.<signal>``)."""
+    return [f"plant.{v}" for v in PLANT_RECORD] + [f"controller.{v}" for v in CONTROLLER_RECORD]
 
-    pose, eta, ref = (block([f"{p}_{a}" for a in C.AXES]) for p in ("pose", "eta", "ref"))
-    data = C.time_key_columns(times)
-    for prefix, arr in {"ref": ref, "pose": pose, "rigid": eta, "elastic": pose - eta, "error": pose - ref}.items():
-        data.update(dict(zip(C.pose_columns(prefix), arr.T)))
-    legs = {("theta", "rad"): "theta", ("theta_dot", "rad_s"): "theta_dot", ("curvature", "per_m"): "m",
-            ("curvature_rate", "per_m_s"): "m_dot", ("manifold_curvature", "per_m"): "manifold_curvature",
-            ("tau", "nm"): "tau", ("tau0_", "nm"): "tau0", ("tau2_", "nm"): "tau2", ("tauf_", "nm"): "tauf",
-            ("xf1_hat", ""): "xf1_hat", ("xf2_hat", ""): "xf2_hat", ("xf1_true", ""): "xf1_measured"}
-    for (prefix, unit), name in legs.items():
-        data.update(dict(zip(C.leg_columns(prefix, unit), block([f"{name}[{i}]" for i in C.LEGS]).T)))
-    data.update(dict(zip(C.leg_columns("xf2_true", ""), np.full((3, len(times)), np.nan))))
-    data["energy_j"] = np.full(len(times), np.nan)
-    data["power_w"] = np.einsum("ij,ij->i", block(TORQUES), block([f"theta_dot[{i}]" for i in C.LEGS]))
-    frame = pd.DataFrame(data)
-    frame.insert(0, "variant", variant)
-    return frame[C.timeseries_columns()]
+
+def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.DataFrame:
+    """FMU outputs named as a closed-loop FMU names them -> the study's time-series table, by the one
+    map of :func:`~pm3rrr.study.run.columns.timeseries_frame`.  A co-simulation of plant and
+    controller FMUs has no actuator and no tracking part: the applied torque is the command and the
+    error p - X_d is formed here, as those parts form them."""
+    ports = loop_output_ports()
+    values = {key: raw[port.signal_names].to_numpy() for key, port in ports.items()
+              if all(name in raw for name in port.signal_names)}
+    values.setdefault("actuator.tau", values["controller.tau"])
+    values.setdefault("tracking.error", values["plant.pose"] - values["controller.reference"])
+    return C.timeseries_frame(variant, np.asarray(times, float), values)

@@ -21,9 +21,8 @@ from typing import Callable
 
 import casadi as ca
 
-from pm3rrr.study.systems.system import Port, Signal
-
-from .units import UNIT_DEFINITIONS
+from pm3rrr.study.systems.signals import Port, Signal
+from pm3rrr.study.systems.units import UNITS
 
 FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
 OPTIONAL_FUNCTIONS = ("outputs_dot",)  # dy/dt along xdot: fmi2GetRealOutputDerivatives (order 1)
@@ -138,7 +137,7 @@ def signal_variable(signal: Signal, name: str | None = None, note: str = "", **k
     and description (+ ``note``).  A unit FMI 2.0 cannot write (a fractional exponent: the
     observer's X_f2) becomes dimensionless with the unit named in the description."""
     unit, text = signal.unit, signal.description + note
-    if unit not in UNIT_DEFINITIONS:
+    if unit not in UNITS:
         unit, text = "", f"{text} (unit {signal.unit}; written as 1: FMI 2.0 units have integer exponents)"
     return Variable(name or signal.name, text, unit, **kwargs)
 
@@ -148,17 +147,6 @@ def port_variables(port: Port, prefix: str | None = None, note: str = "", **kwar
     variables as the systems describe their ports), named ``prefix`` instead of the port's name."""
     return [signal_variable(sig, prefix + sig.name[len(port.name):] if prefix else None, note, **kwargs)
             for sig in port.signals]
-
-
-def vector_variables(prefix: str, unit: str, description: str, count: int = 3, **kwargs) -> list[Variable]:
-    """``prefix[1..count]`` with one unit and a description per entry (``{i}`` is the 1-based index)."""
-    return [Variable(f"{prefix}[{i}]", description.format(i=i), unit, **kwargs) for i in range(1, count + 1)]
-
-
-def pose_variables(prefix: str, what: str, **kwargs) -> list[Variable]:
-    """``prefix_x`` [m], ``prefix_y`` [m], ``prefix_phi`` [rad]."""
-    return [Variable(f"{prefix}_{axis}", f"{what}, {axis}", unit, **kwargs)
-            for axis, unit in (("x", "m"), ("y", "m"), ("phi", "rad"))]
 
 
 def standard_symbols(sizes: tuple[int, int, int, int], kind=ca.SX) -> tuple:
@@ -181,18 +169,27 @@ CORE_SELECTIONS = {"ode": ("xdot",), "outputs": ("y", "xdot"), "update": ("d_nex
 CORE = "core"  # key of the core in a definition's ``functions`` (not an FMU function itself)
 
 
+#: a model's own Jacobian expression d xdot/dx is used when one directional derivative of xdot along
+#: x needs at most this share of the core's instructions (a controller's observer: 54 of the control
+#: law's 40,000, as xdot is affine in x); larger ones (the plant's, twice its core; a closed loop's)
+#: are columns of the directional derivative, which the code generator writes without a second
+#: copy of the model
+JACOBIAN_EXPRESSION_SHARE = 0.1
+
+
 def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: ca.SX,
-                   initial: InitialState, output_derivatives: bool = False,
-                   jac: ca.SX | None = None) -> dict[str, ca.Function]:
+                   initial: InitialState, output_derivatives: bool = False) -> dict[str, ca.Function]:
     """The model functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
 
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
     and ``update`` select its outputs (:data:`CORE_SELECTIONS`), so the generated C holds it once.
     ``initial`` builds (x0, d0) from ``core`` and SX symbols (t, x, u, p, d): it may call ``core``
     (the controller evaluates its fast variable at t0), and those calls stay calls.  ``ode_jac`` is
-    dxdot/dx: ``jac`` if given (an SX expression), else by AD of the core; the generated C writes
-    ``jac`` as is, and computes the AD one column by column from the directional derivative.  With ``output_derivatives`` the core also returns
-    dy/dt = dy/dx xdot + dy/dt|explicit (inputs held) and ``outputs_dot`` serves it.
+    dxdot/dx: the expression by AD of ``xdot`` when its derivative is small beside the core
+    (:data:`JACOBIAN_EXPRESSION_SHARE`; the generated C writes it as is), else AD of the core
+    (which it computes column by column from the directional derivative).  With
+    ``output_derivatives`` the core also returns dy/dt = dy/dx xdot + dy/dt|explicit (inputs held)
+    and ``outputs_dot`` serves it.
     """
     names = ["t", "x", "u", "p", "d"]
     t, x = symbols[0], symbols[1]
@@ -201,8 +198,12 @@ def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: c
     core = cse_function(f"{prefix}{CORE}", list(symbols), [xdot, y, d_next, *extra], names, out_names)
     mx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.MX)
     core_out = dict(zip(out_names, core(*mx)))
-    if jac is not None:
-        ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(jac)], names, ["dxdot_dx"])
+    seed = ca.SX.sym("seed", x.numel())
+    along = cse_function(f"{prefix}xdot_along", [*symbols, seed], [ca.jtimes(xdot, x, seed)], [*names, "seed"],
+                         ["xdot_along"])
+    if along.n_instructions() <= JACOBIAN_EXPRESSION_SHARE * core.n_instructions():
+        ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(ca.jacobian(xdot, x))], names,
+                               ["dxdot_dx"])
     else:
         ode_jac = ca.Function(f"{prefix}ode_jac", list(mx), [ca.densify(ca.jacobian(core_out["xdot"], mx[1]))],
                               names, ["dxdot_dx"])

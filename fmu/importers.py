@@ -15,13 +15,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pm3rrr.study.control.closedloop import loop_output_ports
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.spec.study import Study
 
 from . import libcosim
-from .closedloop_fmu import TIMESERIES_OUTPUTS
 from .comparison import metric_comparison
 from .cosim import to_timeseries
+
+#: the closed-loop FMUs' outputs the time series reads
+LOOP_RECORD = [name for port in loop_output_ports().values() for name in port.signal_names]
 
 CLOSEDLOOP_STEP_S = 1e-3
 CLOSEDLOOP_TOLERANCE_PCT = 0.5
@@ -58,8 +61,8 @@ def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop:
     from fmpy import simulate_fmu
 
     result = simulate_fmu(str(path), fmi_type=kind, stop_time=t_stop, step_size=step_s if kind == "CoSimulation"
-                          else None, output_interval=step_s, output=TIMESERIES_OUTPUTS)
-    raw = pd.DataFrame({k: result[k] for k in TIMESERIES_OUTPUTS})
+                          else None, output_interval=step_s, output=LOOP_RECORD)
+    raw = pd.DataFrame({k: result[k] for k in LOOP_RECORD})
     return to_timeseries(raw, np.asarray(result["time"]), variant)
 
 

@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .cosim import MDOT, SENSORS, TORQUES, Fmu, to_timeseries
+from pm3rrr.study.control.closedloop import loop_output_ports
+
+from .cosim import CONTROLLER_RECORD, PLANT_RECORD, SENSOR_PAIRS, TORQUE_PAIRS, Fmu, pair_columns, to_timeseries
 
 NANO = 1_000_000_000
 
@@ -76,28 +78,21 @@ def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str
 
 
 # --- the project's systems ---------------------------------------------------------------------
-
-PLANT_RECORD = SENSORS + MDOT + ["pose_x", "pose_y", "pose_phi", "eta_x", "eta_y", "eta_phi"]
-CONTROLLER_RECORD = (TORQUES + [f"{k}[{i}]" for k in ("tau0", "tau2", "tauf", "xf1_hat", "xf2_hat", "xf1_measured",
-                                                      "manifold_curvature") for i in (1, 2, 3)]
-                     + ["ref_x", "ref_y", "ref_phi"])
-
-
 def plant_controller(plant_path: Path, controller_path: Path, variant: str, step_s: float,
                      t_stop: float) -> pd.DataFrame:
     """Plant + controller FMUs in libcosim: the study's time-series table (samples after t = 0)."""
     controller = Fmu.open(controller_path)
-    sensors = SENSORS + (MDOT if all(n in controller.refs for n in MDOT) else [])
-    connections = [("plant", s, "controller", s) for s in sensors] + [("controller", t, "plant", t) for t in TORQUES]
+    connections = [("plant", out, "controller", inp) for out, inp in SENSOR_PAIRS if inp in controller.refs]
+    connections += [("controller", out, "plant", inp) for out, inp in TORQUE_PAIRS]
     run = run_system({"plant": plant_path, "controller": controller_path}, connections,
                      {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD}, step_s, t_stop)
     raw = pd.concat([run.values["plant"], run.values["controller"]], axis=1)
+    raw.columns = pair_columns()
     return to_timeseries(raw, run.times, variant)
 
 
 def closed_loop(path: Path, variant: str, step_s: float, t_stop: float) -> pd.DataFrame:
     """A closed-loop FMU alone in libcosim: the study's time-series table (samples after t = 0)."""
-    from .closedloop_fmu import TIMESERIES_OUTPUTS
-
-    run = run_system({"loop": path}, [], {"loop": TIMESERIES_OUTPUTS}, step_s, t_stop)
+    record = [name for port in loop_output_ports().values() for name in port.signal_names]
+    run = run_system({"loop": path}, [], {"loop": record}, step_s, t_stop)
     return to_timeseries(run.values["loop"], run.times, variant)

@@ -11,13 +11,8 @@ import casadi as ca
 
 from .definition import FmuDefinition, Variable
 from .structure import dependencies, provides_directional_derivative
-from .units import UNIT_DEFINITIONS, check_unit
+from pm3rrr.study.systems.units import RATE_OF, UNITS, check_unit
 
-#: unit of the time derivative of a state unit
-RATE_UNITS = {"m": "m/s", "rad": "rad/s", "1/m": "1/(m.s)", "m/s": "m/s2", "rad/s": "rad/s2",
-              "1/(m.s)": "1/(m.s2)", "": "1/s", "1": "1/s", "N.m2": "N.m2/s"}
-EXTRA_UNITS = {"m/s2": ({"m": 1, "s": -2}, 1.0), "rad/s2": ({"rad": 1, "s": -2}, 1.0),
-               "1/(m.s2)": ({"m": -1, "s": -2}, 1.0), "N.m2/s": ({"kg": 1, "m": 3, "s": -3}, 1.0)}
 LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information"}
 
 
@@ -27,8 +22,7 @@ def _fmt(value: float) -> str:
 
 def unit_attribute(unit: str) -> str:
     """The unit written for a variable: every variable has one, ``1`` where dimensionless."""
-    unit = unit or "1"
-    return check_unit(unit) if unit not in EXTRA_UNITS else unit
+    return check_unit(unit or "1")
 
 
 def _real(parent: ET.Element, unit: str = "", **attrs: str) -> ET.Element:
@@ -52,7 +46,7 @@ def _bounds(var: Variable) -> dict[str, str]:
 def _used_units(defn: FmuDefinition) -> list[str]:
     units = {unit_attribute(v.unit) for v in defn.all_parameters() + defn.inputs + defn.outputs + defn.states
              + defn.memory}
-    units |= {RATE_UNITS[v.unit] for v in defn.states}
+    units |= {RATE_OF[unit_attribute(v.unit)] for v in defn.states}
     return sorted(units)
 
 
@@ -86,7 +80,7 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
                canRunAsynchronuously="false")
     units = ET.SubElement(root, "UnitDefinitions")
     for name in _used_units(defn):
-        base, factor = {**UNIT_DEFINITIONS, **EXTRA_UNITS}[name]
+        base, factor = UNITS[name]
         unit = ET.SubElement(units, "Unit", {"name": name})
         attrs = {k: str(v) for k, v in base.items()}
         if factor != 1.0:
@@ -114,7 +108,7 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     for k, var in enumerate(defn.states):
         der = Variable(f"der({var.name})", f"time derivative of {var.name}")
         _real(_scalar(variables, der, lay["derivatives"] + k, causality="local", variability="continuous",
-                      initial="calculated"), RATE_UNITS[var.unit], derivative=str(lay["states"] + k + 1))
+                      initial="calculated"), RATE_OF[unit_attribute(var.unit)], derivative=str(lay["states"] + k + 1))
     for k, var in enumerate(defn.memory):
         _real(_scalar(variables, var, lay["memory"] + k, causality="local", variability="discrete",
                       initial="calculated"), var.unit)

@@ -67,13 +67,13 @@ def _variant_frame(variant: str, t: np.ndarray) -> dict[str, np.ndarray]:
         tau2 = np.zeros_like(t) if variant in ("bs", "sp") else 0.05 * np.cos(2 * np.pi * t / T_D + shift)
         tauf = np.zeros_like(t) if variant == "bs" else 0.3 * osc * decay * np.sin(shift + 1.0)
         cols[f"tau0_{i}_nm"] = tau0
-        cols[f"tau2_{i}_nm"] = tau2
+        cols[f"eps2_tau2_{i}_nm"] = tau2
         cols[f"tauf_{i}_nm"] = tauf
         cols[f"tau{i}_nm"] = tau0 + tau2 + tauf  # tau2 holds the applied eps^2 tau2
         xf1 = (curvature - manifold) / 0.233
         xf2 = 0.483 * np.gradient(xf1, t)
         lag = 1.0 - np.exp(-t / 0.002)
-        cols[f"xf1_true{i}"] = xf1
+        cols[f"xf1_measured{i}"] = xf1
         cols[f"xf2_true{i}"] = xf2
         cols[f"xf1_hat{i}"] = np.full_like(t, np.nan) if variant == "bs" else xf1 * lag
         cols[f"xf2_hat{i}"] = np.full_like(t, np.nan) if variant == "bs" else xf2 * lag

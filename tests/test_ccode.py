@@ -54,11 +54,11 @@ def test_plant_dynamics_are_bit_identical_in_small_chunks(tmp_path):
     assert not list(tmp_path.glob("*.c")) and not list(tmp_path.glob("*.o"))
     lib = ca.external(fn.name(), str(tmp_path / "plant.so"))
     rng = np.random.default_rng(3)
-    p = PlantParameters().to_vector()
+    p = np.r_[PlantParameters().to_vector(), 0.19, 0.11, 0.0]  # the physical vector, the initial pose
     for _ in range(3):
         x = np.r_[0.19, 0.11, 0.01, rng.uniform(-0.2, 0.2, 3), rng.uniform(-1, 1, 6)]
         u = rng.uniform(-3, 3, 3)
-        for want, got in zip(fn(0.0, x, u, p), lib(0.0, x, u, p)):
+        for want, got in zip(fn(0.0, x, u, p, []), lib(0.0, x, u, p, [])):
             np.testing.assert_array_equal(np.array(got), np.array(want))
     assert lib.name_in() == fn.name_in() and lib.name_out() == fn.name_out()
 

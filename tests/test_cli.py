@@ -134,11 +134,12 @@ def test_the_compile_hint_names_what_ran_interpreted_and_only_when_a_compiler_wo
     from types import SimpleNamespace
 
     from pm3rrr.cli import run as run_cli
+    from pm3rrr.study.systems import compiler
 
     runs = [SimpleNamespace(name="im", compiled=False), SimpleNamespace(name="bs", compiled=True)]
-    monkeypatch.setattr(run_cli, "compiler_available", lambda: True)
+    monkeypatch.setattr(compiler, "compiler_available", lambda: True)
     hint = run_cli._compile_hint(runs, Path("configs/paper.yaml"))
     assert hint.startswith("im ran interpreted") and "`pm3rrr compile configs/paper.yaml`" in hint and "bs" not in hint
     assert run_cli._compile_hint(runs[1:], Path("configs/paper.yaml")) is None  # all compiled
-    monkeypatch.setattr(run_cli, "compiler_available", lambda: False)
+    monkeypatch.setattr(compiler, "compiler_available", lambda: False)
     assert run_cli._compile_hint(runs, Path("configs/paper.yaml")) is None  # compiling is not possible here

@@ -4,7 +4,8 @@ import pytest
 import scipy.linalg as sla
 
 from pm3rrr.study.run.engine import prepare_variant
-from pm3rrr.study.control.controller import build_controller
+from pm3rrr.study.control.controller import controller_system
+from pm3rrr.study.systems.system import flat_functions, jacobian_function
 from pm3rrr.study.control.observer import observer_derivative, observer_poles
 from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.systems.solver import integrate
@@ -14,6 +15,11 @@ from pm3rrr.study.spec.study import ControllerSpec, load_study
 @pytest.fixture(scope="module")
 def study():
     return load_study("configs/paper.yaml")
+
+
+def _sensors(theta, theta_dot, m, eta_guess, m_dot=0.0) -> dict:
+    """The controller's inputs by port name."""
+    return {"theta": theta, "theta_dot": theta_dot, "m": m, "eta_guess": eta_guess, "m_dot": m_dot}
 
 
 def _on_reference(plant, traj, t):
@@ -28,13 +34,13 @@ def test_tau0_gives_the_designed_error_dynamics_on_the_rigid_plant(study, rigid)
     hold_pose = np.array([0.1875, 0.10825317547305482, 0.0])
     hold = type(study).model_validate({**study.model_dump(mode="json"),
                                         "trajectory": {"kind": "hold", "pose": list(hold_pose), "duration_s": 0.06}})
-    ctrl = build_controller(hold, hold.controller("bs"))
+    ctrl = controller_system(hold, hold.controller("bs"))
     kin = PlantModel(hold.plant).kinematics
 
     def rhs(t, y):
         eta, eta_dot = y[:3], y[3:]
         theta, theta_dot = kin.inverse_rigid(eta), kin.jacobian_theta_eta(eta) @ eta_dot
-        tau = ctrl.evaluate(t, theta, theta_dot, np.zeros(3), np.zeros(6), eta)["tau"]
+        tau = ctrl.evaluate(t, **_sensors(theta, theta_dot, np.zeros(3), eta))["tau"]
         return rigid.derivative(y, tau)
 
     e0 = np.array([2e-3, -1e-3, 0.01])
@@ -48,11 +54,11 @@ def test_tau0_gives_the_designed_error_dynamics_on_the_rigid_plant(study, rigid)
 
 def test_h10_is_the_quasi_static_bending(study, plant, ctrl_model):
     """k~ h10 = -M12' eta'' - f2 at m = 0 (the curvature row of the EOM with m'' = 0)."""
-    ctrl = build_controller(study, study.controller("sp"))
+    ctrl = controller_system(study, study.controller("sp"))
     traj = study.trajectory.build()
     for t in (0.01, 0.025, 0.045):
         ref, theta, theta_dot = _on_reference(plant, traj, t)
-        out = ctrl.evaluate(t, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
+        out = ctrl.evaluate(t, **_sensors(theta, theta_dot, np.zeros(3), ref[0]))
         m11, m12, m22, f1, f2, *_ = (np.array(b) for b in ctrl_model.block_values(ref[0], np.zeros(3), ref[1],
                                                                                   np.zeros(3)))
         quasi_static = (-m12.T @ ref[2] - f2.ravel()) / plant.derived.link_stiffness_nm3
@@ -87,11 +93,12 @@ def test_corrections_vanish_as_links_stiffen(study):
         stiff = study.model_copy(update={"plant": study.plant.scaled(stiffness_scale=scale)})
         plant = PlantModel(stiff.plant)
         ref, theta, theta_dot = _on_reference(plant, stiff.trajectory.build(), 0.03)
-        args = (0.03, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
-        im = build_controller(stiff, stiff.controller("im")).evaluate(*args)
-        sp = build_controller(stiff, stiff.controller("sp")).evaluate(*args)
+        sensors = _sensors(theta, theta_dot, np.zeros(3), ref[0])
+        im = controller_system(stiff, stiff.controller("im")).evaluate(0.03, **sensors)
+        sp = controller_system(stiff, stiff.controller("sp")).evaluate(0.03, **sensors)
         k_s = plant.derived.link_stiffness_nm3
-        norms.append((np.linalg.norm(im["tau2"]), np.linalg.norm(im["manifold_curvature"] - sp["manifold_curvature"])))
+        norms.append((np.linalg.norm(im["eps2_tau2"]),
+                      np.linalg.norm(im["manifold_curvature"] - sp["manifold_curvature"])))
         bending.append(k_s * sp["manifold_curvature"])
     norms = np.array(norms)
     assert np.all(norms[0] > 0)
@@ -105,11 +112,11 @@ def test_observer_error_decays_at_the_designed_rate(study, plant):
     eps = plant.derived.epsilon
     poles = observer_poles(eps, gains.eps1, gains.h_p, gains.h_v)
     # the assembled controller's observer Jacobian has exactly these poles, three times each
-    ctrl = build_controller(study, study.controller("im"))
+    ctrl = controller_system(study, study.controller("im"))
     x0 = plant.rest_state(study.trajectory.start)
     theta, theta_dot = plant.motor(x0)
-    jac = np.array(ctrl.jacobian(0.0, theta, theta_dot, np.zeros(3), np.zeros(6), x0[:3], np.zeros(3),
-                                 ctrl.param_values))
+    u = ctrl.input_vector(**_sensors(theta, theta_dot, np.zeros(3), x0[:3]))
+    jac = np.array(jacobian_function(ctrl.system, ())(0.0, np.zeros(6), u, ctrl.values, [])[0])
     eig = np.sort_complex(np.linalg.eigvals(jac))
     # H_p = 40, H_v = 400 give a double pole, so the computed eigenvalues split by ~sqrt(machine eps)
     np.testing.assert_allclose(eig, np.sort_complex(np.repeat(poles, 3)), rtol=1e-6)
@@ -137,20 +144,21 @@ def test_switching_and_cancelling_ablations_change_tau_f(study, plant):
     out = {}
     for name, update in {"sat": {}, "sign": {"switching": "sign"}, "nc": {"stiffness_cancelling": False}}.items():
         spec = ControllerSpec.model_validate({**base.model_dump(), "name": name, **update})
-        out[name] = build_controller(study, spec).evaluate(0.02, theta, theta_dot, np.zeros(3), xhat, ref[0])["tauf"]
+        out[name] = controller_system(study, spec).evaluate(0.02, xhat, **_sensors(theta, theta_dot, np.zeros(3),
+                                                                                    ref[0]))["tauf"]
     assert not np.allclose(out["sat"], out["sign"])
     assert not np.allclose(out["sat"], out["nc"])
 
 
 def test_manifold_rates_are_exact_time_derivatives_along_the_slow_loop(study, plant):
     """h10' from AD equals the finite-difference rate of h10 along the reference (e1 = 0)."""
-    ctrl = build_controller(study, study.controller("sp"))
+    ctrl = controller_system(study, study.controller("sp"))
     traj = study.trajectory.build()
     eps = plant.derived.epsilon
 
     def h10_at(t):
         ref, theta, theta_dot = _on_reference(plant, traj, t)
-        out = ctrl.evaluate(t, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
+        out = ctrl.evaluate(t, **_sensors(theta, theta_dot, np.zeros(3), ref[0]))
         return out["manifold_curvature"] / eps**2, -out["xf2_true"] / eps  # h10, h10' (mdot_true = 0)
 
     for t in (0.012, 0.03, 0.047):
@@ -164,32 +172,41 @@ def test_observer_off_and_model_mismatch_ablations(study, plant):
     ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.02)
     mdot = np.array([0.5, -0.2, 0.1])
     off = ControllerSpec.model_validate({**study.controller("im").model_dump(), "name": "off", "observer": False})
-    out = build_controller(study, off).evaluate(0.02, theta, theta_dot, np.zeros(3), np.ones(6), ref[0], mdot)
-    assert np.all(out["xhat_dot"] == 0)
-    np.testing.assert_allclose(out["xf2"], out["xf2_true"])  # X_f2 from the true mdot, not the observer
+    out = controller_system(study, off).evaluate(0.02, np.ones(6), **_sensors(theta, theta_dot, np.zeros(3), ref[0],
+                                                                              mdot))
+    assert np.all(out["xdot"] == 0)
+    np.testing.assert_allclose(out["xf2_hat"], out["xf2_true"])  # X_f2 from the true mdot, not the observer
     heavy = ControllerSpec.model_validate({**study.controller("bs").model_dump(), "name": "heavy",
                                            "model_mismatch": {"platform_mass_kg": 1.0}})
-    args = (0.02, theta, theta_dot, np.zeros(3), np.zeros(6), ref[0])
-    nominal = build_controller(study, study.controller("bs")).evaluate(*args)["tau"]
-    assert not np.allclose(build_controller(study, heavy).evaluate(*args)["tau"], nominal, rtol=1e-3)
+    sensors = _sensors(theta, theta_dot, np.zeros(3), ref[0])
+    nominal = controller_system(study, study.controller("bs")).evaluate(0.02, **sensors)["tau"]
+    assert not np.allclose(controller_system(study, heavy).evaluate(0.02, **sensors)["tau"], nominal, rtol=1e-3)
 
 
 def test_initial_observer_starts_at_the_measured_fast_variable(study, plant):
     """X^f1(0) = X_f1(0) from the gauges (here a bent start), X^f2(0) = 0."""
-    ctrl = build_controller(study, study.controller("im"))
+    ctrl = controller_system(study, study.controller("im"))
     x0 = plant.rest_state(study.trajectory.start)
     x0[3:6] = [0.05, -0.02, 0.01]
     theta, theta_dot = plant.motor(x0)
-    xhat0 = ctrl.initial_observer(theta, theta_dot, x0[3:6], x0[:3])
-    measured = ctrl.evaluate(0.0, theta, theta_dot, x0[3:6], np.zeros(6), x0[:3])["xf1_measured"]
+    sensors = _sensors(theta, theta_dot, x0[3:6], x0[:3])
+    xhat0, _ = ctrl.initial_state(**sensors)
+    measured = ctrl.evaluate(0.0, **sensors)["xf1_measured"]
     assert np.abs(measured).max() > 0.01
     np.testing.assert_allclose(xhat0, np.r_[measured, 0, 0, 0])
 
 
-def test_tunable_controller_equals_the_constant_one(study, plant):
+@pytest.mark.parametrize("variant", ["bs", "sp", "im"])
+def test_the_fmus_flat_law_equals_the_engines_graph(study, plant, variant):
+    """The FMUs' SX form of a controller (the law inlined, no derivative stop) computes what the
+    engine's MX graph over the cached parts computes, outputs and observer derivative alike."""
+    ctrl = controller_system(study, study.controller(variant))
     ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.025)
-    args = (0.025, theta, theta_dot, np.array([0.01, -0.02, 0.03]), 1e-3 * np.ones(6), ref[0] + 1e-3)
-    const = build_controller(study, study.controller("sp")).evaluate(*args)
-    tunable = build_controller(study, study.controller("sp"), tunable=True).evaluate(*args)
-    for name in ("tau", "xhat_dot", "eta", "manifold_curvature"):
-        np.testing.assert_allclose(tunable[name], const[name], rtol=1e-10, atol=1e-12)
+    u = ctrl.input_vector(**_sensors(theta, theta_dot, np.array([0.01, -0.02, 0.03]), ref[0] + 1e-3,
+                                     np.array([0.3, 0.1, -0.2])))
+    x = 1e-3 * np.array([1.0, -2.0, 0.5, 3.0, -1.0, 2.0])
+    graph = ctrl.system.functions["dynamics"](0.025, x, u, ctrl.values, [])
+    flat = flat_functions(ctrl.system)["dynamics"](0.025, x, u, ctrl.values, [])
+    assert flat_functions(ctrl.system)["dynamics"].is_a("SXFunction")
+    for got, want in zip(flat, graph):
+        np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-11, atol=1e-11)

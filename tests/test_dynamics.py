@@ -94,16 +94,16 @@ def test_locked_and_free_frequencies(plant, params):
     np.testing.assert_allclose(stiffer, 2 * locked, rtol=1e-9)
 
 
-def test_tunable_plant_computes_the_same_dynamics(params, plant):
+def test_plant_with_parameter_input_computes_the_same_dynamics(params, plant):
     """The FMU form (parameters as an input) and the constant-folded form are one model."""
-    tunable = PlantModel(params, tunable=True)
+    symbolic = PlantModel(params, parameter_input=True)
     x = bent_moving_state(plant)
     tau = np.array([0.3, -0.2, 0.1])
-    np.testing.assert_allclose(tunable.derivative(x, tau), plant.derivative(x, tau), rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(tunable.jacobian(x, tau), plant.jacobian(x, tau), rtol=1e-10, atol=1e-9)
+    np.testing.assert_allclose(symbolic.derivative(x, tau), plant.derivative(x, tau), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(symbolic.jacobian(x, tau), plant.jacobian(x, tau), rtol=1e-10, atol=1e-9)
     other = params.scaled(active_length_m=0.22)
     vec = other.to_vector()
-    np.testing.assert_allclose(np.array(tunable.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau),
+    np.testing.assert_allclose(np.array(symbolic.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau),
                                rtol=1e-12, atol=1e-12)
 
 

@@ -69,9 +69,10 @@ def test_bad_plant_options_are_refused_naming_the_field():
 def test_the_controller_reads_the_gauges_of_the_richer_plant():
     study = plant_study(parse_study(short_study()), parse_study(short_study()).plants[1])
     spec = study.controller("sp")
-    system, params = closed_loop_system(study, spec)
+    bound = closed_loop_system(study, spec)
+    system = bound.system
     assert system.n_states == 18 + 6
-    loop = LoopEvaluator(system, load_functions(system), params)
+    loop = LoopEvaluator(bound, load_functions(system))
     x = np.zeros(system.n_states)
     x[0:3] = study.trajectory.build().start
     x[3:9] = [0.1, -0.2, 0.05, 0.01, 0.02, -0.03]
@@ -132,7 +133,7 @@ def test_cli_fidelity_refuses_an_unknown_plant(tmp_path):
 def test_plant_fmu_definition_exports_the_richer_plant():
     """The plant FMU's states come from the plant's table and its functions are the richer plant's (the C
     code is generated from these functions, as for the paper's plant)."""
-    from pm3rrr.fmu.plant_fmu import plant_definition
+    from pm3rrr.fmu.study_fmus import plant_definition
     from pm3rrr.study.model.plant import PlantModel, plant_states
 
     study = load_study("configs/fidelity.yaml")
@@ -147,8 +148,8 @@ def test_plant_fmu_definition_exports_the_richer_plant():
     x[9:] = rng.normal(size=9)
     tau = rng.normal(size=3)
     p = [v.start for v in defn.parameters]
-    xdot = np.asarray(defn.functions["ode"](0.0, x, tau, p, x[0:3])).ravel()
+    xdot = np.asarray(defn.functions["ode"](0.0, x, tau, p, [])).ravel()
     np.testing.assert_allclose(xdot, plant.derivative(x, tau), rtol=1e-12, atol=1e-12 * np.abs(xdot).max())
-    y = np.asarray(defn.functions["outputs"](0.0, x, tau, p, x[0:3])[0]).ravel()
+    y = np.asarray(defn.functions["outputs"](0.0, x, tau, p, [])[0]).ravel()
     names = [v.name for v in defn.outputs]
     np.testing.assert_allclose(y[names.index("m[1]"):names.index("m[1]") + 3], gauge_readings(x[3:9], 2), rtol=1e-14)

@@ -12,7 +12,8 @@ from matplotlib.patches import Patch
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.output.read import ResultsError, load_results
+from pm3rrr.study.output.outdir import ResultsError
+from pm3rrr.study.output.read import load_results
 from pm3rrr.study.report import drawing
 from pm3rrr.study.report.drawing import write_figures
 from pm3rrr.study.report.figures import FIGURES, PALETTE, make_figures, variant_color
@@ -240,8 +241,8 @@ def test_missing_directory_names_it_and_the_fix(tmp_path):
     (lambda d: (d / "manifest.json").write_text("{not json"), r"manifest\.json: not valid JSON"),
     (lambda d: (d / "manifest.json").write_text(json.dumps({"study": "s", "variants": {"bs": {}}})),
      r"manifest\.json: missing keys t_d_s, t_stop_s"),
-    (lambda d: pd.read_parquet(d / "timeseries.parquet").drop(columns=["tau2_1_nm"]).to_parquet(
-        d / "timeseries.parquet"), r"timeseries\.parquet: missing columns tau2_1_nm"),
+    (lambda d: pd.read_parquet(d / "timeseries.parquet").drop(columns=["eps2_tau2_1_nm"]).to_parquet(
+        d / "timeseries.parquet"), r"timeseries\.parquet: missing columns eps2_tau2_1_nm"),
     (lambda d: (d / "timeseries.parquet").write_bytes(b"PAR1 broken"), r"timeseries\.parquet: not a readable"),
 ])
 def test_damaged_results_name_the_file(tmp_path, damage, message):

@@ -35,7 +35,7 @@ def test_plant_model_description_is_complete():
     outputs = {v.name for v in md.modelVariables if v.causality == "output"}
     for prefix in ("theta", "theta_dot", "m"):
         assert {f"{prefix}[{i}]" for i in (1, 2, 3)} <= outputs
-    for prefix in ("pose", "eta", "elastic"):
+    for prefix in ("pose", "rigid_pose", "elastic"):
         assert {f"{prefix}_{a}" for a in ("x", "y", "phi")} <= outputs
     assert len(md.derivatives) == 12 and all(v.description for v in md.modelVariables)
     assert float(md.defaultExperiment.stopTime) == study().simulation.t_stop_s
@@ -51,9 +51,9 @@ def test_controller_model_description_exposes_gains_and_trajectory():
     assert float(by_name["trajectory_duration_s"].start) == study().trajectory.duration_s
     assert by_name["model_youngs_modulus_pa"].variability == "fixed"
     assert [v.name for v in md.modelVariables if v.causality == "input"] == \
-        [f"{p}[{i}]" for p in ("theta", "theta_dot", "m") for i in (1, 2, 3)]
+        [f"{p}[{i}]" for p in ("theta", "theta_dot", "m", "m_dot") for i in (1, 2, 3)]
     outputs = {v.name for v in md.modelVariables if v.causality == "output"}
-    for prefix in ("tau", "tau0", "tau2", "tauf", "xf1_hat", "xf2_hat"):
+    for prefix in ("tau", "tau0", "eps2_tau2", "tauf", "xf1_hat", "xf2_hat"):
         assert {f"{prefix}[{i}]" for i in (1, 2, 3)} <= outputs
     assert len(md.derivatives) == 6
 

@@ -38,7 +38,7 @@ def test_cosimulation_at_1e_5_matches_the_monolithic_run(short_study, monolithic
     # the torque the controller FMU computes is the engine's: tau0 + eps^2 tau2 + tauf
     ts = run.timeseries
     for i in (1, 2, 3):
-        parts = ts[f"tau0_{i}_nm"] + ts[f"tau2_{i}_nm"] + ts[f"tauf_{i}_nm"]
+        parts = ts[f"tau0_{i}_nm"] + ts[f"eps2_tau2_{i}_nm"] + ts[f"tauf_{i}_nm"]
         np.testing.assert_allclose(ts[f"tau{i}_nm"], parts, atol=1e-9)
 
 

@@ -15,8 +15,8 @@ from fmpy.validation import validate_fmu
 from fmu_support import (SMALL_VARIANTS, LogCapture, monolithic_short, short_study, small_fmu, small_fmu_dir)
 
 from pm3rrr.fmu import comparison, importers, libcosim
-from pm3rrr.fmu.controller_fmu import home_sensor_values
-from pm3rrr.study.control.controller import build_controller
+from pm3rrr.fmu.study_fmus import home_sensor_values
+from pm3rrr.study.control.controller import controller_system
 from pm3rrr.study.model.plant import PlantModel
 
 SMALL_FMUS = ["plant", *SMALL_VARIANTS, *(f"closedloop_{v}" for v in SMALL_VARIANTS)]
@@ -60,7 +60,8 @@ def test_outputs_read_before_inputs_are_set_then_the_state_follows_the_inputs():
     finally:
         inst.freeInstance()
     study = short_study()
-    expected = build_controller(study, study.controller("sp")).initial_observer(theta, np.zeros(3), m)
+    expected, _ = controller_system(study, study.controller("sp")).initial_state(theta=theta, m=m,
+                                                                                   eta_guess=study.trajectory.start)
     np.testing.assert_allclose(xhat, expected, rtol=1e-9, atol=1e-9)
     assert abs(xhat[0] - early[3]) > 1e-3 * abs(expected[0])  # the early read did not fix the state
 
@@ -106,11 +107,16 @@ def test_dependencies_are_those_of_the_code():
     assert "initial_x_m" in plant[("InitialUnknowns", "pose_x")]
     _, _, sp = _structure("sp")
     assert {"theta[1]", "theta_dot[3]"} <= sp[("Outputs", "tau[1]")]
-    assert sp[("Outputs", "tau2[1]")] == set()  # sp applies no eps^2 tau2
-    assert sp[("Outputs", "ref_x")] == set()  # a function of time only
+    assert sp[("Outputs", "eps2_tau2[1]")] == set()  # sp applies no eps^2 tau2
+    assert sp[("Outputs", "reference_x")] == set()  # a function of time only
+    assert "m_dot[1]" not in sp[("Outputs", "tau[1]")]  # the observer's estimate, not the true rate
+    assert "m_dot[1]" in sp[("Outputs", "xf2_true[1]")]
     _, _, loop = _structure("closedloop_sp")
-    assert all(not any(d.startswith("tau_disturbance") for d in deps)
-               for (b, _), deps in loop.items() if b == "Outputs")
+    # the disturbance reaches the outputs only through the applied torque (the states carry the rest)
+    fed = {name for (b, name), deps in loop.items() if b == "Outputs" and any(d.startswith("actuator.disturbance")
+                                                                              for d in deps)}
+    assert fed == {f"actuator.tau[{i}]" for i in (1, 2, 3)}
+    assert loop[("Outputs", "actuator.tau[2]")] >= {"actuator.disturbance[2]"}
 
 
 @pytest.mark.parametrize("name", ["plant", "sp", "closedloop_bs"])
@@ -238,9 +244,10 @@ def test_closed_loop_disturbance_input_moves_the_platform():
     from fmpy import simulate_fmu
 
     path = str(small_fmu_dir() / "closedloop_sp.fmu")
-    plain = simulate_fmu(path, output=["pose_x", "error_y"])
-    pushed = simulate_fmu(path, output=["pose_x", "error_y"], start_values={"tau_disturbance[2]": 5.0})
-    assert np.max(np.abs(pushed["error_y"] - plain["error_y"])) > 1e-5
+    plain = simulate_fmu(path, output=["plant.pose_x", "tracking.error_y"])
+    pushed = simulate_fmu(path, output=["plant.pose_x", "tracking.error_y"],
+                          start_values={"actuator.disturbance[2]": 5.0})
+    assert np.max(np.abs(pushed["tracking.error_y"] - plain["tracking.error_y"])) > 1e-5
 
 
 def test_libcosim_plant_and_controller_follow_the_engine():

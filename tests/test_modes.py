@@ -118,9 +118,9 @@ def test_state_table_grows_with_the_modes_and_keeps_the_papers_names():
     assert names[:6] == list(STATE_NAMES[:6]) and names[6:9] == ["m1_2_per_m", "m2_2_per_m", "m3_2_per_m"]
     assert names[9:15] == list(STATE_NAMES[6:12]) and names[15] == "m1_2dot_per_m_s"
     assert all(s.unit == "1/m" for s in two[3:9])
-    system, values = plant_system(PlantParameters(modes_per_link=2, foreshortening=True))
+    system = plant_system(PlantParameters(modes_per_link=2, foreshortening=True)).system
     assert system.n_states == 18 and [p.size for p in system.outputs][:4] == [3, 3, 3, 3]
-    assert system.key != plant_system(PlantParameters())[0].key
+    assert system.key != plant_system(PlantParameters()).system.key
     assert len(rest_state([0.1, 0.1, 0.0], 3)) == 24
 
 

@@ -48,7 +48,9 @@ def test_an_interruption_keeps_the_finished_run_and_leaves_no_workers():
 
 
 def test_an_empty_cache_builds_each_set_of_parts_once(tmp_path, monkeypatch):
-    from pm3rrr.study.control.controller import ControllerStructure, missing_parts
+    from pm3rrr.study.control.parts import missing_parts
+    from pm3rrr.study.control.variants import ControllerStructure
+
     study = short_study()
     structures = [ControllerStructure.of(c) for c in study.controllers]
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))

@@ -15,9 +15,10 @@ from typer.testing import CliRunner
 from pm3rrr.cli.main import app
 from pm3rrr.study.report import figures as figures_module
 from pm3rrr.study.output.files import atomic_write_bytes
-from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.report.figures import FIGURES
-from pm3rrr.study.report.report import METRIC_NAMES, print_report_tables, write_report
+from pm3rrr.study.output.metrics import METRIC_TEXT
+from pm3rrr.study.report.report import print_report_tables, write_report
 from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "col", "source", "area", "base", "wbr"}
@@ -127,7 +128,7 @@ def assert_metrics_tables_equal_parquet(tables_by_title, metrics):
         expected = metrics[metrics["signal"] == signal]
         assert len(rows) * len(variants) == len(expected)
         for row in rows:
-            metric = {v: k for k, v in METRIC_NAMES.items()}[row[0]]
+            metric = {t.name: k for k, t in METRIC_TEXT.items()}[row[0]]
             for variant, text in zip(variants, row[4:], strict=True):
                 sel = expected[(expected.variant == variant) & (expected.metric == metric)
                                & (expected.direction == row[1])]
@@ -185,7 +186,7 @@ def test_html_reductions_equal_comparisons_parquet(page, results_dir):
     assert "im_nc † vs bs [%]" in header
     seen = 0
     for row in rows:
-        metric = {v: k for k, v in METRIC_NAMES.items()}[row[1]]
+        metric = {t.name: k for k, t in METRIC_TEXT.items()}[row[1]]
         for (better, baseline), text in zip(pairs, row[3:], strict=True):
             sel = comparisons[(comparisons.better == better) & (comparisons.baseline == baseline)
                               & (comparisons.signal == row[0]) & (comparisons.metric == metric)

@@ -53,7 +53,7 @@ def test_files_and_schema(results_dir, short_study):
     assert len(ts) == len(VARIANTS) * 301
     assert ts.drop(columns=[c for c in ts.columns if "hat" in c or "manifold" in c]).notna().all().all()
     units = json.loads(pq.read_schema(results_dir / "timeseries.parquet").metadata[b"pm3rrr.units"])
-    assert units["pose_x_m"] == "m" and units["tau1_nm"] == "N m"
+    assert units["pose_x_m"] == "m" and units["tau1_nm"] == "N.m"
     m = res.metrics
     assert list(m.columns) == C.METRIC_COLUMNS
     assert len(m) == len(VARIANTS) * 2 * (3 * 4 + 2)
@@ -63,7 +63,7 @@ def test_files_and_schema(results_dir, short_study):
         info = manifest["variants"][name]
         assert info["status"] == "ok"
         assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
-        assert info["compiled"] is compiler.is_compiled(closed_loop_system(study, study.controller(name))[0])
+        assert info["compiled"] is compiler.is_compiled(closed_loop_system(study, study.controller(name)).system)
     assert len(manifest["study_hash"]) == 64
     assert manifest["package_versions"]["casadi"]
     assert set(res.comparisons.better) <= set(VARIANTS)
@@ -86,7 +86,7 @@ def test_metrics_agree_with_the_time_series(results_dir):
     np.testing.assert_allclose(ts.elastic_x_m, ts.pose_x_m - ts.rigid_x_m, atol=1e-15)
     np.testing.assert_allclose(ts.error_y_m, ts.pose_y_m - ts.ref_y_m, atol=1e-15)
     # the torque is the sum of its parts
-    np.testing.assert_allclose(ts.tau1_nm, ts.tau0_1_nm + ts.tau2_1_nm + ts.tauf_1_nm, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ts.tau1_nm, ts.tau0_1_nm + ts.eps2_tau2_1_nm + ts.tauf_1_nm, rtol=1e-9, atol=1e-9)
 
 
 def test_mcap_messages_validate_against_their_schemas(results_dir):

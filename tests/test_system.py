@@ -15,8 +15,8 @@ from helpers import central_difference
 def _mass_spring(name, k):
     """x = (position, velocity); input force; outputs position (no feedthrough)."""
     def build():
-        t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 1)
-        return make_system_functions(name, (t, x, u, p), ca.vertcat(x[1], -p[0] * x[0] + u[0]), x[0:1],
+        t, x, u, p, d = ca.SX.sym("t"), ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 1), ca.SX.sym("d", 0)
+        return make_system_functions(name, (t, x, u, p, d), ca.vertcat(x[1], -p[0] * x[0] + u[0]), x[0:1],
                                      feedthrough=False)
     return System(name, (Signal("pos", "m"), Signal("vel", "m/s")), (vector_port("force", "N", "force", 1),),
                   (vector_port("position", "m", "position", 1),), (Signal("k", "N/m"),), {"k": k}, build,
@@ -26,8 +26,8 @@ def _mass_spring(name, k):
 def _nonlinear_controller():
     """u = -tanh(3 y) - x_c^2, x_c' = y - x_c (feedthrough)."""
     def build():
-        t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 0)
-        return make_system_functions("ctrl", (t, x, u, p), u - x, -ca.tanh(3 * u) - x**2)
+        t, x, u, p, d = ca.SX.sym("t"), ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 0), ca.SX.sym("d", 0)
+        return make_system_functions("ctrl", (t, x, u, p, d), u - x, -ca.tanh(3 * u) - x**2)
     return System("ctrl", (Signal("integral"),), (vector_port("measured", "m", "y", 1),),
                   (vector_port("force", "N", "u", 1),), (), {"ctrl": 1}, build)
 
@@ -40,14 +40,14 @@ def _loop():
 def test_connect_wires_by_name_and_its_chain_rule_jacobian_equals_finite_differences():
     loop = _loop()
     dyn, jac = loop.functions["dynamics"], loop.functions["state_jacobian"]
-    np.testing.assert_array_equal(np.array(loop.functions["derivative"](0.0, [0.3, -0.2, 0.1], [], [2.0])),
-                                  np.array(dyn(0.0, [0.3, -0.2, 0.1], [], [2.0])[0]))
+    np.testing.assert_array_equal(np.array(loop.functions["derivative"](0.0, [0.3, -0.2, 0.1], [], [2.0], [])),
+                                  np.array(dyn(0.0, [0.3, -0.2, 0.1], [], [2.0], [])[0]))
     x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
-    xdot = np.array(dyn(0.0, x, np.zeros(0), p)[0]).ravel()
+    xdot = np.array(dyn(0.0, x, np.zeros(0), p, [])[0]).ravel()
     force = -np.tanh(3 * 0.3) - 0.1**2
     np.testing.assert_allclose(xdot, [-0.2, -2.0 * 0.3 + force, 0.3 - 0.1], rtol=1e-14)
-    exact = np.array(jac(0.0, x, np.zeros(0), p)[0])
-    fd = central_difference(lambda z: np.array(dyn(0.0, z, np.zeros(0), p)[0]).ravel(), x)
+    exact = np.array(jac(0.0, x, np.zeros(0), p, [])[0])
+    fd = central_difference(lambda z: np.array(dyn(0.0, z, np.zeros(0), p, [])[0]).ravel(), x)
     np.testing.assert_allclose(exact, fd, rtol=1e-7, atol=1e-9)
     assert loop.state_names == ("plant.pos", "plant.vel", "controller.integral")
     assert loop.output_names == ["plant.position", "controller.force"]
@@ -64,10 +64,10 @@ def test_unknown_ports_and_algebraic_loops_are_refused():
 
 def test_jacobian_function_selects_output_ports():
     ctrl = _nonlinear_controller()
-    a, b, c, d = jacobian_function(ctrl, ("force",))(0.0, [0.2], [0.5], [])
+    a, b, c, d = jacobian_function(ctrl, ("force",))(0.0, [0.2], [0.5], [], [])
     assert float(d) == pytest.approx(-3 / np.cosh(1.5) ** 2)
     assert float(c) == pytest.approx(-0.4)
-    assert np.array(jacobian_function(ctrl, ())(0.0, [0.2], [0.5], [])[2]).shape == (0, 1)
+    assert np.array(jacobian_function(ctrl, ())(0.0, [0.2], [0.5], [], [])[2]).shape == (0, 1)
 
 
 def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypatch):
@@ -82,8 +82,8 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
     again = cache.cached_parts("toy", {"k": 1}, build)
     assert len(builds) == 1  # the second call loaded the entry
     x, p = np.array([0.3, -0.2]), np.array([2.0])
-    np.testing.assert_array_equal(np.array(again["dynamics"](0, x, [0.5], p)[0]),
-                                  np.array(first["dynamics"](0, x, [0.5], p)[0]))
+    np.testing.assert_array_equal(np.array(again["dynamics"](0, x, [0.5], p, [])[0]),
+                                  np.array(first["dynamics"](0, x, [0.5], p, [])[0]))
     (entry,) = [d for d in tmp_path.iterdir() if d.name.startswith("toy-")]
     assert set(json.loads((entry / "manifest.json").read_text())["files"]) == {"dynamics.casadi", "outputs.casadi"}
     blob = entry / "dynamics.casadi"
@@ -112,9 +112,9 @@ def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     rng = np.random.default_rng(5)
     for _ in range(5):
         z = rng.uniform(-1, 1, 3)
-        np.testing.assert_array_equal(np.array(loaded.functions["derivative"](0.0, z, [], p)),
-                                      np.array(loop.functions["dynamics"](0.0, z, [], p)[0]))
-        for got, want in zip(loaded.functions["dynamics"](0.0, z, [], p), loop.functions["dynamics"](0.0, z, [], p)):
+        np.testing.assert_array_equal(np.array(loaded.functions["derivative"](0.0, z, [], p, [])),
+                                      np.array(loop.functions["dynamics"](0.0, z, [], p, [])[0]))
+        for got, want in zip(loaded.functions["dynamics"](0.0, z, [], p, []), loop.functions["dynamics"](0.0, z, [], p, [])):
             np.testing.assert_array_equal(np.array(got), np.array(want))
     assert compiler.compile_system(_loop(), p, x).already
 

@@ -1,55 +1,85 @@
-"""The closed loop: plant, sensors and controller wired by port name (SPEC 2.5, 4, 8).
+"""The closed loop: plant, controller, actuator and tracking error wired by port name (SPEC 2.5, 4, 8).
 
 State (x, xhat): the plant's 12 states (6 + 6 n with n modes per link) and the observer's 6.
 The controller sees only theta, theta_dot and the strain gauges' m (and, in the "observer off"
 ablation, their rate); on a richer plant m is the curvature at the gauge read as the one-mode
-coordinate (:func:`~pm3rrr.study.model.plant.gauge_readings`), so the wiring is the same for every plant.
-Its rigid forward kinematics starts Newton from the plant pose p: only a start
-value within a few mm of the answer; the converged eta depends on theta alone.
-The Jacobian is the chain rule over the plant's and the controller's Jacobians
+coordinate (:func:`~pm3rrr.study.model.plant.gauge_readings`), so the wiring is the same for every
+plant.  Its rigid forward kinematics starts Newton from the plant pose p: only a start value within
+a few mm of the answer; the converged eta depends on theta alone.  The actuator adds an optional
+torque disturbance (the loop's one input, zero in the paper's system); the tracking part gives
+e = p - X_d.  The Jacobian is the chain rule over the parts' Jacobians
 (:func:`~pm3rrr.study.systems.system.connect`).
 """
 from __future__ import annotations
 
-from typing import Callable
+import casadi as ca
 
-import numpy as np
-
-from .controller import ControllerStructure, controller_system, initial_observer_state
-from pm3rrr.study.model.kinematics import Kinematics
-from pm3rrr.study.model.plant import plant_system, rest_state
+from pm3rrr.study.model.plant import PLANT_OUTPUTS, plant_system
 from pm3rrr.study.spec.study import ControllerSpec, Study
-from pm3rrr.study.systems.system import System, connect
+from pm3rrr.study.systems.system import (BoundSystem, Port, System, connect_bound, make_system_functions, pose_port,
+                                          vector_port)
 
-#: the sensors of SPEC 2.5 and the torque, as wires "consumer.input": "producer.output"
-SENSOR_WIRES = {
+from .controller import CONTROLLER_OUTPUTS, controller_system
+from .variants import ControllerStructure
+
+#: the sensors of SPEC 2.5 and the torque path, as wires "consumer.input": "producer.output"
+LOOP_WIRES = {
     "controller.theta": "plant.theta",
     "controller.theta_dot": "plant.theta_dot",
     "controller.m": "plant.m",
-    "controller.m_dot": "plant.m_dot",  # read only by the observer-off ablation
+    "controller.m_dot": "plant.m_dot",  # read by the observer-off ablation (and the xf2_true output)
     "controller.eta_guess": "plant.pose",  # Newton start of the controller's FK
-    "plant.tau": "controller.tau",
+    "actuator.command": "controller.tau",
+    "plant.tau": "actuator.tau",
+    "tracking.pose": "plant.pose",
+    "tracking.reference": "controller.reference",
 }
 
 
-def closed_loop_system(study: Study, spec: ControllerSpec) -> tuple[System, np.ndarray]:
-    """Plant and controller ``spec`` connected; returns the system and its parameter values."""
-    plant, plant_values = plant_system(study.plant)
-    ctrl, ctrl_values = controller_system(study, spec)
-    s = ControllerStructure.of(spec)
-    name = f"loop_{s.kind}" + ("" if s.observer else "_noobs") + ("" if s.switching == "sat" else "_sign") + \
-        ("" if s.stiffness_cancelling else "_nc")
-    loop = connect(name, {"plant": plant, "controller": ctrl}, SENSOR_WIRES)
-    return loop, np.concatenate([plant_values, ctrl_values])
+ACTUATOR_INPUTS = (vector_port("command", "N.m", "torque command of motor {i}"),
+                   vector_port("disturbance", "N.m", "torque disturbance added at motor {i} (0 = the paper's system)"))
+ACTUATOR_OUTPUTS = (vector_port("tau", "N.m", "applied joint torque of motor {i}"),)
+TRACKING_INPUTS = (pose_port("pose", "platform pose p"), pose_port("reference", "desired pose X_d"))
+TRACKING_OUTPUTS = (pose_port("error", "tracking error p - X_d"),)
+#: each part's output ports (what the loop's outputs are made of, whatever the plant's structure)
+PART_OUTPUTS = {"plant": PLANT_OUTPUTS, "controller": CONTROLLER_OUTPUTS, "actuator": ACTUATOR_OUTPUTS,
+                "tracking": TRACKING_OUTPUTS}
 
 
-def initial_state(study: Study, spec: ControllerSpec, kinematics: Kinematics,
-                  xf1_measured_at: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
-    """Plant at rest at the trajectory's start with straight links; observer per SPEC 4.
+def loop_output_ports() -> dict[str, Port]:
+    """The closed loop's output ports as :func:`connect` names them (``part.port``, signals
+    ``part.<signal>``: a closed-loop FMU's output variables), without building a loop."""
+    return {p.name: p for part, ports in PART_OUTPUTS.items() for p in (port.prefixed(part) for port in ports)}
 
-    ``xf1_measured_at(x0)`` is the controller's X_f1 from the gauges at the plant state x0 (the
-    initial observer rule of :func:`~pm3rrr.study.control.controller.initial_observer_state` reads it)."""
-    pose = study.trajectory.build().evaluate([0.0])[0, 0]
-    kinematics.check_pose(pose)
-    x0 = rest_state(pose, study.plant.modes_per_link)
-    return np.concatenate([x0, initial_observer_state(spec.kind, np.asarray(xf1_measured_at(x0), float).ravel())])
+
+def _static(name: str, inputs, outputs, law) -> System:
+    """A system without states or parameters whose outputs are ``law(*inputs)``."""
+    def build():
+        t, x, p, d = ca.SX.sym("t"), ca.SX.sym("x", 0), ca.SX.sym("p", 0), ca.SX.sym("d", 0)
+        u = ca.SX.sym("u", sum(port.size for port in inputs))
+        pieces, k = [], 0
+        for port in inputs:
+            pieces.append(u[k:k + port.size])
+            k += port.size
+        return make_system_functions(name, (t, x, u, p, d), ca.SX(0, 1), law(*pieces))
+    return System(name, (), tuple(inputs), tuple(outputs), (), {"static": name}, build)
+
+
+def actuator_system() -> BoundSystem:
+    """The motors' drives: the applied torque is the command plus a disturbance [N m]."""
+    system = _static("actuator", ACTUATOR_INPUTS, ACTUATOR_OUTPUTS, lambda command, disturbance: command + disturbance)
+    return BoundSystem(system, [])
+
+
+def tracking_system() -> BoundSystem:
+    """The tracking error e = p - X_d [m, m, rad]."""
+    system = _static("tracking", TRACKING_INPUTS, TRACKING_OUTPUTS, lambda pose, reference: pose - reference)
+    return BoundSystem(system, [])
+
+
+def closed_loop_system(study: Study, spec: ControllerSpec) -> BoundSystem:
+    """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start."""
+    parts = {"plant": plant_system(study.plant, study.trajectory.build().start),
+             "controller": controller_system(study, spec), "actuator": actuator_system(),
+             "tracking": tracking_system()}
+    return connect_bound(f"loop_{ControllerStructure.of(spec).name}", parts, LOOP_WIRES)

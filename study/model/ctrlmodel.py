@@ -23,7 +23,8 @@ import numpy as np
 
 from .kinematics import elbows_from_motors, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
-from .parameters import DerivedPlant, PlantParameters
+from .parameters import DerivedPlant
+from .parameters import PlantParameters
 from .plant import symbolic_parameters
 
 
@@ -78,21 +79,21 @@ class FirstOrderTerms:
 class ControllerModel:
     """CasADi functions of the controllers' model of one (possibly mismatched) plant.
 
-    With ``tunable`` every function takes the plant parameter vector as a last
+    With ``parameter_input`` every function takes the plant parameter vector as a last
     input (see :class:`~pm3rrr.study.model.plant.MechanicalModel`); :meth:`order0` and
     :meth:`first_order` then accept it as ``params``.  The functions are built with
     common-subexpression elimination, so calling them with CasADi symbols inlines the
     reduced expression.
     """
 
-    def __init__(self, params: PlantParameters, tunable: bool = False):
-        if tunable:
+    def __init__(self, params: PlantParameters, parameter_input: bool = False):
+        if parameter_input:
             psym, d = symbolic_parameters()
             extra, self._extra = [psym], [params.to_vector()]
         else:
             d, extra, self._extra = params.derived(), [], []
-        self.tunable = tunable
-        self.derived = d  # numeric, or symbolic when tunable
+        self.parameter_input = parameter_input
+        self.derived = d  # numeric, or symbolic with parameter_input
         q = ca.SX.sym("q", 6)
         body = controller_body_map(d, q)
         terms: LagrangianTerms = lagrangian(d, body)
@@ -105,7 +106,7 @@ class ControllerModel:
         j11, j12, j22 = _inverse_blocks(m11, m12, m22)
         jac = ca.jacobian(terms.theta, eta)
         cse = {"cse": True}
-        pnames = ["params"] if tunable else []
+        pnames = ["params"] if parameter_input else []
 
         full_inputs = [eta, curv, eta_dot, curv_dot, *extra]
         # the full blocks (checks only) and the first-order terms (im only) are built when first
@@ -139,7 +140,7 @@ class ControllerModel:
         return self._make_first()
 
     def _params(self, params):
-        return ([self._extra[0] if params is None else params]) if self.tunable else []
+        return ([self._extra[0] if params is None else params]) if self.parameter_input else []
 
     def order0(self, eta, eta_dot, params=None) -> Order0Terms:
         """Order-0 terms; arguments may be numbers or CasADi expressions."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from .parameters import DerivedPlant
 
-DEFAULT_CONDITION_LIMIT = 1e3
+from .workspace import DEFAULT_CONDITION_LIMIT
 
 
 class KinematicsError(ValueError):
@@ -119,7 +119,7 @@ def forward_rigid_expression(d: DerivedPlant, theta, guess, iterations: int = 5)
     jac_of_eta = ca.jacobian(theta_of_eta, eta_sym)
     eta = guess
     for _ in range(iterations):
-        # substitute, not a nested Function: a symbolic (tunable) plant leaves free parameters in it
+        # substitute, not a nested Function: a symbolic plant leaves free parameters in it
         th, jac = ca.substitute([theta_of_eta, jac_of_eta], [eta_sym], [eta])
         residual = th - theta
         residual = ca.atan2(ca.sin(residual), ca.cos(residual))

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+import typing
+from typing import Annotated, Any, Literal
 
-import casadi as ca
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from pm3rrr.study.systems.signals import Signal
 
 from .modes import MAX_MODES_PER_LINK
 
@@ -44,30 +46,44 @@ def _split_sourced(data: Any) -> tuple[dict, dict]:
     return values, sources
 
 
+def unit_field(default: Any, description: str, unit: str | tuple[str, ...], **bounds: Any) -> Any:
+    """A pydantic field with its unit (in the JSON Schema as ``unit``; one per entry of a tuple of
+    mixed units) and its bounds: the one place a parameter's description, unit, default and bounds
+    are stated (the study loader, the JSON Schema, the systems' parameter signals and the FMUs all
+    read them here)."""
+    return Field(default, description=description, json_schema_extra={"unit": unit if isinstance(unit, str)
+                                                                      else list(unit)}, **bounds)
+
+
+#: angles in degrees, positions and lengths in metres: bounds wide enough for any planar 3RRR
+Angle = Annotated[float, Field(ge=-360.0, le=360.0)]
+ElbowSign = Annotated[int, Field(ge=-1, le=1)]
+
+
 class PlantParameters(BaseModel):
     """Physical parameters, SI units (the suffix of each name gives the unit)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    base_side_m: float = Field(0.375, gt=0, description="side L_b of the base triangle A1A2A3")
-    platform_radius_m: float = Field(0.065, gt=0, description="radius r_p of the platform joints C_i")
-    platform_joint_angles_deg: tuple[float, float, float] = Field(
-        (210.0, 330.0, 90.0), description="angles alpha_i of c_i in the platform frame"
-    )
-    active_length_m: float = Field(0.20, gt=0, description="active (flexible) link length l1")
-    passive_length_m: float = Field(0.20, gt=0, description="passive (rigid) link length l2")
-    section_height_m: float = Field(0.030, gt=0, description="link section height b (out of plane)")
-    section_thickness_m: float = Field(0.005, gt=0, description="link thickness t (in-plane bending)")
-    youngs_modulus_pa: float = Field(206e9, gt=0, description="Young's modulus E")
-    density_kg_m3: float = Field(7850.0, gt=0, description="material density rho")
-    motor_reducer_inertia_kg_m2: float = Field(2.841e-4, ge=0, description="J_mg, motor side")
-    reduction_ratio: float = Field(20.0, gt=0, description="reducer ratio i_g")
-    platform_mass_kg: float = Field(0.5, gt=0, description="platform mass m_p")
-    platform_inertia_kg_m2: float = Field(6.25e-4, gt=0, description="platform centroidal inertia I_p")
-    working_mode: tuple[int, int, int] = Field((1, 1, 1), description="elbow sign sigma_i per leg")
-    structural_damping_ratio: float = Field(0.0, ge=0, description="zeta_s of each clamped link")
-    joint_friction_nm_s_per_rad: float = Field(0.0, ge=0, description="viscous motor friction b_theta")
-    stiffness_scale: float = Field(1.0, gt=0, description="multiplies k_s (rigid-limit studies)")
+    base_side_m: float = unit_field(0.375, "side L_b of the base triangle A1A2A3", "m", gt=0, le=10.0)
+    platform_radius_m: float = unit_field(0.065, "radius r_p of the platform joints C_i", "m", gt=0, le=10.0)
+    platform_joint_angles_deg: tuple[Angle, Angle, Angle] = unit_field(
+        (210.0, 330.0, 90.0), "angles alpha_i of c_i in the platform frame", "deg")
+    active_length_m: float = unit_field(0.20, "active (flexible) link length l1", "m", gt=0, le=10.0)
+    passive_length_m: float = unit_field(0.20, "passive (rigid) link length l2", "m", gt=0, le=10.0)
+    section_height_m: float = unit_field(0.030, "link section height b (out of plane)", "m", gt=0, le=1.0)
+    section_thickness_m: float = unit_field(0.005, "link thickness t (in-plane bending)", "m", gt=0, le=1.0)
+    youngs_modulus_pa: float = unit_field(206e9, "Young's modulus E", "Pa", gt=0, le=1e13)
+    density_kg_m3: float = unit_field(7850.0, "material density rho", "kg/m3", gt=0, le=1e5)
+    motor_reducer_inertia_kg_m2: float = unit_field(2.841e-4, "J_mg, motor side", "kg.m2", ge=0, le=10.0)
+    reduction_ratio: float = unit_field(20.0, "reducer ratio i_g", "1", gt=0, le=1e4)
+    platform_mass_kg: float = unit_field(0.5, "platform mass m_p", "kg", gt=0, le=1e4)
+    platform_inertia_kg_m2: float = unit_field(6.25e-4, "platform centroidal inertia I_p", "kg.m2", gt=0, le=1e3)
+    working_mode: tuple[ElbowSign, ElbowSign, ElbowSign] = unit_field((1, 1, 1), "elbow sign sigma_i per leg", "1")
+    structural_damping_ratio: float = unit_field(0.0, "zeta_s of each clamped link", "1", ge=0, le=10.0)
+    joint_friction_nm_s_per_rad: float = unit_field(0.0, "viscous motor friction b_theta", "N.m.s/rad",
+                                                    ge=0, le=1e6)
+    stiffness_scale: float = unit_field(1.0, "multiplies k_s (rigid-limit studies)", "1", gt=0, le=1e6)
     # the plant's structure (not numbers of the parameter vector): the richer plant of docs/fidelity.md
     modes_per_link: int = Field(1, ge=1, le=MAX_MODES_PER_LINK, description="assumed modes per active link "
                                 "(1: the paper's psi; more: a Rayleigh-Ritz polynomial basis, docs/model.md)")
@@ -135,10 +151,66 @@ def vector_names() -> list[str]:
 N_PARAMETERS = sum(n for _, n in VECTOR_FIELDS)
 
 
+def _bounds(metadata) -> tuple[float, float]:
+    """(minimum, maximum) of pydantic/annotated-types constraints (> and >= both give the minimum)."""
+    low, high = -math.inf, math.inf
+    for meta in metadata:
+        for attr in ("gt", "ge"):
+            if getattr(meta, attr, None) is not None:
+                low = max(low, float(getattr(meta, attr)))
+        for attr in ("lt", "le"):
+            if getattr(meta, attr, None) is not None:
+                high = min(high, float(getattr(meta, attr)))
+    return low, high
+
+
+def field_signals(model: type[BaseModel], field_name: str, name: str | None = None,
+                  description: str | None = None, variability: str = "fixed") -> tuple[Signal, ...]:
+    """The entries of a pydantic field as parameter signals: its description, unit and bounds (one
+    per entry of a tuple field, named ``name[k]``; the bounds of a tuple are its items')."""
+    info = model.model_fields[field_name]
+    unit = (info.json_schema_extra or {}).get("unit", "1")
+    text = info.description if description is None else description
+    name = name or field_name
+    if typing.get_origin(info.annotation) is not tuple:
+        low, high = _bounds(info.metadata)
+        default = info.default
+        typical = abs(float(default)) if isinstance(default, (int, float)) and default else 1.0
+        return (Signal(name, unit, text, typical, low, high, variability),)
+    default = info.default if isinstance(info.default, tuple) else None
+    names = [f"{name}[{k + 1}]" for k in range(len(typing.get_args(info.annotation)))]
+    return tuple_signals(info.annotation, names, unit, text, default, variability)
+
+
+def tuple_signals(annotation, names: list[str], unit: str | typing.Sequence[str], description: str,
+                  default=None, variability: str = "fixed") -> tuple[Signal, ...]:
+    """Signals of the items of a ``tuple[Annotated[...], ...]`` type with their bounds (``unit`` one
+    for all or one per item)."""
+    out = []
+    for k, item in enumerate(typing.get_args(annotation)):
+        low, high = _bounds([m for extra in typing.get_args(item)[1:] for m in getattr(extra, "metadata", [extra])])
+        value = float(default[k]) if default is not None else 0.0
+        entry_unit = unit if isinstance(unit, str) else unit[k]
+        out.append(Signal(names[k], entry_unit, description, abs(value) or 1.0, low, high, variability))
+    return tuple(out)
+
+
+def plant_parameter_signals(prefix: str = "", description: str = "{}") -> tuple[Signal, ...]:
+    """The plant parameter vector (order :data:`VECTOR_FIELDS`) as signals, named ``prefix + name``;
+    ``description`` formats each field's description (a controller's model copy says so)."""
+    out: list[Signal] = []
+    for field_name, _ in VECTOR_FIELDS:
+        text = description.format(PlantParameters.model_fields[field_name].description)
+        out += field_signals(PlantParameters, field_name, prefix + field_name, text)
+    return tuple(out)
+
+
 def _point(x, y):
     """A 2-vector: numpy for numbers, CasADi for expressions."""
     if isinstance(x, (int, float)) and isinstance(y, (int, float)):
         return np.array([float(x), float(y)])
+    import casadi as ca
+
     return ca.vertcat(x, y)
 
 
@@ -149,7 +221,7 @@ class DerivedPlant:
     Every entry is a float, or a CasADi expression when built by
     :meth:`from_vector` from a symbolic parameter vector; the model builders
     accept both, so one implementation yields numeric models and functions with
-    tunable parameters (FMUs).
+    functions of the parameter vector (the systems, the FMUs).
     """
 
     base_joints_m: list  # three (2,) A_i
@@ -182,6 +254,8 @@ class DerivedPlant:
     @classmethod
     def from_vector(cls, v) -> "DerivedPlant":
         """Build from the parameter vector (floats or CasADi scalars, order :data:`VECTOR_FIELDS`)."""
+        import casadi as ca  # here: reading and validating a study needs no CasADi
+
         (lb, r_p, a1, a2, a3, l1, l2, b, t, e_mod, rho, j_mg, i_g, m_p, i_p, s1_, s2_, s3_, zeta, b_theta,
          k_scale) = [v[k] for k in range(N_PARAMETERS)]
         sqrt3 = math.sqrt(3.0)

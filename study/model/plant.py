@@ -17,8 +17,11 @@ from pm3rrr.study.systems.cache import cached_parts
 from .kinematics import Kinematics, forward_rigid_expression, leg_geometry, leg_geometry_at_tips
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian, tip_offsets
 from .modes import gauge_weights, shape_integrals
-from .parameters import N_PARAMETERS, DerivedPlant, PlantParameters, vector_names
-from pm3rrr.study.systems.system import Port, Signal, System, make_system_functions, pose_port, vector_port
+from .parameters import DerivedPlant
+from .parameters import N_PARAMETERS, PlantParameters, plant_parameter_signals, tuple_signals, vector_names
+from .workspace import POSE_UNITS, Pose
+from pm3rrr.study.systems.system import (BoundSystem, InitialRule, Port, Signal, System, make_system_functions,
+                                          pose_port, vector_port)
 
 STATE_NAMES = (
     "x_m", "y_m", "phi_rad", "m1_per_m", "m2_per_m", "m3_per_m",
@@ -59,10 +62,20 @@ PLANT_OUTPUTS = (
     vector_port("m", "1/m", "strain gauge of active link {i}: curvature at the gauge as the one-mode root curvature"),
     vector_port("m_dot", "1/(m.s)", "rate of the strain gauge reading of active link {i}"),
     pose_port("pose", "platform pose p"),
-    pose_port("rigid_pose", "rigid pose FK_rigid(theta) (Newton started at p)"),
+    pose_port("rigid_pose", "rigid pose eta = FK_rigid(theta) (Newton started at p)"),
+    pose_port("elastic", "elastic displacement p - eta"),
     Port("energy", (Signal("kinetic_energy_j", "J", "kinetic energy T"),
                     Signal("potential_energy_j", "J", "strain energy U"))),
 )
+#: the plant's start: at rest at this pose with straight links (SPEC 2.3)
+INITIAL_POSE_NAMES = ("initial_x_m", "initial_y_m", "initial_phi_rad")
+
+
+def plant_parameters() -> tuple[Signal, ...]:
+    """The plant system's parameters: the physical vector (:data:`~.parameters.VECTOR_FIELDS`), then
+    the initial pose (at rest, straight links)."""
+    return plant_parameter_signals() + tuple_signals(
+        Pose, list(INITIAL_POSE_NAMES), POSE_UNITS, "initial platform pose (at rest, straight links)")
 
 
 def rest_state(pose, modes_per_link: int = 1) -> np.ndarray:
@@ -99,7 +112,7 @@ def rigid_body_map(d: DerivedPlant, q: ca.SX) -> BodyMap:
 
 
 def symbolic_parameters() -> tuple[ca.SX, DerivedPlant]:
-    """A symbolic parameter vector and the derived plant built from it (for tunable functions)."""
+    """A symbolic parameter vector and the derived plant built from it (for functions of the parameters)."""
     vector = ca.SX.sym("params", N_PARAMETERS)
     return vector, DerivedPlant.from_vector([vector[k] for k in range(N_PARAMETERS)])
 
@@ -107,18 +120,18 @@ def symbolic_parameters() -> tuple[ca.SX, DerivedPlant]:
 class MechanicalModel:
     """CasADi functions of one body map: dynamics, Jacobian, energy, mass matrix.
 
-    With ``tunable`` the functions take the plant parameter vector as a last
+    With ``parameter_input`` the functions take the plant parameter vector as a last
     input ``params`` (for FMUs); otherwise the parameters are folded in as
     constants.  The numeric helpers (``derivative``, ``jacobian`` ...) supply the
     vector themselves, so callers never see the difference.
     """
 
-    def __init__(self, params: PlantParameters, body_map, n_q: int, tunable: bool = False):
+    def __init__(self, params: PlantParameters, body_map, n_q: int, parameter_input: bool = False):
         self.params = params
         self.derived = params.derived()  # numeric, for checks and reports
-        self.tunable = tunable
+        self.parameter_input = parameter_input
         self.n_q = n_q
-        if tunable:
+        if parameter_input:
             self.param_symbols, model_derived = symbolic_parameters()
             extra, self._extra_values = [self.param_symbols], [params.to_vector()]
         else:
@@ -129,7 +142,7 @@ class MechanicalModel:
         x = ca.vertcat(t.q, t.qdot)
         xdot = ca.vertcat(t.qdot, t.generalised_acceleration())
         self.state, self.xdot = x, xdot
-        names = ["params"] if tunable else []
+        names = ["params"] if parameter_input else []
         self.rhs = ca.Function("plant_rhs", [x, t.tau, *extra], [xdot], ["x", "tau", *names], ["xdot"])
         self.rhs_jacobian = ca.Function(
             "plant_rhs_jac", [x, t.tau, *extra], [ca.jacobian(xdot, x), ca.jacobian(xdot, t.tau)],
@@ -149,20 +162,20 @@ class MechanicalModel:
         Its parameters are the model's (none when constant-folded); used by the open-loop
         simulator, whose energy-balance checks read W."""
         t_, n = self.terms, self.state.shape[0]
-        p = self.param_symbols if self.tunable else ca.SX.sym("p", 0)
-        t, w, u = ca.SX.sym("t"), ca.SX.sym("work_j"), t_.tau
+        p = self.param_symbols if self.parameter_input else ca.SX.sym("p", 0)
+        t, w, u, d = ca.SX.sym("t"), ca.SX.sym("work_j"), t_.tau, ca.SX.sym("d", 0)
         x = ca.vertcat(self.state, w)
         xdot = ca.vertcat(self.xdot, ca.dot(t_.tau, t_.theta_dot))
         y = ca.vertcat(t_.theta_dot, t_.kinetic_energy, t_.potential_energy)
         states = tuple(Signal(f"q{k}") for k in range(n)) + (Signal("work_j", "J", "motor work"),)
         outputs = (vector_port("theta_dot", "rad/s", "motor rate of leg {i}"),
                    Port("energy", (Signal("kinetic_energy_j", "J"), Signal("potential_energy_j", "J"))))
-        functions = make_system_functions(f"{type(self).__name__.lower()}_work", (t, x, u, p), xdot, y)
+        functions = make_system_functions(f"{type(self).__name__.lower()}_work", (t, x, u, p, d), xdot, y)
         return System(f"{type(self).__name__.lower()}_work", states, PLANT_INPUTS, outputs,
-                      tuple(Signal(v) for v in (vector_names() if self.tunable else ())),
-                      {"model": type(self).__name__, "tunable": self.tunable, "n_q": self.n_q,
+                      plant_parameter_signals() if self.parameter_input else (),
+                      {"model": type(self).__name__, "parameter_input": self.parameter_input, "n_q": self.n_q,
                        "foreshortening": self.params.foreshortening,  # the structure, not only the numbers
-                       "constants": [] if self.tunable else self.params.to_vector().tolist()}, lambda: functions)
+                       "constants": [] if self.parameter_input else self.params.to_vector().tolist()}, lambda: functions)
 
     # numeric helpers -------------------------------------------------------
     def derivative(self, x, tau) -> np.ndarray:
@@ -195,10 +208,10 @@ class MechanicalModel:
 class PlantModel(MechanicalModel):
     """The flexible plant: 6 + 6 n states for n = ``params.modes_per_link`` (12 for the paper's)."""
 
-    def __init__(self, params: PlantParameters, condition_limit: float | None = None, tunable: bool = False):
+    def __init__(self, params: PlantParameters, condition_limit: float | None = None, parameter_input: bool = False):
         self.modes_per_link, self.foreshortening = params.modes_per_link, params.foreshortening
         n, fs = self.modes_per_link, self.foreshortening
-        super().__init__(params, lambda d, q: plant_body_map(d, q, n, fs), 3 + 3 * n, tunable)
+        super().__init__(params, lambda d, q: plant_body_map(d, q, n, fs), 3 + 3 * n, parameter_input)
         kwargs = {} if condition_limit is None else {"condition_limit": condition_limit}
         self.kinematics = Kinematics(self.derived, **kwargs)
 
@@ -212,52 +225,12 @@ class PlantModel(MechanicalModel):
         self.kinematics.check_pose(pose)
         return rest_state(pose, self.modes_per_link)
 
-    def amplitudes(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """Modal amplitudes a and their rates (mode-major) [1/m, 1/(m s)]."""
-        x = np.asarray(x, float)
-        return x[3:self.n_q], x[self.n_q + 3:]
-
-    def sensors(self, x) -> dict[str, np.ndarray]:
-        """What the controllers see (SPEC 2.5): theta, theta_dot [rad, rad/s], the gauges' m [1/m]."""
-        theta, theta_dot = self.motor(x)
-        a, _ = self.amplitudes(x)
-        return {"theta_rad": theta, "theta_dot_rad_s": theta_dot,
-                "curvature_per_m": np.array(gauge_readings(a, self.modes_per_link), float).copy()}
-
-    def ground_truth(self, x, tau, eta_guess=None) -> dict[str, np.ndarray | float]:
-        """Plant outputs of SPEC 2.4 at one state."""
-        x = np.asarray(x, float)
-        tau = np.asarray(tau, float)
-        s = self.sensors(x)
-        pose = x[0:3]
-        eta = self.kinematics.forward_rigid(s["theta_rad"], pose if eta_guess is None else eta_guess)
-        kin, pot = self.energy(x)
-        a, a_dot = self.amplitudes(x)
-        shapes = shape_integrals(self.modes_per_link)
-        l1 = self.derived.l1_m
-        tip = sum(shapes.tip[k] * l1**2 * a[3 * k:3 * k + 3] for k in range(self.modes_per_link))
-        gauge_curvature = sum(shapes.gauge[k] * a[3 * k:3 * k + 3] for k in range(self.modes_per_link))
-        return {
-            "pose": pose,
-            "theta_rad": s["theta_rad"],
-            "theta_dot_rad_s": s["theta_dot_rad_s"],
-            "curvature_per_m": s["curvature_per_m"],
-            "curvature_rate_per_m_s": np.array(gauge_readings(a_dot, self.modes_per_link), float),
-            "rigid_pose": eta,
-            "elastic_displacement": pose - eta,
-            "tip_deflection_m": tip,
-            "gauge_strain": gauge_curvature * self.derived.section_thickness_m / 2,
-            "kinetic_energy_j": kin,
-            "potential_energy_j": pot,
-            "power_w": float(tau @ s["theta_dot_rad_s"]),
-        }
-
 
 class RigidModel(MechanicalModel):
     """Rigid links (6 states: eta, eta_dot); the limit k_s -> infinity of the plant."""
 
-    def __init__(self, params: PlantParameters, tunable: bool = False):
-        super().__init__(params, rigid_body_map, 3, tunable)
+    def __init__(self, params: PlantParameters, parameter_input: bool = False):
+        super().__init__(params, rigid_body_map, 3, parameter_input)
 
 
 def plant_structure(params: PlantParameters) -> dict:
@@ -281,23 +254,33 @@ def _plant_functions(modes_per_link: int = 1, foreshortening: bool = False) -> d
 
 
 def _build_plant_functions(structure: PlantParameters) -> dict[str, ca.Function]:
-    model = PlantModel(structure, tunable=True)
+    model = PlantModel(structure, parameter_input=True)
     n, n_x = structure.modes_per_link, 2 * model.n_q
-    t, x, u, p = ca.SX.sym("t"), ca.SX.sym("x", n_x), ca.SX.sym("u", 3), ca.SX.sym("p", N_PARAMETERS)
-    theta, theta_dot = model.motor_function(x, p)
-    kin, pot = model.energy_function(x, p)
-    derived = DerivedPlant.from_vector([p[k] for k in range(N_PARAMETERS)])
+    n_p = N_PARAMETERS + len(INITIAL_POSE_NAMES)
+    t, x, u, p, d = ca.SX.sym("t"), ca.SX.sym("x", n_x), ca.SX.sym("u", 3), ca.SX.sym("p", n_p), ca.SX.sym("d", 0)
+    physical = p[:N_PARAMETERS]
+    theta, theta_dot = model.motor_function(x, physical)
+    kin, pot = model.energy_function(x, physical)
+    derived = DerivedPlant.from_vector([physical[k] for k in range(N_PARAMETERS)])
     eta = forward_rigid_expression(derived, theta, x[0:3])  # Newton from p: within mm of the answer
     gauges = gauge_readings(x[3:model.n_q], n), gauge_readings(x[model.n_q + 3:], n)
-    y = ca.vertcat(theta, theta_dot, *gauges, x[0:3], eta, kin, pot)
-    return make_system_functions("plant", (t, x, u, p), model.rhs(x, u, p), y, feedthrough=False)
+    y = ca.vertcat(theta, theta_dot, *gauges, x[0:3], eta, x[0:3] - eta, kin, pot)
+    return make_system_functions("plant", (t, x, u, p, d), model.rhs(x, u, physical), y, feedthrough=False)
 
 
-def plant_system(params: PlantParameters) -> tuple[System, np.ndarray]:
+def plant_system(params: PlantParameters, initial_pose=None) -> BoundSystem:
     """The flexible plant as a system (SPEC 2): joint torques in, sensors and ground truth out; its
-    structure (modes per link, foreshortening) from ``params``."""
-    parameters = tuple(Signal(n) for n in vector_names())
+    structure (modes per link, foreshortening) from ``params``; at rest at ``initial_pose`` [m, m,
+    rad] (default: the home pose) with straight links at the start."""
     n, fs = params.modes_per_link, params.foreshortening
-    system = System("plant", plant_states(n), PLANT_INPUTS, PLANT_OUTPUTS, parameters,
-                    {"plant": plant_description(params)}, lambda: _plant_functions(n, fs), feedthrough=False)
-    return system, params.to_vector()
+    states = plant_states(n)
+
+    def start(t, p, evaluate):  # at rest at the initial pose, straight links (SPEC 2.3)
+        pose = p[N_PARAMETERS:N_PARAMETERS + len(INITIAL_POSE_NAMES)]
+        return ca.vertcat(pose, type(pose).zeros(len(states) - 3)), type(pose).zeros(0)
+
+    system = System("plant", states, PLANT_INPUTS, PLANT_OUTPUTS, plant_parameters(),
+                    {"plant": plant_description(params)}, lambda: _plant_functions(n, fs), feedthrough=False,
+                    initial=InitialRule(start, reads_outputs=False))
+    pose = params.derived().home_pose if initial_pose is None else np.asarray(initial_pose, float)
+    return BoundSystem(system, np.concatenate([params.to_vector(), pose]))

@@ -25,7 +25,7 @@ def reference_expressions(t: ca.SX, start, displacement, duration_s) -> list:
     """X_d and its time derivatives 1..4 as CasADi expressions of the symbol ``t``.
 
     ``start``, ``displacement`` and ``duration_s`` may be numbers or CasADi
-    expressions (tunable trajectories in the controller FMUs).
+    expressions (the trajectory as parameters of the controllers).
     """
     derivs = [start + displacement * poly9_blend(t / duration_s)]
     for _ in range(N_DERIVATIVES):

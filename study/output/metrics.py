@@ -15,12 +15,35 @@ Reduction of A against B: (M_B - M_A) / M_B * 100 [%].
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 
 from pm3rrr.study.run import columns as C
 
 SIGNALS = {"tracking": "error", "elastic": "elastic"}
+
+
+@dataclass(frozen=True)
+class MetricText:
+    """How a metric is named: ``word`` inside sentences (claims, the paper comparison's quantities),
+    ``name`` in tables (whose window column says the interval), ``title`` above a figure panel."""
+
+    word: str
+    name: str
+    title: str
+
+
+#: the metrics in the order the tables show them, with their names (the one home of metric labels)
+METRIC_TEXT: dict[str, MetricText] = {
+    "max_abs": MetricText("max", "max |·| over the move", "max |·| over [0, t_d]"),
+    "mean": MetricText("mean", "mean (eq. 72)", "mean (eq. 72) over [0, t_d]"),
+    "end_value": MetricText("end-point", "|value| at t_d", "|value| at the end point t = t_d"),
+    "residual_max": MetricText("residual", "residual max |·|", "residual: max |·| over [t_d, t_stop]"),
+    "max_abs_run": MetricText("whole-run max", "max |·| over the whole run", "max |·| over [0, t_stop]"),
+}
+SIGNAL_TITLES = {"elastic": "elastic displacement v = p − η", "tracking": "tracking error e = p − X_d"}
 
 
 def _end_index(t: np.ndarray, t_d: float) -> int:

@@ -26,6 +26,10 @@ PATH_MAX = 4000  # bytes in a path, with room for the file names below it
 _NAME_ROOM = len(PREVIOUS_SUFFIX) + len(STAGING_PREFIX) + 24  # staging and previous names built from it
 
 
+class ResultsError(ValueError):
+    """A results directory that cannot be read; the message names the file and the fix."""
+
+
 class OutputError(ValueError):
     """A results folder the run may not or cannot write; the message names the path and the fix.
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .metrics import metric_lookup, metric_value
+from .metrics import METRIC_TEXT, metric_lookup, metric_value
 
 PAPER_COLUMNS = ["quantity", "paper", "ours", "agrees", "note", "paper_value", "ours_value", "reason"]
 
@@ -86,7 +86,6 @@ PAPER_MEAN_ELASTIC = {
     "rotation": {"bs": 1.4e-3, "sp": 9.863e-4, "im": 6.872e-4},
 }
 NEAR_ZERO_FRACTION = 0.25
-METRIC_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end-point", "residual_max": "residual"}
 
 
 def _reduction(values: dict, signal, metric, direction, better, baseline) -> float:
@@ -155,9 +154,9 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
         if better == "im" and "im_nc" in have:
             r_nc = _reduction(values, signal, metric, direction, "im_nc", baseline)
             note += f"; our im_nc: {_pct(r_nc)}"
-        add(f"{METRIC_WORDS[metric]} {signal} error {direction}, {better.upper()} vs {baseline.upper()}"
+        add(f"{METRIC_TEXT[metric].word} {signal} error {direction}, {better.upper()} vs {baseline.upper()}"
             if signal == "tracking" else
-            f"{METRIC_WORDS[metric]} elastic displacement {direction}, {better.upper()} vs {baseline.upper()}",
+            f"{METRIC_TEXT[metric].word} elastic displacement {direction}, {better.upper()} vs {baseline.upper()}",
             f"{paper_pct:.2f} % lower", _pct(r), r > 0, note, paper_pct, r)
     if {"sp", "bs"} <= have:
         for axis in ("x", "y", "phi"):

@@ -13,7 +13,7 @@ import pandas as pd
 
 from pm3rrr.study.run.columns import COMPARISON_COLUMNS, METRIC_COLUMNS, timeseries_columns
 
-from .outdir import OutputError, check_output_entries
+from .outdir import OutputError, ResultsError, check_output_entries
 
 PAPER_COMPARISON_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
 TABLE_FILES = {
@@ -26,10 +26,6 @@ NONEMPTY_TABLES = ("timeseries", "metrics")  # comparisons are empty when a run 
 MANIFEST_FILE = "manifest.json"
 MANIFEST_KEYS = ("study", "variants", "t_d_s", "t_stop_s")
 FIX = "run `pm3rrr run STUDY.yaml` to (re)create the results directory"
-
-
-class ResultsError(ValueError):
-    """A results directory that cannot be read; the message names the file and the fix."""
 
 
 @dataclass

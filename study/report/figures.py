@@ -28,8 +28,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pm3rrr.study.output.read import FIX, TABLE_FILES, Results, ResultsError
-from pm3rrr.study.output.metrics import metric_lookup, metric_value, reduction_pct
+from pm3rrr.study.output.read import FIX, TABLE_FILES, Results
+
+from pm3rrr.study.output.outdir import ResultsError
+from pm3rrr.study.output.metrics import METRIC_TEXT, metric_lookup, metric_value, reduction_pct
 from pm3rrr.study.output.paper import PAPER_REDUCTIONS
 from .tables import DISPLAY_SCALE
 from pm3rrr.study.run.columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
@@ -172,12 +174,6 @@ def fig_tracking_error(results: Results) -> Figure:
     return _pose_time_figure(results, "error", "tracking error", "Tracking error of the platform (paper Fig. 6)")
 
 
-METRIC_TITLES = {
-    "max_abs": "max |·| over [0, t_d]",
-    "mean": "mean (eq. 72) over [0, t_d]",
-    "end_value": "|value| at the end point t = t_d",
-    "residual_max": "residual: max |·| over [t_d, t_stop]",
-}
 SUMMARY_METRICS = {"elastic": ("max_abs", "mean", "residual_max"),
                    "tracking": ("max_abs", "mean", "end_value", "residual_max")}
 
@@ -209,7 +205,7 @@ def _summary_figure(results: Results, signal: str, quantity: str, title: str) ->
             ax.set_xticks(x, [DIRECTION_NAMES[d] for d in directions])
             ax.set_ylabel(f"{quantity} [{unit}]")
             window = f" = [{results.t_d:g}, {results.t_stop:g}] s" if metric == "residual_max" else ""
-            _heading(ax, METRIC_TITLES[metric] + window)
+            _heading(ax, METRIC_TEXT[metric].title + window)
             ax.grid(True, axis="y", alpha=0.3)
             ax.margins(y=0.18)  # room for the value labels
     _legend(fig, results, variants)
@@ -231,7 +227,7 @@ def fig_tracking_summary(results: Results) -> Figure:
 
 #: (column prefix, y label, column title); the tau2 columns hold the applied part eps^2 tau2 (tau = tau0 + tau2 + tauf)
 TORQUE_PARTS = (("tau", "τ", "τ (applied)"), ("tau0_", "τ0", "τ0 (slow, backstepping)"),
-                ("tau2_", "ε²τ2", "ε²τ2 (manifold correction)"), ("tauf_", "τf", "τf (fast, sliding mode)"))
+                ("eps2_tau2_", "ε²τ2", "ε²τ2 (manifold correction)"), ("tauf_", "τf", "τf (fast, sliding mode)"))
 
 
 def fig_torques(results: Results) -> Figure:
@@ -280,12 +276,13 @@ def fig_observer(results: Results) -> Figure:
                             (11.0, 7.8), sharex=True, hspace=0.12, wspace=0.25)
     variants = observed
     for r, leg in enumerate(LEGS):
-        for c, var in enumerate(("xf1", "xf2")):
+        # X_f1 from the gauges (measured), X_f2 from the plant's true curvature rate
+        for c, (var, truth) in enumerate((("xf1", "xf1_measured"), ("xf2", "xf2_true"))):
             ax = axes[r, c]
             for v in variants:
                 frame = results.frame(v)
                 style = {**line_style(results, v), "ls": "-"}  # here dashed means the estimate
-                ax.plot(frame["t_s"], frame[f"{var}_true{leg}"], **style, label=f"{v} true")
+                ax.plot(frame["t_s"], frame[f"{truth}{leg}"], **style, label=f"{v} true")
                 ax.plot(frame["t_s"], frame[f"{var}_hat{leg}"], **{**style, "ls": "--", "lw": 1.0},
                         label=f"{v} estimate")
             _finish_time_axes(ax, results, f"X_f{c + 1},{leg} [–]")
@@ -326,7 +323,7 @@ def steps_at_t_d(results: Results) -> list[dict]:
         window = np.abs(t[1:-1] - results.t_d) <= STEP_WINDOW_S
         window[k - 1:k + 1] = False  # a step between samples k and k + 1 shows in the two differences around it
         others = np.abs(jumps[leg])[window]
-        tau2 = frame[f"tau2_{leg}_nm"].to_numpy()
+        tau2 = frame[f"eps2_tau2_{leg}_nm"].to_numpy()
         dt = t[k] - t[k - 1]
         out.append({"variant": v, "motor": leg, "tauf_step_nm": float(jumps[leg][k - 1]),
                     "tauf_other_max_step_nm": float(others.max()) if others.size else float("nan"),
@@ -346,7 +343,7 @@ def fig_steps_at_t_d(results: Results) -> Figure:
     fig, axes = new_figure(f"ε²τ2 and τf around the end of the move t_d (motor {leg})", 1, 2, (11.0, 4.6),
                             wspace=0.25)
     variants = [r["variant"] for r in corrected]
-    for ax, (prefix, symbol) in zip(axes[0], (("tau2_", "ε²τ2"), ("tauf_", "τf − τf(t_d)"))):
+    for ax, (prefix, symbol) in zip(axes[0], (("eps2_tau2_", "ε²τ2"), ("tauf_", "τf − τf(t_d)"))):
         for v in variants:
             frame = results.frame(v)
             near = (frame["t_s"] - results.t_d).abs() <= STEP_WINDOW_S
@@ -356,13 +353,12 @@ def fig_steps_at_t_d(results: Results) -> Figure:
                 values = values - values[k]
             ax.plot(frame.loc[near, "t_s"], values, **line_style(results, v), marker=".", ms=3, label=v)
         _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
-        _heading(ax, f"{symbol}: {'a kink at t_d' if prefix == 'tau2_' else 'a step one sample after t_d'}")
+        _heading(ax, f"{symbol}: {'a kink at t_d' if prefix == 'eps2_tau2_' else 'a step one sample after t_d'}")
     _legend(fig, results, variants)
     return fig
 
 
 #: the paper's claims drawn in the key figure: (signal, metric, direction) words
-_CLAIM_WORDS = {"max_abs": "max", "mean": "mean", "end_value": "end point"}
 
 
 def key_claims(results: Results) -> list[dict]:
@@ -370,7 +366,7 @@ def key_claims(results: Results) -> list[dict]:
     metrics = metric_lookup(results.metrics)
     rows = []
     for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
-        row = {"claim": f"{signal} {_CLAIM_WORDS[metric]} {DIRECTION_NAMES[direction]}, vs {baseline.upper()}",
+        row = {"claim": f"{signal} {METRIC_TEXT[metric].word} {DIRECTION_NAMES[direction]}, vs {baseline.upper()}",
                "paper": paper_pct}
         for v in (better, f"{better}_nc"):
             row[v] = reduction_pct(metric_value(metrics, v, signal, metric, direction),

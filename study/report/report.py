@@ -30,6 +30,7 @@ import yaml
 
 from . import tables as display_tables
 from pm3rrr.study.output.files import atomic_write_bytes
+from pm3rrr.study.output.metrics import METRIC_TEXT, SIGNAL_TITLES
 from pm3rrr.study.output.read import Results, load_results
 
 from .drawing import write_figures
@@ -41,10 +42,6 @@ REPORT_HTML = "report.html"
 MISSING = "–"
 OURS_MARK = "†"
 
-#: names of the metrics in tables (the window column says over which interval)
-METRIC_NAMES = {"max_abs": "max |·| over the move", "mean": "mean (eq. 72)", "end_value": "|value| at t_d",
-                "residual_max": "residual max |·|", "max_abs_run": "max |·| over the whole run"}
-SIGNAL_TITLES = {"elastic": "elastic displacement v = p − η", "tracking": "tracking error e = p − X_d"}
 SOLVER_FIELDS = ("method", "steps", "nfev", "njev", "nlu", "wall_time_s", "success", "message")
 
 
@@ -145,9 +142,9 @@ def metrics_table(results: Results, signal: str) -> Table:
     """Rows (metric, direction), one column per variant, in mm / rad (the same frame `pm3rrr compare` shows)."""
     variants = results.all_variants() + [v for v in dict.fromkeys(results.metrics["variant"])
                                          if v not in results.all_variants()]
-    wide = display_tables.metrics_table(results.metrics, variants)
+    wide = display_tables.metrics_frame(results.metrics, variants)
     wide = wide[wide["signal"] == signal]
-    rows = [[METRIC_NAMES.get(r["metric"], r["metric"]), r["direction"], r["unit"], str(r["window"])]
+    rows = [[METRIC_TEXT[r["metric"]].name, r["direction"], r["unit"], str(r["window"])]
             + [fmt(r[v]) for v in variants] for _, r in wide.iterrows()]
     note = ""
     if signal == "elastic":
@@ -162,9 +159,9 @@ def metrics_table(results: Results, signal: str) -> Table:
 
 def reductions_table(results: Results) -> Table:
     """Rows (signal, metric, direction), one column per comparison A vs B: reduction % (as `pm3rrr compare`)."""
-    wide = display_tables.reductions_table(results.comparisons)
+    wide = display_tables.reductions_frame(results.comparisons)
     pairs = list(dict.fromkeys(zip(results.comparisons["better"], results.comparisons["baseline"])))
-    rows = [[r["signal"], METRIC_NAMES.get(r["metric"], r["metric"]), r["direction"]]
+    rows = [[r["signal"], METRIC_TEXT[r["metric"]].name, r["direction"]]
             + [fmt(r.get(f"{a} vs {b}")) for a, b in pairs] for _, r in wide.iterrows()]
     return Table("reductions", "Reductions in %: A vs baseline B, (M_B − M_A)/M_B·100 (positive: A is better)",
                  ["signal", "metric", "direction"]
@@ -475,14 +472,9 @@ def _figure_label(figure_names: list[str], name: str) -> str:
     return f"Figure {figure_names.index(name) + 1}"
 
 
-def _md_cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
-
-
 def table_markdown(table: Table, titled: bool = True) -> str:
-    lines = ([f"### {table.title}", ""] if titled else []) + ["| " + " | ".join(_md_cell(c) for c in table.columns) + " |",
-             "|" + "|".join("---" for _ in table.columns) + "|"]
-    lines += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in table.rows]
+    """A report table as markdown: its title, the table (:func:`~.tables.markdown_table`), its note."""
+    lines = ([f"### {table.title}", ""] if titled else []) + [display_tables.markdown_table(table.columns, table.rows)]
     if table.note:
         lines += ["", table.note]
     return "\n".join(lines) + "\n"

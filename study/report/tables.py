@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pandas as pd
 
-from pm3rrr.study.output.metrics import metric_lookup, metric_value
+from pm3rrr.study.output.metrics import METRIC_TEXT, metric_lookup, metric_value
+from pm3rrr.study.output.read import Results
 
 DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad")}
-METRIC_ORDER = ["max_abs", "mean", "end_value", "residual_max", "max_abs_run"]
+METRIC_ORDER = list(METRIC_TEXT)
 DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation"]
 
 
@@ -28,7 +30,7 @@ def _sorted(frame: pd.DataFrame) -> pd.DataFrame:
                              key=lambda s: s.map(key[s.name]) if s.name in key else s)
 
 
-def metrics_table(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFrame:
+def metrics_frame(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFrame:
     """Rows (signal, metric, direction, unit), one column per variant, in display units."""
     rows = []
     values = metric_lookup(metrics)  # a dict: a boolean mask per cell costs a tenth of a second
@@ -42,7 +44,7 @@ def metrics_table(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFra
     return pd.DataFrame(rows)
 
 
-def reductions_table(comparisons: pd.DataFrame) -> pd.DataFrame:
+def reductions_frame(comparisons: pd.DataFrame) -> pd.DataFrame:
     """Rows (signal, metric, direction), one column per comparison 'A vs B' [% reduction]."""
     if comparisons.empty:
         return pd.DataFrame(columns=["signal", "metric", "direction"])
@@ -53,36 +55,48 @@ def reductions_table(comparisons: pd.DataFrame) -> pd.DataFrame:
     return _sorted(wide).reset_index(drop=True)
 
 
-def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
-    """A GitHub-flavoured markdown table (numbers to ``digits`` significant figures)."""
-    def cell(v):
-        if isinstance(v, bool):
-            return "yes" if v else "no"
-        if isinstance(v, float):
-            return "" if math.isnan(v) else f"{v:.{digits}g}"
-        return str(v).replace("|", "\\|")
+def markdown_cell(text: str) -> str:
+    """A markdown table cell: ``|`` escaped, on one line."""
+    return str(text).replace("|", "\\|").replace("\n", " ")
 
-    head = "| " + " | ".join(map(str, frame.columns)) + " |"
-    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
-    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
-    return "\n".join([head, rule, *body])
+
+def markdown_table(columns: list[str], rows: list[list[str]]) -> str:
+    """A GitHub-flavoured markdown table of string cells: the one writer of every markdown table."""
+    lines = ["| " + " | ".join(markdown_cell(c) for c in columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    lines += ["| " + " | ".join(markdown_cell(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def frame_cell(value, digits: int = 4) -> str:
+    """A frame's value as a cell: numbers to ``digits`` significant figures, NaN empty, booleans yes/no."""
+    if isinstance(value, (bool, np.bool_)):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return "" if math.isnan(value) else f"{value:.{digits}g}"
+    return str(value)
+
+
+def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
+    """A frame as a markdown table (numbers to ``digits`` significant figures)."""
+    return markdown_table([str(c) for c in frame.columns],
+                          [[frame_cell(v, digits) for v in row] for row in frame.itertuples(index=False)])
 
 
 PAPER_DISPLAY_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
 
 
-def compare_tables(results) -> dict[str, pd.DataFrame]:
+def compare_tables(results: Results) -> dict[str, pd.DataFrame]:
     """The tables `pm3rrr compare` shows, by name, in display units with the unit in each header."""
     order = list(results.manifest["variants"])
-    reductions = reductions_table(results.comparisons)
+    reductions = reductions_frame(results.comparisons)
     reductions = reductions.rename(columns={c: f"{c} [%]" for c in reductions.columns
                                             if c not in ("signal", "metric", "direction")})
     paper = results.paper_comparison
-    return {"metrics": metrics_table(results.metrics, order), "reductions": reductions,
+    return {"metrics": metrics_frame(results.metrics, order), "reductions": reductions,
             "paper_versus_ours": paper[[c for c in PAPER_DISPLAY_COLUMNS if c in paper.columns]]}
 
 
-def comparison_markdown(results: dict) -> str:
+def comparison_markdown(results: Results) -> str:
     """The whole `pm3rrr compare` output as markdown."""
     manifest = results.manifest
     order = list(manifest["variants"])

@@ -13,6 +13,7 @@ import numpy as np
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.compiler import CompileReport, compile_system
+from pm3rrr.study.systems.system import BoundSystem
 
 from .engine import VariantRun, run_variant
 from .parallel import run_in_processes
@@ -48,6 +49,14 @@ def run_study(study: Study, variants: list[str] | None = None,
     return runs
 
 
+def check_state(loop: BoundSystem) -> np.ndarray:
+    """A state to check a compiled loop at: its start moved off rest by a fraction of each state's
+    typical size (a different fraction per state, so no term vanishes by symmetry), for any plant."""
+    x0, _ = loop.initial_state()
+    fractions = 0.1 * np.sin(1.0 + np.arange(loop.system.n_states))
+    return x0 + fractions * loop.system.typical_sizes
+
+
 def compile_study(study: Study, variants: list[str] | None = None,
                   progress: Callable[[str, str], None] | None = None) -> list[CompileReport]:
     """Compile each variant's closed-loop right-hand side into the function cache (-O2).
@@ -59,9 +68,8 @@ def compile_study(study: Study, variants: list[str] | None = None,
         spec = study.controller(name)
         if progress:
             progress(name, "start")
-        system, params = closed_loop_system(study, spec)
-        check = np.concatenate([study.trajectory.build().start, [0.05, -0.03, 0.02], [0.01] * 12])
-        reports.append(compile_system(system, params, check))
+        loop = closed_loop_system(study, spec)
+        reports.append(compile_system(loop.system, loop.values, check_state(loop)))
         if progress:
             progress(name, "ok")
     return reports

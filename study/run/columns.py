@@ -1,12 +1,20 @@
-"""Names and units of every column the study writes (the results' schema, in one place).
+"""Names and units of every column the study writes (the results' schema, in one place), and the
+one map from the closed loop's output ports to the time-series columns.
 
-``timeseries.parquet`` holds one row per output sample and variant, with the
-columns of :func:`timeseries_columns`; ``metrics.parquet`` and
-``comparisons.parquet`` have the columns of :data:`METRIC_COLUMNS` and
-:data:`COMPARISON_COLUMNS`.  Units are in the names (SI: m, rad, N m, s, 1/m) and
-repeated in the parquet schema metadata.
+``timeseries.parquet`` holds one row per output sample and variant, with the columns of
+:func:`timeseries_columns`, made by :func:`timeseries_frame` from the loop's ports (the engine's
+runs and the FMU co-simulations alike); ``metrics.parquet`` and ``comparisons.parquet`` have the
+columns of :data:`METRIC_COLUMNS` and :data:`COMPARISON_COLUMNS`.  Units are in the names (SI: m,
+rad, N m, s, 1/m) and repeated in the parquet schema metadata.
 """
 from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+import pandas as pd
+
+from pm3rrr.study.systems.units import unit_of_name
 
 AXES = ("x", "y", "phi")
 AXIS_UNITS = {"x": "m", "y": "m", "phi": "rad"}
@@ -33,27 +41,60 @@ GROUPS: dict[str, list[str]] = {
     "motor_angles": leg_columns("theta", "rad") + leg_columns("theta_dot", "rad_s"),
     "curvatures": leg_columns("curvature", "per_m") + leg_columns("curvature_rate", "per_m_s")
     + leg_columns("manifold_curvature", "per_m"),
-    # tau = tau0 + tau2 + tauf, where the tau2_ columns hold the applied eps^2 tau2
-    "torques": leg_columns("tau", "nm") + leg_columns("tau0_", "nm") + leg_columns("tau2_", "nm")
+    # tau = tau0 + eps^2 tau2 + tauf
+    "torques": leg_columns("tau", "nm") + leg_columns("tau0_", "nm") + leg_columns("eps2_tau2_", "nm")
     + leg_columns("tauf_", "nm"),
-    "observer": leg_columns("xf1_hat", "") + leg_columns("xf2_hat", "") + leg_columns("xf1_true", "")
+    "observer": leg_columns("xf1_hat", "") + leg_columns("xf2_hat", "") + leg_columns("xf1_measured", "")
     + leg_columns("xf2_true", ""),
     "energy": ["energy_j", "power_w"],
 }
 
 
-#: leg columns (prefix, unit) -> the system output port they come from ("part.port"); the
-#: fast-part ports are NaN for controllers without a fast part (bs)
+# --- the one map from the closed loop's output ports to the columns -----------------------------------
+#: pose columns (prefix) -> the loop's output port ("part.port") they come from
+POSE_SOURCES: dict[str, str] = {
+    "ref": "controller.reference", "pose": "plant.pose", "rigid": "plant.rigid_pose", "elastic": "plant.elastic",
+    "error": "tracking.error",
+}
+#: leg columns (prefix, unit) -> the loop's output port they come from
 LEG_SOURCES: dict[tuple[str, str], str] = {
     ("theta", "rad"): "plant.theta", ("theta_dot", "rad_s"): "plant.theta_dot",
     ("curvature", "per_m"): "plant.m", ("curvature_rate", "per_m_s"): "plant.m_dot",
     ("manifold_curvature", "per_m"): "controller.manifold_curvature",
-    ("tau", "nm"): "controller.tau", ("tau0_", "nm"): "controller.tau0", ("tau2_", "nm"): "controller.tau2",
+    ("tau", "nm"): "actuator.tau", ("tau0_", "nm"): "controller.tau0", ("eps2_tau2_", "nm"): "controller.eps2_tau2",
     ("tauf_", "nm"): "controller.tauf",
-    ("xf1_hat", ""): "controller.xf1", ("xf2_hat", ""): "controller.xf2",
-    ("xf1_true", ""): "controller.xf1_measured", ("xf2_true", ""): "controller.xf2_true",
+    ("xf1_hat", ""): "controller.xf1_hat", ("xf2_hat", ""): "controller.xf2_hat",
+    ("xf1_measured", ""): "controller.xf1_measured", ("xf2_true", ""): "controller.xf2_true",
 }
+ENERGY_SOURCE = "plant.energy"  # kinetic and strain energy [J]
+#: columns of the fast part: NaN for controllers without fast control (bs), which have no observer
 FAST_PART_COLUMNS = (("manifold_curvature", "per_m"), ("xf1_hat", ""), ("xf2_hat", ""))
+
+
+def source_ports() -> list[str]:
+    """Every output port the time series reads (what a co-simulation must give)."""
+    return list(dict.fromkeys([*POSE_SOURCES.values(), *LEG_SOURCES.values(), ENERGY_SOURCE]))
+
+
+def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fast_control: bool = True
+                     ) -> pd.DataFrame:
+    """The time-series table of one run from the loop's output ports (``"part.port"`` -> (n, size)
+    array on the output grid ``times_s``): the engine's and the co-simulations' one map."""
+    missing = [p for p in source_ports() if p not in ports]
+    if missing:
+        raise KeyError(f"the time series needs the output ports {missing}")
+    n = len(times_s)
+    data = time_key_columns(times_s)
+    for prefix, port in POSE_SOURCES.items():
+        data.update(dict(zip(pose_columns(prefix), np.asarray(ports[port]).T)))
+    for (prefix, unit), port in LEG_SOURCES.items():
+        arr = np.full((n, 3), np.nan) if not fast_control and (prefix, unit) in FAST_PART_COLUMNS else ports[port]
+        data.update(dict(zip(leg_columns(prefix, unit), np.asarray(arr).T)))
+    data["energy_j"] = np.asarray(ports[ENERGY_SOURCE]).sum(axis=1)
+    data["power_w"] = np.einsum("ij,ij->i", ports["actuator.tau"], ports["plant.theta_dot"])
+    frame = pd.DataFrame(data)
+    frame.insert(0, "variant", variant)
+    return frame[timeseries_columns()]
 
 
 #: exact time keys beside the floating-point ``t_s``: ``sample`` (0, 1, 2, ... on the output grid) and
@@ -63,8 +104,6 @@ TIME_COLUMNS = ["sample", "t_ns", "t_s"]
 
 def time_key_columns(times_s) -> dict:
     """The time columns of one run on its output grid ``times_s`` [s]: sample index, t [ns] (int64), t [s]."""
-    import numpy as np
-
     times_s = np.asarray(times_s, dtype=float)
     return {"sample": np.arange(len(times_s), dtype=np.int64),
             "t_ns": np.rint(times_s * 1e9).astype(np.int64), "t_s": times_s}
@@ -78,12 +117,9 @@ def timeseries_columns() -> list[str]:
 
 
 def unit_of(column: str) -> str:
-    """Unit of a time-series column, read off its suffix."""
-    for suffix, unit in (("_per_m_s", "1/(m s)"), ("_per_m", "1/m"), ("_rad_s", "rad/s"), ("_rad", "rad"),
-                         ("_m", "m"), ("_nm", "N m"), ("_ns", "ns"), ("_s", "s"), ("_j", "J"), ("_w", "W")):
-        if column.endswith(suffix):
-            return unit
-    return "1"  # also the sample index  # fast variables X_f1, X_f2 are scaled curvatures (paper eq. 2, 11)
+    """Unit of a time-series column, read off its suffix (:mod:`~pm3rrr.study.systems.units`); the sample
+    index and the fast variables X_f1, X_f2 (scaled curvatures, paper eq. 2, 11) are written '1'."""
+    return unit_of_name(column)
 
 
 # Columns of metrics.parquet (long form, one value per row):

@@ -18,12 +18,13 @@ import numpy as np
 import pandas as pd
 
 from . import columns as C
-from pm3rrr.study.control.closedloop import closed_loop_system, initial_state
+from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.control.variants import ControllerStructure
 from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
 from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angle
 from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
 from pm3rrr.study.spec.study import ControllerSpec, Study
-from pm3rrr.study.systems.system import System
+from pm3rrr.study.systems.system import BoundSystem, System, numeric_initial_state
 
 
 @dataclass
@@ -48,13 +49,13 @@ class _BufferedCall:
     the inputs and outputs are bound once to numpy arrays, so a call converts nothing (the solver
     calls the right-hand side thousands of times; the conversions cost more than bs's arithmetic)."""
 
-    def __init__(self, fn: ca.Function, n_x: int, u: np.ndarray, params: np.ndarray):
+    def __init__(self, fn: ca.Function, n_x: int, u: np.ndarray, params: np.ndarray, memory: np.ndarray):
         if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
             args = fn.mx_in()
             fn = ca.Function(fn.name() + "_dense", args, [ca.densify(o) for o in fn.call(args)])
         self.name = fn.name()
         self._t, self._x = np.zeros(1), np.zeros(n_x)
-        self._inputs = [self._t, self._x, np.array(u, float), np.array(params, float)]
+        self._inputs = [self._t, self._x, np.array(u, float), np.array(params, float), np.array(memory, float)]
         self._outputs = [np.zeros(fn.nnz_out(i)) for i in range(fn.n_out())]
         self._shape = fn.size_out(0)
         self._buffer, self._evaluate = fn.buffer()
@@ -72,35 +73,40 @@ class _BufferedCall:
 
 
 class LoopEvaluator:
-    """Numeric views of a closed-loop system with its parameter values bound."""
+    """Numeric views of a closed-loop system with its parameter values bound (its inputs, the torque
+    disturbance, held at zero; it has no memory)."""
 
-    def __init__(self, system: System, loaded: LoadedFunctions, params: np.ndarray):
+    def __init__(self, loop: BoundSystem, loaded: LoadedFunctions):
+        system = loop.system
+        if system.n_memory:
+            raise ValueError(f"system {system.name} has discrete memory: the engine integrates continuous loops")
         self.system = system
-        self.params = np.asarray(params, float)
+        self.params = loop.values
         self.compiled = loaded.compiled
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
-        self._u = np.zeros(system.n_inputs)
-        self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params)
+        self._u, self._d = np.zeros(system.n_inputs), np.zeros(0)
+        self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params, self._d)
         """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
-        self.jacobian = _BufferedCall(loaded.functions["state_jacobian"], system.n_states, self._u, self.params)
+        self.jacobian = _BufferedCall(loaded.functions["state_jacobian"], system.n_states, self._u, self.params,
+                                      self._d)
         """d xdot / d x at (t, y), dense: the solver's Jacobian"""
 
     def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports at one state."""
-        return {k: v.ravel() for k, v in self.system.split_outputs(self._dynamics(t, y, self._u, self.params)[1]).items()}
+        return {k: v.ravel() for k, v in
+                self.system.split_outputs(self._dynamics(t, y, self._u, self.params, self._d)[1]).items()}
 
-    def xf1_measured_at(self, plant_state: np.ndarray) -> np.ndarray:
-        """The controller's X_f1 from the gauges at a plant state, the observer at zero (the input of
-        the initial-observer rule)."""
-        x = np.concatenate([plant_state, np.zeros(self.system.n_states - len(plant_state))])
-        return self.outputs(0.0, x)["controller.xf1_measured"]
+    def initial_state(self, t0: float = 0.0) -> np.ndarray:
+        """The loop's start by its parts' initial rules (the plant at rest at its initial pose, the
+        observer from the gauges), evaluated with this loop's (compiled) functions."""
+        return numeric_initial_state(self.system, t0, self.params, self._dynamics)[0]
 
     def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports along a run, one mapped call: port -> (n, size) array."""
         n = len(times)
         mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
         y = np.asarray(mapped(np.reshape(times, (1, -1)), np.asarray(states).T, np.zeros((self.system.n_inputs, n)),
-                              np.repeat(self.params[:, None], n, axis=1))[1])
+                              np.repeat(self.params[:, None], n, axis=1), np.zeros((0, n)))[1])
         return {k: v.T for k, v in self.system.split_outputs(y).items()}
 
 
@@ -119,26 +125,12 @@ def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray
         kinematics.check_pose(eta[worst])  # raises with the pose and the limit
 
 
-def sample_timeseries(study: Study, loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec,
-                      times: np.ndarray, states: np.ndarray) -> pd.DataFrame:
+def sample_timeseries(loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec, times: np.ndarray,
+                      states: np.ndarray) -> pd.DataFrame:
     """Turn closed-loop states on the output grid into the study's time-series table (vectorised)."""
     out = loop.outputs_along(times, states)
-    ref = study.trajectory.build().evaluate(times)[:, 0, :]
-    pose, rigid = out["plant.pose"], out["plant.rigid_pose"]
-    check_rigid_poses(kinematics, rigid, out["plant.theta"])
-    data = C.time_key_columns(times)
-    for prefix, arr in {"ref": ref, "pose": pose, "rigid": rigid, "elastic": pose - rigid,
-                        "error": pose - ref}.items():
-        data.update(dict(zip(C.pose_columns(prefix), arr.T)))
-    no_fast = spec.kind == "bs"
-    for (prefix, unit), port in C.LEG_SOURCES.items():
-        arr = np.full((len(times), 3), np.nan) if no_fast and (prefix, unit) in C.FAST_PART_COLUMNS else out[port]
-        data.update(dict(zip(C.leg_columns(prefix, unit), arr.T)))
-    data["energy_j"] = out["plant.energy"].sum(axis=1)
-    data["power_w"] = np.einsum("ij,ij->i", out["controller.tau"], out["plant.theta_dot"])
-    frame = pd.DataFrame(data)
-    frame.insert(0, "variant", spec.name)
-    return frame[C.timeseries_columns()]
+    check_rigid_poses(kinematics, out["plant.rigid_pose"], out["plant.theta"])
+    return C.timeseries_frame(spec.name, times, out, ControllerStructure.of(spec).parts.fast_control)
 
 
 def absolute_tolerances(study: Study, system: System) -> np.ndarray:
@@ -150,9 +142,9 @@ def prepare_variant(study: Study, spec: ControllerSpec, compiled: bool = True) -
     """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s].
 
     ``compiled``: evaluate the right-hand side by its compiled library when the cache has one."""
-    system, params = closed_loop_system(study, spec)
-    loaded = load_functions(system, compiled)
-    return LoopEvaluator(system, loaded, params), loaded.seconds
+    loop = closed_loop_system(study, spec)
+    loaded = load_functions(loop.system, compiled)
+    return LoopEvaluator(loop, loaded), loaded.seconds
 
 
 def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None,
@@ -167,11 +159,12 @@ def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float]
     sim = study.simulation
 
     try:
-        y0 = initial_state(study, spec, kinematics, loop.xf1_measured_at)
+        kinematics.check_pose(study.trajectory.build().start)
+        y0 = loop.initial_state()
         traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
                          rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
                          state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)
-        frame = sample_timeseries(study, loop, kinematics, spec, traj.t, traj.x)
+        frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled)
     except KinematicsError as exc:

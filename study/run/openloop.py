@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from pm3rrr.study.model.plant import MechanicalModel
-from pm3rrr.study.systems.solver import Trajectory, integrate
+from pm3rrr.study.systems.solver import Solution, integrate
 from pm3rrr.study.systems.system import jacobian_function
 
 TorqueFn = Callable[[float], np.ndarray]
@@ -29,7 +29,7 @@ def simulate_open_loop(
     method: str = "Radau",
     rtol: float = 1e-9,
     atol: float | np.ndarray = 1e-12,
-) -> Trajectory:
+) -> Solution:
     """Integrate the model from ``x0`` [SI] under ``torque(t)`` on [0, t_stop] [s].
 
     With ``track_work`` the returned states carry one more column: the work done
@@ -40,10 +40,10 @@ def simulate_open_loop(
     params = np.concatenate(model.parameter_values) if model.parameter_values else np.zeros(0)
 
     def fun(t, y):
-        return np.asarray(dynamics(t, y, torque(t), params)[0]).ravel()
+        return np.asarray(dynamics(t, y, torque(t), params, [])[0]).ravel()
 
     def jacobian(t, y):
-        return np.asarray(jac(t, y, torque(t), params)[0])
+        return np.asarray(jac(t, y, torque(t), params, [])[0])
 
     atol_w = atol if np.isscalar(atol) else np.append(atol, np.min(atol))
     traj = integrate(fun, jacobian, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol,

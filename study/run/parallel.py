@@ -18,12 +18,10 @@ import sys
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Callable
 
-from pm3rrr.study.control.controller import ControllerStructure, build_parts, missing_parts, part_set
+from pm3rrr.study.control.parts import build_parts, missing_parts, with_correction
+from pm3rrr.study.control.variants import KINDS, ControllerStructure
 from .engine import prepare_variant, run_variant
 from pm3rrr.study.spec.study import Study
-
-#: relative cost of a structure, to hand out the expensive variants first
-COST = {"im": 3, "sp": 2, "bs": 1}
 
 _events = None  # the worker's end of the progress queue
 
@@ -72,15 +70,15 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
             elif kind == "time" and on_time:
                 on_time(name, value)
 
-    order = sorted(wanted, key=lambda n: -COST.get(study.controller(n).kind, 1))
+    order = sorted(wanted, key=lambda n: -KINDS[study.controller(n).kind].cost)
     structures = {name: ControllerStructure.of(study.controller(name)) for name in order}
     missing = missing_parts(structures.values())
     others = set(multiprocessing.active_children())  # children that are not ours
     builders = None
     building: dict = {}  # future -> the part set it builds
-    if len(missing) > 1 or (missing and len({part_set(s) for s in structures.values()}) > 1):
+    if len(missing) > 1 or (missing and len({with_correction(s) for s in structures.values()}) > 1):
         builders = ProcessPoolExecutor(min(workers, len(missing)), mp_context=context)
-        building = {builders.submit(build_parts, s): part_set(s) for s in missing}
+        building = {builders.submit(build_parts, s): with_correction(s) for s in missing}
     pools: list[ProcessPoolExecutor] = []
     pending: dict = {}  # future -> variant
     build_s: dict[str, float] = {}
@@ -99,7 +97,7 @@ def run_in_processes(study: Study, wanted: list[str], workers: int,
 
     try:
         while waiting or pending or building:
-            ready = [n for n in waiting if part_set(structures[n]) not in building.values()]
+            ready = [n for n in waiting if with_correction(structures[n]) not in building.values()]
             if ready:
                 launch(ready)
                 waiting = [n for n in waiting if n not in ready]

@@ -11,21 +11,23 @@ import hashlib
 import json
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_serializer, model_serializer,
                       model_validator)
 from pydantic_core import PydanticCustomError
 
-from pm3rrr.study.model.kinematics import DEFAULT_CONDITION_LIMIT
+from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Move, Pose
 from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
-from pm3rrr.study.model.parameters import STRUCTURE_FIELDS, PlantParameters, Source
-from pm3rrr.study.systems.solver import SolverLimits
-from .sweepspec import SweepSpec, check_sweep
+from pm3rrr.study.model.parameters import STRUCTURE_FIELDS, PlantParameters, Source, unit_field
+
 from .studyfile import StudyFileError, read_study_data, short_repr
-from .pathcheck import PathError, check_trajectory_reachable
-from pm3rrr.study.model.trajectory import Trajectory
+from .sweepspec import SweepSpec, check_sweep
+
+if TYPE_CHECKING:  # CasADi and scipy: loaded where a study is built or checked, not to read it
+    from pm3rrr.study.model.trajectory import Trajectory
+    from pm3rrr.study.systems.solver import SolverLimits
 
 _STRICT = ConfigDict(extra="forbid")
 NAME_PATTERN = r"^[A-Za-z0-9_\-]+$"
@@ -41,6 +43,8 @@ def _rule(field: str, problem: str, fix: str) -> PydanticCustomError:
 
 
 Vec3 = tuple[float, float, float]
+MAX_DURATION_S = 1e4
+MAX_GAIN = 1e12
 
 
 class Poly9TrajectorySpec(BaseModel):
@@ -48,11 +52,13 @@ class Poly9TrajectorySpec(BaseModel):
 
     model_config = _STRICT
     kind: Literal["poly9"] = "poly9"
-    start: Vec3 = Field((0.1875, 0.1875 / math.sqrt(3), 0.0), description="start pose (x m, y m, phi rad)")
-    displacement: Vec3 = Field((0.030, 0.0, 0.0), description="move (dx m, dy m, dphi rad); paper A0 = 30 mm")
-    duration_s: float = Field(0.06, gt=0, description="move time t_d [s]")
+    start: Pose = unit_field((0.1875, 0.1875 / math.sqrt(3), 0.0), "start pose (x m, y m, phi rad)", POSE_UNITS)
+    displacement: Move = unit_field((0.030, 0.0, 0.0), "move (dx m, dy m, dphi rad); paper A0 = 30 mm", POSE_UNITS)
+    duration_s: float = unit_field(0.06, "move time t_d [s]", "s", gt=0, le=MAX_DURATION_S)
 
     def build(self) -> Trajectory:
+        from pm3rrr.study.model.trajectory import Trajectory
+
         return Trajectory(self.start, self.displacement, self.duration_s)
 
 
@@ -61,10 +67,12 @@ class HoldTrajectorySpec(BaseModel):
 
     model_config = _STRICT
     kind: Literal["hold"]
-    pose: Vec3 = Field(description="held pose (x m, y m, phi rad)")
-    duration_s: float = Field(0.06, gt=0, description="metrics window t_d [s]")
+    pose: Pose = unit_field(..., "held pose (x m, y m, phi rad)", POSE_UNITS)
+    duration_s: float = unit_field(0.06, "metrics window t_d [s]", "s", gt=0, le=MAX_DURATION_S)
 
     def build(self) -> Trajectory:
+        from pm3rrr.study.model.trajectory import Trajectory
+
         return Trajectory(self.pose, (0.0, 0.0, 0.0), self.duration_s)
 
 
@@ -92,6 +100,8 @@ class LimitsSpec(BaseModel):
 
     def solver_limits(self) -> SolverLimits:
         """The per-variant limits on solver steps and wall time [s], named as in the study file."""
+        from pm3rrr.study.systems.solver import SolverLimits
+
         return SolverLimits(self.max_solver_steps, self.max_wall_time_s, "limits.max_solver_steps",
                             "limits.max_wall_time_s")
 
@@ -100,14 +110,15 @@ class Gains(BaseModel):
     """Controller gains (paper section 8)."""
 
     model_config = _STRICT
-    c1: float = Field(50.0, gt=0, description="backstepping gain c1 [1/s]")
-    c2: float = Field(50.0, gt=0, description="backstepping gain c2 [1/s]")
-    k_f: float = Field(60.0, gt=0, description="sliding surface gain K_f")
-    h_p: float = Field(40.0, gt=0, description="observer gain H_p")
-    h_v: float = Field(400.0, gt=0, description="observer gain H_v")
-    eps1: float = Field(1e-3, gt=0, description="observer small parameter epsilon_1")
-    delta1: float = Field(1e-3, ge=0, description="switching gain Delta_1")
-    delta2: float = Field(0.05, gt=0, description="boundary layer Delta_2 of sat()")
+    # the fast-control gains act on the scaled fast subsystem (paper eq. 11): dimensionless
+    c1: float = unit_field(50.0, "backstepping gain c1 [1/s]", "1/s", gt=0, le=MAX_GAIN)
+    c2: float = unit_field(50.0, "backstepping gain c2 [1/s]", "1/s", gt=0, le=MAX_GAIN)
+    k_f: float = unit_field(60.0, "sliding surface gain K_f", "1", gt=0, le=MAX_GAIN)
+    h_p: float = unit_field(40.0, "observer gain H_p", "1", gt=0, le=MAX_GAIN)
+    h_v: float = unit_field(400.0, "observer gain H_v", "1", gt=0, le=MAX_GAIN)
+    eps1: float = unit_field(1e-3, "observer small parameter epsilon_1", "1", gt=0, le=MAX_GAIN)
+    delta1: float = unit_field(1e-3, "switching gain Delta_1", "1", ge=0, le=MAX_GAIN)
+    delta2: float = unit_field(0.05, "boundary layer Delta_2 of sat()", "1", gt=0, le=MAX_GAIN)
 
 
 def _plant_field(name: str) -> Any:
@@ -172,7 +183,7 @@ class ControllerSpec(BaseModel):
     observer: bool = Field(True, description="false: X_f2 from the plant's true mdot")
     switching: Literal["sat", "sign"] = "sat"
     stiffness_cancelling: bool = Field(True, description="keep the (J22)0 k~ X^f1 term of tau_f")
-    epsilon_sq_scale: float = Field(1.0, gt=0, description="epsilon^2 = scale / k_s")
+    epsilon_sq_scale: float = unit_field(1.0, "epsilon^2 = scale / k_s", "1", gt=0, le=1e6)
     model_mismatch: PlantMismatch = Field(default_factory=PlantMismatch,
                                           description="plant parameters the controller's model uses instead")
 
@@ -400,6 +411,8 @@ def parse_study(data: Any, path: Path | str = "<study>", check_path: bool = True
         study = Study.model_validate(data)
     except ValidationError as exc:
         raise StudyError(_format_validation(path, exc)) from None
+    from .pathcheck import PathError, check_trajectory_reachable  # the kinematics (CasADi), when checking
+
     try:
         if check_path:
             check_trajectory_reachable(study)

@@ -19,11 +19,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Iterator
 
+from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
+
 from .plan import PlannedRun, SweepPlan
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import error_row, run_task
 
-MAX_WORKERS = 256  # local worker processes at most
+MAX_WORKERS = MAX_SWEEP_WORKERS  # local worker processes at most
 CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler
 
 

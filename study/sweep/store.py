@@ -25,7 +25,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.output.read import ResultsError
+from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.output.files import write_parquet, atomic_write_bytes, package_versions
 from .task import RUN_COLUMNS, metric_names
 

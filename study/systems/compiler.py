@@ -144,7 +144,8 @@ def compile_system(system: System, params, check_state) -> CompileReport:
     try:
         lines = build_library(fn, tmp, "dynamics")
         lib = ca.external(fn.name(), str(tmp / "dynamics.so"))
-        args = (0.0, np.asarray(check_state, float), np.zeros(system.n_inputs), np.asarray(params, float))
+        args = (0.0, np.asarray(check_state, float), np.zeros(system.n_inputs), np.asarray(params, float),
+                np.zeros(system.n_memory))
         for got, want in zip(lib(*args), system.functions["dynamics"](*args)):
             got, want = np.asarray(got), np.asarray(want)
             if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):

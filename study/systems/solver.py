@@ -67,7 +67,7 @@ class SolverLimits:
 
 
 @dataclass
-class Trajectory:
+class Solution:
     """Samples on the output grid: ``t`` (n,) [s] and ``x`` (n, n_x)."""
 
     t: np.ndarray
@@ -97,7 +97,7 @@ def integrate(
     state_names: tuple[str, ...] | None = None,
     limits: SolverLimits | None = None,
     on_time: Callable[[float], None] | None = None,
-) -> Trajectory:
+) -> Solution:
     """Integrate x' = fun(t, x) on [0, t_stop] [s] with a stiff method and an exact Jacobian.
 
     Steps the scipy solver one step at a time (the same numerics as ``solve_ivp``),
@@ -148,4 +148,4 @@ def integrate(
     if on_time:
         on_time(solver.t)
     grid = np.asarray(t_eval, float) if t_eval is not None else np.asarray(times)
-    return Trajectory(grid, OdeSolution(times, pieces)(grid).T, stats)
+    return Solution(grid, OdeSolution(times, pieces)(grid).T, stats)

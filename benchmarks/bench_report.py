@@ -1,6 +1,6 @@
 """Benchmark (not a test): time the figures and the report of a results folder.
 
-    .venv/bin/python tests/bench_report.py [results/paper] [--repeat N]
+    .venv/bin/python benchmarks/bench_report.py [results/paper] [--repeat N]
 
 Prints the machine and its load (nproc, uptime), the import time of matplotlib and of the report
 module, then per figure the time to draw it and to encode it as PNG and as SVG (one process),

@@ -6,7 +6,7 @@ FMU's ``fmi2DoStep``, of the fmpy get/set calls around them, and, as the baselin
 monolithic run of the same variant (compiled closed loop) and its metric differences, and the
 same exchange through fmpy's convenience calls (the way before).
 
-    .venv/bin/python tests/bench_fmu_cosim.py [configs/paper.yaml] [--variant im] [--fmu-dir DIR]
+    .venv/bin/python benchmarks/bench_fmu_cosim.py [configs/paper.yaml] [--variant im] [--fmu-dir DIR]
 
 Without ``--fmu-dir`` the two FMUs are built first into a temporary folder (about a minute).
 """

@@ -1,6 +1,6 @@
 """Benchmark of `pm3rrr sweep`: runs per minute with 1 and 2 workers, per-run overhead, 1,000-run projection.
 
-Not collected by pytest. Run: ``.venv/bin/python tests/bench_sweep.py [RUNS]`` (default 8).
+Not collected by pytest. Run: ``.venv/bin/python benchmarks/bench_sweep.py [RUNS]`` (default 8).
 
 The same sweep (RUNS points of the paper's study, im only, im's K_f varied so that every run is
 distinct) runs three ways:

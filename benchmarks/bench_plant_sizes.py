@@ -1,7 +1,7 @@
 """Benchmark: size and build time of the plant's SX functions for each structure, against the paper's
 plant (1 mode, no foreshortening) in the same run.  Not collected by pytest; run it directly:
 
-    PM3RRR_CACHE_DIR=... python tests/bench_plant_sizes.py
+    PM3RRR_CACHE_DIR=... python benchmarks/bench_plant_sizes.py
 """
 from __future__ import annotations
 

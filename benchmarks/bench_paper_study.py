@@ -1,6 +1,6 @@
 """Benchmark (not a test): the paper study's solve phase, its baselines, and build-once-run-many.
 
-    .venv/bin/python tests/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e] [--fmu]
+    .venv/bin/python benchmarks/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e] [--fmu]
 
 Prints, in one run on this machine (so the ratios hold under its load):
 * the compile time of each variant's closed loop (``pm3rrr compile``; once, into the cache);
