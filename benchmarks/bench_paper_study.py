@@ -30,7 +30,6 @@ import numpy as np
 import pandas as pd
 
 from pm3rrr.study.run import batch, engine
-from pm3rrr.study.control.closedloop import initial_state
 from pm3rrr.study.model.kinematics import Kinematics
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.systems.solver import integrate
@@ -47,11 +46,11 @@ def machine() -> str:
 def _solve(study, spec, loop, jac=True):
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
 
-    y0 = initial_state(study, spec, kin, loop.xf1_measured_at)
+    y0 = loop.initial_state()
     sim = study.simulation
     traj = integrate(loop.derivative, loop.jacobian if jac else None, y0, sim.t_stop_s, t_eval=study.output_times(),
                      method=sim.method, rtol=sim.rtol, atol=engine.absolute_tolerances(study, loop.system))
-    return traj, engine.sample_timeseries(study, loop, kin, spec, traj.t, traj.x)
+    return traj, engine.sample_timeseries(loop, kin, spec, traj.t, traj.x)
 
 
 def _metric_diff(study, a: pd.DataFrame, b: pd.DataFrame) -> float:
@@ -100,20 +99,20 @@ def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
     import casadi as ca
     fn = loop._dynamics
     y, tau = ca.MX.sym("y", loop.system.n_states), ca.MX.sym("tau")
-    ode = ca.vertcat(fn(tau, y, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params))[0], 1.0)
+    ode = ca.vertcat(fn(tau, y, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params), ca.DM.zeros(0))[0], 1.0)
     grid = study.output_times()
     sim = study.simulation
     t0 = time.perf_counter()
     integ = ca.integrator("cv", "cvodes", {"x": ca.vertcat(y, tau), "ode": ode}, 0.0, grid,
                           {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3})
-    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
-    x0 = initial_state(study, spec, kin, loop.xf1_measured_at)
+    x0 = loop.initial_state()
     try:
         xs = np.array(integ(x0=np.r_[x0, 0.0])["xf"]).T[:, :-1]
     except RuntimeError as exc:
         return f"failed ({str(exc).splitlines()[0][:80]})"
     wall = time.perf_counter() - t0
-    frame = engine.sample_timeseries(study, loop, kin, spec, grid, xs)
+    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+    frame = engine.sample_timeseries(loop, kin, spec, grid, xs)
     return f"{wall:.2f} s (incl. setup), d metric {_metric_diff(study, frame, reference):.1e}"
 
 

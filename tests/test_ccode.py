@@ -12,7 +12,7 @@ from pm3rrr.study.systems.compiler import C_FLAGS
 from pm3rrr.study.model.parameters import PlantParameters
 from pm3rrr.study.model.plant import _plant_functions
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")
+pytestmark = [pytest.mark.gcc, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")]
 
 
 def _compiled(fn, tmp_path, chunk):
@@ -70,6 +70,18 @@ def test_sparse_outputs_and_stop_diff_keep_their_meaning(tmp_path):
     assert lib.sparsity_out(0) == fn.sparsity_out(0)
     for want, got in zip(fn([0.3, 0.5, 0.7]), lib([0.3, 0.5, 0.7])):
         np.testing.assert_array_equal(np.array(got), np.array(want))
+
+
+def test_stop_diff_of_a_slice_reads_the_sliced_elements(tmp_path):
+    """stop_diff of a slice expands to a call of an ``FS`` function that selects from the whole input (the
+    controllers' Newton start is stop_diff of the eta_guess slice of u): each copy reads its own element."""
+    u = ca.MX.sym("u", 6)
+    guess = ca.stop_diff(u[3:6], 1)
+    fn = ca.Function("sliced", [u], [ca.sin(u[0:3]) * guess + guess[::-1]]).expand()
+    assert "FS" in fn.get_function()
+    lib = _compiled(fn, tmp_path, 2)
+    for point in ([0.1, 0.2, 0.3, 4.0, 5.0, 6.0], [-1.0, 2.0, 0.5, 0.7, -0.2, 9.0]):
+        np.testing.assert_array_equal(np.array(lib(point)), np.array(fn(point)))
 
 
 def test_calls_of_written_functions_are_c_calls(tmp_path):

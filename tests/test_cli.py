@@ -111,6 +111,7 @@ def test_compare_markdown_and_a_bad_format(results_dir):
     assert bad.exit_code == 2 and "table, markdown, csv, json" in " ".join(bad.output.split())
 
 
+@pytest.mark.slow
 def test_the_console_script_exits_with_the_command_s_code_and_all_its_output(tmp_path):
     """`pm3rrr` leaves without the interpreter's teardown: the exit code and every line still arrive."""
     import subprocess

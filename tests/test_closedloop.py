@@ -20,6 +20,7 @@ def _state(study, loop, t):
     return y
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("variant", ["sp", "im"])
 def test_closed_loop_jacobian_matches_finite_differences(variant):
     study = load_study("configs/paper.yaml")

@@ -29,6 +29,7 @@ def _on_reference(plant, traj, t):
     return ref, theta, theta_dot
 
 
+@pytest.mark.slow
 def test_tau0_gives_the_designed_error_dynamics_on_the_rigid_plant(study, rigid):
     """Rigid plant + bs: e'' + (c1 + c2) e' + (c1 c2 + 1) e = 0 exactly."""
     hold_pose = np.array([0.1875, 0.10825317547305482, 0.0])
@@ -65,6 +66,7 @@ def test_h10_is_the_quasi_static_bending(study, plant, ctrl_model):
         np.testing.assert_allclose(out["manifold_curvature"], quasi_static, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_slow_motion_follows_the_manifold(study):
     """Under a slow move with damped links the plant's curvature sits on eps^2 h10."""
     slow = type(study).model_validate({

@@ -35,3 +35,11 @@ def test_docs_cover_what_a_reader_needs():
         assert equation in text["controllers.md"], equation
     for column in ("sample", "t_ns", "max_abs_run", "reason"):
         assert f"`{column}`" in text["results.md"], column
+
+
+def test_every_code_path_the_docs_name_exists():
+    """A module or folder a page names in backticks (`study/control/controller.py`, `fmu/c`) is there."""
+    path = re.compile(r"`((?:study|fmu|cli|tests|benchmarks|configs)/[A-Za-z0-9_./]*)`")
+    missing = [f"{page.relative_to(ROOT)}: {name}" for page in PAGES for name in path.findall(page.read_text("utf-8"))
+               if not (ROOT / name.rstrip("/")).exists() and "*" not in name]
+    assert missing == []

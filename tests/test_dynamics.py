@@ -37,6 +37,7 @@ def test_rhs_jacobians_match_finite_differences(plant, rng):
         np.testing.assert_allclose(dfdtau, fd_tau, rtol=1e-6, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_free_motion_conserves_energy(plant):
     x0 = bent_moving_state(plant)
     traj = simulate_open_loop(plant, lambda t: np.zeros(3), x0, 0.1, rtol=1e-10, atol=1e-12)
@@ -45,6 +46,7 @@ def test_free_motion_conserves_energy(plant):
     assert np.max(np.abs(energy - energy[0])) / energy[0] < 1e-7
 
 
+@pytest.mark.slow
 def test_energy_change_equals_motor_work(plant):
     def torque(t):
         return np.array([0.5 * np.sin(60 * t), -0.3 * np.cos(40 * t), 0.4 * t / 0.1])
@@ -57,6 +59,7 @@ def test_energy_change_equals_motor_work(plant):
     assert abs(gain - work) / abs(work) < 1e-6
 
 
+@pytest.mark.slow
 def test_damping_dissipates(params):
     damped = PlantModel(params.scaled(structural_damping_ratio=0.05, joint_friction_nm_s_per_rad=0.01))
     x0 = bent_moving_state(damped)
@@ -66,6 +69,7 @@ def test_damping_dissipates(params):
     assert energy[-1] < 0.9 * energy[0]
 
 
+@pytest.mark.slow
 def test_stiff_links_follow_the_rigid_model(params, rigid):
     """k_s x 1e6: the platform moves like the rigid model under the same torques."""
     stiff = PlantModel(params.scaled(stiffness_scale=1e6))

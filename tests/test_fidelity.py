@@ -66,6 +66,7 @@ def test_bad_plant_options_are_refused_naming_the_field():
         parse_study(data, "fidelity.yaml")
 
 
+@pytest.mark.slow
 def test_the_controller_reads_the_gauges_of_the_richer_plant():
     study = plant_study(parse_study(short_study()), parse_study(short_study()).plants[1])
     spec = study.controller("sp")
@@ -83,6 +84,7 @@ def test_the_controller_reads_the_gauges_of_the_richer_plant():
     assert np.abs(out["plant.m"] - x[3:6]).max() > 1e-3  # the second mode is in the measurement
 
 
+@pytest.mark.slow
 def test_run_fidelity_writes_a_folder_per_plant_and_the_summary(tmp_path):
     study = parse_study(short_study())
     outcome = run_fidelity(study, tmp_path / "out", report=False)
@@ -130,6 +132,8 @@ def test_cli_fidelity_refuses_an_unknown_plant(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
+@pytest.mark.fmu
 def test_plant_fmu_definition_exports_the_richer_plant():
     """The plant FMU's states come from the plant's table and its functions are the richer plant's (the C
     code is generated from these functions, as for the paper's plant)."""

@@ -19,6 +19,8 @@ from pm3rrr.study.report.drawing import write_figures
 from pm3rrr.study.report.figures import FIGURES, PALETTE, make_figures, variant_color
 from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
+pytestmark = [pytest.mark.slow]
+
 
 @pytest.fixture(scope="module")
 def results_dir(tmp_path_factory):

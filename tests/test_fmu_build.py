@@ -1,6 +1,7 @@
 """FMU packaging: fmpy validation, modelDescription contents, self-contained sources."""
 from __future__ import annotations
 
+import pytest
 import subprocess
 import zipfile
 
@@ -12,6 +13,8 @@ from fmu_support import TEST_VARIANT, fmu, fmu_dir, study
 
 from pm3rrr.fmu.cosim import start
 from pm3rrr.study.model.parameters import vector_names
+
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
 
 
 def test_fmpy_validation_reports_no_problems():

@@ -6,6 +6,8 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 runner = CliRunner()
 STUDY = "configs/paper.yaml"
 

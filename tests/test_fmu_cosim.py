@@ -11,6 +11,8 @@ from pm3rrr.fmu.cosim import cosimulate
 from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.output.metrics import study_metrics
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 
 @pytest.fixture(scope="module")
 def short_study():

@@ -19,6 +19,8 @@ from pm3rrr.fmu.study_fmus import home_sensor_values
 from pm3rrr.study.control.controller import controller_system
 from pm3rrr.study.model.plant import PlantModel
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 SMALL_FMUS = ["plant", *SMALL_VARIANTS, *(f"closedloop_{v}" for v in SMALL_VARIANTS)]
 
 

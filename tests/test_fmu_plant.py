@@ -8,6 +8,8 @@ from fmu_support import fmu, fmu_dir, study
 from pm3rrr.fmu.check import TorqueProfile, open_loop_check, python_open_loop
 from pm3rrr.fmu.cosim import open_loop_cs, open_loop_me
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 T_STOP_S = 0.02
 TORQUE = TorqueProfile(hold_s=1e-3)
 

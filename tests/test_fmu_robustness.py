@@ -14,6 +14,8 @@ from fmu_support import TEST_VARIANT, LogCapture, fmu, fmu_dir
 
 from pm3rrr.fmu.cosim import TORQUES, start
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 POSE = ["pose_x", "pose_y", "pose_phi", "theta_dot[1]", "m[2]"]
 
 

@@ -50,6 +50,7 @@ def test_elbow_moves_inward_by_half_the_integral_of_the_slope_squared(params):
             assert abs(chord - expected) < 1e-15 + l1**5 * m**4 / 100  # the next order is O(l1^5 m^4)
 
 
+@pytest.mark.slow
 def test_free_motion_conserves_energy_with_foreshortening(rich):
     x0 = moving_state(rich)
     traj = simulate_open_loop(rich, lambda t: np.zeros(3), x0, 0.01, rtol=1e-10, atol=1e-12, method="LSODA")
@@ -71,6 +72,7 @@ def test_energy_change_equals_motor_work_with_foreshortening(rich):
     assert abs(gain - work) / abs(work) < 1e-6
 
 
+@pytest.mark.slow
 def test_damping_of_every_mode_dissipates():
     damped = PlantModel(RICH.scaled(structural_damping_ratio=0.05))
     traj = simulate_open_loop(damped, lambda t: np.zeros(3), moving_state(damped), 0.01, rtol=1e-9, atol=1e-12,
@@ -106,6 +108,7 @@ def test_small_amplitudes_follow_the_linear_model(rich, rng):
         assert departures[0] / departures[1] == pytest.approx(10.0, rel=0.1)  # first order in e, relatively
 
 
+@pytest.mark.slow
 def test_foreshortening_effect_grows_with_the_square_of_the_amplitude(rich, flat):
     """Under torques scaled by s, the platform's motion with and without foreshortening differs by O(s^2)."""
     diffs, sizes = [], []

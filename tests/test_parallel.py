@@ -9,6 +9,8 @@ from pm3rrr.study.run.batch import run_study
 
 from fmu_support import short_study
 
+pytestmark = [pytest.mark.slow]
+
 
 def test_parallel_runs_equal_sequential_ones_in_the_study_order():
     study = short_study()  # to the end of the move

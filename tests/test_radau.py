@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-pytestmark = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")
+pytestmark = [pytest.mark.gcc, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")]
 
 C_DIR = Path(__file__).resolve().parents[1] / "fmu" / "c"
 

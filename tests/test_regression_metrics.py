@@ -16,6 +16,8 @@ from pm3rrr.study.run.batch import run_study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.spec.study import load_study
 
+pytestmark = [pytest.mark.slow]
+
 DATA = Path(__file__).parent / "data"
 KEYS = ["variant", "signal", "metric", "direction"]
 

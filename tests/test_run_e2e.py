@@ -20,6 +20,8 @@ from pm3rrr.study.output.write import write_results
 from pm3rrr.study.systems.solver import SolverFailure, integrate
 from pm3rrr.study.spec.study import load_study
 
+pytestmark = [pytest.mark.slow]
+
 runner = CliRunner()
 VARIANTS = ["bs", "sp", "im"]
 

@@ -19,6 +19,8 @@ from pm3rrr.study.sweep.runner import dask_client, run_sweep
 from pm3rrr.study.sweep.store import current_table, read_manifest, read_runs
 from pm3rrr.study.sweep.task import metric_column, metric_names
 
+pytestmark = [pytest.mark.slow, pytest.mark.dask]
+
 runner = CliRunner()
 SHORT = {"name": "grid", "trajectory": {"kind": "poly9", "duration_s": 0.06},
          "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001}, "limits": {"max_wall_time_s": 60}}

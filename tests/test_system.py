@@ -99,6 +99,7 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
     assert len([d for d in tmp_path.iterdir() if d.name.startswith("toy-")]) == 2
 
 
+@pytest.mark.gcc
 def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(compiler, "_LIBRARIES", {})
@@ -127,3 +128,29 @@ def test_compile_command_checks_its_variants_before_work():
     result = CliRunner().invoke(app, ["compile", "configs/paper.yaml", "--variant", "nope"])
     assert result.exit_code == 2
     assert "--variant 'nope' is not a controller" in result.output and "Fix: use one of" in result.output
+
+
+@pytest.mark.slow
+@pytest.mark.gcc
+@pytest.mark.parametrize("modes", [1, 2, 3, 4])
+@pytest.mark.parametrize("foreshortening", [False, True])
+def test_compile_works_for_every_plant_the_loader_accepts(tmp_path, monkeypatch, modes, foreshortening):
+    """`pm3rrr compile` on any plant structure: the check state is made for the loop's own states (it
+    was a fixed 18-vector), and the library agrees with the interpreted loop there and elsewhere."""
+    from pm3rrr.study.control.closedloop import closed_loop_system
+    from pm3rrr.study.run.batch import check_state, compile_study
+    from pm3rrr.study.spec.study import load_study
+
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    paper = load_study("configs/paper.yaml")
+    study = paper.model_copy(update={"plant": paper.plant.scaled(modes_per_link=modes, foreshortening=foreshortening)})
+    (report,) = compile_study(study, ["bs"])
+    assert report.c_lines > 0 and not report.already
+    loop = closed_loop_system(study, study.controller("bs"))
+    assert loop.system.n_states == (6 + 6 * modes) + 6 and compiler.is_compiled(loop.system)  # plant, observer
+    loaded = compiler.load_functions(loop.system)
+    x = check_state(loop) * 1.01
+    args = (0.03, x, np.zeros(loop.system.n_inputs), loop.values, [])
+    for got, want in zip(loaded.functions["dynamics"](*args), loop.system.functions["dynamics"](*args)):
+        np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-12, atol=1e-12)

@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 DEFAULT_CHUNK = 400
 
@@ -82,6 +83,25 @@ def _sparsity(sp: ca.Sparsity) -> list[int]:
     return [sp.size1(), sp.size2(), *sp.colind(), *sp.row()]
 
 
+def _only_function(fn: ca.Function) -> ca.Function:
+    """The one function ``fn`` calls (asking each call for it costs a copy of the whole expression)."""
+    return fn.get_function(fn.get_function()[0])
+
+
+def _stop_diff_sources(fs: ca.Function) -> list[int]:
+    """For each output element of a stop_diff function ``FS`` (its value is a selection of its input,
+    e.g. stop_diff of a slice), the input element it holds; refused if it is anything else."""
+    n_in = fs.nnz_in(0)
+    probe = np.arange(1.0, n_in + 1.0)
+    picked = np.array(fs(probe)).ravel()
+    index = np.rint(picked).astype(int) - 1
+    again = np.array(fs(probe * 0.37 + 11.0)).ravel()
+    if fs.n_in() != 1 or fs.n_out() != 1 or np.any(index < 0) or np.any(index >= n_in) or \
+            not np.array_equal(again, probe[index] * 0.37 + 11.0):
+        raise UnsupportedOperation(f"stop_diff function {fs} is not a selection of its input")
+    return index.tolist()
+
+
 def function_source(fn: ca.Function, name: str | None = None, chunk: int = DEFAULT_CHUNK) -> str:
     """C source of the SX function ``fn`` with CasADi's external interface under ``name``."""
     return "\n".join(function_sources(fn, name, chunk, files=1))
@@ -96,7 +116,7 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
     name = name or fn.name()
     # a call of another function is a C call of it by name (it must be linked into the same
     # library); stop_diff ("FS") is the identity in value
-    calls = fn.instructions_sx() if set(fn.get_function()) - {"FS"} else None
+    calls = fn.instructions_sx() if len(fn.get_function()) > 1 else None
     # virtual instructions (op, operand values, data); a value is the index of its instruction.
     # CasADi's work slots are reused, so operands are resolved to values in program order
     ops: list[int] = []
@@ -107,10 +127,10 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
         op, ins, outs = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
         if op == ca.OP_CALL:
             sources = [current[w] for w in ins]
-            callee = calls[k].which_function() if calls is not None else None
-            if callee is None or callee.name() == "FS":  # stop_diff: one copy per output
-                for w, v in zip(outs, sources):
-                    ops.append(ca.OP_ASSIGN), operands.append([v]), data.append(None)
+            callee = calls[k].which_function() if calls is not None else _only_function(fn)
+            if callee.name() == "FS":  # stop_diff: a copy of the input element behind each output
+                for w, j in zip(outs, _stop_diff_sources(callee)):
+                    ops.append(ca.OP_ASSIGN), operands.append([sources[j]]), data.append(None)
                     current[w] = len(ops) - 1
                 continue
             call = _Call(callee, [])
