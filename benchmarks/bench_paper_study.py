@@ -69,6 +69,7 @@ def per_variant(study, path, repeat: int, cvodes: bool) -> None:
         for _ in range(repeat):
             traj, frame = _solve(study, spec, loop)
             best = traj.stats if best is None or traj.stats.wall_time_s < best.wall_time_s else best
+        assert best is not None
         compiled_s = min(_solve(study, spec, fast)[0].stats.wall_time_s for _ in range(repeat))
         y = np.r_[study.trajectory.build().start, np.zeros(15)]
         rhs_us = [_time(lambda: lp.derivative(0.03, y), 200) * 1e6 for lp in (loop, fast)]

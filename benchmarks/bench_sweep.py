@@ -54,7 +54,7 @@ def _on_cluster(plan, workers: int, folder: Path) -> dict:
         builds = client.run(_warm, plan.base)
         warm = time.perf_counter() - started - up
         t0 = time.perf_counter()
-        rows = []
+        rows: list[dict] = []
         outcome = run_sweep(plan, folder / f"w{workers}", scheduler=info.address, on_result=rows.append)
         wall = time.perf_counter() - t0
     inside = sum(r["run_time_s"] for r in rows)

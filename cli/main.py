@@ -78,17 +78,20 @@ def entry() -> None:
     The teardown frees the run's objects one by one (CasADi's functions, pandas, scipy: 0.3-0.6 s)
     after every file has been written and closed.  Where a thread or a child process is still
     running, the usual exit waits for it instead."""
+    status: str | int | None
     try:
         app()
-        code = 0
+        status = 0
     except SystemExit as done:
-        code = done.code
+        status = done.code
     if threading.active_count() > 1 or multiprocessing.active_children():
-        sys.exit(code)
-    if not isinstance(code, int):  # None is success; a message is printed and is a failure
-        if code is not None:
-            print(code, file=sys.stderr)
-        code = 0 if code is None else 1
+        sys.exit(status)
+    if isinstance(status, int):
+        code = status
+    else:  # None is success; a message is printed and is a failure
+        if status is not None:
+            print(status, file=sys.stderr)
+        code = 0 if status is None else 1
     logging.shutdown()
     sys.stdout.flush()
     sys.stderr.flush()

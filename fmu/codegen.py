@@ -89,7 +89,7 @@ def config_header(defn: FmuDefinition, guid: str) -> str:
         f"#define MODEL_DIRDER_HEADER {_c_string(defn.identifier + '_dirder.h')}", "",
     ]
     text = "\n".join(lines) + "\n"
-    text += _c_array("double", "PARAMETER_START", [_c_double(v.start) for v in params])
+    text += _c_array("double", "PARAMETER_START", [_c_double(v.start or 0.0) for v in params])
     text += _c_array("double", "PARAMETER_MIN", [_c_double(v.minimum) for v in params])
     text += _c_array("double", "PARAMETER_MAX", [_c_double(v.maximum) for v in params])
     text += _c_array("int", "PARAMETER_TUNABLE", [str(int(v.tunable)) for v in params])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from ctypes import POINTER, c_double
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +50,7 @@ class Fmu:
 
     path: Path
     unzipdir: str
-    description: object
+    description: Any  # fmpy's ModelDescription
     refs: dict[str, int]
 
     @classmethod
@@ -88,10 +89,12 @@ def _callbacks(logger) -> fmi2CallbackFunctions:
 
 
 def start(inst, t_stop: float, inputs: dict[str, float] | None = None, fmu: Fmu | None = None) -> None:
-    """setupExperiment, initialization mode (setting ``inputs``), exit initialization."""
+    """setupExperiment, initialization mode (setting ``inputs``, variables of ``fmu``), exit initialization."""
     inst.setupExperiment(startTime=0.0, stopTime=t_stop)
     inst.enterInitializationMode()
     if inputs:
+        if fmu is None:
+            raise ValueError("start: setting inputs needs the FMU whose variables they are")
         inst.setReal(fmu.vrs(list(inputs)), list(inputs.values()))
     inst.exitInitializationMode()
 

@@ -10,6 +10,7 @@ options, and DNV's libcosim (libcosimpy), against the monolithic engine.
 from __future__ import annotations
 
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,7 @@ def default_simulation(path: Path) -> dict:
 
     md = read_model_description(str(path))
     stop = float(md.defaultExperiment.stopTime)
-    row = {"fmu": Path(path).name, "importer": "fmpy.simulate_fmu (defaults)", "started": False, "finished": False,
+    row: dict[str, Any] = {"fmu": Path(path).name, "importer": "fmpy.simulate_fmu (defaults)", "started": False, "finished": False,
            "samples": 0, "t_end_s": np.nan, "error": ""}
     wall = time.perf_counter()
     try:

@@ -64,7 +64,7 @@ def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str
     observer = CosimObserver.create_last_value()
     execution.add_observer(observer=observer)
     n = int(round(t_stop / step_s))
-    rows = {name: [] for name in record}
+    rows: dict[str, list] = {name: [] for name in record}
     times = []
     for k in range(1, n + 1):
         if not execution.step():

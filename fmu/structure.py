@@ -82,11 +82,11 @@ def dependencies(defn: FmuDefinition) -> Dependencies:
     p_idx = [lay["parameters"] + k + 1 for k in range(n_model)]
 
     def combine(out: int, blocks) -> list[list[int]]:
-        rows = None
+        rows: list[list[int]] | None = None
         for arg, idx in blocks:
             part = [[idx[c] for c in r] for r in _rows(f.sparsity_jac(arg, out))]
             rows = part if rows is None else [a + b for a, b in zip(rows, part)]
-        return [sorted(r) for r in rows]
+        return [sorted(r) for r in rows or []]
 
     outputs = combine(0, ((1, x_idx), (2, u_idx)))
     derivatives = combine(1, ((1, x_idx), (2, u_idx)))

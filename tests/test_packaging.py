@@ -32,7 +32,7 @@ def _imports(name: str, path: Path) -> set[str]:
             if node.level:
                 base = package[:len(package) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
-            elif (node.module or "").startswith("pm3rrr."):
+            elif node.module is not None and node.module.startswith("pm3rrr."):
                 target = node.module[len("pm3rrr."):]
             else:
                 continue

@@ -102,7 +102,8 @@ def metrics(results_dir):
 
 def markdown_tables(text: str) -> dict[str, list[list[str]]]:
     """'### title' -> rows of cells (header first, the --- rule dropped)."""
-    out, title = {}, None
+    out: dict[str, list[list[str]]] = {}
+    title = None
     for line in text.splitlines():
         if line.startswith("### "):
             title = line[4:]

@@ -152,7 +152,7 @@ class ControllerModel:
 
     def epsilon_derivatives(self, eta, eta_dot, params=None) -> dict[str, np.ndarray]:
         """The full 3x3 matrices df1/dm|0, df1/dmdot|0, df2/dmdot|0 (numeric; for checks)."""
-        cols = {"df1_dm": [], "df1_dmdot": [], "df2_dmdot": []}
+        cols: dict[str, list] = {"df1_dm": [], "df1_dmdot": [], "df2_dmdot": []}
         for k in range(3):
             e = np.eye(3)[k]
             by_h = self.first_order(eta, eta_dot, e, np.zeros(3), params)

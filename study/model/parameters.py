@@ -169,8 +169,11 @@ def field_signals(model: type[BaseModel], field_name: str, name: str | None = No
     """The entries of a pydantic field as parameter signals: its description, unit and bounds (one
     per entry of a tuple field, named ``name[k]``; the bounds of a tuple are its items')."""
     info = model.model_fields[field_name]
-    unit = (info.json_schema_extra or {}).get("unit", "1")
-    text = info.description if description is None else description
+    extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+    unit = extra.get("unit", "1")
+    if not isinstance(unit, (str, list)):
+        raise TypeError(f"{model.__name__}.{field_name}: its unit must be a string or a list of strings")
+    text = (info.description or field_name) if description is None else description
     name = name or field_name
     if typing.get_origin(info.annotation) is not tuple:
         low, high = _bounds(info.metadata)
@@ -179,7 +182,8 @@ def field_signals(model: type[BaseModel], field_name: str, name: str | None = No
         return (Signal(name, unit, text, typical, low, high, variability),)
     default = info.default if isinstance(info.default, tuple) else None
     names = [f"{name}[{k + 1}]" for k in range(len(typing.get_args(info.annotation)))]
-    return tuple_signals(info.annotation, names, unit, text, default, variability)
+    return tuple_signals(info.annotation, names, unit if isinstance(unit, str) else [str(u) for u in unit], text,
+                         default, variability)
 
 
 def tuple_signals(annotation, names: list[str], unit: str | typing.Sequence[str], description: str,
@@ -214,6 +218,10 @@ def _point(x, y):
     return ca.vertcat(x, y)
 
 
+#: a number, or a CasADi expression of a symbolic parameter vector
+Scalar = Any
+
+
 @dataclass(frozen=True)
 class DerivedPlant:
     """Quantities computed from the plant parameters (SPEC 1 and 2.2).
@@ -226,26 +234,26 @@ class DerivedPlant:
 
     base_joints_m: list  # three (2,) A_i
     platform_joints_m: list  # three (2,) c_i in the platform frame
-    platform_radius_m: object
-    l1_m: object
-    l2_m: object
-    section_thickness_m: object
-    area_moment_m4: object  # I = b t^3 / 12
-    link_stiffness_nm3: object  # k_s = E I l1 / 3
-    tip_shape_m2: object  # phi_l = psi(l1) = l1^2 / 3 (tip deflection per unit root curvature)
-    mass_per_length_kg_m: object  # mu1 = rho b t
-    shape_moment_s1: object  # S1 = int s psi ds = 11 l1^4 / 120
-    shape_moment_s2: object  # S2 = int psi^2 ds = 11 l1^5 / 420
-    active_mass_kg: object
-    passive_mass_kg: object
-    hub_inertia_kg_m2: object  # J_h = i_g^2 J_mg (reflected to the reducer output)
-    platform_mass_kg: object
-    platform_inertia_kg_m2: object
-    joint_friction_nm_s_per_rad: object
-    curvature_damping: object  # c_s = 2 zeta_s sqrt(k_s mu1 S2)
-    epsilon: object  # epsilon = 1/sqrt(k_s) (paper eq. 2, k_s in SI)
+    platform_radius_m: Scalar
+    l1_m: Scalar
+    l2_m: Scalar
+    section_thickness_m: Scalar
+    area_moment_m4: Scalar  # I = b t^3 / 12
+    link_stiffness_nm3: Scalar  # k_s = E I l1 / 3
+    tip_shape_m2: Scalar  # phi_l = psi(l1) = l1^2 / 3 (tip deflection per unit root curvature)
+    mass_per_length_kg_m: Scalar  # mu1 = rho b t
+    shape_moment_s1: Scalar  # S1 = int s psi ds = 11 l1^4 / 120
+    shape_moment_s2: Scalar  # S2 = int psi^2 ds = 11 l1^5 / 420
+    active_mass_kg: Scalar
+    passive_mass_kg: Scalar
+    hub_inertia_kg_m2: Scalar  # J_h = i_g^2 J_mg (reflected to the reducer output)
+    platform_mass_kg: Scalar
+    platform_inertia_kg_m2: Scalar
+    joint_friction_nm_s_per_rad: Scalar
+    curvature_damping: Scalar  # c_s = 2 zeta_s sqrt(k_s mu1 S2)
+    epsilon: Scalar  # epsilon = 1/sqrt(k_s) (paper eq. 2, k_s in SI)
     sigma: list
-    home_pose: object  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
+    home_pose: Scalar  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
 
     @classmethod
     def from_parameters(cls, p: PlantParameters) -> "DerivedPlant":

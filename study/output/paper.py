@@ -121,8 +121,8 @@ def paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
     if {"bs", "sp", "im"} <= have:
         for kind, paper_vals in PAPER_MEAN_ELASTIC.items():
             ours = {v: metric_value(values, v, "elastic", "mean", kind) for v in ("bs", "sp", "im")}
-            paper_order = sorted(paper_vals, key=paper_vals.get)
-            our_order = sorted(ours, key=ours.get)
+            paper_order = sorted(paper_vals, key=lambda v: paper_vals[v])
+            our_order = sorted(ours, key=lambda v: ours[v])
             nc = ""
             if "im_nc" in have:
                 nc = f"; our im_nc: {_fmt_mean(metric_value(values, 'im_nc', 'elastic', 'mean', kind), kind)}"

@@ -73,6 +73,8 @@ class Results:
 
     def frame(self, variant: str) -> pd.DataFrame:
         if variant not in self._frames:
+            if self.timeseries is None:
+                raise ResultsError(f"{self.directory}: the time series was not read; {FIX}")
             sel = self.timeseries[self.timeseries["variant"] == variant]
             self._frames[variant] = sel.sort_values("t_s")
         return self._frames[variant]

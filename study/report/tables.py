@@ -99,7 +99,6 @@ def compare_tables(results: Results) -> dict[str, pd.DataFrame]:
 def comparison_markdown(results: Results) -> str:
     """The whole `pm3rrr compare` output as markdown."""
     manifest = results.manifest
-    order = list(manifest["variants"])
     parts = [f"# {manifest['study']}: metrics and comparisons", "",
              f"Study hash `{manifest['study_hash']}`; t_d = {manifest['t_d_s']} s, t_stop = {manifest['t_stop_s']} s. "
              "Translations in mm, rotations in rad; reductions in % ((baseline - better) / baseline).", ""]

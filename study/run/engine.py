@@ -60,9 +60,9 @@ class _BufferedCall:
         self._shape = fn.size_out(0)
         self._buffer, self._evaluate = fn.buffer()
         for i, arr in enumerate(self._inputs):
-            self._buffer.set_arg(i, memoryview(arr))
+            self._buffer.set_arg(i, memoryview(arr))  # type: ignore[arg-type]  # numpy arrays are buffers
         for i, arr in enumerate(self._outputs):
-            self._buffer.set_res(i, memoryview(arr))
+            self._buffer.set_res(i, memoryview(arr))  # type: ignore[arg-type]
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         self._t[0] = t

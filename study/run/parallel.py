@@ -32,8 +32,10 @@ def _init(events) -> None:
 
 
 def _run(study: Study, name: str):
-    _events.put((name, "start", None))
-    return run_variant(study, study.controller(name), on_time=lambda t: _events.put((name, "time", t)))
+    events = _events
+    assert events is not None, "a worker of run_in_processes has its progress queue"
+    events.put((name, "start", None))
+    return run_variant(study, study.controller(name), on_time=lambda t: events.put((name, "time", t)))
 
 
 def _stop_children(others: set) -> None:

@@ -11,6 +11,7 @@ import hashlib
 import json
 import math
 from pathlib import Path
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
@@ -160,7 +161,7 @@ class _Mismatch(BaseModel):
 
 
 #: Plant parameters a controller's model may use instead of the plant's (same names, same bounds).
-PlantMismatch = create_model(
+PlantMismatch = create_model(  # type: ignore[call-overload]  # fields built from PlantParameters
     "PlantMismatch", __base__=_Mismatch, __doc__="plant parameters the controller's model uses instead",
     **{name: (_plant_field(name) | None, Field(None, description=PlantParameters.model_fields[name].description))
        for name in PLANT_FIELDS},
@@ -368,7 +369,7 @@ _FIXES = {
 _SELF_EXPLAINED = ("study_rule", "not_for_kind")  # the message already names the field and the fix
 
 
-def _format_error(err: dict, prefix: tuple = ()) -> str:
+def _format_error(err: Mapping[str, Any], prefix: tuple = ()) -> str:
     field = ".".join(str(p) for p in (*prefix, *err["loc"])) or "(top level)"
     if err["type"] in _SELF_EXPLAINED:
         return f"  {err['msg']}." if not err["loc"] else f"  {field}: {err['msg']}."

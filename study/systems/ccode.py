@@ -123,6 +123,14 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
     operands: list[list[int]] = []
     data: list = []
     current: dict[int, int] = {}
+
+    def emit(op: int, sources: list[int], datum=None) -> int:
+        """Append a virtual instruction; returns its value (index)."""
+        ops.append(op)
+        operands.append(sources)
+        data.append(datum)
+        return len(ops) - 1
+
     for k in range(fn.n_instructions()):
         op, ins, outs = fn.instruction_id(k), fn.instruction_input(k), fn.instruction_output(k)
         if op == ca.OP_CALL:
@@ -130,29 +138,26 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
             callee = calls[k].which_function() if calls is not None else _only_function(fn)
             if callee.name() == "FS":  # stop_diff: a copy of the input element behind each output
                 for w, j in zip(outs, _stop_diff_sources(callee)):
-                    ops.append(ca.OP_ASSIGN), operands.append([sources[j]]), data.append(None)
-                    current[w] = len(ops) - 1
+                    current[w] = emit(ca.OP_ASSIGN, [sources[j]])
                 continue
             call = _Call(callee, [])
-            ops.append(op), operands.append(sources), data.append(call)
+            emit(op, sources, call)
             for j, w in enumerate(outs):
                 if w >= 0:  # an unused output has no work element
-                    ops.append(_RESULT), operands.append([]), data.append(None)
-                    current[w] = len(ops) - 1
-                    call.results.append((j, len(ops) - 1))
+                    current[w] = emit(_RESULT, [])
+                    call.results.append((j, current[w]))
             continue
         if op == ca.OP_OUTPUT:
-            ops.append(op), operands.append([current[ins[0]]]), data.append(tuple(outs))
+            emit(op, [current[ins[0]]], tuple(outs))
             continue
         if op == ca.OP_INPUT:
-            ops.append(op), operands.append([]), data.append(tuple(ins))
+            current[outs[0]] = emit(op, [], tuple(ins))
         elif op == ca.OP_CONST:
-            ops.append(op), operands.append([]), data.append(float(fn.instruction_constant(k)))
+            current[outs[0]] = emit(op, [], float(fn.instruction_constant(k)))
         elif op in _FORMATS:
-            ops.append(op), operands.append([current[w] for w in ins[:_FORMATS[op][0]]]), data.append(None)
+            current[outs[0]] = emit(op, [current[w] for w in ins[:_FORMATS[op][0]]])
         else:
             raise UnsupportedOperation(f"{fn.name()}: SX operation {op} has no C form here")
-        current[outs[0]] = len(ops) - 1
     n = len(ops)
     last_use = [-1] * n
     for k in range(n):

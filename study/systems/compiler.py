@@ -108,9 +108,9 @@ def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = 
     removed afterwards."""
     if not compiler_available():
         raise CompileError(f"no C compiler ({COMPILER}) on PATH; install gcc to compile")
-    units = function_sources(fn, chunk=chunk, files=units or os.cpu_count() or 1)
-    sources = [folder / f"{stem}_{k}.c" for k in range(len(units))]
-    for path, text in zip(sources, units):
+    texts = function_sources(fn, chunk=chunk, files=units or os.cpu_count() or 1)
+    sources = [folder / f"{stem}_{k}.c" for k in range(len(texts))]
+    for path, text in zip(sources, texts):
         path.write_text(text)
     jobs = [subprocess.Popen([COMPILER, *C_FLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for src in sources]
@@ -124,7 +124,7 @@ def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = 
         src.with_suffix(".o").unlink(missing_ok=True)
     if errors:
         raise CompileError(f"{COMPILER} failed: {errors[0].strip()[:300]}")
-    return sum(text.count("\n") for text in units)
+    return sum(text.count("\n") for text in texts)
 
 
 def compile_system(system: System, params, check_state) -> CompileReport:

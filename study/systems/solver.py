@@ -138,7 +138,7 @@ def integrate(
     wall = time.perf_counter() - start
     success = problem is None
     stats = SolverStats(method, len(pieces), int(solver.nfev), int(solver.njev), int(solver.nlu), wall, success,
-                        "The solver successfully reached the end of the integration interval." if success
+                        "The solver successfully reached the end of the integration interval." if problem is None
                         else problem)
     if not success:
         bad = [] if limited else _largest_states(solver.y, atol, state_names)

@@ -394,8 +394,15 @@ class _Layout:
     u: dict[tuple[str, str], slice]
 
 
+def _composition(composite: System) -> tuple[dict[str, System], dict[str, str]]:
+    """The parts and wires of a composite (a system made by :func:`connect`)."""
+    if composite.parts is None or composite.wires is None:
+        raise ValueError(f"system {composite.name} is not a composite of parts")
+    return composite.parts, composite.wires
+
+
 def _layout(composite: System) -> _Layout:
-    parts = composite.parts
+    parts, _ = _composition(composite)
     out = _Layout({}, {}, {}, {}, {})
     kx = kd = kp = ky = 0
     for part, s in parts.items():
@@ -423,8 +430,9 @@ def _scatter(system: System, ports: tuple[str, ...], values, kind) -> object:
 
 
 def _wired_outputs(composite: System) -> dict[str, tuple[str, ...]]:
-    return {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in composite.wires.values()
-                                      if src.split(".", 1)[0] == part)) for part in composite.parts}
+    parts, wires = _composition(composite)
+    return {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values()
+                                      if src.split(".", 1)[0] == part)) for part in parts}
 
 
 def _evaluate_parts(composite: System, order: list[str], functions: dict[str, dict], args: tuple, kind,
@@ -434,9 +442,12 @@ def _evaluate_parts(composite: System, order: list[str], functions: dict[str, di
     feedthrough only where wired, and each part's xdot alone (the solver's right-hand side needs no
     ground-truth outputs)."""
     t, x, u, p, d = args
-    systems, wires, lay = composite.parts, composite.wires, _layout(composite)
+    (systems, wires), lay = _composition(composite), _layout(composite)
     wired = _wired_outputs(composite)
-    y_of, u_of, xdot_of, d_next = {}, {}, {}, {}
+    y_of: dict = {}
+    u_of: dict = {}
+    xdot_of: dict = {}
+    d_next: dict = {}
 
     def inputs_of(part, signals):
         pieces = []
@@ -477,7 +488,7 @@ def _evaluate_parts(composite: System, order: list[str], functions: dict[str, di
 
 
 def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
-    systems = composite.parts
+    systems, wires = _composition(composite)
     functions = {q: s.functions for q, s in systems.items()}
     args = system_symbols(composite, ca.MX)
     t, x, u, p, d = args
@@ -509,7 +520,7 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
     def chained(part, signals, zero_width, external_block):
         pieces = []
         for port in systems[part].inputs:
-            src = composite.wires.get(f"{part}.{port.name}")
+            src = wires.get(f"{part}.{port.name}")
             if src is None:
                 pieces.append(external_block(ext[(part, port.name)], port.size))
             else:
@@ -546,11 +557,12 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
 
 def _compose_flat(composite: System) -> dict[str, ca.Function]:
     """The composite's dynamics (and update) as one SX function of its parts' flat functions."""
-    order = _evaluation_order(composite.parts, composite.wires)
-    functions = {q: flat_functions(s) for q, s in composite.parts.items()}  # no "outputs": read by dynamics
+    systems, wires = _composition(composite)
+    order = _evaluation_order(systems, wires)
+    functions = {q: flat_functions(s) for q, s in systems.items()}  # no "outputs": read by dynamics
     args = system_symbols(composite, ca.SX)
     y_of, _, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.SX, restricted=False)
-    parts = list(composite.parts)
+    parts = list(systems)
     xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
     out = {"dynamics": ca.Function(f"{composite.name}_flat_dynamics", list(args), [xdot, y], list(ARGUMENTS),
                                    ["xdot", "y"], {"cse": True})}
@@ -562,8 +574,8 @@ def _compose_flat(composite: System) -> dict[str, ca.Function]:
 
 
 def _composite_rule(composite: System, order: list[str]):
-    systems, lay = composite.parts, _layout(composite)
-    first = [q for q in order if systems[q].initial is None or not systems[q].initial.reads_outputs]
+    (systems, _), lay = _composition(composite), _layout(composite)
+    first = [q for q, rule in ((q, systems[q].initial) for q in order) if rule is None or not rule.reads_outputs]
     start_order = first + [q for q in order if q not in first]
 
     def rule(t, p, evaluate):
