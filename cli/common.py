@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import signal
 import traceback
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from typer.core import TyperGroup
 from pm3rrr.study.output.outdir import OutputError
 from pm3rrr.study.output.read import ResultsError
 from pm3rrr.study.spec.study import Study, StudyError, load_study
+from pm3rrr.study.systems.cache import CacheWarning
 
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # never break file paths
@@ -52,11 +54,20 @@ def _message_and_code(exc: BaseException) -> tuple[str, int]:
             "`pm3rrr --debug ...` for the traceback and report it"), EXIT_FAILED
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """pm3rrr's own warnings as one line ``warning: ...`` (no source path); others as Python shows them."""
+    if issubclass(category, CacheWarning):
+        err_console.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False)
+    else:
+        _default(message, category, filename, lineno, file, line)
+
+
 class GuardedGroup(TyperGroup):
     """A command group that prints every error as a message with an exit code, never a traceback
     (unless ``--debug``)."""
 
     def invoke(self, ctx: typer.Context):
+        warnings.showwarning = _show_warning
         try:
             return super().invoke(ctx)
         except (typer.Exit, typer.Abort, typer.TyperException):  # typer's own exits and usage errors

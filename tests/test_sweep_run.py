@@ -164,7 +164,8 @@ def test_unreachable_scheduler_and_a_folder_of_another_kind_are_refused(tmp_path
     monkeypatch.setattr(sweeprun, "CONNECT_TIMEOUT_S", 0.5)
     path = _study_file(tmp_path, {"grid": {"plant.platform_mass_kg": [0.45]}, "variants": ["bs"]})
     result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "a"), "--scheduler", "tcp://127.0.0.1:9"])
-    assert result.exit_code == 2 and "cannot reach the dask scheduler" in result.output and "Fix:" in result.output
+    assert result.exit_code == 2 and "no dask scheduler there" in result.output and "Fix:" in result.output
+    assert not (tmp_path / "a").exists()  # no empty runs.parquet/
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "manifest.json").write_text('{"study": "paper", "study_hash": "x"}')
     result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "b")])
@@ -229,3 +230,10 @@ def test_a_monte_carlo_sweep_reports_percentiles_and_claims(tmp_path, scheduler)
     sp = table[table.variant == "sp"]["elastic_max_abs_x_m"].to_numpy() * 1e3
     median_row = next(line for line in md.splitlines() if line.startswith("| elastic max_abs x [mm] | sp | 3 |"))
     assert f"{np.percentile(sp, 50):.4g}" in median_row.split("|")[6]
+
+
+def test_a_real_scheduler_passes_the_handshake_probe(scheduler):
+    from pm3rrr.study.sweep.runner import probe_scheduler
+
+    probe_scheduler(scheduler, timeout_s=5.0)  # raises SweepError if the handshake is not dask's
+    probe_scheduler(scheduler.removeprefix("tcp://"), timeout_s=5.0)

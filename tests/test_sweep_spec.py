@@ -103,6 +103,22 @@ def test_run_key_depends_only_on_what_the_run_depends_on(tmp_path):
     assert run_key(renamed, "im") == run_key(a.study, "im")
 
 
+def test_run_key_changes_with_the_model_code(tmp_path, monkeypatch):
+    """Issue 23, item 2: rows of another pm3rrr version (other model code) were reused on resume."""
+    from pm3rrr.study.sweep import plan as plan_module
+    from pm3rrr.study.sweep.store import SweepStore, finished_runs
+
+    plan = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4, 0.5]}, "variants": ["bs"]}))
+    store = SweepStore(tmp_path / "out", plan.fields)
+    for run in plan.runs():  # the rows an older version stored
+        store.add({"run_key": run.key, "point": run.point.index, "variant": "bs", "kind": "bs", "status": "ok"})
+    store.flush()
+    assert {r.key for r in plan.runs()} == set(finished_runs(tmp_path / "out"))
+    monkeypatch.setattr(plan_module, "source_hash", lambda: "0123456789abcdef")  # the upgraded model code
+    upgraded = load_sweep(tmp_path / "sweep.yaml")
+    assert not {r.key for r in upgraded.runs()} & set(finished_runs(tmp_path / "out"))
+
+
 def test_sweep_section_does_not_change_the_study_hash(tmp_path):
     with_sweep = load_study(_write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4]}}))
     (tmp_path / "plain.yaml").write_text(yaml.safe_dump(SHORT))

@@ -127,3 +127,84 @@ def test_compile_command_checks_its_variants_before_work():
     result = CliRunner().invoke(app, ["compile", "configs/paper.yaml", "--variant", "nope"])
     assert result.exit_code == 2
     assert "--variant 'nope' is not a controller" in result.output and "Fix: use one of" in result.output
+
+
+def _other_loop():
+    """Like :func:`_loop` but another system (its own name, so its own cache entry)."""
+    return connect("toy_other", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+                   {"controller.measured": "plant.position", "plant.force": "controller.force"})
+
+
+def _replace(path, data: bytes):
+    """Write ``path`` as a new file (a new inode): the process may still map the old library."""
+    tmp = path.with_name(path.name + ".new")
+    tmp.write_bytes(data)
+    tmp.replace(path)
+
+
+def _fix_checksum(entry):
+    manifest = json.loads((entry / "manifest.json").read_text())
+    manifest["files"]["dynamics.so"] = cache.file_sha(entry / "dynamics.so")
+    (entry / "manifest.json").write_text(json.dumps(manifest))
+
+
+def test_a_truncated_library_whose_checksum_matches_is_refused_not_mapped(tmp_path, monkeypatch):
+    """Issue 23, item 3: such a library crashed `pm3rrr run` with SIGBUS (rc -7, no message)."""
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
+    compiler.compile_system(_loop(), p, x)
+    entry = compiler.entry_dir(_loop())
+    library = entry / "dynamics.so"
+    assert cache.library_problem(library) is None
+    data = library.read_bytes()
+    _replace(library, data[: len(data) // 2])
+    _fix_checksum(entry)
+    assert "truncated" in cache.library_problem(library)
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    with pytest.warns(cache.CacheWarning, match=r"dynamics.so is passed over: .*truncated.*interpreted"):
+        loaded = compiler.load_functions(_loop())
+    assert not loaded.compiled
+    _replace(library, b"#!/bin/sh\n" + data[10:])  # not an ELF file at all
+    _fix_checksum(entry)
+    assert cache.library_problem(library) == "not an ELF file"
+
+
+def test_a_library_copied_from_another_entry_is_refused(tmp_path, monkeypatch):
+    """Issue 23, item 3: loop_sp's library copied into loop_bs's entry was loaded as bs."""
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
+    compiler.compile_system(_loop(), p, x)
+    compiler.compile_system(_other_loop(), p, x)
+    mine, other = compiler.entry_dir(_loop()), compiler.entry_dir(_other_loop())
+    assert compiler.library_identity(mine / "dynamics.so") == mine.name
+    _replace(mine / "dynamics.so", (other / "dynamics.so").read_bytes())
+    _fix_checksum(mine)
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    with pytest.warns(cache.CacheWarning, match=f"compiled for '{other.name}', not for this entry"):
+        assert not compiler.is_compiled(_loop())
+    (mine / "manifest.json").write_text((other / "manifest.json").read_text())  # the whole entry copied
+    monkeypatch.setattr(compiler, "_LIBRARIES", {})
+    with pytest.warns(cache.CacheWarning, match="its manifest was written for the entry"):
+        assert not compiler.is_compiled(_loop())
+    assert compiler.is_compiled(_other_loop())  # the original stays valid
+
+
+def test_cached_model_info_is_checked_beyond_its_name(tmp_path, monkeypatch, params):
+    """Issue 23, item 3: edited numbers were returned as they were; a file holding `123` gave an
+    internal error (AttributeError)."""
+    from pm3rrr.study.output import write
+
+    monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
+    first = write.cached_model_info(params)
+    (path,) = tmp_path.glob("model_info-*.json")
+    record = json.loads(path.read_text())
+    assert record["model_info"] == first and len(record["sha256"]) == 64
+    record["model_info"]["home_condition_number"] = 1.0e9  # edited, checksum left
+    path.write_text(json.dumps(record))
+    assert write.cached_model_info(params)["home_condition_number"] == first["home_condition_number"]
+    for junk in ("123", "[1, 2]", '{"model_info": 5, "sha256": "x"}', "{"):
+        path.write_text(junk)
+        assert write.cached_model_info(params) == first
+    assert json.loads(path.read_text())["model_info"] == first  # replaced by a whole record

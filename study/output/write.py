@@ -40,14 +40,39 @@ def cached_model_info(plant: PlantParameters) -> dict:
     plant again to list its frequencies (about 0.1 s).  A cache that cannot be written is passed over."""
     digest = hashlib.sha256(plant.model_dump_json().encode()).hexdigest()[:16]
     path = cache_root() / f"model_info-{digest}-{source_hash()}.json"
-    try:
-        return json.loads(path.read_bytes())
-    except (OSError, ValueError):
+    info = _read_model_info(path)
+    if info is None:
         info = model_info(plant)
+        record = {"model_info": info, "sha256": _info_sha(info)}
+        try:
+            atomic_write_bytes(path, json.dumps(record).encode())
+        except OSError:
+            pass
+    return info
+
+
+#: the keys :func:`~pm3rrr.study.model.modelinfo.model_info` returns (a cached record must have them all)
+MODEL_INFO_KEYS = frozenset({"derived", "structure", "clamped_link_hz", "sources", "home_pose", "home_motor_angles_deg",
+                             "home_condition_number", "frequencies_motors_locked_hz", "frequencies_motors_free_hz"})
+
+
+def _info_sha(info: dict) -> str:
+    return hashlib.sha256(json.dumps(info, sort_keys=True).encode()).hexdigest()
+
+
+def _read_model_info(path: Path) -> dict | None:
+    """The cached model info at ``path`` if the record is whole: a JSON object whose ``model_info`` is
+    an object with every key and whose SHA-256 matches (an edited, torn or foreign file: None, so it
+    is computed again and replaced)."""
     try:
-        atomic_write_bytes(path, json.dumps(info).encode())
-    except OSError:
-        pass
+        record = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    info = record.get("model_info")
+    if not isinstance(info, dict) or set(info) != MODEL_INFO_KEYS or record.get("sha256") != _info_sha(info):
+        return None
     return info
 
 

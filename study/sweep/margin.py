@@ -25,7 +25,7 @@ import pandas as pd
 
 from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
 from pm3rrr.study.spec.sweepspec import MarginCriterion, MarginSpec
-from .runner import RunQueue, SweepOutcome, dask_client, planned_entry, sweep_manifest
+from .runner import RunQueue, SweepError, SweepOutcome, dask_client, planned_entry, sweep_manifest
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import metric_column
 
@@ -152,8 +152,7 @@ def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = No
     out_dir = check_sweep_dir(out_dir)
     spec = plan.spec.margin
     outcome = SweepOutcome(out_dir)
-    store = SweepStore(out_dir, plan.fields, flush_every=1)
-    store.create()
+    store = SweepStore(out_dir, plan.fields, flush_every=1)  # writes nothing until a probe has finished
     done = finished_runs(out_dir)
     searches = {v: Bisection(spec.passes_at, spec.fails_at, spec.scale, spec.tolerance, spec.max_probes)
                 for v in plan.variants}
@@ -206,13 +205,23 @@ def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = No
             outcome.interrupted = True
             if queue is not None:
                 queue.cancel()
-        finally:
-            store.flush()
-            outcome.wall_time_s = time.perf_counter() - started
-            table = margins_table(plan, searches)
-            store.write_margins(table)
-            manifest = sweep_manifest(plan, outcome, planned)
-            manifest["margins"] = table.to_dict("records")
-            store.write_manifest(manifest)
-            outcome.margin_lines = margin_lines(table, spec)  # type: ignore[attr-defined]
+        except SweepError:  # no cluster: nothing ran, the folder stays as it was
+            raise
+        except BaseException:
+            _write_margins(plan, store, outcome, searches, planned, started)
+            raise
+        _write_margins(plan, store, outcome, searches, planned, started)
     return outcome
+
+
+def _write_margins(plan: SweepPlan, store: SweepStore, outcome: SweepOutcome, searches: dict[str, Bisection],
+                   planned: list[dict], started: float) -> None:
+    """Flush the probes, write margins.parquet and the manifest (also after an interruption)."""
+    store.flush()
+    outcome.wall_time_s = time.perf_counter() - started
+    table = margins_table(plan, searches)
+    store.write_margins(table)
+    manifest = sweep_manifest(plan, outcome, planned)
+    manifest["margins"] = table.to_dict("records")
+    store.write_manifest(manifest)
+    outcome.margin_lines = margin_lines(table, plan.spec.margin)  # type: ignore[attr-defined]

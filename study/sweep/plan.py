@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from pm3rrr.study.spec.study import Study, StudyError, load_yaml, parse_study
+from pm3rrr.study.systems.cache import source_hash
 from pm3rrr.study.spec.sweepspec import SweepSpec, axis_values, controller_names, nominal_value, set_value
 
 
@@ -63,10 +64,13 @@ class SweepPlan:
 def run_key(study: Study, variant: str) -> str:
     """SHA-256 of what one run's result depends on: the study with only ``variant`` among the
     controllers (name, description and comparisons left out; the limits kept, since a run that
-    reaches one fails)."""
+    reaches one fails) and the model code (:func:`~pm3rrr.study.systems.cache.source_hash`: the
+    code of the model layers, pm3rrr's and CasADi's versions), so a resumed sweep after an upgrade
+    runs its points again instead of mixing old rows with new ones."""
     data = study.model_dump(mode="json", exclude={"name", "description", "comparisons"})
     data["controllers"] = [c for c in data["controllers"] if c["name"] == variant]
-    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+    payload = {"study": data, "model_code": source_hash()}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
 def _draw(spec, nominal: dict[str, float], index: int) -> dict[str, float]:

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
+import struct
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -24,7 +26,11 @@ from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import error_row, run_task
 
 MAX_WORKERS = 256  # local worker processes at most
-CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler
+CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler and read its handshake, in all
+#: a dask handshake is a few hundred bytes; a larger announced size is not dask speaking
+MAX_HANDSHAKE_BYTES = 1 << 20
+SCHEDULER_FIX = ("Fix: start it (`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "
+                 "pm3rrr installed), check the address and port, or leave out --scheduler for a local cluster")
 
 
 class SweepError(RuntimeError):
@@ -59,21 +65,92 @@ def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+def scheduler_location(address: str) -> tuple[str, int]:
+    """(host, port) of a dask scheduler address: ``tcp://host:port`` or ``host:port``.  Other schemes
+    (ucx://, tls://, inproc://, ...) raise :class:`SweepError`: pm3rrr's sweeps use plain TCP."""
+    scheme, sep, location = address.strip().partition("://")
+    if not sep:
+        scheme, location = "tcp", address.strip()
+    if scheme != "tcp":
+        raise SweepError(f"--scheduler {address}: the scheme {scheme}:// is not supported; pm3rrr connects to a "
+                         "dask scheduler over plain TCP. Fix: give its address as tcp://HOST:PORT "
+                         "(e.g. tcp://127.0.0.1:8786)")
+    host, _, port = location.rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SweepError(f"--scheduler {address}: not an address of the form tcp://HOST:PORT. "
+                         "Fix: give host and port, e.g. tcp://127.0.0.1:8786")
+    return host, int(port)
+
+
+def _recv_exactly(sock: socket.socket, n: int, deadline: float) -> bytes:
+    data = bytearray()
+    while len(data) < n:
+        sock.settimeout(max(0.01, deadline - time.monotonic()))
+        chunk = sock.recv(min(n - len(data), 65536))
+        if not chunk:
+            raise ConnectionError("the connection was closed")
+        data += chunk
+    return bytes(data)
+
+
+def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
+    """Check within ``timeout_s`` that a dask scheduler answers at ``address``: connect and read the
+    handshake it sends first (dask's frame format: a uint64 byte count, a frame count, the frame
+    lengths, then msgpack), bounded in size and time.  An HTTP server (which waits for a request),
+    a service that answers with something else, or no service raise :class:`SweepError`; nothing
+    is allocated from the bytes read before they are checked."""
+    from distributed.protocol import loads
+
+    host, port = scheduler_location(address)
+    timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
+    deadline = time.monotonic() + timeout_s
+    where = f"--scheduler {address}"
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            (total,) = struct.unpack("<Q", _recv_exactly(sock, 8, deadline))
+            if not 16 <= total <= MAX_HANDSHAKE_BYTES:
+                raise ValueError(f"it announced {total} bytes")
+            body = _recv_exactly(sock, total, deadline)
+    except (socket.timeout, TimeoutError):
+        raise SweepError(f"{where}: something accepts connections there but sent no dask handshake within "
+                         f"{timeout_s:g} s (an HTTP server or another service, not a dask scheduler). "
+                         f"{SCHEDULER_FIX}") from None
+    except (OSError, ValueError) as exc:
+        raise SweepError(f"{where}: no dask scheduler there ({exc}). {SCHEDULER_FIX}") from None
+    try:
+        (n_frames,) = struct.unpack_from("<Q", body)
+        if not 1 <= n_frames <= 64 or 8 * (n_frames + 1) > len(body):
+            raise ValueError(f"{n_frames} frames")
+        lengths = struct.unpack_from(f"<{n_frames}Q", body, 8)
+        offset, frames = 8 * (n_frames + 1), []
+        for length in lengths:
+            if offset + length > len(body):
+                raise ValueError("frames longer than the message")
+            frames.append(body[offset:offset + length])
+            offset += length
+        handshake = loads(frames, deserialize=False)
+        if not isinstance(handshake, dict) or "compression" not in handshake:
+            raise ValueError("the message is no dask handshake")
+    except Exception as exc:  # any decoding failure means: not dask's protocol
+        raise SweepError(f"{where}: the service there does not speak dask's protocol ({type(exc).__name__}: "
+                         f"{exc}). {SCHEDULER_FIX}") from None
+
+
 @contextmanager
 def dask_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[tuple[object, ClusterInfo]]:
     """A dask Client: connected to ``scheduler`` (an address such as tcp://host:8786), or to a new
     LocalCluster of ``workers`` single-threaded processes (default: the cores); closed afterwards."""
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
     cluster = None
     if scheduler:
+        probe_scheduler(scheduler)
         try:
             client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
-        except (OSError, TimeoutError, ValueError) as exc:
-            raise SweepError(f"cannot reach the dask scheduler at {scheduler} ({exc}). Fix: start it "
-                             "(`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "
-                             "pm3rrr installed), check the address, or leave out --scheduler for a local "
-                             "cluster") from None
+        except Exception as exc:  # the probe passed: a scheduler that failed while we connected
+            raise SweepError(f"cannot connect to the dask scheduler at {scheduler} ({type(exc).__name__}: {exc}). "
+                             f"{SCHEDULER_FIX}") from None
         info = client.scheduler_info()
         threads = [w.get("nthreads", 1) for w in info.get("workers", {}).values()]
         cluster_info = ClusterInfo("scheduler", scheduler, len(threads), max(threads, default=0))
@@ -81,16 +158,61 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         n = workers or default_workers()
         if not 1 <= n <= MAX_WORKERS:
             raise SweepError(f"--workers {n}: use between 1 and {MAX_WORKERS} worker processes")
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
-                               dashboard_address=":0")  # a free port: two sweeps at once do not clash
-        client = Client(cluster)
+        cluster, client = _start_local(n)
         cluster_info = ClusterInfo("local", cluster.scheduler_address, n, 1)
     try:
         yield client, cluster_info
     finally:
-        client.close()
+        _close_quietly(client)
         if cluster is not None:
-            cluster.close()
+            _close_quietly(cluster)
+
+
+def _start_local(n: int):
+    """A LocalCluster of ``n`` single-threaded worker processes and its Client.  A start that fails (a
+    worker killed while it starts, no memory) raises :class:`SweepError`; an interruption
+    (KeyboardInterrupt, also SIGTERM through the CLI) closes what had started and propagates."""
+    from dask.distributed import Client, LocalCluster
+
+    cluster = None
+    try:
+        with _quiet_dask():
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
+                                   dashboard_address=":0")  # a free port: two sweeps at once do not clash
+            return cluster, Client(cluster)
+    except BaseException as exc:
+        if cluster is not None:
+            _close_quietly(cluster)
+        if isinstance(exc, (KeyboardInterrupt, SystemExit)):
+            raise
+        raise SweepError(f"the local dask cluster of {n} worker processes did not start ({type(exc).__name__}: "
+                         f"{exc}). Fix: run the same command again (the runs already stored are reused); if it "
+                         "keeps failing, try fewer --workers or check the free memory") from None
+
+
+@contextmanager
+def _quiet_dask():
+    """dask's own loggers off while a cluster starts or stops: an interrupted start logs tracebacks
+    of its background tasks that say nothing to a user (the CLI prints one message)."""
+    names = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "tornado",
+             "asyncio")
+    loggers = [logging.getLogger(name) for name in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+
+
+def _close_quietly(closable) -> None:
+    try:
+        with _quiet_dask():
+            closable.close()
+    except BaseException:  # closing after a failed or interrupted start: nothing left to report
+        pass
 
 
 def planned_entry(run: PlannedRun) -> dict:
@@ -187,8 +309,7 @@ def run_sweep(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = Non
     runs = plan.runs()
     planned = [planned_entry(r) for r in runs]
     outcome.planned = len(runs)
-    store = SweepStore(out_dir, plan.fields, flush_every)
-    store.create()
+    store = SweepStore(out_dir, plan.fields, flush_every)  # writes nothing until a run has finished
     done = finished_runs(out_dir)
     todo = [r for r in runs if r.key not in done]
     outcome.reused = len(runs) - len(todo)
@@ -197,21 +318,29 @@ def run_sweep(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = Non
             on_start(0, outcome.reused)
         store.write_manifest(sweep_manifest(plan, outcome, planned))
         return outcome
-    with dask_client(workers, scheduler) as (client, info):
-        outcome.cluster = info
-        queue = RunQueue(client, store, outcome, timeseries, on_result)
-        if on_start:
-            on_start(len(todo), outcome.reused)
-        try:
-            for run in todo:
-                queue.submit(run)
-            for _ in queue.rows():
-                pass
-        except KeyboardInterrupt:
+    try:
+        with dask_client(workers, scheduler) as (client, info):
+            outcome.cluster = info
+            queue = RunQueue(client, store, outcome, timeseries, on_result)
+            if on_start:
+                on_start(len(todo), outcome.reused)
+            try:
+                for run in todo:
+                    queue.submit(run)
+                for _ in queue.rows():
+                    pass
+            except KeyboardInterrupt:
+                outcome.interrupted = True
+                queue.cancel()
+            finally:
+                store.flush()
+                outcome.wall_time_s = time.perf_counter() - started
+                store.write_manifest(sweep_manifest(plan, outcome, planned))
+    except KeyboardInterrupt:  # while the cluster started (or closed): every run not stored is not run
+        if not outcome.interrupted:
             outcome.interrupted = True
-            queue.cancel()
-        finally:
-            store.flush()
+            outcome.not_run = len(todo) - outcome.ran
             outcome.wall_time_s = time.perf_counter() - started
+            store.flush()
             store.write_manifest(sweep_manifest(plan, outcome, planned))
     return outcome

@@ -115,9 +115,6 @@ class SweepStore:
         self._parts = 0
         self.rows_written = 0
 
-    def create(self) -> None:
-        (self.out_dir / RUNS_DIR).mkdir(parents=True, exist_ok=True)
-
     def add(self, row: dict) -> None:
         """Queue a row; writes a part when ``flush_every`` rows are queued."""
         self._pending.append(row)
@@ -149,7 +146,7 @@ class SweepStore:
 
     def write_timeseries(self, variant: str, key: str, frame: pd.DataFrame) -> Path:
         folder = self.out_dir / TIMESERIES_DIR
-        folder.mkdir(exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{variant}-{key[:16]}.parquet"
         tmp = folder / f".{path.name}.{uuid.uuid4().hex[:6]}.tmp"
         try:

@@ -17,13 +17,16 @@ import hashlib
 import json
 import os
 import shutil
+import struct
 import tempfile
 import warnings
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
+
 
 def cache_root() -> Path:
     """The cache folder."""
@@ -61,21 +64,78 @@ def file_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def read_entry(entry: Path) -> dict[str, ca.Function] | None:
+class CacheWarning(UserWarning):
+    """Something in the function cache was passed over (the CLI prints it as one line)."""
+
+
+def cache_warning(message: str) -> None:
+    warnings.warn(message, CacheWarning, stacklevel=3)
+
+
+ELF_MAGIC = b"\x7fELF"
+_ELF64_HEADER = struct.Struct("<16sHHIQQQIHHHHHH")  # e_ident ... e_shstrndx (64 bytes)
+_ELF64_PROGRAM_HEADER = struct.Struct("<IIQQQQQQ")  # p_type, p_flags, p_offset, ..., p_filesz, p_memsz, p_align
+
+
+def library_problem(path: Path) -> str | None:
+    """Why ``path`` is not a whole 64-bit little-endian ELF shared library, or None.
+
+    Checked before the library is mapped: a truncated library whose recorded checksum was made to
+    match would otherwise crash the process with SIGBUS when a page past its end is touched.  Every
+    program header (the segments the loader maps) and the section header table must lie within the
+    file."""
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as fh:
+            head = fh.read(_ELF64_HEADER.size)
+            if len(head) < _ELF64_HEADER.size or head[:4] != ELF_MAGIC:
+                return "not an ELF file"
+            ident, e_type, _, _, _, phoff, shoff, _, _, phentsize, phnum, shentsize, shnum, _ = \
+                _ELF64_HEADER.unpack(head)
+            if ident[4] != 2 or ident[5] != 1 or e_type != 3:
+                return "not a 64-bit little-endian shared library"
+            if phnum == 0 or phentsize < _ELF64_PROGRAM_HEADER.size or phoff + phnum * phentsize > size:
+                return "its program headers lie outside the file (truncated)"
+            if shoff + shnum * shentsize > size:
+                return f"its section headers end past its {size} bytes (truncated)"
+            fh.seek(phoff)
+            table = fh.read(phnum * phentsize)
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    for k in range(phnum):
+        _, _, offset, _, _, filesz, _, _ = _ELF64_PROGRAM_HEADER.unpack_from(table, k * phentsize)
+        if offset + filesz > size:
+            return f"segment {k} ends at byte {offset + filesz}, past its {size} bytes (truncated)"
+    return None
+
+
+def read_entry(entry: Path, check_library: Callable[[Path, dict], str | None] | None = None
+               ) -> dict[str, ca.Function] | None:
     """The functions of a valid entry, or None (missing, partial, corrupt, or not loadable).
 
     ``manifest["names"]``: serialised functions (``<key>.casadi``); ``manifest["compiled"]``:
-    function key -> (C name, shared library)."""
+    function key -> (C name, shared library).  Beyond the checksums, a shared library is loaded only
+    when it is a whole ELF library (:func:`library_problem`) and ``check_library(path, manifest)``
+    (the entry's owner: is it this entry's library?) finds nothing wrong; else a :class:`CacheWarning`
+    says why and the entry counts as missing."""
     try:
         manifest = json.loads((entry / "manifest.json").read_text())
+        if not isinstance(manifest, dict):
+            return None
         for name, sha in manifest["files"].items():
             if file_sha(entry / name) != sha:
                 return None
         functions = {n: ca.Function.load(str(entry / f"{n}.casadi")) for n in manifest.get("names", {})}
         for n, (c_name, lib) in manifest.get("compiled", {}).items():
-            functions[n] = ca.external(c_name, str(entry / lib))
+            path = entry / lib
+            problem = library_problem(path) or (check_library(path, manifest) if check_library else None)
+            if problem:
+                cache_warning(f"the function cache's compiled library {path} is passed over: {problem}; the runs "
+                              f"use the interpreted functions (`pm3rrr compile` builds it again)")
+                return None
+            functions[n] = ca.external(c_name, str(path))
         return functions
-    except (OSError, KeyError, ValueError, RuntimeError, TypeError):
+    except (OSError, KeyError, ValueError, RuntimeError, TypeError, AttributeError):
         return None
 
 
@@ -98,7 +158,8 @@ def cached_parts(builder: str, key, build) -> dict[str, ca.Function]:
         try:
             write_entry(entry, functions)
         except OSError as exc:  # a read-only or full cache must not stop a run
-            warnings.warn(f"could not write the function cache {entry}: {exc}", stacklevel=2)
+            cache_warning(f"could not write the function cache {entry} ({exc.strerror or exc}); the model is "
+                          "built again next time")
     return functions
 
 

@@ -68,10 +68,43 @@ def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
     return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start)
 
 
+#: the symbol a compiled library carries, and its text: a marker, then the name of the cache entry it
+#: was built for (read from the file's bytes: nothing is loaded to check it)
+IDENTITY_SYMBOL = "pm3rrr_library_identity"
+IDENTITY_MARKER = "pm3rrr-cache-entry:"
+
+
+def library_identity(path: Path) -> str | None:
+    """The entry name compiled into the library at ``path`` (None: it has none)."""
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    start = data.find(IDENTITY_MARKER.encode())
+    if start < 0:
+        return None
+    start += len(IDENTITY_MARKER)
+    end = data.find(b"\0", start, start + 512)
+    return data[start:end].decode("ascii", "replace") if end > 0 else None
+
+
+def _belongs_to(entry: Path):
+    """A check for :func:`read_entry`: the library and the manifest were made for ``entry`` (a library
+    copied in from another system's entry, with its checksum fixed, is refused)."""
+    def check(path: Path, manifest: dict) -> str | None:
+        if manifest.get("entry") != entry.name:
+            return f"its manifest was written for the entry {manifest.get('entry')!r}, not {entry.name!r}"
+        identity = library_identity(path)
+        if identity != entry.name:
+            return f"it was compiled for {identity!r}, not for this entry ({entry.name})"
+        return None
+    return check
+
+
 def _library(entry: Path) -> dict[str, ca.Function] | None:
     """The compiled ``dynamics`` of an entry and ``derivative`` (its xdot), loaded once."""
     if entry not in _LIBRARIES:
-        found = read_entry(entry) if (entry / "manifest.json").exists() else None
+        found = read_entry(entry, _belongs_to(entry)) if (entry / "manifest.json").exists() else None
         dynamics = (found or {}).get("dynamics")
         _LIBRARIES[entry] = None if dynamics is None else {"dynamics": dynamics,
                                                             "derivative": _first_output(dynamics)}
@@ -102,13 +135,16 @@ def compiler_available() -> bool:
 
 
 def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = None,
-                  chunk: int = DEFAULT_CHUNK) -> int:
+                  chunk: int = DEFAULT_CHUNK, identity: str | None = None) -> int:
     """Write ``fn`` (SX) as C in ``units`` translation units (default: one per core), compile them
-    side by side at -O2 and link ``folder/<stem>.so``; returns the lines of C.  The sources are
-    removed afterwards."""
+    side by side at -O2 and link ``folder/<stem>.so``; returns the lines of C.  ``identity`` (the
+    cache entry's name) is compiled in as :data:`IDENTITY_SYMBOL`.  The sources are removed
+    afterwards."""
     if not compiler_available():
         raise CompileError(f"no C compiler ({COMPILER}) on PATH; install gcc to compile")
     units = function_sources(fn, chunk=chunk, files=units or os.cpu_count() or 1)
+    if identity is not None:
+        units = [*units, f'const char {IDENTITY_SYMBOL}[] = {json.dumps(IDENTITY_MARKER + identity)};\n']
     sources = [folder / f"{stem}_{k}.c" for k in range(len(units))]
     for path, text in zip(sources, units):
         path.write_text(text)
@@ -142,7 +178,7 @@ def compile_system(system: System, params, check_state) -> CompileReport:
     entry.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", dir=entry.parent))
     try:
-        lines = build_library(fn, tmp, "dynamics")
+        lines = build_library(fn, tmp, "dynamics", identity=entry.name)
         lib = ca.external(fn.name(), str(tmp / "dynamics.so"))
         args = (0.0, np.asarray(check_state, float), np.zeros(system.n_inputs), np.asarray(params, float))
         for got, want in zip(lib(*args), system.functions["dynamics"](*args)):
@@ -150,7 +186,8 @@ def compile_system(system: System, params, check_state) -> CompileReport:
             if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
                 raise CompileError(f"compiled {system.name} disagrees with the interpreted function")
         manifest = {"compiled": {"dynamics": [fn.name(), "dynamics.so"]},
-                    "files": {"dynamics.so": file_sha(tmp / "dynamics.so")}}
+                    "files": {"dynamics.so": file_sha(tmp / "dynamics.so")},
+                    "entry": entry.name, "system": system.name, "digest": system.digest()}
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
         if entry.exists():
             shutil.rmtree(entry)
