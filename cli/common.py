@@ -1,6 +1,7 @@
 """Shared CLI helpers: load a study or exit 2 with its message; turn any error into a message."""
 from __future__ import annotations
 
+import os
 import signal
 import traceback
 import warnings
@@ -17,6 +18,16 @@ from pm3rrr.study.output.read import ResultsError
 from pm3rrr.study.spec.study import Study, StudyError, load_study
 from pm3rrr.study.systems.cache import CacheWarning
 
+def _sane_columns() -> None:
+    """A COLUMNS that is no positive width (``COLUMNS=0`` made every line zero wide, so nothing was
+    printed) is dropped: the terminal's own width, or 80 in a pipe, is used instead."""
+    text = os.environ.get("COLUMNS")
+    if text is not None and not (text.strip().isdigit() and int(text) >= MIN_COLUMNS):
+        del os.environ["COLUMNS"]
+
+
+MIN_COLUMNS = 20  # narrower than this nothing readable fits
+_sane_columns()
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # never break file paths
 

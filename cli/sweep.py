@@ -17,7 +17,7 @@ from pm3rrr.study.output.read import ResultsError
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.sweep.store import check_sweep_dir
 
-from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
+from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants
 
 SHOWN_FAILURES = 10
@@ -47,6 +47,12 @@ def sweep(
     (same study, same variant) are reused, so an interrupted sweep resumes where it stopped. A run that
     fails is recorded and the sweep goes on. Exit code 1 if a task crashed, 2 for bad input, 130 when
     interrupted (the finished runs are kept)."""
+    with sigterm_as_interrupt():  # from the start: SIGTERM while loading or compiling exits 130 too
+        _sweep(study_file, out, workers, scheduler, timeseries, compile_first)
+
+
+def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: str | None, timeseries: bool,
+           compile_first: bool) -> None:
     if workers is not None and not 1 <= workers <= MAX_WORKERS:
         fail(f"--workers {workers}: use between 1 and {MAX_WORKERS} worker processes")
     try:
@@ -60,7 +66,7 @@ def sweep(
         except CompileError as exc:
             console.print(f"[yellow]warning:[/] {escape(str(exc))}; the runs are interpreted")
     margin = plan.spec.kind == "margin"
-    with _progress() as bar, sigterm_as_interrupt():
+    with _progress() as bar:
         task = bar.add_task(f"{plan.base.name}: starting the cluster", total=None, failed=0)
 
         def on_start(to_run: int, reused: int) -> None:
@@ -77,7 +83,7 @@ def sweep(
             outcome = runner(plan, out_dir, workers=workers, scheduler=scheduler, timeseries=timeseries,
                              on_start=on_start, on_result=on_result)
         except SweepError as exc:
-            fail(escape(str(exc)))
+            fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
     _print_summary(outcome)
     if outcome.interrupted:
         fail(f"interrupted; {outcome.ok + outcome.failed + outcome.error} finished runs were kept in {out_dir}, "

@@ -125,6 +125,10 @@ def check_output_entries(directory: Path) -> None:
         path = directory / name
         if not os.path.lexists(path):
             continue
+        if path.is_symlink():  # writing through it would replace the files of its target
+            raise OutputError(f"{path}: is a symbolic link (to {os.readlink(path)}); compare, plot and report write "
+                              f"into it and would overwrite what its target holds. Fix: replace it by a real {kind} "
+                              "or remove the link")
         if (kind == "folder" and not path.is_dir()) or (kind == "file" and not path.is_file()):
             raise OutputError(f"{path}: must be a {kind} (compare, plot and report write it), but is not. "
                               "Fix: move or rename it")

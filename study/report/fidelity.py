@@ -25,7 +25,7 @@ from matplotlib.figure import Figure
 from pm3rrr.study.run.columns import leg_columns, pose_columns
 from pm3rrr.study.output.execution import RunOutcome, run_and_write
 from .figures import variant_color
-from pm3rrr.study.output.outdir import check_output_dir
+from pm3rrr.study.output.outdir import OutputError, check_output_dir
 from .report import Table, fmt, table_markdown, write_report
 from pm3rrr.study.output.read import Results, load_results
 from pm3rrr.study.output.files import atomic_write_bytes
@@ -76,6 +76,10 @@ def run_fidelity(study: Study, out_dir: Path, study_file: Path | str = "", varia
     keeps what finished (each plant folder is written as ``pm3rrr run`` writes one) and stops."""
     wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     chosen = [p for p in study.plants if plants is None or p.name in plants]
+    for i, plant in enumerate(study.plants):
+        if plant.name == FIGURES_DIR:  # the summary's figures would land among the plant's results
+            raise OutputError(f"{study_file}: plants.{i}.name: '{FIGURES_DIR}' is the folder of the fidelity "
+                              f"summary's figures in {out_dir}. Fix: give the plant another name")
     folders = {p.name: check_output_dir(Path(out_dir) / p.name, wanted) for p in chosen}
     result = FidelityOutcome()
     for plant in chosen:

@@ -45,8 +45,8 @@ def limit_from_env(name: str, default: int) -> int:
         return default
     try:
         value = int(float(text))
-    except ValueError:
-        raise StudyFileError(f"environment variable {name}={text!r} is not a number. "
+    except (ValueError, OverflowError):  # "abc", "nan"; "inf" (no integer is infinite)
+        raise StudyFileError(f"environment variable {name}={text!r} is not a finite number. "
                              f"Fix: set it to a whole number (default {default}) or unset it") from None
     if value <= 0:
         raise StudyFileError(f"environment variable {name}={text!r} must be positive. Fix: unset it or raise it")
@@ -82,6 +82,9 @@ def _read_text(path: Path) -> str:
     if path.is_dir():
         raise StudyFileError(f"{path}: is a folder, not a study file. Fix: give the path of a study YAML, "
                              "e.g. configs/paper.yaml")
+    if path.exists() and not path.is_file():
+        raise StudyFileError(f"{path}: not a regular file (a device, a pipe or a socket), so not a study file. "
+                             "Fix: give the path of a study YAML, e.g. configs/paper.yaml")
     if not path.is_file():
         raise StudyFileError(f"{path}: no such file. Fix: give the path of a study YAML, e.g. configs/paper.yaml")
     limit = limit_from_env(ENV_MAX_BYTES, MAX_STUDY_FILE_BYTES)

@@ -13,8 +13,11 @@ from __future__ import annotations
 
 import logging
 import os
+import shlex
+import shutil
 import socket
 import struct
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -34,7 +37,12 @@ SCHEDULER_FIX = ("Fix: start it (`dask scheduler`, then `dask worker ADDRESS --n
 
 
 class SweepError(RuntimeError):
-    """The sweep could not start (no cluster); the message names the cause and the fix."""
+    """The sweep could not start (no cluster); the message names the cause and the fix.  ``bad_input``:
+    the user's address or option is at fault (exit code 2), else the cluster failed (exit code 1)."""
+
+    def __init__(self, message: str, bad_input: bool = True):
+        super().__init__(message)
+        self.bad_input = bad_input
 
 
 @dataclass
@@ -150,7 +158,7 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
             client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except Exception as exc:  # the probe passed: a scheduler that failed while we connected
             raise SweepError(f"cannot connect to the dask scheduler at {scheduler} ({type(exc).__name__}: {exc}). "
-                             f"{SCHEDULER_FIX}") from None
+                             f"{SCHEDULER_FIX}", bad_input=False) from None
         info = client.scheduler_info()
         threads = [w.get("nthreads", 1) for w in info.get("workers", {}).values()]
         cluster_info = ClusterInfo("scheduler", scheduler, len(threads), max(threads, default=0))
@@ -174,29 +182,61 @@ def _start_local(n: int):
     (KeyboardInterrupt, also SIGTERM through the CLI) closes what had started and propagates."""
     from dask.distributed import Client, LocalCluster
 
-    cluster = None
+    from distributed.deploy.spec import SpecCluster
+
+    before = set(SpecCluster._instances)  # dask's registry, closed again at exit
     try:
-        with _quiet_dask():
+        with _quiet_dask(), _workers_ignore_sigint():
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
                                    dashboard_address=":0")  # a free port: two sweeps at once do not clash
-            return cluster, Client(cluster)
+            client = Client(cluster)
+        return cluster, client
     except BaseException as exc:
-        if cluster is not None:
-            _close_quietly(cluster)
+        # the cluster (half) started by this call: closed here and taken out of dask's registry, whose
+        # close at exit would otherwise print a traceback (AssertionError: Status.init)
+        for started in set(SpecCluster._instances) - before:
+            _close_quietly(started)
+            SpecCluster._instances.discard(started)
+        for name in DASK_LOGGERS:  # its abandoned tasks report themselves when collected, up to the exit
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             raise
         raise SweepError(f"the local dask cluster of {n} worker processes did not start ({type(exc).__name__}: "
                          f"{exc}). Fix: run the same command again (the runs already stored are reused); if it "
-                         "keeps failing, try fewer --workers or check the free memory") from None
+                         "keeps failing, try fewer --workers or check the free memory", bad_input=False) from None
+
+
+@contextmanager
+def _workers_ignore_sigint():
+    """Worker processes spawned meanwhile ignore SIGINT: a Ctrl-C at the terminal goes to the whole
+    process group, and only this process should act on it (it cancels the runs and closes the
+    cluster) instead of every worker printing its own KeyboardInterrupt traceback.  SIG_IGN is the
+    one disposition that survives exec, so the workers' interpreter is started through a two-line
+    shell wrapper that sets it (``trap '' INT``) and execs Python; the usual interpreter is back
+    for any process spawned later."""
+    import multiprocessing.spawn as spawn
+
+    if os.name != "posix" or not os.path.exists("/bin/sh"):
+        yield
+        return
+    folder = Path(tempfile.mkdtemp(prefix="pm3rrr-workers-"))
+    wrapper = folder / "python"
+    previous = os.fsdecode(spawn.get_executable())
+    wrapper.write_text(f"#!/bin/sh\ntrap '' INT\nexec {shlex.quote(previous)} \"$@\"\n")
+    wrapper.chmod(0o755)
+    spawn.set_executable(str(wrapper))
+    try:
+        yield
+    finally:
+        spawn.set_executable(previous)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @contextmanager
 def _quiet_dask():
     """dask's own loggers off while a cluster starts or stops: an interrupted start logs tracebacks
     of its background tasks that say nothing to a user (the CLI prints one message)."""
-    names = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "tornado",
-             "asyncio")
-    loggers = [logging.getLogger(name) for name in names]
+    loggers = [logging.getLogger(name) for name in DASK_LOGGERS]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.CRITICAL + 1)
@@ -207,10 +247,14 @@ def _quiet_dask():
             lg.setLevel(level)
 
 
+DASK_LOGGERS = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "tornado", "asyncio")
+CLOSE_TIMEOUT_S = 10.0  # closing a client or a cluster that is stuck starting
+
+
 def _close_quietly(closable) -> None:
     try:
         with _quiet_dask():
-            closable.close()
+            closable.close(timeout=CLOSE_TIMEOUT_S)
     except BaseException:  # closing after a failed or interrupted start: nothing left to report
         pass
 

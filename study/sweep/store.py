@@ -34,6 +34,8 @@ TIMESERIES_DIR = "timeseries"
 MANIFEST = "manifest.json"
 MARGINS_FILE = "margins.parquet"
 SWEEP_KIND = "sweep"  # manifest["kind"]; a `pm3rrr run` manifest has none
+#: the columns every part must have (a foreign parquet file in runs.parquet/ is refused by name)
+KEY_COLUMNS = ("run_key", "point", "variant", "status")
 REUSED_STATUSES = ("ok", "failed")  # a run that raised ("error") is run again
 SWEEP_PACKAGES = ("dask", "distributed")
 STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "status": "string", "reason": "string",
@@ -85,10 +87,15 @@ def read_runs(out_dir: Path | str) -> pd.DataFrame:
     frames = []
     for part in _part_files(runs_dir) if runs_dir.is_dir() else []:
         try:
-            frames.append(pd.read_parquet(part))
+            frame = pd.read_parquet(part)
         except Exception as exc:  # pyarrow raises several types for a damaged file
             raise ResultsError(f"{part}: not a readable parquet file ({exc}). Fix: move it away and run the sweep "
                                "again (its runs are run again)") from exc
+        missing = [c for c in KEY_COLUMNS if c not in frame.columns]
+        if missing:
+            raise ResultsError(f"{part}: not a part of a pm3rrr sweep (it has no column {', '.join(missing)}). "
+                               f"Fix: move it out of {runs_dir} (the folder holds only the sweep's parts)")
+        frames.append(frame)
     if not frames:
         return pd.DataFrame(columns=RUN_COLUMNS)
     table = pd.concat([f for f in frames if not f.empty] or frames, ignore_index=True)

@@ -1,12 +1,21 @@
-"""`pm3rrr sweep --scheduler` at something that is not a dask scheduler fails within the connect
-timeout with a message naming the address and the fix, and leaves nothing in the sweep folder
-(the attacks of issue 23, item 1: an HTTP server, a service answering garbage, ucx://)."""
+"""The start of a sweep under attack (issue 23, items 1 and 4).
+
+`pm3rrr sweep --scheduler` at something that is not a dask scheduler (an HTTP server, a service
+answering garbage, ucx://) fails within the connect timeout with a message naming the address and
+the fix, and leaves nothing in the sweep folder; a local cluster that fails to start is a message
+with exit code 1; Ctrl-C or SIGTERM while it starts exits 130 with the manifest written and no
+traceback (of this process or of its workers)."""
 import copy
 import http.server
+import json
 import os
+import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -124,3 +133,69 @@ def test_run_sweep_leaves_an_existing_folder_as_it_was(study_file, tmp_path, htt
     with pytest.raises(SweepError):
         run_sweep(load_sweep(study_file), out, scheduler=http_server)
     assert os.listdir(out) == []
+
+
+def test_a_local_cluster_that_fails_to_start_is_a_message_with_exit_1(study_file, tmp_path, monkeypatch):
+    import dask.distributed
+
+    def nanny_fails(*args, **kwargs):
+        raise RuntimeError("Nanny failed to start.")  # what killing a worker while it starts gives
+
+    monkeypatch.setattr(dask.distributed, "LocalCluster", nanny_fails)
+    result = CliRunner().invoke(app, ["sweep", str(study_file), "--out", str(tmp_path / "out"), "--no-compile",
+                                      "--workers", "1"])
+    assert result.exit_code == 1, result.output
+    message = " ".join(result.output.split())
+    assert "the local dask cluster of 1 worker processes did not start (RuntimeError: Nanny failed to start.)" in message
+    assert "internal error" not in message and "Fix: run the same command again" in message
+    assert not (tmp_path / "out").exists()
+
+
+def _sweep_process(study_file: Path, out: Path) -> subprocess.Popen:
+    """`pm3rrr sweep` in a session of its own (so a signal can go to its whole process group, as
+    Ctrl-C at a terminal does), with SIGINT at its default (a background job may inherit SIG_IGN)."""
+    return subprocess.Popen([str(Path(sys.executable).with_name("pm3rrr")), "sweep", str(study_file), "--out", str(out),
+                             "--no-compile", "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _workers(pid: int) -> list[str]:
+    """The worker processes ``pid`` has spawned (Linux /proc: each thread lists the children it
+    started; a worker runs multiprocessing's spawn_main, the resource tracker does not)."""
+    found = []
+    for path in Path(f"/proc/{pid}/task").glob("*/children"):
+        try:
+            for child in path.read_text().split():
+                if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
+                    found.append(child)
+        except OSError:
+            pass
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs Linux /proc to see the workers start")
+@pytest.mark.parametrize("signum, to_group", [(signal.SIGINT, True), (signal.SIGTERM, False)])
+def test_an_interrupt_while_the_cluster_starts_exits_130_without_a_traceback(signum, to_group, tmp_path):
+    out = tmp_path / "out"
+    study_file = tmp_path / "sweep.yaml"
+    data = copy.deepcopy(SHORT)
+    data["sweep"]["grid"] = {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 6]}}
+    study_file.write_text(yaml.safe_dump(data, sort_keys=False))
+    proc = _sweep_process(study_file, out)
+    deadline = time.monotonic() + 60
+    while len(_workers(proc.pid)) < 2:  # both worker processes spawned: they import, the cluster starts
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()[0]
+        time.sleep(0.02)
+    time.sleep(0.2)
+    if to_group:
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
+    rest, _ = proc.communicate(timeout=120)
+    output = rest.decode(errors="replace")
+    assert proc.returncode == 130, output
+    assert "Traceback" not in output and "KeyboardInterrupt" not in output and "internal error" not in output
+    assert "finished runs were kept" in output and "Fix: run the same command again" in output
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["interrupted"] is True and manifest["counts"]["planned"] == 6
+    assert manifest["counts"]["not_run"] >= 1
