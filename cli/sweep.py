@@ -21,6 +21,7 @@ from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, console, fail
 from .compile import compile_variants
 
 SHOWN_FAILURES = 10
+PLANNING_BAR_POINTS = 1_000  # a sweep of fewer points plans in about a second: no bar
 
 
 def _progress() -> Progress:
@@ -56,8 +57,15 @@ def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: s
     if workers is not None and not 1 <= workers <= MAX_WORKERS:
         fail(f"--workers {workers}: use between 1 and {MAX_WORKERS} worker processes")
     try:
-        plan = load_sweep(study_file)
-        out_dir = check_sweep_dir(out or Path("results") / plan.base.name)
+        with Progress(TextColumn("planning the sweep: validating each point"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=True) as planning:
+            task = planning.add_task("plan", total=None, visible=False)
+
+            def planned(done: int, total: int) -> None:
+                planning.update(task, completed=done, total=total, visible=total >= PLANNING_BAR_POINTS)
+
+            plan = load_sweep(study_file, planned)
+        out_dir = check_sweep_dir(out or Path("results") / plan.base.name, plan.base.name)
     except (StudyError, OutputError) as exc:
         fail(escape(str(exc)))
     if compile_first and scheduler is None:  # a remote cluster's workers need not share this cache

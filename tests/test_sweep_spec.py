@@ -231,3 +231,75 @@ def test_worker_count_is_checked_before_anything_runs(tmp_path):
         result = CliRunner().invoke(app, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", bad])
         assert result.exit_code == 2 and "use between 1 and 256 worker processes" in result.output
     assert not (tmp_path / "o").exists()
+
+
+def _load_error(tmp_path, sweep, **extra) -> str:
+    with pytest.raises(StudyError) as info:
+        load_sweep(_write(tmp_path, sweep, **extra))
+    return " ".join(str(info.value).split())
+
+
+def test_sweep_sections_that_would_mislead_are_refused(tmp_path):
+    """Issue 23, item 5: each was accepted before."""
+    message = _load_error(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4]}, "variants": ["bs", "bs"]})
+    assert "sweep.variants: 'bs' given more than once" in message and "Fix: name each variant once" in message
+    message = _load_error(tmp_path, {"grid": {}})
+    assert "sweep.grid: names no field" in message and "Fix: give at least one field path" in message
+    message = _load_error(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 1000]},
+                                              "plant.stiffness_scale": {"linspace": [0.5, 2.0, 1000]},
+                                              "controllers[im].gains.k_f": {"linspace": [40, 80, 10]}},
+                                     "max_runs": 10**8})
+    assert "100000000 is above the ceiling of 100000 runs" in message and "Fix: split the sweep" in message
+
+
+@pytest.mark.parametrize("spread, relative", [(800.0, True), (1.5, True), (2.0, False)])
+def test_a_lognormal_spread_that_draws_absurd_values_is_refused(tmp_path, spread, relative):
+    sweep = {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {
+        "distribution": "lognormal", "spread": spread, "relative": relative}}}}
+    message = _load_error(tmp_path, sweep)
+    assert "sweep.random.fields.plant.platform_mass_kg: a lognormal spread of" in message
+    assert "Fix: use a spread of at most 1" in message
+
+
+def test_a_lognormal_within_the_bound_is_planned(tmp_path):
+    sweep = {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {"distribution": "lognormal",
+                                                                          "spread": 1.0}}}}
+    masses = [p.values["plant.platform_mass_kg"] for p in load_sweep(_write(tmp_path, sweep)).points]
+    assert len(masses) == 5 and all(0.5 / 60 < m < 0.5 * 60 for m in masses)
+
+
+def test_planning_reports_progress(tmp_path):
+    seen = []
+    plan = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 450]}},
+                                        "variants": ["bs"]}), lambda done, total: seen.append((done, total)))
+    assert len(plan.points) == 450 and seen == [(200, 450), (400, 450), (450, 450)]
+
+
+def test_a_second_different_sweep_into_one_folder_keeps_the_first_plan(tmp_path):
+    """Issue 23, item 5: two different sweeps into one folder left only the last plan in the manifest."""
+    from pm3rrr.study.output.outdir import OutputError
+    from pm3rrr.study.sweep.runner import SweepOutcome, planned_entry, sweep_manifest
+    from pm3rrr.study.sweep.store import SweepStore, check_sweep_dir, read_manifest
+
+    out = tmp_path / "out"
+
+    def record(plan):
+        store = SweepStore(out, plan.fields)
+        store.write_manifest(sweep_manifest(plan, SweepOutcome(out), [planned_entry(r) for r in plan.runs()]))
+
+    first = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4, 0.5]}, "variants": ["bs"]}))
+    record(first)
+    record(first)  # the same sweep again (a resume): no earlier plan
+    assert read_manifest(out)["previous_plans"] == []
+    second = load_sweep(_write(tmp_path, {"grid": {"plant.stiffness_scale": [0.5, 2.0]}, "variants": ["bs"]}))
+    assert check_sweep_dir(out, second.base.name) == out.resolve()
+    record(second)
+    manifest = read_manifest(out)
+    assert manifest["fields"] == ["plant.stiffness_scale"]
+    (earlier,) = manifest["previous_plans"]
+    assert earlier["fields"] == ["plant.platform_mass_kg"]
+    assert [e["key"] for e in earlier["planned"]] == [r.key for r in first.runs()]
+    record(second)
+    assert len(read_manifest(out)["previous_plans"]) == 1
+    with pytest.raises(OutputError, match="holds the sweep of the study 's'; the runs of 'other' would mix"):
+        check_sweep_dir(out, "other")

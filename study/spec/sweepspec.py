@@ -28,6 +28,12 @@ from pydantic_core import PydanticCustomError
 _STRICT = ConfigDict(extra="forbid")
 MAX_RUNS = 10_000  # runs (points x variants) of one sweep, unless sweep.max_runs raises it
 MAX_GRID_VALUES = 1_000  # values of one grid axis
+#: runs of one sweep at most, whatever sweep.max_runs says: planning validates and keeps every point
+#: (about 20 kB and 0.2-1.3 ms each), and the manifest lists every run
+MAX_RUNS_CEILING = 100_000
+#: a lognormal's sigma of ln(value) at most: exp(4 x 1.0) = 55 either way at four sigma (a spread of
+#: 800 drew masses of 1e43 kg and 1e-209 kg)
+MAX_LOG_SIGMA = 1.0
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\[\]]+)\])?$")
 PATH_EXAMPLES = ("plant.platform_mass_kg, trajectory.displacement[0], controllers[im].gains.k_f, "
                  "controllers[im].model_mismatch.platform_mass_kg")
@@ -140,7 +146,8 @@ class SweepSpec(BaseModel):
     controller_model: Literal["follows_plant", "nominal"] = Field(
         "follows_plant", description="nominal: a swept plant.<name> leaves each controller's model at the "
         "study's value (model mismatch); follows_plant: the controllers' model sees the swept plant")
-    max_runs: int = Field(MAX_RUNS, gt=0, description="limit on points x variants")
+    max_runs: int = Field(MAX_RUNS, gt=0, description="limit on points x variants",
+                          json_schema_extra={"maximum": MAX_RUNS_CEILING})  # the validator says why
 
     @model_validator(mode="after")
     def _one_kind(self) -> "SweepSpec":
@@ -148,6 +155,18 @@ class SweepSpec(BaseModel):
         if len(given) != 1:
             raise _error("sweep", f"gives {', '.join(given) or 'none'} of grid, random, margin",
                          "give exactly one kind of sweep")
+        if self.grid is not None and not self.grid:
+            raise _error("sweep.grid", "names no field, so the sweep would run the base study alone",
+                         "give at least one field path with its values, e.g. plant.platform_mass_kg: [0.4, 0.6], "
+                         "or run the base study with `pm3rrr run`")
+        repeated = sorted({v for v in self.variants or [] if (self.variants or []).count(v) > 1})
+        if repeated:
+            raise _error("sweep.variants", f"{', '.join(map(repr, repeated))} given more than once (every run "
+                         "would be stored and reported twice)", "name each variant once")
+        if self.max_runs > MAX_RUNS_CEILING:
+            raise _error("sweep.max_runs", f"{self.max_runs} is above the ceiling of {MAX_RUNS_CEILING} runs of one "
+                         "sweep (planning validates and keeps every point: about 20 kB and up to 1.3 ms each)",
+                         f"split the sweep into several of at most {MAX_RUNS_CEILING} runs")
         for path, axis in (self.grid or {}).items():
             check_axis(path, axis)
         return self
@@ -272,6 +291,11 @@ def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
     if sweep.controller_model == "nominal" and not any(p.startswith("plant.") for p in paths):
         return ("sweep.controller_model", "nominal keeps the controllers' model at the study's plant, but no "
                 "plant field is swept", "sweep a plant.<name> field, or remove controller_model")
+    if sweep.random is not None:
+        for path, dist in sweep.random.fields.items():
+            problem = lognormal_problem(dist, nominal_value(data, path))
+            if problem:
+                return sweep.section(path), problem[0], problem[1]
     known = controller_names(data)
     for name in sweep.variants or []:
         if name not in known:
@@ -280,6 +304,23 @@ def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
     if runs > sweep.max_runs:
         return ("sweep", f"{runs} runs (points x variants) exceed sweep.max_runs = {sweep.max_runs}",
                 "use fewer values or samples, fewer variants, or raise sweep.max_runs")
+    return None
+
+
+def lognormal_problem(dist: Distribution, nominal: float) -> tuple[str, str] | None:
+    """(problem, fix) when a lognormal draws values that span absurd factors, else None."""
+    if dist.distribution != "lognormal":
+        return None
+    center = nominal if dist.center is None else dist.center
+    if center == 0:
+        return "a lognormal needs a center other than 0 (it scales the center)", "give a center, or use normal"
+    sigma = dist.spread if dist.relative else dist.spread / abs(center)
+    if sigma > MAX_LOG_SIGMA:
+        low, high = center * math.exp(-4 * min(sigma, 170.0)), center * math.exp(4 * min(sigma, 170.0))
+        return (f"a lognormal spread of {dist.spread:g} is a sigma of ln(value) of {sigma:g}, so draws span a factor "
+                f"of e^{4 * sigma:.3g} either way at four sigma ({low:.3g} to {high:.3g})",
+                f"use a spread of at most {MAX_LOG_SIGMA:g} (a factor of {math.exp(MAX_LOG_SIGMA):.3g} per sigma)"
+                + ("" if dist.relative else f", i.e. {MAX_LOG_SIGMA * abs(center):.6g} in the field's unit"))
     return None
 
 

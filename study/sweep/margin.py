@@ -149,7 +149,7 @@ def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = No
     """Bisect the margin of every variant; probes run on the cluster (started only if a probe is not
     already in the folder).  The margins go to margins.parquet and the manifest."""
     started = time.perf_counter()
-    out_dir = check_sweep_dir(out_dir)
+    out_dir = check_sweep_dir(out_dir, plan.base.name)
     spec = plan.spec.margin
     outcome = SweepOutcome(out_dir)
     store = SweepStore(out_dir, plan.fields, flush_every=1)  # writes nothing until a probe has finished

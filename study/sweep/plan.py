@@ -14,6 +14,7 @@ import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -138,19 +139,31 @@ def point_study(base: Study, spec: SweepSpec, values: dict[str, float], path: Pa
                          "point is a valid study") from None
 
 
-def plan_sweep(base: Study, path: Path | str = "<study>") -> SweepPlan:
-    """Expand the base study's sweep into validated points; raises StudyError naming the point."""
+PROGRESS_EVERY = 200  # points between two progress calls while planning
+
+
+def plan_sweep(base: Study, path: Path | str = "<study>",
+               progress: Callable[[int, int], None] | None = None) -> SweepPlan:
+    """Expand the base study's sweep into validated points; raises StudyError naming the point.
+
+    ``progress(points_done, points_total)`` is called every :data:`PROGRESS_EVERY` points (planning
+    costs 0.2-1.3 ms a point; the point count is bounded by ``sweep.max_runs``, checked on loading)."""
     if base.sweep is None:
         raise StudyError(f"{path}: has no sweep section. Fix: add `sweep:` with grid, random or margin "
                          "(see docs/sweeps.md), or run it with `pm3rrr run`")
     spec = base.sweep
     data = base.model_dump(mode="json")
     plan = SweepPlan(base, spec, str(path), variants=list(spec.variants or controller_names(data)))
-    plan.points = [SweepPoint(i, values, point_study(base, spec, values, path, i))
-                   for i, values in enumerate(point_values(spec, data))]
+    values = point_values(spec, data)
+    for i, point in enumerate(values):
+        plan.points.append(SweepPoint(i, point, point_study(base, spec, point, path, i)))
+        if progress and (i + 1) % PROGRESS_EVERY == 0:
+            progress(i + 1, len(values))
+    if progress:
+        progress(len(values), len(values))
     return plan
 
 
-def load_sweep(path: Path | str) -> SweepPlan:
+def load_sweep(path: Path | str, progress: Callable[[int, int], None] | None = None) -> SweepPlan:
     """Read a study file with a ``sweep:`` section and expand it (every point validated)."""
-    return plan_sweep(parse_study(load_yaml(path), path), path)
+    return plan_sweep(parse_study(load_yaml(path), path), path, progress)

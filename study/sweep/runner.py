@@ -348,7 +348,7 @@ def run_sweep(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = Non
     ``on_start(to_run, reused)`` is called once the cluster is up; ``on_result(row)`` with each
     finished run's row.  Returns the counts; the rows, time series and manifest are on disk."""
     started = time.perf_counter()
-    out_dir = check_sweep_dir(out_dir)
+    out_dir = check_sweep_dir(out_dir, plan.base.name)
     outcome = SweepOutcome(out_dir)
     runs = plan.runs()
     planned = [planned_entry(r) for r in runs]

@@ -55,8 +55,9 @@ def is_sweep_folder(directory: Path | str) -> bool:
     return isinstance(manifest, dict) and manifest.get("kind") == SWEEP_KIND
 
 
-def check_sweep_dir(out_dir: Path | str) -> Path:
-    """Check before running that a sweep may write ``out_dir`` (new, or a sweep's); returns it resolved."""
+def check_sweep_dir(out_dir: Path | str, study_name: str | None = None) -> Path:
+    """Check before running that a sweep may write ``out_dir`` (new, or a sweep's; with ``study_name``,
+    a sweep of that study: another study's runs would mix into one dataset); returns it resolved."""
     out_dir = Path(out_dir).expanduser().resolve()
     fix = "Fix: choose another --out"
     if out_dir.exists() and not out_dir.is_dir():
@@ -64,6 +65,12 @@ def check_sweep_dir(out_dir: Path | str) -> Path:
     if (out_dir / MANIFEST).exists() and not is_sweep_folder(out_dir):
         raise OutputError(f"{out_dir / MANIFEST}: is not a sweep's manifest (results of `pm3rrr run`, or a file of "
                           f"yours), and a sweep does not mix with them. {fix}")
+    if study_name is not None and (out_dir / MANIFEST).exists():
+        held = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8")).get("study")
+        if held != study_name:
+            raise OutputError(f"{out_dir}: holds the sweep of the study {held!r}; the runs of {study_name!r} would mix "
+                              f"with its runs in one dataset. {fix} (or give the study the name {held!r} if it "
+                              "continues that sweep)")
     for name in (RUNS_DIR, TIMESERIES_DIR):
         path = out_dir / name
         if os.path.lexists(path) and (path.is_symlink() or not path.is_dir()):
@@ -170,10 +177,32 @@ class SweepStore:
         return atomic_write_bytes(self.out_dir / MARGINS_FILE, sink.getvalue().to_pybytes())
 
     def write_manifest(self, manifest: dict) -> Path:
+        """Write the manifest; the plans of earlier, different sweeps into this folder (another sweep
+        section or base study) are kept under ``previous_plans``, oldest first, so none is forgotten
+        (their runs stay in runs.parquet; the report shows the current plan)."""
         manifest = {"kind": SWEEP_KIND, **manifest,
                     "updated_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                     "package_versions": sweep_versions()}
+        manifest["previous_plans"] = previous_plans(self.out_dir, manifest)
         return atomic_write_bytes(self.out_dir / MANIFEST, json.dumps(manifest, indent=2, default=str).encode())
+
+
+#: what the manifest keeps of an earlier plan
+PLAN_KEYS = ("sweep", "sweep_kind", "base_study_hash", "fields", "variants", "updated_utc", "counts", "planned")
+
+
+def previous_plans(out_dir: Path, manifest: dict) -> list[dict]:
+    """The earlier plans of the folder's manifest, with its current plan added when ``manifest``
+    plans another sweep (a different section or base study)."""
+    try:
+        old = json.loads((Path(out_dir) / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(old, dict) or old.get("kind") != SWEEP_KIND:
+        return []
+    earlier = [p for p in old.get("previous_plans", []) if isinstance(p, dict)]
+    same = (old.get("sweep"), old.get("base_study_hash")) == (manifest.get("sweep"), manifest.get("base_study_hash"))
+    return earlier if same else [*earlier, {k: old.get(k) for k in PLAN_KEYS}]
 
 
 def read_manifest(out_dir: Path | str) -> dict:
