@@ -6,7 +6,8 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir, unknown_variants
+from pm3rrr.fmu.build import (PLATFORM, PLATFORMS, FmuBuildError, build_study, check_toolchains, default_out_dir,
+                              parse_platforms, unknown_variants)
 from pm3rrr.fmu.check import COSIM_STEPS_S, DEFAULT_COUPLINGS, check_arguments, run_check, write_check
 
 from .common import console, fail, study_or_exit
@@ -35,14 +36,22 @@ def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> No
 def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
           opt: str = typer.Option("auto", "--opt", help="The gcc optimisation of the generated model code "
                                   "(auto: -O2; the code is written in small functions, so -O2 stays fast)."),
-          closed_loop: bool = CLOSED_LOOP) -> None:
-    """Generate, compile (gcc, linux64) and package plant.fmu, one VARIANT.fmu per controller and one
-    closedloop_VARIANT.fmu per controller."""
+          closed_loop: bool = CLOSED_LOOP,
+          platforms: str = typer.Option(PLATFORM, "--platforms",
+                                        help=f"Comma-separated binaries to put in each FMU, of {', '.join(PLATFORMS)} "
+                                        "(win64: cross-compiled with mingw-w64, x86_64-w64-mingw32-gcc).")) -> None:
+    """Generate, compile (gcc for linux64; mingw-w64 for win64) and package plant.fmu, one VARIANT.fmu per
+    controller and one closedloop_VARIANT.fmu per controller."""
     study = study_or_exit(study_file)
     _variants_or_exit(study_file, study, variants)
+    try:
+        wanted = parse_platforms(platforms)
+        check_toolchains(wanted)
+    except (ValueError, FmuBuildError) as exc:
+        fail(str(exc))
     out = out or default_out_dir(study)
     try:
-        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop,
+        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop, platforms=wanted,
                             progress=lambda name, event: event == "start" and console.print(f"building {name} ..."))
     except (FmuBuildError, KeyError) as exc:
         fail(str(exc), code=1)

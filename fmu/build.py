@@ -27,6 +27,10 @@ from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
 
 PLATFORM = "linux64"
+#: the platforms an FMU can carry a binary for: linux64 with the system compiler, win64 cross-compiled
+#: with mingw-w64 (Debian/Ubuntu: apt-get install mingw-w64)
+PLATFORMS = ("linux64", "win64")
+MINGW_COMPILER = "x86_64-w64-mingw32-gcc"
 PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
 #: the generated model code: written in small chunks (pm3rrr.study.systems.ccode), so -O2 stays fast
@@ -39,6 +43,51 @@ WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unus
 
 class FmuBuildError(RuntimeError):
     """The C compiler failed; the message holds its output."""
+
+
+@dataclass(frozen=True)
+class Toolchain:
+    """How the binary of one platform is compiled and linked."""
+
+    platform: str  # binaries/<platform>/
+    compiler: str
+    suffix: str  # of the shared library
+    compile_flags: tuple[str, ...]
+    link_flags: tuple[str, ...]
+
+    def missing(self) -> str | None:
+        """Why this toolchain cannot build here (its compiler is not on PATH), or None."""
+        if shutil.which(self.compiler) is not None:
+            return None
+        if self.platform == "win64":
+            return (f"the win64 binary is cross-compiled with mingw-w64, but {self.compiler} is not on PATH. Fix: "
+                    "install it (Debian/Ubuntu: apt-get install mingw-w64), or leave win64 out of --platforms")
+        return f"C compiler {self.compiler!r} not found on PATH; install gcc (or pass another compiler)"
+
+
+def toolchain(platform: str, compiler: str = "gcc") -> Toolchain:
+    """The toolchain of ``platform`` (:data:`PLATFORMS`).  Only the FMI functions are exported: the
+    model code's ``PM3RRR_EXPORT`` is defined empty (the CMakeLists.txt inside does the same); on
+    linux64 everything else has hidden visibility, on win64 the FMI headers mark the FMI functions
+    ``__declspec(dllexport)``, which keeps the linker from exporting every other symbol."""
+    if platform == "linux64":
+        return Toolchain(platform, compiler, ".so", ("-fPIC", "-fvisibility=hidden"), ("-shared", "-lm"))
+    if platform == "win64":
+        # C99 printf formats (%lld in the log messages) from mingw's stdio; libgcc linked in, so the DLL
+        # needs no DLL of the compiler's beside it
+        return Toolchain(platform, MINGW_COMPILER, ".dll", ("-D__USE_MINGW_ANSI_STDIO=1",),
+                         ("-shared", "-static-libgcc"))
+    raise ValueError(f"unknown platform {platform!r}; known: {', '.join(PLATFORMS)}")
+
+
+def parse_platforms(text: str) -> tuple[str, ...]:
+    """``"linux64,win64"`` -> ("linux64", "win64"); a name outside :data:`PLATFORMS` raises ValueError."""
+    names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
+    unknown = [n for n in names if n not in PLATFORMS]
+    if unknown or not names:
+        raise ValueError(f"--platforms {text!r}: {'unknown ' + ', '.join(unknown) if unknown else 'no platform'}. "
+                         f"Fix: give a comma-separated list of {', '.join(PLATFORMS)}")
+    return names
 
 
 @dataclass
@@ -77,19 +126,23 @@ def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
 
 
 def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
-                   compiler: str = "gcc", optimisation: str = "auto") -> None:
-    """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``."""
+                   compiler: str = "gcc", optimisation: str = "auto", platform: str = PLATFORM,
+                   defines: tuple[str, ...] = ()) -> None:
+    """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``
+    with the toolchain of ``platform`` (``compiler`` is the linux64 one); ``defines``: extra
+    ``NAME=VALUE`` macros."""
+    chain = toolchain(platform, compiler)
     target.parent.mkdir(parents=True, exist_ok=True)
     objects_dir.mkdir(parents=True, exist_ok=True)
     objects, jobs = [], []
     for name in sources:
         opt = model_optimisation(optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", "-DPM3RRR_EXPORT=", *WARNINGS,
-                      f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
+        jobs.append(([chain.compiler, "-std=c99", opt, *chain.compile_flags, "-DPM3RRR_EXPORT=",
+                      *(f"-D{d}" for d in defines), *WARNINGS, f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
         objects.append(str(obj))
     _run_parallel(jobs)
-    _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)
+    _run([chain.compiler, *objects, "-o", str(target), *chain.link_flags], target.name)
 
 
 def _zip_directory(directory: Path, fmu_path: Path) -> None:
@@ -101,8 +154,10 @@ def _zip_directory(directory: Path, fmu_path: Path) -> None:
     tmp.replace(fmu_path)  # atomic: a reader never sees a half-written FMU
 
 
-def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto") -> BuiltFmu:
-    """Generate, compile and package one FMU as ``out_dir/<identifier>.fmu``."""
+def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto",
+              platforms: tuple[str, ...] = (PLATFORM,)) -> BuiltFmu:
+    """Generate, compile (a binary per platform of ``platforms``) and package one FMU as
+    ``out_dir/<identifier>.fmu``."""
     start = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -115,8 +170,11 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
         (src / "CMakeLists.txt").write_text(cmake_lists(defn, sources))
         (package / "documentation").mkdir()
         (package / "documentation" / "index.html").write_text(documentation_html(defn, guid))
-        compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
-                       Path(tmp) / "objects", compiler, optimisation)
+        generated = [n for n in sources if n not in GLUE_SOURCES]
+        for platform in platforms:
+            suffix = toolchain(platform, compiler).suffix
+            compile_binary(src, sources, generated, package / "binaries" / platform / f"{defn.identifier}{suffix}",
+                           Path(tmp) / "objects" / platform, compiler, optimisation, platform)
         path = out_dir / f"{defn.identifier}.fmu"
         _zip_directory(package, path)
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
@@ -150,22 +208,31 @@ def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
     return [v for v in variants or [] if v not in known]
 
 
+def check_toolchains(platforms: tuple[str, ...], compiler: str = "gcc") -> None:
+    """Raise :class:`FmuBuildError` (before any work) when a platform's compiler is missing."""
+    for platform in platforms:
+        problem = toolchain(platform, compiler).missing()
+        if problem:
+            raise FmuBuildError(problem)
+
+
 def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
-                optimisation: str = "auto", progress=None, closed_loop: bool = True) -> list[BuiltFmu]:
-    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``."""
+                optimisation: str = "auto", progress=None, closed_loop: bool = True,
+                platforms: tuple[str, ...] = (PLATFORM,)) -> list[BuiltFmu]:
+    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``,
+    each with a binary for every platform of ``platforms``."""
     bad = unknown_variants(study, variants)
     if bad:
         raise KeyError(f"no controller variant {bad[0]!r} in study {study.name}; known: "
                        f"{[c.name for c in study.controllers]}")
-    if shutil.which(compiler) is None:
-        raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
+    check_toolchains(platforms, compiler)
     makers = definition_factories(study, variants, closed_loop)
     if PARALLEL_BUILDS < 2 or len(makers) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return [_build_one(make, out_dir, compiler, optimisation, progress) for make in makers]
+        return [_build_one(make, out_dir, compiler, optimisation, platforms, progress) for make in makers]
     # separate processes (CasADi's model building holds the GIL): one builds its model and C code
     # while another's compiler runs
     with ProcessPoolExecutor(max_workers=PARALLEL_BUILDS, mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation) for make in makers]
+        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation, platforms) for make in makers]
         built = []
         for future in futures:
             result = future.result()
@@ -176,11 +243,11 @@ def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, 
 
 
 def _build_one(make: Callable[[], FmuDefinition], out_dir: Path, compiler: str, optimisation: str,
-               progress=None) -> BuiltFmu:
+               platforms: tuple[str, ...] = (PLATFORM,), progress=None) -> BuiltFmu:
     defn = make()
     if progress:
         progress(defn.identifier, "start")
-    result = build_fmu(defn, out_dir, compiler, optimisation)
+    result = build_fmu(defn, out_dir, compiler, optimisation, platforms)
     if progress:
         progress(defn.identifier, "ok")
     result.definition = None  # CasADi functions stay in the process that built them

@@ -18,7 +18,8 @@ RATE_UNITS = {"m": "m/s", "rad": "rad/s", "1/m": "1/(m.s)", "m/s": "m/s2", "rad/
               "1/(m.s)": "1/(m.s2)", "": "1/s", "1": "1/s", "N.m2": "N.m2/s"}
 EXTRA_UNITS = {"m/s2": ({"m": 1, "s": -2}, 1.0), "rad/s2": ({"rad": 1, "s": -2}, 1.0),
                "1/(m.s2)": ({"m": -1, "s": -2}, 1.0), "N.m2/s": ({"kg": 1, "m": 3, "s": -3}, 1.0)}
-LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information"}
+LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information",
+                  "logSubsteps": "every internal Radau IIA sub-step of Co-Simulation (only when named: many lines)"}
 
 
 def _fmt(value: float) -> str:
@@ -172,6 +173,12 @@ endif()
 add_library({defn.identifier} SHARED {files})
 target_include_directories({defn.identifier} PRIVATE ${{CMAKE_CURRENT_SOURCE_DIR}})
 set_target_properties({defn.identifier} PROPERTIES PREFIX "" C_VISIBILITY_PRESET hidden)
+# only the FMI functions are exported: the model code's export macro stays empty (on Windows the FMI
+# headers mark the FMI functions __declspec(dllexport), so the linker exports nothing else)
+target_compile_definitions({defn.identifier} PRIVATE PM3RRR_EXPORT=)
+if(MINGW)
+  target_compile_definitions({defn.identifier} PRIVATE __USE_MINGW_ANSI_STDIO=1)
+endif()
 if(NOT WIN32)
   target_link_libraries({defn.identifier} m)
 endif()

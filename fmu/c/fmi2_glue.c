@@ -16,6 +16,9 @@
  * sub-steps of 3-stage Radau IIA (radau5.c) on the generated Jacobian; a sub-step whose Newton
  * iteration fails is halved (down to 2^-MAX_HALVINGS of it) before doStep reports an error.
  */
+#if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
+#define _POSIX_C_SOURCE 200112L /* clock_gettime under -std=c99 */
+#endif
 #include <float.h>
 #include <math.h>
 #include <stdarg.h>
@@ -29,8 +32,24 @@
 #include MODEL_DIRDER_HEADER
 #endif
 #include "radau5.h"
+#if defined(_WIN32)
+#define WIN32_LEAN_AND_MEAN
+#include <windows.h>
+#else
+#include <time.h>
+#endif
 
 #define MAX_HALVINGS 12
+/* One fmi2DoStep stops with fmi2Error after this much wall-clock time (a stiff im_nc step under the
+ * default cs_max_substeps ran for minutes); checked every WALL_CHECK_EVERY sub-steps. */
+#ifndef PM3RRR_DOSTEP_MAX_WALL_S
+#define PM3RRR_DOSTEP_MAX_WALL_S 30.0
+#endif
+#define WALL_CHECK_EVERY 16
+/* Per-sub-step log lines only when the importer names this category (fmi2SetDebugLogging with
+ * nCategories = 0, "all categories", as libcosim does, gave ~20,000 lines for 0.1 s); otherwise one
+ * line per doStep that had to halve a sub-step. */
+#define LOG_SUBSTEPS "logSubsteps"
 #define NEWTON_TOL 1e-10
 #define NEWTON_MAX_ITERATIONS 10
 #define REUSE_ITERATIONS 2
@@ -84,6 +103,10 @@ typedef struct {
     fmi2Type type;
     fmi2CallbackFunctions cb;
     fmi2Boolean logging_on;
+    int log_substeps;      /* LOG_SUBSTEPS named explicitly */
+    double step_deadline;  /* wall-clock time [s] at which the running doStep gives up */
+    long long step_substeps; /* sub-steps (halves included) of the running doStep */
+    long long step_halvings;
     Snapshot s; /* everything that fmi2GetFMUstate saves */
     /* CasADi work space */
     const casadi_real **arg;
@@ -182,6 +205,29 @@ static int wrong_type(Instance *c, const char *function, fmi2Type needed) {
                 needed == fmi2ModelExchange ? "Model Exchange" : "Co-Simulation");
     c->s.state = ST_ERROR;
     return 1;
+}
+
+static double wall_seconds(void) {
+#if defined(_WIN32)
+    LARGE_INTEGER frequency, now;
+    QueryPerformanceFrequency(&frequency);
+    QueryPerformanceCounter(&now);
+    return (double)now.QuadPart / (double)frequency.QuadPart;
+#else
+    struct timespec now;
+    clock_gettime(CLOCK_MONOTONIC, &now);
+    return (double)now.tv_sec + 1e-9 * (double)now.tv_nsec;
+#endif
+}
+
+/* FNV-1a, 64 bit: any one changed byte changes it (each step is a bijection of the running hash). */
+static unsigned long long fnv1a64(const unsigned char *bytes, size_t n) {
+    unsigned long long h = 1469598103934665603ULL;
+    for (size_t i = 0; i < n; ++i) {
+        h ^= bytes[i];
+        h *= 1099511628211ULL;
+    }
+    return h;
 }
 
 static int all_finite(const double *v, int n, int *first) {
@@ -403,12 +449,16 @@ fmi2Status fmi2SetDebugLogging(fmi2Component comp, fmi2Boolean loggingOn, size_t
     Instance *c = (Instance *)comp;
     if (dead(c, "fmi2SetDebugLogging")) return fmi2Error;
     if (nCategories > 0 && !categories) return fail(c, "fmi2SetDebugLogging: null category array");
+    int substeps = 0;
     for (size_t i = 0; i < nCategories; ++i) {
-        if (!categories[i] || (strcmp(categories[i], "logStatusError") && strcmp(categories[i], "logAll"))) {
+        if (!categories[i] || (strcmp(categories[i], "logStatusError") && strcmp(categories[i], "logAll") &&
+                               strcmp(categories[i], LOG_SUBSTEPS))) {
             return fail(c, "fmi2SetDebugLogging: unknown log category %s", categories[i] ? categories[i] : "(null)");
         }
+        substeps |= !strcmp(categories[i], LOG_SUBSTEPS);
     }
     c->logging_on = loggingOn;
+    c->log_substeps = loggingOn && substeps;
     return fmi2OK;
 }
 
@@ -556,6 +606,8 @@ NO_VARIABLES(fmi2SetString, const fmi2String)
 /* FMU state                                                                                  */
 
 #define STATE_CALLS (ST_INSTANTIATED | ST_ANY_RUNNING | ST_ERROR)
+/* a serialized state: the snapshot, then its FNV-1a checksum (8 bytes) */
+#define SERIALIZED_SIZE (sizeof(Snapshot) + sizeof(unsigned long long))
 
 fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate) {
     Instance *c = (Instance *)comp;
@@ -602,15 +654,17 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate,
     (void)FMUstate;
     if (dead(c, "fmi2SerializedFMUstateSize")) return fmi2Error;
     if (!size) return fail(c, "fmi2SerializedFMUstateSize: null size pointer");
-    *size = sizeof(Snapshot);
+    *size = SERIALIZED_SIZE;
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate, fmi2Byte bytes[], size_t size) {
     Instance *c = (Instance *)comp;
     if (dead(c, "fmi2SerializeFMUstate")) return fmi2Error;
-    if (!FMUstate || !bytes || size < sizeof(Snapshot)) return fail(c, "fmi2SerializeFMUstate: bad arguments");
+    if (!FMUstate || !bytes || size < SERIALIZED_SIZE) return fail(c, "fmi2SerializeFMUstate: bad arguments");
+    unsigned long long checksum = fnv1a64((const unsigned char *)FMUstate, sizeof(Snapshot));
     memcpy(bytes, FMUstate, sizeof(Snapshot));
+    memcpy(bytes + sizeof(Snapshot), &checksum, sizeof checksum);
     return fmi2OK;
 }
 
@@ -620,11 +674,16 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte bytes[], s
     const char *why;
     if (dead(c, "fmi2DeSerializeFMUstate")) return fmi2Error;
     if (!bytes || !FMUstate) return fail(c, "fmi2DeSerializeFMUstate: null pointer");
-    if (size != sizeof(Snapshot))
+    if (size != SERIALIZED_SIZE)
         return fail(c, "fmi2DeSerializeFMUstate: refused: %u bytes, but a state of this FMU has %u (it was saved by "
-                    "another FMU)", (unsigned)size, (unsigned)sizeof(Snapshot));
+                    "another FMU)", (unsigned)size, (unsigned)SERIALIZED_SIZE);
     memcpy(&probe, bytes, sizeof probe);
     if ((why = foreign_state(&probe)) != NULL) return fail(c, "fmi2DeSerializeFMUstate: refused: %s", why);
+    unsigned long long stored;
+    memcpy(&stored, bytes + sizeof(Snapshot), sizeof stored);
+    if (stored != fnv1a64((const unsigned char *)bytes, sizeof(Snapshot)))
+        return fail(c, "fmi2DeSerializeFMUstate: refused: the checksum does not match (the bytes were changed or "
+                    "damaged after fmi2SerializeFMUstate)");
     if (!*FMUstate) {
         *FMUstate = c->cb.allocateMemory(1, sizeof(Snapshot));
         if (!*FMUstate) return fail(c, "fmi2DeSerializeFMUstate: out of memory");
@@ -750,7 +809,7 @@ fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time) {
 fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_t nx) {
     Instance *c = (Instance *)comp;
     int k;
-    if (not_allowed(c, "fmi2SetContinuousStates", ST_EVENT | ST_CONTINUOUS) ||
+    if (not_allowed(c, "fmi2SetContinuousStates", ST_CONTINUOUS) || /* FMI 2.0: Continuous-Time Mode only */
         wrong_type(c, "fmi2SetContinuousStates", fmi2ModelExchange))
         return fmi2Error;
     if (nx != N_STATES || (nx && !x)) return fail(c, "fmi2SetContinuousStates: expected %d states, got %u", N_STATES, (unsigned)nx);
@@ -809,6 +868,15 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nomi
 /* Integrate [t, t + h] with Radau IIA, halving on Newton failure; updates time, states, memory. */
 static fmi2Status integrate_interval(Instance *c, double t, double h, int depth) {
     int iterations;
+    if (++c->step_substeps > (long long)c->s.r[VR_MAX_SUBSTEPS])
+        return fail(c, "fmi2DoStep: more than cs_max_substeps = %.17g sub-steps (halved sub-steps included) at t = "
+                    "%.17g s; take shorter communication steps or raise cs_max_substeps", c->s.r[VR_MAX_SUBSTEPS], t);
+    if (c->step_substeps % WALL_CHECK_EVERY == 0 && wall_seconds() > c->step_deadline) {
+        return fail(c, "fmi2DoStep: gave up at t = %.17g s after %g s of wall-clock time and %lld sub-steps (%lld "
+                    "halvings); the model is too stiff here for cs_max_substep_s = %g s: take shorter communication "
+                    "steps or a smaller cs_max_substep_s", t, (double)PM3RRR_DOSTEP_MAX_WALL_S, c->step_substeps,
+                    c->step_halvings, c->s.r[VR_MAX_SUBSTEP]);
+    }
     double z_start[ARRAY_SIZE(3 * N_STATES)];
     int reuse = c->s.factored_h == h && (ODE_AFFINE_IN_STATES || c->s.last_iterations <= REUSE_ITERATIONS);
     int rc;
@@ -828,9 +896,11 @@ static fmi2Status integrate_interval(Instance *c, double t, double h, int depth)
         memcpy(c->s.z_last, c->radau.z, sizeof(double) * 3 * N_STATES);
         c->s.h_last = h;
     }
-    log_message(c, fmi2OK, "logAll", "Radau sub-step t = %.9g s, h = %.3g s: %d Newton iterations, rate %.3g", t, h,
-                iterations, c->radau.eta);
+    if (c->log_substeps)
+        log_message(c, fmi2OK, LOG_SUBSTEPS, "Radau sub-step t = %.9g s, h = %.3g s: %d Newton iterations, rate %.3g",
+                    t, h, iterations, c->radau.eta);
     if (rc == RADAU_NEWTON_FAILED && depth < MAX_HALVINGS) {
+        ++c->step_halvings;
         if (integrate_interval(c, t, 0.5 * h, depth + 1) != fmi2OK) return fmi2Error;
         return integrate_interval(c, t + 0.5 * h, 0.5 * h, depth + 1);
     }
@@ -866,9 +936,14 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
                     step, wanted, max_substep, limit);
     long long n = (long long)wanted;
     double h = step / (double)n;
+    c->step_deadline = wall_seconds() + PM3RRR_DOSTEP_MAX_WALL_S;
+    c->step_substeps = c->step_halvings = 0;
     for (long long k = 0; k < n; ++k) {
         if (integrate_interval(c, t0 + (double)k * h, h, 0) != fmi2OK) return fmi2Error;
     }
+    if (c->step_halvings)
+        log_message(c, fmi2OK, "logAll", "fmi2DoStep [%.9g, %.9g] s: %lld sub-steps, %lld of them halved after Newton "
+                    "failed", t0, t0 + step, c->step_substeps, c->step_halvings);
     c->s.time = t0 + step;
     c->s.outputs_valid = 0; /* outputs are evaluated when read, usually after the next inputs are set */
     return fmi2OK;

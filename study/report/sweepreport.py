@@ -29,7 +29,7 @@ import pandas as pd  # noqa: E402
 
 from pm3rrr.study.output.metrics import reduction_pct  # noqa: E402
 from pm3rrr.study.output.paper import PAPER_REDUCTIONS  # noqa: E402
-from .report import Table, fmt, table_html, table_markdown  # noqa: E402
+from .report import _CSS as REPORT_CSS, Table, fmt, table_html, table_markdown  # noqa: E402
 from pm3rrr.study.output.files import atomic_write_bytes  # noqa: E402
 from pm3rrr.study.sweep.store import MARGINS_FILE, current_table, read_manifest  # noqa: E402
 from pm3rrr.study.sweep.task import metric_column, metric_columns  # noqa: E402
@@ -123,6 +123,7 @@ def overview_table(res: SweepResults) -> Table:
             ["runs planned", str(len(m["planned"]))],
             ["runs stored", ", ".join(f"{k} {v}" for k, v in counts.items()) or "none"],
             ["interrupted", "yes" if m.get("interrupted") else "no"],
+            ["earlier plans in this folder", str(len(m.get("previous_plans") or [])) + " (their runs stay in runs.parquet)"],
             ["cluster (last run)", f"{cluster.get('kind', '–')} {cluster.get('workers', '')} workers"
              if cluster else "none (every run reused)"],
             ["versions", ", ".join(f"{k} {v}" for k, v in m.get("package_versions", {}).items()
@@ -272,15 +273,17 @@ def fig_metric_vs_field(res: SweepResults) -> bytes:
         for v in res.variants:
             if v in wide:
                 axes[0, k].plot(wide[field], wide[v] * scale, marker="o", ms=3, label=v)
-        axes[0, k].set_title(metric_label(*h), fontsize=8)
+        axes[0, k].set_title(metric_label(*h), fontsize=9)
         for better, baseline in present_pairs(res):
             axes[1, k].plot(wide[field], reductions(wide, better, baseline), marker="o", ms=3,
                             label=f"{better} vs {baseline}")
         axes[1, k].axhline(0.0, color="k", lw=0.6)
-        axes[1, k].set_xlabel(field, fontsize=8)
-        axes[1, k].set_title("reduction [%]", fontsize=8)
-    axes[0, 0].legend(fontsize=7)
-    axes[1, 0].legend(fontsize=7)
+        axes[1, k].set_xlabel(field, fontsize=9)
+        axes[1, k].set_title(f"{h[0]} {h[1]} {h[2]}: reduction [%]", fontsize=9)
+    for ax in axes.ravel():
+        ax.tick_params(labelsize=8)
+    axes[0, 0].legend(fontsize=8)
+    axes[1, 0].legend(fontsize=8)
     fig.suptitle(f"{res.manifest['study']}: metrics against {field}")
     fig.tight_layout()
     return _png(fig)
@@ -297,11 +300,11 @@ def fig_heatmaps(res: SweepResults) -> bytes:
             grid = wide.assign(r=reductions(wide, better, baseline)).pivot_table(index=fy, columns=fx, values="r")
             ax = axes[j, k]
             image = ax.imshow(grid.to_numpy(), origin="lower", aspect="auto", cmap="RdBu", vmin=-100, vmax=100)
-            ax.set_xticks(range(len(grid.columns)), [fmt(c) for c in grid.columns], fontsize=6, rotation=45)
-            ax.set_yticks(range(len(grid.index)), [fmt(c) for c in grid.index], fontsize=6)
-            ax.set_title(f"{h[0]} {h[1]} {h[2]}: {better} vs {baseline} [%]", fontsize=7)
-            ax.set_xlabel(fx, fontsize=7)
-            ax.set_ylabel(fy, fontsize=7)
+            ax.set_xticks(range(len(grid.columns)), [fmt(c) for c in grid.columns], fontsize=8, rotation=45)
+            ax.set_yticks(range(len(grid.index)), [fmt(c) for c in grid.index], fontsize=8)
+            ax.set_title(f"{h[0]} {h[1]} {h[2]}: {better} vs {baseline} [%]", fontsize=9)
+            ax.set_xlabel(fx, fontsize=8)
+            ax.set_ylabel(fy, fontsize=8)
             fig.colorbar(image, ax=ax)
     fig.tight_layout()
     return _png(fig)
@@ -314,8 +317,9 @@ def fig_distributions(res: SweepResults) -> bytes:
         scale, _ = display(*h)
         data = [ok[ok["variant"] == v][column_of(*h)].dropna().to_numpy() * scale for v in res.variants]
         axes[0, k].boxplot(data, showfliers=True)
-        axes[0, k].set_xticks(range(1, len(res.variants) + 1), res.variants, fontsize=7)
-        axes[0, k].set_title(metric_label(*h), fontsize=8)
+        axes[0, k].set_xticks(range(1, len(res.variants) + 1), res.variants, fontsize=8)
+        axes[0, k].tick_params(labelsize=8)
+        axes[0, k].set_title(metric_label(*h), fontsize=9)
     fig.suptitle(f"{res.manifest['study']}: distributions over {ok['point'].nunique()} samples")
     fig.tight_layout()
     return _png(fig)
@@ -342,27 +346,80 @@ def _intro(res: SweepResults) -> str:
             "reductions in %.")
 
 
-def sweep_markdown(res: SweepResults, tables: list[Table], figures: dict[str, str]) -> str:
-    parts = [f"# Sweep report: {res.manifest['study']}", "", _intro(res), ""]
+def figure_caption(res: SweepResults, name: str) -> str:
+    """What a sweep figure shows, in a sentence (its caption and its alt text)."""
+    pairs = ", ".join(f"{a} vs {b}" for a, b in present_pairs(res)) or "none"
+    metrics = "; ".join(metric_label(*h) for h in HEADLINE)
+    if name == "metrics_vs_field":
+        return (f"The headline metrics ({metrics}) against {res.fields[0]}, one line per variant (top row), and "
+                f"the reductions of {pairs} [%] at each point (bottom row; above 0: the first variant is better).")
+    if name == "heatmaps":
+        return (f"Reductions [%] of {pairs} for each headline metric over {res.fields[0]} (horizontal) and "
+                f"{res.fields[1]} (vertical); blue: a reduction, red: an increase.")
+    if name == "distributions":
+        return f"Box plots of the headline metrics per variant over the samples ({metrics})."
+    return name
+
+
+#: tables shown in the summary, before the figures (the rest follows them)
+SUMMARY_TABLES = ("claims", "margins", "reduction-percentiles")
+
+
+def summary_points(res: SweepResults, tables: list[Table]) -> list[str]:
+    """The report's first lines: what ran, and each of the paper's claims in one line."""
+    counts = res.table["status"].value_counts().to_dict() if not res.table.empty else {}
+    kind = "samples" if res.kind == "random" else "points"
+    points = [f"{len(res.table)} runs of {len(res.manifest['planned'])} planned over "
+              f"{res.table['point'].nunique() if not res.table.empty else 0} {kind} "
+              f"({', '.join(f'{v} {k}' for k, v in counts.items()) or 'none stored'}); variants "
+              f"{', '.join(res.variants) or 'none'}."]
     for table in tables:
+        if table.key == "claims":
+            for claim, paper, holds, low, high, where, _ in table.rows:
+                points.append(f"{claim}: a reduction at {holds} {kind} (ours {low} to {high} %, the paper {paper} %); "
+                              f"{where}.")
+        elif table.key == "margins":
+            for row in table.rows:
+                points.append(f"{row[0]}: {row[1]}, holds at {row[2]}, fails at {row[3]} (ε_max {row[6]}).")
+    return points
+
+
+def _ordered(tables: list[Table]) -> tuple[list[Table], list[Table]]:
+    return ([t for t in tables if t.key in SUMMARY_TABLES], [t for t in tables if t.key not in SUMMARY_TABLES])
+
+
+def sweep_markdown(res: SweepResults, tables: list[Table], figures: dict[str, str]) -> str:
+    first, rest = _ordered(tables)
+    parts = [f"# Sweep report: {res.manifest['study']}", "", _intro(res), "", "## Summary", ""]
+    parts += [f"* {line}" for line in summary_points(res, tables)] + [""]
+    for table in first:
         parts += [table_markdown(table), ""]
     for name, rel in figures.items():
-        parts += [f"![{name}]({rel})", ""]
+        caption = figure_caption(res, name)
+        parts += [f"![{caption}]({rel})", "", f"*{caption}*", ""]
+    parts += ["## Details", ""]
+    for table in rest:
+        parts += [table_markdown(table), ""]
     return "\n".join(parts)
 
 
 def sweep_html(res: SweepResults, tables: list[Table], figures: dict[str, bytes]) -> str:
     e = html.escape
-    body = [f"<h1>Sweep report: {e(res.manifest['study'])}</h1>", f"<p>{e(_intro(res))}</p>"]
-    body += [table_html(t) for t in tables]
+    first, rest = _ordered(tables)
+    body = [f"<h1>Sweep report: {e(res.manifest['study'])}</h1>", f'<p class="lead">{e(_intro(res))}</p>',
+            '<section id="summary-block"><h2>Summary</h2><ul>'
+            + "".join(f"<li>{e(line)}</li>" for line in summary_points(res, tables)) + "</ul></section>"]
+    body += [table_html(t) for t in first]
     for name, png in figures.items():
         data = base64.b64encode(png).decode("ascii")
-        body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{e(name)}" style="max-width:100%">'
-                    f"<figcaption>{e(name)}</figcaption></figure>")
+        caption = e(figure_caption(res, name))
+        body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{caption}">'
+                    f"<figcaption>{caption}</figcaption></figure>")
+    body.append("<h2>Details</h2>")
+    body += [table_html(t) for t in rest]
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
-            f"<title>Sweep report: {e(res.manifest['study'])}</title>\n<style>body{{font-family:sans-serif;"
-            "max-width:80rem;margin:1rem auto}} table{{border-collapse:collapse;font-size:0.8rem}} td,th{{border:1px "
-            "solid #ccc;padding:2px 6px}}</style>\n</head>\n<body>\n" + "\n".join(body) + "\n</body>\n</html>\n")
+            f"<title>Sweep report: {e(res.manifest['study'])}</title>\n<style>{REPORT_CSS}</style>\n</head>\n<body>\n"
+            + "\n".join(body) + "\n</body>\n</html>\n")
 
 
 def write_sweep_report(directory: Path | str) -> list[Path]:

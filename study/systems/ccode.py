@@ -60,8 +60,10 @@ extern "C" {
 #define PM3RRR_EXPORT __attribute__((visibility("default")))
 #endif
 #endif
-#if defined(__GNUC__)
+#if defined(__GNUC__) && !defined(_WIN32)
 #define PM3RRR_CHUNK __attribute__((noinline, visibility("hidden")))
+#elif defined(__GNUC__)
+#define PM3RRR_CHUNK __attribute__((noinline))
 #else
 #define PM3RRR_CHUNK
 #endif
