@@ -92,6 +92,26 @@ def test_time_figures_show_each_direction_in_display_units(figures, results, nam
     assert any(line.get_label() == "_t_d" and line.get_xdata()[0] == pytest.approx(0.06) for line in axes[0].lines)
 
 
+@pytest.mark.parametrize("name", ["fig4_elastic_displacement", "fig6_tracking_error", "fig5_vibration_summary",
+                                  "fig7_tracking_summary", "torques"])
+def test_no_axis_label_runs_into_another_panel(figures, name):
+    """Issue 23, item 8: Fig. 2 of the report (fig4) had y labels longer than a panel is high, so they
+    overlapped between panels (Fig. 4 nearly)."""
+    fig = figures[name]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    boxes = [ax.yaxis.label.get_window_extent(renderer) for ax in fig.axes if ax.get_ylabel()]
+    boxes += [ax.get_window_extent(renderer) for ax in fig.axes]  # nor into another panel's plot area
+    labelled = [ax for ax in fig.axes if ax.get_ylabel()]
+    for i, ax in enumerate(labelled):
+        label = boxes[i]
+        for j, other in enumerate(boxes):
+            if j != i and j != len(labelled) + fig.axes.index(ax):
+                overlap_x = min(label.x1, other.x1) - max(label.x0, other.x0)
+                overlap_y = min(label.y1, other.y1) - max(label.y0, other.y0)
+                assert overlap_x <= 0 or overlap_y <= 0, (name, ax.get_ylabel())
+
+
 # --- the paper's Figures 5 and 7: bars read metrics.parquet --------------------------------------------------
 
 @pytest.mark.parametrize("name, signal, metrics_shown", [

@@ -237,3 +237,31 @@ def test_a_real_scheduler_passes_the_handshake_probe(scheduler):
 
     probe_scheduler(scheduler, timeout_s=5.0)  # raises SweepError if the handshake is not dask's
     probe_scheduler(scheduler.removeprefix("tcp://"), timeout_s=5.0)
+
+
+def test_the_sweep_report_leads_with_a_summary_and_styles_its_tables(grid_sweep, monkeypatch):
+    """Issue 23, item 8: the CSS kept doubled braces (no table rules, no small font), the summary sat
+    below five raw tables, the caption and alt text were the key `metrics_vs_field`, every
+    reduction panel was titled only "reduction [%]", and the tick labels were tiny."""
+    from pm3rrr.study.report import sweepreport
+
+    folder = grid_sweep[3].out_dir
+    sweepreport.write_sweep_report(folder)
+    html = (folder / "report.html").read_text()
+    style = html.split("<style>", 1)[1].split("</style>", 1)[0]
+    assert "{{" not in style and "border-collapse: collapse" in style and "border: 1px solid" in style
+    summary, first_table, figure = html.index("<h2>Summary</h2>"), html.index("<table>"), html.index("<figure>")
+    assert summary < first_table < figure < html.index("<h2>Details</h2>") < html.index("per point</h3>")
+    assert 'alt="metrics_vs_field"' not in html and "<figcaption>metrics_vs_field" not in html
+    assert "against plant.platform_mass_kg, one line per variant" in html.split("<figure>", 1)[1]
+    assert "claims" in html.split("<h2>Summary</h2>", 1)[1].split("</section>", 1)[0]
+    figures = []
+    monkeypatch.setattr(sweepreport, "_png", lambda fig: figures.append(fig) or b"")
+    sweepreport.fig_metric_vs_field(sweepreport.SweepResults(folder))
+    (fig,) = figures
+    titles = [ax.get_title() for ax in fig.axes]
+    reduction_titles = [t for t in titles if "reduction" in t]
+    assert len(reduction_titles) == len(sweepreport.HEADLINE) == len(set(reduction_titles))
+    assert all(t.startswith(("elastic ", "tracking ")) for t in reduction_titles)
+    sizes = {label.get_fontsize() for ax in fig.axes for label in ax.get_xticklabels() + ax.get_yticklabels()}
+    assert min(sizes) >= 8

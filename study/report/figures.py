@@ -148,7 +148,10 @@ def _finite(values: np.ndarray) -> bool:
 
 
 def _pose_time_figure(results: Results, prefix: str, quantity: str, title: str) -> Figure:
-    fig, axes = new_figure(title, 3, 1, (7.5, 7.4), sharex=True, hspace=0.12)
+    # the quantity once for the figure, each panel's label only its direction and unit: a full label
+    # per panel ("elastic displacement x [mm]") is longer than a panel is high and ran into the next
+    fig, axes = new_figure(title, 3, 1, (7.5, 7.4), sharex=True, hspace=0.12, left_in=1.05)
+    fig.supylabel(quantity, x=0.12 / 7.5, fontsize="medium")
     variants = results.ok_variants()
     for ax, axis in zip(axes[:, 0], AXES):
         column = f"{prefix}_{axis}_{AXIS_UNITS[axis]}"
@@ -156,7 +159,7 @@ def _pose_time_figure(results: Results, prefix: str, quantity: str, title: str) 
         for v in variants:
             frame = results.frame(v)
             ax.plot(frame["t_s"], frame[column] * factor, **line_style(results, v), label=v)
-        _finish_time_axes(ax, results, f"{quantity} {DIRECTION_NAMES[axis]} [{unit}]")
+        _finish_time_axes(ax, results, f"{DIRECTION_NAMES[axis]} [{unit}]")
     _legend(fig, results, variants)
     return fig
 

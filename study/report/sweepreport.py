@@ -375,9 +375,19 @@ def summary_points(res: SweepResults, tables: list[Table]) -> list[str]:
               f"{', '.join(res.variants) or 'none'}."]
     for table in tables:
         if table.key == "claims":
-            for claim, paper, holds, low, high, where, _ in table.rows:
-                points.append(f"{claim}: a reduction at {holds} {kind} (ours {low} to {high} %, the paper {paper} %); "
-                              f"{where}.")
+            groups: dict[str, list[str]] = {"holds everywhere": [], "fails everywhere": [], "partly": [],
+                                            "no point ran": []}
+            for claim, _, holds, low, high, where, _ in table.rows:
+                key = where if where in groups else "partly"
+                groups[key].append(claim if key != "partly" else f"{claim} ({holds}, ours {low} to {high} %; {where})")
+            n = len(table.rows)
+            labels = {"holds everywhere": f"IM's reduction holds at every {kind[:-1]}",
+                      "fails everywhere": f"IM's reduction holds at no {kind[:-1]}",
+                      "partly": f"IM's reduction holds at some {kind}",
+                      "no point ran": "not run"}
+            for key, claims in groups.items():
+                if claims:
+                    points.append(f"{labels[key]} for {len(claims)} of the paper's {n} claims: {'; '.join(claims)}.")
         elif table.key == "margins":
             for row in table.rows:
                 points.append(f"{row[0]}: {row[1]}, holds at {row[2]}, fails at {row[3]} (ε_max {row[6]}).")
