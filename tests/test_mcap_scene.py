@@ -232,3 +232,38 @@ def test_a_log_decodes_to_the_messages_of_the_per_sample_encoding(tmp_path):
     errors = [d for (_, _, want), (*_, got) in zip(expected, written) for d in _differences(got, want)]
     assert not errors, errors[:5]
     assert written[3 * 11 + 7][3]["tau1_nm"] is None  # the inf of sample 3 on /torques
+
+
+def test_every_log_has_a_metadata_record_and_the_layout_is_shipped(tmp_path):
+    """Issue 23, item 9: Foxglove's metadata panel was empty; a layout file comes with the results."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from pm3rrr.study.output.mcaplog import LAYOUT_FILE, METADATA_NAME, foxglove_layout, write_mcap
+    from pm3rrr.study.model.parameters import PlantParameters
+    from synthetic_results import write_synthetic_results
+    import pandas as pd
+
+    directory = write_synthetic_results(tmp_path / "s", n_samples=21)
+    frame = pd.read_parquet(directory / "timeseries.parquet")
+    frame = frame[frame["variant"] == "im"]
+    path = tmp_path / "im.mcap"
+    write_mcap(path, frame, PlantParameters().derived(), {"study": "paper", "pm3rrr_version": "0.1.0"})
+    with open(path, "rb") as stream:
+        records = list(make_reader(stream).iter_metadata())
+    assert [(m.name, m.metadata) for m in records] == [(METADATA_NAME, {"study": "paper", "pm3rrr_version": "0.1.0",
+                                                                         "variant": "im"})]
+    layout = foxglove_layout()
+    panels = layout["configById"]
+    assert panels["3D!mechanism"]["topics"] == {"/mechanism": {"visible": True}}
+    plotted = {p["value"] for key, c in panels.items() if key.startswith("Plot!") for p in c["paths"]}
+    with open(path, "rb") as stream:
+        first = {}
+        for _, channel, message in make_reader(stream).iter_messages():
+            first.setdefault(channel.topic, json.loads(message.data))
+    for value in plotted:  # every plotted path is a field of a message in the log
+        topic, field = value.split(".", 1)
+        assert field in first[topic], value
+    assert {v.split(".")[0] for v in plotted} == {"/elastic_displacement", "/tracking_error"}
+    assert json.loads(json.dumps(layout)) == layout and LAYOUT_FILE.endswith(".json")

@@ -102,7 +102,7 @@ def test_manifest_records_the_sweep_the_versions_and_the_cluster(grid_sweep):
     parts = list((outcome.out_dir / "runs.parquet").glob("*.parquet"))
     assert parts and not list((outcome.out_dir / "runs.parquet").glob(".*"))  # no temporary left
     dataset = pd.read_parquet(outcome.out_dir / "runs.parquet")  # the folder reads as one dataset
-    assert len(dataset) == 8 and dataset["solver_steps"].dtype == float and dataset["reason"].isna().all()
+    assert len(dataset) == 8 and str(dataset["solver_steps"].dtype) == "Int64" and dataset["reason"].isna().all()
 
 
 def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid_sweep, scheduler):
@@ -137,8 +137,14 @@ def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
     series = sorted((tmp_path / "out" / "timeseries").glob("*.parquet"))  # --timeseries: the ok runs only
     assert [p.name for p in series] == sorted(f"sp-{k[:16]}.parquet" for k in ok["run_key"])
     frame = pd.read_parquet(series[0])
-    assert frame["error_x_m"].abs().max() == pytest.approx(
-        ok[ok.run_key.str.startswith(series[0].stem[3:])]["tracking_max_abs_run_x_m"].iloc[0], rel=1e-12)
+    row = ok[ok.run_key.str.startswith(series[0].stem[3:])].iloc[0]
+    assert frame["error_x_m"].abs().max() == pytest.approx(row["tracking_max_abs_run_x_m"], rel=1e-12)
+    # issue 23, item 9: peak torques without --timeseries, solver counts as integers
+    for i in (1, 2, 3):
+        assert row[f"torque_max_abs_run_motor{i}_nm"] == frame[f"tau{i}_nm"].abs().max() > 0
+    stored = pd.read_parquet(tmp_path / "out" / "runs.parquet")
+    assert all(str(stored[c].dtype) == "Int64" for c in ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu"))
+    assert failed["torque_max_abs_run_motor1_nm"].isna().all()
 
 
 def test_an_interruption_keeps_the_finished_runs(tmp_path, scheduler):

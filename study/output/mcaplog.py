@@ -3,7 +3,8 @@
 Channels: one per signal group of :data:`~pm3rrr.study.run.columns.GROUPS` (topic
 ``/<group>``), and ``/mechanism``, a ``foxglove.SceneUpdate`` that draws the
 bent active links, the passive links and the platform so the 3D panel animates
-the manipulator.
+the manipulator.  Each log has a Metadata record (study, version, variant), and
+:func:`foxglove_layout` is the layout shipped beside the logs.
 """
 from __future__ import annotations
 
@@ -157,12 +158,49 @@ def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: list[dict]) -> l
     return out
 
 
-def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
+#: the Metadata record of every log (Foxglove's metadata panel shows it)
+METADATA_NAME = "pm3rrr"
+#: the layout shipped beside the logs: File > Import layout in Foxglove, then open a .mcap
+LAYOUT_FILE = "foxglove_layout.json"
+
+
+def foxglove_layout() -> dict:
+    """A Foxglove layout: the 3D panel on ``/mechanism`` (frame ``world``, seen from above) beside
+    two plots, the elastic displacement and the tracking error (x, y [m]; phi [rad])."""
+    def plot(title: str, group: str, prefix: str) -> dict:
+        return {"title": title, "paths": [{"value": f"/{group}.{c}", "enabled": True, "timestampMethod": "receiveTime",
+                                           "label": c} for c in C.pose_columns(prefix)],
+                "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True, "legendDisplay": "floating",
+                "isSynced": True, "xAxisVal": "timestamp", "sidebarDimension": 240}
+
+    return {
+        "configById": {
+            "3D!mechanism": {"cameraState": {"distance": 0.8, "perspective": False, "phi": 0, "thetaOffset": 0,
+                                             "target": [0.1875, 0.108, 0], "targetOffset": [0, 0, 0],
+                                             "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01, "far": 100},
+                             "followMode": "follow-none", "followTf": "world", "scene": {},
+                             "transforms": {}, "topics": {"/mechanism": {"visible": True}}, "layers": {},
+                             "publish": {"type": "point"}, "imageMode": {}},
+            "Plot!elastic": plot("elastic displacement p - eta [m, rad]", "elastic_displacement", "elastic"),
+            "Plot!tracking": plot("tracking error p - X_d [m, rad]", "tracking_error", "error"),
+        },
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 0.1},
+        "layout": {"direction": "row", "first": "3D!mechanism",
+                   "second": {"direction": "column", "first": "Plot!elastic", "second": "Plot!tracking",
+                              "splitPercentage": 50},
+                   "splitPercentage": 45},
+    }
+
+
+def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant, metadata: dict[str, str] | None = None) -> None:
     """Write one run's time series as an MCAP file at ``path`` (overwritten).
 
     Every message is encoded first (whole columns at a time), then handed to the writer in time
     order: per sample the groups of :data:`~pm3rrr.study.run.columns.GROUPS`, then ``/mechanism``;
-    log and publish time are the sample's exact time key ``t_ns`` [ns]."""
+    log and publish time are the sample's exact time key ``t_ns`` [ns].  A Metadata record
+    :data:`METADATA_NAME` holds ``metadata`` (strings: the study, the version, ...) and the variant."""
     variant = str(frame["variant"].iloc[0])
     times = stamps(frame["t_s"].to_numpy(float))
     messages = [*group_messages(frame, variant, times).values(), scene_messages(derived, frame, times)]
@@ -170,6 +208,7 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
     with open(path, "wb") as stream:
         writer = Writer(stream)
         writer.start(profile="", library="pm3rrr")
+        writer.add_metadata(METADATA_NAME, {**{k: str(v) for k, v in (metadata or {}).items()}, "variant": variant})
         channels = []
         for group in C.GROUPS:
             sid = writer.register_schema(name=f"pm3rrr.{group}", encoding="jsonschema",
@@ -186,7 +225,7 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant) -> None:
 
 
 def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None,
-                meanwhile: Callable[[], None] | None = None) -> None:
+                meanwhile: Callable[[], None] | None = None, metadata: dict[str, str] | None = None) -> None:
     """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
     encoding is pure Python, so threads would not help); one after the other where fork is missing.
 
@@ -195,14 +234,14 @@ def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, wo
     workers = min(len(runs), workers or os.cpu_count() or 1)
     if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
         for path, frame in runs:
-            write_mcap(path, frame, derived)
+            write_mcap(path, frame, derived, metadata)
         if meanwhile:
             meanwhile()
         return
     # the workers' garbage collections leave what they inherit alone: a collection would touch every
     # inherited object, and so copy its memory page (about 0.1 s a worker)
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.freeze) as pool:
-        futures = [pool.submit(write_mcap, path, frame, derived) for path, frame in runs]
+        futures = [pool.submit(write_mcap, path, frame, derived, metadata) for path, frame in runs]
         if meanwhile:
             meanwhile()
         for done in futures:

@@ -18,7 +18,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
-             "manifest.json")
+             "foxglove_layout.json", "manifest.json")
 STAGING_PREFIX = ".pm3rrr-staging-"  # + "<pid>-<random>": a run's unfinished writes
 PREVIOUS_SUFFIX = ".previous"
 NAME_MAX = 255  # bytes in one file name (Linux, macOS)

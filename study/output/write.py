@@ -29,7 +29,7 @@ from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.cache import cache_root, source_hash
 
 from .files import atomic_write_bytes, package_versions, write_parquet
-from .mcaplog import write_mcaps
+from .mcaplog import LAYOUT_FILE, foxglove_layout, write_mcaps
 from .metrics import compare, study_metrics
 from .outdir import RUN_FILES, NothingToWrite, check_output_dir, new_staging, run_file_names, signals_held, swap_in, write_error
 from .paper import paper_comparison
@@ -116,11 +116,14 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
         write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
         write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
         write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+        (folder / LAYOUT_FILE).write_text(json.dumps(foxglove_layout(), indent=1))
         manifest = _manifest(study, runs, study_file, files, not_run)
         (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
 
+    metadata = {"study": study.name, "study_hash": study.digest(), "pm3rrr_version": package_versions()["pm3rrr"],
+                "study_file": str(study_file)}
     write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], study.plant.derived(),
-                meanwhile=tables_and_manifest)
+                meanwhile=tables_and_manifest, metadata=metadata)
     return files
 
 

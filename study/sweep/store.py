@@ -27,7 +27,7 @@ import pyarrow.parquet as pq
 from pm3rrr.study.output.outdir import OutputError
 from pm3rrr.study.output.read import ResultsError
 from pm3rrr.study.output.files import write_parquet, atomic_write_bytes, package_versions
-from .task import RUN_COLUMNS, metric_names
+from .task import COUNT_COLUMNS, RUN_COLUMNS, TORQUE_COLUMNS, metric_names
 
 RUNS_DIR = "runs.parquet"
 TIMESERIES_DIR = "timeseries"
@@ -39,7 +39,8 @@ KEY_COLUMNS = ("run_key", "point", "variant", "status")
 REUSED_STATUSES = ("ok", "failed")  # a run that raised ("error") is run again
 SWEEP_PACKAGES = ("dask", "distributed")
 STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "status": "string", "reason": "string",
-                  "worker": "string", "point": "int64"}  # every other column is float64
+                  "worker": "string", "point": "int64",
+                  **{c: "Int64" for c in COUNT_COLUMNS}}  # every other column is float64
 
 
 def sweep_versions() -> dict[str, str]:
@@ -122,7 +123,7 @@ class SweepStore:
     def __init__(self, out_dir: Path, fields: list[str], flush_every: int = 25):
         self.out_dir = Path(out_dir)
         self.fields = list(fields)
-        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names()]
+        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names(), *TORQUE_COLUMNS]
         self.flush_every = flush_every
         self._pending: list[dict] = []
         self._token = f"{datetime.now(timezone.utc):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
@@ -237,7 +238,7 @@ def current_table(out_dir: Path | str, manifest: dict | None = None) -> pd.DataF
             row = latest.loc[key].to_dict()
             row.update(run_key=key, point=entry["point"], variant=entry["variant"], **entry.get("values", {}))
             rows.append(row)
-    columns = [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names()
+    columns = [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names() + TORQUE_COLUMNS
     table = pd.DataFrame(rows)
     for column in columns:
         if column not in table:

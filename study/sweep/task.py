@@ -23,6 +23,10 @@ STATUSES = ("ok", "failed", "error")  # error: the task itself raised (a bug, or
 SOLVER_COLUMNS = ["solver_steps", "solver_nfev", "solver_njev", "solver_nlu", "solve_time_s", "build_time_s",
                   "run_time_s"]
 RUN_COLUMNS = ["run_key", "point", "variant", "kind", "status", "reason", "failed_at_s", *SOLVER_COLUMNS, "worker"]
+#: solver counts, stored as integers (nullable: a crashed task has none)
+COUNT_COLUMNS = ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu")
+#: the peak torque of each motor over the whole run [N m] (without them, peak torques needed --timeseries)
+TORQUE_COLUMNS = [f"torque_max_abs_run_motor{i}_nm" for i in C.LEGS]
 
 
 def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
@@ -70,6 +74,8 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> 
     if run.status == "ok":
         for r in variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s):
             row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
+        for column, tau in zip(TORQUE_COLUMNS, C.leg_columns("tau", "nm")):
+            row[column] = float(np.abs(run.timeseries[tau].to_numpy()).max())
         if timeseries:
             row["timeseries"] = run.timeseries
     row["run_time_s"] = time.perf_counter() - start
