@@ -42,10 +42,10 @@ def compile_(
 ) -> None:
     """Compile each variant's closed loop (right-hand side and outputs) to C, gcc -O2, into the cache.
 
-    Later runs of any study with the same controller structures use the compiled code (solve and
-    sampling about 3x faster); the results are the same to the last bit. The cache lives in
-    $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). Compiling the paper study's four variants takes
-    about 15 s on 2 cores (im: about 7 s); `pm3rrr run --compile` does the same before it runs."""
+    Later runs of any study with the same controller structures use the compiled code (solves 2.3-3.9x
+    faster); the results are the same to the last bit. The cache lives in $PM3RRR_CACHE_DIR (default
+    ~/.cache/pm3rrr). Compiling the paper study's four variants takes about 27 CPU-s, 28 s wall on 2
+    cores under load (im: about 9 s); `pm3rrr run --compile` does the same before it runs."""
     study = study_or_exit(study_file)
     known = [c.name for c in study.controllers]
     for name in variant or []:

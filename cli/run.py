@@ -77,8 +77,8 @@ def _compile_hint(runs, study_file: Path) -> str | None:
     if not interpreted or not compiler_available():
         return None
     return (f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O2, once, cached; "
-            "about 15 s for the paper study's four) makes every later run of these structures solve and sample "
-            "about 3x faster")
+            "about 27 CPU-s for the paper study's four) makes every later run of these structures solve "
+            "2.3-3.9x faster")
 
 
 def run(
@@ -89,7 +89,7 @@ def run(
     workers: int = typer.Option(None, "--workers", min=1, max=MAX_WORKERS,
                                 help="Processes running variants side by side (default: the cores, at most the variants)."),
     compile_first: bool = typer.Option(False, "--compile", help="Compile the closed loops to C first (gcc -O2, "
-                                       "cached; about 15 s once, then every run is faster; see `pm3rrr compile`)."),
+                                       "cached; about 27 CPU-s once, then every run is faster; see `pm3rrr compile`)."),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 

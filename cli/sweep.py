@@ -38,8 +38,9 @@ def sweep(
                                   help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."),
     timeseries: bool = typer.Option(False, "--timeseries", help="Also keep each run's time series."),
     compile_first: bool = typer.Option(True, "--compile/--no-compile",
-                                       help="Compile the variants' closed loops to C first (gcc -O2, cached, about a "
-                                       "minute once; every run then solves about twice as fast). Local cluster only."),
+                                       help="Compile the variants' closed loops to C first (gcc -O2, cached; about 27 "
+                                       "CPU-s once for the paper study's four; every run then solves 2.3-3.9 times as "
+                                       "fast, docs/sweeps.md). Local cluster only."),
 ) -> None:
     """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
 
