@@ -59,7 +59,7 @@ def test_a_foreign_parquet_in_runs_parquet_is_named_in_sweep_and_compare(tmp_pat
     study_file.write_text(yaml.safe_dump(copy.deepcopy(SHORT), sort_keys=False))
     result = runner.invoke(app, ["sweep", str(study_file), "--out", str(out), "--no-compile", "--workers", "1"])
     assert result.exit_code == 2, result.output
-    assert str(part) in _plain(result.output).replace(" ", "") or "data.parquet" in result.output
+    assert part.name in result.output and RUNS_DIR in result.output
     assert "internal error" not in result.output and "Fix: move it out of" in _plain(result.output)
     assert sorted(os.listdir(out)) == [RUNS_DIR] and os.listdir(out / RUNS_DIR) == ["data.parquet"]
     (out / "manifest.json").write_text('{"kind": "sweep", "study": "errs", "sweep": {}, "fields": [], '

@@ -7,7 +7,6 @@ import shutil
 import time
 import zipfile
 from ctypes import c_double
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -29,6 +29,8 @@ from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import error_row, run_task
 
 MAX_WORKERS = 256  # local worker processes at most
+#: dask's loggers, quiet while a cluster starts or stops (its tracebacks say nothing to a user)
+DASK_LOGGERS = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "tornado", "asyncio")
 CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler and read its handshake, in all
 #: a dask handshake is a few hundred bytes; a larger announced size is not dask speaking
 MAX_HANDSHAKE_BYTES = 1 << 20
@@ -247,7 +249,6 @@ def _quiet_dask():
             lg.setLevel(level)
 
 
-DASK_LOGGERS = ("distributed", "distributed.nanny", "distributed.scheduler", "distributed.core", "tornado", "asyncio")
 CLOSE_TIMEOUT_S = 10.0  # closing a client or a cluster that is stuck starting
 
 
