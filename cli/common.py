@@ -1,8 +1,10 @@
 """Shared CLI helpers: load a study or exit 2 with its message; turn any error into a message."""
 from __future__ import annotations
 
+import os
 import signal
 import traceback
+import warnings
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -14,7 +16,18 @@ from typer.core import TyperGroup
 from pm3rrr.study.output.outdir import OutputError
 from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.spec.study import Study, StudyError, load_study
+from pm3rrr.study.systems.cache import CacheWarning
 
+def _sane_columns() -> None:
+    """A COLUMNS that is no positive width (``COLUMNS=0`` made every line zero wide, so nothing was
+    printed) is dropped: the terminal's own width, or 80 in a pipe, is used instead."""
+    text = os.environ.get("COLUMNS")
+    if text is not None and not (text.strip().isdigit() and int(text) >= MIN_COLUMNS):
+        del os.environ["COLUMNS"]
+
+
+MIN_COLUMNS = 20  # narrower than this nothing readable fits
+_sane_columns()
 console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # never break file paths
 
@@ -52,11 +65,20 @@ def _message_and_code(exc: BaseException) -> tuple[str, int]:
             "`pm3rrr --debug ...` for the traceback and report it"), EXIT_FAILED
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
+    """pm3rrr's own warnings as one line ``warning: ...`` (no source path); others as Python shows them."""
+    if issubclass(category, CacheWarning):
+        err_console.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False)
+    else:
+        _default(message, category, filename, lineno, file, line)
+
+
 class GuardedGroup(TyperGroup):
     """A command group that prints every error as a message with an exit code, never a traceback
     (unless ``--debug``)."""
 
     def invoke(self, ctx: typer.Context):
+        warnings.showwarning = _show_warning
         try:
             return super().invoke(ctx)
         except (typer.Exit, typer.Abort, typer.TyperException):  # typer's own exits and usage errors

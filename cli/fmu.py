@@ -7,6 +7,7 @@ import typer
 from rich.table import Table
 
 from pm3rrr.fmu.couplings import COSIM_STEPS_S, DEFAULT_COUPLINGS
+from pm3rrr.fmu.platforms import PLATFORM, PLATFORMS
 
 from .common import console, fail, study_or_exit
 
@@ -36,16 +37,25 @@ def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> No
 def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
           opt: str = typer.Option("auto", "--opt", help="The gcc optimisation of the generated model code "
                                   "(auto: -O2; the code is written in small functions, so -O2 stays fast)."),
-          closed_loop: bool = CLOSED_LOOP) -> None:
-    """Generate, compile (gcc, linux64) and package plant.fmu, one VARIANT.fmu per controller and one
-    closedloop_VARIANT.fmu per controller."""
-    from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
+          closed_loop: bool = CLOSED_LOOP,
+          platforms: str = typer.Option(PLATFORM, "--platforms",
+                                        help=f"Comma-separated binaries to put in each FMU, of {', '.join(PLATFORMS)} "
+                                        "(win64: cross-compiled with mingw-w64, x86_64-w64-mingw32-gcc).")) -> None:
+    """Generate, compile (gcc for linux64; mingw-w64 for win64) and package plant.fmu, one VARIANT.fmu per
+    controller and one closedloop_VARIANT.fmu per controller."""
+    from pm3rrr.fmu.build import build_study, default_out_dir
+    from pm3rrr.fmu.platforms import FmuBuildError, check_toolchains, parse_platforms
 
     study = study_or_exit(study_file)
     _variants_or_exit(study_file, study, variants)
+    try:
+        wanted = parse_platforms(platforms)
+        check_toolchains(wanted)
+    except (ValueError, FmuBuildError) as exc:
+        fail(str(exc))
     out = out or default_out_dir(study)
     try:
-        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop,
+        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop, platforms=wanted,
                             progress=lambda name, event: event == "start" and console.print(f"building {name} ..."))
     except (FmuBuildError, KeyError) as exc:
         fail(str(exc), code=1)
@@ -72,8 +82,9 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
 
     Writes cosim_check.parquet/.md, cosim_metrics.parquet, openloop_check.parquet and
     importer_check.parquet next to the FMUs; exits 1 if a check fails."""
-    from pm3rrr.fmu.build import FmuBuildError, build_study, default_out_dir
+    from pm3rrr.fmu.build import build_study, default_out_dir
     from pm3rrr.fmu.check import check_arguments, run_check, write_check
+    from pm3rrr.fmu.platforms import FmuBuildError
     from pm3rrr.fmu.study_fmus import identifier_of
 
     study = study_or_exit(study_file)

@@ -11,10 +11,11 @@ from pm3rrr.study.output.outdir import OutputError, ResultsError
 from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
 from pm3rrr.study.spec.study import StudyError
 
-from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
+from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants
 
 SHOWN_FAILURES = 10
+PLANNING_BAR_POINTS = 1_000  # a sweep of fewer points plans in about a second: no bar
 
 
 def _progress() -> Progress:
@@ -31,8 +32,9 @@ def sweep(
                                   help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."),
     timeseries: bool = typer.Option(False, "--timeseries", help="Also keep each run's time series."),
     compile_first: bool = typer.Option(True, "--compile/--no-compile",
-                                       help="Compile the variants' closed loops to C first (gcc -O2, cached, about a "
-                                       "minute once; every run then solves about twice as fast). Local cluster only."),
+                                       help="Compile the variants' closed loops to C first (gcc -O2, cached; about 27 "
+                                       "CPU-s once for the paper study's four; every run then solves 2.3-3.9 times as "
+                                       "fast, docs/sweeps.md). Local cluster only."),
 ) -> None:
     """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
 
@@ -41,6 +43,12 @@ def sweep(
     (same study, same variant) are reused, so an interrupted sweep resumes where it stopped. A run that
     fails is recorded and the sweep goes on. Exit code 1 if a task crashed, 2 for bad input, 130 when
     interrupted (the finished runs are kept)."""
+    with sigterm_as_interrupt():  # from the start: SIGTERM while loading or compiling exits 130 too
+        _sweep(study_file, out, workers, scheduler, timeseries, compile_first)
+
+
+def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: str | None, timeseries: bool,
+           compile_first: bool) -> None:
     from pm3rrr.study.sweep.margin import run_margin
     from pm3rrr.study.sweep.plan import load_sweep
     from pm3rrr.study.sweep.runner import SweepError, run_sweep
@@ -50,8 +58,15 @@ def sweep(
     if workers is not None and not 1 <= workers <= MAX_SWEEP_WORKERS:
         fail(f"--workers {workers}: use between 1 and {MAX_SWEEP_WORKERS} worker processes")
     try:
-        plan = load_sweep(study_file)
-        out_dir = check_sweep_dir(out or Path("results") / plan.base.name)
+        with Progress(TextColumn("planning the sweep: validating each point"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=console, transient=True) as planning:
+            task = planning.add_task("plan", total=None, visible=False)
+
+            def planned(done: int, total: int) -> None:
+                planning.update(task, completed=done, total=total, visible=total >= PLANNING_BAR_POINTS)
+
+            plan = load_sweep(study_file, planned)
+        out_dir = check_sweep_dir(out or Path("results") / plan.base.name, plan.base.name)
     except (StudyError, OutputError) as exc:
         fail(escape(str(exc)))
     if compile_first and scheduler is None:  # a remote cluster's workers need not share this cache
@@ -60,7 +75,7 @@ def sweep(
         except CompileError as exc:
             console.print(f"[yellow]warning:[/] {escape(str(exc))}; the runs are interpreted")
     margin = plan.spec.kind == "margin"
-    with _progress() as bar, sigterm_as_interrupt():
+    with _progress() as bar:
         task = bar.add_task(f"{plan.base.name}: starting the cluster", total=None, failed=0)
 
         def on_start(to_run: int, reused: int) -> None:
@@ -77,7 +92,7 @@ def sweep(
             outcome = runner(plan, out_dir, workers=workers, scheduler=scheduler, timeseries=timeseries,
                              on_start=on_start, on_result=on_result)
         except SweepError as exc:
-            fail(escape(str(exc)))
+            fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
     _print_summary(outcome)
     if outcome.interrupted:
         fail(f"interrupted; {outcome.ok + outcome.failed + outcome.error} finished runs were kept in {out_dir}, "

@@ -25,9 +25,9 @@ from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition
 from .documentation import documentation_html
 from .model_description import build_description, cmake_lists, model_description
+from .platforms import PLATFORM, FmuBuildError, check_toolchains, toolchain  # noqa: F401  (the build's vocabulary)
 from .study_fmus import closedloop_definition, controller_definition, plant_definition
 
-PLATFORM = "linux64"
 PARALLEL_BUILDS = 2
 GLUE_OPT = "-O2"
 #: the generated model code: written in small chunks (pm3rrr.study.systems.ccode), so -O2 stays fast
@@ -36,10 +36,6 @@ MODEL_OPT = "-O2"
 COMPILE_JOBS = max(1, os.cpu_count() or 1)
 WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
             "-Wno-unused-but-set-variable"]
-
-
-class FmuBuildError(RuntimeError):
-    """The C compiler failed; the message holds its output."""
 
 
 @dataclass
@@ -78,19 +74,23 @@ def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
 
 
 def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
-                   compiler: str = "gcc", optimisation: str = "auto") -> None:
-    """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``."""
+                   compiler: str = "gcc", optimisation: str = "auto", platform: str = PLATFORM,
+                   defines: tuple[str, ...] = ()) -> None:
+    """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``
+    with the toolchain of ``platform`` (``compiler`` is the linux64 one); ``defines``: extra
+    ``NAME=VALUE`` macros."""
+    chain = toolchain(platform, compiler)
     target.parent.mkdir(parents=True, exist_ok=True)
     objects_dir.mkdir(parents=True, exist_ok=True)
     objects, jobs = [], []
     for name in sources:
         opt = model_optimisation(optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        jobs.append(([compiler, "-std=c99", opt, "-fPIC", "-fvisibility=hidden", "-DPM3RRR_EXPORT=", *WARNINGS,
-                      f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
+        jobs.append(([chain.compiler, "-std=c99", opt, *chain.compile_flags, "-DPM3RRR_EXPORT=",
+                      *(f"-D{d}" for d in defines), *WARNINGS, f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
         objects.append(str(obj))
     _run_parallel(jobs)
-    _run([compiler, "-shared", *objects, "-o", str(target), "-lm"], target.name)
+    _run([chain.compiler, *objects, "-o", str(target), *chain.link_flags], target.name)
 
 
 def _zip_directory(directory: Path, fmu_path: Path) -> None:
@@ -102,8 +102,10 @@ def _zip_directory(directory: Path, fmu_path: Path) -> None:
     tmp.replace(fmu_path)  # atomic: a reader never sees a half-written FMU
 
 
-def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto") -> BuiltFmu:
-    """Generate, compile and package one FMU as ``out_dir/<identifier>.fmu``."""
+def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto",
+              platforms: tuple[str, ...] = (PLATFORM,)) -> BuiltFmu:
+    """Generate, compile (a binary per platform of ``platforms``) and package one FMU as
+    ``out_dir/<identifier>.fmu``."""
     start = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -116,8 +118,11 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
         (src / "CMakeLists.txt").write_text(cmake_lists(defn, sources))
         (package / "documentation").mkdir()
         (package / "documentation" / "index.html").write_text(documentation_html(defn, guid))
-        compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES], package / "binaries" / PLATFORM / f"{defn.identifier}.so",
-                       Path(tmp) / "objects", compiler, optimisation)
+        generated = [n for n in sources if n not in GLUE_SOURCES]
+        for platform in platforms:
+            suffix = toolchain(platform, compiler).suffix
+            compile_binary(src, sources, generated, package / "binaries" / platform / f"{defn.identifier}{suffix}",
+                           Path(tmp) / "objects" / platform, compiler, optimisation, platform)
         path = out_dir / f"{defn.identifier}.fmu"
         _zip_directory(package, path)
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
@@ -148,21 +153,22 @@ def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
 
 
 def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
-                optimisation: str = "auto", progress=None, closed_loop: bool = True) -> list[BuiltFmu]:
-    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``."""
+                optimisation: str = "auto", progress=None, closed_loop: bool = True,
+                platforms: tuple[str, ...] = (PLATFORM,)) -> list[BuiltFmu]:
+    """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``,
+    each with a binary for every platform of ``platforms``."""
     bad = unknown_variants(study, variants)
     if bad:
         raise KeyError(f"no controller variant {bad[0]!r} in study {study.name}; known: "
                        f"{[c.name for c in study.controllers]}")
-    if shutil.which(compiler) is None:
-        raise FmuBuildError(f"C compiler {compiler!r} not found on PATH; install gcc (or pass another compiler)")
+    check_toolchains(platforms, compiler)
     makers = definition_factories(study, variants, closed_loop)
     if PARALLEL_BUILDS < 2 or len(makers) < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        return [_build_one(make, out_dir, compiler, optimisation, progress) for make in makers]
+        return [_build_one(make, out_dir, compiler, optimisation, platforms, progress) for make in makers]
     # separate processes (CasADi's model building holds the GIL): one builds its model and C code
     # while another's compiler runs
     with ProcessPoolExecutor(max_workers=PARALLEL_BUILDS, mp_context=multiprocessing.get_context("fork")) as pool:
-        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation) for make in makers]
+        futures = [pool.submit(_build_one, make, out_dir, compiler, optimisation, platforms) for make in makers]
         built = []
         for future in futures:
             result = future.result()
@@ -173,11 +179,11 @@ def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, 
 
 
 def _build_one(make: Callable[[], FmuDefinition], out_dir: Path, compiler: str, optimisation: str,
-               progress=None) -> BuiltFmu:
+               platforms: tuple[str, ...] = (PLATFORM,), progress=None) -> BuiltFmu:
     defn = make()
     if progress:
         progress(defn.identifier, "start")
-    result = build_fmu(defn, out_dir, compiler, optimisation)
+    result = build_fmu(defn, out_dir, compiler, optimisation, platforms)
     if progress:
         progress(defn.identifier, "ok")
     result.definition = None  # CasADi functions stay in the process that built them

@@ -13,7 +13,8 @@ from .definition import FmuDefinition, Variable
 from .structure import dependencies, provides_directional_derivative
 from pm3rrr.study.systems.units import RATE_OF, UNITS, check_unit
 
-LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information"}
+LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information",
+                  "logSubsteps": "every internal Radau IIA sub-step of Co-Simulation (only when named: many lines)"}
 
 
 def _fmt(value: float) -> str:
@@ -166,6 +167,12 @@ endif()
 add_library({defn.identifier} SHARED {files})
 target_include_directories({defn.identifier} PRIVATE ${{CMAKE_CURRENT_SOURCE_DIR}})
 set_target_properties({defn.identifier} PROPERTIES PREFIX "" C_VISIBILITY_PRESET hidden)
+# only the FMI functions are exported: the model code's export macro stays empty (on Windows the FMI
+# headers mark the FMI functions __declspec(dllexport), so the linker exports nothing else)
+target_compile_definitions({defn.identifier} PRIVATE PM3RRR_EXPORT=)
+if(MINGW)
+  target_compile_definitions({defn.identifier} PRIVATE __USE_MINGW_ANSI_STDIO=1)
+endif()
 if(NOT WIN32)
   target_link_libraries({defn.identifier} m)
 endif()

@@ -104,7 +104,7 @@ def test_manifest_records_the_sweep_the_versions_and_the_cluster(grid_sweep):
     parts = list((outcome.out_dir / "runs.parquet").glob("*.parquet"))
     assert parts and not list((outcome.out_dir / "runs.parquet").glob(".*"))  # no temporary left
     dataset = pd.read_parquet(outcome.out_dir / "runs.parquet")  # the folder reads as one dataset
-    assert len(dataset) == 8 and dataset["solver_steps"].dtype == float and dataset["reason"].isna().all()
+    assert len(dataset) == 8 and str(dataset["solver_steps"].dtype) == "Int64" and dataset["reason"].isna().all()
 
 
 def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid_sweep, scheduler):
@@ -139,8 +139,14 @@ def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
     series = sorted((tmp_path / "out" / "timeseries").glob("*.parquet"))  # --timeseries: the ok runs only
     assert [p.name for p in series] == sorted(f"sp-{k[:16]}.parquet" for k in ok["run_key"])
     frame = pd.read_parquet(series[0])
-    assert frame["error_x_m"].abs().max() == pytest.approx(
-        ok[ok.run_key.str.startswith(series[0].stem[3:])]["tracking_max_abs_run_x_m"].iloc[0], rel=1e-12)
+    row = ok[ok.run_key.str.startswith(series[0].stem[3:])].iloc[0]
+    assert frame["error_x_m"].abs().max() == pytest.approx(row["tracking_max_abs_run_x_m"], rel=1e-12)
+    # issue 23, item 9: peak torques without --timeseries, solver counts as integers
+    for i in (1, 2, 3):
+        assert row[f"torque_max_abs_run_motor{i}_nm"] == frame[f"tau{i}_nm"].abs().max() > 0
+    stored = pd.read_parquet(tmp_path / "out" / "runs.parquet")
+    assert all(str(stored[c].dtype) == "Int64" for c in ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu"))
+    assert failed["torque_max_abs_run_motor1_nm"].isna().all()
 
 
 def test_an_interruption_keeps_the_finished_runs(tmp_path, scheduler):
@@ -166,7 +172,8 @@ def test_unreachable_scheduler_and_a_folder_of_another_kind_are_refused(tmp_path
     monkeypatch.setattr(sweeprun, "CONNECT_TIMEOUT_S", 0.5)
     path = _study_file(tmp_path, {"grid": {"plant.platform_mass_kg": [0.45]}, "variants": ["bs"]})
     result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "a"), "--scheduler", "tcp://127.0.0.1:9"])
-    assert result.exit_code == 2 and "cannot reach the dask scheduler" in result.output and "Fix:" in result.output
+    assert result.exit_code == 2 and "no dask scheduler there" in result.output and "Fix:" in result.output
+    assert not (tmp_path / "a").exists()  # no empty runs.parquet/
     (tmp_path / "b").mkdir()
     (tmp_path / "b" / "manifest.json").write_text('{"study": "paper", "study_hash": "x"}')
     result = runner.invoke(app, ["sweep", str(path), "--out", str(tmp_path / "b")])
@@ -231,3 +238,38 @@ def test_a_monte_carlo_sweep_reports_percentiles_and_claims(tmp_path, scheduler)
     sp = table[table.variant == "sp"]["elastic_max_abs_x_m"].to_numpy() * 1e3
     median_row = next(line for line in md.splitlines() if line.startswith("| elastic max_abs x [mm] | sp | 3 |"))
     assert f"{np.percentile(sp, 50):.4g}" in median_row.split("|")[6]
+
+
+def test_a_real_scheduler_passes_the_handshake_probe(scheduler):
+    from pm3rrr.study.sweep.runner import probe_scheduler
+
+    probe_scheduler(scheduler, timeout_s=5.0)  # raises SweepError if the handshake is not dask's
+    probe_scheduler(scheduler.removeprefix("tcp://"), timeout_s=5.0)
+
+
+def test_the_sweep_report_leads_with_a_summary_and_styles_its_tables(grid_sweep, monkeypatch):
+    """Issue 23, item 8: the CSS kept doubled braces (no table rules, no small font), the summary sat
+    below five raw tables, the caption and alt text were the key `metrics_vs_field`, every
+    reduction panel was titled only "reduction [%]", and the tick labels were tiny."""
+    from pm3rrr.study.report import sweepreport
+
+    folder = grid_sweep[3].out_dir
+    sweepreport.write_sweep_report(folder)
+    html = (folder / "report.html").read_text()
+    style = html.split("<style>", 1)[1].split("</style>", 1)[0]
+    assert "{{" not in style and "border-collapse: collapse" in style and "border: 1px solid" in style
+    summary, first_table, figure = html.index("<h2>Summary</h2>"), html.index("<table>"), html.index("<figure>")
+    assert summary < first_table < figure < html.index("<h2>Details</h2>") < html.index("per point</h3>")
+    assert 'alt="metrics_vs_field"' not in html and "<figcaption>metrics_vs_field" not in html
+    assert "against plant.platform_mass_kg, one line per variant" in html.split("<figure>", 1)[1]
+    assert "claims" in html.split("<h2>Summary</h2>", 1)[1].split("</section>", 1)[0]
+    figures = []
+    monkeypatch.setattr(sweepreport, "_png", lambda fig: figures.append(fig) or b"")
+    sweepreport.fig_metric_vs_field(sweepreport.SweepResults(folder))
+    (fig,) = figures
+    titles = [ax.get_title() for ax in fig.axes]
+    reduction_titles = [t for t in titles if "reduction" in t]
+    assert len(reduction_titles) == len(sweepreport.HEADLINE) == len(set(reduction_titles))
+    assert all(t.startswith(("elastic ", "tracking ")) for t in reduction_titles)
+    sizes = {label.get_fontsize() for ax in fig.axes for label in ax.get_xticklabels() + ax.get_yticklabels()}
+    assert min(sizes) >= 8

@@ -29,7 +29,7 @@ from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.cache import cache_root, source_hash
 
 from .files import atomic_write_bytes, package_versions, write_parquet
-from .mcaplog import write_mcaps
+from .mcaplog import LAYOUT_FILE, foxglove_layout, write_mcaps
 from .metrics import compare, study_metrics
 from .outdir import RUN_FILES, NothingToWrite, check_output_dir, new_staging, run_file_names, signals_held, swap_in, write_error
 from .paper import paper_comparison
@@ -40,14 +40,39 @@ def cached_model_info(plant: PlantParameters) -> dict:
     plant again to list its frequencies (about 0.1 s).  A cache that cannot be written is passed over."""
     digest = hashlib.sha256(plant.model_dump_json().encode()).hexdigest()[:16]
     path = cache_root() / f"model_info-{digest}-{source_hash()}.json"
-    try:
-        return json.loads(path.read_bytes())
-    except (OSError, ValueError):
+    info = _read_model_info(path)
+    if info is None:
         info = model_info(plant)
+        record = {"model_info": info, "sha256": _info_sha(info)}
+        try:
+            atomic_write_bytes(path, json.dumps(record).encode())
+        except OSError:
+            pass
+    return info
+
+
+#: the keys :func:`~pm3rrr.study.model.modelinfo.model_info` returns (a cached record must have them all)
+MODEL_INFO_KEYS = frozenset({"derived", "structure", "clamped_link_hz", "sources", "home_pose", "home_motor_angles_deg",
+                             "home_condition_number", "frequencies_motors_locked_hz", "frequencies_motors_free_hz"})
+
+
+def _info_sha(info: dict) -> str:
+    return hashlib.sha256(json.dumps(info, sort_keys=True).encode()).hexdigest()
+
+
+def _read_model_info(path: Path) -> dict | None:
+    """The cached model info at ``path`` if the record is whole: a JSON object whose ``model_info`` is
+    an object with every key and whose SHA-256 matches (an edited, torn or foreign file: None, so it
+    is computed again and replaced)."""
     try:
-        atomic_write_bytes(path, json.dumps(info).encode())
-    except OSError:
-        pass
+        record = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    info = record.get("model_info")
+    if not isinstance(info, dict) or set(info) != MODEL_INFO_KEYS or record.get("sha256") != _info_sha(info):
+        return None
     return info
 
 
@@ -91,11 +116,14 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
         write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
         write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
         write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+        (folder / LAYOUT_FILE).write_text(json.dumps(foxglove_layout(), indent=1))
         manifest = _manifest(study, runs, study_file, files, not_run)
         (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
 
+    metadata = {"study": study.name, "study_hash": study.digest(), "pm3rrr_version": package_versions()["pm3rrr"],
+                "study_file": str(study_file)}
     write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], study.plant.derived(),
-                meanwhile=tables_and_manifest)
+                meanwhile=tables_and_manifest, metadata=metadata)
     return files
 
 

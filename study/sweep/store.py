@@ -27,17 +27,20 @@ import pyarrow.parquet as pq
 from pm3rrr.study.output.outdir import OutputError
 from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.output.files import write_parquet, atomic_write_bytes, package_versions
-from .task import RUN_COLUMNS, metric_names
+from .task import COUNT_COLUMNS, RUN_COLUMNS, TORQUE_COLUMNS, metric_names
 
 RUNS_DIR = "runs.parquet"
 TIMESERIES_DIR = "timeseries"
 MANIFEST = "manifest.json"
 MARGINS_FILE = "margins.parquet"
 SWEEP_KIND = "sweep"  # manifest["kind"]; a `pm3rrr run` manifest has none
+#: the columns every part must have (a foreign parquet file in runs.parquet/ is refused by name)
+KEY_COLUMNS = ("run_key", "point", "variant", "status")
 REUSED_STATUSES = ("ok", "failed")  # a run that raised ("error") is run again
 SWEEP_PACKAGES = ("dask", "distributed")
 STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "status": "string", "reason": "string",
-                  "worker": "string", "point": "int64"}  # every other column is float64
+                  "worker": "string", "point": "int64",
+                  **{c: "Int64" for c in COUNT_COLUMNS}}  # every other column is float64
 
 
 def sweep_versions() -> dict[str, str]:
@@ -53,8 +56,9 @@ def is_sweep_folder(directory: Path | str) -> bool:
     return isinstance(manifest, dict) and manifest.get("kind") == SWEEP_KIND
 
 
-def check_sweep_dir(out_dir: Path | str) -> Path:
-    """Check before running that a sweep may write ``out_dir`` (new, or a sweep's); returns it resolved."""
+def check_sweep_dir(out_dir: Path | str, study_name: str | None = None) -> Path:
+    """Check before running that a sweep may write ``out_dir`` (new, or a sweep's; with ``study_name``,
+    a sweep of that study: another study's runs would mix into one dataset); returns it resolved."""
     out_dir = Path(out_dir).expanduser().resolve()
     fix = "Fix: choose another --out"
     if out_dir.exists() and not out_dir.is_dir():
@@ -62,6 +66,12 @@ def check_sweep_dir(out_dir: Path | str) -> Path:
     if (out_dir / MANIFEST).exists() and not is_sweep_folder(out_dir):
         raise OutputError(f"{out_dir / MANIFEST}: is not a sweep's manifest (results of `pm3rrr run`, or a file of "
                           f"yours), and a sweep does not mix with them. {fix}")
+    if study_name is not None and (out_dir / MANIFEST).exists():
+        held = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8")).get("study")
+        if held != study_name:
+            raise OutputError(f"{out_dir}: holds the sweep of the study {held!r}; the runs of {study_name!r} would mix "
+                              f"with its runs in one dataset. {fix} (or give the study the name {held!r} if it "
+                              "continues that sweep)")
     for name in (RUNS_DIR, TIMESERIES_DIR):
         path = out_dir / name
         if os.path.lexists(path) and (path.is_symlink() or not path.is_dir()):
@@ -85,10 +95,15 @@ def read_runs(out_dir: Path | str) -> pd.DataFrame:
     frames = []
     for part in _part_files(runs_dir) if runs_dir.is_dir() else []:
         try:
-            frames.append(pd.read_parquet(part))
+            frame = pd.read_parquet(part)
         except Exception as exc:  # pyarrow raises several types for a damaged file
             raise ResultsError(f"{part}: not a readable parquet file ({exc}). Fix: move it away and run the sweep "
                                "again (its runs are run again)") from exc
+        missing = [c for c in KEY_COLUMNS if c not in frame.columns]
+        if missing:
+            raise ResultsError(f"{part}: not a part of a pm3rrr sweep (it has no column {', '.join(missing)}). "
+                               f"Fix: move it out of {runs_dir} (the folder holds only the sweep's parts)")
+        frames.append(frame)
     if not frames:
         return pd.DataFrame(columns=RUN_COLUMNS)
     table = pd.concat([f for f in frames if not f.empty] or frames, ignore_index=True)
@@ -108,15 +123,12 @@ class SweepStore:
     def __init__(self, out_dir: Path, fields: list[str], flush_every: int = 25):
         self.out_dir = Path(out_dir)
         self.fields = list(fields)
-        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names()]
+        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names(), *TORQUE_COLUMNS]
         self.flush_every = flush_every
         self._pending: list[dict] = []
         self._token = f"{datetime.now(timezone.utc):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self._parts = 0
         self.rows_written = 0
-
-    def create(self) -> None:
-        (self.out_dir / RUNS_DIR).mkdir(parents=True, exist_ok=True)
 
     def add(self, row: dict) -> None:
         """Queue a row; writes a part when ``flush_every`` rows are queued."""
@@ -149,7 +161,7 @@ class SweepStore:
 
     def write_timeseries(self, variant: str, key: str, frame: pd.DataFrame) -> Path:
         folder = self.out_dir / TIMESERIES_DIR
-        folder.mkdir(exist_ok=True)
+        folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{variant}-{key[:16]}.parquet"
         tmp = folder / f".{path.name}.{uuid.uuid4().hex[:6]}.tmp"
         try:
@@ -166,10 +178,32 @@ class SweepStore:
         return atomic_write_bytes(self.out_dir / MARGINS_FILE, sink.getvalue().to_pybytes())
 
     def write_manifest(self, manifest: dict) -> Path:
+        """Write the manifest; the plans of earlier, different sweeps into this folder (another sweep
+        section or base study) are kept under ``previous_plans``, oldest first, so none is forgotten
+        (their runs stay in runs.parquet; the report shows the current plan)."""
         manifest = {"kind": SWEEP_KIND, **manifest,
                     "updated_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                     "package_versions": sweep_versions()}
+        manifest["previous_plans"] = previous_plans(self.out_dir, manifest)
         return atomic_write_bytes(self.out_dir / MANIFEST, json.dumps(manifest, indent=2, default=str).encode())
+
+
+#: what the manifest keeps of an earlier plan
+PLAN_KEYS = ("sweep", "sweep_kind", "base_study_hash", "fields", "variants", "updated_utc", "counts", "planned")
+
+
+def previous_plans(out_dir: Path, manifest: dict) -> list[dict]:
+    """The earlier plans of the folder's manifest, with its current plan added when ``manifest``
+    plans another sweep (a different section or base study)."""
+    try:
+        old = json.loads((Path(out_dir) / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    if not isinstance(old, dict) or old.get("kind") != SWEEP_KIND:
+        return []
+    earlier = [p for p in old.get("previous_plans", []) if isinstance(p, dict)]
+    same = (old.get("sweep"), old.get("base_study_hash")) == (manifest.get("sweep"), manifest.get("base_study_hash"))
+    return earlier if same else [*earlier, {k: old.get(k) for k in PLAN_KEYS}]
 
 
 def read_manifest(out_dir: Path | str) -> dict:
@@ -204,7 +238,7 @@ def current_table(out_dir: Path | str, manifest: dict | None = None) -> pd.DataF
             row = latest.loc[key].to_dict()
             row.update(run_key=key, point=entry["point"], variant=entry["variant"], **entry.get("values", {}))
             rows.append(row)
-    columns = [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names()
+    columns = [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names() + TORQUE_COLUMNS
     table = pd.DataFrame(rows)
     for column in columns:
         if column not in table:
