@@ -4,6 +4,7 @@ The tree's top folders ``study/``, ``fmu/`` and ``cli/`` install as ``pm3rrr.stu
 and ``pm3rrr.cli``; every package below them is found, so a new subpackage is in the wheel without
 a list to keep in sync (tests/test_packaging.py builds the wheel and checks every module is in it).
 """
+
 from setuptools import find_packages, setup
 
 TOP_LEVEL = ("study", "fmu", "cli")

@@ -10,11 +10,11 @@ same exchange through fmpy's convenience calls (the way before).
 
 Without ``--fmu-dir`` the two FMUs are built first into a temporary folder (about a minute).
 """
+
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,8 +25,8 @@ from pm3rrr.fmu.build import build_study
 from pm3rrr.fmu.comparison import metric_differences
 from pm3rrr.fmu.cosim import SENSORS, TORQUES, Exchange, Fmu, cosimulate, start
 from pm3rrr.fmu.definition import c_identifier
-from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.spec.study import load_study
 
 STEP_S = 1e-5
@@ -103,8 +103,10 @@ def main() -> None:
     study = load_study(args.study)
     spec = study.controller(args.variant)
     t_stop = study.simulation.t_stop_s
-    print(f"machine: {machine()}; study {study.name}, variant {spec.name}, {t_stop} s at {STEP_S} s "
-          f"({int(round(t_stop / STEP_S))} communication steps)")
+    print(
+        f"machine: {machine()}; study {study.name}, variant {spec.name}, {t_stop} s at {STEP_S} s "
+        f"({int(round(t_stop / STEP_S))} communication steps)"
+    )
     with tempfile.TemporaryDirectory() as scratch:
         fmu_dir = args.fmu_dir
         if fmu_dir is None:
@@ -115,23 +117,34 @@ def main() -> None:
         plant, controller = Fmu.open(fmu_dir / "plant.fmu"), Fmu.open(fmu_dir / f"{c_identifier(spec.name)}.fmu")
         output_times = np.round(np.arange(0.0, t_stop + STEP_S / 2, 1e-4), 10)
         run = cosimulate(plant, controller, spec.name, t_stop, STEP_S, output_times, torque_extrapolation=True)
-        print(f"\nco-simulation through fmpy (cosimulate: sensor derivatives handed over, torque extrapolated, "
-              f"the coupling docs/fmu.md recommends at 1e-5 s): {run.wall_time_s:.2f} s wall (target <= 2 s)")
+        print(
+            f"\nco-simulation through fmpy (cosimulate: sensor derivatives handed over, torque extrapolated, "
+            f"the coupling docs/fmu.md recommends at 1e-5 s): {run.wall_time_s:.2f} s wall (target <= 2 s)"
+        )
         costs = per_step_costs(plant, controller, t_stop, STEP_S)
         total = sum(costs.values())
-        print("per communication step, timed call by call: "
-              + " | ".join(f"{k} {v * 1e6:.1f} us" for k, v in costs.items()) + f" | sum {total * 1e6:.1f} us")
-        print(f"baseline: the same exchange through fmpy's getReal/setReal calls: "
-              f"{fmpy_calls_per_step(plant, controller, t_stop, STEP_S) * 1e6:.1f} us per step")
+        print(
+            "per communication step, timed call by call: "
+            + " | ".join(f"{k} {v * 1e6:.1f} us" for k, v in costs.items())
+            + f" | sum {total * 1e6:.1f} us"
+        )
+        print(
+            f"baseline: the same exchange through fmpy's getReal/setReal calls: "
+            f"{fmpy_calls_per_step(plant, controller, t_stop, STEP_S) * 1e6:.1f} us per step"
+        )
     t0 = time.perf_counter()
     mono = run_variant(study, spec, compiled=True)
     wall = time.perf_counter() - t0
     diffs = metric_differences(study_metrics(run.timeseries, study), study_metrics(mono.timeseries, study))
-    print(f"baseline: the engine's monolithic run of {spec.name} (compiled closed loop, Radau): {wall:.2f} s wall "
-          f"including the load or build")
+    print(
+        f"baseline: the engine's monolithic run of {spec.name} (compiled closed loop, Radau): {wall:.2f} s wall "
+        f"including the load or build"
+    )
     worst = diffs.sort_values("diff_pct", ascending=False).head(3)
-    print("largest metric differences, co-simulation vs engine: " + "; ".join(
-        f"{row.signal} {row.metric} {row.diff_pct:.3g} %" for row in worst.itertuples()))
+    print(
+        "largest metric differences, co-simulation vs engine: "
+        + "; ".join(f"{row.signal} {row.metric} {row.diff_pct:.3g} %" for row in worst.itertuples())
+    )
     print(f"machine at the end: {machine()}")
 
 

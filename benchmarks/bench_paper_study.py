@@ -16,6 +16,7 @@ Prints, in one run on this machine (so the ratios hold under its load):
 * with ``--fmu``: ``pm3rrr fmu build --no-closed-loop`` (plant, bs, sp, im, im_nc): per FMU its
   build time and lines of C, the wall time and the largest compiler's peak memory.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,18 +30,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.run import batch, engine
 from pm3rrr.study.model.kinematics import Kinematics
 from pm3rrr.study.output.metrics import study_metrics
-from pm3rrr.study.systems.solver import integrate
+from pm3rrr.study.run import batch, engine
 from pm3rrr.study.spec.study import load_study
+from pm3rrr.study.systems.solver import integrate
 
 
 def machine() -> str:
     load = os.getloadavg()
     import casadi
-    return (f"{os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
-            f"casadi {casadi.__version__}, numpy {np.__version__}, python {sys.version.split()[0]}")
+
+    return (
+        f"{os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
+        f"casadi {casadi.__version__}, numpy {np.__version__}, python {sys.version.split()[0]}"
+    )
 
 
 def _solve(study, spec, loop, jac=True):
@@ -48,8 +52,16 @@ def _solve(study, spec, loop, jac=True):
 
     y0 = loop.initial_state()
     sim = study.simulation
-    traj = integrate(loop.derivative, loop.jacobian if jac else None, y0, sim.t_stop_s, t_eval=study.output_times(),
-                     method=sim.method, rtol=sim.rtol, atol=engine.absolute_tolerances(study, loop.system))
+    traj = integrate(
+        loop.derivative,
+        loop.jacobian if jac else None,
+        y0,
+        sim.t_stop_s,
+        t_eval=study.output_times(),
+        method=sim.method,
+        rtol=sim.rtol,
+        atol=engine.absolute_tolerances(study, loop.system),
+    )
     return traj, engine.sample_timeseries(loop, kin, spec, traj.t, traj.x)
 
 
@@ -60,8 +72,10 @@ def _metric_diff(study, a: pd.DataFrame, b: pd.DataFrame) -> float:
 
 
 def per_variant(study, path, repeat: int, cvodes: bool) -> None:
-    print(f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'compiled':>8} {'steps':>6} {'nfev':>6} {'njev':>5} "
-          f"{'nlu':>5} {'rhs us':>7} {'compiled':>8} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}")
+    print(
+        f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'compiled':>8} {'steps':>6} {'nfev':>6} {'njev':>5} "
+        f"{'nlu':>5} {'rhs us':>7} {'compiled':>8} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}"
+    )
     for spec in study.controllers:
         loop, load_s = engine.prepare_variant(study, spec, compiled=False)
         fast, _ = engine.prepare_variant(study, spec, compiled=True)
@@ -72,12 +86,14 @@ def per_variant(study, path, repeat: int, cvodes: bool) -> None:
         assert best is not None
         compiled_s = min(_solve(study, spec, fast)[0].stats.wall_time_s for _ in range(repeat))
         y = np.r_[study.trajectory.build().start, np.zeros(15)]
-        rhs_us = [_time(lambda: lp.derivative(0.03, y), 200) * 1e6 for lp in (loop, fast)]
-        jac_ms = _time(lambda: loop.jacobian(0.03, y), 5) * 1e3
+        rhs_us = [_time(lambda lp=lp, y=y: lp.derivative(0.03, y), 200) * 1e6 for lp in (loop, fast)]
+        jac_ms = _time(lambda loop=loop, y=y: loop.jacobian(0.03, y), 5) * 1e3
         fd_traj, fd_frame = _solve(study, spec, loop, jac=False)
-        print(f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {compiled_s:8.2f} {best.steps:6d} {best.nfev:6d} "
-              f"{best.njev:5d} {best.nlu:5d} {rhs_us[0]:7.0f} {rhs_us[1]:8.0f} {jac_ms:7.1f} | "
-              f"{fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} {_metric_diff(study, fd_frame, frame):9.1e}")
+        print(
+            f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {compiled_s:8.2f} {best.steps:6d} {best.nfev:6d} "
+            f"{best.njev:5d} {best.nlu:5d} {rhs_us[0]:7.0f} {rhs_us[1]:8.0f} {jac_ms:7.1f} | "
+            f"{fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} {_metric_diff(study, fd_frame, frame):9.1e}"
+        )
         if cvodes:
             print(f"{'':8} CVODES: {_cvodes(study, spec, loop, frame)}")
 
@@ -91,21 +107,30 @@ def _time(call, n: int) -> float:
 
 def compile_all(study) -> None:
     reports = batch.compile_study(study)
-    print("\ncompile (gcc -O2, once per structure): " + ", ".join(
-        f"{r.system} {'cached' if r.already else f'{r.seconds:.1f} s, {r.c_lines} lines'}" for r in reports))
+    print(
+        "\ncompile (gcc -O2, once per structure): "
+        + ", ".join(f"{r.system} {'cached' if r.already else f'{r.seconds:.1f} s, {r.c_lines} lines'}" for r in reports)
+    )
 
 
 def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
     """The same closed loop through CasADi's CVODES (BDF, its own AD Jacobian), time as a state."""
     import casadi as ca
+
     fn = loop._dynamics
     y, tau = ca.MX.sym("y", loop.system.n_states), ca.MX.sym("tau")
     ode = ca.vertcat(fn(tau, y, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params), ca.DM.zeros(0))[0], 1.0)
     grid = study.output_times()
     sim = study.simulation
     t0 = time.perf_counter()
-    integ = ca.integrator("cv", "cvodes", {"x": ca.vertcat(y, tau), "ode": ode}, 0.0, grid,
-                          {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3})
+    integ = ca.integrator(
+        "cv",
+        "cvodes",
+        {"x": ca.vertcat(y, tau), "ode": ode},
+        0.0,
+        grid,
+        {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3},
+    )
     x0 = loop.initial_state()
     try:
         xs = np.array(integ(x0=np.r_[x0, 0.0])["xf"]).T[:, :-1]
@@ -125,8 +150,10 @@ def solve_phase(study) -> None:
         t0 = time.perf_counter()
         runs = batch.run_study(study, names, workers=workers)
         wall = time.perf_counter() - t0
-        print(f"\nsolve phase, all {len(names)} variants (compiled where cached), {workers} worker(s): {wall:.2f} s "
-              f"wall including sampling; solves {', '.join(f'{r.name} {r.stats.wall_time_s:.2f}' for r in runs)} s")
+        print(
+            f"\nsolve phase, all {len(names)} variants (compiled where cached), {workers} worker(s): {wall:.2f} s "
+            f"wall including sampling; solves {', '.join(f'{r.name} {r.stats.wall_time_s:.2f}' for r in runs)} s"
+        )
 
 
 def many_runs(study, runs: int) -> None:
@@ -142,9 +169,11 @@ def many_runs(study, runs: int) -> None:
             run = engine.run_variant(varied, spec, compiled=compiled)
             assert run.status == "ok", run.error
         per = (time.perf_counter() - t0) / runs
-        print(f"\n{runs} im runs {'compiled' if compiled else 'interpreted'}, platform mass {masses[0]:.2f}.."
-              f"{masses[-1]:.2f} kg: first load/build {first:.2f} s, then {per:.2f} s per run ({1 / per:.2f} runs/s; "
-              f"each solves and samples the full 0.1 s)")
+        print(
+            f"\n{runs} im runs {'compiled' if compiled else 'interpreted'}, platform mass {masses[0]:.2f}.."
+            f"{masses[-1]:.2f} kg: first load/build {first:.2f} s, then {per:.2f} s per run ({1 / per:.2f} runs/s; "
+            f"each solves and samples the full 0.1 s)"
+        )
 
 
 _PHASES = """
@@ -186,8 +215,9 @@ def end_to_end(path: str) -> None:
             t0 = time.perf_counter()
             subprocess.run([cli, "run", path, "--out", out, *extra], env=env, check=True, capture_output=True)
             print(f"pm3rrr run {path}, {label}: {time.perf_counter() - t0:.1f} s")
-        phases = subprocess.run([sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True,
-                                capture_output=True, text=True).stdout.strip()
+        phases = subprocess.run(
+            [sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True, capture_output=True, text=True
+        ).stdout.strip()
         print(f"phase split, warm cache, one process: {phases}")
         t0 = time.perf_counter()
         subprocess.run([cli, "compile", path], env=env, check=True, capture_output=True)
@@ -195,26 +225,34 @@ def end_to_end(path: str) -> None:
         t0 = time.perf_counter()
         subprocess.run([cli, "run", path, "--out", out], env=env, check=True, capture_output=True)
         print(f"pm3rrr run {path}, warm cache with the compiled loops: {time.perf_counter() - t0:.1f} s")
-        phases = subprocess.run([sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True,
-                                capture_output=True, text=True).stdout.strip()
+        phases = subprocess.run(
+            [sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True, capture_output=True, text=True
+        ).stdout.strip()
         print(f"phase split, compiled, one process: {phases}")
 
 
 def fmu_build(path: str) -> None:
     import resource
+
     cli = str(Path(sys.executable).with_name("pm3rrr"))
     with tempfile.TemporaryDirectory() as out:
         t0 = time.perf_counter()
-        done = subprocess.run([cli, "fmu", "build", path, "--out", out, "--no-closed-loop"], check=True,
-                              capture_output=True, text=True)
+        done = subprocess.run(
+            [cli, "fmu", "build", path, "--out", out, "--no-closed-loop"], check=True, capture_output=True, text=True
+        )
         wall = time.perf_counter() - t0
         peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
         print(f"\npm3rrr fmu build --no-closed-loop: {wall:.1f} s wall, largest process {peak_gb:.2f} GB")
         import zipfile
+
         for fmu in sorted(Path(out).glob("*.fmu")):
             with zipfile.ZipFile(fmu) as zf:
-                lines = sum(zf.read(n).count(b"\n") for n in zf.namelist() if n.startswith("sources/pm3")
-                            or (n.startswith("sources/") and n.endswith(".c") and "glue" not in n and "radau" not in n))
+                lines = sum(
+                    zf.read(n).count(b"\n")
+                    for n in zf.namelist()
+                    if n.startswith("sources/pm3")
+                    or (n.startswith("sources/") and n.endswith(".c") and "glue" not in n and "radau" not in n)
+                )
             print(f"  {fmu.name}: {lines} lines of generated C")
         print("  " + " ".join(line.strip() for line in done.stdout.splitlines() if ".fmu" in line))
 
@@ -231,7 +269,9 @@ def main() -> None:
     study = load_study(args.study)
     print(f"machine: {machine()}")
     sim = study.simulation
-    print(f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}")
+    print(
+        f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}"
+    )
     compile_all(study)
     per_variant(study, args.study, args.repeat, args.cvodes)
     solve_phase(study)

@@ -17,6 +17,7 @@ Each end-to-end figure is the best of N runs on a copy of the folder (the origin
 as wall time and as CPU time (this process and the drawing processes): on a loaded machine the
 CPU time is the steadier number.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,19 +35,34 @@ _t0 = time.perf_counter()
 import matplotlib  # noqa: E402
 
 _t_matplotlib = time.perf_counter() - _t0
-from pm3rrr.study.report import drawing, figures
-from pm3rrr.study.report import report  # noqa: E402
 from pm3rrr.study.output.read import load_results  # noqa: E402
+from pm3rrr.study.report import (  # noqa: E402
+    drawing,
+    figures,
+    report,
+)
 
 _t_report_module = time.perf_counter() - _t0 - _t_matplotlib
 
 
 def machine() -> str:
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").exists() else ""
+    cpu = (
+        next(
+            (
+                line.split(":", 1)[1].strip()
+                for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")
+            ),
+            platform.processor(),
+        )
+        if Path("/proc/cpuinfo").exists()
+        else ""
+    )
     uptime = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
-    return f"nproc {os.cpu_count()} ({cpu}); uptime: {uptime}; Python {platform.python_version()}, " \
-           f"matplotlib {matplotlib.__version__}"
+    return (
+        f"nproc {os.cpu_count()} ({cpu}); uptime: {uptime}; Python {platform.python_version()}, "
+        f"matplotlib {matplotlib.__version__}"
+    )
 
 
 def _cpu_s() -> float:
@@ -73,8 +89,10 @@ def main() -> None:
     if not Path(args.results, "manifest.json").is_file():
         sys.exit(f"{args.results}: no results folder; run `pm3rrr run configs/paper.yaml` first")
     print(f"machine: {machine()}")
-    print(f"imports: matplotlib {_t_matplotlib:.2f} s, pm3rrr.study.report.report (pandas, casadi, ...) "
-          f"{_t_report_module:.2f} s (once per process; not in the figures below)")
+    print(
+        f"imports: matplotlib {_t_matplotlib:.2f} s, pm3rrr.study.report.report (pandas, casadi, ...) "
+        f"{_t_report_module:.2f} s (once per process; not in the figures below)"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp) / "results"
         shutil.copytree(args.results, folder, ignore=shutil.ignore_patterns("*.mcap", "fmu", "figures"))
@@ -102,13 +120,20 @@ def main() -> None:
         blocks = report.report_blocks(results, tables, list(pngs))
         report.render_markdown(results, blocks, pngs)
         page = report.render_html(results, blocks, pngs)
-        print(f"report tables, text, HTML with base64 figures: {time.perf_counter() - start:.3f} s "
-              f"({len(page) / 1e6:.2f} MB)")
-        print(f"\nfigures + report.md + report.html, best of {args.repeat} (the default draws in "
-              f"{drawing.figure_workers()} process(es) at this load):")
-        for label, kwargs in (("default (PNG, idle CPUs)", {}), ("one process (PNG)", {"workers": 1}),
-                              ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1})):
-            wall, cpu = best(args.repeat, lambda: report.write_report(folder, **kwargs))
+        print(
+            f"report tables, text, HTML with base64 figures: {time.perf_counter() - start:.3f} s "
+            f"({len(page) / 1e6:.2f} MB)"
+        )
+        print(
+            f"\nfigures + report.md + report.html, best of {args.repeat} (the default draws in "
+            f"{drawing.figure_workers()} process(es) at this load):"
+        )
+        for label, kwargs in (
+            ("default (PNG, idle CPUs)", {}),
+            ("one process (PNG)", {"workers": 1}),
+            ("baseline --svg (PNG + SVG, one process)", {"svg": True, "workers": 1}),
+        ):
+            wall, cpu = best(args.repeat, lambda kwargs=kwargs: report.write_report(folder, **kwargs))
             print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU")
         n = min(os.cpu_count() or 1, drawing.MAX_FIGURE_WORKERS)
         with drawing.drawing_processes(n) as pool:  # as `pm3rrr run`: started (and warm) before the results exist
@@ -117,7 +142,9 @@ def main() -> None:
                     done.result()  # each process has imported matplotlib
             wall, cpu = best(args.repeat, lambda: report.write_report(folder, pool=pool))
             label = f"started before, as pm3rrr run ({n if pool else 1} processes)"
-        print(f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU (this process only: the drawing processes still run)")
+        print(
+            f"  {label:42s} {wall:5.2f} s wall, {cpu:5.2f} s CPU (this process only: the drawing processes still run)"
+        )
     print(f"load afterwards: {os.getloadavg()[0]:.2f} (1 min)")
 
 

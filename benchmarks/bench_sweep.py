@@ -14,6 +14,7 @@ scheduling and writing (wall x workers - time inside the runs, per run), and the
 time of 1,000 im runs on 2 workers (steady-state rate plus the cluster start and build measured
 here). The machine's load is printed beside, since the two cores may be shared.
 """
+
 from __future__ import annotations
 
 import os
@@ -59,9 +60,17 @@ def _on_cluster(plan, workers: int, folder: Path) -> dict:
         wall = time.perf_counter() - t0
     inside = sum(r["run_time_s"] for r in rows)
     assert outcome.ok == len(plan.runs()), outcome
-    return {"workers": workers, "wall_s": wall, "runs": len(rows), "per_min": 60 * len(rows) / wall,
-            "overhead_s": (wall * workers - inside) / len(rows), "start_s": up, "build_s": max(builds.values()),
-            "warm_s": warm, "run_s": inside / len(rows)}
+    return {
+        "workers": workers,
+        "wall_s": wall,
+        "runs": len(rows),
+        "per_min": 60 * len(rows) / wall,
+        "overhead_s": (wall * workers - inside) / len(rows),
+        "start_s": up,
+        "build_s": max(builds.values()),
+        "warm_s": warm,
+        "run_s": inside / len(rows),
+    }
 
 
 def main() -> None:
@@ -81,15 +90,22 @@ def main() -> None:
         print(f"baseline  in-process, serial: {serial:7.2f} s  {base:6.1f} runs/min  ({serial / runs:.2f} s per run)")
         results = [_on_cluster(plan, w, folder) for w in (1, 2)]
         for r in results:
-            print(f"cluster {r['workers']} worker(s):          {r['wall_s']:7.2f} s  {r['per_min']:6.1f} runs/min  "
-                  f"(run {r['run_s']:.2f} s, overhead {r['overhead_s']:.3f} s per run; cluster start {r['start_s']:.1f} s,"
-                  f" worker build {r['build_s']:.1f} s)")
+            print(
+                f"cluster {r['workers']} worker(s):          {r['wall_s']:7.2f} s  {r['per_min']:6.1f} runs/min  "
+                f"(run {r['run_s']:.2f} s, overhead {r['overhead_s']:.3f} s per run; "
+                f"cluster start {r['start_s']:.1f} s,"
+                f" worker build {r['build_s']:.1f} s)"
+            )
         one, two = results
-        print(f"scaling 2 workers / 1 worker: {two['per_min'] / one['per_min']:.2f}x (ideal 2.00x on 2 free cores); "
-              f"1 worker / baseline: {one['per_min'] / base:.2f}x")
+        print(
+            f"scaling 2 workers / 1 worker: {two['per_min'] / one['per_min']:.2f}x (ideal 2.00x on 2 free cores); "
+            f"1 worker / baseline: {one['per_min'] / base:.2f}x"
+        )
         projected = 1000 * 60 / two["per_min"] + two["start_s"] + two["build_s"]
-        print(f"projected wall time of 1,000 im runs on 2 workers: {projected / 60:.1f} min "
-              f"({1000 / two['per_min']:.1f} min of runs + {two['start_s'] + two['build_s']:.0f} s start and build)")
+        print(
+            f"projected wall time of 1,000 im runs on 2 workers: {projected / 60:.1f} min "
+            f"({1000 / two['per_min']:.1f} min of runs + {two['start_s'] + two['build_s']:.0f} s start and build)"
+        )
         print(f"load after: {os.getloadavg()}")
 
 

@@ -1,4 +1,5 @@
 """Shared CLI helpers: load a study or exit 2 with its message; turn any error into a message."""
+
 from __future__ import annotations
 
 import os
@@ -7,16 +8,17 @@ import traceback
 import warnings
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from typer.core import TyperGroup
 
-from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.output.outdir import ResultsError
+from pm3rrr.study.output.outdir import OutputError, ResultsError
 from pm3rrr.study.spec.study import Study, StudyError, load_study
 from pm3rrr.study.systems.cache import CacheWarning
+
 
 def _sane_columns() -> None:
     """A COLUMNS that is no positive width (``COLUMNS=0`` made every line zero wide, so nothing was
@@ -59,10 +61,14 @@ def _message_and_code(exc: BaseException) -> tuple[str, int]:
         return "interrupted; files are written atomically, so nothing half-written is left", EXIT_INTERRUPTED
     if isinstance(exc, OSError):
         where = exc.filename or "a file"
-        return (f"{where}: {exc.strerror or exc}. Fix: check that the path exists, is of the right kind "
-                "(file or folder), is writable and that the disk has space"), EXIT_FAILED
-    return (f"internal error ({type(exc).__name__}: {exc}). This is a bug of pm3rrr; run again with "
-            "`pm3rrr --debug ...` for the traceback and report it"), EXIT_FAILED
+        return (
+            f"{where}: {exc.strerror or exc}. Fix: check that the path exists, is of the right kind "
+            "(file or folder), is writable and that the disk has space"
+        ), EXIT_FAILED
+    return (
+        f"internal error ({type(exc).__name__}: {exc}). This is a bug of pm3rrr; run again with "
+        "`pm3rrr --debug ...` for the traceback and report it"
+    ), EXIT_FAILED
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None, _default=warnings.showwarning):
@@ -77,7 +83,7 @@ class GuardedGroup(TyperGroup):
     """A command group that prints every error as a message with an exit code, never a traceback
     (unless ``--debug``)."""
 
-    def invoke(self, ctx: typer.Context):
+    def invoke(self, ctx: Any) -> Any:  # click's Context (typer vendors click: its own type of it)
         warnings.showwarning = _show_warning
         try:
             return super().invoke(ctx)
@@ -97,6 +103,7 @@ class Terminated(KeyboardInterrupt):
 @contextmanager
 def sigterm_as_interrupt():
     """Within the block, SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) in the main thread."""
+
     def _raise(signum, frame):
         raise Terminated()
 

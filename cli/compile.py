@@ -1,4 +1,5 @@
 """`pm3rrr compile`: compile a study's closed loops into the function cache."""
+
 from __future__ import annotations
 
 import time
@@ -17,8 +18,9 @@ def compile_variants(study, variants: list[str] | None) -> bool:
     from pm3rrr.study.systems.compiler import compiler_available
 
     if not compiler_available():
-        console.print("[yellow]warning:[/] no C compiler (gcc) on PATH: the closed loops run interpreted "
-                      "(same results, slower)")
+        console.print(
+            "[yellow]warning:[/] no C compiler (gcc) on PATH: the closed loops run interpreted (same results, slower)"
+        )
         return False
     start = time.perf_counter()
 

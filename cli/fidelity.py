@@ -1,4 +1,5 @@
 """`pm3rrr fidelity`: every controller of a study on each of its `plants`, and the summary."""
+
 from __future__ import annotations
 
 import os
@@ -9,21 +10,30 @@ import typer
 from rich.markup import escape
 
 from pm3rrr.study.output.outdir import OutputError
+from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
-from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 
 def fidelity(
     study_file: Path = typer.Argument(..., help="A study file with a `plants` list, e.g. configs/fidelity.yaml."),
     out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
     variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
-    plant: list[str] = typer.Option(None, "--plant", help="Run only this plant of `plants` (repeatable); the summary "
-                                    "covers every plant folder in OUT."),
-    report: bool = typer.Option(True, "--report/--no-report", help="Also write each plant's report.md and report.html."),
-    workers: int = typer.Option(None, "--workers", min=1, max=MAX_RUN_WORKERS,
-                                help="Processes running a plant's variants side by side (default: the cores, at most "
-                                "the variants)."),
+    plant: list[str] = typer.Option(
+        None,
+        "--plant",
+        help="Run only this plant of `plants` (repeatable); the summary covers every plant folder in OUT.",
+    ),
+    report: bool = typer.Option(
+        True, "--report/--no-report", help="Also write each plant's report.md and report.html."
+    ),
+    workers: int = typer.Option(
+        None,
+        "--workers",
+        min=1,
+        max=MAX_RUN_WORKERS,
+        help="Processes running a plant's variants side by side (default: the cores, at most the variants).",
+    ),
 ) -> None:
     """Run every controller variant on each plant of the study's `plants` list.
 
@@ -34,8 +44,12 @@ def fidelity(
     interrupted."""
     study = study_or_exit(study_file)
     if not study.plants:
-        fail(escape(f"{study_file}: plants: the study names no plants. Fix: add a `plants:` list "
-                    "(see configs/fidelity.yaml), or use `pm3rrr run` for one plant"))
+        fail(
+            escape(
+                f"{study_file}: plants: the study names no plants. Fix: add a `plants:` list "
+                "(see configs/fidelity.yaml), or use `pm3rrr run` for one plant"
+            )
+        )
     known = [c.name for c in study.controllers]
     for name in variant or []:
         if name not in known:
@@ -53,9 +67,16 @@ def fidelity(
 
     try:
         with sigterm_as_interrupt():
-            outcome = run_fidelity(study, out or Path("results") / study.name, study_file, variant,
-                                   plants=plant or None, progress=progress, report=report,
-                                   workers=workers or min(os.cpu_count() or 1, len(variant or known)))
+            outcome = run_fidelity(
+                study,
+                out or Path("results") / study.name,
+                study_file,
+                variant,
+                plants=plant or None,
+                progress=progress,
+                report=report,
+                workers=workers or min(os.cpu_count() or 1, len(variant or known)),
+            )
     except OutputError as exc:
         fail(escape(str(exc)))
     failed = [f"{plant}/{r.name}" for plant, o in outcome.outcomes.items() for r in o.runs if r.status != "ok"]

@@ -1,4 +1,5 @@
 """`pm3rrr fmu ...`: build the FMI 2.0 FMUs of a study and check them."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,16 +12,28 @@ from pm3rrr.fmu.platforms import PLATFORM, PLATFORMS
 
 from .common import console, fail, study_or_exit
 
-app = typer.Typer(help="Build and check FMI 2.0 FMUs (Model Exchange and Co-Simulation) of the plant, each "
-                  "controller and each closed loop.",
-                  no_args_is_help=True)
+app = typer.Typer(
+    help="Build and check FMI 2.0 FMUs (Model Exchange and Co-Simulation) of the plant, each "
+    "controller and each closed loop.",
+    no_args_is_help=True,
+)
 
 STUDY = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml.")
 OUT = typer.Option(None, "--out", help="The folder of the FMUs (default: results/STUDY_NAME/fmu).")
-VARIANTS = typer.Option(None, "--variant", help="Only this controller variant (repeatable; default: all of the study's variants).")
-CLOSED_LOOP = typer.Option(True, "--closed-loop/--no-closed-loop",
-                           help="Also build one closed-loop FMU (plant and controller) per variant (bs, sp: seconds; "
-                           "im, im_nc: minutes and about 2.5 GB each, for the Jacobian of the whole loop).")
+VARIANTS = typer.Option(
+    None, "--variant", help="Only this controller variant (repeatable; default: all of the study's variants)."
+)
+CLOSED_LOOP = typer.Option(
+    True,
+    "--closed-loop/--no-closed-loop",
+    help="Also build one closed-loop FMU (plant and controller) per variant (bs, sp: seconds; "
+    "im, im_nc: minutes and about 2.5 GB each, for the Jacobian of the whole loop).",
+)
+
+
+def _announce_start(name: str, event: str) -> None:
+    if event == "start":
+        console.print(f"building {name} ...")
 
 
 def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> None:
@@ -34,13 +47,24 @@ def _variants_or_exit(study_file: Path, study, variants: list[str] | None) -> No
 
 
 @app.command("build")
-def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
-          opt: str = typer.Option("auto", "--opt", help="The gcc optimisation of the generated model code "
-                                  "(auto: -O2; the code is written in small functions, so -O2 stays fast)."),
-          closed_loop: bool = CLOSED_LOOP,
-          platforms: str = typer.Option(PLATFORM, "--platforms",
-                                        help=f"Comma-separated binaries to put in each FMU, of {', '.join(PLATFORMS)} "
-                                        "(win64: cross-compiled with mingw-w64, x86_64-w64-mingw32-gcc).")) -> None:
+def build(
+    study_file: Path = STUDY,
+    out: Path = OUT,
+    variants: list[str] = VARIANTS,
+    opt: str = typer.Option(
+        "auto",
+        "--opt",
+        help="The gcc optimisation of the generated model code "
+        "(auto: -O2; the code is written in small functions, so -O2 stays fast).",
+    ),
+    closed_loop: bool = CLOSED_LOOP,
+    platforms: str = typer.Option(
+        PLATFORM,
+        "--platforms",
+        help=f"Comma-separated binaries to put in each FMU, of {', '.join(PLATFORMS)} "
+        "(win64: cross-compiled with mingw-w64, x86_64-w64-mingw32-gcc).",
+    ),
+) -> None:
     """Generate, compile (gcc for linux64; mingw-w64 for win64) and package plant.fmu, one VARIANT.fmu per
     controller and one closedloop_VARIANT.fmu per controller."""
     from pm3rrr.fmu.build import build_study, default_out_dir
@@ -55,8 +79,15 @@ def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
         fail(str(exc))
     out = out or default_out_dir(study)
     try:
-        built = build_study(study, out, variants or None, optimisation=opt, closed_loop=closed_loop, platforms=wanted,
-                            progress=lambda name, event: event == "start" and console.print(f"building {name} ..."))
+        built = build_study(
+            study,
+            out,
+            variants or None,
+            optimisation=opt,
+            closed_loop=closed_loop,
+            platforms=wanted,
+            progress=_announce_start,
+        )
     except (FmuBuildError, KeyError) as exc:
         fail(str(exc), code=1)
     table = Table(title=f"FMUs in {out}")
@@ -68,16 +99,26 @@ def build(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
 
 
 @app.command("check")
-def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIANTS,
-          steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="A communication step [s] (repeatable)."),
-          couplings: list[str] = typer.Option(list(DEFAULT_COUPLINGS), "--coupling",
-                                              help="A coupling: hold, sensor_derivatives or extrapolated_torque (repeatable)."),
-          build_missing: bool = typer.Option(True, help="Build the FMUs that are not there yet."),
-          closed_loop: bool = CLOSED_LOOP,
-          other_importers: bool = typer.Option(True, "--other-importers/--no-other-importers",
-                                               help="Also run every FMU with fmpy.simulate_fmu at default options, "
-                                               "plant and controller in libcosim at 1e-5 s and each closed-loop FMU in "
-                                               "fmpy CS/ME and libcosim at 1e-3 s.")) -> None:
+def check(
+    study_file: Path = STUDY,
+    out: Path = OUT,
+    variants: list[str] = VARIANTS,
+    steps: list[float] = typer.Option(list(COSIM_STEPS_S), "--step", help="A communication step [s] (repeatable)."),
+    couplings: list[str] = typer.Option(
+        list(DEFAULT_COUPLINGS),
+        "--coupling",
+        help="A coupling: hold, sensor_derivatives or extrapolated_torque (repeatable).",
+    ),
+    build_missing: bool = typer.Option(True, help="Build the FMUs that are not there yet."),
+    closed_loop: bool = CLOSED_LOOP,
+    other_importers: bool = typer.Option(
+        True,
+        "--other-importers/--no-other-importers",
+        help="Also run every FMU with fmpy.simulate_fmu at default options, "
+        "plant and controller in libcosim at 1e-5 s and each closed-loop FMU in "
+        "fmpy CS/ME and libcosim at 1e-3 s.",
+    ),
+) -> None:
     """Validate the FMUs and compare the plant open loop and the co-simulation with the Python engine.
 
     Writes cosim_check.parquet/.md, cosim_metrics.parquet, openloop_check.parquet and
@@ -103,9 +144,16 @@ def check(study_file: Path = STUDY, out: Path = OUT, variants: list[str] = VARIA
         except FmuBuildError as exc:
             fail(str(exc), code=1)
     try:
-        report = run_check(study, out, names, tuple(steps), tuple(couplings),
-                           progress=lambda *a: console.print("checking", *a), other_importers=other_importers,
-                           closed_loop=closed_loop)
+        report = run_check(
+            study,
+            out,
+            names,
+            tuple(steps),
+            tuple(couplings),
+            progress=lambda *a: console.print("checking", *a),
+            other_importers=other_importers,
+            closed_loop=closed_loop,
+        )
     except (FileNotFoundError, ValueError) as exc:
         fail(str(exc))
     files = write_check(report, out, study)

@@ -1,4 +1,5 @@
 """The `pm3rrr` command. Each sub-command parses, calls the library, prints."""
+
 from __future__ import annotations
 
 import json
@@ -15,8 +16,7 @@ from pm3rrr.study.spec.study import study_json_schema
 
 from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd
-from . import fmu, model, run
-from . import plot, report
+from . import fmu, model, plot, report, run
 from . import sweep as sweep_cmd
 from .common import DEBUG, GuardedGroup
 
@@ -58,8 +58,9 @@ def _print_version(value: bool) -> None:
 
 @app.callback()
 def main(
-    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                 help="Print the version of pm3rrr and exit."),
+    version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True, help="Print the version of pm3rrr and exit."
+    ),
     debug: bool = typer.Option(False, "--debug", help="Show the Python traceback of an error as well."),
 ) -> None:
     """Study pipeline for integral-manifold control of a flexible-link 3RRR parallel manipulator."""

@@ -1,4 +1,5 @@
 """`pm3rrr model ...`: facts about the plant of a study."""
+
 from __future__ import annotations
 
 import json
@@ -18,10 +19,18 @@ app = typer.Typer(help="Inspect the plant model of a study.", no_args_is_help=Tr
 def info(
     study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of tables."),
-    modes_per_link: int = typer.Option(None, "--modes-per-link", min=1, max=MAX_MODES_PER_LINK,
-                                       help="Assumed modes per active link (default: the study's plant.modes_per_link)."),
-    foreshortening: bool = typer.Option(None, "--foreshortening/--no-foreshortening",
-                                        help="The links' foreshortening (default: the study's plant.foreshortening)."),
+    modes_per_link: int = typer.Option(
+        None,
+        "--modes-per-link",
+        min=1,
+        max=MAX_MODES_PER_LINK,
+        help="Assumed modes per active link (default: the study's plant.modes_per_link).",
+    ),
+    foreshortening: bool = typer.Option(
+        None,
+        "--foreshortening/--no-foreshortening",
+        help="The links' foreshortening (default: the study's plant.foreshortening).",
+    ),
 ) -> None:
     """Print the derived plant parameters, the home pose and the elastic-mode frequencies.
 
@@ -31,8 +40,9 @@ def info(
     from pm3rrr.study.model.modelinfo import model_info  # CasADi: only when asked
 
     study = study_or_exit(study_file)
-    changes = {k: v for k, v in (("modes_per_link", modes_per_link), ("foreshortening", foreshortening))
-               if v is not None}
+    changes = {
+        k: v for k, v in (("modes_per_link", modes_per_link), ("foreshortening", foreshortening)) if v is not None
+    }
     info = model_info(study.plant.scaled(**changes) if changes else study.plant)
     if as_json:
         console.print_json(json.dumps(info))
@@ -50,10 +60,12 @@ def info(
         src.add_row(key, value)
     console.print(src)
     home = info["home_pose"]
-    console.print(f"home pose: x = {home['x_m'] * 1e3:.3f} mm, y = {home['y_m'] * 1e3:.3f} mm, "
-                  f"phi = {home['phi_rad']:.4f} rad; motor angles "
-                  + ", ".join(f"{a:.3f}°" for a in info["home_motor_angles_deg"])
-                  + f"; condition number {info['home_condition_number']:.3g}")
+    console.print(
+        f"home pose: x = {home['x_m'] * 1e3:.3f} mm, y = {home['y_m'] * 1e3:.3f} mm, "
+        f"phi = {home['phi_rad']:.4f} rad; motor angles "
+        + ", ".join(f"{a:.3f}°" for a in info["home_motor_angles_deg"])
+        + f"; condition number {info['home_condition_number']:.3g}"
+    )
     modes = Table(title=f"elastic modes at the home pose [Hz] ({info['structure']['description']})")
     modes.add_column("motors")
     for k in range(len(info["frequencies_motors_locked_hz"])):

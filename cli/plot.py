@@ -1,4 +1,5 @@
 """`pm3rrr plot RESULTS_DIR`: the paper's Figures 4-7 and more, as PNG (and SVG on request)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -22,8 +23,10 @@ def figure_progress(status, total: int):
 
     def progress(name: str) -> None:
         done.append(name)
-        status.update(f"figures: {name} ({min(len(done), total)} of {total})" if name in FIGURES
-                      else f"writing the {name}")
+        status.update(
+            f"figures: {name} ({min(len(done), total)} of {total})" if name in FIGURES else f"writing the {name}"
+        )
+
     return progress
 
 

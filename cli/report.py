@@ -1,4 +1,5 @@
 """`pm3rrr report RESULTS_DIR`: report.md and a self-contained report.html (figures embedded)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -14,8 +15,9 @@ from .plot import RESULTS_DIR, SVG, figure_progress
 
 def report(
     results_dir: Path = RESULTS_DIR,
-    print_tables: bool = typer.Option(False, "--print-tables",
-                                      help="Also print the report's tables (markdown) to stdout, e.g. for CI logs."),
+    print_tables: bool = typer.Option(
+        False, "--print-tables", help="Also print the report's tables (markdown) to stdout, e.g. for CI logs."
+    ),
     svg: bool = SVG,
 ) -> None:
     """Write RESULTS_DIR/report.md and a self-contained RESULTS_DIR/report.html.

@@ -1,4 +1,5 @@
 """`pm3rrr run` and `pm3rrr compare`: run a study, show its tables."""
+
 from __future__ import annotations
 
 import json
@@ -23,9 +24,14 @@ from .sweep import compare_sweep
 
 def _progress_bar() -> Progress:
     """One bar per variant: simulated time reached of t_stop [s]."""
-    return Progress(TextColumn("{task.description}"), BarColumn(),
-                    TextColumn("t = {task.completed:.4f} / {task.total:g} s"), TimeElapsedColumn(),
-                    console=console, transient=False)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("t = {task.completed:.4f} / {task.total:g} s"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
 
 
 def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers: int):
@@ -56,9 +62,14 @@ def _solver_table(runs) -> Table:
         table.add_column(escape(col), justify="left" if col in ("variant", "status", "evaluated") else "right")
     for r in runs:  # counts have no unit; escape: "[s]" is rich markup
         s = r.stats
-        table.add_row(r.name, r.status, *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
-                      f"{s.wall_time_s:.2f}" if s else "", f"{r.build_time_s:.2f}",
-                      "compiled" if r.compiled else "interpreted")
+        table.add_row(
+            r.name,
+            r.status,
+            *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
+            f"{s.wall_time_s:.2f}" if s else "",
+            f"{r.build_time_s:.2f}",
+            "compiled" if r.compiled else "interpreted",
+        )
     return table
 
 
@@ -69,20 +80,33 @@ def _compile_hint(runs, study_file: Path) -> str | None:
     interpreted = [r.name for r in runs if not r.compiled]
     if not interpreted or not compiler_available():
         return None
-    return (f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O2, once, cached; "
-            "about 27 CPU-s for the paper study's four) makes every later run of these structures solve "
-            "2.3-3.9x faster")
+    return (
+        f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O2, once, cached; "
+        "about 27 CPU-s for the paper study's four) makes every later run of these structures solve "
+        "2.3-3.9x faster"
+    )
 
 
 def run(
     study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
     out: Path = typer.Option(None, "--out", help="The results folder (default: results/STUDY_NAME)."),
     variant: list[str] = typer.Option(None, "--variant", help="Run only this controller variant (repeatable)."),
-    report: bool = typer.Option(True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."),
-    workers: int = typer.Option(None, "--workers", min=1, max=MAX_RUN_WORKERS,
-                                help="Processes running variants side by side (default: the cores, at most the variants)."),
-    compile_first: bool = typer.Option(False, "--compile", help="Compile the closed loops to C first (gcc -O2, "
-                                       "cached; about 27 CPU-s once, then every run is faster; see `pm3rrr compile`)."),
+    report: bool = typer.Option(
+        True, "--report/--no-report", help="Also draw the figures and write report.md and report.html."
+    ),
+    workers: int = typer.Option(
+        None,
+        "--workers",
+        min=1,
+        max=MAX_RUN_WORKERS,
+        help="Processes running variants side by side (default: the cores, at most the variants).",
+    ),
+    compile_first: bool = typer.Option(
+        False,
+        "--compile",
+        help="Compile the closed loops to C first (gcc -O2, "
+        "cached; about 27 CPU-s once, then every run is faster; see `pm3rrr compile`).",
+    ),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
 
@@ -98,8 +122,7 @@ def run(
     known = [c.name for c in study.controllers]
     for name in variant or []:
         if name not in known:
-            fail(escape(f"{study_file}: --variant {name!r} is not a controller of this study. "
-                        f"Fix: use one of {known}"))
+            fail(escape(f"{study_file}: --variant {name!r} is not a controller of this study. Fix: use one of {known}"))
     wanted = list(dict.fromkeys(variant or known))
     try:
         out_dir = check_output_dir(out or Path("results") / study.name, wanted)
@@ -127,11 +150,19 @@ def run(
         console.print(f"wrote {outcome.written}/ in {time.perf_counter() - started:.1f} s")
     if outcome.interrupted:
         kept = "the finished variants were written" if outcome.written else "nothing was written"
-        fail(f"interrupted before {', '.join(outcome.not_run)}; {kept}, the previous results are otherwise "
-             f"as they were. Fix: run again to complete", EXIT_INTERRUPTED)
+        fail(
+            f"interrupted before {', '.join(outcome.not_run)}; {kept}, the previous results are otherwise "
+            f"as they were. Fix: run again to complete",
+            EXIT_INTERRUPTED,
+        )
     if not outcome.written:
-        fail(escape(f"no variant succeeded, so nothing was written; the previous results in {out_dir} (if any) "
-                    "are as they were. Fix: see the errors above"), EXIT_FAILED)
+        fail(
+            escape(
+                f"no variant succeeded, so nothing was written; the previous results in {out_dir} (if any) "
+                "are as they were. Fix: see the errors above"
+            ),
+            EXIT_FAILED,
+        )
     if any(r.status != "ok" for r in outcome.runs):
         raise typer.Exit(EXIT_FAILED)
 
@@ -141,12 +172,18 @@ COMPARE_FORMATS = ("table", "markdown", "csv", "json")
 
 def _rich_table(frame, title: str, digits: int = 4) -> Table:
     """A rich table that wraps instead of cutting: words wrap, a word or number wider than its column folds."""
-    cells = [[f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False else str(v))
-              for v in row] for row in frame.itertuples(index=False)]
+    cells = [
+        [
+            f"{v:.{digits}g}" if isinstance(v, float) else ("yes" if v is True else "no" if v is False else str(v))
+            for v in row
+        ]
+        for row in frame.itertuples(index=False)
+    ]
     table = Table(title=title, box=box.SIMPLE_HEAD)
     for col in frame.columns:  # no min_width: rich then crops instead of folding when the table is too wide
-        table.add_column(escape(str(col)), justify="right" if frame[col].dtype.kind in "fi" else "left",
-                         overflow="fold")
+        table.add_column(
+            escape(str(col)), justify="right" if frame[col].dtype.kind in "fi" else "left", overflow="fold"
+        )
     for row in cells:
         table.add_row(*map(escape, row))  # "[s]" would be rich markup
     return table
@@ -155,19 +192,31 @@ def _rich_table(frame, title: str, digits: int = 4) -> Table:
 def _print_compare(tables: dict, output_format: str) -> None:
     """The compare tables on stdout in ``output_format`` (plain text for markdown, CSV and JSON: pipe-safe)."""
     if output_format == "json":
-        typer.echo(json.dumps({name: json.loads(frame.to_json(orient="records")) for name, frame in tables.items()},
-                   indent=2, ensure_ascii=False))
+        typer.echo(
+            json.dumps(
+                {name: json.loads(frame.to_json(orient="records")) for name, frame in tables.items()},
+                indent=2,
+                ensure_ascii=False,
+            )
+        )
     elif output_format == "csv":
         typer.echo("\n".join(f"# {name}\n{frame.to_csv(index=False)}" for name, frame in tables.items()))
     else:
-        titles = {"metrics": "metrics", "reductions": "reduction of A vs B [%]",
-                  "paper_versus_ours": "paper versus ours"}
+        titles = {
+            "metrics": "metrics",
+            "reductions": "reduction of A vs B [%]",
+            "paper_versus_ours": "paper versus ours",
+        }
         for name, frame in tables.items():
             if name == "metrics":  # one table per signal, the window beside the metric: fits 80 columns
                 for signal, part in frame.groupby("signal", sort=False):
-                    part = part.assign(metric=part["metric"] + " " + part["window"],
-                                       direction=part["direction"] + " [" + part["unit"] + "]")
-                    part = part.drop(columns=["signal", "window", "unit"]).rename(columns={"direction": "direction [unit]"})
+                    part = part.assign(
+                        metric=part["metric"] + " " + part["window"],
+                        direction=part["direction"] + " [" + part["unit"] + "]",
+                    )
+                    part = part.drop(columns=["signal", "window", "unit"]).rename(
+                        columns={"direction": "direction [unit]"}
+                    )
                     console.print(_rich_table(part, f"{signal}: {titles[name]}"))
             else:
                 console.print(_rich_table(frame, titles.get(name, name), 3 if name == "reductions" else 4))
@@ -175,8 +224,9 @@ def _print_compare(tables: dict, output_format: str) -> None:
 
 def compare(
     results_dir: Path = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper."),
-    output_format: str = typer.Option("table", "--format", "-f",
-                                      help="The output format: table (wraps to the terminal), markdown, csv or json."),
+    output_format: str = typer.Option(
+        "table", "--format", "-f", help="The output format: table (wraps to the terminal), markdown, csv or json."
+    ),
 ) -> None:
     """Print the metrics, reductions and paper-versus-ours tables of a results folder.
 

@@ -1,4 +1,5 @@
 """`pm3rrr sweep STUDY.yaml`: run a study's sweep (grid, random or margin) on dask, resumable."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -19,22 +20,36 @@ PLANNING_BAR_POINTS = 1_000  # a sweep of fewer points plans in about a second: 
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("[red]{task.fields[failed]} failed[/]"), TimeElapsedColumn(),
-                    TextColumn("ETA"), TimeRemainingColumn(), console=console, transient=False)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("[red]{task.fields[failed]} failed[/]"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+    )
 
 
 def sweep(
-    study_file: Path = typer.Argument(..., help="A study file with a `sweep:` section, e.g. configs/sweep_payload.yaml."),
+    study_file: Path = typer.Argument(
+        ..., help="A study file with a `sweep:` section, e.g. configs/sweep_payload.yaml."
+    ),
     out: Path = typer.Option(None, "--out", help="The sweep folder (default: results/STUDY_NAME)."),
     workers: int = typer.Option(None, "--workers", help="Local worker processes (default: the cores)."),
-    scheduler: str = typer.Option(None, "--scheduler",
-                                  help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."),
+    scheduler: str = typer.Option(
+        None, "--scheduler", help="Use the dask cluster at this address (e.g. tcp://host:8786) instead."
+    ),
     timeseries: bool = typer.Option(False, "--timeseries", help="Also keep each run's time series."),
-    compile_first: bool = typer.Option(True, "--compile/--no-compile",
-                                       help="Compile the variants' closed loops to C first (gcc -O2, cached; about 27 "
-                                       "CPU-s once for the paper study's four; every run then solves 2.3-3.9 times as "
-                                       "fast, docs/sweeps.md). Local cluster only."),
+    compile_first: bool = typer.Option(
+        True,
+        "--compile/--no-compile",
+        help="Compile the variants' closed loops to C first (gcc -O2, cached; about 27 "
+        "CPU-s once for the paper study's four; every run then solves 2.3-3.9 times as "
+        "fast, docs/sweeps.md). Local cluster only.",
+    ),
 ) -> None:
     """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
 
@@ -47,8 +62,14 @@ def sweep(
         _sweep(study_file, out, workers, scheduler, timeseries, compile_first)
 
 
-def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: str | None, timeseries: bool,
-           compile_first: bool) -> None:
+def _sweep(
+    study_file: Path,
+    out: Path | None,
+    workers: int | None,
+    scheduler: str | None,
+    timeseries: bool,
+    compile_first: bool,
+) -> None:
     from pm3rrr.study.sweep.margin import run_margin
     from pm3rrr.study.sweep.plan import load_sweep
     from pm3rrr.study.sweep.runner import SweepError, run_sweep
@@ -58,8 +79,14 @@ def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: s
     if workers is not None and not 1 <= workers <= MAX_SWEEP_WORKERS:
         fail(f"--workers {workers}: use between 1 and {MAX_SWEEP_WORKERS} worker processes")
     try:
-        with Progress(TextColumn("planning the sweep: validating each point"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=console, transient=True) as planning:
+        with Progress(
+            TextColumn("planning the sweep: validating each point"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as planning:
             task = planning.add_task("plan", total=None, visible=False)
 
             def planned(done: int, total: int) -> None:
@@ -89,22 +116,34 @@ def _sweep(study_file: Path, out: Path | None, workers: int | None, scheduler: s
 
         try:
             runner = run_margin if margin else run_sweep
-            outcome = runner(plan, out_dir, workers=workers, scheduler=scheduler, timeseries=timeseries,
-                             on_start=on_start, on_result=on_result)
+            outcome = runner(
+                plan,
+                out_dir,
+                workers=workers,
+                scheduler=scheduler,
+                timeseries=timeseries,
+                on_start=on_start,
+                on_result=on_result,
+            )
         except SweepError as exc:
             fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
     _print_summary(outcome)
     if outcome.interrupted:
-        fail(f"interrupted; {outcome.ok + outcome.failed + outcome.error} finished runs were kept in {out_dir}, "
-             f"{outcome.not_run} were not run. Fix: run the same command again to complete", EXIT_INTERRUPTED)
+        fail(
+            f"interrupted; {outcome.ok + outcome.failed + outcome.error} finished runs were kept in {out_dir}, "
+            f"{outcome.not_run} were not run. Fix: run the same command again to complete",
+            EXIT_INTERRUPTED,
+        )
     if outcome.error:
         raise typer.Exit(EXIT_FAILED)
 
 
 def _print_summary(outcome) -> None:
-    console.print(f"{outcome.planned} runs planned: {outcome.reused} reused from {outcome.out_dir}, "
-                  f"{outcome.ran} run ({outcome.ok} ok, {outcome.failed} failed, {outcome.error} crashed)"
-                  + (f" in {outcome.wall_time_s:.1f} s" if outcome.ran else ""))
+    console.print(
+        f"{outcome.planned} runs planned: {outcome.reused} reused from {outcome.out_dir}, "
+        f"{outcome.ran} run ({outcome.ok} ok, {outcome.failed} failed, {outcome.error} crashed)"
+        + (f" in {outcome.wall_time_s:.1f} s" if outcome.ran else "")
+    )
     if outcome.cluster:
         c = outcome.cluster
         console.print(f"cluster: {c.kind} {c.address}, {c.workers} workers x {c.threads_per_worker} thread")

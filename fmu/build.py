@@ -4,19 +4,19 @@
 ``build_study`` builds the plant, one FMU per controller variant of a study and one closed-loop
 FMU (plant + controller) per variant.
 """
+
 from __future__ import annotations
 
+import multiprocessing
 import os
-import shutil
 import subprocess
 import tempfile
 import time
 import zipfile
-import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import partial
-from typing import Callable
 from pathlib import Path
 
 from pm3rrr.study.spec.study import Study
@@ -34,8 +34,13 @@ GLUE_OPT = "-O2"
 MODEL_OPT = "-O2"
 #: compiler processes at once per FMU (each unit needs up to ~0.3 GB at -O2)
 COMPILE_JOBS = max(1, os.cpu_count() or 1)
-WARNINGS = ["-Wall", "-Wno-unused-variable", "-Wno-unused-parameter", "-Wno-unused-function",
-            "-Wno-unused-but-set-variable"]
+WARNINGS = [
+    "-Wall",
+    "-Wno-unused-variable",
+    "-Wno-unused-parameter",
+    "-Wno-unused-function",
+    "-Wno-unused-but-set-variable",
+]
 
 
 @dataclass
@@ -60,11 +65,15 @@ def _run(cmd: list[str], what: str) -> None:
 
 def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
     """Run the compiler commands ``jobs``, :data:`COMPILE_JOBS` at a time."""
-    failed, running, queue_ = [], [], list(jobs)
+    failed: list[str] = []
+    running: list = []
+    queue_ = list(jobs)
     while queue_ or running:
         while queue_ and len(running) < COMPILE_JOBS:
             cmd, what = queue_.pop(0)
-            running.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what))
+            running.append(
+                (subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), cmd, what)
+            )
         proc, cmd, what = running.pop(0)
         _, err = proc.communicate()
         if proc.returncode != 0:
@@ -73,9 +82,17 @@ def _run_parallel(jobs: list[tuple[list[str], str]]) -> None:
         raise FmuBuildError("\n".join(failed))
 
 
-def compile_binary(src: Path, sources: list[str], generated: list[str], target: Path, objects_dir: Path,
-                   compiler: str = "gcc", optimisation: str = "auto", platform: str = PLATFORM,
-                   defines: tuple[str, ...] = ()) -> None:
+def compile_binary(
+    src: Path,
+    sources: list[str],
+    generated: list[str],
+    target: Path,
+    objects_dir: Path,
+    compiler: str = "gcc",
+    optimisation: str = "auto",
+    platform: str = PLATFORM,
+    defines: tuple[str, ...] = (),
+) -> None:
     """Compile ``sources`` (the ``generated`` ones at the model optimisation level) into ``target``
     with the toolchain of ``platform`` (``compiler`` is the linux64 one); ``defines``: extra
     ``NAME=VALUE`` macros."""
@@ -86,8 +103,25 @@ def compile_binary(src: Path, sources: list[str], generated: list[str], target: 
     for name in sources:
         opt = model_optimisation(optimisation) if name in generated else GLUE_OPT
         obj = objects_dir / (Path(name).stem + ".o")
-        jobs.append(([chain.compiler, "-std=c99", opt, *chain.compile_flags, "-DPM3RRR_EXPORT=",
-                      *(f"-D{d}" for d in defines), *WARNINGS, f"-I{src}", "-c", str(src / name), "-o", str(obj)], name))
+        jobs.append(
+            (
+                [
+                    chain.compiler,
+                    "-std=c99",
+                    opt,
+                    *chain.compile_flags,
+                    "-DPM3RRR_EXPORT=",
+                    *(f"-D{d}" for d in defines),
+                    *WARNINGS,
+                    f"-I{src}",
+                    "-c",
+                    str(src / name),
+                    "-o",
+                    str(obj),
+                ],
+                name,
+            )
+        )
         objects.append(str(obj))
     _run_parallel(jobs)
     _run([chain.compiler, *objects, "-o", str(target), *chain.link_flags], target.name)
@@ -102,8 +136,13 @@ def _zip_directory(directory: Path, fmu_path: Path) -> None:
     tmp.replace(fmu_path)  # atomic: a reader never sees a half-written FMU
 
 
-def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimisation: str = "auto",
-              platforms: tuple[str, ...] = (PLATFORM,)) -> BuiltFmu:
+def build_fmu(
+    defn: FmuDefinition,
+    out_dir: Path,
+    compiler: str = "gcc",
+    optimisation: str = "auto",
+    platforms: tuple[str, ...] = (PLATFORM,),
+) -> BuiltFmu:
     """Generate, compile (a binary per platform of ``platforms``) and package one FMU as
     ``out_dir/<identifier>.fmu``."""
     start = time.perf_counter()
@@ -121,27 +160,37 @@ def build_fmu(defn: FmuDefinition, out_dir: Path, compiler: str = "gcc", optimis
         generated = [n for n in sources if n not in GLUE_SOURCES]
         for platform in platforms:
             suffix = toolchain(platform, compiler).suffix
-            compile_binary(src, sources, generated, package / "binaries" / platform / f"{defn.identifier}{suffix}",
-                           Path(tmp) / "objects" / platform, compiler, optimisation, platform)
+            compile_binary(
+                src,
+                sources,
+                generated,
+                package / "binaries" / platform / f"{defn.identifier}{suffix}",
+                Path(tmp) / "objects" / platform,
+                compiler,
+                optimisation,
+                platform,
+            )
         path = out_dir / f"{defn.identifier}.fmu"
         _zip_directory(package, path)
     return BuiltFmu(defn.identifier, path, guid, time.perf_counter() - start, defn)
 
 
-def definition_factories(study: Study, variants: list[str] | None = None,
-                         closed_loop: bool = False) -> list[Callable[[], FmuDefinition]]:
+def definition_factories(
+    study: Study, variants: list[str] | None = None, closed_loop: bool = False
+) -> list[Callable[[], FmuDefinition]]:
     """Functions that make the plant definition, one per controller variant (default: all), and with
     ``closed_loop`` one closed-loop definition (plant + controller) per variant."""
     wanted = variants if variants is not None else [c.name for c in study.controllers]
-    makers = [partial(plant_definition, study)]
+    makers: list[Callable[[], FmuDefinition]] = [partial(plant_definition, study)]
     makers += [partial(controller_definition, study, study.controller(n)) for n in wanted]
     if closed_loop:
         makers += [partial(closedloop_definition, study, study.controller(n)) for n in wanted]
     return makers
 
 
-def study_definitions(study: Study, variants: list[str] | None = None,
-                      closed_loop: bool = False) -> list[FmuDefinition]:
+def study_definitions(
+    study: Study, variants: list[str] | None = None, closed_loop: bool = False
+) -> list[FmuDefinition]:
     """The definitions of :func:`definition_factories`."""
     return [make() for make in definition_factories(study, variants, closed_loop)]
 
@@ -152,15 +201,23 @@ def unknown_variants(study: Study, variants: list[str] | None) -> list[str]:
     return [v for v in variants or [] if v not in known]
 
 
-def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, compiler: str = "gcc",
-                optimisation: str = "auto", progress=None, closed_loop: bool = True,
-                platforms: tuple[str, ...] = (PLATFORM,)) -> list[BuiltFmu]:
+def build_study(
+    study: Study,
+    out_dir: Path,
+    variants: list[str] | None = None,
+    compiler: str = "gcc",
+    optimisation: str = "auto",
+    progress=None,
+    closed_loop: bool = True,
+    platforms: tuple[str, ...] = (PLATFORM,),
+) -> list[BuiltFmu]:
     """Build plant.fmu, <variant>.fmu and (``closed_loop``) closedloop_<variant>.fmu into ``out_dir``,
     each with a binary for every platform of ``platforms``."""
     bad = unknown_variants(study, variants)
     if bad:
-        raise KeyError(f"no controller variant {bad[0]!r} in study {study.name}; known: "
-                       f"{[c.name for c in study.controllers]}")
+        raise KeyError(
+            f"no controller variant {bad[0]!r} in study {study.name}; known: {[c.name for c in study.controllers]}"
+        )
     check_toolchains(platforms, compiler)
     makers = definition_factories(study, variants, closed_loop)
     if PARALLEL_BUILDS < 2 or len(makers) < 2 or "fork" not in multiprocessing.get_all_start_methods():
@@ -178,8 +235,14 @@ def build_study(study: Study, out_dir: Path, variants: list[str] | None = None, 
     return built
 
 
-def _build_one(make: Callable[[], FmuDefinition], out_dir: Path, compiler: str, optimisation: str,
-               platforms: tuple[str, ...] = (PLATFORM,), progress=None) -> BuiltFmu:
+def _build_one(
+    make: Callable[[], FmuDefinition],
+    out_dir: Path,
+    compiler: str,
+    optimisation: str,
+    platforms: tuple[str, ...] = (PLATFORM,),
+    progress=None,
+) -> BuiltFmu:
     defn = make()
     if progress:
         progress(defn.identifier, "start")

@@ -10,6 +10,7 @@
    plant + controller in libcosim at 1e-5 s, each closed-loop FMU in fmpy CS/ME and libcosim at
    1e-3 s against the engine.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -17,22 +18,20 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from fmpy.validation import validate_fmu
 from fmpy.fmi1 import FMICallException
+from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
-from pm3rrr.study.run import columns as C
+from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.report.tables import to_markdown
-from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.spec.study import Study
 
 from . import importers
-
-from .couplings import COSIM_STEPS_S, COUPLINGS, DEFAULT_COUPLINGS  # noqa: F401  (the check's settings)
 from .comparison import METRIC_FLOOR_FRACTION, metric_differences, trajectory_differences
 from .cosim import Fmu, cosimulate, open_loop_cs, open_loop_me
+from .couplings import COSIM_STEPS_S, COUPLINGS, DEFAULT_COUPLINGS  # noqa: F401  (the check's settings)
 from .definition import c_identifier
 from .study_fmus import identifier_of
 
@@ -47,6 +46,7 @@ def validate_all(paths: list[Path]) -> dict[str, list[str]]:
 
 # --- open loop ---------------------------------------------------------------------------------
 
+
 @dataclass
 class TorqueProfile:
     """A torque held constant on a grid of ``hold_s`` [s]: tau_i(t) = a_i sin(2 pi t / T_i + phase_i)."""
@@ -58,8 +58,9 @@ class TorqueProfile:
 
     def __call__(self, t: float) -> np.ndarray:
         tk = np.floor(t / self.hold_s + 1e-9) * self.hold_s
-        return np.array([a * np.sin(2 * np.pi * tk / p + ph)
-                         for a, p, ph in zip(self.amplitude_nm, self.period_s, self.phase_rad)])
+        return np.array(
+            [a * np.sin(2 * np.pi * tk / p + ph) for a, p, ph in zip(self.amplitude_nm, self.period_s, self.phase_rad)]
+        )
 
 
 def python_open_loop(study: Study, torque: TorqueProfile, t_stop: float, sample_s: float) -> tuple:
@@ -72,16 +73,25 @@ def python_open_loop(study: Study, torque: TorqueProfile, t_stop: float, sample_
     for t0, t1 in zip(edges[:-1], edges[1:]):
         tau = torque(t0)
         grid = np.linspace(t0, t1, per_segment + 1)
-        sol = solve_ivp(lambda t, y: plant.derivative(y, tau), (t0, t1), x, method="Radau", t_eval=grid,
-                        jac=lambda t, y: plant.jacobian(y, tau), rtol=1e-11, atol=1e-13)
+        sol = solve_ivp(
+            lambda t, y, tau=tau: plant.derivative(y, tau),
+            (t0, t1),
+            x,
+            method="Radau",
+            t_eval=grid,
+            jac=lambda t, y, tau=tau: plant.jacobian(y, tau),
+            rtol=1e-11,
+            atol=1e-13,
+        )
         x = sol.y[:, -1]
         times += list(grid[1:])
         poses += list(sol.y[0:3, 1:].T)
     return np.array(times), np.array(poses)
 
 
-def open_loop_check(study: Study, plant_fmu: Path, t_stop: float = 0.05, cs_step_s: float = 1e-4,
-                    torque: TorqueProfile | None = None) -> pd.DataFrame:
+def open_loop_check(
+    study: Study, plant_fmu: Path, t_stop: float = 0.05, cs_step_s: float = 1e-4, torque: TorqueProfile | None = None
+) -> pd.DataFrame:
     """Max platform-pose difference of the plant FMU against the Python plant, CS and ME.
 
     CS: fmi2DoStep at ``cs_step_s``; ME: the FMU's derivatives integrated by scipy's Radau.  The
@@ -96,34 +106,48 @@ def open_loop_check(study: Study, plant_fmu: Path, t_stop: float = 0.05, cs_step
         if len(t) != len(t_ref) or np.max(np.abs(t - t_ref)) > 1e-12:
             raise RuntimeError(f"{mode}: output times differ from the reference grid")
         diff = np.abs(poses - p_ref).max(axis=0)
-        rows.append({"mode": mode, "step_s": cs_step_s if mode == "CoSimulation" else np.nan,
-                     "integrator": "FMU Radau IIA sub-steps" if mode == "CoSimulation" else "scipy Radau rtol 1e-11",
-                     "max_diff_x_m": diff[0], "max_diff_y_m": diff[1], "max_diff_phi_rad": diff[2],
-                     "motion_x_m": np.ptp(p_ref[:, 0]), "motion_y_m": np.ptp(p_ref[:, 1]),
-                     "motion_phi_rad": np.ptp(p_ref[:, 2]),
-                     "passed": bool(max(diff[0], diff[1]) < OPEN_LOOP_TOLERANCE_M)})
+        rows.append(
+            {
+                "mode": mode,
+                "step_s": cs_step_s if mode == "CoSimulation" else np.nan,
+                "integrator": "FMU Radau IIA sub-steps" if mode == "CoSimulation" else "scipy Radau rtol 1e-11",
+                "max_diff_x_m": diff[0],
+                "max_diff_y_m": diff[1],
+                "max_diff_phi_rad": diff[2],
+                "motion_x_m": np.ptp(p_ref[:, 0]),
+                "motion_y_m": np.ptp(p_ref[:, 1]),
+                "motion_phi_rad": np.ptp(p_ref[:, 2]),
+                "passed": bool(max(diff[0], diff[1]) < OPEN_LOOP_TOLERANCE_M),
+            }
+        )
     return pd.DataFrame(rows)
 
 
 # --- co-simulation ----------------------------------------------------------------------------
 
+
 def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics) -> tuple[dict, pd.DataFrame | None]:
     """One co-simulation against the monolithic run: a summary row and the metric table."""
     head = {"variant": name, "coupling": coupling, "step_s": step}
     try:
-        run = cosimulate(plant, controller, name, study.simulation.t_stop_s, step, study.output_times(),
-                         **COUPLINGS[coupling])
+        run = cosimulate(
+            plant, controller, name, study.simulation.t_stop_s, step, study.output_times(), **COUPLINGS[coupling]
+        )
     except FMICallException as exc:  # e.g. the coupled loop went unstable and the FMU refused a step
         return {**head, "status": f"failed: {exc}", "metrics_within_2pct": False}, None
     diffs = metric_differences(study_metrics(run.timeseries, study), mono_metrics)
     diffs.insert(1, "coupling", coupling)
     diffs.insert(2, "step_s", step)
     worst = diffs.loc[diffs["diff_pct"].idxmax()]
-    return {**head, "status": "ok", **trajectory_differences(run.timeseries, mono),
-            "max_metric_diff_pct": float(worst["diff_pct"]),
-            "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
-            "metrics_within_2pct": bool(worst["diff_pct"] <= METRIC_TOLERANCE_PCT),
-            "wall_time_s": run.wall_time_s}, diffs
+    return {
+        **head,
+        "status": "ok",
+        **trajectory_differences(run.timeseries, mono),
+        "max_metric_diff_pct": float(worst["diff_pct"]),
+        "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
+        "metrics_within_2pct": bool(worst["diff_pct"] <= METRIC_TOLERANCE_PCT),
+        "wall_time_s": run.wall_time_s,
+    }, diffs
 
 
 def engine_timeseries(study: Study, spec) -> pd.DataFrame:
@@ -134,9 +158,15 @@ def engine_timeseries(study: Study, spec) -> pd.DataFrame:
     return run.timeseries
 
 
-def cosim_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
-                steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
-                monolithic=engine_timeseries, progress=None) -> tuple[pd.DataFrame, pd.DataFrame]:
+def cosim_check(
+    study: Study,
+    fmu_dir: Path,
+    variants: list[str] | None = None,
+    steps_s: tuple[float, ...] = COSIM_STEPS_S,
+    couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
+    monolithic=engine_timeseries,
+    progress=None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Co-simulate every variant at every step and coupling against the monolithic run.
 
     ``monolithic(study, spec)`` returns the engine's time series.  Returns (summary table,
@@ -164,6 +194,7 @@ def cosim_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
 
 # --- the whole check --------------------------------------------------------------------------
 
+
 @dataclass
 class CheckReport:
     validation: dict[str, list[str]]
@@ -175,8 +206,10 @@ class CheckReport:
     def verdicts(self) -> dict[str, bool]:
         """The issue's acceptance: valid FMUs, open loop within 1e-6 m, and at the smallest step every
         variant's metrics within 2 % of the monolithic run with the most accurate coupling."""
-        out = {"validation": all(not p for p in self.validation.values()),
-               "open_loop": bool(self.open_loop["passed"].all())}
+        out = {
+            "validation": all(not p for p in self.validation.values()),
+            "open_loop": bool(self.open_loop["passed"].all()),
+        }
         if len(self.cosim):
             smallest = self.cosim[self.cosim["step_s"] == self.cosim["step_s"].min()]
             out["cosim_smallest_step"] = bool(smallest.groupby("variant")["metrics_within_2pct"].any().all())
@@ -197,15 +230,23 @@ def check_arguments(steps_s, couplings) -> None:
     """Reject bad communication steps and couplings before any work (ValueError naming the option)."""
     for step in steps_s:
         if not (np.isfinite(step) and step > 0.0):
-            raise ValueError(f"--step {step!r}: a communication step must be a positive finite number of seconds, "
-                             f"e.g. --step 1e-5")
+            raise ValueError(
+                f"--step {step!r}: a communication step must be a positive finite number of seconds, e.g. --step 1e-5"
+            )
     unknown = [c for c in couplings if c not in COUPLINGS]
     if unknown:
         raise ValueError(f"--coupling {unknown[0]!r} is unknown. Fix: use one of {list(COUPLINGS)}")
 
 
-def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=engine_timeseries,
-                   progress=None, libcosim_variants: list[str] | None = None, closed_loop: bool = True) -> pd.DataFrame:
+def importer_check(
+    study: Study,
+    fmu_dir: Path,
+    names: list[str],
+    monolithic=engine_timeseries,
+    progress=None,
+    libcosim_variants: list[str] | None = None,
+    closed_loop: bool = True,
+) -> pd.DataFrame:
     """fmpy.simulate_fmu at defaults on every FMU; libcosim on plant + controller at 1e-5 s; each closed-loop
     FMU in fmpy CS/ME and libcosim at 1e-3 s, against the monolithic run (see fmu/importers.py)."""
 
@@ -226,8 +267,11 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
         if name in pair_variants:
             if progress:
                 progress("libcosim", name, importers.LIBCOSIM_STEP_S)
-            rows.append(importers.libcosim_pair_row(study, fmu_dir / "plant.fmu", fmu_dir / f"{c_identifier(name)}.fmu",
-                                                    name, mono))
+            rows.append(
+                importers.libcosim_pair_row(
+                    study, fmu_dir / "plant.fmu", fmu_dir / f"{c_identifier(name)}.fmu", name, mono
+                )
+            )
         if name in loops:
             if progress:
                 progress("closed loop", name, importers.CLOSEDLOOP_STEP_S)
@@ -235,9 +279,16 @@ def importer_check(study: Study, fmu_dir: Path, names: list[str], monolithic=eng
     return pd.DataFrame(rows)
 
 
-def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
-              steps_s: tuple[float, ...] = COSIM_STEPS_S, couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
-              progress=None, other_importers: bool = True, closed_loop: bool = True) -> CheckReport:
+def run_check(
+    study: Study,
+    fmu_dir: Path,
+    variants: list[str] | None = None,
+    steps_s: tuple[float, ...] = COSIM_STEPS_S,
+    couplings: tuple[str, ...] = DEFAULT_COUPLINGS,
+    progress=None,
+    other_importers: bool = True,
+    closed_loop: bool = True,
+) -> CheckReport:
     """Validation, open loop, co-simulation and (``other_importers``) the importer checks of the FMUs
     in ``fmu_dir`` (closed-loop FMUs where they were built)."""
 
@@ -260,8 +311,11 @@ def run_check(study: Study, fmu_dir: Path, variants: list[str] | None = None,
         return runs[spec.name]
 
     cosim, metrics = cosim_check(study, fmu_dir, names, steps_s, couplings, monolithic=monolithic, progress=progress)
-    imp = importer_check(study, fmu_dir, names, monolithic=monolithic, progress=progress, closed_loop=closed_loop) \
-        if other_importers else pd.DataFrame()
+    imp = (
+        importer_check(study, fmu_dir, names, monolithic=monolithic, progress=progress, closed_loop=closed_loop)
+        if other_importers
+        else pd.DataFrame()
+    )
     return CheckReport(validation, open_loop, cosim, metrics, imp)
 
 
@@ -269,32 +323,47 @@ def write_check(report: CheckReport, out_dir: Path, study: Study) -> list[Path]:
     """cosim_check.parquet/.md, cosim_metrics.parquet and openloop_check.parquet in ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = {"cosim_check.parquet": report.cosim, "cosim_metrics.parquet": report.cosim_metrics,
-             "openloop_check.parquet": report.open_loop}
+    files = {
+        "cosim_check.parquet": report.cosim,
+        "cosim_metrics.parquet": report.cosim_metrics,
+        "openloop_check.parquet": report.open_loop,
+    }
     if len(report.importers):
         files["importer_check.parquet"] = report.importers
     for name, frame in files.items():
         frame.to_parquet(out_dir / name, index=False)
-    md = [f"# FMU check of study `{study.name}`", "",
-          "## Validation (fmpy.validation.validate_fmu)", ""]
-    md += [f"- {name}: {'no problems' if not problems else '; '.join(problems)}"
-           for name, problems in report.validation.items()]
-    md += ["", f"## Plant FMU open loop against the Python plant (tolerance {OPEN_LOOP_TOLERANCE_M:g} m)", "",
-           to_markdown(report.open_loop, 3) + "\n", "## Co-simulation against the monolithic engine", "",
-           "Plant and controller FMUs coupled through fmpy (FMU2Slave) at each communication step; "
-           "differences are the maxima over the output grid, metric differences are relative to the "
-           f"monolithic metric (or to {METRIC_FLOOR_FRACTION:g} of the largest metric of that signal and unit "
-           "when smaller). Couplings: `hold` = zero-order hold of all signals; `sensor_derivatives` = the "
-           "plant's exact sensor derivatives passed as FMI input derivatives, torque held; "
-           "`extrapolated_torque` = as before and the torque extrapolated from its last two values.", "",
-           to_markdown(report.cosim, 3) + "\n"]
+    md = [f"# FMU check of study `{study.name}`", "", "## Validation (fmpy.validation.validate_fmu)", ""]
+    md += [
+        f"- {name}: {'no problems' if not problems else '; '.join(problems)}"
+        for name, problems in report.validation.items()
+    ]
+    md += [
+        "",
+        f"## Plant FMU open loop against the Python plant (tolerance {OPEN_LOOP_TOLERANCE_M:g} m)",
+        "",
+        to_markdown(report.open_loop, 3) + "\n",
+        "## Co-simulation against the monolithic engine",
+        "",
+        "Plant and controller FMUs coupled through fmpy (FMU2Slave) at each communication step; "
+        "differences are the maxima over the output grid, metric differences are relative to the "
+        f"monolithic metric (or to {METRIC_FLOOR_FRACTION:g} of the largest metric of that signal and unit "
+        "when smaller). Couplings: `hold` = zero-order hold of all signals; `sensor_derivatives` = the "
+        "plant's exact sensor derivatives passed as FMI input derivatives, torque held; "
+        "`extrapolated_torque` = as before and the torque extrapolated from its last two values.",
+        "",
+        to_markdown(report.cosim, 3) + "\n",
+    ]
     if len(report.importers):
-        md += ["## Other importers", "",
-               "`fmpy.simulate_fmu` with no options on every FMU; DNV libcosim (libcosimpy) on plant + controller "
-               "at 1e-5 s; each closed-loop FMU in fmpy (CS at 1e-3 s, ME with CVode) and libcosim at 1e-3 s. "
-               "Metric differences on the FMU run's sample times (`max_metric_diff_pct`) and against the engine's "
-               "full output grid (`max_metric_diff_full_grid_pct`, includes the coarser sampling).", "",
-               to_markdown(report.importers, 3) + "\n"]
+        md += [
+            "## Other importers",
+            "",
+            "`fmpy.simulate_fmu` with no options on every FMU; DNV libcosim (libcosimpy) on plant + controller "
+            "at 1e-5 s; each closed-loop FMU in fmpy (CS at 1e-3 s, ME with CVode) and libcosim at 1e-3 s. "
+            "Metric differences on the FMU run's sample times (`max_metric_diff_pct`) and against the engine's "
+            "full output grid (`max_metric_diff_full_grid_pct`, includes the coarser sampling).",
+            "",
+            to_markdown(report.importers, 3) + "\n",
+        ]
     md += ["## Verdicts", ""]
     md += [f"- {k}: {'pass' if v else 'FAIL'}" for k, v in report.verdicts().items()]
     (out_dir / "cosim_check.md").write_text("\n".join(md) + "\n")

@@ -2,6 +2,7 @@
 
 Used by the co-simulation check (``check``) and the checks with other importers (``importers``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,8 +34,9 @@ def trajectory_differences(cosim: pd.DataFrame, mono: pd.DataFrame) -> dict[str,
     for prefix in ("pose", "elastic"):
         for col in C.pose_columns(prefix):
             out[f"max_diff_{col}"] = float(np.max(np.abs(merged[f"{col}_mono"] - merged[f"{col}_cosim"])))
-    out["max_diff_tau_nm"] = float(max(np.max(np.abs(merged[f"{c}_mono"] - merged[f"{c}_cosim"]))
-                                       for c in C.leg_columns("tau", "nm")))
+    out["max_diff_tau_nm"] = float(
+        max(np.max(np.abs(merged[f"{c}_mono"] - merged[f"{c}_cosim"])) for c in C.leg_columns("tau", "nm"))
+    )
     out["samples"] = len(merged)
     return out
 
@@ -56,6 +58,9 @@ def metric_comparison(run: pd.DataFrame, mono: pd.DataFrame, study: Study) -> di
     same = metric_differences(study_metrics(run, study), study_metrics(on_grid(mono, run["t_s"]), study))
     full = metric_differences(study_metrics(run, study), study_metrics(mono, study))
     worst = same.loc[same["diff_pct"].idxmax()]
-    return {"max_metric_diff_pct": float(worst["diff_pct"]),
-            "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
-            "max_metric_diff_full_grid_pct": float(full["diff_pct"].max()), "samples": len(run)}
+    return {
+        "max_metric_diff_pct": float(worst["diff_pct"]),
+        "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
+        "max_metric_diff_full_grid_pct": float(full["diff_pct"].max()),
+        "samples": len(run),
+    }

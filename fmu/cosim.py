@@ -5,20 +5,29 @@ plant's sensor outputs go to the controller, the controller's torque goes to the
 take one ``doStep`` with their inputs held (zero-order hold, ``canInterpolateInputs=false``).
 The result is a time-series table with the columns of ``study/columns.py``, like the engine's.
 """
+
 from __future__ import annotations
 
 import time
 from ctypes import POINTER, c_double
 from dataclasses import dataclass
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
-from fmpy import extract, read_model_description
-from fmpy import calloc, free
-from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Integer, fmi2Real, fmi2ValueReference)
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (
+    FMU2Model,
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Integer,
+    fmi2Real,
+    fmi2ValueReference,
+)
 
 from pm3rrr.study.control.closedloop import LOOP_WIRES, loop_output_ports
 from pm3rrr.study.control.controller import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
@@ -32,10 +41,14 @@ def _signals(ports, name: str) -> list[str]:
 
 #: the sensors as the loop wires them: (plant FMU output, controller FMU input) variable pairs (a
 #: controller FMU keeps its Newton start in memory: the pose -> eta_guess wire has no variables there)
-SENSOR_PAIRS = [(out, inp) for dst, src in LOOP_WIRES.items()
-                if dst.startswith("controller.") and src.startswith("plant.") and dst != "controller.eta_guess"
-                for out, inp in zip(_signals(PLANT_OUTPUTS, src.split(".", 1)[1]),
-                                    _signals(CONTROLLER_INPUTS, dst.split(".", 1)[1]))]
+SENSOR_PAIRS = [
+    (out, inp)
+    for dst, src in LOOP_WIRES.items()
+    if dst.startswith("controller.") and src.startswith("plant.") and dst != "controller.eta_guess"
+    for out, inp in zip(
+        _signals(PLANT_OUTPUTS, src.split(".", 1)[1]), _signals(CONTROLLER_INPUTS, dst.split(".", 1)[1])
+    )
+]
 SENSORS = [out for out, _ in SENSOR_PAIRS]
 #: the torque: the controller's command to the plant's input (a co-simulation of the pair has no disturbance)
 TORQUE_PAIRS = list(zip(_signals(CONTROLLER_OUTPUTS, "tau"), _signals(PLANT_INPUTS, "tau")))
@@ -54,7 +67,7 @@ class Fmu:
     refs: dict[str, int]
 
     @classmethod
-    def open(cls, path: Path | str) -> "Fmu":
+    def open(cls, path: Path | str) -> Fmu:
         path = Path(path)
         md = read_model_description(str(path))
         return cls(path, extract(str(path)), md, {v.name: v.valueReference for v in md.modelVariables})
@@ -65,9 +78,13 @@ class Fmu:
     def instantiate(self, name: str, kind: str = "CoSimulation", logger=None):
         """A fresh instance (FMU2Slave or FMU2Model), instantiated; free it with ``freeInstance``."""
         cls = FMU2Slave if kind == "CoSimulation" else FMU2Model
-        ident = (self.description.coSimulation if kind == "CoSimulation" else self.description.modelExchange)
-        inst = cls(guid=self.description.guid, unzipDirectory=self.unzipdir, modelIdentifier=ident.modelIdentifier,
-                   instanceName=name)
+        ident = self.description.coSimulation if kind == "CoSimulation" else self.description.modelExchange
+        inst = cls(
+            guid=self.description.guid,
+            unzipDirectory=self.unzipdir,
+            modelIdentifier=ident.modelIdentifier,
+            instanceName=name,
+        )
         inst.instantiate(loggingOn=False, callbacks=_callbacks(logger) if logger else None)
         return inst
 
@@ -216,8 +233,16 @@ class CosimRun:
     wall_time_s: float
 
 
-def cosimulate(plant: Fmu, controller: Fmu, variant: str, t_stop: float, step_s: float,
-               output_times: np.ndarray, input_derivatives: bool = True, torque_extrapolation: bool = False) -> CosimRun:
+def cosimulate(
+    plant: Fmu,
+    controller: Fmu,
+    variant: str,
+    t_stop: float,
+    step_s: float,
+    output_times: np.ndarray,
+    input_derivatives: bool = True,
+    torque_extrapolation: bool = False,
+) -> CosimRun:
     """Plant and controller FMUs coupled at communication step ``step_s`` [s] on [0, t_stop].
 
     With ``input_derivatives`` the plant's sensor output derivatives (fmi2GetRealOutputDerivatives)
@@ -275,8 +300,11 @@ def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.Data
     controller FMUs has no actuator and no tracking part: the applied torque is the command and the
     error p - X_d is formed here, as those parts form them."""
     ports = loop_output_ports()
-    values = {key: raw[port.signal_names].to_numpy() for key, port in ports.items()
-              if all(name in raw for name in port.signal_names)}
+    values = {
+        key: raw[port.signal_names].to_numpy()
+        for key, port in ports.items()
+        if all(name in raw for name in port.signal_names)
+    }
     values.setdefault("actuator.tau", values["controller.tau"])
     values.setdefault("tracking.error", values["plant.pose"] - values["controller.reference"])
     return C.timeseries_frame(variant, np.asarray(times, float), values)

@@ -12,12 +12,13 @@ forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: para
 parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs,
 states, derivatives, memory.
 """
+
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import casadi as ca
 
@@ -74,8 +75,10 @@ class FmuDefinition:
             fn = self.functions[name]
             got = [fn.size1_in(i) * fn.size2_in(i) for i in range(fn.n_in())]
             if got != sizes:
-                raise ValueError(f"FMU {self.identifier}: function {name} takes inputs of sizes {got}, "
-                                 f"expected {sizes} (t, x, u, p, d)")
+                raise ValueError(
+                    f"FMU {self.identifier}: function {name} takes inputs of sizes {got}, "
+                    f"expected {sizes} (t, x, u, p, d)"
+                )
         names = [v.name for v in self.all_parameters() + self.inputs + self.outputs + self.states + self.memory]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
@@ -89,14 +92,27 @@ class FmuDefinition:
         return "outputs_dot" in self.functions
 
     def solver_parameter(self) -> Variable:
-        return Variable(MAX_SUBSTEP_NAME, "Co-Simulation: largest internal Radau IIA sub-step; each doStep "
-                        "uses ceil(step / this) equal sub-steps", "s", self.max_substep_s, 1e-9, 1.0,
-                        tunable=True)
+        return Variable(
+            MAX_SUBSTEP_NAME,
+            "Co-Simulation: largest internal Radau IIA sub-step; each doStep uses ceil(step / this) equal sub-steps",
+            "s",
+            self.max_substep_s,
+            1e-9,
+            1.0,
+            tunable=True,
+        )
 
     def substep_limit_parameter(self) -> Variable:
-        return Variable(MAX_SUBSTEPS_NAME, "Co-Simulation: most internal sub-steps one fmi2DoStep may take; a "
-                        "longer communication step is refused with fmi2Error (raise this, or cs_max_substep_s)",
-                        "1", DEFAULT_MAX_SUBSTEPS, 1.0, 1e12, tunable=True)
+        return Variable(
+            MAX_SUBSTEPS_NAME,
+            "Co-Simulation: most internal sub-steps one fmi2DoStep may take; a "
+            "longer communication step is refused with fmi2Error (raise this, or cs_max_substep_s)",
+            "1",
+            DEFAULT_MAX_SUBSTEPS,
+            1.0,
+            1e12,
+            tunable=True,
+        )
 
     def all_parameters(self) -> list[Variable]:
         """Model parameters, then the solver parameters (value references 0 ...)."""
@@ -105,9 +121,14 @@ class FmuDefinition:
     def layout(self) -> dict[str, int]:
         """First value reference of each block, and the total count."""
         out, vr = {}, 0
-        for block, n in (("parameters", len(self.all_parameters())), ("inputs", len(self.inputs)),
-                         ("outputs", len(self.outputs)), ("states", len(self.states)),
-                         ("derivatives", len(self.states)), ("memory", len(self.memory))):
+        for block, n in (
+            ("parameters", len(self.all_parameters())),
+            ("inputs", len(self.inputs)),
+            ("outputs", len(self.outputs)),
+            ("states", len(self.states)),
+            ("derivatives", len(self.states)),
+            ("memory", len(self.memory)),
+        ):
             out[block] = vr
             vr += n
         out["total"] = vr
@@ -116,9 +137,14 @@ class FmuDefinition:
     def value_reference(self, name: str) -> int:
         """The value reference of a variable by name (derivatives: ``der(<state>)``)."""
         lay = self.layout()
-        blocks = [("parameters", self.all_parameters()), ("inputs", self.inputs), ("outputs", self.outputs),
-                  ("states", self.states), ("derivatives", [Variable(f"der({s.name})", "") for s in self.states]),
-                  ("memory", self.memory)]
+        blocks = [
+            ("parameters", self.all_parameters()),
+            ("inputs", self.inputs),
+            ("outputs", self.outputs),
+            ("states", self.states),
+            ("derivatives", [Variable(f"der({s.name})", "") for s in self.states]),
+            ("memory", self.memory),
+        ]
         for block, variables in blocks:
             for k, v in enumerate(variables):
                 if v.name == name:
@@ -145,8 +171,10 @@ def signal_variable(signal: Signal, name: str | None = None, note: str = "", **k
 def port_variables(port: Port, prefix: str | None = None, note: str = "", **kwargs) -> list[Variable]:
     """A system port's entries as FMU variables (one fact, one place: the FMUs describe their
     variables as the systems describe their ports), named ``prefix`` instead of the port's name."""
-    return [signal_variable(sig, prefix + sig.name[len(port.name):] if prefix else None, note, **kwargs)
-            for sig in port.signals]
+    return [
+        signal_variable(sig, prefix + sig.name[len(port.name) :] if prefix else None, note, **kwargs)
+        for sig in port.signals
+    ]
 
 
 def standard_symbols(sizes: tuple[int, int, int, int], kind=ca.SX) -> tuple:
@@ -177,8 +205,15 @@ CORE = "core"  # key of the core in a definition's ``functions`` (not an FMU fun
 JACOBIAN_EXPRESSION_SHARE = 0.1
 
 
-def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: ca.SX,
-                   initial: InitialState, output_derivatives: bool = False) -> dict[str, ca.Function]:
+def make_functions(
+    prefix: str,
+    symbols: tuple,
+    xdot: ca.SX,
+    y: ca.SX,
+    d_next: ca.SX,
+    initial: InitialState,
+    output_derivatives: bool = False,
+) -> dict[str, ca.Function]:
     """The model functions of the common signature from SX expressions of ``symbols`` (t, x, u, p, d).
 
     The expensive part is one SX function ``<prefix>core`` -> (xdot, y, d_next); ``ode``, ``outputs``
@@ -199,20 +234,30 @@ def make_functions(prefix: str, symbols: tuple, xdot: ca.SX, y: ca.SX, d_next: c
     mx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.MX)
     core_out = dict(zip(out_names, core(*mx)))
     seed = ca.SX.sym("seed", x.numel())
-    along = cse_function(f"{prefix}xdot_along", [*symbols, seed], [ca.jtimes(xdot, x, seed)], [*names, "seed"],
-                         ["xdot_along"])
+    along = cse_function(
+        f"{prefix}xdot_along", [*symbols, seed], [ca.jtimes(xdot, x, seed)], [*names, "seed"], ["xdot_along"]
+    )
     if along.n_instructions() <= JACOBIAN_EXPRESSION_SHARE * core.n_instructions():
-        ode_jac = cse_function(f"{prefix}ode_jac", list(symbols), [ca.densify(ca.jacobian(xdot, x))], names,
-                               ["dxdot_dx"])
+        ode_jac = cse_function(
+            f"{prefix}ode_jac", list(symbols), [ca.densify(ca.jacobian(xdot, x))], names, ["dxdot_dx"]
+        )
     else:
-        ode_jac = ca.Function(f"{prefix}ode_jac", list(mx), [ca.densify(ca.jacobian(core_out["xdot"], mx[1]))],
-                              names, ["dxdot_dx"])
+        ode_jac = ca.Function(
+            f"{prefix}ode_jac", list(mx), [ca.densify(ca.jacobian(core_out["xdot"], mx[1]))], names, ["dxdot_dx"]
+        )
     # init calls the core (the controllers evaluate their fast variable at t0): an SX function
     # whose calls stay calls, so its C is a few lines calling the core's, not a second copy
     sx = standard_symbols(tuple(s.numel() for s in symbols[1:]), ca.SX)
     called_core = ca.Function(core.name(), sx, core(*sx), names, out_names, {"never_inline": True})
     x0, d0 = initial(called_core, *sx)
-    selected = {key: ca.Function(f"{prefix}{key}", list(mx), [core_out[o] for o in outs], names, list(outs))
-                for key, outs in CORE_SELECTIONS.items() if all(o in core_out for o in outs)}
-    return {**selected, CORE: core, "ode_jac": ode_jac,
-            "init": ca.Function(f"{prefix}init", list(sx), [x0, d0], names, ["x0", "d0"])}
+    selected = {
+        key: ca.Function(f"{prefix}{key}", list(mx), [core_out[o] for o in outs], names, list(outs))
+        for key, outs in CORE_SELECTIONS.items()
+        if all(o in core_out for o in outs)
+    }
+    return {
+        **selected,
+        CORE: core,
+        "ode_jac": ode_jac,
+        "init": ca.Function(f"{prefix}init", list(sx), [x0, d0], names, ["x0", "d0"]),
+    }

@@ -1,4 +1,5 @@
 """``documentation/index.html`` of an FMU: what it is, its ports with units, how to couple it."""
+
 from __future__ import annotations
 
 import html
@@ -8,19 +9,19 @@ from .model_description import unit_attribute
 
 COUPLING = {
     "plant": "Couple its sensor outputs theta, theta_dot, m (and m_dot for an observer-off controller) to a "
-             "controller FMU's inputs of the same names, and the controller's tau to this FMU's tau.  The sensor "
-             "outputs depend on states only (see ModelStructure), so the loop has no algebraic loop.  It serves "
-             "fmi2GetRealOutputDerivatives (order 1): hand them to the controller as input derivatives for "
-             "accurate co-simulation at communication steps of 1e-5 .. 1e-4 s.",
+    "controller FMU's inputs of the same names, and the controller's tau to this FMU's tau.  The sensor "
+    "outputs depend on states only (see ModelStructure), so the loop has no algebraic loop.  It serves "
+    "fmi2GetRealOutputDerivatives (order 1): hand them to the controller as input derivatives for "
+    "accurate co-simulation at communication steps of 1e-5 .. 1e-4 s.",
     "controller": "Couple its inputs to the plant FMU's sensor outputs of the same names and its tau output to "
-                  "the plant's tau input.  The input start values are the plant's sensor values at the study's "
-                  "home pose, so it initialises even if an importer reads outputs before it sets inputs; the "
-                  "observer's initial state is computed at fmi2ExitInitializationMode from the inputs set by then.  "
-                  "The torque depends directly on the inputs (feed-through): order the master plant-first.",
+    "the plant's tau input.  The input start values are the plant's sensor values at the study's "
+    "home pose, so it initialises even if an importer reads outputs before it sets inputs; the "
+    "observer's initial state is computed at fmi2ExitInitializationMode from the inputs set by then.  "
+    "The torque depends directly on the inputs (feed-through): order the master plant-first.",
     "closedloop": "Plant and controller in one FMU: it needs no inputs (the optional torque disturbances default "
-                  "to 0).  In Co-Simulation every communication step is integrated with internal Radau IIA "
-                  "sub-steps of at most cs_max_substep_s, so any communication step gives the monolithic "
-                  "engine's accuracy.",
+    "to 0).  In Co-Simulation every communication step is integrated with internal Radau IIA "
+    "sub-steps of at most cs_max_substep_s, so any communication step gives the monolithic "
+    "engine's accuracy.",
 }
 
 
@@ -31,16 +32,20 @@ def _rows(variables: list[Variable], kind: str) -> str:
         if kind == "parameter":
             bounds = f"{v.minimum:g} .. {v.maximum:g}"
         start = "" if v.start is None else f"{v.start:.9g}"
-        out.append(f"<tr><td>{html.escape(v.name)}</td><td>{html.escape(unit_attribute(v.unit))}</td>"
-                   f"<td>{start}</td><td>{bounds}</td><td>{html.escape(v.description)}</td></tr>")
+        out.append(
+            f"<tr><td>{html.escape(v.name)}</td><td>{html.escape(unit_attribute(v.unit))}</td>"
+            f"<td>{start}</td><td>{bounds}</td><td>{html.escape(v.description)}</td></tr>"
+        )
     return "\n".join(out)
 
 
 def _table(title: str, variables: list[Variable], kind: str) -> str:
     if not variables:
         return f"<h2>{title}</h2><p>none</p>"
-    return (f"<h2>{title}</h2>\n<table><tr><th>name</th><th>unit</th><th>start</th><th>range</th>"
-            f"<th>description</th></tr>\n{_rows(variables, kind)}\n</table>")
+    return (
+        f"<h2>{title}</h2>\n<table><tr><th>name</th><th>unit</th><th>start</th><th>range</th>"
+        f"<th>description</th></tr>\n{_rows(variables, kind)}\n</table>"
+    )
 
 
 def documentation_html(defn: FmuDefinition, guid: str) -> str:

@@ -7,17 +7,17 @@ options, and DNV's libcosim (libcosimpy), against the monolithic engine.
   compared with the monolithic run: SPEC 6 metrics on the same sample times (the FMU run's), and on
   the engine's full output grid for reference.
 """
+
 from __future__ import annotations
 
 import time
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from pm3rrr.study.control.closedloop import loop_output_ports
-from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.spec.study import Study
 
 from . import libcosim
@@ -43,16 +43,27 @@ def default_simulation(path: Path) -> dict:
 
     md = read_model_description(str(path))
     stop = float(md.defaultExperiment.stopTime)
-    row: dict[str, Any] = {"fmu": Path(path).name, "importer": "fmpy.simulate_fmu (defaults)", "started": False, "finished": False,
-           "samples": 0, "t_end_s": np.nan, "error": ""}
+    row: dict[str, Any] = {
+        "fmu": Path(path).name,
+        "importer": "fmpy.simulate_fmu (defaults)",
+        "started": False,
+        "finished": False,
+        "samples": 0,
+        "t_end_s": np.nan,
+        "error": "",
+    }
     wall = time.perf_counter()
     try:
         result = simulate_fmu(str(path))
     except Exception as exc:  # any importer failure is a finding, reported in the table
         row["error"] = f"{type(exc).__name__}: {exc}"
         return row
-    row.update(started=len(result) > 0, samples=len(result), t_end_s=float(result["time"][-1]),
-               wall_time_s=time.perf_counter() - wall)
+    row.update(
+        started=len(result) > 0,
+        samples=len(result),
+        t_end_s=float(result["time"][-1]),
+        wall_time_s=time.perf_counter() - wall,
+    )
     row["finished"] = bool(abs(row["t_end_s"] - stop) <= 1e-9 * max(1.0, stop))
     return row
 
@@ -61,14 +72,26 @@ def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop:
     """A closed-loop FMU in fmpy: Co-Simulation at ``step_s`` or Model Exchange (CVode), sampled every step."""
     from fmpy import simulate_fmu
 
-    result = simulate_fmu(str(path), fmi_type=kind, stop_time=t_stop, step_size=step_s if kind == "CoSimulation"
-                          else None, output_interval=step_s, output=LOOP_RECORD)
+    result = simulate_fmu(
+        str(path),
+        fmi_type=kind,
+        stop_time=t_stop,
+        step_size=step_s if kind == "CoSimulation" else None,
+        output_interval=step_s,
+        output=LOOP_RECORD,
+    )
     raw = pd.DataFrame({k: result[k] for k in LOOP_RECORD})
     return to_timeseries(raw, np.asarray(result["time"]), variant)
 
 
-def closed_loop_rows(study: Study, path: Path, variant: str, mono: pd.DataFrame, step_s: float = CLOSEDLOOP_STEP_S,
-                     importers=("fmpy CS", "fmpy ME", "libcosim")) -> list[dict]:
+def closed_loop_rows(
+    study: Study,
+    path: Path,
+    variant: str,
+    mono: pd.DataFrame,
+    step_s: float = CLOSEDLOOP_STEP_S,
+    importers=("fmpy CS", "fmpy ME", "libcosim"),
+) -> list[dict]:
     """One closed-loop FMU in each importer against the monolithic run."""
     t_stop = study.simulation.t_stop_s
     rows = []
@@ -79,30 +102,49 @@ def closed_loop_rows(study: Study, path: Path, variant: str, mono: pd.DataFrame,
             if importer == "libcosim":
                 run = libcosim.closed_loop(path, variant, step_s, t_stop)
             else:
-                run = fmpy_closed_loop(path, variant, "CoSimulation" if importer == "fmpy CS" else "ModelExchange",
-                                       step_s, t_stop)
+                run = fmpy_closed_loop(
+                    path, variant, "CoSimulation" if importer == "fmpy CS" else "ModelExchange", step_s, t_stop
+                )
         except Exception as exc:  # reported, and the verdict fails
             rows.append({**head, "status": f"failed: {type(exc).__name__}: {exc}", "passed": False})
             continue
         cmp = metric_comparison(run, mono, study)
-        rows.append({**head, "status": "ok", "t_end_s": float(run["t_s"].iloc[-1]), **cmp,
-                     "passed": bool(cmp["max_metric_diff_pct"] <= CLOSEDLOOP_TOLERANCE_PCT
-                                    and abs(run["t_s"].iloc[-1] - t_stop) < 1e-9),
-                     "wall_time_s": time.perf_counter() - wall})
+        rows.append(
+            {
+                **head,
+                "status": "ok",
+                "t_end_s": float(run["t_s"].iloc[-1]),
+                **cmp,
+                "passed": bool(
+                    cmp["max_metric_diff_pct"] <= CLOSEDLOOP_TOLERANCE_PCT and abs(run["t_s"].iloc[-1] - t_stop) < 1e-9
+                ),
+                "wall_time_s": time.perf_counter() - wall,
+            }
+        )
     return rows
 
 
-def libcosim_pair_row(study: Study, plant: Path, controller: Path, variant: str, mono: pd.DataFrame,
-                      step_s: float = LIBCOSIM_STEP_S) -> dict:
+def libcosim_pair_row(
+    study: Study, plant: Path, controller: Path, variant: str, mono: pd.DataFrame, step_s: float = LIBCOSIM_STEP_S
+) -> dict:
     """Plant + controller FMUs in libcosim against the monolithic run."""
-    head = {"fmu": f"{Path(plant).name} + {Path(controller).name}", "variant": variant, "importer": "libcosim",
-            "step_s": step_s}
+    head = {
+        "fmu": f"{Path(plant).name} + {Path(controller).name}",
+        "variant": variant,
+        "importer": "libcosim",
+        "step_s": step_s,
+    }
     wall = time.perf_counter()
     try:
         run = libcosim.plant_controller(plant, controller, variant, step_s, study.simulation.t_stop_s)
     except Exception as exc:
         return {**head, "status": f"failed: {type(exc).__name__}: {exc}", "passed": False}
     cmp = metric_comparison(run, mono, study)
-    return {**head, "status": "ok", "t_end_s": float(run["t_s"].iloc[-1]), **cmp,
-            "passed": bool(cmp["max_metric_diff_pct"] <= LIBCOSIM_TOLERANCE_PCT),
-            "wall_time_s": time.perf_counter() - wall}
+    return {
+        **head,
+        "status": "ok",
+        "t_end_s": float(run["t_s"].iloc[-1]),
+        **cmp,
+        "passed": bool(cmp["max_metric_diff_pct"] <= LIBCOSIM_TOLERANCE_PCT),
+        "wall_time_s": time.perf_counter() - wall,
+    }

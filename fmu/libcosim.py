@@ -5,6 +5,7 @@ every connected signal over a step (zero-order hold) and steps all slaves with o
 samples are read with a last-value observer after every step, so the table starts at the first
 communication point after t = 0.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,11 +39,15 @@ class LibcosimRun:
     values: dict[str, pd.DataFrame]  # instance name -> sampled variables (columns: variable names)
 
 
-def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str]], record: dict[str, list[str]],
-               step_s: float, t_stop: float) -> LibcosimRun:
+def run_system(
+    fmus: dict[str, Path],
+    connections: list[tuple[str, str, str, str]],
+    record: dict[str, list[str]],
+    step_s: float,
+    t_stop: float,
+) -> LibcosimRun:
     """Simulate the FMUs ``fmus`` (instance name -> path) coupled by ``connections`` (from instance,
     output, to instance, input) on [0, t_stop] at ``step_s``; returns the ``record``ed variables."""
-    from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
@@ -68,8 +73,9 @@ def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str
     times = []
     for k in range(1, n + 1):
         if not execution.step():
-            raise LibcosimError(f"libcosim: step {k} (t = {(k - 1) * step_s:.6g} s) failed; status "
-                                f"{execution.status()}")
+            raise LibcosimError(
+                f"libcosim: step {k} (t = {(k - 1) * step_s:.6g} s) failed; status {execution.status()}"
+            )
         times.append(k * step_s)
         for name, variables in record.items():
             rows[name].append(observer.last_real_values(index[name], [refs[name][v] for v in variables]))
@@ -78,14 +84,20 @@ def run_system(fmus: dict[str, Path], connections: list[tuple[str, str, str, str
 
 
 # --- the project's systems ---------------------------------------------------------------------
-def plant_controller(plant_path: Path, controller_path: Path, variant: str, step_s: float,
-                     t_stop: float) -> pd.DataFrame:
+def plant_controller(
+    plant_path: Path, controller_path: Path, variant: str, step_s: float, t_stop: float
+) -> pd.DataFrame:
     """Plant + controller FMUs in libcosim: the study's time-series table (samples after t = 0)."""
     controller = Fmu.open(controller_path)
     connections = [("plant", out, "controller", inp) for out, inp in SENSOR_PAIRS if inp in controller.refs]
     connections += [("controller", out, "plant", inp) for out, inp in TORQUE_PAIRS]
-    run = run_system({"plant": plant_path, "controller": controller_path}, connections,
-                     {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD}, step_s, t_stop)
+    run = run_system(
+        {"plant": plant_path, "controller": controller_path},
+        connections,
+        {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD},
+        step_s,
+        t_stop,
+    )
     raw = pd.concat([run.values["plant"], run.values["controller"]], axis=1)
     raw.columns = pair_columns()
     return to_timeseries(raw, run.times, variant)

@@ -3,18 +3,23 @@
 Variables are written in value-reference order, so the 1-based ModelStructure index of value
 reference ``vr`` is ``vr + 1``.
 """
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
 import casadi as ca
 
-from .definition import FmuDefinition, Variable
-from .structure import dependencies, provides_directional_derivative
 from pm3rrr.study.systems.units import RATE_OF, UNITS, check_unit
 
-LOG_CATEGORIES = {"logStatusError": "errors (always reported)", "logAll": "instantiation and other information",
-                  "logSubsteps": "every internal Radau IIA sub-step of Co-Simulation (only when named: many lines)"}
+from .definition import FmuDefinition, Variable
+from .structure import dependencies, provides_directional_derivative
+
+LOG_CATEGORIES = {
+    "logStatusError": "errors (always reported)",
+    "logAll": "instantiation and other information",
+    "logSubsteps": "every internal Radau IIA sub-step of Co-Simulation (only when named: many lines)",
+}
 
 
 def _fmt(value: float) -> str:
@@ -31,8 +36,9 @@ def _real(parent: ET.Element, unit: str = "", **attrs: str) -> ET.Element:
 
 
 def _scalar(parent: ET.Element, var: Variable, vr: int, **attrs: str) -> ET.Element:
-    return ET.SubElement(parent, "ScalarVariable", {"name": var.name, "valueReference": str(vr),
-                                                    "description": var.description, **attrs})
+    return ET.SubElement(
+        parent, "ScalarVariable", {"name": var.name, "valueReference": str(vr), "description": var.description, **attrs}
+    )
 
 
 def _bounds(var: Variable) -> dict[str, str]:
@@ -45,17 +51,23 @@ def _bounds(var: Variable) -> dict[str, str]:
 
 
 def _used_units(defn: FmuDefinition) -> list[str]:
-    units = {unit_attribute(v.unit) for v in defn.all_parameters() + defn.inputs + defn.outputs + defn.states
-             + defn.memory}
+    units = {
+        unit_attribute(v.unit) for v in defn.all_parameters() + defn.inputs + defn.outputs + defn.states + defn.memory
+    }
     units |= {RATE_OF[unit_attribute(v.unit)] for v in defn.states}
     return sorted(units)
 
 
 def _interface(root: ET.Element, tag: str, defn: FmuDefinition, sources: list[str], **attrs: str) -> None:
-    common = {"modelIdentifier": defn.identifier, "canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
-              "canNotUseMemoryManagementFunctions": "false", "canBeInstantiatedOnlyOncePerProcess": "false",
-              "providesDirectionalDerivative": str(provides_directional_derivative(defn)).lower(),
-              "needsExecutionTool": "false"}
+    common = {
+        "modelIdentifier": defn.identifier,
+        "canGetAndSetFMUstate": "true",
+        "canSerializeFMUstate": "true",
+        "canNotUseMemoryManagementFunctions": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "providesDirectionalDerivative": str(provides_directional_derivative(defn)).lower(),
+        "needsExecutionTool": "false",
+    }
     element = ET.SubElement(root, tag, {**common, **attrs})
     files = ET.SubElement(element, "SourceFiles")
     for name in sources:
@@ -70,15 +82,29 @@ def _unknown(parent: ET.Element, index: int, depends_on: list[int]) -> None:
 def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str:
     """The modelDescription.xml text."""
     lay = defn.layout()
-    root = ET.Element("fmiModelDescription", {
-        "fmiVersion": "2.0", "modelName": defn.model_name, "guid": guid, "description": defn.description,
-        "generationTool": f"pm3rrr (CasADi {ca.__version__} code generation)",
-        "variableNamingConvention": "structured", "numberOfEventIndicators": "0",
-    })
+    root = ET.Element(
+        "fmiModelDescription",
+        {
+            "fmiVersion": "2.0",
+            "modelName": defn.model_name,
+            "guid": guid,
+            "description": defn.description,
+            "generationTool": f"pm3rrr (CasADi {ca.__version__} code generation)",
+            "variableNamingConvention": "structured",
+            "numberOfEventIndicators": "0",
+        },
+    )
     _interface(root, "ModelExchange", defn, sources, completedIntegratorStepNotNeeded="false")
-    _interface(root, "CoSimulation", defn, sources, canHandleVariableCommunicationStepSize="true",
-               canInterpolateInputs="true", maxOutputDerivativeOrder=str(int(defn.has_output_derivatives)),
-               canRunAsynchronuously="false")
+    _interface(
+        root,
+        "CoSimulation",
+        defn,
+        sources,
+        canHandleVariableCommunicationStepSize="true",
+        canInterpolateInputs="true",
+        maxOutputDerivativeOrder=str(int(defn.has_output_derivatives)),
+        canRunAsynchronuously="false",
+    )
     units = ET.SubElement(root, "UnitDefinitions")
     for name in _used_units(defn):
         base, factor = UNITS[name]
@@ -90,29 +116,67 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     logs = ET.SubElement(root, "LogCategories")
     for name, text in LOG_CATEGORIES.items():
         ET.SubElement(logs, "Category", {"name": name, "description": text})
-    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stopTime": _fmt(defn.stop_time_s),
-                                              "tolerance": _fmt(defn.tolerance), "stepSize": _fmt(defn.step_size_s)})
+    ET.SubElement(
+        root,
+        "DefaultExperiment",
+        {
+            "startTime": "0.0",
+            "stopTime": _fmt(defn.stop_time_s),
+            "tolerance": _fmt(defn.tolerance),
+            "stepSize": _fmt(defn.step_size_s),
+        },
+    )
     variables = ET.SubElement(root, "ModelVariables")
     for k, var in enumerate(defn.all_parameters()):
-        el = _scalar(variables, var, lay["parameters"] + k, causality="parameter",
-                     variability="tunable" if var.tunable else "fixed", initial="exact")
-        _real(el, var.unit, start=_fmt(var.start), **_bounds(var))
+        el = _scalar(
+            variables,
+            var,
+            lay["parameters"] + k,
+            causality="parameter",
+            variability="tunable" if var.tunable else "fixed",
+            initial="exact",
+        )
+        _real(el, var.unit, start=_fmt(var.start if var.start is not None else 0.0), **_bounds(var))
     for k, var in enumerate(defn.inputs):
-        _real(_scalar(variables, var, lay["inputs"] + k, causality="input", variability="continuous"),
-              var.unit, start=_fmt(var.start or 0.0))
+        _real(
+            _scalar(variables, var, lay["inputs"] + k, causality="input", variability="continuous"),
+            var.unit,
+            start=_fmt(var.start or 0.0),
+        )
     for k, var in enumerate(defn.outputs):
-        _real(_scalar(variables, var, lay["outputs"] + k, causality="output", variability="continuous",
-                      initial="calculated"), var.unit)
+        _real(
+            _scalar(
+                variables, var, lay["outputs"] + k, causality="output", variability="continuous", initial="calculated"
+            ),
+            var.unit,
+        )
     for k, var in enumerate(defn.states):
-        _real(_scalar(variables, var, lay["states"] + k, causality="local", variability="continuous",
-                      initial="calculated"), var.unit, nominal=_fmt(var.nominal))
+        _real(
+            _scalar(
+                variables, var, lay["states"] + k, causality="local", variability="continuous", initial="calculated"
+            ),
+            var.unit,
+            nominal=_fmt(var.nominal),
+        )
     for k, var in enumerate(defn.states):
         der = Variable(f"der({var.name})", f"time derivative of {var.name}")
-        _real(_scalar(variables, der, lay["derivatives"] + k, causality="local", variability="continuous",
-                      initial="calculated"), RATE_OF[unit_attribute(var.unit)], derivative=str(lay["states"] + k + 1))
+        _real(
+            _scalar(
+                variables,
+                der,
+                lay["derivatives"] + k,
+                causality="local",
+                variability="continuous",
+                initial="calculated",
+            ),
+            RATE_OF[unit_attribute(var.unit)],
+            derivative=str(lay["states"] + k + 1),
+        )
     for k, var in enumerate(defn.memory):
-        _real(_scalar(variables, var, lay["memory"] + k, causality="local", variability="discrete",
-                      initial="calculated"), var.unit)
+        _real(
+            _scalar(variables, var, lay["memory"] + k, causality="local", variability="discrete", initial="calculated"),
+            var.unit,
+        )
     deps = dependencies(defn)
     structure = ET.SubElement(root, "ModelStructure")
     outputs = ET.SubElement(structure, "Outputs")
@@ -180,6 +244,7 @@ set(OUT ${{CMAKE_CURRENT_SOURCE_DIR}}/../binaries/${{FMI_PLATFORM}})
 set_target_properties({defn.identifier} PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${{OUT}} RUNTIME_OUTPUT_DIRECTORY ${{OUT}})
 foreach(CONFIG_TYPE ${{CMAKE_CONFIGURATION_TYPES}})
   string(TOUPPER ${{CONFIG_TYPE}} C)
-  set_target_properties({defn.identifier} PROPERTIES LIBRARY_OUTPUT_DIRECTORY_${{C}} ${{OUT}} RUNTIME_OUTPUT_DIRECTORY_${{C}} ${{OUT}})
+  set_target_properties({defn.identifier} PROPERTIES LIBRARY_OUTPUT_DIRECTORY_${{C}} ${{OUT}}
+    RUNTIME_OUTPUT_DIRECTORY_${{C}} ${{OUT}})
 endforeach()
 """

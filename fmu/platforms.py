@@ -1,5 +1,6 @@
 """The platforms an FMU carries binaries for, and how each is compiled (no model code here, so the
 command line names them in its options without loading a model)."""
+
 from __future__ import annotations
 
 import shutil
@@ -10,6 +11,7 @@ PLATFORM = "linux64"
 #: with mingw-w64 (Debian/Ubuntu: apt-get install mingw-w64)
 PLATFORMS = ("linux64", "win64")
 MINGW_COMPILER = "x86_64-w64-mingw32-gcc"
+
 
 class FmuBuildError(RuntimeError):
     """The C compiler failed; the message holds its output."""
@@ -30,8 +32,10 @@ class Toolchain:
         if shutil.which(self.compiler) is not None:
             return None
         if self.platform == "win64":
-            return (f"the win64 binary is cross-compiled with mingw-w64, but {self.compiler} is not on PATH. Fix: "
-                    "install it (Debian/Ubuntu: apt-get install mingw-w64), or leave win64 out of --platforms")
+            return (
+                f"the win64 binary is cross-compiled with mingw-w64, but {self.compiler} is not on PATH. Fix: "
+                "install it (Debian/Ubuntu: apt-get install mingw-w64), or leave win64 out of --platforms"
+            )
         return f"C compiler {self.compiler!r} not found on PATH; install gcc (or pass another compiler)"
 
 
@@ -45,8 +49,9 @@ def toolchain(platform: str, compiler: str = "gcc") -> Toolchain:
     if platform == "win64":
         # C99 printf formats (%lld in the log messages) from mingw's stdio; libgcc linked in, so the DLL
         # needs no DLL of the compiler's beside it
-        return Toolchain(platform, MINGW_COMPILER, ".dll", ("-D__USE_MINGW_ANSI_STDIO=1",),
-                         ("-shared", "-static-libgcc"))
+        return Toolchain(
+            platform, MINGW_COMPILER, ".dll", ("-D__USE_MINGW_ANSI_STDIO=1",), ("-shared", "-static-libgcc")
+        )
     raise ValueError(f"unknown platform {platform!r}; known: {', '.join(PLATFORMS)}")
 
 
@@ -55,8 +60,10 @@ def parse_platforms(text: str) -> tuple[str, ...]:
     names = tuple(dict.fromkeys(n.strip() for n in text.split(",") if n.strip()))
     unknown = [n for n in names if n not in PLATFORMS]
     if unknown or not names:
-        raise ValueError(f"--platforms {text!r}: {'unknown ' + ', '.join(unknown) if unknown else 'no platform'}. "
-                         f"Fix: give a comma-separated list of {', '.join(PLATFORMS)}")
+        raise ValueError(
+            f"--platforms {text!r}: {'unknown ' + ', '.join(unknown) if unknown else 'no platform'}. "
+            f"Fix: give a comma-separated list of {', '.join(PLATFORMS)}"
+        )
     return names
 
 

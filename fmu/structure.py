@@ -11,6 +11,7 @@ so they are true to the code the FMU runs:
 ``dirder`` is the forward-mode derivative of ``outputs`` (y, xdot) along seeds in x and u, which the
 glue serves as ``fmi2GetDirectionalDerivative``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -52,8 +53,9 @@ def directional_derivative_function(defn: FmuDefinition, prefix: str) -> ca.Func
     dx, du = ca.MX.sym("dx", len(defn.states)), ca.MX.sym("du", len(defn.inputs))
     zeros = [ca.MX.zeros(s.sparsity()) for s in mx]
     dy, dxdot = f.forward(1)(*mx, y, xdot, zeros[0], dx, du, zeros[3], zeros[4])
-    return ca.Function(f"{prefix}{DIRDER}", [*mx, dx, du], [dy, dxdot],
-                       ["t", "x", "u", "p", "d", "dx", "du"], ["dy", "dxdot"])
+    return ca.Function(
+        f"{prefix}{DIRDER}", [*mx, dx, du], [dy, dxdot], ["t", "x", "u", "p", "d", "dx", "du"], ["dy", "dxdot"]
+    )
 
 
 @dataclass

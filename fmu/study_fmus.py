@@ -12,6 +12,7 @@ systems the engine runs (:mod:`.export`).
 * ``closedloop_<variant>.fmu``: plant, controller, actuator and tracking error wired as the engine
   wires them (:mod:`~pm3rrr.study.control.closedloop`); its one input is the torque disturbance.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -45,12 +46,16 @@ def _experiment(study: Study) -> dict:
 def plant_definition(study: Study) -> FmuDefinition:
     """The plant FMU of a study (its plant parameters and the trajectory's start pose as start values)."""
     return system_definition(
-        plant_system(study.plant, study.trajectory.build().start), identifier="plant",
+        plant_system(study.plant, study.trajectory.build().start),
+        identifier="plant",
         model_name=f"pm3rrr_{study.name}_plant",
         description=f"Flexible-link planar 3RRR manipulator ({plant_description(study.plant)}; study {study.name}): "
-                    "joint torques in, motor angles, curvatures, platform pose, rigid pose and elastic displacement out",
-        max_substep_s=PLANT_MAX_SUBSTEP_S, step_size_s=PLANT_STEP_SIZE_S, output_derivatives=True,
-        **_experiment(study))
+        "joint torques in, motor angles, curvatures, platform pose, rigid pose and elastic displacement out",
+        max_substep_s=PLANT_MAX_SUBSTEP_S,
+        step_size_s=PLANT_STEP_SIZE_S,
+        output_derivatives=True,
+        **_experiment(study),
+    )
 
 
 def home_sensor_values(study: Study) -> np.ndarray:
@@ -68,23 +73,30 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     with_memory = memory_loop(controller.system, "eta_guess", "eta", start, NEWTON_START_SETTLING)
     theta0 = home_sensor_values(study)  # start values: the plant at rest at the home pose
     return system_definition(
-        BoundSystem(with_memory, controller.values), identifier=c_identifier(spec.name),
+        BoundSystem(with_memory, controller.values),
+        identifier=c_identifier(spec.name),
         model_name=f"pm3rrr_{study.name}_{spec.name}",
         description=f"Controller {spec.name} ({spec.kind}: {spec.label or spec.kind}) of study {study.name}: "
-                    "motor angles, rates and curvatures in, joint torques out; the trajectory is built in",
-        max_substep_s=CONTROLLER_MAX_SUBSTEP_S, step_size_s=CONTROLLER_STEP_SIZE_S,
+        "motor angles, rates and curvatures in, joint torques out; the trajectory is built in",
+        max_substep_s=CONTROLLER_MAX_SUBSTEP_S,
+        step_size_s=CONTROLLER_STEP_SIZE_S,
         input_starts={f"theta[{i}]": float(theta0[i - 1]) for i in (1, 2, 3)},
-        extra={"kind": spec.kind, "observer": spec.observer}, **_experiment(study))
+        extra={"kind": spec.kind, "observer": spec.observer},
+        **_experiment(study),
+    )
 
 
 def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     """The closed-loop FMU of controller variant ``spec`` of ``study``."""
     return system_definition(
-        closed_loop_system(study, spec), identifier=identifier_of(spec),
+        closed_loop_system(study, spec),
+        identifier=identifier_of(spec),
         model_name=f"pm3rrr_{study.name}_closedloop_{spec.name}",
         description=f"Closed loop of study {study.name}: flexible-link 3RRR plant with controller {spec.name} "
-                    f"({spec.kind}: {spec.label or spec.kind}) and its trajectory; optional torque disturbance "
-                    "inputs; pose, reference, elastic displacement, tracking error, torques and curvatures out",
-        max_substep_s=CLOSEDLOOP_MAX_SUBSTEP_S, step_size_s=CLOSEDLOOP_STEP_SIZE_S,
+        f"({spec.kind}: {spec.label or spec.kind}) and its trajectory; optional torque disturbance "
+        "inputs; pose, reference, elastic displacement, tracking error, torques and curvatures out",
+        max_substep_s=CLOSEDLOOP_MAX_SUBSTEP_S,
+        step_size_s=CLOSEDLOOP_STEP_SIZE_S,
         extra={"kind": spec.kind, "observer": spec.observer, "role": "closedloop", "variant": spec.name},
-        **_experiment(study))
+        **_experiment(study),
+    )

@@ -2,6 +2,7 @@
 
 The function cache goes to a folder of this test session unless PM3RRR_CACHE_DIR is set, so the
 tests never write into a user's ~/.cache (and always exercise the build as well as the load)."""
+
 from __future__ import annotations
 
 import atexit

@@ -1,13 +1,13 @@
 """Shared helpers of the FMU tests: the FMUs are built once per test session (gcc in the test run)."""
+
 from __future__ import annotations
 
 import functools
-import tempfile
-from pathlib import Path
-
 import multiprocessing
 import shutil
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 from pm3rrr.fmu.build import build_fmu, build_study, definition_factories
 from pm3rrr.fmu.cosim import Fmu
@@ -65,9 +65,12 @@ def small_fmu_dir() -> Path:
     """bs.fmu, closedloop_bs.fmu and closedloop_sp.fmu of the short study, built once (two at a time),
     and the session's plant.fmu and sp.fmu."""
     out = Path(tempfile.mkdtemp(prefix="pm3rrr_test_small_fmu_"))
-    makers = [make for make in definition_factories(short_study(), list(SMALL_VARIANTS), closed_loop=True)
-              if make.func.__name__ != "plant_definition"
-              and not (make.func.__name__ == "controller_definition" and make.args[1].name == TEST_VARIANT)]
+    makers = [
+        make
+        for make in definition_factories(short_study(), list(SMALL_VARIANTS), closed_loop=True)
+        if make.func.__name__ != "plant_definition"
+        and not (make.func.__name__ == "controller_definition" and make.args[1].name == TEST_VARIANT)
+    ]
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
         list(pool.map(_build, makers, [out] * len(makers)))
     for name in ("plant", TEST_VARIANT):  # the session's: same model (their stop time is the paper's 0.1 s)

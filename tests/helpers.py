@@ -1,4 +1,5 @@
 """Numerical helpers shared by the tests."""
+
 from __future__ import annotations
 
 import numpy as np

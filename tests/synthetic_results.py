@@ -4,6 +4,7 @@ Used by the figure and report tests until (and beside) real runs: it writes
 timeseries, metrics, comparisons, paper_comparison and manifest exactly as the
 brief of issue 4 describes them, for the variants bs, sp, im and im_nc.
 """
+
 from __future__ import annotations
 
 import json
@@ -12,7 +13,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.run.columns import AXES, COMPARISON_COLUMNS, METRIC_COLUMNS, GROUPS, time_key_columns, timeseries_columns
+from pm3rrr.study.run.columns import (
+    AXES,
+    COMPARISON_COLUMNS,
+    GROUPS,
+    METRIC_COLUMNS,
+    time_key_columns,
+    timeseries_columns,
+)
 
 T_D = 0.06
 T_STOP = 0.10
@@ -42,13 +50,23 @@ def _variant_frame(variant: str, t: np.ndarray) -> dict[str, np.ndarray]:
     osc = np.sin(2 * np.pi * 40 * t + phase)
     cols: dict[str, np.ndarray] = {}
     ref = START[None, :] + np.outer(_blend(t / T_D), [A0, 0.0, 0.0])
-    elastic = np.stack([a_v * osc * (0.3 + bump) * decay,
-                        0.5 * a_v * np.cos(2 * np.pi * 40 * t + phase) * (0.3 + bump) * decay,
-                        0.9 * a_v * osc * bump * decay], axis=1)
+    elastic = np.stack(
+        [
+            a_v * osc * (0.3 + bump) * decay,
+            0.5 * a_v * np.cos(2 * np.pi * 40 * t + phase) * (0.3 + bump) * decay,
+            0.9 * a_v * osc * bump * decay,
+        ],
+        axis=1,
+    )
     ramp = 0.15 * a_e * np.clip(t / T_D, 0, 1) * decay  # a non-zero end-point error
-    error = np.stack([a_e * bump + 0.2 * a_e * osc * decay + ramp,
-                      0.6 * a_e * bump * np.sin(np.pi * t / T_D) - ramp,
-                      0.8 * a_e * bump ** 2 + 0.5 * ramp], axis=1)
+    error = np.stack(
+        [
+            a_e * bump + 0.2 * a_e * osc * decay + ramp,
+            0.6 * a_e * bump * np.sin(np.pi * t / T_D) - ramp,
+            0.8 * a_e * bump**2 + 0.5 * ramp,
+        ],
+        axis=1,
+    )
     pose = ref + error
     rigid = pose - elastic
     for name, arr in (("ref", ref), ("pose", pose), ("rigid", rigid), ("elastic", elastic), ("error", error)):
@@ -93,13 +111,12 @@ def _metrics(ts: pd.DataFrame) -> pd.DataFrame:
             vals = {a: frame[f"{prefix}_{a}_{'rad' if a == 'phi' else 'm'}"].to_numpy() for a in AXES}
             for a in AXES:
                 unit = "rad" if a == "phi" else "m"
-                rows.append((variant, signal, "max_abs", a, float(np.max(np.abs(vals[a][move]))), unit,
-                             "[0, t_d]"))
-                rows.append((variant, signal, "max_abs_run", a, float(np.max(np.abs(vals[a]))), unit,
-                             "[0, t_stop]"))
+                rows.append((variant, signal, "max_abs", a, float(np.max(np.abs(vals[a][move]))), unit, "[0, t_d]"))
+                rows.append((variant, signal, "max_abs_run", a, float(np.max(np.abs(vals[a]))), unit, "[0, t_stop]"))
                 rows.append((variant, signal, "end_value", a, float(vals[a][i_end]), unit, "t = t_d"))
-                rows.append((variant, signal, "residual_max", a, float(np.max(np.abs(vals[a][settle]))), unit,
-                             "[t_d, t_stop]"))
+                rows.append(
+                    (variant, signal, "residual_max", a, float(np.max(np.abs(vals[a][settle]))), unit, "[t_d, t_stop]")
+                )
             trans = np.sqrt(np.trapezoid(vals["x"][move] ** 2 + vals["y"][move] ** 2, t[move]) / T_D)
             rot = np.sqrt(np.trapezoid(vals["phi"][move] ** 2, t[move]) / T_D)
             rows.append((variant, signal, "mean", "translation", float(trans), "m", "[0, t_d]"))
@@ -121,21 +138,37 @@ def _comparisons(metrics: pd.DataFrame, pairs) -> pd.DataFrame:
 
 def _paper_comparison(metrics: pd.DataFrame) -> pd.DataFrame:
     def value(v, s, m, d):
-        sel = metrics[(metrics.variant == v) & (metrics.signal == s) & (metrics.metric == m)
-                      & (metrics.direction == d)]
+        sel = metrics[(metrics.variant == v) & (metrics.signal == s) & (metrics.metric == m) & (metrics.direction == d)]
         return float(sel["value"].iloc[0])
 
     rows = []
     for v, paper in (("bs", 1.579), ("sp", 1.112), ("im", 0.970)):
         ours = value(v, "elastic", "mean", "translation") * 1e3
-        rows.append((f"mean elastic displacement, translation, {v.upper()} (mm)", paper, ours,
-                     abs(ours - paper) / paper < 0.5, "absolute values depend on assumed parameters"))
+        rows.append(
+            (
+                f"mean elastic displacement, translation, {v.upper()} (mm)",
+                paper,
+                ours,
+                abs(ours - paper) / paper < 0.5,
+                "absolute values depend on assumed parameters",
+            )
+        )
     for v, paper in (("bs", 1.4e-3), ("sp", 9.863e-4), ("im", 6.872e-4)):
         ours = value(v, "elastic", "mean", "rotation")
-        rows.append((f"mean elastic displacement, rotation, {v.upper()} (rad)", paper, ours,
-                     abs(ours - paper) / paper < 0.5, ""))
-    red = (value("bs", "tracking", "max_abs", "x") - value("im", "tracking", "max_abs", "x")) \
-        / value("bs", "tracking", "max_abs", "x") * 100
+        rows.append(
+            (
+                f"mean elastic displacement, rotation, {v.upper()} (rad)",
+                paper,
+                ours,
+                abs(ours - paper) / paper < 0.5,
+                "",
+            )
+        )
+    red = (
+        (value("bs", "tracking", "max_abs", "x") - value("im", "tracking", "max_abs", "x"))
+        / value("bs", "tracking", "max_abs", "x")
+        * 100
+    )
     rows.append(("max tracking error x, IM vs BS (% lower)", 91.41, red, red > 0, "direction of the change"))
     rows.append(("end-point error, SP vs BS", float("nan"), float("nan"), False, "SP better than BS here"))
     return pd.DataFrame(rows, columns=["quantity", "paper", "ours", "agrees", "note"])
@@ -153,9 +186,18 @@ def manifest(study: str = "synthetic", failed: tuple[str, ...] = ()) -> dict:
             "build_time_s": 1.0 + k,
             "label": LABELS[v],
             "reproduction": v != "im_nc",
-            "solver": {"method": "Radau", "steps": 812 + 10 * k, "nfev": 4021 + k, "njev": 33 + k, "nlu": 290 + k,
-                       "wall_time_s": 1.25 + 0.5 * k, "success": ok, "message": "The solver successfully reached "
-                       "the end of the integration interval." if ok else "Required step size is less than spacing"},
+            "solver": {
+                "method": "Radau",
+                "steps": 812 + 10 * k,
+                "nfev": 4021 + k,
+                "njev": 33 + k,
+                "nlu": 290 + k,
+                "wall_time_s": 1.25 + 0.5 * k,
+                "success": ok,
+                "message": "The solver successfully reached the end of the integration interval."
+                if ok
+                else "Required step size is less than spacing",
+            },
         }
     return {
         "study": study,
@@ -164,16 +206,20 @@ def manifest(study: str = "synthetic", failed: tuple[str, ...] = ()) -> dict:
         "created_utc": "2026-12-14T02:30:00Z",
         "package_versions": {"pm3rrr": "0.1.0", "numpy": "2.1.0", "scipy": "1.14.1", "casadi": "3.6.7"},
         "study_definition": {
-            "name": study, "description": "synthetic results for tests",
-            "trajectory": {"kind": "poly9", "start": START.tolist(), "displacement": [A0, 0.0, 0.0],
-                           "duration_s": T_D},
+            "name": study,
+            "description": "synthetic results for tests",
+            "trajectory": {"kind": "poly9", "start": START.tolist(), "displacement": [A0, 0.0, 0.0], "duration_s": T_D},
             "simulation": {"t_stop_s": T_STOP, "output_step_s": 5e-4, "method": "Radau", "rtol": 1e-6},
             "controllers": [{"name": v, "label": LABELS[v]} for v in VARIANTS],
         },
         "model_info": {
-            "derived": {"link_stiffness_nm3": 4.291666666666668, "tip_shape_phi_l_m2": 0.013333333333333336,
-                        "hub_inertia_kg_m2": 0.11364, "epsilon": 0.48271079202547773,
-                        "epsilon_squared": 0.233009708737864},
+            "derived": {
+                "link_stiffness_nm3": 4.291666666666668,
+                "tip_shape_phi_l_m2": 0.013333333333333336,
+                "hub_inertia_kg_m2": 0.11364,
+                "epsilon": 0.48271079202547773,
+                "epsilon_squared": 0.233009708737864,
+            },
             "sources": {"base_side_m": "paper", "platform_radius_m": "assumed"},
             "home_pose": {"x_m": 0.1875, "y_m": 0.10825317547305484, "phi_rad": 0.0},
             "frequencies_motors_locked_hz": [38.45032865066374, 38.450328650663764, 51.575694570093184],
@@ -185,8 +231,9 @@ def manifest(study: str = "synthetic", failed: tuple[str, ...] = ()) -> dict:
     }
 
 
-def write_synthetic_results(directory: Path, study: str = "synthetic", n_samples: int = 201,
-                            failed: tuple[str, ...] = ()) -> Path:
+def write_synthetic_results(
+    directory: Path, study: str = "synthetic", n_samples: int = 201, failed: tuple[str, ...] = ()
+) -> Path:
     """Write a complete results dir at ``directory`` (created) and return it."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
@@ -201,8 +248,11 @@ def write_synthetic_results(directory: Path, study: str = "synthetic", n_samples
     ts = pd.concat(frames, ignore_index=True)
     assert set(ts.columns) == set(timeseries_columns()) and all(c in ts for g in GROUPS.values() for c in g)
     metrics = _metrics(ts)
-    pairs = [(a, b) for a, b in (("im", "bs"), ("im", "sp"), ("sp", "bs"), ("im_nc", "bs"))
-             if a not in failed and b not in failed]
+    pairs = [
+        (a, b)
+        for a, b in (("im", "bs"), ("im", "sp"), ("sp", "bs"), ("im_nc", "bs"))
+        if a not in failed and b not in failed
+    ]
     ts.to_parquet(directory / "timeseries.parquet", index=False)
     metrics.to_parquet(directory / "metrics.parquet", index=False)
     _comparisons(metrics, pairs).to_parquet(directory / "comparisons.parquet", index=False)

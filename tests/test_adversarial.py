@@ -3,6 +3,7 @@ names the field or the limit, and (where a previous result exists) that it is by
 
 Most cases fail before solving; the few that need a solve use a 6 ms horizon with `bs` only.
 """
+
 from __future__ import annotations
 
 import copy
@@ -18,23 +19,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from synthetic_results import write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli import common
 from pm3rrr.cli.main import app
-from pm3rrr.study.run import batch, engine
-from pm3rrr.study.output import execution
-from pm3rrr.study.output import outdir
-from pm3rrr.study.output import read
+from pm3rrr.study.model.kinematics import Kinematics
+from pm3rrr.study.output import execution, outdir, read
 from pm3rrr.study.output import write as results
 from pm3rrr.study.output.outdir import OutputError, check_output_dir, remove_stale_staging
 from pm3rrr.study.output.write import write_results
-from pm3rrr.study.systems.solver import SolverFailure, SolverLimits, integrate
-from pm3rrr.study.model.kinematics import Kinematics
+from pm3rrr.study.run import batch
 from pm3rrr.study.spec.pathcheck import _condition_peak
 from pm3rrr.study.spec.study import StudyError, load_study
 from pm3rrr.study.spec.studyfile import MAX_STUDY_FILE_BYTES
-from synthetic_results import write_synthetic_results
+from pm3rrr.study.systems.solver import SolverFailure, SolverLimits, integrate
 
 runner = CliRunner()
 PAPER = yaml.safe_load(open("configs/paper.yaml"))
@@ -88,6 +87,7 @@ def previous(short, tmp_path):
 
 # --- data lost -----------------------------------------------------------------
 
+
 def test_01_all_variants_failing_leaves_the_previous_results(previous, tmp_path):
     out, before = previous
     study = _write(tmp_path / "fail.yaml", _short_data(limits={"max_solver_steps": 3}))
@@ -120,8 +120,10 @@ def test_02_user_files_with_run_file_names_are_never_moved(short, previous, tmp_
     assert (fresh / "metrics.parquet").read_bytes() == b"the user's own table"
 
 
-@pytest.mark.parametrize("error, code, said", [(KeyboardInterrupt, 130, "interrupted before bs_soft"),
-                                               (RuntimeError, 1, "internal error (RuntimeError")])
+@pytest.mark.parametrize(
+    "error, code, said",
+    [(KeyboardInterrupt, 130, "interrupted before bs_soft"), (RuntimeError, 1, "internal error (RuntimeError")],
+)
 def test_03_interruption_keeps_the_finished_variants(error, code, said, short, previous, tmp_path, monkeypatch):
     out, before = previous
     data = _short_data()
@@ -135,6 +137,7 @@ def test_03_interruption_keeps_the_finished_variants(error, code, said, short, p
                 raise error
             if progress:
                 progress(name, event)
+
         return real(study_, wanted, progress_, **kw)
 
     monkeypatch.setattr(execution, "run_study", interrupted_at_second)
@@ -147,6 +150,7 @@ def test_03_interruption_keeps_the_finished_variants(error, code, said, short, p
 
 
 # --- hangs and unbounded work ---------------------------------------------------
+
 
 def test_04_alias_bomb_is_refused_quickly_with_a_short_message(tmp_path):
     lines = ["name: bomb", 'a0: &a0 ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
@@ -203,8 +207,10 @@ INF_PLACES = {
     "plant": (lambda d: d["plant"].update(youngs_modulus_pa=float("inf")), "plant.youngs_modulus_pa"),
     "record": (lambda d: d["plant"].update(platform_mass_kg={"value": float("inf")}), "plant.platform_mass_kg.value"),
     "gain": (lambda d: d["controllers"][1].update(gains={"c1": float("inf")}), "controllers.1.gains.c1"),
-    "mismatch": (lambda d: d["controllers"][2].update(model_mismatch={"platform_mass_kg": float("-inf")}),
-                 "controllers.2.model_mismatch.platform_mass_kg"),
+    "mismatch": (
+        lambda d: d["controllers"][2].update(model_mismatch={"platform_mass_kg": float("-inf")}),
+        "controllers.2.model_mismatch.platform_mass_kg",
+    ),
     "atol_scale": (lambda d: d["simulation"].update(atol_scale=float("inf")), "simulation.atol_scale"),
     "t_stop_s": (lambda d: d["simulation"].update(t_stop_s=float("inf")), "simulation.t_stop_s"),
 }
@@ -256,8 +262,9 @@ def test_11_a_move_shorter_than_the_output_step_is_rejected(tmp_path):
     assert "trajectory.duration_s" in message and "output steps" in message
 
 
-@pytest.mark.parametrize("step, field", [(7e-4, "trajectory.duration_s"), (0.2, "trajectory.duration_s"),
-                                         (0.003, "simulation.t_stop_s")])
+@pytest.mark.parametrize(
+    "step, field", [(7e-4, "trajectory.duration_s"), (0.2, "trajectory.duration_s"), (0.003, "simulation.t_stop_s")]
+)
 def test_12_output_step_must_divide_the_move_and_the_horizon(step, field, tmp_path):
     data = copy.deepcopy(PAPER)
     data["simulation"]["output_step_s"] = step
@@ -270,8 +277,7 @@ def test_12_output_step_must_divide_the_move_and_the_horizon(step, field, tmp_pa
 
 def test_13_a_variant_given_twice_runs_once(short, tmp_path):
     out = tmp_path / "once"
-    result, message = _invoke("run", short["path"], "--out", out, "--variant", "bs", "--variant", "bs",
-                              "--no-report")
+    result, message = _invoke("run", short["path"], "--out", out, "--variant", "bs", "--variant", "bs", "--no-report")
     assert result.exit_code == 0, message
     manifest = json.loads((out / "manifest.json").read_text())
     assert list(manifest["variants"]) == ["bs"]
@@ -290,6 +296,7 @@ def test_14_long_names_and_huge_files_are_refused_before_solving(short, tmp_path
 
 
 # --- tracebacks instead of messages ----------------------------------------------
+
 
 def test_15_binary_latin1_and_folder_study_files(tmp_path):
     binary = tmp_path / "binary.yaml"
@@ -322,6 +329,7 @@ def test_16_out_a_file_the_working_folder_and_dotdot(short, tmp_path, monkeypatc
 
 def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monkeypatch):
     out, before = previous
+
     # a full disk while writing: message, exit 1, previous untouched, no staging left
     def full(frame, path, *a, **k):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
@@ -334,8 +342,11 @@ def test_17_unwritable_full_fifo_and_killed_runs(short, previous, tmp_path, monk
     # a read-only folder is refused before solving (os.access is what the check asks; tests run as root)
     with monkeypatch.context() as m:
         real_access = os.access
-        m.setattr(outdir.os, "access", lambda path, mode: real_access(path, mode) and not (
-            Path(path) == out and mode & os.W_OK))
+        m.setattr(
+            outdir.os,
+            "access",
+            lambda path, mode: real_access(path, mode) and not (Path(path) == out and mode & os.W_OK),
+        )
         result, message = _invoke("run", short["path"], "--out", out)
     assert result.exit_code == 2 and f"{out}: not writable" in message
     # a FIFO with a run file's name is not ours: refused before solving, left alone
@@ -400,12 +411,18 @@ def test_18_hand_damaged_results_folders(damage, short, tmp_path):
 
 def test_19_messages_name_the_right_field(tmp_path):
     cases = [
-        (lambda d: d["plant"].update(platform_joint_angles_deg={"value": [float("nan"), 330.0, 90.0]}),
-         "plant.platform_joint_angles_deg.value.0: nan is not a finite number"),
-        (lambda d: d["plant"].update(platform_mass_kg={"value": 0.5, "sorce": "paper"}),
-         "plant.platform_mass_kg.sorce: Extra inputs are not permitted"),
-        (lambda d: d["controllers"][2].update(model_mismatch={"platform_mas_kg": 0.6}),
-         "controllers.2.model_mismatch.platform_mas_kg: Extra inputs are not permitted"),
+        (
+            lambda d: d["plant"].update(platform_joint_angles_deg={"value": [float("nan"), 330.0, 90.0]}),
+            "plant.platform_joint_angles_deg.value.0: nan is not a finite number",
+        ),
+        (
+            lambda d: d["plant"].update(platform_mass_kg={"value": 0.5, "sorce": "paper"}),
+            "plant.platform_mass_kg.sorce: Extra inputs are not permitted",
+        ),
+        (
+            lambda d: d["controllers"][2].update(model_mismatch={"platform_mas_kg": 0.6}),
+            "controllers.2.model_mismatch.platform_mas_kg: Extra inputs are not permitted",
+        ),
     ]
     for mutate, expected in cases:
         data = copy.deepcopy(PAPER)

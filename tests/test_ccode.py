@@ -1,4 +1,5 @@
 """C written in chunks from SX functions (study/ccode.py): every operation, slot reuse, sparsity."""
+
 import shutil
 import subprocess
 
@@ -6,13 +7,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from pm3rrr.study.systems import ccode
-from pm3rrr.study.systems import compiler
-from pm3rrr.study.systems.compiler import C_FLAGS
 from pm3rrr.study.model.parameters import PlantParameters
 from pm3rrr.study.model.plant import _plant_functions
+from pm3rrr.study.systems import ccode, compiler
+from pm3rrr.study.systems.compiler import C_FLAGS
 
-pytestmark = [pytest.mark.gcc, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")]
+pytestmark = [
+    pytest.mark.gcc,
+    pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)"),
+]
 
 
 def _compiled(fn, tmp_path, chunk):
@@ -26,13 +29,56 @@ def _compiled(fn, tmp_path, chunk):
 def _every_operation():
     """One output per SX operation the writer knows, on arguments inside each domain."""
     a, b = ca.SX.sym("a"), ca.SX.sym("b")  # a in (0, 1), b in (1, 2)
-    unary = [ca.exp(a), ca.log(a), ca.sqrt(a), a**2, 2 * a, ca.sin(a), ca.cos(a), ca.tan(a), ca.asin(a),
-             ca.acos(a), ca.atan(a), ca.floor(b), ca.ceil(b), ca.fabs(-a), ca.erf(a), 1 / a, ca.sinh(a),
-             ca.cosh(a), ca.tanh(a), ca.asinh(a), ca.acosh(b), ca.atanh(a), ca.log1p(a), ca.expm1(a),
-             ca.sign(a - 0.5), ca.logic_not(a > 0.5), -a]
-    binary = [a + b, a - b, a * b, a / b, a**b, a**3.5, a < b, a <= b, a == b, a != b,
-              ca.logic_and(a > 0.2, b > 1.5), ca.logic_or(a > 0.9, b > 1.5), ca.fmod(b, a), ca.copysign(a, -b),
-              ca.if_else(a > 0.5, b, 0), ca.fmin(a, b), ca.fmax(a, b), ca.atan2(a, b), ca.hypot(a, b)]
+    unary = [
+        ca.exp(a),
+        ca.log(a),
+        ca.sqrt(a),
+        a**2,
+        2 * a,
+        ca.sin(a),
+        ca.cos(a),
+        ca.tan(a),
+        ca.asin(a),
+        ca.acos(a),
+        ca.atan(a),
+        ca.floor(b),
+        ca.ceil(b),
+        ca.fabs(-a),
+        ca.erf(a),
+        1 / a,
+        ca.sinh(a),
+        ca.cosh(a),
+        ca.tanh(a),
+        ca.asinh(a),
+        ca.acosh(b),
+        ca.atanh(a),
+        ca.log1p(a),
+        ca.expm1(a),
+        ca.sign(a - 0.5),
+        ca.logic_not(a > 0.5),
+        -a,
+    ]
+    binary = [
+        a + b,
+        a - b,
+        a * b,
+        a / b,
+        a**b,
+        a**3.5,
+        a < b,
+        a <= b,
+        a == b,
+        a != b,
+        ca.logic_and(a > 0.2, b > 1.5),
+        ca.logic_or(a > 0.9, b > 1.5),
+        ca.fmod(b, a),
+        ca.copysign(a, -b),
+        ca.if_else(a > 0.5, b, 0),
+        ca.fmin(a, b),
+        ca.fmax(a, b),
+        ca.atan2(a, b),
+        ca.hypot(a, b),
+    ]
     return ca.Function("every_op", [a, b], [ca.vertcat(*unary, *binary)])
 
 
@@ -89,8 +135,9 @@ def test_calls_of_written_functions_are_c_calls(tmp_path):
     callee, with its work after the caller's; unused outputs are not requested; a call's results
     cross chunk boundaries."""
     x, y = ca.SX.sym("x", 3), ca.SX.sym("y", 2)
-    inner = ca.Function("inner", [x, y], [ca.sin(x) * y[0], ca.vertcat(ca.exp(x), y**2), x[1] * y[1]],
-                        {"never_inline": True})
+    inner = ca.Function(
+        "inner", [x, y], [ca.sin(x) * y[0], ca.vertcat(ca.exp(x), y**2), x[1] * y[1]], {"never_inline": True}
+    )
     a = ca.SX.sym("a", 3)
     first = inner(a, a[:2])
     second = inner(first[0] + 1, first[1][3:])  # its second output is not used

@@ -1,4 +1,5 @@
 """The command line as a user meets it: -h and --version, help texts, `pm3rrr compare` in a pipe at 80 columns."""
+
 from __future__ import annotations
 
 import io
@@ -9,12 +10,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import typer
+from synthetic_results import write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app, package_version
-from pm3rrr.study.report.tables import compare_tables
 from pm3rrr.study.output.read import load_results
-from synthetic_results import write_synthetic_results
+from pm3rrr.study.report.tables import compare_tables
 
 runner = CliRunner()
 
@@ -55,8 +56,10 @@ def test_help_texts_are_sentences():
     problems = []
     for path, command in all_commands():
         texts = [("command", command.help or "")] + [
-            (param.name, param.help or "") for param in command.params
-            if param.help and param.name not in ("help", "install_completion", "show_completion")]
+            (param.name, param.help or "")
+            for param in command.params
+            if param.help and param.name not in ("help", "install_completion", "show_completion")
+        ]
         for name, text in texts:
             text = " ".join(text.split())
             if not text or not text[0].isupper() or not text.endswith((".", ".)")):
@@ -69,7 +72,7 @@ def test_help_paragraphs_reflow_at_80_columns():
     result = runner.invoke(app, ["run", "--help"], terminal_width=80)
     lines = [line.strip() for line in result.stdout.splitlines()]
     start = next(k for k, line in enumerate(lines) if line.startswith("Writes"))
-    paragraph = lines[start:lines.index("", start)]
+    paragraph = lines[start : lines.index("", start)]
     assert all(len(line) > 60 for line in paragraph[:-1]), paragraph  # filled lines, not the docstring's breaks
 
 
@@ -97,8 +100,7 @@ def test_compare_csv_and_json_parse_back_equal_to_the_tables(results_dir):
     assert list(sections) == list(tables)
     for name, frame in tables.items():
         expected = frame.reset_index(drop=True).replace("", float("nan"))  # CSV has no empty string apart from NaN
-        pd.testing.assert_frame_equal(pd.read_csv(io.StringIO(sections[name])), expected, check_dtype=False,
-                                      rtol=1e-12)
+        pd.testing.assert_frame_equal(pd.read_csv(io.StringIO(sections[name])), expected, check_dtype=False, rtol=1e-12)
     out = json.loads(runner.invoke(app, ["compare", str(results_dir), "--format", "json"]).stdout)
     assert out["metrics"] == json.loads(tables["metrics"].to_json(orient="records"))
 

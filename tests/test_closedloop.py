@@ -1,12 +1,12 @@
 """The closed loop wired by port name: its chain-rule Jacobian against finite differences, and the
 wiring against the parts evaluated by hand."""
+
 import numpy as np
 import pytest
+from helpers import central_difference
 
 from pm3rrr.study.run.engine import prepare_variant
 from pm3rrr.study.spec.study import load_study
-
-from helpers import central_difference
 
 
 def _state(study, loop, t):
@@ -39,8 +39,9 @@ def test_wiring_feeds_the_plant_the_controllers_torque(plant):
     loop, _ = prepare_variant(study, study.controller("im"))
     y = _state(study, loop, 0.03)
     out = loop.outputs(0.03, y)
-    np.testing.assert_allclose(loop.derivative(0.03, y)[:12], plant.derivative(y[:12], out["controller.tau"]),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        loop.derivative(0.03, y)[:12], plant.derivative(y[:12], out["controller.tau"]), rtol=1e-12, atol=1e-12
+    )
     theta, theta_dot = plant.motor(y[:12])
     np.testing.assert_allclose(out["plant.theta"], theta, rtol=1e-14)
     np.testing.assert_allclose(out["plant.theta_dot"], theta_dot, rtol=1e-12)

@@ -1,15 +1,16 @@
 """Controller pieces against hand-checkable facts (SPEC 4)."""
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from pm3rrr.study.run.engine import prepare_variant
 from pm3rrr.study.control.controller import controller_system
-from pm3rrr.study.systems.system import flat_functions, jacobian_function
 from pm3rrr.study.control.observer import observer_derivative, observer_poles
 from pm3rrr.study.model.plant import PlantModel
-from pm3rrr.study.systems.solver import integrate
+from pm3rrr.study.run.engine import prepare_variant
 from pm3rrr.study.spec.study import ControllerSpec, load_study
+from pm3rrr.study.systems.solver import integrate
+from pm3rrr.study.systems.system import flat_functions, jacobian_function
 
 
 @pytest.fixture(scope="module")
@@ -33,8 +34,9 @@ def _on_reference(plant, traj, t):
 def test_tau0_gives_the_designed_error_dynamics_on_the_rigid_plant(study, rigid):
     """Rigid plant + bs: e'' + (c1 + c2) e' + (c1 c2 + 1) e = 0 exactly."""
     hold_pose = np.array([0.1875, 0.10825317547305482, 0.0])
-    hold = type(study).model_validate({**study.model_dump(mode="json"),
-                                        "trajectory": {"kind": "hold", "pose": list(hold_pose), "duration_s": 0.06}})
+    hold = type(study).model_validate(
+        {**study.model_dump(mode="json"), "trajectory": {"kind": "hold", "pose": list(hold_pose), "duration_s": 0.06}}
+    )
     ctrl = controller_system(hold, hold.controller("bs"))
     kin = PlantModel(hold.plant).kinematics
 
@@ -60,8 +62,9 @@ def test_h10_is_the_quasi_static_bending(study, plant, ctrl_model):
     for t in (0.01, 0.025, 0.045):
         ref, theta, theta_dot = _on_reference(plant, traj, t)
         out = ctrl.evaluate(t, **_sensors(theta, theta_dot, np.zeros(3), ref[0]))
-        m11, m12, m22, f1, f2, *_ = (np.array(b) for b in ctrl_model.block_values(ref[0], np.zeros(3), ref[1],
-                                                                                  np.zeros(3)))
+        m11, m12, m22, f1, f2, *_ = (
+            np.array(b) for b in ctrl_model.block_values(ref[0], np.zeros(3), ref[1], np.zeros(3))
+        )
         quasi_static = (-m12.T @ ref[2] - f2.ravel()) / plant.derived.link_stiffness_nm3
         np.testing.assert_allclose(out["manifold_curvature"], quasi_static, rtol=1e-9, atol=1e-12)
 
@@ -69,13 +72,19 @@ def test_h10_is_the_quasi_static_bending(study, plant, ctrl_model):
 @pytest.mark.slow
 def test_slow_motion_follows_the_manifold(study):
     """Under a slow move with damped links the plant's curvature sits on eps^2 h10."""
-    slow = type(study).model_validate({
-        **study.model_dump(mode="json"),
-        "plant": {**study.plant.model_dump(mode="json"), "structural_damping_ratio": 0.3},
-        "trajectory": {"kind": "poly9", "start": list(study.trajectory.start), "displacement": [0.03, 0.0, 0.0],
-                       "duration_s": 0.5},
-        "simulation": {**study.simulation.model_dump(), "t_stop_s": 0.5},
-    })
+    slow = type(study).model_validate(
+        {
+            **study.model_dump(mode="json"),
+            "plant": {**study.plant.model_dump(mode="json"), "structural_damping_ratio": 0.3},
+            "trajectory": {
+                "kind": "poly9",
+                "start": list(study.trajectory.start),
+                "displacement": [0.03, 0.0, 0.0],
+                "duration_s": 0.5,
+            },
+            "simulation": {**study.simulation.model_dump(), "t_stop_s": 0.5},
+        }
+    )
     loop, _ = prepare_variant(slow, slow.controller("bs"))
     times = np.linspace(0, 0.5, 501)
     y0 = np.concatenate([slow.trajectory.start, np.zeros(15)])
@@ -99,8 +108,9 @@ def test_corrections_vanish_as_links_stiffen(study):
         im = controller_system(stiff, stiff.controller("im")).evaluate(0.03, **sensors)
         sp = controller_system(stiff, stiff.controller("sp")).evaluate(0.03, **sensors)
         k_s = plant.derived.link_stiffness_nm3
-        norms.append((np.linalg.norm(im["eps2_tau2"]),
-                      np.linalg.norm(im["manifold_curvature"] - sp["manifold_curvature"])))
+        norms.append(
+            (np.linalg.norm(im["eps2_tau2"]), np.linalg.norm(im["manifold_curvature"] - sp["manifold_curvature"]))
+        )
         bending.append(k_s * sp["manifold_curvature"])
     norms = np.array(norms)
     assert np.all(norms[0] > 0)
@@ -146,8 +156,9 @@ def test_switching_and_cancelling_ablations_change_tau_f(study, plant):
     out = {}
     for name, update in {"sat": {}, "sign": {"switching": "sign"}, "nc": {"stiffness_cancelling": False}}.items():
         spec = ControllerSpec.model_validate({**base.model_dump(), "name": name, **update})
-        out[name] = controller_system(study, spec).evaluate(0.02, xhat, **_sensors(theta, theta_dot, np.zeros(3),
-                                                                                    ref[0]))["tauf"]
+        out[name] = controller_system(study, spec).evaluate(
+            0.02, xhat, **_sensors(theta, theta_dot, np.zeros(3), ref[0])
+        )["tauf"]
     assert not np.allclose(out["sat"], out["sign"])
     assert not np.allclose(out["sat"], out["nc"])
 
@@ -174,12 +185,14 @@ def test_observer_off_and_model_mismatch_ablations(study, plant):
     ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.02)
     mdot = np.array([0.5, -0.2, 0.1])
     off = ControllerSpec.model_validate({**study.controller("im").model_dump(), "name": "off", "observer": False})
-    out = controller_system(study, off).evaluate(0.02, np.ones(6), **_sensors(theta, theta_dot, np.zeros(3), ref[0],
-                                                                              mdot))
+    out = controller_system(study, off).evaluate(
+        0.02, np.ones(6), **_sensors(theta, theta_dot, np.zeros(3), ref[0], mdot)
+    )
     assert np.all(out["xdot"] == 0)
     np.testing.assert_allclose(out["xf2_hat"], out["xf2_true"])  # X_f2 from the true mdot, not the observer
-    heavy = ControllerSpec.model_validate({**study.controller("bs").model_dump(), "name": "heavy",
-                                           "model_mismatch": {"platform_mass_kg": 1.0}})
+    heavy = ControllerSpec.model_validate(
+        {**study.controller("bs").model_dump(), "name": "heavy", "model_mismatch": {"platform_mass_kg": 1.0}}
+    )
     sensors = _sensors(theta, theta_dot, np.zeros(3), ref[0])
     nominal = controller_system(study, study.controller("bs")).evaluate(0.02, **sensors)["tau"]
     assert not np.allclose(controller_system(study, heavy).evaluate(0.02, **sensors)["tau"], nominal, rtol=1e-3)
@@ -204,8 +217,9 @@ def test_the_fmus_flat_law_equals_the_engines_graph(study, plant, variant):
     engine's MX graph over the cached parts computes, outputs and observer derivative alike."""
     ctrl = controller_system(study, study.controller(variant))
     ref, theta, theta_dot = _on_reference(plant, study.trajectory.build(), 0.025)
-    u = ctrl.input_vector(**_sensors(theta, theta_dot, np.array([0.01, -0.02, 0.03]), ref[0] + 1e-3,
-                                     np.array([0.3, 0.1, -0.2])))
+    u = ctrl.input_vector(
+        **_sensors(theta, theta_dot, np.array([0.01, -0.02, 0.03]), ref[0] + 1e-3, np.array([0.3, 0.1, -0.2]))
+    )
     x = 1e-3 * np.array([1.0, -2.0, 0.5, 3.0, -1.0, 2.0])
     graph = ctrl.system.functions["dynamics"](0.025, x, u, ctrl.values, [])
     flat = flat_functions(ctrl.system)["dynamics"](0.025, x, u, ctrl.values, [])

@@ -1,7 +1,7 @@
 """The controllers' model (SPEC 3) against the plant and the rigid model."""
+
 import casadi as ca
 import numpy as np
-
 from helpers import central_difference, random_poses
 
 
@@ -10,13 +10,14 @@ def test_order0_equals_the_rigid_model(plant, rigid, ctrl_model, rng):
         rate = rng.normal(scale=[0.5, 0.5, 2.0])
         o = ctrl_model.order0(pose, rate)
         m_plant = (plant.mass_matrix(np.r_[pose, 0, 0, 0]))[0:3, 0:3]
-        m_rigid = (rigid.mass_matrix(pose))
+        m_rigid = rigid.mass_matrix(pose)
         np.testing.assert_allclose(np.array(o.m11), m_plant, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(np.array(o.m11), m_rigid, rtol=1e-12, atol=1e-15)
         # rigid acceleration under zero torque is -M11^-1 f1
         acc = rigid.derivative(np.r_[pose, rate], np.zeros(3))[3:6]
-        np.testing.assert_allclose(-np.linalg.solve(np.array(o.m11), np.array(o.f1).ravel()), acc,
-                                   rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            -np.linalg.solve(np.array(o.m11), np.array(o.f1).ravel()), acc, rtol=1e-9, atol=1e-12
+        )
         np.testing.assert_allclose(np.array(o.jac_theta_eta), plant.kinematics.jacobian_theta_eta(pose), rtol=1e-12)
 
 
@@ -66,12 +67,9 @@ def test_epsilon_derivatives_match_finite_differences(ctrl_model, plant):
         return np.array(blocks[3]).ravel(), np.array(blocks[4]).ravel(), np.array(blocks[7])
 
     z = np.zeros(3)
-    np.testing.assert_allclose(o["df1_dm"], central_difference(lambda m: f_terms(m, z)[0], z),
-                               rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(o["df1_dmdot"], central_difference(lambda v: f_terms(z, v)[0], z),
-                               rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(o["df2_dmdot"], central_difference(lambda v: f_terms(z, v)[1], z),
-                               rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(o["df1_dm"], central_difference(lambda m: f_terms(m, z)[0], z), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(o["df1_dmdot"], central_difference(lambda v: f_terms(z, v)[0], z), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(o["df2_dmdot"], central_difference(lambda v: f_terms(z, v)[1], z), rtol=1e-6, atol=1e-9)
     h = np.array([0.5, -0.2, 0.1])
     fd = (f_terms(1e-6 * h, z)[2] - f_terms(-1e-6 * h, z)[2]) / 2e-6
     np.testing.assert_allclose(np.array(ctrl_model.dj22_dm_along(eta, h)), fd, rtol=1e-5, atol=1e-6)

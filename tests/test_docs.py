@@ -1,4 +1,5 @@
 """The project carries its own documentation: every link resolves inside the project, nothing points outside."""
+
 from __future__ import annotations
 
 import re
@@ -40,6 +41,10 @@ def test_docs_cover_what_a_reader_needs():
 def test_every_code_path_the_docs_name_exists():
     """A module or folder a page names in backticks (`study/control/controller.py`, `fmu/c`) is there."""
     path = re.compile(r"`((?:study|fmu|cli|tests|benchmarks|configs)/[A-Za-z0-9_./]*)`")
-    missing = [f"{page.relative_to(ROOT)}: {name}" for page in PAGES for name in path.findall(page.read_text("utf-8"))
-               if not (ROOT / name.rstrip("/")).exists() and "*" not in name]
+    missing = [
+        f"{page.relative_to(ROOT)}: {name}"
+        for page in PAGES
+        for name in path.findall(page.read_text("utf-8"))
+        if not (ROOT / name.rstrip("/")).exists() and "*" not in name
+    ]
     assert missing == []

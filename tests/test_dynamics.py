@@ -1,12 +1,12 @@
 """Physics validation of the plant (SPEC 2.2-2.3): mass matrix, AD Jacobians, energy, rigid limit."""
+
 import numpy as np
 import pytest
+from helpers import central_difference, random_poses
 
 from pm3rrr.study.model.modal import natural_frequencies_hz
-from pm3rrr.study.run.openloop import simulate_open_loop
 from pm3rrr.study.model.plant import PlantModel
-
-from helpers import central_difference, random_poses
+from pm3rrr.study.run.openloop import simulate_open_loop
 
 
 def bent_moving_state(plant):
@@ -20,7 +20,7 @@ def bent_moving_state(plant):
 def test_mass_matrix_is_symmetric_positive_definite(plant, rng):
     for pose in random_poses(rng, plant.derived.home_pose, 20):
         q = np.r_[pose, rng.uniform(-1.0, 1.0, 3)]
-        mass = (plant.mass_matrix(q))
+        mass = plant.mass_matrix(q)
         np.testing.assert_allclose(mass, mass.T, rtol=0, atol=1e-14 * np.abs(mass).max())
         assert np.linalg.eigvalsh(mass).min() > 0
 
@@ -31,9 +31,13 @@ def test_rhs_jacobians_match_finite_differences(plant, rng):
         tau = rng.normal(size=3)
         dfdx, dfdtau = (np.array(a) for a in plant.rhs_jacobian(x, tau))
         scale = np.r_[[1e-3] * 3, [1e-2] * 3, [1e-2] * 3, [1e-1] * 3]
-        fd_x = central_difference(lambda z: plant.derivative(x + scale * z, tau), np.zeros(12), h=1e-3) / scale
+
+        def along(z, x=x, tau=tau, scale=scale):
+            return plant.derivative(x + scale * z, tau)
+
+        fd_x = central_difference(along, np.zeros(12), h=1e-3) / scale
         np.testing.assert_allclose(dfdx, fd_x, rtol=1e-5, atol=1e-6 * np.abs(fd_x).max())
-        fd_tau = central_difference(lambda u: plant.derivative(x, u), tau, h=1e-2)  # xdot is affine in tau
+        fd_tau = central_difference(lambda u, x=x: plant.derivative(x, u), tau, h=1e-2)  # xdot is affine in tau
         np.testing.assert_allclose(dfdtau, fd_tau, rtol=1e-6, atol=1e-9)
 
 
@@ -51,8 +55,7 @@ def test_energy_change_equals_motor_work(plant):
     def torque(t):
         return np.array([0.5 * np.sin(60 * t), -0.3 * np.cos(40 * t), 0.4 * t / 0.1])
 
-    traj = simulate_open_loop(plant, torque, bent_moving_state(plant), 0.1, rtol=1e-10, atol=1e-12,
-                              track_work=True)
+    traj = simulate_open_loop(plant, torque, bent_moving_state(plant), 0.1, rtol=1e-10, atol=1e-12, track_work=True)
     gain = plant.total_energy(traj.x[-1, :12]) - plant.total_energy(traj.x[0, :12])
     work = traj.x[-1, 12]
     assert abs(work) > 1e-3
@@ -79,8 +82,15 @@ def test_stiff_links_follow_the_rigid_model(params, rigid):
         return np.array([np.sin(60 * t), 0.8 - 0.8 * np.cos(40 * t), 6.0 * t])
 
     grid = np.linspace(0.0, 0.1, 101)
-    flex = simulate_open_loop(stiff, torque, stiff.rest_state(home), 0.1, t_eval=grid, rtol=1e-7,
-                              atol=np.r_[[1e-10] * 3, [1e-8] * 3, [1e-8] * 3, [1e-5] * 3])
+    flex = simulate_open_loop(
+        stiff,
+        torque,
+        stiff.rest_state(home),
+        0.1,
+        t_eval=grid,
+        rtol=1e-7,
+        atol=np.r_[[1e-10] * 3, [1e-8] * 3, [1e-8] * 3, [1e-5] * 3],
+    )
     ref = simulate_open_loop(rigid, torque, np.r_[home, 0, 0, 0], 0.1, t_eval=grid, rtol=1e-10, atol=1e-13)
     assert np.abs(ref.x[:, 0:2] - home[:2]).max() > 5e-4  # the platform really moved (> 0.5 mm)
     assert np.abs(flex.x[:, 0:3] - ref.x[:, 0:3]).max() < 1e-6
@@ -107,8 +117,9 @@ def test_plant_with_parameter_input_computes_the_same_dynamics(params, plant):
     np.testing.assert_allclose(symbolic.jacobian(x, tau), plant.jacobian(x, tau), rtol=1e-10, atol=1e-9)
     other = params.scaled(active_length_m=0.22)
     vec = other.to_vector()
-    np.testing.assert_allclose(np.array(symbolic.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.array(symbolic.rhs(x, tau, vec)).ravel(), PlantModel(other).derivative(x, tau), rtol=1e-12, atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("structure", [{}, {"modes_per_link": 2, "foreshortening": True}])

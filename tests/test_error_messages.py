@@ -1,5 +1,6 @@
 """Attacks of issue 23 that gave a traceback, an internal error or a wrong message (items 4 and 7):
 each is now a message naming the file, the field and the fix, with exit code 2, and writes nothing."""
+
 import copy
 import os
 from pathlib import Path
@@ -7,6 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 import yaml
+from synthetic_results import write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
@@ -14,12 +16,13 @@ from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.spec.study import StudyError, load_study
 from pm3rrr.study.sweep.store import RUNS_DIR, read_runs
 
-from synthetic_results import write_synthetic_results
-
 runner = CliRunner()
-SHORT = {"name": "errs", "trajectory": {"kind": "poly9", "duration_s": 0.06},
-         "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
-         "sweep": {"grid": {"plant.platform_mass_kg": [0.4]}, "variants": ["bs"]}}
+SHORT = {
+    "name": "errs",
+    "trajectory": {"kind": "poly9", "duration_s": 0.06},
+    "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
+    "sweep": {"grid": {"plant.platform_mass_kg": [0.4]}, "variants": ["bs"]},
+}
 
 
 def _plain(output: str) -> str:
@@ -62,8 +65,9 @@ def test_a_foreign_parquet_in_runs_parquet_is_named_in_sweep_and_compare(tmp_pat
     assert part.name in result.output and RUNS_DIR in result.output
     assert "internal error" not in result.output and "Fix: move it out of" in _plain(result.output)
     assert sorted(os.listdir(out)) == [RUNS_DIR] and os.listdir(out / RUNS_DIR) == ["data.parquet"]
-    (out / "manifest.json").write_text('{"kind": "sweep", "study": "errs", "sweep": {}, "fields": [], '
-                                       '"variants": ["bs"], "planned": []}')
+    (out / "manifest.json").write_text(
+        '{"kind": "sweep", "study": "errs", "sweep": {}, "fields": [], "variants": ["bs"], "planned": []}'
+    )
     result = runner.invoke(app, ["compare", str(out)])
     assert result.exit_code == 2 and "internal error" not in result.output
     assert "not a part of a pm3rrr sweep" in _plain(result.output)
@@ -99,8 +103,9 @@ def test_columns_zero_still_prints(tmp_path):
 
     env = {**os.environ, "COLUMNS": "0"}
     exe = str(Path(sys.executable).with_name("pm3rrr"))
-    shown = subprocess.run([exe, "model", "info", "configs/paper.yaml"], capture_output=True, text=True, env=env,
-                           timeout=120)
+    shown = subprocess.run(
+        [exe, "model", "info", "configs/paper.yaml"], capture_output=True, text=True, env=env, timeout=120
+    )
     assert shown.returncode == 0, shown.stderr
     assert "k_s" in shown.stdout and len(shown.stdout.splitlines()) > 10
 
@@ -115,6 +120,6 @@ def test_cache_warnings_are_one_line_without_a_source_path(tmp_path, monkeypatch
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         monkeypatch.setattr(warnings, "showwarning", common._show_warning)
-        warnings.warn("could not write the function cache X", CacheWarning)
+        warnings.warn("could not write the function cache X", CacheWarning, stacklevel=1)
     err = capsys.readouterr().err
     assert err.strip() == "warning: could not write the function cache X"

@@ -1,5 +1,6 @@
 """The fidelity study: plants in the study file, one results folder per plant, the summary, and the
 controllers reading the richer plant's gauges through the same wiring."""
+
 from __future__ import annotations
 
 import json
@@ -11,12 +12,12 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study.control.closedloop import closed_loop_system
-from pm3rrr.study.systems.compiler import load_functions
-from pm3rrr.study.run.engine import LoopEvaluator, run_variant
-from pm3rrr.study.report.fidelity import SUMMARY_JSON, SUMMARY_MD, amplitude_spectrum, plant_study, run_fidelity
-from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.model.plant import gauge_readings
+from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.report.fidelity import SUMMARY_JSON, SUMMARY_MD, amplitude_spectrum, plant_study, run_fidelity
+from pm3rrr.study.run.engine import LoopEvaluator, run_variant
 from pm3rrr.study.spec.study import StudyError, load_study, parse_study
+from pm3rrr.study.systems.compiler import load_functions
 
 runner = CliRunner()
 
@@ -28,8 +29,10 @@ def short_study(**changes) -> dict:
     data["simulation"].update(t_stop_s=0.02, output_step_s=1e-3)
     data["controllers"] = [c for c in data["controllers"] if c["name"] in ("bs", "sp")]
     data["comparisons"] = [{"better": "sp", "baseline": "bs"}]
-    data["plants"] = [{"name": "one", "modes_per_link": 1}, {"name": "two_fs", "modes_per_link": 2,
-                                                             "foreshortening": True}]
+    data["plants"] = [
+        {"name": "one", "modes_per_link": 1},
+        {"name": "two_fs", "modes_per_link": 2, "foreshortening": True},
+    ]
     data.update(changes)
     return data
 
@@ -37,20 +40,24 @@ def short_study(**changes) -> dict:
 def test_fidelity_config_loads_with_its_six_plants():
     study = load_study("configs/fidelity.yaml")
     assert [(p.modes_per_link, p.foreshortening) for p in study.plants] == [
-        (n, fs) for n in (1, 2, 3) for fs in (False, True)]
+        (n, fs) for n in (1, 2, 3) for fs in (False, True)
+    ]
     assert [c.name for c in study.controllers] == ["bs", "sp", "im", "im_nc"]
     sub = plant_study(study, study.plants[3])
     assert (sub.plant.modes_per_link, sub.plant.foreshortening, sub.plants) == (2, True, [])
     assert sub.name == "fidelity_modes2_fs" and sub.plant.to_vector().tolist() == study.plant.to_vector().tolist()
 
 
-@pytest.mark.parametrize("change, field", [
-    ({"plants": [{"name": "a", "modes_per_link": 5}]}, "plants.0.modes_per_link"),
-    ({"plants": [{"name": "a"}, {"name": "a"}]}, "plants"),
-    ({"plants": [{"name": "x" * 60}]}, "plants.0.name"),
-    ({"plants": [{"name": "a", "foreshortening": "maybe"}]}, "plants.0.foreshortening"),
-    ({"plants": [{"name": f"p{k}"} for k in range(13)]}, "plants"),
-])
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        ({"plants": [{"name": "a", "modes_per_link": 5}]}, "plants.0.modes_per_link"),
+        ({"plants": [{"name": "a"}, {"name": "a"}]}, "plants"),
+        ({"plants": [{"name": "x" * 60}]}, "plants.0.name"),
+        ({"plants": [{"name": "a", "foreshortening": "maybe"}]}, "plants.0.foreshortening"),
+        ({"plants": [{"name": f"p{k}"} for k in range(13)]}, "plants"),
+    ],
+)
 def test_bad_plants_are_refused_naming_the_field(change, field):
     with pytest.raises(StudyError, match=field.replace(".", r"\.")):
         parse_study(short_study(**change), "fidelity.yaml")
@@ -98,10 +105,13 @@ def test_run_fidelity_writes_a_folder_per_plant_and_the_summary(tmp_path):
     plain = parse_study({**short_study(), "plants": []})
     runs = [run_variant(plain, c) for c in plain.controllers]
     import pandas as pd
+
     ours = study_metrics(pd.concat([r.timeseries for r in runs]), plain).set_index(
-        ["variant", "signal", "metric", "direction"])["value"]
+        ["variant", "signal", "metric", "direction"]
+    )["value"]
     written = pd.read_parquet(tmp_path / "out" / "one" / "metrics.parquet").set_index(
-        ["variant", "signal", "metric", "direction"])["value"]
+        ["variant", "signal", "metric", "direction"]
+    )["value"]
     np.testing.assert_allclose(written.loc[ours.index].to_numpy(), ours.to_numpy(), rtol=1e-12)
     summary = json.loads((tmp_path / "out" / SUMMARY_JSON).read_text())
     claims = summary["tables"]["claims"]
@@ -127,7 +137,9 @@ def test_cli_fidelity_refuses_a_study_without_plants(tmp_path):
 
 
 def test_cli_fidelity_refuses_an_unknown_plant(tmp_path):
-    result = runner.invoke(app, ["fidelity", "configs/fidelity.yaml", "--plant", "modes9", "--out", str(tmp_path / "o")])
+    result = runner.invoke(
+        app, ["fidelity", "configs/fidelity.yaml", "--plant", "modes9", "--out", str(tmp_path / "o")]
+    )
     assert result.exit_code == 2 and "modes9" in result.output and "modes3_fs" in result.output
     assert not (tmp_path / "o").exists()
 
@@ -156,4 +168,4 @@ def test_plant_fmu_definition_exports_the_richer_plant():
     np.testing.assert_allclose(xdot, plant.derivative(x, tau), rtol=1e-12, atol=1e-12 * np.abs(xdot).max())
     y = np.asarray(defn.functions["outputs"](0.0, x, tau, p, [])[0]).ravel()
     names = [v.name for v in defn.outputs]
-    np.testing.assert_allclose(y[names.index("m[1]"):names.index("m[1]") + 3], gauge_readings(x[3:9], 2), rtol=1e-14)
+    np.testing.assert_allclose(y[names.index("m[1]") : names.index("m[1]") + 3], gauge_readings(x[3:9], 2), rtol=1e-14)

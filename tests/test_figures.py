@@ -1,4 +1,5 @@
 """Figures of a results directory: files, axes, labels, series and colours (matplotlib objects, not pixels)."""
+
 from __future__ import annotations
 
 import json
@@ -9,6 +10,7 @@ import pytest
 from matplotlib.colors import to_hex
 from matplotlib.container import BarContainer
 from matplotlib.patches import Patch
+from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
@@ -17,7 +19,6 @@ from pm3rrr.study.output.read import load_results
 from pm3rrr.study.report import drawing
 from pm3rrr.study.report.drawing import write_figures
 from pm3rrr.study.report.figures import FIGURES, PALETTE, make_figures, variant_color
-from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
 pytestmark = [pytest.mark.slow]
 
@@ -48,6 +49,7 @@ def labels(ax):
 
 # --- files ---------------------------------------------------------------------------------------------------
 
+
 def test_every_figure_is_written_as_png(results_dir):
     out = results_dir / "figures"
     for name in FIGURES:
@@ -74,6 +76,7 @@ def test_write_figures_returns_the_paths_and_is_repeatable(tmp_path, monkeypatch
 
 # --- the paper's Figures 4 and 6 -----------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("name, prefix", [("fig4_elastic_displacement", "elastic"), ("fig6_tracking_error", "error")])
 def test_time_figures_show_each_direction_in_display_units(figures, results, name, prefix):
     fig = figures[name]
@@ -89,14 +92,17 @@ def test_time_figures_show_each_direction_in_display_units(figures, results, nam
     line = next(line for line in data_lines(axes[0]) if line.get_label() == "im")
     np.testing.assert_allclose(line.get_ydata(), frame[f"{prefix}_x_m"].to_numpy() * 1e3)  # m -> mm
     line = next(line for line in data_lines(axes[2]) if line.get_label() == "bs")
-    np.testing.assert_allclose(line.get_ydata(), results.timeseries.loc[
-        results.timeseries["variant"] == "bs", f"{prefix}_phi_rad"].to_numpy())  # rad stays rad
+    np.testing.assert_allclose(
+        line.get_ydata(), results.timeseries.loc[results.timeseries["variant"] == "bs", f"{prefix}_phi_rad"].to_numpy()
+    )  # rad stays rad
     # the end of the move is marked
     assert any(line.get_label() == "_t_d" and line.get_xdata()[0] == pytest.approx(0.06) for line in axes[0].lines)
 
 
-@pytest.mark.parametrize("name", ["fig4_elastic_displacement", "fig6_tracking_error", "fig5_vibration_summary",
-                                  "fig7_tracking_summary", "torques"])
+@pytest.mark.parametrize(
+    "name",
+    ["fig4_elastic_displacement", "fig6_tracking_error", "fig5_vibration_summary", "fig7_tracking_summary", "torques"],
+)
 def test_no_axis_label_runs_into_another_panel(figures, name):
     """Issue 23, item 8: Fig. 2 of the report (fig4) had y labels longer than a panel is high, so they
     overlapped between panels (Fig. 4 nearly)."""
@@ -117,26 +123,37 @@ def test_no_axis_label_runs_into_another_panel(figures, name):
 
 # --- the paper's Figures 5 and 7: bars read metrics.parquet --------------------------------------------------
 
-@pytest.mark.parametrize("name, signal, metrics_shown", [
-    ("fig5_vibration_summary", "elastic", ["max_abs", "mean", "residual_max"]),
-    ("fig7_tracking_summary", "tracking", ["max_abs", "mean", "end_value", "residual_max"]),
-])
+
+@pytest.mark.parametrize(
+    "name, signal, metrics_shown",
+    [
+        ("fig5_vibration_summary", "elastic", ["max_abs", "mean", "residual_max"]),
+        ("fig7_tracking_summary", "tracking", ["max_abs", "mean", "end_value", "residual_max"]),
+    ],
+)
 def test_summary_bars_equal_metrics_parquet(figures, results_dir, name, signal, metrics_shown):
     table = pd.read_parquet(results_dir / "metrics.parquet")
     fig = figures[name]
     assert len(fig.axes) == 2 * len(metrics_shown)
     for row, metric in enumerate(metrics_shown):
         for col, (directions, unit, factor) in enumerate(
-                [(("translation",) if metric == "mean" else ("x", "y"), "[mm]", 1e3),
-                 (("rotation",) if metric == "mean" else ("phi",), "[rad]", 1.0)]):
+            [
+                (("translation",) if metric == "mean" else ("x", "y"), "[mm]", 1e3),
+                (("rotation",) if metric == "mean" else ("phi",), "[rad]", 1.0),
+            ]
+        ):
             ax = fig.axes[2 * row + col]
             assert ax.get_ylabel().endswith(unit)
             bars = [c for c in ax.containers if isinstance(c, BarContainer)]
             assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
             for container in bars:
                 for patch, direction in zip(container.patches, directions, strict=True):
-                    sel = table[(table.variant == container.get_label()) & (table.signal == signal)
-                                & (table.metric == metric) & (table.direction == direction)]
+                    sel = table[
+                        (table.variant == container.get_label())
+                        & (table.signal == signal)
+                        & (table.metric == metric)
+                        & (table.direction == direction)
+                    ]
                     assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
     # im beats bs in the synthetic data: the bars must show it (a transposition would not)
     ax = fig.axes[0]
@@ -145,6 +162,7 @@ def test_summary_bars_equal_metrics_parquet(figures, results_dir, name, signal, 
 
 
 # --- beyond the paper ----------------------------------------------------------------------------------------
+
 
 def test_torque_figure_has_every_part_per_motor(figures):
     fig = figures["torques"]
@@ -180,8 +198,9 @@ def test_observer_estimates_against_true_values(figures, results):
         assert ax.get_ylabel().startswith("X_f") and ax.get_xlabel() == "t [s]"
     line = next(line for line in data_lines(fig.axes[3]) if line.get_label() == "im estimate")  # X_f2, leg 2
     assert line.get_linestyle() == "--"
-    np.testing.assert_allclose(line.get_ydata(), results.timeseries.loc[
-        results.timeseries["variant"] == "im", "xf2_hat2"].to_numpy())
+    np.testing.assert_allclose(
+        line.get_ydata(), results.timeseries.loc[results.timeseries["variant"] == "im", "xf2_hat2"].to_numpy()
+    )
 
 
 def test_platform_path_in_mm_with_reference(figures, results):
@@ -217,6 +236,7 @@ def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, resu
 
 # --- one colour per variant ----------------------------------------------------------------------------------
 
+
 def test_one_colour_per_variant_across_every_figure(figures):
     seen: dict[str, set[str]] = {v: set() for v in VARIANTS}
     for fig in figures.values():
@@ -245,6 +265,7 @@ def test_unknown_variants_get_a_stable_colour_outside_the_palette():
 
 # --- failed variants and bad input ---------------------------------------------------------------------------
 
+
 def test_a_failed_variant_is_left_out(tmp_path):
     directory = write_synthetic_results(tmp_path / "f", n_samples=41, failed=("im_nc",))
     figs = make_figures(load_results(directory, tables=("timeseries", "metrics")))
@@ -258,15 +279,26 @@ def test_missing_directory_names_it_and_the_fix(tmp_path):
     assert isinstance(info.value, ValueError)
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda d: (d / "metrics.parquet").unlink(), r"metrics\.parquet: missing; run `pm3rrr run"),
-    (lambda d: (d / "manifest.json").write_text("{not json"), r"manifest\.json: not valid JSON"),
-    (lambda d: (d / "manifest.json").write_text(json.dumps({"study": "s", "variants": {"bs": {}}})),
-     r"manifest\.json: missing keys t_d_s, t_stop_s"),
-    (lambda d: pd.read_parquet(d / "timeseries.parquet").drop(columns=["eps2_tau2_1_nm"]).to_parquet(
-        d / "timeseries.parquet"), r"timeseries\.parquet: missing columns eps2_tau2_1_nm"),
-    (lambda d: (d / "timeseries.parquet").write_bytes(b"PAR1 broken"), r"timeseries\.parquet: not a readable"),
-])
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda d: (d / "metrics.parquet").unlink(), r"metrics\.parquet: missing; run `pm3rrr run"),
+        (lambda d: (d / "manifest.json").write_text("{not json"), r"manifest\.json: not valid JSON"),
+        (
+            lambda d: (d / "manifest.json").write_text(json.dumps({"study": "s", "variants": {"bs": {}}})),
+            r"manifest\.json: missing keys t_d_s, t_stop_s",
+        ),
+        (
+            lambda d: (
+                pd.read_parquet(d / "timeseries.parquet")
+                .drop(columns=["eps2_tau2_1_nm"])
+                .to_parquet(d / "timeseries.parquet")
+            ),
+            r"timeseries\.parquet: missing columns eps2_tau2_1_nm",
+        ),
+        (lambda d: (d / "timeseries.parquet").write_bytes(b"PAR1 broken"), r"timeseries\.parquet: not a readable"),
+    ],
+)
 def test_damaged_results_name_the_file(tmp_path, damage, message):
     directory = write_synthetic_results(tmp_path / "d", n_samples=21)
     damage(directory)
@@ -282,6 +314,7 @@ def test_cli_plot_exits_2_with_the_message(tmp_path):
 
 
 # --- our additions never hide the reproduction; bars carry their values; the steps at t_d -------------------
+
 
 @pytest.mark.parametrize("name, panel", [("fig4_elastic_displacement", 0), ("torques", 2)])  # torques: eps^2 tau2
 def test_im_nc_is_dashed_and_beneath_im(figures, name, panel):
@@ -337,8 +370,9 @@ def test_steps_at_t_d_are_measured_on_the_sample_after_t_d(tmp_path):
 def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, monkeypatch):
     from pm3rrr.study.report import figures as module
 
-    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
-                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    monkeypatch.setattr(
+        module, "FIGURES", {"platform_path": module.fig_platform_path, "steps_at_t_d": module.fig_steps_at_t_d}
+    )
     directory = write_synthetic_results(tmp_path / "p", n_samples=41)
     done = []
     parallel = {p.name: p.read_bytes() for p in write_figures(directory, workers=2, progress=done.append)}
@@ -350,9 +384,11 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
 def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_folder_again(tmp_path, monkeypatch):
     from pm3rrr.study.report import figures as module
 
-    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
-                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    monkeypatch.setattr(
+        module, "FIGURES", {"platform_path": module.fig_platform_path, "steps_at_t_d": module.fig_steps_at_t_d}
+    )
     with drawing.drawing_processes(workers=2) as pool:
+
         def not_here(*args):
             raise AssertionError("drawn in this process, not in the started ones")
 
@@ -364,7 +400,8 @@ def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_fol
         write_synthetic_results(directory, n_samples=61)  # a new run in the same folder
         again = {p.name: p.read_bytes() for p in write_figures(directory, pool=pool)}
     monkeypatch.undo()
-    monkeypatch.setattr(module, "FIGURES", {"platform_path": module.fig_platform_path,
-                                            "steps_at_t_d": module.fig_steps_at_t_d})
+    monkeypatch.setattr(
+        module, "FIGURES", {"platform_path": module.fig_platform_path, "steps_at_t_d": module.fig_steps_at_t_d}
+    )
     here = {p.name: p.read_bytes() for p in write_figures(directory, workers=1)}
     assert again == here and again != early and len(here) == 2

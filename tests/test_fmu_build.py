@@ -1,11 +1,12 @@
 """FMU packaging: fmpy validation, modelDescription contents, self-contained sources."""
+
 from __future__ import annotations
 
-import pytest
 import subprocess
 import zipfile
 
 import numpy as np
+import pytest
 from fmpy import read_model_description
 from fmpy.model_description import read_build_description
 from fmpy.validation import validate_fmu
@@ -53,8 +54,9 @@ def test_controller_model_description_exposes_gains_and_trajectory():
     assert by_name["gain_c1"].unit == "1/s"
     assert float(by_name["trajectory_duration_s"].start) == study().trajectory.duration_s
     assert by_name["model_youngs_modulus_pa"].variability == "fixed"
-    assert [v.name for v in md.modelVariables if v.causality == "input"] == \
-        [f"{p}[{i}]" for p in ("theta", "theta_dot", "m", "m_dot") for i in (1, 2, 3)]
+    assert [v.name for v in md.modelVariables if v.causality == "input"] == [
+        f"{p}[{i}]" for p in ("theta", "theta_dot", "m", "m_dot") for i in (1, 2, 3)
+    ]
     outputs = {v.name for v in md.modelVariables if v.causality == "output"}
     for prefix in ("tau", "tau0", "eps2_tau2", "tauf", "xf1_hat", "xf2_hat"):
         assert {f"{prefix}[{i}]" for i in (1, 2, 3)} <= outputs
@@ -72,8 +74,11 @@ def test_sources_rebuild_into_a_working_binary(tmp_path):
     sources = [str(tmp_path / "sources" / f) for f in config.sourceFileSets[0].sourceFiles]
     binary = tmp_path / "binaries" / "linux64" / "plant.so"
     binary.unlink()
-    proc = subprocess.run(["gcc", "-std=c99", "-O0", "-shared", "-fPIC", f"-I{tmp_path / 'sources'}", *sources, "-o",
-                           str(binary), "-lm"], capture_output=True, text=True)
+    proc = subprocess.run(
+        ["gcc", "-std=c99", "-O0", "-shared", "-fPIC", f"-I{tmp_path / 'sources'}", *sources, "-o", str(binary), "-lm"],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rebuilt = fmu("plant")
     rebuilt.unzipdir = str(tmp_path)

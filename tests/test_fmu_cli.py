@@ -1,4 +1,5 @@
 """`pm3rrr fmu build/check`: bad options are exit 2 with a fix, before any work (issue 10, item 19)."""
+
 from __future__ import annotations
 
 import pytest
@@ -21,12 +22,15 @@ def test_build_with_an_unknown_variant_exits_2_with_a_fix(tmp_path):
     assert "Traceback" not in result.output and not out.exists()  # nothing was built
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--step", "-1"], "--step -1.0: a communication step must be a positive finite number"),
-    (["--step", "nan"], "--step nan: a communication step must be a positive finite number"),
-    (["--coupling", "bogus"], "--coupling 'bogus' is unknown. Fix: use one of"),
-    (["--variant", "nope"], "--variant 'nope' is not a controller of this study. Fix"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--step", "-1"], "--step -1.0: a communication step must be a positive finite number"),
+        (["--step", "nan"], "--step nan: a communication step must be a positive finite number"),
+        (["--coupling", "bogus"], "--coupling 'bogus' is unknown. Fix: use one of"),
+        (["--variant", "nope"], "--variant 'nope' is not a controller of this study. Fix"),
+    ],
+)
 def test_check_rejects_bad_options_before_any_work(tmp_path, args, words):
     out = tmp_path / "fmu"
     result = runner.invoke(app, ["fmu", "check", STUDY, "--out", str(out), *args])

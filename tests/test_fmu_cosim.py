@@ -1,4 +1,5 @@
 """Plant + controller FMUs co-simulated through fmpy against the monolithic engine."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,8 +9,8 @@ from fmu_support import TEST_VARIANT, fmu, study
 from pm3rrr.fmu.check import COUPLINGS
 from pm3rrr.fmu.comparison import metric_differences, trajectory_differences
 from pm3rrr.fmu.cosim import cosimulate
-from pm3rrr.study.run.engine import run_variant
 from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.run.engine import run_variant
 
 pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
 
@@ -29,8 +30,15 @@ def monolithic(short_study):
 
 
 def test_cosimulation_at_1e_5_matches_the_monolithic_run(short_study, monolithic):
-    run = cosimulate(fmu("plant"), fmu(TEST_VARIANT), TEST_VARIANT, short_study.simulation.t_stop_s, 1e-5,
-                     short_study.output_times(), **COUPLINGS["extrapolated_torque"])
+    run = cosimulate(
+        fmu("plant"),
+        fmu(TEST_VARIANT),
+        TEST_VARIANT,
+        short_study.simulation.t_stop_s,
+        1e-5,
+        short_study.output_times(),
+        **COUPLINGS["extrapolated_torque"],
+    )
     assert len(run.timeseries) == len(monolithic)
     diffs = trajectory_differences(run.timeseries, monolithic)
     assert diffs["max_diff_pose_x_m"] < 5e-6 and diffs["max_diff_pose_y_m"] < 5e-6
@@ -48,7 +56,14 @@ def test_held_inputs_are_less_accurate_than_derivatives(short_study, monolithic)
     """Coupling matters: zero-order hold of the sensors is clearly worse than exact sensor derivatives."""
     errors = {}
     for coupling in ("hold", "sensor_derivatives"):
-        run = cosimulate(fmu("plant"), fmu(TEST_VARIANT), TEST_VARIANT, short_study.simulation.t_stop_s, 5e-5,
-                         short_study.output_times(), **COUPLINGS[coupling])
+        run = cosimulate(
+            fmu("plant"),
+            fmu(TEST_VARIANT),
+            TEST_VARIANT,
+            short_study.simulation.t_stop_s,
+            5e-5,
+            short_study.output_times(),
+            **COUPLINGS[coupling],
+        )
         errors[coupling] = trajectory_differences(run.timeseries, monolithic)["max_diff_pose_x_m"]
     assert errors["sensor_derivatives"] < 0.2 * errors["hold"]

@@ -1,6 +1,7 @@
 """FMI rules and bounds of the FMUs that issue 23 (item 6) found missing: fmi2SetContinuousStates only
 in Continuous-Time Mode, a checksum in a serialized FMU state, no log line per Radau sub-step unless
 asked for by name, and a wall-clock bound on one fmi2DoStep."""
+
 from __future__ import annotations
 
 import shutil
@@ -97,11 +98,18 @@ def test_one_do_step_stops_at_the_wall_clock_bound(tmp_path):
     with zipfile.ZipFile(fmu_dir() / "plant.fmu") as zf:
         zf.extractall(folder)
     src = folder / "sources"
-    sources = [line.split('"')[1] for line in (src / "buildDescription.xml").read_text().splitlines()
-               if "<SourceFile " in line]
-    compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES],
-                   folder / "binaries" / "linux64" / "plant.so", tmp_path / "objects", optimisation="-O0",
-                   defines=("PM3RRR_DOSTEP_MAX_WALL_S=0.5",))
+    sources = [
+        line.split('"')[1] for line in (src / "buildDescription.xml").read_text().splitlines() if "<SourceFile " in line
+    ]
+    compile_binary(
+        src,
+        sources,
+        [n for n in sources if n not in GLUE_SOURCES],
+        folder / "binaries" / "linux64" / "plant.so",
+        tmp_path / "objects",
+        optimisation="-O0",
+        defines=("PM3RRR_DOSTEP_MAX_WALL_S=0.5",),
+    )
     shutil.make_archive(str(tmp_path / "bounded"), "zip", folder)
     (tmp_path / "bounded.zip").rename(tmp_path / "bounded.fmu")
     f = Fmu.open(tmp_path / "bounded.fmu")
@@ -127,8 +135,9 @@ def test_fmu_build_for_win64_without_mingw_is_a_message(monkeypatch, tmp_path):
     from pm3rrr.fmu import platforms
 
     monkeypatch.setattr(platforms, "MINGW_COMPILER", "x86_64-no-such-mingw32-gcc")
-    result = CliRunner().invoke(app, ["fmu", "build", "configs/paper.yaml", "--out", str(tmp_path / "fmu"),
-                                      "--platforms", "linux64,win64"])
+    result = CliRunner().invoke(
+        app, ["fmu", "build", "configs/paper.yaml", "--out", str(tmp_path / "fmu"), "--platforms", "linux64,win64"]
+    )
     assert result.exit_code == 2, result.output
     message = " ".join(result.output.split())
     assert "cross-compiled with mingw-w64, but x86_64-no-such-mingw32-gcc is not on PATH" in message

@@ -1,10 +1,11 @@
 """The FMUs in importers the project does not drive itself, and what such importers rely on: start
 anywhere, true ModelStructure dependencies, exact directional derivatives, units, bounds, docs; the
 closed-loop FMUs against the monolithic engine (bs and sp on the short study; im in `fmu check`)."""
+
 from __future__ import annotations
 
-import zipfile
 import xml.etree.ElementTree as ET
+import zipfile
 from ctypes import c_double
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
-from fmu_support import (SMALL_VARIANTS, LogCapture, monolithic_short, short_study, small_fmu, small_fmu_dir)
+from fmu_support import SMALL_VARIANTS, LogCapture, monolithic_short, short_study, small_fmu, small_fmu_dir
 
 from pm3rrr.fmu import comparison, importers, libcosim
 from pm3rrr.fmu.study_fmus import home_sensor_values
@@ -35,11 +36,11 @@ def test_fmpy_validation_and_default_simulation(name):
 
 # --- start anywhere ----------------------------------------------------------------------------
 
+
 def test_controller_input_start_values_are_the_home_pose_sensors():
     md = read_model_description(str(small_fmu_dir() / "sp.fmu"))
     start = {v.name: float(v.start) for v in md.modelVariables if v.causality == "input"}
-    np.testing.assert_allclose([start[f"theta[{i}]"] for i in (1, 2, 3)], home_sensor_values(short_study()),
-                               rtol=1e-12)
+    np.testing.assert_allclose([start[f"theta[{i}]"] for i in (1, 2, 3)], home_sensor_values(short_study()), rtol=1e-12)
     assert all(start[f"{p}[{i}]"] == 0.0 for p in ("theta_dot", "m") for i in (1, 2, 3))
     assert np.all(np.abs(home_sensor_values(short_study())) > 0.1)  # not the unreachable 0 rad of before
 
@@ -58,12 +59,15 @@ def test_outputs_read_before_inputs_are_set_then_the_state_follows_the_inputs():
         assert np.all(np.isfinite(early))
         inst.setReal(f.vrs([f"m[{i}]" for i in (1, 2, 3)]), list(m))
         inst.exitInitializationMode()
-        xhat = inst.getReal(f.vrs([f"observer_xf1[{i}]" for i in (1, 2, 3)] + [f"observer_xf2[{i}]" for i in (1, 2, 3)]))
+        xhat = inst.getReal(
+            f.vrs([f"observer_xf1[{i}]" for i in (1, 2, 3)] + [f"observer_xf2[{i}]" for i in (1, 2, 3)])
+        )
     finally:
         inst.freeInstance()
     study = short_study()
-    expected, _ = controller_system(study, study.controller("sp")).initial_state(theta=theta, m=m,
-                                                                                   eta_guess=study.trajectory.start)
+    expected, _ = controller_system(study, study.controller("sp")).initial_state(
+        theta=theta, m=m, eta_guess=study.trajectory.start
+    )
     np.testing.assert_allclose(xhat, expected, rtol=1e-9, atol=1e-9)
     assert abs(xhat[0] - early[3]) > 1e-3 * abs(expected[0])  # the early read did not fix the state
 
@@ -86,6 +90,7 @@ def test_unreachable_input_pose_is_an_error_naming_the_inputs():
 
 
 # --- ModelStructure and directional derivatives --------------------------------------------------
+
 
 def _structure(name):
     path = small_fmu_dir() / f"{name}.fmu"
@@ -115,8 +120,11 @@ def test_dependencies_are_those_of_the_code():
     assert "m_dot[1]" in sp[("Outputs", "xf2_true[1]")]
     _, _, loop = _structure("closedloop_sp")
     # the disturbance reaches the outputs only through the applied torque (the states carry the rest)
-    fed = {name for (b, name), deps in loop.items() if b == "Outputs" and any(d.startswith("actuator.disturbance")
-                                                                              for d in deps)}
+    fed = {
+        name
+        for (b, name), deps in loop.items()
+        if b == "Outputs" and any(d.startswith("actuator.disturbance") for d in deps)
+    }
     assert fed == {f"actuator.tau[{i}]" for i in (1, 2, 3)}
     assert loop[("Outputs", "actuator.tau[2]")] >= {"actuator.disturbance[2]"}
 
@@ -176,11 +184,11 @@ def test_directional_derivatives_match_finite_differences_and_the_dependencies(n
             scale = np.maximum(np.abs(fd), 1e-3 * max(1e-6, np.max(np.abs(fd))))
             bad = np.abs(dd - fd) > 2e-3 * scale
             if known in states and exact is not None:  # the stiff derivatives: checked exactly below
-                bad[len(outputs):] = False
+                bad[len(outputs) :] = False
             assert not bad.any(), (known, [(names[j], dd[j], fd[j]) for j in np.flatnonzero(bad)])
             if known in states and exact is not None:  # the engine's exact Jacobian column, to rounding
                 column = exact(x0)[:, states.index(known)]
-                np.testing.assert_allclose(dd[len(outputs):], column, rtol=1e-9, atol=1e-12 * np.max(np.abs(column)))
+                np.testing.assert_allclose(dd[len(outputs) :], column, rtol=1e-9, atol=1e-12 * np.max(np.abs(column)))
             for j, value in enumerate(dd):  # a nonzero derivative means a listed dependency
                 block = "Outputs" if j < len(outputs) else "Derivatives"
                 if abs(value) > 1e-12:
@@ -207,6 +215,7 @@ def _engine_jacobian(name, u0):
 
 # --- metadata ------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("name", ["plant", "sp", "closedloop_sp"])
 def test_every_variable_has_a_defined_unit_and_every_parameter_finite_bounds(name):
     root, variables, _ = _structure(name)
@@ -229,11 +238,13 @@ def test_every_variable_has_a_defined_unit_and_every_parameter_finite_bounds(nam
 
 # --- closed-loop FMUs and libcosim against the engine ---------------------------------------------
 
+
 @pytest.mark.parametrize("variant", SMALL_VARIANTS)
 def test_closed_loop_fmu_matches_the_engine_in_fmpy_and_libcosim(variant):
     """At a 1e-3 s communication step, metrics within 0.5 % of the monolithic run (same samples)."""
-    rows = importers.closed_loop_rows(short_study(), small_fmu_dir() / f"closedloop_{variant}.fmu", variant,
-                                      monolithic_short(variant))
+    rows = importers.closed_loop_rows(
+        short_study(), small_fmu_dir() / f"closedloop_{variant}.fmu", variant, monolithic_short(variant)
+    )
     assert [r["importer"] for r in rows] == ["fmpy CS", "fmpy ME", "libcosim"]
     for row in rows:
         assert row["status"] == "ok", row
@@ -247,15 +258,17 @@ def test_closed_loop_disturbance_input_moves_the_platform():
 
     path = str(small_fmu_dir() / "closedloop_sp.fmu")
     plain = simulate_fmu(path, output=["plant.pose_x", "tracking.error_y"])
-    pushed = simulate_fmu(path, output=["plant.pose_x", "tracking.error_y"],
-                          start_values={"actuator.disturbance[2]": 5.0})
+    pushed = simulate_fmu(
+        path, output=["plant.pose_x", "tracking.error_y"], start_values={"actuator.disturbance[2]": 5.0}
+    )
     assert np.max(np.abs(pushed["tracking.error_y"] - plain["tracking.error_y"])) > 1e-5
 
 
 def test_libcosim_plant_and_controller_follow_the_engine():
     """libcosim (Jacobi zero-order hold) at 1e-5 s: plant + sp start and run to the end near the engine."""
-    ts = libcosim.plant_controller(small_fmu_dir() / "plant.fmu", small_fmu_dir() / "sp.fmu", "sp", 1e-5,
-                                   short_study().simulation.t_stop_s)
+    ts = libcosim.plant_controller(
+        small_fmu_dir() / "plant.fmu", small_fmu_dir() / "sp.fmu", "sp", 1e-5, short_study().simulation.t_stop_s
+    )
     assert len(ts) == 6000 and abs(ts["t_s"].iloc[-1] - 0.06) < 1e-12
     cmp = comparison.metric_comparison(ts, monolithic_short("sp"), short_study())
     assert cmp["max_metric_diff_pct"] < importers.LIBCOSIM_TOLERANCE_PCT, cmp

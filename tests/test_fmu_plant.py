@@ -1,4 +1,5 @@
 """Plant FMU against the Python plant, open loop, in Co-Simulation and Model Exchange."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,6 @@
 """Robust FMUs: bad values and call sequences give fmi2Error with a message; instances are
 independent; reset and FMU states restore what they should; no leaks (valgrind)."""
+
 from __future__ import annotations
 
 import shutil
@@ -50,9 +51,14 @@ def test_nan_input_is_an_error_with_a_message():
         inst.freeInstance()
 
 
-@pytest.mark.parametrize("name,value,word", [("youngs_modulus_pa", float("inf"), "infinite"),
-                                             ("active_length_m", -0.2, "outside"),
-                                             ("working_mode[1]", 3.0, "outside")])
+@pytest.mark.parametrize(
+    "name,value,word",
+    [
+        ("youngs_modulus_pa", float("inf"), "infinite"),
+        ("active_length_m", -0.2, "outside"),
+        ("working_mode[1]", 3.0, "outside"),
+    ],
+)
 def test_bad_parameters_are_errors(name, value, word):
     log = LogCapture()
     f, inst = _instance(logger=log)
@@ -220,17 +226,41 @@ def test_no_leaks_over_instantiate_free_cycles(tmp_path):
     with zipfile.ZipFile(fmu_dir() / "plant.fmu") as zf:
         zf.extractall(tmp_path)
     (tmp_path / "driver.c").write_text(LEAK_DRIVER)
-    subprocess.run(["gcc", "-g", "-O0", f"-I{tmp_path / 'sources'}", str(tmp_path / "driver.c"), "-o",
-                    str(tmp_path / "driver"), "-ldl", "-lm"], check=True)
-    proc = subprocess.run(["valgrind", "--leak-check=full", "--errors-for-leak-kinds=definite,indirect",
-                           "--error-exitcode=99", str(tmp_path / "driver"),
-                           str(tmp_path / "binaries" / "linux64" / "plant.so"), f.description.guid,
-                           str(f.refs["tau[1]"]), str(f.refs["pose_x"])], capture_output=True, text=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-g",
+            "-O0",
+            f"-I{tmp_path / 'sources'}",
+            str(tmp_path / "driver.c"),
+            "-o",
+            str(tmp_path / "driver"),
+            "-ldl",
+            "-lm",
+        ],
+        check=True,
+    )
+    proc = subprocess.run(
+        [
+            "valgrind",
+            "--leak-check=full",
+            "--errors-for-leak-kinds=definite,indirect",
+            "--error-exitcode=99",
+            str(tmp_path / "driver"),
+            str(tmp_path / "binaries" / "linux64" / "plant.so"),
+            f.description.guid,
+            str(f.refs["tau[1]"]),
+            str(f.refs["pose_x"]),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "definitely lost: 0 bytes" in proc.stderr or "no leaks are possible" in proc.stderr
 
 
 # --- issue 10: items 7, 20, 21, 22 -----------------------------------------------------------------
+
 
 def test_huge_communication_step_is_refused_with_the_limit_named():
     """Item 7: doStep with h = 1e5 s (2e9 sub-steps) or 2e5 s (past INT_MAX) is fmi2Error with a message
@@ -245,7 +275,9 @@ def test_huge_communication_step_is_refused_with_the_limit_named():
             with pytest.raises(FMICallException):
                 inst.doStep(currentCommunicationPoint=0.0, communicationStepSize=h)
             assert "cs_max_substeps" in log.text() and "sub-steps" in log.text(), log.text()
-            assert inst.getReal(f.vrs(["pose_x"]))[0] == float(f.description.modelVariables[f.refs["initial_x_m"]].start)
+            assert inst.getReal(f.vrs(["pose_x"]))[0] == float(
+                f.description.modelVariables[f.refs["initial_x_m"]].start
+            )
         finally:
             inst.freeInstance()
     log = LogCapture()
@@ -320,8 +352,15 @@ def test_calls_after_free_instance_are_detected(capfd):
     assert "fmi2DoStep called" in err
 
 
-@pytest.mark.parametrize("name,value", [("platform_joint_angles_deg[1]", -1e30), ("platform_joint_angles_deg[2]", 400.0),
-                                        ("base_side_m", 1e6), ("initial_phi_rad", 10.0)])
+@pytest.mark.parametrize(
+    "name,value",
+    [
+        ("platform_joint_angles_deg[1]", -1e30),
+        ("platform_joint_angles_deg[2]", 400.0),
+        ("base_side_m", 1e6),
+        ("initial_phi_rad", 10.0),
+    ],
+)
 def test_parameters_outside_their_bounds_are_refused(name, value):
     """Item 22: every parameter has min/max; a value outside is fmi2Error naming the parameter and range."""
     log = LogCapture()

@@ -13,6 +13,7 @@ their scale (measured: plant 3.5e-11, closedloop_bs 8.9e-11; a Newton tolerance 
 of 1e-10 in the glue changes nothing, so it is round-off, not the solver).
 Needs x86_64-w64-mingw32-gcc and wine (Debian: apt-get install mingw-w64 wine; .ci/run installs them
 where apt-get can); without them the test is skipped and says so."""
+
 from __future__ import annotations
 
 import os
@@ -24,20 +25,25 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from fmu_support import small_fmu_dir, study
 
 from pm3rrr.fmu.build import build_fmu, compile_binary
-from pm3rrr.fmu.platforms import MINGW_COMPILER, toolchain
 from pm3rrr.fmu.codegen import GLUE_SOURCES
+from pm3rrr.fmu.platforms import MINGW_COMPILER, toolchain
 
 MASTER = Path(__file__).parent / "data" / "fmi_master.c"
-WINE = shutil.which("wine") or shutil.which("wine64")
-OBJDUMP = shutil.which("x86_64-w64-mingw32-objdump")
-pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc, pytest.mark.skipif(
-    not (shutil.which(MINGW_COMPILER) and WINE and OBJDUMP),
-    reason="win64 FMUs need mingw-w64 (x86_64-w64-mingw32-gcc, -objdump) and wine to cross-build and run them; "
-           "install them with `apt-get install mingw-w64 wine` (.ci/run does where apt-get works)")]
+WINE = shutil.which("wine") or shutil.which("wine64") or "wine"  # the skip below says when neither is there
+OBJDUMP = shutil.which("x86_64-w64-mingw32-objdump") or "x86_64-w64-mingw32-objdump"
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.fmu,
+    pytest.mark.gcc,
+    pytest.mark.skipif(
+        not (shutil.which(MINGW_COMPILER) and shutil.which(WINE) and shutil.which(OBJDUMP)),
+        reason="win64 FMUs need mingw-w64 (x86_64-w64-mingw32-gcc, -objdump) and wine to cross-build and run them; "
+        "install them with `apt-get install mingw-w64 wine` (.ci/run does where apt-get works)",
+    ),
+]
 STEP_S, STEPS = 1e-3, 100  # 0.1 s
 TORQUES = "1.5,-1,0.5;-0.5,1,0.8;0.2,0.3,-1"  # N m, each row held for 30 steps
 REL_TOL = 1e-12  # of the largest magnitude of a large output (position, motor angle)
@@ -65,8 +71,14 @@ def closedloop_dir(work) -> Path:
     folder = _unzip(small_fmu_dir() / "closedloop_bs.fmu", work / "closedloop_bs")
     src = folder / "sources"
     sources = re.findall(r"<SourceFile name=\"([^\"]+)\"", (src / "buildDescription.xml").read_text())
-    compile_binary(src, sources, [n for n in sources if n not in GLUE_SOURCES],
-                   folder / "binaries" / "win64" / "closedloop_bs.dll", work / "objects", platform="win64")
+    compile_binary(
+        src,
+        sources,
+        [n for n in sources if n not in GLUE_SOURCES],
+        folder / "binaries" / "win64" / "closedloop_bs.dll",
+        work / "objects",
+        platform="win64",
+    )
     return folder
 
 
@@ -75,10 +87,23 @@ def masters(work, plant_dir) -> tuple[Path, Path]:
     """The master compiled natively and for win64 (FMI headers from the FMU's sources)."""
     include = f"-I{plant_dir / 'sources'}"
     native, windows = work / "fmi_master", work / "fmi_master.exe"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=200112L", include, str(MASTER), "-o", str(native),
-                    "-ldl"], check=True)
-    subprocess.run([MINGW_COMPILER, "-std=c99", "-O2", *toolchain("win64").compile_flags, include, str(MASTER),
-                    "-o", str(windows)], check=True)
+    subprocess.run(
+        ["gcc", "-std=c99", "-O2", "-D_POSIX_C_SOURCE=200112L", include, str(MASTER), "-o", str(native), "-ldl"],
+        check=True,
+    )
+    subprocess.run(
+        [
+            MINGW_COMPILER,
+            "-std=c99",
+            "-O2",
+            *toolchain("win64").compile_flags,
+            include,
+            str(MASTER),
+            "-o",
+            str(windows),
+        ],
+        check=True,
+    )
     return native, windows
 
 
@@ -90,15 +115,21 @@ def _unzip(fmu: Path, folder: Path) -> Path:
 
 def _description(folder: Path) -> tuple[str, dict[str, int]]:
     text = (folder / "modelDescription.xml").read_text()
-    guid = re.search(r'guid="([^"]+)"', text).group(1)
+    found = re.search(r'guid="([^"]+)"', text)
+    assert found is not None, folder
+    guid = found.group(1)
     refs = {name: int(vr) for name, vr in re.findall(r'name="([^"]+)" valueReference="(\d+)"', text)}
     return guid, refs
 
 
 def _wine_env(work: Path) -> dict[str, str]:
     # a prefix of the test's own; no Mono or Gecko (wine would offer to download them)
-    return {**os.environ, "WINEPREFIX": str(work / "wineprefix"), "WINEDEBUG": "-all",
-            "WINEDLLOVERRIDES": "mscoree,mshtml="}
+    return {
+        **os.environ,
+        "WINEPREFIX": str(work / "wineprefix"),
+        "WINEDEBUG": "-all",
+        "WINEDLLOVERRIDES": "mscoree,mshtml=",
+    }
 
 
 def _run(command: list[str], env=None) -> np.ndarray:
@@ -124,7 +155,9 @@ def _compare(folder: Path, identifier: str, outputs: dict[str, float], masters, 
     scale = np.abs(native[:, 1:]).max(axis=0)
     measured = dict(zip(names, (np.abs(native[:, 1:] - windows[:, 1:]) / scale).max(axis=0).tolist()))
     for name, tol in outputs.items():
-        assert measured[name] <= tol, f"{identifier}: {name} on win64 differs from linux64 by {measured[name]:.3g} of its scale"
+        assert measured[name] <= tol, (
+            f"{identifier}: {name} on win64 differs from linux64 by {measured[name]:.3g} of its scale"
+        )
     return measured
 
 
@@ -140,8 +173,12 @@ def test_every_binary_exports_only_the_fmi_functions(plant_dir, closedloop_dir):
     for folder, identifier in ((plant_dir, "plant"), (closedloop_dir, "closedloop_bs")):
         exported = _exports(folder / "binaries" / "win64" / f"{identifier}.dll")
         assert len(exported) == 44 and all(n.startswith("fmi2") for n in exported), exported
-        nm = subprocess.run(["nm", "-D", "--defined-only", str(folder / "binaries" / "linux64" / f"{identifier}.so")],
-                            capture_output=True, text=True, check=True).stdout
+        nm = subprocess.run(
+            ["nm", "-D", "--defined-only", str(folder / "binaries" / "linux64" / f"{identifier}.so")],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
         assert sorted(line.split()[-1] for line in nm.splitlines()) == exported
     cmake = (plant_dir / "sources" / "CMakeLists.txt").read_text()
     assert "PM3RRR_EXPORT=" in cmake  # a rebuild from the sources hides the model code the same way
@@ -149,11 +186,34 @@ def test_every_binary_exports_only_the_fmi_functions(plant_dir, closedloop_dir):
 
 def test_the_win64_plant_and_closed_loop_under_wine_equal_linux64(plant_dir, closedloop_dir, masters, work):
     large, small = REL_TOL, SMALL_REL_TOL
-    plant = _compare(plant_dir, "plant", {"pose_x": large, "pose_y": large, "theta[1]": large, "pose_phi": small,
-                                          "m[2]": small}, masters, work, inputs=["tau[1]", "tau[2]", "tau[3]"])
-    loop = _compare(closedloop_dir, "closedloop_bs", {"plant.pose_x": large, "plant.pose_y": large,
-                                                      "plant.pose_phi": small, "plant.elastic_x": small,
-                                                      "tracking.error_y": small}, masters, work)
-    print("win64 under wine against linux64, largest difference / output scale:",
-          {k: f"{v:.2g}" for k, v in {**{f"plant {n}": v for n, v in plant.items()},
-                                       **{f"closedloop_bs {n}": v for n, v in loop.items()}}.items()})
+    plant = _compare(
+        plant_dir,
+        "plant",
+        {"pose_x": large, "pose_y": large, "theta[1]": large, "pose_phi": small, "m[2]": small},
+        masters,
+        work,
+        inputs=["tau[1]", "tau[2]", "tau[3]"],
+    )
+    loop = _compare(
+        closedloop_dir,
+        "closedloop_bs",
+        {
+            "plant.pose_x": large,
+            "plant.pose_y": large,
+            "plant.pose_phi": small,
+            "plant.elastic_x": small,
+            "tracking.error_y": small,
+        },
+        masters,
+        work,
+    )
+    print(
+        "win64 under wine against linux64, largest difference / output scale:",
+        {
+            k: f"{v:.2g}"
+            for k, v in {
+                **{f"plant {n}": v for n, v in plant.items()},
+                **{f"closedloop_bs {n}": v for n, v in loop.items()},
+            }.items()
+        },
+    )

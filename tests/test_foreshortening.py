@@ -1,15 +1,15 @@
 """Physics of the richer plant with foreshortening: the elbow's inward shift, energy conservation and the
 work balance, the small-amplitude limit, the square law of the effect, and the 120 deg symmetry."""
+
 import json
 
 import casadi as ca
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
 
-from pm3rrr.study.run.openloop import simulate_open_loop
 from pm3rrr.study.model.parameters import PlantParameters
 from pm3rrr.study.model.plant import PlantModel, plant_body_map
+from pm3rrr.study.run.openloop import simulate_open_loop
 
 RICH = PlantParameters(modes_per_link=2, foreshortening=True)
 
@@ -28,8 +28,8 @@ def moving_state(plant):
     x = plant.rest_state(plant.derived.home_pose + np.array([0.005, -0.004, 0.03]))
     n = plant.n_q
     x[3:9] = [0.3, -0.2, 0.1, 0.02, -0.01, 0.015]  # mode 1 and mode 2 amplitudes [1/m]
-    x[n:n + 3] = [0.2, -0.1, 0.5]
-    x[n + 3:n + 9] = [5.0, 0.0, -3.0, 20.0, -10.0, 5.0]
+    x[n : n + 3] = [0.2, -0.1, 0.5]
+    x[n + 3 : n + 9] = [5.0, 0.0, -3.0, 20.0, -10.0, 5.0]
     return x
 
 
@@ -63,8 +63,9 @@ def test_energy_change_equals_motor_work_with_foreshortening(rich):
     def torque(t):
         return np.array([0.5 * np.sin(60 * t), -0.3 * np.cos(40 * t), 0.4 * t / 0.1])
 
-    traj = simulate_open_loop(rich, torque, moving_state(rich), 0.01, rtol=1e-10, atol=1e-12, track_work=True,
-                              method="LSODA")
+    traj = simulate_open_loop(
+        rich, torque, moving_state(rich), 0.01, rtol=1e-10, atol=1e-12, track_work=True, method="LSODA"
+    )
     n = 2 * rich.n_q
     gain = rich.total_energy(traj.x[-1, :n]) - rich.total_energy(traj.x[0, :n])
     work = traj.x[-1, n]
@@ -75,8 +76,9 @@ def test_energy_change_equals_motor_work_with_foreshortening(rich):
 @pytest.mark.slow
 def test_damping_of_every_mode_dissipates():
     damped = PlantModel(RICH.scaled(structural_damping_ratio=0.05))
-    traj = simulate_open_loop(damped, lambda t: np.zeros(3), moving_state(damped), 0.01, rtol=1e-9, atol=1e-12,
-                              method="LSODA")
+    traj = simulate_open_loop(
+        damped, lambda t: np.zeros(3), moving_state(damped), 0.01, rtol=1e-9, atol=1e-12, method="LSODA"
+    )
     energy = np.array([damped.total_energy(x) for x in traj.x])
     assert np.all(np.diff(energy) <= 1e-12 * energy[0]) and energy[-1] < 0.97 * energy[0]
 
@@ -89,8 +91,9 @@ def _open_loop(plant, scale, t_stop=0.01):
     grid = np.linspace(0.0, t_stop, 21)
     x0 = plant.rest_state(plant.derived.home_pose)
     typical = np.r_[[1e-3] * 3, [0.1] * plant.n_elastic, [1.0] * 3, [10.0] * plant.n_elastic]
-    return simulate_open_loop(plant, _torque(scale), x0, t_stop, t_eval=grid, rtol=1e-10,
-                              atol=1e-10 * scale * typical, method="LSODA").x
+    return simulate_open_loop(
+        plant, _torque(scale), x0, t_stop, t_eval=grid, rtol=1e-10, atol=1e-10 * scale * typical, method="LSODA"
+    ).x
 
 
 def test_small_amplitudes_follow_the_linear_model(rich, rng):
@@ -128,7 +131,7 @@ def _turn_vector(plant, v):
     rot = np.array([[c, -s], [s, c]])
     y = np.array(v, float)
     for block in (0, n):
-        y[block:block + 2] = rot @ v[block:block + 2]
+        y[block : block + 2] = rot @ v[block : block + 2]
         for k in range(plant.modes_per_link):
             leg = slice(block + 3 + 3 * k, block + 6 + 3 * k)
             y[leg] = np.roll(v[leg], 1)
@@ -155,8 +158,9 @@ def test_a_120_degree_turn_is_a_symmetry_of_the_rich_plant(rich):
     np.testing.assert_allclose(rate_y, np.roll(rate_x, 1), rtol=1e-11, atol=1e-12)
     tau = np.array([0.3, -0.2, 0.1])
     turned_rate = _turn_vector(rich, rich.derivative(x, tau))
-    np.testing.assert_allclose(rich.derivative(y, np.roll(tau, 1)), turned_rate, rtol=1e-9,
-                               atol=1e-9 * np.abs(turned_rate).max())
+    np.testing.assert_allclose(
+        rich.derivative(y, np.roll(tau, 1)), turned_rate, rtol=1e-9, atol=1e-9 * np.abs(turned_rate).max()
+    )
 
 
 def test_each_plant_structure_has_its_own_work_system_key(rich, flat, plant):

@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
+from helpers import central_difference, random_poses
 
 from pm3rrr.study.model.kinematics import KinematicsError, SingularPoseError, UnreachablePoseError, wrap_angle
-
-from helpers import central_difference, random_poses
 
 
 def test_rigid_ik_fk_round_trip(plant, rng):
@@ -25,8 +24,9 @@ def test_home_pose_has_120_degree_symmetry(plant):
     turn = 2 * np.pi / 3
     rot = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]])
     turned = np.r_[d.home_pose[:2] + rot @ (pose[:2] - d.home_pose[:2]), pose[2]]
-    np.testing.assert_allclose(wrap_angle(kin.inverse_rigid(turned) - np.roll(kin.inverse_rigid(pose), 1) - turn),
-                               0, atol=1e-12)
+    np.testing.assert_allclose(
+        wrap_angle(kin.inverse_rigid(turned) - np.roll(kin.inverse_rigid(pose), 1) - turn), 0, atol=1e-12
+    )
 
 
 def test_flexible_ik_with_straight_links_is_rigid_ik(plant, rng):
@@ -48,8 +48,9 @@ def test_jacobians_match_finite_differences(plant, rng):
     kin = plant.kinematics
     for pose in random_poses(rng, plant.derived.home_pose, 5):
         m = rng.uniform(-0.5, 0.5, 3)
-        np.testing.assert_allclose(kin.jacobian_theta_eta(pose), central_difference(kin.inverse_rigid, pose),
-                                   rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(
+            kin.jacobian_theta_eta(pose), central_difference(kin.inverse_rigid, pose), rtol=1e-6, atol=1e-8
+        )
         q = np.r_[pose, m]
         fd = central_difference(lambda v: kin.inverse_flexible(v[:3], v[3:]), q)
         np.testing.assert_allclose(kin.jacobian_theta_q(pose, m), fd, rtol=1e-6, atol=1e-8)

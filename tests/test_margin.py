@@ -1,10 +1,11 @@
 """The margin bisection on synthetic criteria (known thresholds) and the criteria on synthetic rows."""
+
 import math
 
 import pytest
 
-from pm3rrr.study.sweep.margin import Bisection, criterion_passes
 from pm3rrr.study.spec.sweepspec import MarginCriterion
+from pm3rrr.study.sweep.margin import Bisection, criterion_passes
 from pm3rrr.study.sweep.task import metric_names
 
 

@@ -6,20 +6,21 @@ A JSON message is valid when, recursively, it has exactly the schema's fields (F
 schemas require every field), each with its JSON type: time and duration as {sec, nsec}, enums as
 integers, repeated fields as arrays.
 """
+
 from __future__ import annotations
 
 import json
 
 import pytest
-from mcap.reader import make_reader
-
-from pm3rrr.study.run import engine
-from pm3rrr.study.output.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
-from pm3rrr.study.spec.study import load_study
 
 # the test extra installs these (pip install -e .[test]); a missing package fails, it is never skipped
 from foxglove_schemas_protobuf import SceneUpdate_pb2 as scene_pb2  # noqa: E402
 from google.protobuf.descriptor import FieldDescriptor as F  # noqa: E402  (installed with the schemas)
+from mcap.reader import make_reader
+
+from pm3rrr.study.output.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
+from pm3rrr.study.run import engine
+from pm3rrr.study.spec.study import load_study
 
 NUMBER = (F.TYPE_DOUBLE, F.TYPE_FLOAT)
 INTEGER = (F.TYPE_INT32, F.TYPE_INT64, F.TYPE_SINT32, F.TYPE_SINT64, F.TYPE_SFIXED32, F.TYPE_SFIXED64)
@@ -34,8 +35,13 @@ def _is_int(v) -> bool:
 def schema_errors(value, descriptor, path: str = "") -> list[str]:
     """Where ``value`` (decoded JSON) breaks the message ``descriptor`` (empty: valid)."""
     if descriptor.full_name in TIME_TYPES:
-        ok = (isinstance(value, dict) and set(value) == {"sec", "nsec"} and _is_int(value["sec"])
-              and _is_int(value["nsec"]) and 0 <= value["nsec"] < 1_000_000_000)
+        ok = (
+            isinstance(value, dict)
+            and set(value) == {"sec", "nsec"}
+            and _is_int(value["sec"])
+            and _is_int(value["nsec"])
+            and 0 <= value["nsec"] < 1_000_000_000
+        )
         return [] if ok else [f"{path}: {descriptor.full_name} must be {{sec, nsec}} integers, got {value!r}"]
     if not isinstance(value, dict):
         return [f"{path}: {descriptor.full_name} must be an object, got {type(value).__name__}"]
@@ -83,9 +89,12 @@ def _field_errors(v, field, where: str) -> list[str]:
 def mcap_file(tmp_path_factory):
     """The MCAP of a short bs run of the paper study (0.02 s move, 0.03 s)."""
     study = load_study("configs/paper.yaml")
-    study = study.model_copy(update={
-        "trajectory": study.trajectory.model_copy(update={"duration_s": 0.02}),
-        "simulation": study.simulation.model_copy(update={"t_stop_s": 0.03})})
+    study = study.model_copy(
+        update={
+            "trajectory": study.trajectory.model_copy(update={"duration_s": 0.02}),
+            "simulation": study.simulation.model_copy(update={"t_stop_s": 0.03}),
+        }
+    )
     run = engine.run_variant(study, study.controller("bs"))
     assert run.status == "ok", run.error
     path = tmp_path_factory.mktemp("mcap") / "bs.mcap"
@@ -96,9 +105,20 @@ def mcap_file(tmp_path_factory):
 def test_the_validator_catches_what_the_issue_found():
     """The entity of before (no metadata, arrows, cubes ...) fails; a wrong type fails too."""
     desc = scene_pb2.SceneUpdate.DESCRIPTOR
-    old = {"deletions": [], "entities": [{"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "world", "id": "m",
-                                          "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": False,
-                                          "lines": [], "spheres": []}]}
+    old = {
+        "deletions": [],
+        "entities": [
+            {
+                "timestamp": {"sec": 0, "nsec": 0},
+                "frame_id": "world",
+                "id": "m",
+                "lifetime": {"sec": 0, "nsec": 0},
+                "frame_locked": False,
+                "lines": [],
+                "spheres": [],
+            }
+        ],
+    }
     missing = schema_errors(old, desc)
     for name in ("metadata", "arrows", "cubes", "cylinders", "triangles", "texts", "models"):
         assert any(f".entities[0].{name}: required" in e for e in missing), name
@@ -111,7 +131,7 @@ def test_every_mechanism_message_of_a_run_is_a_valid_foxglove_scene_update(mcap_
     desc = scene_pb2.SceneUpdate.DESCRIPTOR
     count = 0
     with open(path, "rb") as f:
-        for schema, channel, message in make_reader(f).iter_messages(topics=["/mechanism"]):
+        for schema, _channel, message in make_reader(f).iter_messages(topics=["/mechanism"]):
             assert schema.name == "foxglove.SceneUpdate" and schema.encoding == "jsonschema"
             payload = json.loads(message.data)
             errors = schema_errors(payload, desc)
@@ -132,6 +152,7 @@ def test_the_written_json_schema_requires_every_foxglove_field():
 
 def test_logs_written_side_by_side_equal_those_written_one_by_one(tmp_path):
     from pm3rrr.study.output.mcaplog import write_mcaps
+
     study = load_study("configs/paper.yaml")
     run = engine.run_variant(study, study.controller("bs"))
     frames = [(tmp_path / f"{k}.mcap", run.timeseries) for k in range(2)]
@@ -160,16 +181,29 @@ def _reference_messages(frame, derived) -> list[tuple[str, int, dict]]:
     identity = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
 
     def line(points, color, thickness=0.004):
-        return {"type": 0, "pose": identity, "thickness": thickness, "scale_invariant": False,
-                "points": [point(p) for p in points], "color": color, "colors": [], "indices": []}
+        return {
+            "type": 0,
+            "pose": identity,
+            "thickness": thickness,
+            "scale_invariant": False,
+            "points": [point(p) for p in points],
+            "color": color,
+            "colors": [],
+            "indices": [],
+        }
 
     out = []
     for row in frame.drop(columns=["variant"]).to_dict("records"):
         t, ns = row["t_s"], int(row["t_ns"])
         stamp = {"sec": int(round(t * 1e9)) // 10**9, "nsec": int(round(t * 1e9)) % 10**9}
         for group, cols in C.GROUPS.items():
-            out.append((f"/{group}", ns, {"timestamp": stamp, "variant": frame["variant"].iloc[0],
-                                          **{c: clean(row[c]) for c in cols}}))
+            out.append(
+                (
+                    f"/{group}",
+                    ns,
+                    {"timestamp": stamp, "variant": frame["variant"].iloc[0], **{c: clean(row[c]) for c in cols}},
+                )
+            )
         x, y, phi = (row[c] for c in C.pose_columns("pose"))
         rot = np.array([[np.cos(phi), -np.sin(phi)], [np.sin(phi), np.cos(phi)]])
         joints = [np.array([x, y]) + rot @ np.asarray(c) for c in derived.platform_joints_m]
@@ -180,15 +214,32 @@ def _reference_messages(frame, derived) -> list[tuple[str, int, dict]]:
             th, m = row[f"theta{i + 1}_rad"], row[f"curvature{i + 1}_per_m"]
             link_rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
             shape = np.asarray(derived.base_joints_m[i]) + (link_rot @ np.vstack([s, psi * m])).T
-            lines += [line(shape, {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}, 0.006),
-                      line([shape[-1], joints[i]], {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0})]
+            lines += [
+                line(shape, {"r": 0.85, "g": 0.33, "b": 0.1, "a": 1.0}, 0.006),
+                line([shape[-1], joints[i]], {"r": 0.3, "g": 0.3, "b": 0.3, "a": 1.0}),
+            ]
         lines.append(line(joints + [joints[0]], {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}, 0.005))
-        sphere = {"pose": {"position": point([row["ref_x_m"], row["ref_y_m"]]), "orientation": identity["orientation"]},
-                  "size": {"x": 0.006, "y": 0.006, "z": 0.006}, "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}}
-        entity = {"timestamp": stamp, "frame_id": "world", "id": "mechanism", "lifetime": {"sec": 0, "nsec": 0},
-                  "frame_locked": False, "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines,
-                  "spheres": [sphere], "arrows": [], "cubes": [], "cylinders": [], "triangles": [], "texts": [],
-                  "models": []}
+        sphere = {
+            "pose": {"position": point([row["ref_x_m"], row["ref_y_m"]]), "orientation": identity["orientation"]},
+            "size": {"x": 0.006, "y": 0.006, "z": 0.006},
+            "color": {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8},
+        }
+        entity = {
+            "timestamp": stamp,
+            "frame_id": "world",
+            "id": "mechanism",
+            "lifetime": {"sec": 0, "nsec": 0},
+            "frame_locked": False,
+            "metadata": [{"key": "t_s", "value": f"{t:.6f}"}],
+            "lines": lines,
+            "spheres": [sphere],
+            "arrows": [],
+            "cubes": [],
+            "cylinders": [],
+            "triangles": [],
+            "texts": [],
+            "models": [],
+        }
         out.append(("/mechanism", ns, {"deletions": [], "entities": [entity]}))
     return out
 
@@ -225,8 +276,10 @@ def test_a_log_decodes_to_the_messages_of_the_per_sample_encoding(tmp_path):
     derived = PlantParameters().derived()
     write_mcap(tmp_path / "bs.mcap", frame, derived)
     with open(tmp_path / "bs.mcap", "rb") as f:
-        written = [(channel.topic, message.log_time, message.publish_time, json.loads(message.data))
-                   for _, channel, message in make_reader(f).iter_messages(log_time_order=False)]
+        written = [
+            (channel.topic, message.log_time, message.publish_time, json.loads(message.data))
+            for _, channel, message in make_reader(f).iter_messages(log_time_order=False)
+        ]
     expected = _reference_messages(frame, derived)
     assert [(topic, ns, ns) for topic, ns, _ in expected] == [w[:3] for w in written]
     errors = [d for (_, _, want), (*_, got) in zip(expected, written) for d in _differences(got, want)]
@@ -238,12 +291,12 @@ def test_every_log_has_a_metadata_record_and_the_layout_is_shipped(tmp_path):
     """Issue 23, item 9: Foxglove's metadata panel was empty; a layout file comes with the results."""
     import json
 
-    from mcap.reader import make_reader
-
-    from pm3rrr.study.output.mcaplog import LAYOUT_FILE, METADATA_NAME, foxglove_layout, write_mcap
-    from pm3rrr.study.model.parameters import PlantParameters
-    from synthetic_results import write_synthetic_results
     import pandas as pd
+    from mcap.reader import make_reader
+    from synthetic_results import write_synthetic_results
+
+    from pm3rrr.study.model.parameters import PlantParameters
+    from pm3rrr.study.output.mcaplog import LAYOUT_FILE, METADATA_NAME, foxglove_layout, write_mcap
 
     directory = write_synthetic_results(tmp_path / "s", n_samples=21)
     frame = pd.read_parquet(directory / "timeseries.parquet")
@@ -252,8 +305,9 @@ def test_every_log_has_a_metadata_record_and_the_layout_is_shipped(tmp_path):
     write_mcap(path, frame, PlantParameters().derived(), {"study": "paper", "pm3rrr_version": "0.1.0"})
     with open(path, "rb") as stream:
         records = list(make_reader(stream).iter_metadata())
-    assert [(m.name, m.metadata) for m in records] == [(METADATA_NAME, {"study": "paper", "pm3rrr_version": "0.1.0",
-                                                                         "variant": "im"})]
+    assert [(m.name, m.metadata) for m in records] == [
+        (METADATA_NAME, {"study": "paper", "pm3rrr_version": "0.1.0", "variant": "im"})
+    ]
     layout = foxglove_layout()
     panels = layout["configById"]
     assert panels["3D!mechanism"]["topics"] == {"/mechanism": {"visible": True}}

@@ -2,8 +2,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pm3rrr.study.run import columns as C
 from pm3rrr.study.output.metrics import compare, compute_metrics, reduction_pct
+from pm3rrr.study.run import columns as C
 
 
 def _frame(name, amp):

@@ -1,5 +1,6 @@
 """The richer plant's assumed modes: the basis, one link against Euler-Bernoulli, the mechanism's
 frequencies as modes are added, the strain gauges, the state table and the default plant."""
+
 import numpy as np
 import pytest
 from numpy.polynomial import Polynomial
@@ -9,8 +10,15 @@ from pm3rrr.study.model.lagrangian import link_shapes
 from pm3rrr.study.model.modal import natural_frequencies_hz
 from pm3rrr.study.model.modes import dimensionless_basis, gauge_weights, shape_integrals
 from pm3rrr.study.model.parameters import PlantParameters
-from pm3rrr.study.model.plant import (PLANT_STATES, STATE_NAMES, PlantModel, gauge_readings, plant_states, plant_system,
-                                rest_state)
+from pm3rrr.study.model.plant import (
+    PLANT_STATES,
+    STATE_NAMES,
+    PlantModel,
+    gauge_readings,
+    plant_states,
+    plant_system,
+    rest_state,
+)
 
 
 def _frequencies(n_modes: int) -> tuple[np.ndarray, np.ndarray]:
@@ -30,8 +38,9 @@ def test_first_mode_is_the_papers_psi_and_the_basis_is_strain_orthonormal():
     np.testing.assert_allclose(basis[0](xi), xi**2 * (3 - xi) / 6, rtol=0, atol=1e-15)
     s = shape_integrals(4)
     np.testing.assert_allclose(s.strain, np.eye(4) / 3, atol=1e-12)
-    np.testing.assert_allclose([s.tip[0], s.s1[0], s.s2[0, 0], s.shortening[0, 0]], [1 / 3, 11 / 120, 11 / 420, 2 / 15],
-                               rtol=1e-13)
+    np.testing.assert_allclose(
+        [s.tip[0], s.s1[0], s.s2[0, 0], s.shortening[0, 0]], [1 / 3, 11 / 120, 11 / 420, 2 / 15], rtol=1e-13
+    )
     for p in basis:  # clamped: w(0) = w'(0) = 0
         assert abs(p(0.0)) < 1e-15 and abs(p.deriv()(0.0)) < 1e-15
     # span{P_1..P_n} = span{xi^2..xi^(n+1)} for n >= 2 (P_1 is cubic): nested spaces, so Rayleigh-Ritz
@@ -65,8 +74,9 @@ def test_modes_per_link_is_bounded():
 def test_frequency_equation_gives_the_classical_clamped_free_roots():
     assert abs(frequency_equation(1.875104068711961, 0.0)) < 1e-12
     exact = euler_bernoulli_frequencies_hz(PlantParameters(), 4)
-    np.testing.assert_allclose(exact / exact[0], (np.array([1.875104069, 4.694091133, 7.854757438, 10.99554073])
-                                                  / 1.875104069) ** 2, rtol=1e-8)
+    np.testing.assert_allclose(
+        exact / exact[0], (np.array([1.875104069, 4.694091133, 7.854757438, 10.99554073]) / 1.875104069) ** 2, rtol=1e-8
+    )
 
 
 @pytest.mark.parametrize("tip_mass_kg", [0.0, 0.1, 0.5])
@@ -78,7 +88,7 @@ def test_one_link_converges_from_above_to_euler_bernoulli(tip_mass_kg):
         ritz = ritz_link_frequencies_hz(params, n, tip_mass_kg)
         assert np.all(ritz >= exact[:n] * (1 - 1e-12))  # Rayleigh-Ritz bounds from above
         if previous is not None:
-            assert np.all(ritz[:n - 1] <= previous * (1 + 1e-12))  # and falls as modes are added
+            assert np.all(ritz[: n - 1] <= previous * (1 + 1e-12))  # and falls as modes are added
         previous = ritz
     np.testing.assert_allclose(previous[0], exact[0], rtol=3e-6)
     np.testing.assert_allclose(previous[1], exact[1], rtol=1e-2)
@@ -90,7 +100,7 @@ def test_mechanism_frequencies_fall_as_modes_are_added(frequencies):
         for n in (2, 3):
             coarse, fine = frequencies[n - 1][motors], frequencies[n][motors]
             assert len(fine) == 3 * n
-            assert np.all(fine[:len(coarse)] <= coarse * (1 + 1e-9))  # interlacing: nested Ritz spaces
+            assert np.all(fine[: len(coarse)] <= coarse * (1 + 1e-9))  # interlacing: nested Ritz spaces
     locked3, _ = frequencies[3]
     np.testing.assert_allclose(locked3[:3], [38.44, 38.44, 51.53], atol=0.01)
     np.testing.assert_allclose(locked3[3:6], [471.3, 471.3, 486.2], atol=0.5)
@@ -105,7 +115,7 @@ def test_gauges_read_the_one_mode_coordinate():
     amplitudes = np.arange(1.0, 10.0)
     reading = gauge_readings(amplitudes, 3)
     s = shape_integrals(3)
-    expected = sum(s.gauge[k] * amplitudes[3 * k:3 * k + 3] for k in range(3)) / s.gauge[0]
+    expected = sum(s.gauge[k] * amplitudes[3 * k : 3 * k + 3] for k in range(3)) / s.gauge[0]
     np.testing.assert_allclose(reading, expected, rtol=1e-15)
     np.testing.assert_array_equal(gauge_readings(amplitudes[:3], 1), amplitudes[:3])  # the paper's signal, as is
 

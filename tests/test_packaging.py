@@ -1,4 +1,5 @@
 """The package as users get it: every module in the wheel, the layers importing one way, a light CLI."""
+
 import ast
 import subprocess
 import sys
@@ -30,16 +31,16 @@ def _imports(name: str, path: Path) -> set[str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
             if node.level:
-                base = package[:len(package) - node.level + 1]
+                base = package[: len(package) - node.level + 1]
                 target = ".".join(base + ([node.module] if node.module else []))
             elif node.module is not None and node.module.startswith("pm3rrr."):
-                target = node.module[len("pm3rrr."):]
+                target = node.module[len("pm3rrr.") :]
             else:
                 continue
             found.add(target)
             found.update(f"{target}.{a.name}" for a in node.names)
         elif isinstance(node, ast.Import):
-            found.update(a.name[len("pm3rrr."):] for a in node.names if a.name.startswith("pm3rrr."))
+            found.update(a.name[len("pm3rrr.") :] for a in node.names if a.name.startswith("pm3rrr."))
     return found & set(_modules())
 
 
@@ -83,9 +84,11 @@ def test_imports_go_one_way_with_no_circles():
 
 
 def _heavy_imports(args: list[str]) -> list[str]:
-    script = ("import sys\nfrom pm3rrr.cli.main import app\ntry:\n    app(sys.argv[1:], standalone_mode=False)\n"
-              "except SystemExit:\n    pass\nprint('LOADED:' + ','.join(m for m in ('casadi', 'fmpy', 'scipy', 'matplotlib', "
-              "'dask') if m in sys.modules))")
+    script = (
+        "import sys\nfrom pm3rrr.cli.main import app\ntry:\n    app(sys.argv[1:], standalone_mode=False)\n"
+        "except SystemExit:\n    pass\nprint('LOADED:' + ','.join(m for m in ('casadi', 'fmpy', 'scipy', 'matplotlib', "
+        "'dask') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", script, *args], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     loaded = out.stdout.rsplit("LOADED:", 1)[1].strip()
@@ -101,8 +104,11 @@ def test_help_and_schema_load_no_model_and_no_fmu_library(args):
 def test_the_built_wheel_holds_every_module(tmp_path):
     """pip builds the wheel from pyproject.toml and setup.py: every .py of study/, fmu/, cli/ is in it
     as pm3rrr/<path>, and the FMU glue's C files as package data."""
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     (wheel,) = tmp_path.glob("pm3rrr-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())

@@ -1,13 +1,13 @@
 """Variants side by side in processes give the very same runs as one after the other."""
+
 import multiprocessing
 import time
 
 import numpy as np
 import pytest
+from fmu_support import short_study
 
 from pm3rrr.study.run.batch import run_study
-
-from fmu_support import short_study
 
 pytestmark = [pytest.mark.slow]
 
@@ -22,8 +22,9 @@ def test_parallel_runs_equal_sequential_ones_in_the_study_order():
     for a, b in zip(sequential, parallel):
         assert a.status == b.status == "ok"
         assert a.stats.steps == b.stats.steps and a.stats.nfev == b.stats.nfev
-        np.testing.assert_array_equal(a.timeseries.select_dtypes("number").to_numpy(),
-                                      b.timeseries.select_dtypes("number").to_numpy())
+        np.testing.assert_array_equal(
+            a.timeseries.select_dtypes("number").to_numpy(), b.timeseries.select_dtypes("number").to_numpy()
+        )
     for name in names:  # each variant starts once and ends once, in that order
         mine = [e for n, e in events if n == name]
         assert mine == ["start", "ok"]

@@ -1,7 +1,6 @@
 import math
 
 import numpy as np
-
 import pytest
 from pydantic import ValidationError
 
@@ -35,8 +34,7 @@ def test_home_pose_is_base_centroid(params):
 
 
 def test_sourced_values_keep_their_provenance():
-    p = PlantParameters.model_validate({"active_length_m": {"value": 0.25, "source": "assumed"},
-                                        "reduction_ratio": 10})
+    p = PlantParameters.model_validate({"active_length_m": {"value": 0.25, "source": "assumed"}, "reduction_ratio": 10})
     assert p.active_length_m == 0.25 and p.sources["active_length_m"] == "assumed"
     assert p.sources["reduction_ratio"] == "user"
 

@@ -4,6 +4,7 @@ The C is compiled with a small driver and called through ctypes: a stiff linear 
 exact solution, a nonlinear one with and without the extrapolated Newton start, and the
 extrapolation itself on polynomials it must reproduce exactly.
 """
+
 import ctypes
 import shutil
 import subprocess
@@ -13,7 +14,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-pytestmark = [pytest.mark.gcc, pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)")]
+pytestmark = [
+    pytest.mark.gcc,
+    pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)"),
+]
 
 C_DIR = Path(__file__).resolve().parents[1] / "fmu" / "c"
 
@@ -59,13 +63,38 @@ def radau(tmp_path_factory):
     folder = tmp_path_factory.mktemp("radau")
     (folder / "driver.c").write_text(DRIVER)
     library = folder / "radau.so"
-    subprocess.run(["gcc", "-O2", "-shared", "-fPIC", f"-I{C_DIR}", str(folder / "driver.c"), str(C_DIR / "radau5.c"),
-                    "-o", str(library), "-lm"], check=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-O2",
+            "-shared",
+            "-fPIC",
+            f"-I{C_DIR}",
+            str(folder / "driver.c"),
+            str(C_DIR / "radau5.c"),
+            "-o",
+            str(library),
+            "-lm",
+        ],
+        check=True,
+    )
     lib = ctypes.CDLL(str(library))
-    lib.run.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_double, ctypes.c_int, ctypes.c_int,
-                        np.ctypeslib.ndpointer(np.float64, flags="C"), ctypes.POINTER(ctypes.c_int)]
-    lib.radau_extrapolate.argtypes = [ctypes.c_int, np.ctypeslib.ndpointer(np.float64, flags="C"), ctypes.c_double,
-                                      ctypes.c_double, np.ctypeslib.ndpointer(np.float64, flags="C")]
+    lib.run.argtypes = [
+        ctypes.c_int,
+        ctypes.c_int,
+        ctypes.c_double,
+        ctypes.c_int,
+        ctypes.c_int,
+        np.ctypeslib.ndpointer(np.float64, flags="C"),
+        ctypes.POINTER(ctypes.c_int),
+    ]
+    lib.radau_extrapolate.argtypes = [
+        ctypes.c_int,
+        np.ctypeslib.ndpointer(np.float64, flags="C"),
+        ctypes.c_double,
+        ctypes.c_double,
+        np.ctypeslib.ndpointer(np.float64, flags="C"),
+    ]
     return lib
 
 

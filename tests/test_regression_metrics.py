@@ -6,14 +6,15 @@ tolerances are accurate to about 6e-6, so agreement is required to 1e-5 relative
 tiny against their signal's largest metric (an end-point error of 1e-7 m) are compared with an
 absolute floor of 1e-5 of that largest value.
 """
+
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from pm3rrr.study.run.batch import run_study
 from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.run.batch import run_study
 from pm3rrr.study.spec.study import load_study
 
 pytestmark = [pytest.mark.slow]

@@ -1,4 +1,5 @@
 """The report: well-formed, self-contained HTML; tables that equal the results files."""
+
 from __future__ import annotations
 
 import base64
@@ -10,16 +11,16 @@ from html.parser import HTMLParser
 
 import pandas as pd
 import pytest
+from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.report import figures as figures_module
 from pm3rrr.study.output.files import atomic_write_bytes
-from pm3rrr.study.output.outdir import ResultsError
-from pm3rrr.study.report.figures import FIGURES
 from pm3rrr.study.output.metrics import METRIC_TEXT
+from pm3rrr.study.output.outdir import ResultsError
+from pm3rrr.study.report import figures as figures_module
+from pm3rrr.study.report.figures import FIGURES
 from pm3rrr.study.report.report import print_report_tables, write_report
-from synthetic_results import VARIANTS, reported_results, write_synthetic_results
 
 VOID = {"meta", "img", "br", "hr", "link", "input", "col", "source", "area", "base", "wbr"}
 URL_ATTRIBUTES = {"src", "href", "srcset", "action", "poster", "data", "background", "xlink:href", "formaction"}
@@ -120,8 +121,10 @@ def cell_value(text: str) -> float:
 
 def assert_metrics_tables_equal_parquet(tables_by_title, metrics):
     """Every value of metrics.parquet is in the table of its signal, in mm / rad, and nothing else is."""
-    for signal, title in (("elastic", "Metrics: elastic displacement v = p − η"),
-                          ("tracking", "Metrics: tracking error e = p − X_d")):
+    for signal, title in (
+        ("elastic", "Metrics: elastic displacement v = p − η"),
+        ("tracking", "Metrics: tracking error e = p − X_d"),
+    ):
         header, *rows = tables_by_title[title]
         assert header[:4] == ["metric", "direction", "unit", "window"]
         variants = [h.split(" ")[0] for h in header[4:]]
@@ -131,8 +134,9 @@ def assert_metrics_tables_equal_parquet(tables_by_title, metrics):
         for row in rows:
             metric = {t.name: k for k, t in METRIC_TEXT.items()}[row[0]]
             for variant, text in zip(variants, row[4:], strict=True):
-                sel = expected[(expected.variant == variant) & (expected.metric == metric)
-                               & (expected.direction == row[1])]
+                sel = expected[
+                    (expected.variant == variant) & (expected.metric == metric) & (expected.direction == row[1])
+                ]
                 assert len(sel) == 1
                 unit = sel["unit"].iloc[0]
                 assert row[2] == {"m": "mm", "rad": "rad"}[unit]
@@ -141,6 +145,7 @@ def assert_metrics_tables_equal_parquet(tables_by_title, metrics):
 
 
 # --- HTML ----------------------------------------------------------------------------------------------------
+
 
 def test_html_is_well_formed(page):
     text, parser = page
@@ -172,8 +177,10 @@ def test_every_figure_is_embedded_as_a_png(page, results_dir):
 
 def test_html_metrics_tables_equal_metrics_parquet(page, metrics):
     _, parser = page
-    titles = {"metrics_elastic": "Metrics: elastic displacement v = p − η",
-              "metrics_tracking": "Metrics: tracking error e = p − X_d"}
+    titles = {
+        "metrics_elastic": "Metrics: elastic displacement v = p − η",
+        "metrics_tracking": "Metrics: tracking error e = p − X_d",
+    }
     assert_metrics_tables_equal_parquet({titles[k]: parser.tables[k] for k in titles}, metrics)
 
 
@@ -189,9 +196,13 @@ def test_html_reductions_equal_comparisons_parquet(page, results_dir):
     for row in rows:
         metric = {t.name: k for k, t in METRIC_TEXT.items()}[row[1]]
         for (better, baseline), text in zip(pairs, row[3:], strict=True):
-            sel = comparisons[(comparisons.better == better) & (comparisons.baseline == baseline)
-                              & (comparisons.signal == row[0]) & (comparisons.metric == metric)
-                              & (comparisons.direction == row[2])]
+            sel = comparisons[
+                (comparisons.better == better)
+                & (comparisons.baseline == baseline)
+                & (comparisons.signal == row[0])
+                & (comparisons.metric == metric)
+                & (comparisons.direction == row[2])
+            ]
             assert cell_value(text) == pytest.approx(sel["reduction_pct"].iloc[0], rel=1e-3)
             seen += 1
     assert seen == len(comparisons)
@@ -224,22 +235,26 @@ def test_html_has_plant_solver_and_reproducibility(page, results_dir):
     manifest = json.loads((results_dir / "manifest.json").read_text())
     freqs = parser.tables["frequencies"]
     assert [cell_value(c) for c in freqs[1][1:]] == pytest.approx(
-        manifest["model_info"]["frequencies_motors_locked_hz"], rel=1e-3)
+        manifest["model_info"]["frequencies_motors_locked_hz"], rel=1e-3
+    )
     derived = dict(parser.tables["derived"][1:])
     assert cell_value(derived["epsilon"]) == pytest.approx(manifest["model_info"]["derived"]["epsilon"], rel=1e-3)
     assert cell_value(derived["home pose x [mm]"]) == pytest.approx(187.5)
     header, *rows = parser.tables["solver"]
     wall = header.index("wall time [s]")
     assert [cell_value(r[wall]) for r in rows] == pytest.approx(
-        [manifest["variants"][v]["solver"]["wall_time_s"] for v in VARIANTS], rel=1e-3)
+        [manifest["variants"][v]["solver"]["wall_time_s"] for v in VARIANTS], rel=1e-3
+    )
     repro = dict(parser.tables["reproducibility"][1:])
     assert repro["study hash (sha256)"] == manifest["study_hash"]
-    assert {k.removeprefix("package "): v for k, v in repro.items() if k.startswith("package ")} == \
-        manifest["package_versions"]
+    assert {k.removeprefix("package "): v for k, v in repro.items() if k.startswith("package ")} == manifest[
+        "package_versions"
+    ]
     assert "  duration_s: 0.06" in html.unescape(text)  # the study definition, as YAML
 
 
 # --- markdown and stdout -------------------------------------------------------------------------------------
+
 
 def test_markdown_tables_equal_metrics_parquet(results_dir, metrics):
     text = (results_dir / "report.md").read_text(encoding="utf-8")
@@ -268,6 +283,7 @@ def test_cli_report_print_tables(tmp_path, monkeypatch):
 
 
 # --- failures and atomic writes ------------------------------------------------------------------------------
+
 
 def test_cli_report_exits_2_naming_the_missing_file(tmp_path):
     directory = write_synthetic_results(tmp_path / "m", n_samples=21)
@@ -313,6 +329,7 @@ def test_report_of_a_failed_variant_shows_its_error(tmp_path, monkeypatch):
 
 # --- the reading order: summary first, nothing twice ----------------------------------------------------------
 
+
 def _headings(text: str) -> list[str]:
     return [h for h in (html.unescape(m.split(">", 1)[1]) for m in text.split("<h")[1:] if m[:1] in "123")]
 
@@ -321,12 +338,22 @@ def test_summary_first_with_the_claims_count_from_paper_comparison(page, results
     text, _ = page
     paper = pd.read_parquet(results_dir / "paper_comparison.parquet")
     body = html.unescape(text)
-    summary = body[body.index('id="summary"'):body.index('id="the-paper-against-ours"')]
+    summary = body[body.index('id="summary"') : body.index('id="the-paper-against-ours"')]
     assert f"{int(paper['agrees'].sum())} of {len(paper)} of the paper's claims agree" in summary
     assert "with our variant im_nc † in place of im" in summary
     assert '<figure id="figure-key_findings"' in summary  # the key figure is in the summary
-    order = [body.index(f'id="{k}"') for k in ("summary", "the-paper-against-ours", "figures", "metrics", "methods",
-                                                 "appendix-the-study-file", "versions-and-study-hash")]
+    order = [
+        body.index(f'id="{k}"')
+        for k in (
+            "summary",
+            "the-paper-against-ours",
+            "figures",
+            "metrics",
+            "methods",
+            "appendix-the-study-file",
+            "versions-and-study-hash",
+        )
+    ]
     assert order == sorted(order)
 
 
@@ -347,11 +374,11 @@ def test_nothing_is_said_twice(page, results_dir):
 def test_figure_captions_say_what_to_look_at(page):
     text, _ = page
     body = html.unescape(text)
-    steps = body[body.index('id="figure-steps_at_t_d"'):]
-    steps = steps[:steps.index("</figure>")]
+    steps = body[body.index('id="figure-steps_at_t_d"') :]
+    steps = steps[: steps.index("</figure>")]
     assert "C⁴ only at its ends" in steps and "X_d⁽⁵⁾" in steps and "τf steps by" in steps
-    observer = body[body.index('id="figure-observer"'):]
-    assert "bs has no observer and is not drawn" in observer[:observer.index("</figure>")]
+    observer = body[body.index('id="figure-observer"') :]
+    assert "bs has no observer and is not drawn" in observer[: observer.index("</figure>")]
 
 
 def test_html_is_printable(page):

@@ -1,4 +1,5 @@
 """A short end-to-end `pm3rrr run` / `pm3rrr compare`: files, schema, metrics, MCAP, determinism."""
+
 import json
 
 import jsonschema
@@ -11,14 +12,14 @@ from mcap.reader import make_reader
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.run import columns as C
-from pm3rrr.study.systems import compiler
-from pm3rrr.study.run import batch, engine
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.output.read import load_results
 from pm3rrr.study.output.write import write_results
-from pm3rrr.study.systems.solver import SolverFailure, integrate
+from pm3rrr.study.run import batch, engine
+from pm3rrr.study.run import columns as C
 from pm3rrr.study.spec.study import load_study
+from pm3rrr.study.systems import compiler
+from pm3rrr.study.systems.solver import SolverFailure, integrate
 
 pytestmark = [pytest.mark.slow]
 
@@ -82,6 +83,7 @@ def test_metrics_agree_with_the_time_series(results_dir):
     def metric(name):
         sel = m[(m.variant == "bs") & (m.signal == "elastic") & (m.metric == name) & (m.direction == "x")]
         return float(sel.value.iloc[0])
+
     assert metric("max_abs") == pytest.approx(np.abs(bs.elastic_x_m).max())
     assert metric("max_abs_run") == pytest.approx(np.abs(bs_run.elastic_x_m).max())
     # elastic displacement really is p - FK_rigid(theta), and the error p - Xd
@@ -160,16 +162,24 @@ def test_rerun_is_atomic_and_keeps_what_the_user_had(short_study, tmp_path):
 
 def test_solver_failure_names_time_and_state():
     with pytest.raises(SolverFailure) as info:
-        integrate(lambda t, x: x**2, None, np.array([1.0, 0.0]), 2.0, method="Radau", rtol=1e-6, atol=1e-9,
-                  state_names=("blows_up", "calm"))
+        integrate(
+            lambda t, x: x**2,
+            None,
+            np.array([1.0, 0.0]),
+            2.0,
+            method="Radau",
+            rtol=1e-6,
+            atol=1e-9,
+            state_names=("blows_up", "calm"),
+        )
     assert 0.9 < info.value.t_fail_s < 1.0 + 1e-6  # x' = x^2 from 1 blows up at t = 1
     assert info.value.diverged[0] == "blows_up"
 
 
 def test_the_manifest_s_model_info_is_computed_once_per_plant_and_then_read_from_the_cache(tmp_path, monkeypatch):
-    from pm3rrr.study.output import write as results
     from pm3rrr.study.model.modelinfo import model_info
     from pm3rrr.study.model.parameters import PlantParameters
+    from pm3rrr.study.output import write as results
 
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path / "cache"))
     built = []

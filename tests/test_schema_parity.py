@@ -1,4 +1,5 @@
 """The JSON Schema of study files and the loader give the same verdict (issue 12, schema parity)."""
+
 import copy
 import json
 from pathlib import Path
@@ -101,8 +102,9 @@ def test_schema_declares_its_dialect_and_id():
 
 def test_shipped_schema_file_is_the_printed_schema():
     printed = runner.invoke(app, ["schema"]).output
-    assert json.loads(printed) == json.loads(SCHEMA_FILE.read_text()), \
+    assert json.loads(printed) == json.loads(SCHEMA_FILE.read_text()), (
         "configs/study.schema.json is stale: regenerate it with `pm3rrr schema > configs/study.schema.json`"
+    )
 
 
 @pytest.mark.parametrize("path", sorted(Path("configs").glob("*.yaml")))

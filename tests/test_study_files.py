@@ -1,4 +1,5 @@
 """Bad study files: a clear message naming file and field, exit code 2, nothing written."""
+
 import math
 
 import pytest

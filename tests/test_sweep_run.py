@@ -1,5 +1,6 @@
 """Sweeps on a dask LocalCluster of two worker processes: rows equal separate runs, resume,
 failures recorded, interruption keeps finished runs (short horizon: a 0.06 s move, no settling)."""
+
 import copy
 import os
 import subprocess
@@ -22,10 +23,16 @@ from pm3rrr.study.sweep.task import metric_column, metric_names
 pytestmark = [pytest.mark.slow, pytest.mark.dask]
 
 runner = CliRunner()
-SHORT = {"name": "grid", "trajectory": {"kind": "poly9", "duration_s": 0.06},
-         "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001}, "limits": {"max_wall_time_s": 60}}
-GRID = {"grid": {"plant.platform_mass_kg": [0.4, 0.6], "controllers[sp].gains.k_f": [50.0, 70.0]},
-        "variants": ["bs", "sp"]}
+SHORT = {
+    "name": "grid",
+    "trajectory": {"kind": "poly9", "duration_s": 0.06},
+    "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
+    "limits": {"max_wall_time_s": 60},
+}
+GRID = {
+    "grid": {"plant.platform_mass_kg": [0.4, 0.6], "controllers[sp].gains.k_f": [50.0, 70.0]},
+    "variants": ["bs", "sp"],
+}
 
 
 def _study_file(tmp_path, sweep, name="sweep.yaml"):
@@ -62,8 +69,20 @@ def test_grid_rows_equal_separate_runs_of_the_same_points(grid_sweep):
     for point in plan.points:
         point_file = tmp / f"point{point.index}.yaml"
         point_file.write_text(yaml.safe_dump(point.study.model_dump(mode="json")))
-        result = runner.invoke(app, ["run", str(point_file), "--out", str(tmp / f"run{point.index}"), "--no-report",
-                                     "--variant", "bs", "--variant", "sp"])
+        result = runner.invoke(
+            app,
+            [
+                "run",
+                str(point_file),
+                "--out",
+                str(tmp / f"run{point.index}"),
+                "--no-report",
+                "--variant",
+                "bs",
+                "--variant",
+                "sp",
+            ],
+        )
         assert result.exit_code == 0, result.output
         metrics = pd.read_parquet(tmp / f"run{point.index}" / "metrics.parquet")
         assert len(metrics) == 2 * len(metric_names())
@@ -86,8 +105,23 @@ def test_a_row_equals_a_separate_run_exactly_with_the_workers_blas_threads(grid_
     point_file = tmp / "exact.yaml"
     point_file.write_text(yaml.safe_dump(point.study.model_dump(mode="json")))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-c", "from pm3rrr.cli.main import app; app()", "run", str(point_file), "--out", str(tmp / "exact"),
-                    "--no-report", "--variant", "sp"], env=env, check=True, capture_output=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "from pm3rrr.cli.main import app; app()",
+            "run",
+            str(point_file),
+            "--out",
+            str(tmp / "exact"),
+            "--no-report",
+            "--variant",
+            "sp",
+        ],
+        env=env,
+        check=True,
+        capture_output=True,
+    )
     metrics = pd.read_parquet(tmp / "exact" / "metrics.parquet")
     row = current_table(outcome.out_dir).query("point == 3 and variant == 'sp'").iloc[0]
     for m in metrics.itertuples():
@@ -97,7 +131,10 @@ def test_a_row_equals_a_separate_run_exactly_with_the_workers_blas_threads(grid_
 def test_manifest_records_the_sweep_the_versions_and_the_cluster(grid_sweep):
     _, _, plan, outcome = grid_sweep
     manifest = read_manifest(outcome.out_dir)
-    assert manifest["sweep"]["grid"] == {"plant.platform_mass_kg": [0.4, 0.6], "controllers[sp].gains.k_f": [50.0, 70.0]}
+    assert manifest["sweep"]["grid"] == {
+        "plant.platform_mass_kg": [0.4, 0.6],
+        "controllers[sp].gains.k_f": [50.0, 70.0],
+    }
     assert manifest["cluster"]["workers"] == 2 and manifest["cluster"]["kind"] == "scheduler"
     assert "dask" in manifest["package_versions"] and "distributed" in manifest["package_versions"]
     assert len(manifest["planned"]) == 8 and not manifest["interrupted"]
@@ -124,10 +161,13 @@ def test_resume_skips_finished_runs_and_a_changed_sweep_reuses_its_old_runs(grid
 
 
 def test_a_failing_point_is_recorded_and_the_others_finish(tmp_path, scheduler):
-    sweep = {"grid": {"limits.max_solver_steps": [20, 100_000], "plant.platform_mass_kg": [0.5, 0.6]},
-             "variants": ["sp"]}
-    outcome = run_sweep(load_sweep(_study_file(tmp_path, sweep)), tmp_path / "out", scheduler=scheduler,
-                        timeseries=True)
+    sweep = {
+        "grid": {"limits.max_solver_steps": [20, 100_000], "plant.platform_mass_kg": [0.5, 0.6]},
+        "variants": ["sp"],
+    }
+    outcome = run_sweep(
+        load_sweep(_study_file(tmp_path, sweep)), tmp_path / "out", scheduler=scheduler, timeseries=True
+    )
     assert (outcome.ok, outcome.failed, outcome.error) == (2, 2, 0)
     table = current_table(tmp_path / "out").sort_values("point")
     failed = table[table.status == "failed"]
@@ -184,9 +224,17 @@ def test_unreachable_scheduler_and_a_folder_of_another_kind_are_refused(tmp_path
 
 
 def test_margin_sweep_brackets_the_criterion_and_resumes(tmp_path, scheduler):
-    sweep = {"margin": {"field": "trajectory.displacement[0]", "passes_at": 0.002, "fails_at": 0.03,
-                        "criterion": {"kind": "tracking_error", "threshold_m": 1e-3}, "scale": "linear",
-                        "tolerance": 0.05}, "variants": ["bs"]}
+    sweep = {
+        "margin": {
+            "field": "trajectory.displacement[0]",
+            "passes_at": 0.002,
+            "fails_at": 0.03,
+            "criterion": {"kind": "tracking_error", "threshold_m": 1e-3},
+            "scale": "linear",
+            "tolerance": 0.05,
+        },
+        "variants": ["bs"],
+    }
     plan = load_sweep(_study_file(tmp_path, sweep))
     outcome = run_margin(plan, tmp_path / "out", scheduler=scheduler)
     margins = pd.read_parquet(tmp_path / "out" / "margins.parquet")
@@ -224,8 +272,15 @@ def test_report_and_compare_read_a_sweep_folder(grid_sweep):
 
 
 def test_a_monte_carlo_sweep_reports_percentiles_and_claims(tmp_path, scheduler):
-    sweep = {"random": {"samples": 3, "seed": 5, "fields": {"plant.platform_mass_kg": {
-        "distribution": "uniform", "spread": 0.1}}}, "controller_model": "nominal", "variants": ["bs", "sp"]}
+    sweep = {
+        "random": {
+            "samples": 3,
+            "seed": 5,
+            "fields": {"plant.platform_mass_kg": {"distribution": "uniform", "spread": 0.1}},
+        },
+        "controller_model": "nominal",
+        "variants": ["bs", "sp"],
+    }
     plan = load_sweep(_study_file(tmp_path, sweep))
     outcome = run_sweep(plan, tmp_path / "out", scheduler=scheduler)
     assert outcome.ok == 6

@@ -1,4 +1,5 @@
 """The sweep section: parsing, expansion to points, draws, and its errors (no cluster needed)."""
+
 import copy
 from pathlib import Path
 
@@ -8,11 +9,14 @@ import pytest
 import yaml
 
 from pm3rrr.study.spec.study import StudyError, load_study, study_json_schema
-from pm3rrr.study.sweep.plan import load_sweep, point_values, run_key
 from pm3rrr.study.spec.sweepspec import PathProblem, SweepSpec, resolve, set_value
+from pm3rrr.study.sweep.plan import load_sweep, point_values, run_key
 
-SHORT = {"name": "s", "trajectory": {"kind": "poly9", "duration_s": 0.06},
-         "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001}}
+SHORT = {
+    "name": "s",
+    "trajectory": {"kind": "poly9", "duration_s": 0.06},
+    "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
+}
 VALIDATOR = jsonschema.Draft202012Validator(study_json_schema())
 
 
@@ -33,8 +37,12 @@ def _error(tmp_path, sweep, **extra) -> str:
 
 
 def test_grid_is_the_product_first_field_slowest(tmp_path):
-    plan = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.25, 1.0, 4]},
-                                                 "controllers[im].gains.k_f": [40, 60]}}))
+    plan = load_sweep(
+        _write(
+            tmp_path,
+            {"grid": {"plant.platform_mass_kg": {"linspace": [0.25, 1.0, 4]}, "controllers[im].gains.k_f": [40, 60]}},
+        )
+    )
     assert [p.values["plant.platform_mass_kg"] for p in plan.points] == [0.25, 0.25, 0.5, 0.5, 0.75, 0.75, 1.0, 1.0]
     assert [p.values["controllers[im].gains.k_f"] for p in plan.points] == [40.0, 60.0] * 4
     last = plan.points[-1].study
@@ -49,8 +57,12 @@ def test_logspace_takes_the_values_as_endpoints(tmp_path):
 
 
 def test_list_entries_and_model_mismatch_paths(tmp_path):
-    plan = load_sweep(_write(tmp_path, {"grid": {"trajectory.displacement[0]": [0.02],
-                                                 "controllers[im].model_mismatch.platform_mass_kg": [0.6]}}))
+    plan = load_sweep(
+        _write(
+            tmp_path,
+            {"grid": {"trajectory.displacement[0]": [0.02], "controllers[im].model_mismatch.platform_mass_kg": [0.6]}},
+        )
+    )
     study = plan.points[0].study
     assert study.trajectory.displacement == (0.02, 0.0, 0.0)
     assert study.controller("im").model_mismatch.given() == {"platform_mass_kg": 0.6}
@@ -62,8 +74,19 @@ def test_list_entries_and_model_mismatch_paths(tmp_path):
 
 
 def test_controller_model_nominal_keeps_the_controllers_model(tmp_path):
-    plan = load_sweep(_write(tmp_path, {"random": {"samples": 3, "seed": 4, "fields": {
-        "plant.platform_mass_kg": {"distribution": "uniform", "spread": 0.1}}}, "controller_model": "nominal"}))
+    plan = load_sweep(
+        _write(
+            tmp_path,
+            {
+                "random": {
+                    "samples": 3,
+                    "seed": 4,
+                    "fields": {"plant.platform_mass_kg": {"distribution": "uniform", "spread": 0.1}},
+                },
+                "controller_model": "nominal",
+            },
+        )
+    )
     for point in plan.points:
         mass = point.values["plant.platform_mass_kg"]
         assert 0.45 <= mass <= 0.55 and point.study.plant.platform_mass_kg == mass
@@ -74,11 +97,12 @@ def test_controller_model_nominal_keeps_the_controllers_model(tmp_path):
 
 def test_draws_follow_their_distributions_and_do_not_depend_on_the_count():
     base = load_study("configs/paper.yaml").model_dump(mode="json")
-    fields = {"plant.platform_mass_kg": {"distribution": "normal", "spread": 0.1},
-              "plant.platform_inertia_kg_m2": {"distribution": "lognormal", "spread": 0.2},
-              "trajectory.duration_s": {"distribution": "uniform", "spread": 0.01, "relative": False},
-              "controllers[im].gains.k_f": {"distribution": "normal", "spread": 5.0, "relative": False,
-                                            "center": 80.0}}
+    fields = {
+        "plant.platform_mass_kg": {"distribution": "normal", "spread": 0.1},
+        "plant.platform_inertia_kg_m2": {"distribution": "lognormal", "spread": 0.2},
+        "trajectory.duration_s": {"distribution": "uniform", "spread": 0.01, "relative": False},
+        "controllers[im].gains.k_f": {"distribution": "normal", "spread": 5.0, "relative": False, "center": 80.0},
+    }
     many = point_values(SweepSpec.model_validate({"random": {"samples": 4000, "seed": 3, "fields": fields}}), base)
     few = point_values(SweepSpec.model_validate({"random": {"samples": 10, "seed": 3, "fields": fields}}), base)
     assert many[:10] == few  # draw i depends on the seed and i only
@@ -126,47 +150,118 @@ def test_sweep_section_does_not_change_the_study_hash(tmp_path):
     assert "sweep" not in with_sweep.model_dump()
 
 
-@pytest.mark.parametrize("sweep, expected", [
-    ({"grid": {"plant.platfrom_mass_kg": [0.4]}}, ["sweep.grid.plant.platfrom_mass_kg", "not a field",
-                                                   "platform_mass_kg"]),
-    ({"grid": {"controllers[pid].gains.k_f": [1.0]}}, ["no entry named 'pid'", "known: bs, sp, im"]),
-    ({"grid": {"controllers[im].switching": [1.0]}}, ["is str, not a number"]),
-    ({"grid": {"trajectory.displacement[3]": [0.01]}}, ["out of range"]),
-    ({"grid": {"plant.platform_mass_kg.value": [0.4]}}, ["not a field"]),
-    ({"grid": {"plant..x": [0.4]}}, ["is not a name"]),
-    ({"grid": {"controllers[bs].gains.k_f": [40.0]}}, ["gains.k_f is not a field"]),
-    ({"grid": {"plant.platform_mass_kg": {"linspace": [-0.5, 0.5, 3]}}},
-     ["sweep point 0 (plant.platform_mass_kg = -0.5)", "plant.platform_mass_kg", "positive",
-      "change the range of sweep.grid.plant.platform_mass_kg"]),
-    ({"grid": {"trajectory.duration_s": [0.0505]}}, ["sweep point 0", "does not divide"]),
-    ({"grid": {"plant.stiffness_scale": {"logspace": [0.0, 4.0, 3]}}}, ["logspace needs positive"]),
-    ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 0]}}}, ["num = 0 values"]),
-    ({"grid": {"plant.stiffness_scale": []}}, ["0 values"]),
-    ({"grid": {"plant.passive_length_m": [0.05]}}, ["sweep point 0 (plant.passive_length_m = 0.05)", "trajectory:",
-                                                    "out of reach"]),
-    ({"grid": {"trajectory.displacement[0]": [0.3]}}, ["sweep point 0", "trajectory:"]),
-    ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 1001]}}}, ["num = 1001 values", "between 1 and 1000"]),
-    ({"grid": {"plant.stiffness_scale": [1.0]}, "random": {"samples": 2, "fields": {
-        "plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}}}}, ["gives grid, random"]),
-    ({"variants": ["bs"]}, ["gives none of grid, random, margin"]),
-    ({"grid": {"plant.stiffness_scale": [1.0]}, "variants": ["pid"]}, ["sweep.variants", "'pid'"]),
-    ({"grid": {"plant.stiffness_scale": {"linspace": [1, 2, 1000]}, "plant.platform_mass_kg": [0.4, 0.45, 0.5, 0.55]}},
-     ["12000 runs", "sweep.max_runs = 10000"]),
-    ({"random": {"samples": 0, "fields": {"plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}}}},
-     ["sweep.random.samples"]),
-    ({"random": {"samples": 2, "fields": {"plant.stiffness_scale": {"distribution": "cauchy", "spread": 0.1}}}},
-     ["distribution", "allowed values"]),
-    ({"grid": {"controllers[im].gains.k_f": [50.0]}, "controller_model": "nominal"}, ["no plant field is swept"]),
-    ({"margin": {"field": "plant.stiffness_scale", "passes_at": 1.0, "fails_at": 1.0,
-                 "criterion": {"kind": "solver_fails"}}}, ["equals passes_at"]),
-    ({"margin": {"field": "plant.stiffness_scale", "passes_at": 1.0, "fails_at": -1.0,
-                 "criterion": {"kind": "solver_fails"}}}, ["log-scale search needs positive ends"]),
-    ({"margin": {"field": "plant.stiffness_scale", "passes_at": 1.0, "fails_at": 0.1,
-                 "criterion": {"kind": "tracking_error"}}}, ["needs a threshold", "threshold_m"]),
-    ({"margin": {"field": "plant.stiffnes_scale", "passes_at": 1.0, "fails_at": 0.1,
-                 "criterion": {"kind": "solver_fails"}}}, ["sweep.margin.field", "not a field"]),
-    ({"grid": {"plant.stiffness_scale": [1.0]}, "max_run": 3}, ["sweep.max_run", "remove the key"]),
-])
+@pytest.mark.parametrize(
+    "sweep, expected",
+    [
+        (
+            {"grid": {"plant.platfrom_mass_kg": [0.4]}},
+            ["sweep.grid.plant.platfrom_mass_kg", "not a field", "platform_mass_kg"],
+        ),
+        ({"grid": {"controllers[pid].gains.k_f": [1.0]}}, ["no entry named 'pid'", "known: bs, sp, im"]),
+        ({"grid": {"controllers[im].switching": [1.0]}}, ["is str, not a number"]),
+        ({"grid": {"trajectory.displacement[3]": [0.01]}}, ["out of range"]),
+        ({"grid": {"plant.platform_mass_kg.value": [0.4]}}, ["not a field"]),
+        ({"grid": {"plant..x": [0.4]}}, ["is not a name"]),
+        ({"grid": {"controllers[bs].gains.k_f": [40.0]}}, ["gains.k_f is not a field"]),
+        (
+            {"grid": {"plant.platform_mass_kg": {"linspace": [-0.5, 0.5, 3]}}},
+            [
+                "sweep point 0 (plant.platform_mass_kg = -0.5)",
+                "plant.platform_mass_kg",
+                "positive",
+                "change the range of sweep.grid.plant.platform_mass_kg",
+            ],
+        ),
+        ({"grid": {"trajectory.duration_s": [0.0505]}}, ["sweep point 0", "does not divide"]),
+        ({"grid": {"plant.stiffness_scale": {"logspace": [0.0, 4.0, 3]}}}, ["logspace needs positive"]),
+        ({"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 0]}}}, ["num = 0 values"]),
+        ({"grid": {"plant.stiffness_scale": []}}, ["0 values"]),
+        (
+            {"grid": {"plant.passive_length_m": [0.05]}},
+            ["sweep point 0 (plant.passive_length_m = 0.05)", "trajectory:", "out of reach"],
+        ),
+        ({"grid": {"trajectory.displacement[0]": [0.3]}}, ["sweep point 0", "trajectory:"]),
+        (
+            {"grid": {"plant.stiffness_scale": {"linspace": [1.0, 4.0, 1001]}}},
+            ["num = 1001 values", "between 1 and 1000"],
+        ),
+        (
+            {
+                "grid": {"plant.stiffness_scale": [1.0]},
+                "random": {
+                    "samples": 2,
+                    "fields": {"plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}},
+                },
+            },
+            ["gives grid, random"],
+        ),
+        ({"variants": ["bs"]}, ["gives none of grid, random, margin"]),
+        ({"grid": {"plant.stiffness_scale": [1.0]}, "variants": ["pid"]}, ["sweep.variants", "'pid'"]),
+        (
+            {
+                "grid": {
+                    "plant.stiffness_scale": {"linspace": [1, 2, 1000]},
+                    "plant.platform_mass_kg": [0.4, 0.45, 0.5, 0.55],
+                }
+            },
+            ["12000 runs", "sweep.max_runs = 10000"],
+        ),
+        (
+            {"random": {"samples": 0, "fields": {"plant.stiffness_scale": {"distribution": "normal", "spread": 0.1}}}},
+            ["sweep.random.samples"],
+        ),
+        (
+            {"random": {"samples": 2, "fields": {"plant.stiffness_scale": {"distribution": "cauchy", "spread": 0.1}}}},
+            ["distribution", "allowed values"],
+        ),
+        ({"grid": {"controllers[im].gains.k_f": [50.0]}, "controller_model": "nominal"}, ["no plant field is swept"]),
+        (
+            {
+                "margin": {
+                    "field": "plant.stiffness_scale",
+                    "passes_at": 1.0,
+                    "fails_at": 1.0,
+                    "criterion": {"kind": "solver_fails"},
+                }
+            },
+            ["equals passes_at"],
+        ),
+        (
+            {
+                "margin": {
+                    "field": "plant.stiffness_scale",
+                    "passes_at": 1.0,
+                    "fails_at": -1.0,
+                    "criterion": {"kind": "solver_fails"},
+                }
+            },
+            ["log-scale search needs positive ends"],
+        ),
+        (
+            {
+                "margin": {
+                    "field": "plant.stiffness_scale",
+                    "passes_at": 1.0,
+                    "fails_at": 0.1,
+                    "criterion": {"kind": "tracking_error"},
+                }
+            },
+            ["needs a threshold", "threshold_m"],
+        ),
+        (
+            {
+                "margin": {
+                    "field": "plant.stiffnes_scale",
+                    "passes_at": 1.0,
+                    "fails_at": 0.1,
+                    "criterion": {"kind": "solver_fails"},
+                }
+            },
+            ["sweep.margin.field", "not a field"],
+        ),
+        ({"grid": {"plant.stiffness_scale": [1.0]}, "max_run": 3}, ["sweep.max_run", "remove the key"]),
+    ],
+)
 def test_sweep_errors_name_the_field_and_the_fix(tmp_path, sweep, expected):
     sweep = {k: v for k, v in sweep.items() if v is not None}
     message = _error(tmp_path, sweep)
@@ -175,8 +270,9 @@ def test_sweep_errors_name_the_field_and_the_fix(tmp_path, sweep, expected):
 
 
 def test_max_runs_can_be_raised(tmp_path):
-    plan = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4, 0.5]}, "variants": ["bs"],
-                                        "max_runs": 2}))
+    plan = load_sweep(
+        _write(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4, 0.5]}, "variants": ["bs"], "max_runs": 2})
+    )
     assert len(plan.runs()) == 2
     message = _error(tmp_path, {"grid": {"plant.platform_mass_kg": [0.4, 0.5]}, "variants": ["bs"], "max_runs": 1})
     assert "2 runs" in message and "raise sweep.max_runs" in message
@@ -190,20 +286,53 @@ def test_path_grammar_errors():
 
 
 SCHEMA_CASES = {
-    "grid": ({"grid": {"plant.platform_mass_kg": {"linspace": [0.25, 1.0, 4]}, "controllers[im].gains.k_f": [1.0]}},
-             True),
-    "random": ({"random": {"samples": 5, "seed": 1, "fields": {"plant.platform_mass_kg": {
-        "distribution": "lognormal", "spread": 0.1}}}, "controller_model": "nominal"}, True),
-    "margin": ({"margin": {"field": "plant.stiffness_scale", "passes_at": 1.0, "fails_at": 0.1,
-                           "criterion": {"kind": "elastic_growth", "growth_factor": 2.0}}}, True),
+    "grid": (
+        {"grid": {"plant.platform_mass_kg": {"linspace": [0.25, 1.0, 4]}, "controllers[im].gains.k_f": [1.0]}},
+        True,
+    ),
+    "random": (
+        {
+            "random": {
+                "samples": 5,
+                "seed": 1,
+                "fields": {"plant.platform_mass_kg": {"distribution": "lognormal", "spread": 0.1}},
+            },
+            "controller_model": "nominal",
+        },
+        True,
+    ),
+    "margin": (
+        {
+            "margin": {
+                "field": "plant.stiffness_scale",
+                "passes_at": 1.0,
+                "fails_at": 0.1,
+                "criterion": {"kind": "elastic_growth", "growth_factor": 2.0},
+            }
+        },
+        True,
+    ),
     "unknown sweep key": ({"grid": {"plant.platform_mass_kg": [0.5]}, "seed": 3}, False),
-    "unknown distribution": ({"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {
-        "distribution": "cauchy", "spread": 0.1}}}}, False),
-    "negative spread": ({"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {
-        "distribution": "normal", "spread": -0.1}}}}, False),
+    "unknown distribution": (
+        {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {"distribution": "cauchy", "spread": 0.1}}}},
+        False,
+    ),
+    "negative spread": (
+        {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {"distribution": "normal", "spread": -0.1}}}},
+        False,
+    ),
     "grid value not a number": ({"grid": {"plant.platform_mass_kg": ["heavy"]}}, False),
-    "unknown criterion": ({"margin": {"field": "plant.stiffness_scale", "passes_at": 1.0, "fails_at": 0.1,
-                                      "criterion": {"kind": "looks_fine"}}}, False),
+    "unknown criterion": (
+        {
+            "margin": {
+                "field": "plant.stiffness_scale",
+                "passes_at": 1.0,
+                "fails_at": 0.1,
+                "criterion": {"kind": "looks_fine"},
+            }
+        },
+        False,
+    ),
 }
 
 
@@ -245,33 +374,47 @@ def test_sweep_sections_that_would_mislead_are_refused(tmp_path):
     assert "sweep.variants: 'bs' given more than once" in message and "Fix: name each variant once" in message
     message = _load_error(tmp_path, {"grid": {}})
     assert "sweep.grid: names no field" in message and "Fix: give at least one field path" in message
-    message = _load_error(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 1000]},
-                                              "plant.stiffness_scale": {"linspace": [0.5, 2.0, 1000]},
-                                              "controllers[im].gains.k_f": {"linspace": [40, 80, 10]}},
-                                     "max_runs": 10**8})
+    message = _load_error(
+        tmp_path,
+        {
+            "grid": {
+                "plant.platform_mass_kg": {"linspace": [0.3, 0.8, 1000]},
+                "plant.stiffness_scale": {"linspace": [0.5, 2.0, 1000]},
+                "controllers[im].gains.k_f": {"linspace": [40, 80, 10]},
+            },
+            "max_runs": 10**8,
+        },
+    )
     assert "100000000 is above the ceiling of 100000 runs" in message and "Fix: split the sweep" in message
 
 
 @pytest.mark.parametrize("spread, relative", [(800.0, True), (1.5, True), (2.0, False)])
 def test_a_lognormal_spread_that_draws_absurd_values_is_refused(tmp_path, spread, relative):
-    sweep = {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {
-        "distribution": "lognormal", "spread": spread, "relative": relative}}}}
+    sweep = {
+        "random": {
+            "samples": 5,
+            "fields": {"plant.platform_mass_kg": {"distribution": "lognormal", "spread": spread, "relative": relative}},
+        }
+    }
     message = _load_error(tmp_path, sweep)
     assert "sweep.random.fields.plant.platform_mass_kg: a lognormal spread of" in message
     assert "Fix: use a spread of at most 1" in message
 
 
 def test_a_lognormal_within_the_bound_is_planned(tmp_path):
-    sweep = {"random": {"samples": 5, "fields": {"plant.platform_mass_kg": {"distribution": "lognormal",
-                                                                          "spread": 1.0}}}}
+    sweep = {
+        "random": {"samples": 5, "fields": {"plant.platform_mass_kg": {"distribution": "lognormal", "spread": 1.0}}}
+    }
     masses = [p.values["plant.platform_mass_kg"] for p in load_sweep(_write(tmp_path, sweep)).points]
     assert len(masses) == 5 and all(0.5 / 60 < m < 0.5 * 60 for m in masses)
 
 
 def test_planning_reports_progress(tmp_path):
     seen = []
-    plan = load_sweep(_write(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 450]}},
-                                        "variants": ["bs"]}), lambda done, total: seen.append((done, total)))
+    plan = load_sweep(
+        _write(tmp_path, {"grid": {"plant.platform_mass_kg": {"linspace": [0.3, 0.8, 450]}}, "variants": ["bs"]}),
+        lambda done, total: seen.append((done, total)),
+    )
     assert len(plan.points) == 450 and seen == [(200, 450), (400, 450), (450, 450)]
 
 

@@ -5,6 +5,7 @@ answering garbage, ucx://) fails within the connect timeout with a message namin
 the fix, and leaves nothing in the sweep folder; a local cluster that fails to start is a message
 with exit code 1; Ctrl-C or SIGTERM while it starts exits 130 with the manifest written and no
 traceback (of this process or of its workers)."""
+
 import copy
 import http.server
 import json
@@ -26,9 +27,12 @@ from pm3rrr.study.sweep import runner as sweeprun
 from pm3rrr.study.sweep.plan import load_sweep
 from pm3rrr.study.sweep.runner import SweepError, probe_scheduler, run_sweep, scheduler_location
 
-SHORT = {"name": "sched", "trajectory": {"kind": "poly9", "duration_s": 0.06},
-         "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
-         "sweep": {"grid": {"plant.platform_mass_kg": [0.4, 0.6]}, "variants": ["bs"]}}
+SHORT = {
+    "name": "sched",
+    "trajectory": {"kind": "poly9", "duration_s": 0.06},
+    "simulation": {"t_stop_s": 0.06, "output_step_s": 0.001},
+    "sweep": {"grid": {"plant.platform_mass_kg": [0.4, 0.6]}, "variants": ["bs"]},
+}
 
 
 @pytest.fixture
@@ -92,12 +96,15 @@ def test_a_service_answering_garbage_is_refused_without_allocating_what_it_annou
         probe_scheduler(garbage_server, timeout_s=2.0)
 
 
-@pytest.mark.parametrize("address, problem", [
-    ("ucx://127.0.0.1:8786", "the scheme ucx:// is not supported"),
-    ("inproc://x", "the scheme inproc:// is not supported"),
-    ("tcp://127.0.0.1", "not an address of the form tcp://HOST:PORT"),
-    ("tcp://127.0.0.1:99999", "not an address of the form tcp://HOST:PORT"),
-])
+@pytest.mark.parametrize(
+    "address, problem",
+    [
+        ("ucx://127.0.0.1:8786", "the scheme ucx:// is not supported"),
+        ("inproc://x", "the scheme inproc:// is not supported"),
+        ("tcp://127.0.0.1", "not an address of the form tcp://HOST:PORT"),
+        ("tcp://127.0.0.1:99999", "not an address of the form tcp://HOST:PORT"),
+    ],
+)
 def test_other_schemes_and_malformed_addresses_are_refused_at_once(address, problem):
     with pytest.raises(SweepError, match=problem):
         scheduler_location(address)
@@ -114,8 +121,9 @@ def test_nothing_listening_is_refused():
 
 
 @pytest.mark.parametrize("which", ["http", "garbage", "ucx"])
-def test_sweep_command_fails_fast_with_exit_2_and_writes_nothing(which, study_file, tmp_path, http_server,
-                                                                   garbage_server, monkeypatch):
+def test_sweep_command_fails_fast_with_exit_2_and_writes_nothing(
+    which, study_file, tmp_path, http_server, garbage_server, monkeypatch
+):
     monkeypatch.setattr(sweeprun, "CONNECT_TIMEOUT_S", 1.0)
     address = {"http": http_server, "garbage": garbage_server, "ucx": "ucx://127.0.0.1:8786"}[which]
     out = tmp_path / "out"
@@ -142,11 +150,14 @@ def test_a_local_cluster_that_fails_to_start_is_a_message_with_exit_1(study_file
         raise RuntimeError("Nanny failed to start.")  # what killing a worker while it starts gives
 
     monkeypatch.setattr(dask.distributed, "LocalCluster", nanny_fails)
-    result = CliRunner().invoke(app, ["sweep", str(study_file), "--out", str(tmp_path / "out"), "--no-compile",
-                                      "--workers", "1"])
+    result = CliRunner().invoke(
+        app, ["sweep", str(study_file), "--out", str(tmp_path / "out"), "--no-compile", "--workers", "1"]
+    )
     assert result.exit_code == 1, result.output
     message = " ".join(result.output.split())
-    assert "the local dask cluster of 1 worker processes did not start (RuntimeError: Nanny failed to start.)" in message
+    assert (
+        "the local dask cluster of 1 worker processes did not start (RuntimeError: Nanny failed to start.)" in message
+    )
     assert "internal error" not in message and "Fix: run the same command again" in message
     assert not (tmp_path / "out").exists()
 
@@ -154,9 +165,22 @@ def test_a_local_cluster_that_fails_to_start_is_a_message_with_exit_1(study_file
 def _sweep_process(study_file: Path, out: Path) -> subprocess.Popen:
     """`pm3rrr sweep` in a session of its own (so a signal can go to its whole process group, as
     Ctrl-C at a terminal does), with SIGINT at its default (a background job may inherit SIG_IGN)."""
-    return subprocess.Popen([str(Path(sys.executable).with_name("pm3rrr")), "sweep", str(study_file), "--out", str(out),
-                             "--no-compile", "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            start_new_session=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    return subprocess.Popen(
+        [
+            str(Path(sys.executable).with_name("pm3rrr")),
+            "sweep",
+            str(study_file),
+            "--out",
+            str(out),
+            "--no-compile",
+            "--workers",
+            "2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
 
 
 def _workers(pid: int) -> list[str]:

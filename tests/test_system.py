@@ -1,47 +1,70 @@
 """The system layer: wiring by port name, the chain-rule Jacobian, the cache, compiled systems."""
+
 import json
 
 import casadi as ca
 import numpy as np
 import pytest
-
-from pm3rrr.study.systems import cache
-from pm3rrr.study.systems import compiler
-from pm3rrr.study.systems.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
-
 from helpers import central_difference
+
+from pm3rrr.study.systems import cache, compiler
+from pm3rrr.study.systems.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
 
 
 def _mass_spring(name, k):
     """x = (position, velocity); input force; outputs position (no feedthrough)."""
+
     def build():
         t, x, u, p, d = ca.SX.sym("t"), ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("p", 1), ca.SX.sym("d", 0)
-        return make_system_functions(name, (t, x, u, p, d), ca.vertcat(x[1], -p[0] * x[0] + u[0]), x[0:1],
-                                     feedthrough=False)
-    return System(name, (Signal("pos", "m"), Signal("vel", "m/s")), (vector_port("force", "N", "force", 1),),
-                  (vector_port("position", "m", "position", 1),), (Signal("k", "N/m"),), {"k": k}, build,
-                  feedthrough=False)
+        return make_system_functions(
+            name, (t, x, u, p, d), ca.vertcat(x[1], -p[0] * x[0] + u[0]), x[0:1], feedthrough=False
+        )
+
+    return System(
+        name,
+        (Signal("pos", "m"), Signal("vel", "m/s")),
+        (vector_port("force", "N", "force", 1),),
+        (vector_port("position", "m", "position", 1),),
+        (Signal("k", "N/m"),),
+        {"k": k},
+        build,
+        feedthrough=False,
+    )
 
 
 def _nonlinear_controller():
     """u = -tanh(3 y) - x_c^2, x_c' = y - x_c (feedthrough)."""
+
     def build():
         t, x, u, p, d = ca.SX.sym("t"), ca.SX.sym("x", 1), ca.SX.sym("u", 1), ca.SX.sym("p", 0), ca.SX.sym("d", 0)
         return make_system_functions("ctrl", (t, x, u, p, d), u - x, -ca.tanh(3 * u) - x**2)
-    return System("ctrl", (Signal("integral"),), (vector_port("measured", "m", "y", 1),),
-                  (vector_port("force", "N", "u", 1),), (), {"ctrl": 1}, build)
+
+    return System(
+        "ctrl",
+        (Signal("integral"),),
+        (vector_port("measured", "m", "y", 1),),
+        (vector_port("force", "N", "u", 1),),
+        (),
+        {"ctrl": 1},
+        build,
+    )
 
 
 def _loop():
-    return connect("toy", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
-                   {"controller.measured": "plant.position", "plant.force": "controller.force"})
+    return connect(
+        "toy",
+        {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+        {"controller.measured": "plant.position", "plant.force": "controller.force"},
+    )
 
 
 def test_connect_wires_by_name_and_its_chain_rule_jacobian_equals_finite_differences():
     loop = _loop()
     dyn, jac = loop.functions["dynamics"], loop.functions["state_jacobian"]
-    np.testing.assert_array_equal(np.array(loop.functions["derivative"](0.0, [0.3, -0.2, 0.1], [], [2.0], [])),
-                                  np.array(dyn(0.0, [0.3, -0.2, 0.1], [], [2.0], [])[0]))
+    np.testing.assert_array_equal(
+        np.array(loop.functions["derivative"](0.0, [0.3, -0.2, 0.1], [], [2.0], [])),
+        np.array(dyn(0.0, [0.3, -0.2, 0.1], [], [2.0], [])[0]),
+    )
     x, p = np.array([0.3, -0.2, 0.1]), np.array([2.0])
     xdot = np.array(dyn(0.0, x, np.zeros(0), p, [])[0]).ravel()
     force = -np.tanh(3 * 0.3) - 0.1**2
@@ -55,8 +78,11 @@ def test_connect_wires_by_name_and_its_chain_rule_jacobian_equals_finite_differe
 
 def test_unknown_ports_and_algebraic_loops_are_refused():
     with pytest.raises(KeyError, match="no input port 'speed'"):
-        connect("bad", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
-                {"controller.speed": "plant.position"})
+        connect(
+            "bad",
+            {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+            {"controller.speed": "plant.position"},
+        )
     a, b = _nonlinear_controller(), _nonlinear_controller()
     with pytest.raises(ValueError, match="algebraic loop"):
         connect("loop", {"a": a, "b": b}, {"a.measured": "b.force", "b.measured": "a.force"})
@@ -82,8 +108,9 @@ def test_cached_parts_are_reused_and_corrupt_entries_rebuilt(tmp_path, monkeypat
     again = cache.cached_parts("toy", {"k": 1}, build)
     assert len(builds) == 1  # the second call loaded the entry
     x, p = np.array([0.3, -0.2]), np.array([2.0])
-    np.testing.assert_array_equal(np.array(again["dynamics"](0, x, [0.5], p, [])[0]),
-                                  np.array(first["dynamics"](0, x, [0.5], p, [])[0]))
+    np.testing.assert_array_equal(
+        np.array(again["dynamics"](0, x, [0.5], p, [])[0]), np.array(first["dynamics"](0, x, [0.5], p, [])[0])
+    )
     (entry,) = [d for d in tmp_path.iterdir() if d.name.startswith("toy-")]
     assert set(json.loads((entry / "manifest.json").read_text())["files"]) == {"dynamics.casadi", "outputs.casadi"}
     blob = entry / "dynamics.casadi"
@@ -113,9 +140,13 @@ def test_compiled_dynamics_equal_the_interpreted_ones(tmp_path, monkeypatch):
     rng = np.random.default_rng(5)
     for _ in range(5):
         z = rng.uniform(-1, 1, 3)
-        np.testing.assert_array_equal(np.array(loaded.functions["derivative"](0.0, z, [], p, [])),
-                                      np.array(loop.functions["dynamics"](0.0, z, [], p, [])[0]))
-        for got, want in zip(loaded.functions["dynamics"](0.0, z, [], p, []), loop.functions["dynamics"](0.0, z, [], p, [])):
+        np.testing.assert_array_equal(
+            np.array(loaded.functions["derivative"](0.0, z, [], p, [])),
+            np.array(loop.functions["dynamics"](0.0, z, [], p, [])[0]),
+        )
+        for got, want in zip(
+            loaded.functions["dynamics"](0.0, z, [], p, []), loop.functions["dynamics"](0.0, z, [], p, [])
+        ):
             np.testing.assert_array_equal(np.array(got), np.array(want))
     assert compiler.compile_system(_loop(), p, x).already
 
@@ -132,8 +163,11 @@ def test_compile_command_checks_its_variants_before_work():
 
 def _other_loop():
     """Like :func:`_loop` but another system (its own name, so its own cache entry)."""
-    return connect("toy_other", {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
-                   {"controller.measured": "plant.position", "plant.force": "controller.force"})
+    return connect(
+        "toy_other",
+        {"plant": _mass_spring("plant", 1), "controller": _nonlinear_controller()},
+        {"controller.measured": "plant.position", "plant.force": "controller.force"},
+    )
 
 
 def _replace(path, data: bytes):

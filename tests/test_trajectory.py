@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
+from helpers import central_difference
 
 from pm3rrr.study.model.trajectory import Trajectory, poly9_blend
-
-from helpers import central_difference
 
 
 def test_poly9_is_rest_to_rest():
@@ -26,7 +25,7 @@ def test_derivatives_match_finite_differences():
     for t in (0.007, 0.021, 0.043):
         d = traj.evaluate([t])[0]
         for k in range(4):
-            fd = central_difference(lambda s: traj.evaluate(s)[0, k], np.array([t]), h=1e-6).ravel()
+            fd = central_difference(lambda s, k=k: traj.evaluate(s)[0, k], np.array([t]), h=1e-6).ravel()
             np.testing.assert_allclose(d[k + 1], fd, rtol=1e-5, atol=1e-6 * np.abs(d[k + 1]).max())
 
 

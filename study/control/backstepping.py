@@ -4,6 +4,7 @@ tau0 = (J_ptheta')^-1 [(f1)0 + (M11)0 (Xd'' - (c1 + c2) e1' - (c1 c2 + 1) e1)], 
 
 On the rigid model this gives e1'' + (c1 + c2) e1' + (c1 c2 + 1) e1 = 0.
 """
+
 from __future__ import annotations
 
 import casadi as ca

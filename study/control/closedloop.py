@@ -10,14 +10,22 @@ torque disturbance (the loop's one input, zero in the paper's system); the track
 e = p - X_d.  The Jacobian is the chain rule over the parts' Jacobians
 (:func:`~pm3rrr.study.systems.system.connect`).
 """
+
 from __future__ import annotations
 
 import casadi as ca
 
 from pm3rrr.study.model.plant import PLANT_OUTPUTS, plant_system
 from pm3rrr.study.spec.study import ControllerSpec, Study
-from pm3rrr.study.systems.system import (BoundSystem, Port, System, connect_bound, make_system_functions, pose_port,
-                                          vector_port)
+from pm3rrr.study.systems.system import (
+    BoundSystem,
+    Port,
+    System,
+    connect_bound,
+    make_system_functions,
+    pose_port,
+    vector_port,
+)
 
 from .controller import CONTROLLER_OUTPUTS, controller_system
 from .variants import ControllerStructure
@@ -36,14 +44,20 @@ LOOP_WIRES = {
 }
 
 
-ACTUATOR_INPUTS = (vector_port("command", "N.m", "torque command of motor {i}"),
-                   vector_port("disturbance", "N.m", "torque disturbance added at motor {i} (0 = the paper's system)"))
+ACTUATOR_INPUTS = (
+    vector_port("command", "N.m", "torque command of motor {i}"),
+    vector_port("disturbance", "N.m", "torque disturbance added at motor {i} (0 = the paper's system)"),
+)
 ACTUATOR_OUTPUTS = (vector_port("tau", "N.m", "applied joint torque of motor {i}"),)
 TRACKING_INPUTS = (pose_port("pose", "platform pose p"), pose_port("reference", "desired pose X_d"))
 TRACKING_OUTPUTS = (pose_port("error", "tracking error p - X_d"),)
 #: each part's output ports (what the loop's outputs are made of, whatever the plant's structure)
-PART_OUTPUTS = {"plant": PLANT_OUTPUTS, "controller": CONTROLLER_OUTPUTS, "actuator": ACTUATOR_OUTPUTS,
-                "tracking": TRACKING_OUTPUTS}
+PART_OUTPUTS = {
+    "plant": PLANT_OUTPUTS,
+    "controller": CONTROLLER_OUTPUTS,
+    "actuator": ACTUATOR_OUTPUTS,
+    "tracking": TRACKING_OUTPUTS,
+}
 
 
 def loop_output_ports() -> dict[str, Port]:
@@ -54,14 +68,16 @@ def loop_output_ports() -> dict[str, Port]:
 
 def _static(name: str, inputs, outputs, law) -> System:
     """A system without states or parameters whose outputs are ``law(*inputs)``."""
+
     def build():
         t, x, p, d = ca.SX.sym("t"), ca.SX.sym("x", 0), ca.SX.sym("p", 0), ca.SX.sym("d", 0)
         u = ca.SX.sym("u", sum(port.size for port in inputs))
         pieces, k = [], 0
         for port in inputs:
-            pieces.append(u[k:k + port.size])
+            pieces.append(u[k : k + port.size])
             k += port.size
         return make_system_functions(name, (t, x, u, p, d), ca.SX(0, 1), law(*pieces))
+
     return System(name, (), tuple(inputs), tuple(outputs), (), {"static": name}, build)
 
 
@@ -79,7 +95,10 @@ def tracking_system() -> BoundSystem:
 
 def closed_loop_system(study: Study, spec: ControllerSpec) -> BoundSystem:
     """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start."""
-    parts = {"plant": plant_system(study.plant, study.trajectory.build().start),
-             "controller": controller_system(study, spec), "actuator": actuator_system(),
-             "tracking": tracking_system()}
+    parts = {
+        "plant": plant_system(study.plant, study.trajectory.build().start),
+        "controller": controller_system(study, spec),
+        "actuator": actuator_system(),
+        "tracking": tracking_system(),
+    }
     return connect_bound(f"loop_{ControllerStructure.of(spec).name}", parts, LOOP_WIRES)

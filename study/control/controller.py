@@ -14,6 +14,7 @@ once and serves every run that differs only in numbers (the engine, sweeps and F
 engine's function is an MX graph over the SX parts of :mod:`.parts`; the FMUs' is the same law
 inlined into one SX function (its ``build_flat``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -24,8 +25,15 @@ import numpy as np
 from pm3rrr.study.model.parameters import DerivedPlant
 from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.symbolic import solve
-from pm3rrr.study.systems.system import (BoundSystem, InitialRule, Signal, System, make_system_functions, pose_port,
-                                          vector_port)
+from pm3rrr.study.systems.system import (
+    BoundSystem,
+    InitialRule,
+    Signal,
+    System,
+    make_system_functions,
+    pose_port,
+    vector_port,
+)
 
 from .observer import observer_derivative
 from .parameters import GAIN_NAMES, controller_parameter_values, controller_parameters, model_vector, named
@@ -35,15 +43,22 @@ from .variants import ControllerStructure
 
 #: the observer states with their units and typical sizes (atol scale, FMU nominal): X_f1 = m/eps^2 - ...
 #: is in N m^2 (m [1/m] times k_s [N m^3]); X_f2 = eps dX_f1/dt in N^(1/2) m^(1/2) / s
-OBSERVER_STATES = tuple(Signal(f"observer_xf{k}[{i}]", unit, f"observer state X^f{k} of leg {i}", typical)
-                        for k, unit, typical in ((1, "N.m2", 1.0), (2, "N^(1/2).m^(1/2)/s", 10.0)) for i in (1, 2, 3))
+OBSERVER_STATES = tuple(
+    Signal(f"observer_xf{k}[{i}]", unit, f"observer state X^f{k} of leg {i}", typical)
+    for k, unit, typical in ((1, "N.m2", 1.0), (2, "N^(1/2).m^(1/2)/s", 10.0))
+    for i in (1, 2, 3)
+)
 N_OBSERVER = len(OBSERVER_STATES)
 CONTROLLER_INPUTS = (
     vector_port("theta", "rad", "motor angle of leg {i} (encoder)"),
     vector_port("theta_dot", "rad/s", "motor rate of leg {i} (encoder)"),
     vector_port("m", "1/m", "root curvature of active link {i} (strain gauge)"),
-    vector_port("m_dot", "1/(m.s)", "true curvature rate of link {i} (the control law reads it only when the "
-                "observer is off; otherwise it only gives xf2_true)"),
+    vector_port(
+        "m_dot",
+        "1/(m.s)",
+        "true curvature rate of link {i} (the control law reads it only when the "
+        "observer is off; otherwise it only gives xf2_true)",
+    ),
     pose_port("eta_guess", "Newton start of the rigid forward kinematics"),
 )
 CONTROLLER_OUTPUTS = (
@@ -53,10 +68,18 @@ CONTROLLER_OUTPUTS = (
     vector_port("tauf", "N.m", "sliding-mode fast torque of leg {i}"),
     pose_port("eta", "rigid pose FK_rigid(theta) seen by the controller"),
     vector_port("manifold_curvature", "1/m", "curvature on the manifold, leg {i}"),
-    vector_port("xf1_hat", "N.m2", "fast variable X_f1 the control law uses (the observer's estimate; the "
-                "measured X_f1 when the observer is off), leg {i}"),
-    vector_port("xf2_hat", "N^(1/2).m^(1/2)/s", "fast velocity X_f2 the control law uses (the observer's "
-                "estimate; from the true rate when the observer is off), leg {i}"),
+    vector_port(
+        "xf1_hat",
+        "N.m2",
+        "fast variable X_f1 the control law uses (the observer's estimate; the "
+        "measured X_f1 when the observer is off), leg {i}",
+    ),
+    vector_port(
+        "xf2_hat",
+        "N^(1/2).m^(1/2)/s",
+        "fast velocity X_f2 the control law uses (the observer's "
+        "estimate; from the true rate when the observer is off), leg {i}",
+    ),
     vector_port("xf1_measured", "N.m2", "X_f1 from the strain gauges, leg {i}"),
     vector_port("xf2_true", "N^(1/2).m^(1/2)/s", "z2 - eps h10' from the true curvature rate m_dot, leg {i}"),
     pose_port("reference", "desired pose X_d(t)"),
@@ -95,8 +118,15 @@ def control_law(structure: ControllerStructure, t, x, inputs: dict, p, sym) -> d
     slow = parts["slow"](eta=eta, eta_dot=eta_dot, t=t, params=p)
     h_v, h_dot_v = slow["h10"], slow["h10_dot"]
     if kind.manifold_correction:
-        corr = parts["correction"](eta=eta, eta_dot=eta_dot, h10=h_v, h10_dot=h_dot_v, h10_ddot=slow["h10_ddot"],
-                                   jinv_dot=slow["jinv_dot"], params=p)
+        corr = parts["correction"](
+            eta=eta,
+            eta_dot=eta_dot,
+            h10=h_v,
+            h10_dot=h_dot_v,
+            h10_ddot=slow["h10_ddot"],
+            jinv_dot=slow["jinv_dot"],
+            params=p,
+        )
         tau2_applied, manifold_z = eps_sq * corr["tau2"], h_v + eps_sq * corr["h12"]
     else:
         tau2_applied, manifold_z = sym.zeros(3), h_v
@@ -116,17 +146,41 @@ def control_law(structure: ControllerStructure, t, x, inputs: dict, p, sym) -> d
             xhat_dot = sym.zeros(N_OBSERVER)
             xf1_used, xf2_used = xf1, xf2_model
         fast_terms = _FastTerms(j12=slow["j12"], j22=slow["j22"], jac_theta_eta=slow["jac"])
-        tau_f = sliding_torque(fast_terms, xf1_used, xf2_used, k_tilde, gains["k_f"], gains["delta1"],
-                               gains["delta2"], structure.switching, structure.stiffness_cancelling)
-    return {"xhat_dot": xhat_dot, "tau": slow["tau0"] + tau2_applied + tau_f, "tau0": slow["tau0"],
-            "eps2_tau2": tau2_applied, "tauf": tau_f, "eta": eta, "manifold_curvature": eps_sq * manifold_z,
-            "xf1_hat": xf1_used, "xf2_hat": xf2_used, "xf1_measured": xf1, "xf2_true": xf2_model,
-            "reference": slow["reference"]}
+        tau_f = sliding_torque(
+            fast_terms,
+            xf1_used,
+            xf2_used,
+            k_tilde,
+            gains["k_f"],
+            gains["delta1"],
+            gains["delta2"],
+            structure.switching,
+            structure.stiffness_cancelling,
+        )
+    return {
+        "xhat_dot": xhat_dot,
+        "tau": slow["tau0"] + tau2_applied + tau_f,
+        "tau0": slow["tau0"],
+        "eps2_tau2": tau2_applied,
+        "tauf": tau_f,
+        "eta": eta,
+        "manifold_curvature": eps_sq * manifold_z,
+        "xf1_hat": xf1_used,
+        "xf2_hat": xf2_used,
+        "xf1_measured": xf1,
+        "xf2_true": xf2_model,
+        "reference": slow["reference"],
+    }
 
 
 def _functions(structure: ControllerStructure, system: System, sym) -> dict[str, ca.Function]:
-    t, x, u, p, d = sym.sym("t"), sym.sym("x", N_OBSERVER), sym.sym("u", system.n_inputs), \
-        sym.sym("p", system.n_parameters), sym.sym("d", 0)
+    t, x, u, p, d = (
+        sym.sym("t"),
+        sym.sym("x", N_OBSERVER),
+        sym.sym("u", system.n_inputs),
+        sym.sym("p", system.n_parameters),
+        sym.sym("d", 0),
+    )
     inputs = {port.name: u[system.input_slice(port.name)] for port in system.inputs}
     outs = control_law(structure, t, x, inputs, p, sym)
     y = ca.vertcat(*[outs[port.name] for port in system.outputs])
@@ -153,9 +207,16 @@ def controller_system(study: Study, spec: ControllerSpec) -> BoundSystem:
         y = evaluate(type(p).zeros(N_OBSERVER), type(p).zeros(0))
         return initial_observer_state(structure.kind, y[measured]), type(p).zeros(0)
 
-    system = System(f"controller_{spec.name}", OBSERVER_STATES, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS,
-                    controller_parameters(), {"structure": structure.__dict__}, lambda: {},
-                    initial=InitialRule(start, reads_outputs=True))
+    system = System(
+        f"controller_{spec.name}",
+        OBSERVER_STATES,
+        CONTROLLER_INPUTS,
+        CONTROLLER_OUTPUTS,
+        controller_parameters(),
+        {"structure": structure.__dict__},
+        lambda: {},
+        initial=InitialRule(start, reads_outputs=True),
+    )
     measured = system.output_slice("xf1_measured")
 
     system.build = lambda: _functions(structure, system, ca.MX)

@@ -9,6 +9,7 @@ h10' and h10'' are exact total time derivatives along the slow closed loop
 reference (which therefore enters to its 4th derivative); never by finite
 differences of signals.
 """
+
 from __future__ import annotations
 
 import casadi as ca

@@ -6,6 +6,7 @@ eps dX^f2/dt = (H_v / eps1^2) (X_f1 - X^f1)
 Error dynamics: eps eps1 Z' = A0 Z with A0 = [[-H_p, 1], [-H_v, 0]] per leg, so the
 estimation error decays with the eigenvalues of A0 / (eps eps1).
 """
+
 from __future__ import annotations
 
 import numpy as np

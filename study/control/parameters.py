@@ -5,6 +5,7 @@ fields (:mod:`~pm3rrr.study.spec.study`), so the loader, the JSON Schema, the sy
 state each bound once.  The gains may change while a simulation runs (an FMU's tunable
 parameters); the rest is fixed.  The trajectory lives in the controller.
 """
+
 from __future__ import annotations
 
 from functools import lru_cache
@@ -23,12 +24,19 @@ MODEL_PREFIX = "model_"
 def controller_parameters() -> tuple[Signal, ...]:
     """The controller's parameters, in the order of its parameter vector."""
     gains = [s for g in GAIN_NAMES for s in field_signals(Gains, g, f"gain_{g}", variability="tunable")]
-    traj = (field_signals(Poly9TrajectorySpec, "start", "trajectory_start", "trajectory start (x m, y m, phi rad)")
-            + field_signals(Poly9TrajectorySpec, "displacement", "trajectory_displacement",
-                            "trajectory displacement (m, m, rad)")
-            + field_signals(Poly9TrajectorySpec, "duration_s", "trajectory_duration_s", "trajectory move time t_d [s]"))
-    return (*gains, *field_signals(ControllerSpec, "epsilon_sq_scale", description="eps^2 as a multiple of 1/k_s"),
-            *traj, *plant_parameter_signals(MODEL_PREFIX, "controller-model plant parameter: {}"))
+    traj = (
+        field_signals(Poly9TrajectorySpec, "start", "trajectory_start", "trajectory start (x m, y m, phi rad)")
+        + field_signals(
+            Poly9TrajectorySpec, "displacement", "trajectory_displacement", "trajectory displacement (m, m, rad)"
+        )
+        + field_signals(Poly9TrajectorySpec, "duration_s", "trajectory_duration_s", "trajectory move time t_d [s]")
+    )
+    return (
+        *gains,
+        *field_signals(ControllerSpec, "epsilon_sq_scale", description="eps^2 as a multiple of 1/k_s"),
+        *traj,
+        *plant_parameter_signals(MODEL_PREFIX, "controller-model plant parameter: {}"),
+    )
 
 
 def controller_parameter_names() -> list[str]:
@@ -41,8 +49,16 @@ def controller_parameter_values(study: Study, spec: ControllerSpec) -> np.ndarra
     traj = study.trajectory
     start = traj.start if traj.kind == "poly9" else traj.pose
     disp = traj.displacement if traj.kind == "poly9" else (0.0, 0.0, 0.0)
-    return np.concatenate([[getattr(g, n) for n in GAIN_NAMES], [spec.epsilon_sq_scale], start, disp,
-                           [traj.duration_s], spec.controller_plant(study.plant).to_vector()])
+    return np.concatenate(
+        [
+            [getattr(g, n) for n in GAIN_NAMES],
+            [spec.epsilon_sq_scale],
+            start,
+            disp,
+            [traj.duration_s],
+            spec.controller_plant(study.plant).to_vector(),
+        ]
+    )
 
 
 def named(p) -> dict[str, object]:

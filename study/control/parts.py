@@ -5,16 +5,16 @@ part with h10, h10', h10'' along the slow closed loop, and (with the manifold co
 eps^2 coefficients and the correction.  Each is small enough to compile at -O2; im and im_nc
 share their set, so do bs and sp.
 """
+
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import casadi as ca
 
 from pm3rrr.study.model.ctrlmodel import ControllerModel
-from pm3rrr.study.model.parameters import DerivedPlant
 from pm3rrr.study.model.kinematics import forward_rigid_expression
-from pm3rrr.study.model.parameters import N_PARAMETERS, PlantParameters
+from pm3rrr.study.model.parameters import N_PARAMETERS, DerivedPlant, PlantParameters
 from pm3rrr.study.model.trajectory import reference_expressions
 from pm3rrr.study.systems.cache import cached_parts, has_cached_parts
 
@@ -31,7 +31,7 @@ def with_correction(structure: ControllerStructure) -> bool:
     return structure.parts.manifold_correction
 
 
-@lru_cache(maxsize=None)
+@cache
 def part_functions(correction: bool) -> dict[str, ca.Function]:
     """The SX parts (:func:`_build`), from the disk cache when there."""
     return cached_parts("controller_parts", _key(correction), lambda: _build(correction))
@@ -92,23 +92,36 @@ def _build(correction: bool) -> dict[str, ca.Function]:
     block_names = ["j12", "j22", "jac", "reference"]
     if correction:  # h10'' and d/dt J^-1 only where tau2 and h12 need them
         blocks, block_names = [h_ddot, jinv_dot, *blocks], ["h10_ddot", "jinv_dot", *block_names]
-    out = {"slow": ca.Function("ctrl_slow" + ("_im" if correction else ""), args, [tau0, h, h_dot, *blocks], names,
-                               ["tau0", "h10", "h10_dot", *block_names], _CSE)}
+    out = {
+        "slow": ca.Function(
+            "ctrl_slow" + ("_im" if correction else ""),
+            args,
+            [tau0, h, h_dot, *blocks],
+            names,
+            ["tau0", "h10", "h10_dot", *block_names],
+            _CSE,
+        )
+    }
     if correction:
         hs, hds, hdds = ca.SX.sym("h", 3), ca.SX.sym("h_dot", 3), ca.SX.sym("h_ddot", 3)
         jd = ca.SX.sym("jinv_dot", 3, 3)
         first = model.first_order(eta, eta_dot, hs, hds, plant_vec)
-        tau2 = corrective_torque(terms, first, hs, hds, hdds, jd, k_tilde, c1, c2, derived.tip_shape_m2,
-                                 derived.l1_m)
+        tau2 = corrective_torque(terms, first, hs, hds, hdds, jd, k_tilde, c1, c2, derived.tip_shape_m2, derived.l1_m)
         h2 = h12(terms, first, tau2, hs, hdds, k_tilde)
-        out["correction"] = ca.Function("ctrl_correction", [eta, eta_dot, hs, hds, hdds, jd, psym], [tau2, h2],
-                                        ["eta", "eta_dot", "h10", "h10_dot", "h10_ddot", "jinv_dot", "params"],
-                                        ["tau2", "h12"], _CSE)
+        out["correction"] = ca.Function(
+            "ctrl_correction",
+            [eta, eta_dot, hs, hds, hdds, jd, psym],
+            [tau2, h2],
+            ["eta", "eta_dot", "h10", "h10_dot", "h10_ddot", "jinv_dot", "params"],
+            ["tau2", "h12"],
+            _CSE,
+        )
     th, guess = ca.SX.sym("theta", 3), ca.SX.sym("eta_guess", 3)
     plant_sym = ca.SX.sym("plant_params", N_PARAMETERS)
     d_sym = DerivedPlant.from_vector([plant_sym[k] for k in range(N_PARAMETERS)])
     eta_fk = forward_rigid_expression(d_sym, th, guess)
     jac_fk = ca.substitute(model.order0(eta, ca.DM.zeros(3), plant_sym).jac_theta_eta, eta, eta_fk)
-    out["fk"] = ca.Function("ctrl_fk", [th, guess, plant_sym], [eta_fk, jac_fk], ["theta", "eta_guess", "params"],
-                            ["eta", "jac"], _CSE)
+    out["fk"] = ca.Function(
+        "ctrl_fk", [th, guess, plant_sym], [eta_fk, jac_fk], ["theta", "eta_guess", "params"], ["eta", "jac"], _CSE
+    )
     return out

@@ -3,6 +3,7 @@
 tau_f = ((J12)0' J_ptheta')^-1 [-K_f X^f2 + (J22)0 k~ X^f1 - K_f S^ - Delta1 sat(S^ / Delta2)],
 S^ = K_f X^f1 + X^f2.  The switching term opposes S (SPEC 9.2); sat is elementwise (eq. 38).
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -15,8 +16,7 @@ def saturation(s):
     return ca.fmin(ca.fmax(s, -1.0), 1.0)
 
 
-def sliding_torque(terms, xf1_hat, xf2_hat, k_tilde, k_f, delta1, delta2, switching="sat",
-                   stiffness_cancelling=True):
+def sliding_torque(terms, xf1_hat, xf2_hat, k_tilde, k_f, delta1, delta2, switching="sat", stiffness_cancelling=True):
     """tau_f [N m] from the fast-variable estimates."""
     surface = k_f * xf1_hat + xf2_hat
     switch = saturation(surface / delta2) if switching == "sat" else ca.sign(surface)

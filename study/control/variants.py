@@ -6,6 +6,7 @@ everything that changes the controller's function (the numbers are parameters). 
 add a row to :data:`KINDS` and, if it needs one, a part to :mod:`.parts` and a branch of the law
 in :mod:`.controller` keyed on the row's flags, never on its name.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -25,12 +26,19 @@ class Kind:
 
 
 KINDS: dict[str, Kind] = {
-    "bs": Kind("bs", "backstepping on the rigid model (tau0 only)", fast_control=False, manifold_correction=False,
-               cost=1),
-    "sp": Kind("sp", "singular perturbation: tau0 + tau_f (p = 0)", fast_control=True, manifold_correction=False,
-               cost=2),
-    "im": Kind("im", "integral manifold: tau0 + eps^2 tau2 + tau_f (p = 2)", fast_control=True,
-               manifold_correction=True, cost=3),
+    "bs": Kind(
+        "bs", "backstepping on the rigid model (tau0 only)", fast_control=False, manifold_correction=False, cost=1
+    ),
+    "sp": Kind(
+        "sp", "singular perturbation: tau0 + tau_f (p = 0)", fast_control=True, manifold_correction=False, cost=2
+    ),
+    "im": Kind(
+        "im",
+        "integral manifold: tau0 + eps^2 tau2 + tau_f (p = 2)",
+        fast_control=True,
+        manifold_correction=True,
+        cost=3,
+    ),
 }
 
 
@@ -44,7 +52,7 @@ class ControllerStructure:
     stiffness_cancelling: bool = True
 
     @classmethod
-    def of(cls, spec: ControllerSpec) -> "ControllerStructure":
+    def of(cls, spec: ControllerSpec) -> ControllerStructure:
         return cls(spec.kind, spec.observer, spec.switching, spec.stiffness_cancelling)
 
     @property
@@ -54,5 +62,9 @@ class ControllerStructure:
     @property
     def name(self) -> str:
         """e.g. ``im``, ``sp_noobs``, ``im_sign``, ``im_nc``: names the functions and cache entries."""
-        return self.kind + ("" if self.observer else "_noobs") + ("" if self.switching == "sat" else "_sign") + \
-            ("" if self.stiffness_cancelling else "_nc")
+        return (
+            self.kind
+            + ("" if self.observer else "_noobs")
+            + ("" if self.switching == "sat" else "_sign")
+            + ("" if self.stiffness_cancelling else "_nc")
+        )

@@ -11,6 +11,7 @@ r = M_t / (mu1 L) (r = 0: the classical 1.8751, 4.6941, 7.8548, 10.9955).  The R
 :func:`~pm3rrr.study.model.lagrangian.link_shapes` (phi_k = psi_k(l1)); its frequencies bound the exact
 ones from above and fall towards them as modes are added.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,8 +36,11 @@ def euler_bernoulli_frequencies_hz(params: PlantParameters, count: int, tip_mass
     # scaled by cosh, whose growth would swamp the sign changes; roots lie about pi apart
     grid = np.linspace(1e-3, np.pi * (count + 1), 4000 * (count + 1))
     values = np.array([frequency_equation(x, ratio) / np.cosh(x) for x in grid])
-    roots = [brentq(frequency_equation, a, b, args=(ratio,), xtol=1e-14)
-             for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:]) if fa * fb < 0][:count]
+    roots = [
+        brentq(frequency_equation, a, b, args=(ratio,), xtol=1e-14)
+        for a, b, fa, fb in zip(grid[:-1], grid[1:], values[:-1], values[1:])
+        if fa * fb < 0
+    ][:count]
     omega = np.array(roots) ** 2 * np.sqrt(ei / (d.mass_per_length_kg_m * d.l1_m**4))
     return omega / (2 * np.pi)
 

@@ -12,10 +12,10 @@ Subscript 0 means m = 0, mdot = 0.  The paper's epsilon^2 coefficients
   (f1)20 h / 2 = df1/dm|0 h,   (f1)21 hdot / 2 = df1/dmdot|0 hdot,
   (f2)21 hdot / 2 = df2/dmdot|0 hdot,   (J22)2/2 v = (dJ22/dm|0 . h10) v.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 from functools import cached_property
 
 import casadi as ca
@@ -23,8 +23,7 @@ import numpy as np
 
 from .kinematics import elbows_from_motors, leg_geometry
 from .lagrangian import BodyMap, LagrangianTerms, lagrangian
-from .parameters import DerivedPlant
-from .parameters import PlantParameters
+from .parameters import DerivedPlant, PlantParameters
 from .plant import symbolic_parameters
 
 
@@ -112,8 +111,12 @@ class ControllerModel:
         # the full blocks (checks only) and the first-order terms (im only) are built when first
         # used: together they are two thirds of the build
         self._make_blocks = lambda: ca.Function(  # noqa: E731
-            "ctrl_blocks", full_inputs, [m11, m12, m22, f1, f2, j11, j12, j22],
-            ["eta", "m", "eta_dot", "m_dot", *pnames], ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"], cse,
+            "ctrl_blocks",
+            full_inputs,
+            [m11, m12, m22, f1, f2, j11, j12, j22],
+            ["eta", "m", "eta_dot", "m_dot", *pnames],
+            ["M11", "M12", "M22", "f1", "f2", "J11", "J12", "J22"],
+            cse,
         )
         self.pose_map = ca.Function("ctrl_pose_map", [eta, curv, *extra], [body.platform_pose])
 
@@ -128,6 +131,7 @@ class ControllerModel:
             df2 = ca.jtimes(f2, curv_dot, v)
             dj22 = ca.reshape(ca.jtimes(ca.vec(j22), curv, h), 3, 3)
             return ca.Function("ctrl_first_order", [eta, eta_dot, h, v, *extra], [at0(df1), at0(df2), at0(dj22)], cse)
+
         self._make_first = first
 
     @cached_property

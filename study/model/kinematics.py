@@ -9,6 +9,7 @@ warm-started Newton iteration (SPEC 2.5).
 Conventions: pose p = (x [m], y [m], phi [rad]); curvature m_i [1/m] at the
 root of active link i; motor angles theta_i [rad] measured from the base x axis.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,7 +18,6 @@ import casadi as ca
 import numpy as np
 
 from .parameters import DerivedPlant
-
 from .workspace import DEFAULT_CONDITION_LIMIT
 
 
@@ -81,7 +81,7 @@ def leg_geometry_at_tips(d: DerivedPlant, pose, axial, lateral) -> LegGeometry:
         diff = ca.transpose(joints[i, :]) - a
         dist = ca.norm_2(diff)
         tip = lateral[i]
-        rho = ca.sqrt(axial[i]**2 + tip**2)
+        rho = ca.sqrt(axial[i] ** 2 + tip**2)
         gamma = ca.atan2(tip, axial[i])
         cosine = (rho**2 + dist**2 - d.l2_m**2) / (2 * rho * dist)
         chi = ca.atan2(diff[1], diff[0]) + d.sigma[i] * ca.acos(cosine)

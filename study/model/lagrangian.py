@@ -24,6 +24,7 @@ F_spin = 2 int s u ds = l1^5 a' spin a (centrifugal stiffening); the elbow's inw
 the body map's elbows, and the geometric stiffness of the axial force follows from it through
 M(q), c and dtheta/dq.  With one mode and no foreshortening every expression is the paper's.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -81,8 +82,15 @@ def link_shapes(d: DerivedPlant, n_modes: int) -> LinkShapes:
     s2 = [[d.shape_moment_s2 if j == k == 0 else _scaled(s.s2[j, k], l1**5) for k in range(n)] for j in range(n)]
     ratio = d.curvature_damping / d.shape_moment_s2**0.5  # 2 zeta sqrt(k_s mu1): c_k = ratio sqrt(S2_kk)
     damping = [d.curvature_damping] + [ratio * s2[k][k] ** 0.5 for k in range(1, n)]
-    return LinkShapes(n, tip, s1, s2, [[_scaled(s.shortening[j, k], l1**3) for k in range(n)] for j in range(n)],
-                      [[_scaled(s.spin[j, k], l1**5) for k in range(n)] for j in range(n)], damping)
+    return LinkShapes(
+        n,
+        tip,
+        s1,
+        s2,
+        [[_scaled(s.shortening[j, k], l1**3) for k in range(n)] for j in range(n)],
+        [[_scaled(s.spin[j, k], l1**5) for k in range(n)] for j in range(n)],
+        damping,
+    )
 
 
 def link_amplitudes(amplitudes, n_modes: int, leg: int) -> list:
@@ -94,11 +102,14 @@ def quadratic_form(matrix: list, a: list, b: list | None = None):
     """a' S b (b = a by default), skipping exact zeros; with one entry exactly ``a**2 * S`` as the paper."""
     if b is None:
         terms = [a[j] ** 2 * matrix[j][j] for j in range(len(a)) if not _is_zero(matrix[j][j])]
-        terms += [2 * a[j] * a[k] * matrix[j][k] for j in range(len(a)) for k in range(j + 1, len(a))
-                  if not _is_zero(matrix[j][k])]
+        terms += [
+            2 * a[j] * a[k] * matrix[j][k]
+            for j in range(len(a))
+            for k in range(j + 1, len(a))
+            if not _is_zero(matrix[j][k])
+        ]
     else:
-        terms = [a[j] * b[k] * matrix[j][k] for j in range(len(a)) for k in range(len(b))
-                 if not _is_zero(matrix[j][k])]
+        terms = [a[j] * b[k] * matrix[j][k] for j in range(len(a)) for k in range(len(b)) if not _is_zero(matrix[j][k])]
     return reduce(add, terms) if terms else 0
 
 

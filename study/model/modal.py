@@ -9,6 +9,7 @@ foreshortening is of second order and does not change them at rest).  Two bounda
 - motors free: the full problem; three rigid-body modes at 0 Hz and 3 n
   elastic modes.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,4 +1,5 @@
 """What `pm3rrr model info` and the report show about a plant: derived values, home pose, modes."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,10 +19,15 @@ def model_info(params: PlantParameters) -> dict:
     n = params.modes_per_link
     return {
         "derived": d.summary(),
-        "structure": {"modes_per_link": n, "foreshortening": params.foreshortening,
-                      "description": plant_description(params)},
-        "clamped_link_hz": {"ritz": ritz_link_frequencies_hz(params, n).tolist(),
-                            "euler_bernoulli": euler_bernoulli_frequencies_hz(params, n).tolist()},
+        "structure": {
+            "modes_per_link": n,
+            "foreshortening": params.foreshortening,
+            "description": plant_description(params),
+        },
+        "clamped_link_hz": {
+            "ritz": ritz_link_frequencies_hz(params, n).tolist(),
+            "euler_bernoulli": euler_bernoulli_frequencies_hz(params, n).tolist(),
+        },
         "sources": dict(params.sources),
         "home_pose": {"x_m": home[0], "y_m": home[1], "phi_rad": home[2]},
         "home_motor_angles_deg": np.rad2deg(plant.kinematics.inverse_rigid(home)).tolist(),

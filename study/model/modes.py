@@ -16,10 +16,11 @@ The amplitudes a_ik carry the unit 1/m (a_i1 is the root curvature when n = 1).
 The strain gauge of link i sits at s_g = GAUGE_POSITION_FRACTION * l1 (the root, where the
 paper's m_i is defined); it reads the bending curvature w''(s_g) = sum_k P_k''(xi_g) a_ik.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 from numpy.polynomial import Polynomial
@@ -40,7 +41,7 @@ def _strain_product(f: Polynomial, g: Polynomial) -> float:
     return _integral(f.deriv(2) * g.deriv(2))
 
 
-@lru_cache(maxsize=None)
+@cache
 def dimensionless_basis(n_modes: int) -> tuple[Polynomial, ...]:
     """P_1..P_n (see the module docstring); raises ValueError outside 1..MAX_MODES_PER_LINK."""
     if not 1 <= n_modes <= MAX_MODES_PER_LINK:
@@ -78,7 +79,7 @@ class ShapeIntegrals:
     gauge: np.ndarray
 
 
-@lru_cache(maxsize=None)
+@cache
 def shape_integrals(n_modes: int) -> ShapeIntegrals:
     """The integrals of :class:`ShapeIntegrals` for ``n_modes`` assumed modes."""
     basis = dimensionless_basis(n_modes)

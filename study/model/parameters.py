@@ -6,11 +6,12 @@ where every number comes from.  Derived quantities (section moment I, link
 stiffness k_s, tip shape value phi_l, reflected hub inertia J_h, epsilon) are
 always computed here and never typed in.
 """
+
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 import typing
+from dataclasses import dataclass
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -51,8 +52,12 @@ def unit_field(default: Any, description: str, unit: str | tuple[str, ...], **bo
     mixed units) and its bounds: the one place a parameter's description, unit, default and bounds
     are stated (the study loader, the JSON Schema, the systems' parameter signals and the FMUs all
     read them here)."""
-    return Field(default, description=description, json_schema_extra={"unit": unit if isinstance(unit, str)
-                                                                      else list(unit)}, **bounds)
+    return Field(
+        default,
+        description=description,
+        json_schema_extra={"unit": unit if isinstance(unit, str) else list(unit)},
+        **bounds,
+    )
 
 
 #: angles in degrees, positions and lengths in metres: bounds wide enough for any planar 3RRR
@@ -68,7 +73,8 @@ class PlantParameters(BaseModel):
     base_side_m: float = unit_field(0.375, "side L_b of the base triangle A1A2A3", "m", gt=0, le=10.0)
     platform_radius_m: float = unit_field(0.065, "radius r_p of the platform joints C_i", "m", gt=0, le=10.0)
     platform_joint_angles_deg: tuple[Angle, Angle, Angle] = unit_field(
-        (210.0, 330.0, 90.0), "angles alpha_i of c_i in the platform frame", "deg")
+        (210.0, 330.0, 90.0), "angles alpha_i of c_i in the platform frame", "deg"
+    )
     active_length_m: float = unit_field(0.20, "active (flexible) link length l1", "m", gt=0, le=10.0)
     passive_length_m: float = unit_field(0.20, "passive (rigid) link length l2", "m", gt=0, le=10.0)
     section_height_m: float = unit_field(0.030, "link section height b (out of plane)", "m", gt=0, le=1.0)
@@ -81,14 +87,21 @@ class PlantParameters(BaseModel):
     platform_inertia_kg_m2: float = unit_field(6.25e-4, "platform centroidal inertia I_p", "kg.m2", gt=0, le=1e3)
     working_mode: tuple[ElbowSign, ElbowSign, ElbowSign] = unit_field((1, 1, 1), "elbow sign sigma_i per leg", "1")
     structural_damping_ratio: float = unit_field(0.0, "zeta_s of each clamped link", "1", ge=0, le=10.0)
-    joint_friction_nm_s_per_rad: float = unit_field(0.0, "viscous motor friction b_theta", "N.m.s/rad",
-                                                    ge=0, le=1e6)
+    joint_friction_nm_s_per_rad: float = unit_field(0.0, "viscous motor friction b_theta", "N.m.s/rad", ge=0, le=1e6)
     stiffness_scale: float = unit_field(1.0, "multiplies k_s (rigid-limit studies)", "1", gt=0, le=1e6)
     # the plant's structure (not numbers of the parameter vector): the richer plant of docs/fidelity.md
-    modes_per_link: int = Field(1, ge=1, le=MAX_MODES_PER_LINK, description="assumed modes per active link "
-                                "(1: the paper's psi; more: a Rayleigh-Ritz polynomial basis, docs/model.md)")
-    foreshortening: bool = Field(False, description="the active links' axial shortening at the elbow, "
-                                 "1/2 int w'^2 ds, and its geometric stiffening, to second order")
+    modes_per_link: int = Field(
+        1,
+        ge=1,
+        le=MAX_MODES_PER_LINK,
+        description="assumed modes per active link "
+        "(1: the paper's psi; more: a Rayleigh-Ritz polynomial basis, docs/model.md)",
+    )
+    foreshortening: bool = Field(
+        False,
+        description="the active links' axial shortening at the elbow, "
+        "1/2 int w'^2 ds, and its geometric stiffening, to second order",
+    )
 
     # provenance of each value; filled from the YAML, not a physical parameter
     sources: dict[str, Source] = Field(default_factory=dict, exclude=False)
@@ -111,7 +124,7 @@ class PlantParameters(BaseModel):
             raise ValueError("each working mode sigma_i must be +1 or -1")
         return v
 
-    def derived(self) -> "DerivedPlant":
+    def derived(self) -> DerivedPlant:
         return DerivedPlant.from_parameters(self)
 
     def to_vector(self) -> np.ndarray:
@@ -122,7 +135,7 @@ class PlantParameters(BaseModel):
             out += [float(v) for v in value] if n > 1 else [float(value)]
         return np.array(out)
 
-    def scaled(self, **changes: Any) -> "PlantParameters":
+    def scaled(self, **changes: Any) -> PlantParameters:
         """A validated copy with some values changed (e.g. ``stiffness_scale=1e6``)."""
         return PlantParameters.model_validate({**self.model_dump(), **changes})
 
@@ -132,11 +145,23 @@ STRUCTURE_FIELDS = ("modes_per_link", "foreshortening")
 
 #: Order of the physical parameters in the vector form (CasADi functions and FMUs take it as input).
 VECTOR_FIELDS: tuple[tuple[str, int], ...] = (
-    ("base_side_m", 1), ("platform_radius_m", 1), ("platform_joint_angles_deg", 3),
-    ("active_length_m", 1), ("passive_length_m", 1), ("section_height_m", 1), ("section_thickness_m", 1),
-    ("youngs_modulus_pa", 1), ("density_kg_m3", 1), ("motor_reducer_inertia_kg_m2", 1), ("reduction_ratio", 1),
-    ("platform_mass_kg", 1), ("platform_inertia_kg_m2", 1), ("working_mode", 3),
-    ("structural_damping_ratio", 1), ("joint_friction_nm_s_per_rad", 1), ("stiffness_scale", 1),
+    ("base_side_m", 1),
+    ("platform_radius_m", 1),
+    ("platform_joint_angles_deg", 3),
+    ("active_length_m", 1),
+    ("passive_length_m", 1),
+    ("section_height_m", 1),
+    ("section_thickness_m", 1),
+    ("youngs_modulus_pa", 1),
+    ("density_kg_m3", 1),
+    ("motor_reducer_inertia_kg_m2", 1),
+    ("reduction_ratio", 1),
+    ("platform_mass_kg", 1),
+    ("platform_inertia_kg_m2", 1),
+    ("working_mode", 3),
+    ("structural_damping_ratio", 1),
+    ("joint_friction_nm_s_per_rad", 1),
+    ("stiffness_scale", 1),
 )
 
 
@@ -164,8 +189,13 @@ def _bounds(metadata) -> tuple[float, float]:
     return low, high
 
 
-def field_signals(model: type[BaseModel], field_name: str, name: str | None = None,
-                  description: str | None = None, variability: str = "fixed") -> tuple[Signal, ...]:
+def field_signals(
+    model: type[BaseModel],
+    field_name: str,
+    name: str | None = None,
+    description: str | None = None,
+    variability: str = "fixed",
+) -> tuple[Signal, ...]:
     """The entries of a pydantic field as parameter signals: its description, unit and bounds (one
     per entry of a tuple field, named ``name[k]``; the bounds of a tuple are its items')."""
     info = model.model_fields[field_name]
@@ -182,12 +212,19 @@ def field_signals(model: type[BaseModel], field_name: str, name: str | None = No
         return (Signal(name, unit, text, typical, low, high, variability),)
     default = info.default if isinstance(info.default, tuple) else None
     names = [f"{name}[{k + 1}]" for k in range(len(typing.get_args(info.annotation)))]
-    return tuple_signals(info.annotation, names, unit if isinstance(unit, str) else [str(u) for u in unit], text,
-                         default, variability)
+    return tuple_signals(
+        info.annotation, names, unit if isinstance(unit, str) else [str(u) for u in unit], text, default, variability
+    )
 
 
-def tuple_signals(annotation, names: list[str], unit: str | typing.Sequence[str], description: str,
-                  default=None, variability: str = "fixed") -> tuple[Signal, ...]:
+def tuple_signals(
+    annotation,
+    names: list[str],
+    unit: str | typing.Sequence[str],
+    description: str,
+    default=None,
+    variability: str = "fixed",
+) -> tuple[Signal, ...]:
     """Signals of the items of a ``tuple[Annotated[...], ...]`` type with their bounds (``unit`` one
     for all or one per item)."""
     out = []
@@ -256,16 +293,17 @@ class DerivedPlant:
     home_pose: Scalar  # p0 = (L_b/2, L_b/(2 sqrt 3), 0)
 
     @classmethod
-    def from_parameters(cls, p: PlantParameters) -> "DerivedPlant":
+    def from_parameters(cls, p: PlantParameters) -> DerivedPlant:
         return cls.from_vector(list(p.to_vector()))
 
     @classmethod
-    def from_vector(cls, v) -> "DerivedPlant":
+    def from_vector(cls, v) -> DerivedPlant:
         """Build from the parameter vector (floats or CasADi scalars, order :data:`VECTOR_FIELDS`)."""
         import casadi as ca  # here: reading and validating a study needs no CasADi
 
-        (lb, r_p, a1, a2, a3, l1, l2, b, t, e_mod, rho, j_mg, i_g, m_p, i_p, s1_, s2_, s3_, zeta, b_theta,
-         k_scale) = [v[k] for k in range(N_PARAMETERS)]
+        (lb, r_p, a1, a2, a3, l1, l2, b, t, e_mod, rho, j_mg, i_g, m_p, i_p, s1_, s2_, s3_, zeta, b_theta, k_scale) = [
+            v[k] for k in range(N_PARAMETERS)
+        ]
         sqrt3 = math.sqrt(3.0)
         base = [_point(0.0, 0.0), _point(lb, 0.0), _point(lb / 2, lb * sqrt3 / 2)]
         deg = math.pi / 180.0

@@ -6,31 +6,62 @@ Input tau = joint torques at the reducer outputs [N m].
 :class:`PlantModel` holds CasADi functions built once per parameter set; the
 engine, the tests and the FMU generator all call the same ones.
 """
+
 from __future__ import annotations
+
+from functools import cache
 
 import casadi as ca
 import numpy as np
 
-from functools import lru_cache
-
 from pm3rrr.study.systems.cache import cached_parts
+from pm3rrr.study.systems.system import (
+    BoundSystem,
+    InitialRule,
+    Port,
+    Signal,
+    System,
+    make_system_functions,
+    pose_port,
+    vector_port,
+)
+
 from .kinematics import Kinematics, forward_rigid_expression, leg_geometry, leg_geometry_at_tips
-from .lagrangian import BodyMap, LagrangianTerms, lagrangian, tip_offsets
-from .modes import gauge_weights, shape_integrals
-from .parameters import DerivedPlant
-from .parameters import N_PARAMETERS, PlantParameters, plant_parameter_signals, tuple_signals, vector_names
+from .lagrangian import BodyMap, lagrangian, tip_offsets
+from .modes import gauge_weights
+from .parameters import (
+    N_PARAMETERS,
+    DerivedPlant,
+    PlantParameters,
+    plant_parameter_signals,
+    tuple_signals,
+)
 from .workspace import POSE_UNITS, Pose
-from pm3rrr.study.systems.system import (BoundSystem, InitialRule, Port, Signal, System, make_system_functions,
-                                          pose_port, vector_port)
 
 STATE_NAMES = (
-    "x_m", "y_m", "phi_rad", "m1_per_m", "m2_per_m", "m3_per_m",
-    "xdot_m_s", "ydot_m_s", "phidot_rad_s", "m1dot_per_m_s", "m2dot_per_m_s", "m3dot_per_m_s",
+    "x_m",
+    "y_m",
+    "phi_rad",
+    "m1_per_m",
+    "m2_per_m",
+    "m3_per_m",
+    "xdot_m_s",
+    "ydot_m_s",
+    "phidot_rad_s",
+    "m1dot_per_m_s",
+    "m2dot_per_m_s",
+    "m3dot_per_m_s",
 )
-_POSE_STATES = (("x_m", "m", "platform x", 1e-3), ("y_m", "m", "platform y", 1e-3),
-                ("phi_rad", "rad", "platform rotation phi", 1e-3))
-_POSE_RATES = (("xdot_m_s", "m/s", "platform x rate", 1.0), ("ydot_m_s", "m/s", "platform y rate", 1.0),
-               ("phidot_rad_s", "rad/s", "platform rotation rate", 1.0))
+_POSE_STATES = (
+    ("x_m", "m", "platform x", 1e-3),
+    ("y_m", "m", "platform y", 1e-3),
+    ("phi_rad", "rad", "platform rotation phi", 1e-3),
+)
+_POSE_RATES = (
+    ("xdot_m_s", "m/s", "platform x rate", 1.0),
+    ("ydot_m_s", "m/s", "platform y rate", 1.0),
+    ("phidot_rad_s", "rad/s", "platform rotation rate", 1.0),
+)
 #: typical sizes of the modal amplitudes and their rates by mode: the first carries the quasi-static
 #: bending (~0.1 1/m); the higher ones are an order smaller
 _TYPICAL_AMPLITUDE, _TYPICAL_RATE = (0.1, 0.01), (10.0, 10.0)
@@ -44,12 +75,21 @@ def plant_states(modes_per_link: int = 1) -> tuple[Signal, ...]:
     for k in range(1, modes_per_link + 1):
         for i in range(1, 4):
             tag = f"m{i}" if k == 1 else f"m{i}_{k}"
-            what = (f"root curvature of active link {i}" if modes_per_link == 1
-                    else f"amplitude of assumed mode {k} of active link {i}")
+            what = (
+                f"root curvature of active link {i}"
+                if modes_per_link == 1
+                else f"amplitude of assumed mode {k} of active link {i}"
+            )
             size = _TYPICAL_AMPLITUDE[min(k, 2) - 1], _TYPICAL_RATE[min(k, 2) - 1]
             amplitudes.append((f"{tag}_per_m", "1/m", what, size[0]))
-            rates.append((f"{tag}dot_per_m_s", "1/(m.s)",
-                          f"curvature rate of link {i}" if modes_per_link == 1 else f"rate of {what}", size[1]))
+            rates.append(
+                (
+                    f"{tag}dot_per_m_s",
+                    "1/(m.s)",
+                    f"curvature rate of link {i}" if modes_per_link == 1 else f"rate of {what}",
+                    size[1],
+                )
+            )
     return tuple(Signal(*row) for row in (*_POSE_STATES, *amplitudes, *_POSE_RATES, *rates))
 
 
@@ -64,8 +104,10 @@ PLANT_OUTPUTS = (
     pose_port("pose", "platform pose p"),
     pose_port("rigid_pose", "rigid pose eta = FK_rigid(theta) (Newton started at p)"),
     pose_port("elastic", "elastic displacement p - eta"),
-    Port("energy", (Signal("kinetic_energy_j", "J", "kinetic energy T"),
-                    Signal("potential_energy_j", "J", "strain energy U"))),
+    Port(
+        "energy",
+        (Signal("kinetic_energy_j", "J", "kinetic energy T"), Signal("potential_energy_j", "J", "strain energy U")),
+    ),
 )
 #: the plant's start: at rest at this pose with straight links (SPEC 2.3)
 INITIAL_POSE_NAMES = ("initial_x_m", "initial_y_m", "initial_phi_rad")
@@ -75,7 +117,8 @@ def plant_parameters() -> tuple[Signal, ...]:
     """The plant system's parameters: the physical vector (:data:`~.parameters.VECTOR_FIELDS`), then
     the initial pose (at rest, straight links)."""
     return plant_parameter_signals() + tuple_signals(
-        Pose, list(INITIAL_POSE_NAMES), POSE_UNITS, "initial platform pose (at rest, straight links)")
+        Pose, list(INITIAL_POSE_NAMES), POSE_UNITS, "initial platform pose (at rest, straight links)"
+    )
 
 
 def rest_state(pose, modes_per_link: int = 1) -> np.ndarray:
@@ -91,8 +134,15 @@ def plant_body_map(d: DerivedPlant, q: ca.SX, modes_per_link: int = 1, foreshort
         legs = leg_geometry(d, q[0:3], amplitudes)  # the paper's plant, expression for expression
     else:
         legs = leg_geometry_at_tips(d, q[0:3], *tip_offsets(d, amplitudes, modes_per_link, foreshortening))
-    return BodyMap(q=q, theta=legs.theta, curvature=amplitudes, elbows=legs.elbows, platform_pose=q[0:3],
-                   modes_per_link=modes_per_link, foreshortening=foreshortening)
+    return BodyMap(
+        q=q,
+        theta=legs.theta,
+        curvature=amplitudes,
+        elbows=legs.elbows,
+        platform_pose=q[0:3],
+        modes_per_link=modes_per_link,
+        foreshortening=foreshortening,
+    )
 
 
 def gauge_readings(amplitudes, modes_per_link: int):
@@ -102,7 +152,7 @@ def gauge_readings(amplitudes, modes_per_link: int):
     if modes_per_link == 1:
         return amplitudes[0:3]
     weights = gauge_weights(modes_per_link)
-    return sum(weights[k] * amplitudes[3 * k:3 * k + 3] for k in range(modes_per_link))
+    return sum(weights[k] * amplitudes[3 * k : 3 * k + 3] for k in range(modes_per_link))
 
 
 def rigid_body_map(d: DerivedPlant, q: ca.SX) -> BodyMap:
@@ -145,8 +195,11 @@ class MechanicalModel:
         names = ["params"] if parameter_input else []
         self.rhs = ca.Function("plant_rhs", [x, t.tau, *extra], [xdot], ["x", "tau", *names], ["xdot"])
         self.rhs_jacobian = ca.Function(
-            "plant_rhs_jac", [x, t.tau, *extra], [ca.jacobian(xdot, x), ca.jacobian(xdot, t.tau)],
-            ["x", "tau", *names], ["dxdot_dx", "dxdot_dtau"],
+            "plant_rhs_jac",
+            [x, t.tau, *extra],
+            [ca.jacobian(xdot, x), ca.jacobian(xdot, t.tau)],
+            ["x", "tau", *names],
+            ["dxdot_dx", "dxdot_dtau"],
         )
         self._mass = ca.Function("mass_matrix", [t.q, *extra], [t.mass_matrix])
         #: (x[, params]) -> (T, U) [J] and (x[, params]) -> (theta, theta_dot) [rad, rad/s]
@@ -168,14 +221,26 @@ class MechanicalModel:
         xdot = ca.vertcat(self.xdot, ca.dot(t_.tau, t_.theta_dot))
         y = ca.vertcat(t_.theta_dot, t_.kinetic_energy, t_.potential_energy)
         states = tuple(Signal(f"q{k}") for k in range(n)) + (Signal("work_j", "J", "motor work"),)
-        outputs = (vector_port("theta_dot", "rad/s", "motor rate of leg {i}"),
-                   Port("energy", (Signal("kinetic_energy_j", "J"), Signal("potential_energy_j", "J"))))
+        outputs = (
+            vector_port("theta_dot", "rad/s", "motor rate of leg {i}"),
+            Port("energy", (Signal("kinetic_energy_j", "J"), Signal("potential_energy_j", "J"))),
+        )
         functions = make_system_functions(f"{type(self).__name__.lower()}_work", (t, x, u, p, d), xdot, y)
-        return System(f"{type(self).__name__.lower()}_work", states, PLANT_INPUTS, outputs,
-                      plant_parameter_signals() if self.parameter_input else (),
-                      {"model": type(self).__name__, "parameter_input": self.parameter_input, "n_q": self.n_q,
-                       "foreshortening": self.params.foreshortening,  # the structure, not only the numbers
-                       "constants": [] if self.parameter_input else self.params.to_vector().tolist()}, lambda: functions)
+        return System(
+            f"{type(self).__name__.lower()}_work",
+            states,
+            PLANT_INPUTS,
+            outputs,
+            plant_parameter_signals() if self.parameter_input else (),
+            {
+                "model": type(self).__name__,
+                "parameter_input": self.parameter_input,
+                "n_q": self.n_q,
+                "foreshortening": self.params.foreshortening,  # the structure, not only the numbers
+                "constants": [] if self.parameter_input else self.params.to_vector().tolist(),
+            },
+            lambda: functions,
+        )
 
     # numeric helpers -------------------------------------------------------
     def derivative(self, x, tau) -> np.ndarray:
@@ -246,7 +311,7 @@ def plant_description(params: PlantParameters) -> str:
     return f"flexible, {n} mode{'s' if n > 1 else ''}" + (", foreshortening" if params.foreshortening else "")
 
 
-@lru_cache(maxsize=None)
+@cache
 def _plant_functions(modes_per_link: int = 1, foreshortening: bool = False) -> dict[str, ca.Function]:
     """The plant system's SX functions (dynamics, outputs), from the disk cache when there."""
     structure = PlantParameters(modes_per_link=modes_per_link, foreshortening=foreshortening)
@@ -263,7 +328,7 @@ def _build_plant_functions(structure: PlantParameters) -> dict[str, ca.Function]
     kin, pot = model.energy_function(x, physical)
     derived = DerivedPlant.from_vector([physical[k] for k in range(N_PARAMETERS)])
     eta = forward_rigid_expression(derived, theta, x[0:3])  # Newton from p: within mm of the answer
-    gauges = gauge_readings(x[3:model.n_q], n), gauge_readings(x[model.n_q + 3:], n)
+    gauges = gauge_readings(x[3 : model.n_q], n), gauge_readings(x[model.n_q + 3 :], n)
     y = ca.vertcat(theta, theta_dot, *gauges, x[0:3], eta, x[0:3] - eta, kin, pot)
     return make_system_functions("plant", (t, x, u, p, d), model.rhs(x, u, physical), y, feedthrough=False)
 
@@ -276,11 +341,19 @@ def plant_system(params: PlantParameters, initial_pose=None) -> BoundSystem:
     states = plant_states(n)
 
     def start(t, p, evaluate):  # at rest at the initial pose, straight links (SPEC 2.3)
-        pose = p[N_PARAMETERS:N_PARAMETERS + len(INITIAL_POSE_NAMES)]
+        pose = p[N_PARAMETERS : N_PARAMETERS + len(INITIAL_POSE_NAMES)]
         return ca.vertcat(pose, type(pose).zeros(len(states) - 3)), type(pose).zeros(0)
 
-    system = System("plant", states, PLANT_INPUTS, PLANT_OUTPUTS, plant_parameters(),
-                    {"plant": plant_description(params)}, lambda: _plant_functions(n, fs), feedthrough=False,
-                    initial=InitialRule(start, reads_outputs=False))
+    system = System(
+        "plant",
+        states,
+        PLANT_INPUTS,
+        PLANT_OUTPUTS,
+        plant_parameters(),
+        {"plant": plant_description(params)},
+        lambda: _plant_functions(n, fs),
+        feedthrough=False,
+        initial=InitialRule(start, reads_outputs=False),
+    )
     pose = params.derived().home_pose if initial_pose is None else np.asarray(initial_pose, float)
     return BoundSystem(system, np.concatenate([params.to_vector(), pose]))

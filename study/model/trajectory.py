@@ -4,6 +4,7 @@ Each trajectory is one CasADi expression of t; its derivatives come from AD, so
 the controllers (which need X_d to its 4th derivative, SPEC 4) and the metrics
 read the same numbers.
 """
+
 from __future__ import annotations
 
 import casadi as ca

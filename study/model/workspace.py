@@ -2,11 +2,11 @@
 
 The pose bounds are those of any study's poses and of the FMUs' pose parameters alike.
 """
+
 import math
 from typing import Annotated
 
 from pydantic import Field
-
 
 #: the largest acceptable condition number of dtheta/deta (the rotation column scaled by the platform
 #: radius) along a trajectory: a study's default ``condition_limit``, the kinematics' too

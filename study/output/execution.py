@@ -5,16 +5,18 @@ writes the results once: at the end, or, when the run is interrupted
 (KeyboardInterrupt, or SIGTERM turned into one by the caller), with the variants
 that had finished, provided at least one of them succeeded.
 """
+
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 from pm3rrr.study.run.batch import run_study
 from pm3rrr.study.run.engine import VariantRun
-from .write import write_results
 from pm3rrr.study.spec.study import Study
+
+from .write import write_results
 
 
 @dataclass
@@ -31,12 +33,20 @@ class RunOutcome:
         return any(r.status == "ok" for r in self.runs)
 
 
-def run_and_write(study: Study, variants: list[str], out_dir: Path, study_file: Path | str = "", *,
-                  progress: Callable[[str, str], None] | None = None,
-                  on_time: Callable[[str, float], None] | None = None, workers: int = 1) -> RunOutcome:
+def run_and_write(
+    study: Study,
+    variants: list[str],
+    out_dir: Path,
+    study_file: Path | str = "",
+    *,
+    progress: Callable[[str, str], None] | None = None,
+    on_time: Callable[[str, float], None] | None = None,
+    workers: int = 1,
+) -> RunOutcome:
     """Run ``variants`` (each once) and write their results to ``out_dir`` if any succeeded.
 
-    ``workers``: processes running variants side by side.  On KeyboardInterrupt the finished variants are written (if one succeeded) and the
+    ``workers``: processes running variants side by side.  On KeyboardInterrupt the finished variants
+    are written (if one succeeded) and the
     outcome says ``interrupted``; an unexpected error is raised again after the finished
     variants are written; errors of writing (OutputError) propagate."""
     wanted = list(dict.fromkeys(variants))
@@ -51,8 +61,9 @@ def run_and_write(study: Study, variants: list[str], out_dir: Path, study_file: 
     done = {r.name for r in outcome.runs}
     outcome.not_run = [v for v in wanted if v not in done]
     if outcome.any_ok:
-        outcome.written = write_results(study, outcome.runs, out_dir, study_file,
-                                        not_run=outcome.not_run if outcome.interrupted else None)
+        outcome.written = write_results(
+            study, outcome.runs, out_dir, study_file, not_run=outcome.not_run if outcome.interrupted else None
+        )
     if crash is not None:
         raise crash
     return outcome

@@ -3,6 +3,7 @@
 Every file pm3rrr writes goes through :func:`atomic_write_bytes` (a temporary file beside the
 target, then one rename) or into a staging folder that :mod:`.outdir` swaps in.
 """
+
 from __future__ import annotations
 
 import json
@@ -19,6 +20,7 @@ import pyarrow.parquet as pq
 from pm3rrr.study.run import columns as C
 
 PACKAGES = ("pm3rrr", "numpy", "scipy", "casadi", "pandas", "pyarrow", "pydantic", "mcap", "fmpy", "typer")
+
 
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
     """Python's and the installed versions of :data:`PACKAGES` and ``extra`` ("not installed" if missing)."""
@@ -38,7 +40,6 @@ def write_parquet(frame: pd.DataFrame, path: Path, description: str, units: bool
     if units:
         meta[b"pm3rrr.units"] = json.dumps({c: C.unit_of(c) for c in frame.columns if c != "variant"}).encode()
     pq.write_table(table.replace_schema_metadata(meta), path)
-
 
 
 def _umask() -> int:

@@ -6,30 +6,37 @@ bent active links, the passive links and the platform so the 3D panel animates
 the manipulator.  Each log has a Metadata record (study, version, variant), and
 :func:`foxglove_layout` is the layout shipped beside the logs.
 """
+
 from __future__ import annotations
 
 import gc
 import multiprocessing
 import os
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import orjson
 import pandas as pd
 from mcap.writer import Writer
 
-from pm3rrr.study.run import columns as C
 from pm3rrr.study.model.parameters import DerivedPlant
+from pm3rrr.study.run import columns as C
 
-_TIME = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
-         "required": ["sec", "nsec"]}
+_TIME = {
+    "type": "object",
+    "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+    "required": ["sec", "nsec"],
+}
 _VEC3 = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
 _QUAT = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
 _COLOR = {"type": "object", "properties": {k: {"type": "number"} for k in "rgba"}, "required": list("rgba")}
-_POSE = {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT},
-         "required": ["position", "orientation"]}
+_POSE = {
+    "type": "object",
+    "properties": {"position": _VEC3, "orientation": _QUAT},
+    "required": ["position", "orientation"],
+}
 
 #: primitive lists of a foxglove.SceneEntity that we leave empty (Foxglove's schema requires them all)
 _EMPTY_PRIMITIVES = ("arrows", "cubes", "cylinders", "triangles", "texts", "models")
@@ -42,29 +49,72 @@ SCENE_UPDATE_SCHEMA = {
     "type": "object",
     "properties": {
         "deletions": {"type": "array"},
-        "entities": {"type": "array", "items": {
-            "type": "object",
-            "properties": {
-                "timestamp": _TIME, "frame_id": {"type": "string"}, "id": {"type": "string"},
-                "lifetime": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
-                "frame_locked": {"type": "boolean"},
-                "metadata": {"type": "array", "items": {
-                    "type": "object", "properties": {"key": {"type": "string"}, "value": {"type": "string"}},
-                    "required": ["key", "value"]}},
-                **{name: _LIST for name in _EMPTY_PRIMITIVES},
-                "lines": {"type": "array", "items": {
-                    "type": "object",
-                    "properties": {"type": {"type": "integer", "enum": [0, 1, 2]}, "pose": _POSE,
-                                   "thickness": {"type": "number"}, "scale_invariant": {"type": "boolean"},
-                                   "points": {"type": "array", "items": _VEC3}, "color": _COLOR,
-                                   "colors": {"type": "array"}, "indices": {"type": "array"}},
-                    "required": ["type", "pose", "thickness", "scale_invariant", "points", "color"]}},
-                "spheres": {"type": "array", "items": {
-                    "type": "object", "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
-                    "required": ["pose", "size", "color"]}},
+        "entities": {
+            "type": "array",
+            "items": {
+                "type": "object",
+                "properties": {
+                    "timestamp": _TIME,
+                    "frame_id": {"type": "string"},
+                    "id": {"type": "string"},
+                    "lifetime": {
+                        "type": "object",
+                        "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+                    },
+                    "frame_locked": {"type": "boolean"},
+                    "metadata": {
+                        "type": "array",
+                        "items": {
+                            "type": "object",
+                            "properties": {"key": {"type": "string"}, "value": {"type": "string"}},
+                            "required": ["key", "value"],
+                        },
+                    },
+                    **{name: _LIST for name in _EMPTY_PRIMITIVES},
+                    "lines": {
+                        "type": "array",
+                        "items": {
+                            "type": "object",
+                            "properties": {
+                                "type": {"type": "integer", "enum": [0, 1, 2]},
+                                "pose": _POSE,
+                                "thickness": {"type": "number"},
+                                "scale_invariant": {"type": "boolean"},
+                                "points": {"type": "array", "items": _VEC3},
+                                "color": _COLOR,
+                                "colors": {"type": "array"},
+                                "indices": {"type": "array"},
+                            },
+                            "required": ["type", "pose", "thickness", "scale_invariant", "points", "color"],
+                        },
+                    },
+                    "spheres": {
+                        "type": "array",
+                        "items": {
+                            "type": "object",
+                            "properties": {"pose": _POSE, "size": _VEC3, "color": _COLOR},
+                            "required": ["pose", "size", "color"],
+                        },
+                    },
+                },
+                "required": [
+                    "timestamp",
+                    "frame_id",
+                    "id",
+                    "lifetime",
+                    "frame_locked",
+                    "metadata",
+                    "arrows",
+                    "cubes",
+                    "spheres",
+                    "cylinders",
+                    "lines",
+                    "triangles",
+                    "texts",
+                    "models",
+                ],
             },
-            "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes",
-                         "spheres", "cylinders", "lines", "triangles", "texts", "models"]}},
+        },
     },
     "required": ["deletions", "entities"],
 }
@@ -74,8 +124,13 @@ def group_schema(group: str) -> dict:
     cols = C.GROUPS[group]
     props = {"timestamp": _TIME, "variant": {"type": "string"}}
     props.update({c: {"type": ["number", "null"], "description": f"unit: {C.unit_of(c)}"} for c in cols})
-    return {"title": f"pm3rrr.{group}", "type": "object", "properties": props,
-            "required": ["timestamp", "variant", *cols], "additionalProperties": False}
+    return {
+        "title": f"pm3rrr.{group}",
+        "type": "object",
+        "properties": props,
+        "required": ["timestamp", "variant", *cols],
+        "additionalProperties": False,
+    }
 
 
 #: points drawn along each bent active link
@@ -87,7 +142,7 @@ _PLATFORM_COLOR = {"r": 0.1, "g": 0.4, "b": 0.8, "a": 1.0}
 _REF_SIZE = {"x": 0.006, "y": 0.006, "z": 0.006}
 _REF_COLOR = {"r": 0.1, "g": 0.7, "b": 0.2, "a": 0.8}
 _NO_LIFETIME = {"sec": 0, "nsec": 0}
-_EMPTY = {name: [] for name in _EMPTY_PRIMITIVES}
+_EMPTY: dict[str, list] = {name: [] for name in _EMPTY_PRIMITIVES}
 
 
 def stamps(t_s: np.ndarray) -> list[dict]:
@@ -124,9 +179,11 @@ def mechanism_geometry(d: DerivedPlant, frame: pd.DataFrame) -> dict[str, np.nda
     w = psi * frame[[f"curvature{i}_per_m" for i in C.LEGS]].to_numpy(float)[:, :, None]
     lx, ly = _rotate(np.cos(th), np.sin(th), s, w)
     base = np.asarray(d.base_joints_m, float)
-    return {"links": np.stack([base[None, :, None, 0] + lx, base[None, :, None, 1] + ly], axis=-1),
-            "joints": np.stack([x + jx, y + jy], axis=-1),
-            "ref": frame[C.pose_columns("ref")[:2]].to_numpy(float)}
+    return {
+        "links": np.stack([base[None, :, None, 0] + lx, base[None, :, None, 1] + ly], axis=-1),
+        "joints": np.stack([x + jx, y + jy], axis=-1),
+        "ref": frame[C.pose_columns("ref")[:2]].to_numpy(float),
+    }
 
 
 def _points(xy: list) -> list[dict]:
@@ -134,26 +191,46 @@ def _points(xy: list) -> list[dict]:
 
 
 def _line(points: list, color: dict, thickness: float = 0.004) -> dict:
-    return {"type": 0, "pose": _IDENTITY, "thickness": thickness, "scale_invariant": False,
-            "points": _points(points), "color": color, "colors": [], "indices": []}
+    return {
+        "type": 0,
+        "pose": _IDENTITY,
+        "thickness": thickness,
+        "scale_invariant": False,
+        "points": _points(points),
+        "color": color,
+        "colors": [],
+        "indices": [],
+    }
 
 
 def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: list[dict]) -> list[bytes]:
     """One foxglove.SceneUpdate (JSON) per row of ``frame`` drawing the manipulator (units: m)."""
     geometry = mechanism_geometry(d, frame)
     out = []
-    for stamp, t, links, joints, ref in zip(times, frame["t_s"].tolist(), geometry["links"].tolist(),
-                                            geometry["joints"].tolist(), geometry["ref"].tolist()):
+    for stamp, t, links, joints, ref in zip(
+        times, frame["t_s"].tolist(), geometry["links"].tolist(), geometry["joints"].tolist(), geometry["ref"].tolist()
+    ):
         lines = []
         for shape, joint in zip(links, joints):
             lines.append(_line(shape, _LINK_COLOR, 0.006))
             lines.append(_line([shape[-1], joint], _PASSIVE_COLOR))
         lines.append(_line(joints + joints[:1], _PLATFORM_COLOR, 0.005))
-        sphere = {"pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
-                  "size": _REF_SIZE, "color": _REF_COLOR}
-        entity = {"timestamp": stamp, "frame_id": "world", "id": "mechanism", "lifetime": _NO_LIFETIME,
-                  "frame_locked": False, "metadata": [{"key": "t_s", "value": f"{t:.6f}"}], "lines": lines,
-                  "spheres": [sphere], **_EMPTY}
+        sphere = {
+            "pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
+            "size": _REF_SIZE,
+            "color": _REF_COLOR,
+        }
+        entity = {
+            "timestamp": stamp,
+            "frame_id": "world",
+            "id": "mechanism",
+            "lifetime": _NO_LIFETIME,
+            "frame_locked": False,
+            "metadata": [{"key": "t_s", "value": f"{t:.6f}"}],
+            "lines": lines,
+            "spheres": [sphere],
+            **_EMPTY,
+        }
         out.append(orjson.dumps({"deletions": [], "entities": [entity]}))
     return out
 
@@ -167,30 +244,64 @@ LAYOUT_FILE = "foxglove_layout.json"
 def foxglove_layout() -> dict:
     """A Foxglove layout: the 3D panel on ``/mechanism`` (frame ``world``, seen from above) beside
     two plots, the elastic displacement and the tracking error (x, y [m]; phi [rad])."""
+
     def plot(title: str, group: str, prefix: str) -> dict:
-        return {"title": title, "paths": [{"value": f"/{group}.{c}", "enabled": True, "timestampMethod": "receiveTime",
-                                           "label": c} for c in C.pose_columns(prefix)],
-                "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True, "legendDisplay": "floating",
-                "isSynced": True, "xAxisVal": "timestamp", "sidebarDimension": 240}
+        return {
+            "title": title,
+            "paths": [
+                {"value": f"/{group}.{c}", "enabled": True, "timestampMethod": "receiveTime", "label": c}
+                for c in C.pose_columns(prefix)
+            ],
+            "showXAxisLabels": True,
+            "showYAxisLabels": True,
+            "showLegend": True,
+            "legendDisplay": "floating",
+            "isSynced": True,
+            "xAxisVal": "timestamp",
+            "sidebarDimension": 240,
+        }
 
     return {
         "configById": {
-            "3D!mechanism": {"cameraState": {"distance": 0.8, "perspective": False, "phi": 0, "thetaOffset": 0,
-                                             "target": [0.1875, 0.108, 0], "targetOffset": [0, 0, 0],
-                                             "targetOrientation": [0, 0, 0, 1], "fovy": 45, "near": 0.01, "far": 100},
-                             "followMode": "follow-none", "followTf": "world", "scene": {},
-                             "transforms": {}, "topics": {"/mechanism": {"visible": True}}, "layers": {},
-                             "publish": {"type": "point"}, "imageMode": {}},
+            "3D!mechanism": {
+                "cameraState": {
+                    "distance": 0.8,
+                    "perspective": False,
+                    "phi": 0,
+                    "thetaOffset": 0,
+                    "target": [0.1875, 0.108, 0],
+                    "targetOffset": [0, 0, 0],
+                    "targetOrientation": [0, 0, 0, 1],
+                    "fovy": 45,
+                    "near": 0.01,
+                    "far": 100,
+                },
+                "followMode": "follow-none",
+                "followTf": "world",
+                "scene": {},
+                "transforms": {},
+                "topics": {"/mechanism": {"visible": True}},
+                "layers": {},
+                "publish": {"type": "point"},
+                "imageMode": {},
+            },
             "Plot!elastic": plot("elastic displacement p - eta [m, rad]", "elastic_displacement", "elastic"),
             "Plot!tracking": plot("tracking error p - X_d [m, rad]", "tracking_error", "error"),
         },
         "globalVariables": {},
         "userNodes": {},
         "playbackConfig": {"speed": 0.1},
-        "layout": {"direction": "row", "first": "3D!mechanism",
-                   "second": {"direction": "column", "first": "Plot!elastic", "second": "Plot!tracking",
-                              "splitPercentage": 50},
-                   "splitPercentage": 45},
+        "layout": {
+            "direction": "row",
+            "first": "3D!mechanism",
+            "second": {
+                "direction": "column",
+                "first": "Plot!elastic",
+                "second": "Plot!tracking",
+                "splitPercentage": 50,
+            },
+            "splitPercentage": 45,
+        },
     }
 
 
@@ -211,11 +322,13 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant, metadata:
         writer.add_metadata(METADATA_NAME, {**{k: str(v) for k, v in (metadata or {}).items()}, "variant": variant})
         channels = []
         for group in C.GROUPS:
-            sid = writer.register_schema(name=f"pm3rrr.{group}", encoding="jsonschema",
-                                         data=orjson.dumps(group_schema(group)))
+            sid = writer.register_schema(
+                name=f"pm3rrr.{group}", encoding="jsonschema", data=orjson.dumps(group_schema(group))
+            )
             channels.append(writer.register_channel(topic=f"/{group}", message_encoding="json", schema_id=sid))
-        sid = writer.register_schema(name="foxglove.SceneUpdate", encoding="jsonschema",
-                                     data=orjson.dumps(SCENE_UPDATE_SCHEMA))
+        sid = writer.register_schema(
+            name="foxglove.SceneUpdate", encoding="jsonschema", data=orjson.dumps(SCENE_UPDATE_SCHEMA)
+        )
         channels.append(writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid))
         add = writer.add_message  # about 44k calls: bound once
         for ns, sample in zip(log_times, zip(*messages)):
@@ -224,8 +337,13 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant, metadata:
         writer.finish()
 
 
-def write_mcaps(runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, workers: int | None = None,
-                meanwhile: Callable[[], None] | None = None, metadata: dict[str, str] | None = None) -> None:
+def write_mcaps(
+    runs: list[tuple[Path, pd.DataFrame]],
+    derived: DerivedPlant,
+    workers: int | None = None,
+    meanwhile: Callable[[], None] | None = None,
+    metadata: dict[str, str] | None = None,
+) -> None:
     """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
     encoding is pure Python, so threads would not help); one after the other where fork is missing.
 

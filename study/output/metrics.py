@@ -13,6 +13,7 @@ and beyond the paper:
 Integrals use the trapezoidal rule on the output grid.
 Reduction of A against B: (M_B - M_A) / M_B * 100 [%].
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -64,8 +65,17 @@ def variant_metrics(frame: pd.DataFrame, t_d: float, t_stop: float) -> list[dict
     rows = []
 
     def add(signal, metric, direction, value, unit, window):
-        rows.append({"variant": name, "signal": signal, "metric": metric, "direction": direction,
-                     "value": float(value), "unit": unit, "window": window})
+        rows.append(
+            {
+                "variant": name,
+                "signal": signal,
+                "metric": metric,
+                "direction": direction,
+                "value": float(value),
+                "unit": unit,
+                "window": window,
+            }
+        )
 
     for signal, prefix in SIGNALS.items():
         cols = dict(zip(C.AXES, C.pose_columns(prefix)))
@@ -118,9 +128,19 @@ def compare(metrics: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFrame
             continue
         for (signal, metric, direction), row in keyed.loc[better].iterrows():
             base = keyed.loc[(baseline, signal, metric, direction)]
-            rows.append({"better": better, "baseline": baseline, "signal": signal, "metric": metric,
-                         "direction": direction, "better_value": row["value"], "baseline_value": base["value"],
-                         "unit": row["unit"], "reduction_pct": reduction_pct(row["value"], base["value"])})
+            rows.append(
+                {
+                    "better": better,
+                    "baseline": baseline,
+                    "signal": signal,
+                    "metric": metric,
+                    "direction": direction,
+                    "better_value": row["value"],
+                    "baseline_value": base["value"],
+                    "unit": row["unit"],
+                    "reduction_pct": reduction_pct(row["value"], base["value"]),
+                }
+            )
     return pd.DataFrame(rows, columns=C.COMPARISON_COLUMNS)
 
 

@@ -7,6 +7,7 @@ file's name).  :func:`swap_in` moves the previous run's files to
 ``<folder>.previous/`` and the new ones from a staging folder into place.
 :func:`remove_stale_staging` clears what killed runs left.
 """
+
 from __future__ import annotations
 
 import json
@@ -17,8 +18,14 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-RUN_FILES = ("timeseries.parquet", "metrics.parquet", "comparisons.parquet", "paper_comparison.parquet",
-             "foxglove_layout.json", "manifest.json")
+RUN_FILES = (
+    "timeseries.parquet",
+    "metrics.parquet",
+    "comparisons.parquet",
+    "paper_comparison.parquet",
+    "foxglove_layout.json",
+    "manifest.json",
+)
 STAGING_PREFIX = ".pm3rrr-staging-"  # + "<pid>-<random>": a run's unfinished writes
 PREVIOUS_SUFFIX = ".previous"
 NAME_MAX = 255  # bytes in one file name (Linux, macOS)
@@ -50,6 +57,7 @@ class NothingToWrite(OutputError):
 
 # --- which files a run owns -------------------------------------------------
 
+
 def run_file_names(variants: list[str]) -> list[str]:
     """The files a run with these successful variants writes (manifest last)."""
     return [*RUN_FILES[:-1], *(f"{v}.mcap" for v in variants), RUN_FILES[-1]]
@@ -70,8 +78,11 @@ def owned_files(out_dir: Path) -> set[str]:
     if isinstance(files, list):
         return {f for f in files if isinstance(f, str) and f == Path(f).name}
     variants = manifest.get("variants")
-    ok = [v for v, info in variants.items() if isinstance(info, dict) and info.get("status") == "ok"] \
-        if isinstance(variants, dict) else []
+    ok = (
+        [v for v, info in variants.items() if isinstance(info, dict) and info.get("status") == "ok"]
+        if isinstance(variants, dict)
+        else []
+    )
     return set(run_file_names(ok))
 
 
@@ -91,16 +102,21 @@ def check_output_dir(out_dir: Path | str, variants: list[str]) -> Path:
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputError(f"{out_dir}: exists and is not a folder. {fix} (a folder, new or from a previous run)")
     if len(out_dir.name.encode()) + _NAME_ROOM > NAME_MAX or len(str(out_dir).encode()) > PATH_MAX:
-        raise OutputError(f"{out_dir}: the folder name is too long for the file system (at most "
-                          f"{NAME_MAX - _NAME_ROOM} bytes, path at most {PATH_MAX}). {fix} with a shorter name")
+        raise OutputError(
+            f"{out_dir}: the folder name is too long for the file system (at most "
+            f"{NAME_MAX - _NAME_ROOM} bytes, path at most {PATH_MAX}). {fix} with a shorter name"
+        )
     for target in (_writable_ancestor(out_dir), _writable_ancestor(out_dir.parent)):
         if not os.access(target, os.W_OK | os.X_OK):
-            raise OutputError(f"{target}: not writable, so results cannot be written to {out_dir}. "
-                              f"{fix}, or make {target} writable")
+            raise OutputError(
+                f"{target}: not writable, so results cannot be written to {out_dir}. {fix}, or make {target} writable"
+            )
     previous = out_dir.with_name(out_dir.name + PREVIOUS_SUFFIX)
     if os.path.lexists(previous) and (previous.is_symlink() or not previous.is_dir()):
-        raise OutputError(f"{previous}: exists and is not a folder, so the previous results cannot be kept there. "
-                          "Fix: move or rename it, or choose another --out")
+        raise OutputError(
+            f"{previous}: exists and is not a folder, so the previous results cannot be kept there. "
+            "Fix: move or rename it, or choose another --out"
+        )
     if out_dir.is_dir():
         _check_not_users(out_dir, run_file_names(variants))
         check_output_entries(out_dir)
@@ -115,9 +131,11 @@ def _check_not_users(out_dir: Path, names: list[str]) -> None:
         if not os.path.lexists(path):
             continue
         if name not in owned or path.is_symlink() or not path.is_file():
-            raise OutputError(f"{path}: not written by a previous run (not a file listed in {out_dir / RUN_FILES[-1]})"
-                              f"; the run does not replace files of yours. Fix: move or rename it, or choose "
-                              "another --out")
+            raise OutputError(
+                f"{path}: not written by a previous run (not a file listed in {out_dir / RUN_FILES[-1]})"
+                f"; the run does not replace files of yours. Fix: move or rename it, or choose "
+                "another --out"
+            )
 
 
 OUTPUT_ENTRIES = {"figures": "folder", "report.html": "file", "report.md": "file", "comparison.md": "file"}
@@ -130,12 +148,15 @@ def check_output_entries(directory: Path) -> None:
         if not os.path.lexists(path):
             continue
         if path.is_symlink():  # writing through it would replace the files of its target
-            raise OutputError(f"{path}: is a symbolic link (to {os.readlink(path)}); compare, plot and report write "
-                              f"into it and would overwrite what its target holds. Fix: replace it by a real {kind} "
-                              "or remove the link")
+            raise OutputError(
+                f"{path}: is a symbolic link (to {os.readlink(path)}); compare, plot and report write "
+                f"into it and would overwrite what its target holds. Fix: replace it by a real {kind} "
+                "or remove the link"
+            )
         if (kind == "folder" and not path.is_dir()) or (kind == "file" and not path.is_file()):
-            raise OutputError(f"{path}: must be a {kind} (compare, plot and report write it), but is not. "
-                              "Fix: move or rename it")
+            raise OutputError(
+                f"{path}: must be a {kind} (compare, plot and report write it), but is not. Fix: move or rename it"
+            )
 
 
 @contextmanager
@@ -177,14 +198,14 @@ def _is_stale(entry: Path, prefixes: tuple[str, ...]) -> bool:
         return False
     for prefix in prefixes:
         if entry.name.startswith(prefix):
-            pid = entry.name[len(prefix):].split("-", 1)[0]
+            pid = entry.name[len(prefix) :].split("-", 1)[0]
             return pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid))
     return False
 
 
 def _is_legacy_temporary(entry: Path, name: str) -> bool:
     """``.<name>.XXXXXXXX`` of versions before the staging folder, holding only run files."""
-    tail = entry.name[len(name) + 2:]
+    tail = entry.name[len(name) + 2 :]
     if not entry.name.startswith(f".{name}.") or len(tail) != 8 or not entry.is_dir() or entry.is_symlink():
         return False
     return all(p.is_file() and (p.name in RUN_FILES or p.suffix == ".mcap") for p in entry.iterdir())
@@ -199,8 +220,11 @@ def remove_stale_staging(out_dir: Path) -> list[Path]:
     out_dir = Path(out_dir)
     candidates = [p for p in out_dir.iterdir() if _is_stale(p, (STAGING_PREFIX,))] if out_dir.is_dir() else []
     if out_dir.parent.is_dir():
-        candidates += [p for p in out_dir.parent.iterdir()
-                       if _is_stale(p, (_trash_prefix(out_dir),)) or _is_legacy_temporary(p, out_dir.name)]
+        candidates += [
+            p
+            for p in out_dir.parent.iterdir()
+            if _is_stale(p, (_trash_prefix(out_dir),)) or _is_legacy_temporary(p, out_dir.name)
+        ]
     for entry in candidates:
         shutil.rmtree(entry, ignore_errors=True)
     return candidates
@@ -209,9 +233,12 @@ def remove_stale_staging(out_dir: Path) -> list[Path]:
 def write_error(out_dir: Path, exc: OSError) -> OutputError:
     """The message for a failure while writing (full disk, permissions changed): exit 1, nothing lost."""
     where = exc.filename or out_dir
-    return OutputError(f"{where}: could not write results ({exc.strerror or exc}); the previous results in "
-                       f"{out_dir} are as they were. Fix: free disk space or make {out_dir} writable, or choose "
-                       "another --out", bad_input=False)
+    return OutputError(
+        f"{where}: could not write results ({exc.strerror or exc}); the previous results in "
+        f"{out_dir} are as they were. Fix: free disk space or make {out_dir} writable, or choose "
+        "another --out",
+        bad_input=False,
+    )
 
 
 def new_staging(out_dir: Path) -> Path:

@@ -2,6 +2,7 @@
 
 Imports no CasADi, so ``pm3rrr report``, ``plot`` and ``compare`` start quickly.
 """
+
 from __future__ import annotations
 
 import json
@@ -128,8 +129,7 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
     """Read the manifest and the given tables of ``results_dir``; ResultsError names what is wrong."""
     directory = Path(results_dir)
     if not directory.is_dir():
-        raise ResultsError(f"{directory}: no such results directory; {FIX} "
-                           "(results land in results/<study>/)")
+        raise ResultsError(f"{directory}: no such results directory; {FIX} (results land in results/<study>/)")
     results = Results(directory=directory, manifest=_read_manifest(directory))
     try:
         check_output_entries(directory)
@@ -138,6 +138,8 @@ def load_results(results_dir: Path | str, tables=tuple(TABLE_FILES)) -> Results:
     for key in tables:
         setattr(results, key, _read_table(directory, key))
     if results.timeseries is not None and not results.ok_variants():
-        raise ResultsError(f"{directory / TABLE_FILES['timeseries'][0]}: no variant that ran (status ok) has "
-                           f"rows; see the errors in {directory / MANIFEST_FILE} and {FIX}")
+        raise ResultsError(
+            f"{directory / TABLE_FILES['timeseries'][0]}: no variant that ran (status ok) has "
+            f"rows; see the errors in {directory / MANIFEST_FILE} and {FIX}"
+        )
     return results

@@ -12,12 +12,13 @@ at least one variant succeeded; the files of the previous run are then kept in
 ``<study>.previous/``, and anything else a user keeps in the folder (figures,
 FMUs, notes, files of their own whatever their names) stays where it is.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import shutil
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
@@ -31,8 +32,18 @@ from pm3rrr.study.systems.cache import cache_root, source_hash
 from .files import atomic_write_bytes, package_versions, write_parquet
 from .mcaplog import LAYOUT_FILE, foxglove_layout, write_mcaps
 from .metrics import compare, study_metrics
-from .outdir import RUN_FILES, NothingToWrite, check_output_dir, new_staging, run_file_names, signals_held, swap_in, write_error
+from .outdir import (
+    RUN_FILES,
+    NothingToWrite,
+    check_output_dir,
+    new_staging,
+    run_file_names,
+    signals_held,
+    swap_in,
+    write_error,
+)
 from .paper import paper_comparison
+
 
 def cached_model_info(plant: PlantParameters) -> dict:
     """:func:`~pm3rrr.study.model.modelinfo.model_info` of ``plant``, kept in the function cache beside the model's
@@ -52,8 +63,19 @@ def cached_model_info(plant: PlantParameters) -> dict:
 
 
 #: the keys :func:`~pm3rrr.study.model.modelinfo.model_info` returns (a cached record must have them all)
-MODEL_INFO_KEYS = frozenset({"derived", "structure", "clamped_link_hz", "sources", "home_pose", "home_motor_angles_deg",
-                             "home_condition_number", "frequencies_motors_locked_hz", "frequencies_motors_free_hz"})
+MODEL_INFO_KEYS = frozenset(
+    {
+        "derived",
+        "structure",
+        "clamped_link_hz",
+        "sources",
+        "home_pose",
+        "home_motor_angles_deg",
+        "home_condition_number",
+        "frequencies_motors_locked_hz",
+        "frequencies_motors_free_hz",
+    }
+)
 
 
 def _info_sha(info: dict) -> str:
@@ -76,13 +98,14 @@ def _read_model_info(path: Path) -> dict | None:
     return info
 
 
-def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str],
-              not_run: list[str]) -> dict:
+def _manifest(
+    study: Study, runs: list[VariantRun], study_file: Path | str, files: list[str], not_run: list[str]
+) -> dict:
     return {
         "study": study.name,
         "study_file": str(study_file),
         "study_hash": study.digest(),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "package_versions": package_versions(),
         "study_definition": study.model_dump(mode="json"),
         "model_info": cached_model_info(study.plant),
@@ -92,17 +115,25 @@ def _manifest(study: Study, runs: list[VariantRun], study_file: Path | str, file
         "interrupted": bool(not_run),
         "not_run": not_run,
         "variants": {
-            r.name: {"status": r.status, "error": r.error, "failed_at_s": r.failed_at_s,
-                     "label": r.spec.label, "kind": r.spec.kind, "reproduction": r.spec.reproduction,
-                     "build_time_s": r.build_time_s, "compiled": r.compiled,
-                     "solver": r.stats.as_dict() if r.stats else None}
+            r.name: {
+                "status": r.status,
+                "error": r.error,
+                "failed_at_s": r.failed_at_s,
+                "label": r.spec.label,
+                "kind": r.spec.kind,
+                "reproduction": r.spec.reproduction,
+                "build_time_s": r.build_time_s,
+                "compiled": r.compiled,
+                "solver": r.stats.as_dict() if r.stats else None,
+            }
             for r in runs
         },
     }
 
 
-def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file: Path | str,
-                 not_run: list[str]) -> list[str]:
+def _write_files(
+    study: Study, runs: list[VariantRun], folder: Path, study_file: Path | str, not_run: list[str]
+) -> list[str]:
     """Write every result file of ``runs`` into ``folder``; returns their names (manifest last)."""
     ok = [r for r in runs if r.status == "ok"]
     timeseries = pd.concat([r.timeseries for r in ok], ignore_index=True)
@@ -111,8 +142,9 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
     def tables_and_manifest() -> None:  # here, while other processes write the MCAP logs
         metrics = study_metrics(timeseries, study)
         comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
-        write_parquet(timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units",
-                      units=True)
+        write_parquet(
+            timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units", units=True
+        )
         write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
         write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
         write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
@@ -120,15 +152,24 @@ def _write_files(study: Study, runs: list[VariantRun], folder: Path, study_file:
         manifest = _manifest(study, runs, study_file, files, not_run)
         (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
 
-    metadata = {"study": study.name, "study_hash": study.digest(), "pm3rrr_version": package_versions()["pm3rrr"],
-                "study_file": str(study_file)}
-    write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], study.plant.derived(),
-                meanwhile=tables_and_manifest, metadata=metadata)
+    metadata = {
+        "study": study.name,
+        "study_hash": study.digest(),
+        "pm3rrr_version": package_versions()["pm3rrr"],
+        "study_file": str(study_file),
+    }
+    write_mcaps(
+        [(folder / f"{r.name}.mcap", r.timeseries) for r in ok],
+        study.plant.derived(),
+        meanwhile=tables_and_manifest,
+        metadata=metadata,
+    )
     return files
 
 
-def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "",
-                  not_run: list[str] | None = None) -> Path:
+def write_results(
+    study: Study, runs: list[VariantRun], out_dir: Path, study_file: Path | str = "", not_run: list[str] | None = None
+) -> Path:
     """Write all results of ``runs`` into ``out_dir`` atomically; returns ``out_dir``.
 
     ``not_run`` names variants an interruption left out (recorded in the manifest).
@@ -138,8 +179,10 @@ def write_results(study: Study, runs: list[VariantRun], out_dir: Path, study_fil
     out_dir = Path(out_dir)
     ok = [r.name for r in runs if r.status == "ok"]
     if not ok:
-        raise NothingToWrite(f"no variant succeeded, so nothing was written; the previous results in {out_dir} "
-                             "(if any) are as they were. Fix: see the errors above")
+        raise NothingToWrite(
+            f"no variant succeeded, so nothing was written; the previous results in {out_dir} "
+            "(if any) are as they were. Fix: see the errors above"
+        )
     out_dir = check_output_dir(out_dir, ok)
     staging = new_staging(out_dir)
     try:

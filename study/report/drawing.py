@@ -5,17 +5,18 @@ forked processes: either one started before the results exist (``pm3rrr run`` fo
 the solve, so each process imports matplotlib while the parent builds and solves; its processes
 read the results from the folder), or one forked when asked, which inherits the results.
 """
+
 from __future__ import annotations
 
 import gc
 import multiprocessing
 import os
 import signal
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
-from typing import Callable, Iterator
 
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.read import MANIFEST_FILE, Results, load_results
@@ -27,8 +28,7 @@ from .figures import FIGURE_FORMATS, FIGURES_DIR, new_figure
 MAX_FIGURE_WORKERS = 4
 #: relative cost of drawing each figure (about its number of axes): the costliest are handed out first,
 #: so the processes finish together
-FIGURE_COST = {"torques": 12, "fig7_tracking_summary": 8, "fig5_vibration_summary": 6, "observer": 6,
-               "key_findings": 5}
+FIGURE_COST = {"torques": 12, "fig7_tracking_summary": 8, "fig5_vibration_summary": 6, "observer": 6, "key_findings": 5}
 _SHARED: dict[str, Results] = {}  # the results a forked worker draws from (inherited, never pickled)
 _READ: dict[tuple[str, int], Results] = {}  # a drawing process's results, read once per folder and manifest
 
@@ -105,8 +105,9 @@ def _collect(futures: dict[Future, str], progress) -> dict[str, dict[str, bytes]
     return done
 
 
-def _render_all(results: Results, formats, workers: int, progress,
-                pool: ProcessPoolExecutor | None = None) -> dict[str, dict[str, bytes]]:
+def _render_all(
+    results: Results, formats, workers: int, progress, pool: ProcessPoolExecutor | None = None
+) -> dict[str, dict[str, bytes]]:
     """Every figure's files, drawn in ``pool`` if given, else in ``workers`` processes forked now (or here
     when 1); ``progress(name)`` per figure."""
     names = sorted(figures.FIGURES, key=lambda n: -FIGURE_COST.get(n, 3))
@@ -116,8 +117,11 @@ def _render_all(results: Results, formats, workers: int, progress,
             return _collect({pool.submit(_render_read, directory, name, formats): name for name in names}, progress)
         if workers > 1 and len(names) > 1:
             _SHARED["results"] = results
-            with ProcessPoolExecutor(max_workers=min(workers, len(names)), initializer=_drawing_process,
-                                     mp_context=multiprocessing.get_context("fork")) as forked:
+            with ProcessPoolExecutor(
+                max_workers=min(workers, len(names)),
+                initializer=_drawing_process,
+                mp_context=multiprocessing.get_context("fork"),
+            ) as forked:
                 return _collect({forked.submit(_render_shared, name, formats): name for name in names}, progress)
     except (BrokenProcessPool, OSError):
         pass  # no processes to be had: draw here
@@ -131,17 +135,23 @@ def _render_all(results: Results, formats, workers: int, progress,
     return done
 
 
-def write_figures(results_dir: Path | str | Results, svg: bool = False,
-                  progress: Callable[[str], None] | None = None, workers: int | None = None,
-                  pool: ProcessPoolExecutor | None = None) -> list[Path]:
+def write_figures(
+    results_dir: Path | str | Results,
+    svg: bool = False,
+    progress: Callable[[str], None] | None = None,
+    workers: int | None = None,
+    pool: ProcessPoolExecutor | None = None,
+) -> list[Path]:
     """Draw every figure of ``results_dir`` and save it as PNG (and SVG if ``svg``) under ``figures/``.
 
     The figures are drawn in ``pool`` (from :func:`drawing_processes`; its processes read the results
     from the folder) or in parallel processes forked now (``workers``, default :func:`figure_workers`);
-    ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier run is removed when no SVG is written, so the folder never mixes
+    ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier run is removed
+    when no SVG is written, so the folder never mixes
     figures of two runs."""
-    results = results_dir if isinstance(results_dir, Results) else load_results(results_dir,
-                                                                                tables=("timeseries", "metrics"))
+    results = (
+        results_dir if isinstance(results_dir, Results) else load_results(results_dir, tables=("timeseries", "metrics"))
+    )
     out = results.directory / FIGURES_DIR
     formats = FIGURE_FORMATS if svg else ("png",)
     files = _render_all(results, formats, figure_workers() if workers is None else workers, progress, pool)

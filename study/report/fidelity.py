@@ -10,26 +10,28 @@ one spectrum figure per plant (gauge curvature and torque, with the plant's mode
 ``<out>/fidelity_figures/``.  The controllers never change: they keep their one-mode model and
 read the gauges (:func:`~pm3rrr.study.model.plant.gauge_readings`) and encoders of the richer plant.
 """
+
 from __future__ import annotations
 
 import io
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from pm3rrr.study.run.columns import leg_columns, pose_columns
 from pm3rrr.study.output.execution import RunOutcome, run_and_write
-from .figures import variant_color
-from pm3rrr.study.output.outdir import OutputError, check_output_dir
-from .report import Table, fmt, table_markdown, write_report
-from pm3rrr.study.output.read import Results, load_results
 from pm3rrr.study.output.files import atomic_write_bytes
+from pm3rrr.study.output.outdir import OutputError, check_output_dir
+from pm3rrr.study.output.read import Results, load_results
+from pm3rrr.study.run.columns import leg_columns, pose_columns
 from pm3rrr.study.spec.study import PlantVariantSpec, Study
+
+from .figures import variant_color
+from .report import Table, fmt, table_markdown, write_report
 
 SUMMARY_MD = "fidelity.md"
 SUMMARY_JSON = "fidelity.json"
@@ -39,16 +41,20 @@ SPECTRUM_MAX_HZ = 3000.0  # above the 1.5 kHz third pair of a four-mode plant, b
 
 def plant_label(plant: PlantVariantSpec) -> str:
     n = plant.modes_per_link
-    return plant.label or (f"{n} mode{'s' if n > 1 else ''} per link, foreshortening "
-                           + ("on" if plant.foreshortening else "off"))
+    return plant.label or (
+        f"{n} mode{'s' if n > 1 else ''} per link, foreshortening " + ("on" if plant.foreshortening else "off")
+    )
 
 
 def plant_study(study: Study, plant: PlantVariantSpec) -> Study:
     """``study`` on the plant structure ``plant`` (its own name, no ``plants`` list)."""
     data = study.model_dump(mode="json")
     data["plant"] = {**data["plant"], "modes_per_link": plant.modes_per_link, "foreshortening": plant.foreshortening}
-    data.update(name=f"{study.name}_{plant.name}", plants=[],
-                description=f"{study.description.strip()} Plant: {plant_label(plant)}.".strip())
+    data.update(
+        name=f"{study.name}_{plant.name}",
+        plants=[],
+        description=f"{study.description.strip()} Plant: {plant_label(plant)}.".strip(),
+    )
     return Study.model_validate(data)
 
 
@@ -64,9 +70,17 @@ class FidelityOutcome:
         return any(o.interrupted for o in self.outcomes.values())
 
 
-def run_fidelity(study: Study, out_dir: Path, study_file: Path | str = "", variants: list[str] | None = None, *,
-                 plants: list[str] | None = None, progress: Callable[[str, str, str], None] | None = None,
-                 report: bool = True, workers: int = 1) -> FidelityOutcome:
+def run_fidelity(
+    study: Study,
+    out_dir: Path,
+    study_file: Path | str = "",
+    variants: list[str] | None = None,
+    *,
+    plants: list[str] | None = None,
+    progress: Callable[[str, str, str], None] | None = None,
+    report: bool = True,
+    workers: int = 1,
+) -> FidelityOutcome:
     """Run ``variants`` (default: every controller) on each plant of ``study.plants`` (or the named
     ``plants``), each into ``out_dir/<plant>/`` (checked before anything runs), then write the summary
     of every plant folder there is.
@@ -78,14 +92,17 @@ def run_fidelity(study: Study, out_dir: Path, study_file: Path | str = "", varia
     chosen = [p for p in study.plants if plants is None or p.name in plants]
     for i, plant in enumerate(study.plants):
         if plant.name == FIGURES_DIR:  # the summary's figures would land among the plant's results
-            raise OutputError(f"{study_file}: plants.{i}.name: '{FIGURES_DIR}' is the folder of the fidelity "
-                              f"summary's figures in {out_dir}. Fix: give the plant another name")
+            raise OutputError(
+                f"{study_file}: plants.{i}.name: '{FIGURES_DIR}' is the folder of the fidelity "
+                f"summary's figures in {out_dir}. Fix: give the plant another name"
+            )
     folders = {p.name: check_output_dir(Path(out_dir) / p.name, wanted) for p in chosen}
     result = FidelityOutcome()
     for plant in chosen:
         tick = (lambda name, event, plant=plant.name: progress(plant, name, event)) if progress else None
-        outcome = run_and_write(plant_study(study, plant), wanted, folders[plant.name], study_file, progress=tick,
-                                workers=workers)
+        outcome = run_and_write(
+            plant_study(study, plant), wanted, folders[plant.name], study_file, progress=tick, workers=workers
+        )
         result.outcomes[plant.name] = outcome
         if outcome.written and report and not outcome.interrupted:
             write_report(outcome.written)
@@ -113,8 +130,10 @@ def _plant_results(study: Study, out_dir: Path) -> dict[str, Results]:
 def claims_table(study: Study, results: dict[str, Results]) -> Table:
     """Rows: the paper's claims (the paper-versus-ours rows); columns: the plants; cells: agrees?"""
     plants = [p.name for p in study.plants if p.name in results]
-    verdicts = {name: {str(r.quantity): r.agrees for r in results[name].paper_comparison.itertuples(index=False)}
-                for name in plants}
+    verdicts = {
+        name: {str(r.quantity): r.agrees for r in results[name].paper_comparison.itertuples(index=False)}
+        for name in plants
+    }
     quantities = list(dict.fromkeys(q for name in plants for q in verdicts[name]))
 
     def cell(value) -> str:
@@ -127,10 +146,14 @@ def claims_table(study: Study, results: dict[str, Results]) -> Table:
         open_ = cells.count("–")  # a variant it needs failed or did not run
         total.append(f"{cells.count('yes')} of {len(cells)}" + (f" ({open_} without a verdict)" if open_ else ""))
     rows.append(["claims that hold"] + total)
-    return Table("claims", "The paper's claims on each plant (does our result agree with the paper's?)",
-                 ["claim"] + plants, rows,
-                 "A claim holds when the ordering or the direction (lower or higher) is the paper's, as in each plant's "
-                 "own report.")
+    return Table(
+        "claims",
+        "The paper's claims on each plant (does our result agree with the paper's?)",
+        ["claim"] + plants,
+        rows,
+        "A claim holds when the ordering or the direction (lower or higher) is the paper's, as in each plant's "
+        "own report.",
+    )
 
 
 def peak_elastic_table(study: Study, results: dict[str, Results]) -> Table:
@@ -145,12 +168,34 @@ def peak_elastic_table(study: Study, results: dict[str, Results]) -> Table:
             move = frame[frame["t_s"] <= res.t_d + 1e-12]
             peaks = [np.abs(move[col]).max() for col in pose_columns("elastic")]
             whole = [np.abs(frame[col]).max() for col in pose_columns("elastic")]
-            rows.append([c.name, plant.name, fmt(peaks[0] * 1e3), fmt(peaks[1] * 1e3), fmt(peaks[2]),
-                         fmt(whole[0] * 1e3), fmt(whole[1] * 1e3), fmt(whole[2])])
-    return Table("peak_elastic", "Peak elastic displacement p − η per controller and plant",
-                 ["variant", "plant", "max |x| move [mm]", "max |y| move [mm]", "max |φ| move [rad]",
-                  "max |x| run [mm]", "max |y| run [mm]", "max |φ| run [rad]"], rows,
-                 "Move: [0, t_d]; run: [0, t_stop].")
+            rows.append(
+                [
+                    c.name,
+                    plant.name,
+                    fmt(peaks[0] * 1e3),
+                    fmt(peaks[1] * 1e3),
+                    fmt(peaks[2]),
+                    fmt(whole[0] * 1e3),
+                    fmt(whole[1] * 1e3),
+                    fmt(whole[2]),
+                ]
+            )
+    return Table(
+        "peak_elastic",
+        "Peak elastic displacement p − η per controller and plant",
+        [
+            "variant",
+            "plant",
+            "max |x| move [mm]",
+            "max |y| move [mm]",
+            "max |φ| move [rad]",
+            "max |x| run [mm]",
+            "max |y| run [mm]",
+            "max |φ| run [rad]",
+        ],
+        rows,
+        "Move: [0, t_d]; run: [0, t_stop].",
+    )
 
 
 def frequency_table(study: Study, results: dict[str, Results]) -> Table:
@@ -160,8 +205,9 @@ def frequency_table(study: Study, results: dict[str, Results]) -> Table:
         for motors in ("locked", "free"):
             freqs = info.get(f"frequencies_motors_{motors}_hz", [])
             rows.append([plant.name, motors, ", ".join(f"{f:.1f}" for f in freqs) or "–"])
-    return Table("frequencies", "Elastic modes of each plant at the home pose [Hz]", ["plant", "motors", "frequencies"],
-                 rows)
+    return Table(
+        "frequencies", "Elastic modes of each plant at the home pose [Hz]", ["plant", "motors", "frequencies"], rows
+    )
 
 
 def amplitude_spectrum(times_s: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,8 +226,10 @@ def spectrum_figure(plant: PlantVariantSpec, results: Results) -> Figure:
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 1, sharex=True)
     fig.suptitle(f"Spectra on the plant {plant.name} ({plant_label(plant)}), whole run [0, {results.t_stop:g}] s")
-    signals = ((leg_columns("curvature", "per_m")[0], "gauge reading m₁ [1/m]"), (leg_columns("tau", "nm")[0],
-                                                                                  "torque τ₁ [N·m]"))
+    signals = (
+        (leg_columns("curvature", "per_m")[0], "gauge reading m₁ [1/m]"),
+        (leg_columns("tau", "nm")[0], "torque τ₁ [N·m]"),
+    )
     info = results.manifest.get("model_info", {})
     for ax, (column, label) in zip(axes, signals):
         for variant in results.ok_variants():
@@ -213,18 +261,31 @@ def write_fidelity_summary(study: Study, out_dir: Path) -> Path:
     figures = []
     for plant in study.plants:
         if plant.name in results:
-            path = atomic_write_bytes(out_dir / FIGURES_DIR / f"spectrum_{plant.name}.png",
-                                      _png(spectrum_figure(plant, results[plant.name])))
+            path = atomic_write_bytes(
+                out_dir / FIGURES_DIR / f"spectrum_{plant.name}.png", _png(spectrum_figure(plant, results[plant.name]))
+            )
             figures.append((plant, path))
-    lines = [f"# Fidelity: {study.name} on richer plants", "",
-             "Every controller keeps its one-mode design model and reads the encoders and the strain gauges of the "
-             "plant it runs on. Each plant's own report is in its folder: " +
-             ", ".join(f"[{p.name}]({p.name}/report.md) ({plant_label(p)})" for p in study.plants if p.name in results)
-             + ".", ""]
+    lines = [
+        f"# Fidelity: {study.name} on richer plants",
+        "",
+        "Every controller keeps its one-mode design model and reads the encoders and the strain gauges of the "
+        "plant it runs on. Each plant's own report is in its folder: "
+        + ", ".join(f"[{p.name}]({p.name}/report.md) ({plant_label(p)})" for p in study.plants if p.name in results)
+        + ".",
+        "",
+    ]
     lines += [table_markdown(t) for t in tables]
     lines += ["## Spectra", ""]
     lines += [f"![spectrum {p.name}]({FIGURES_DIR}/{path.name})\n" for p, path in figures]
-    atomic_write_bytes(out_dir / SUMMARY_JSON, json.dumps(
-        {"study": study.name, "plants": [p.model_dump() for p in study.plants],
-         "tables": {t.key: {"columns": t.columns, "rows": t.rows} for t in tables}}, indent=1).encode("utf-8"))
+    atomic_write_bytes(
+        out_dir / SUMMARY_JSON,
+        json.dumps(
+            {
+                "study": study.name,
+                "plants": [p.model_dump() for p in study.plants],
+                "tables": {t.key: {"columns": t.columns, "rows": t.rows} for t in tables},
+            },
+            indent=1,
+        ).encode("utf-8"),
+    )
     return atomic_write_bytes(out_dir / SUMMARY_MD, "\n".join(lines).encode("utf-8"))

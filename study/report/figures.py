@@ -20,6 +20,7 @@ has one colour in every figure (:func:`variant_color`); variants that are our ad
 (``reproduction: false``) are drawn dashed and beneath the reproduction (:func:`line_style`), so
 they never hide it.  The summary bars read ``metrics.parquet``, they do not recompute it.
 """
+
 from __future__ import annotations
 
 import io
@@ -28,13 +29,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pm3rrr.study.output.read import FIX, TABLE_FILES, Results
-
-from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.output.metrics import METRIC_TEXT, metric_lookup, metric_value, reduction_pct
+from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.output.paper import PAPER_REDUCTIONS
+from pm3rrr.study.output.read import FIX, TABLE_FILES, Results
+from pm3rrr.study.run.columns import AXES, AXIS_UNITS, LEGS
+
 from .tables import DISPLAY_SCALE
-from pm3rrr.study.run.columns import AXES, AXIS_UNITS, COMPARISON_COLUMNS, LEGS, METRIC_COLUMNS, timeseries_columns
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -83,8 +84,16 @@ MARGINS_IN = {"left": 0.85, "right": 0.25, "top": 0.55, "bottom": 0.55}
 LEGEND_ROW_IN = 0.2
 
 
-def new_figure(title: str, nrows: int, ncols: int, size: tuple[float, float], sharex: bool = False,
-                left_in: float = MARGINS_IN["left"], hspace: float = 0.25, wspace: float = 0.3):
+def new_figure(
+    title: str,
+    nrows: int,
+    ncols: int,
+    size: tuple[float, float],
+    sharex: bool = False,
+    left_in: float = MARGINS_IN["left"],
+    hspace: float = 0.25,
+    wspace: float = 0.3,
+):
     """A figure on the Agg canvas with a grid of axes in fixed margins; ``sharex`` keeps the time labels on the
     bottom row only; ``hspace``/``wspace`` are the gaps between axes as fractions of an axes' size."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -92,11 +101,16 @@ def new_figure(title: str, nrows: int, ncols: int, size: tuple[float, float], sh
 
     fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(nrows, ncols, squeeze=False, sharex="col" if sharex else False,
-                        gridspec_kw={"hspace": hspace, "wspace": wspace})
+    axes = fig.subplots(
+        nrows, ncols, squeeze=False, sharex="col" if sharex else False, gridspec_kw={"hspace": hspace, "wspace": wspace}
+    )
     width, height = size
-    fig.subplots_adjust(left=left_in / width, right=1 - MARGINS_IN["right"] / width,
-                        top=1 - MARGINS_IN["top"] / height, bottom=MARGINS_IN["bottom"] / height)
+    fig.subplots_adjust(
+        left=left_in / width,
+        right=1 - MARGINS_IN["right"] / width,
+        top=1 - MARGINS_IN["top"] / height,
+        bottom=MARGINS_IN["bottom"] / height,
+    )
     fig.suptitle(title, y=1 - 0.12 / height, va="top")
     return fig, axes
 
@@ -105,8 +119,7 @@ def _legend(fig: Figure, results: Results, variants, extra: tuple[dict, ...] = (
     """The variants' lines, then one line per dict of ``extra`` (Line2D's keywords, a label among them)."""
     from matplotlib.lines import Line2D
 
-    handles = [Line2D([], [], **{**line_style(results, v), "lw": 2}, label=legend_label(results, v))
-               for v in variants]
+    handles = [Line2D([], [], **{**line_style(results, v), "lw": 2}, label=legend_label(results, v)) for v in variants]
     _figure_legend(fig, handles + [Line2D([], [], **keywords) for keywords in extra])
 
 
@@ -116,8 +129,7 @@ def _figure_legend(fig: Figure, handles, ncols: int | None = None) -> None:
     ncols = ncols or (2 if width >= 11 else 1)  # the labels are long
     rows = -(-len(handles) // ncols)
     fig.subplots_adjust(bottom=(MARGINS_IN["bottom"] + rows * LEGEND_ROW_IN + 0.15) / height)
-    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / height), ncols=ncols,
-               fontsize="small")
+    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / height), ncols=ncols, fontsize="small")
 
 
 def _heading(ax, text: str) -> None:
@@ -137,8 +149,12 @@ def _finish_time_axes(ax, results: Results, ylabel: str) -> None:
 
 def _solid_dashed_legend(fig: Figure, results: Results, variants, solid: str, dashed: str) -> None:
     """The variants' colours, plus what a solid and a dashed line mean."""
-    _legend(fig, results, variants, ({"color": "0.3", "lw": 1.2, "label": solid},
-                                     {"color": "0.3", "lw": 1.0, "ls": "--", "label": dashed}))
+    _legend(
+        fig,
+        results,
+        variants,
+        ({"color": "0.3", "lw": 1.2, "label": solid}, {"color": "0.3", "lw": 1.0, "ls": "--", "label": dashed}),
+    )
 
 
 def _finite(values: np.ndarray) -> bool:
@@ -168,8 +184,9 @@ def _pose_time_figure(results: Results, prefix: str, quantity: str, title: str) 
 
 def fig_elastic_displacement(results: Results) -> Figure:
     """Paper Fig. 4: elastic displacement p - eta of the platform in x, y and rotation."""
-    return _pose_time_figure(results, "elastic", "elastic displacement",
-                             "Elastic displacement of the platform (paper Fig. 4)")
+    return _pose_time_figure(
+        results, "elastic", "elastic displacement", "Elastic displacement of the platform (paper Fig. 4)"
+    )
 
 
 def fig_tracking_error(results: Results) -> Figure:
@@ -177,8 +194,10 @@ def fig_tracking_error(results: Results) -> Figure:
     return _pose_time_figure(results, "error", "tracking error", "Tracking error of the platform (paper Fig. 6)")
 
 
-SUMMARY_METRICS = {"elastic": ("max_abs", "mean", "residual_max"),
-                   "tracking": ("max_abs", "mean", "end_value", "residual_max")}
+SUMMARY_METRICS = {
+    "elastic": ("max_abs", "mean", "residual_max"),
+    "tracking": ("max_abs", "mean", "end_value", "residual_max"),
+}
 
 
 def summary_directions(metric: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -202,8 +221,9 @@ def _summary_figure(results: Results, signal: str, quantity: str, title: str) ->
             x = np.arange(len(directions))
             for k, v in enumerate(variants):
                 heights = [abs(metric_value(lookup, v, signal, metric, d)) * factor for d in directions]
-                bars = ax.bar(x + (k - (len(variants) - 1) / 2) * width, heights, width, color=variant_color(v),
-                              label=v)
+                bars = ax.bar(
+                    x + (k - (len(variants) - 1) / 2) * width, heights, width, color=variant_color(v), label=v
+                )
                 ax.bar_label(bars, fmt="%.3g", fontsize=6.5, padding=1)
             ax.set_xticks(x, [DIRECTION_NAMES[d] for d in directions])
             ax.set_ylabel(f"{quantity} [{unit}]")
@@ -229,14 +249,26 @@ def fig_tracking_summary(results: Results) -> Figure:
 # beyond the paper
 
 #: (column prefix, y label, column title); the tau2 columns hold the applied part eps^2 tau2 (tau = tau0 + tau2 + tauf)
-TORQUE_PARTS = (("tau", "τ", "τ (applied)"), ("tau0_", "τ0", "τ0 (slow, backstepping)"),
-                ("eps2_tau2_", "ε²τ2", "ε²τ2 (manifold correction)"), ("tauf_", "τf", "τf (fast, sliding mode)"))
+TORQUE_PARTS = (
+    ("tau", "τ", "τ (applied)"),
+    ("tau0_", "τ0", "τ0 (slow, backstepping)"),
+    ("eps2_tau2_", "ε²τ2", "ε²τ2 (manifold correction)"),
+    ("tauf_", "τf", "τf (fast, sliding mode)"),
+)
 
 
 def fig_torques(results: Results) -> Figure:
     """Applied torque and its parts tau0, tau2, tauf per motor [N m]; parts a variant lacks are not drawn."""
-    fig, axes = new_figure("Motor torques and their parts", len(LEGS), len(TORQUE_PARTS), (13.0, 8.0), sharex=True,
-                            left_in=0.75, hspace=0.12, wspace=0.38)
+    fig, axes = new_figure(
+        "Motor torques and their parts",
+        len(LEGS),
+        len(TORQUE_PARTS),
+        (13.0, 8.0),
+        sharex=True,
+        left_in=0.75,
+        hspace=0.12,
+        wspace=0.38,
+    )
     variants = results.ok_variants()
     for r, leg in enumerate(LEGS):
         for c, (prefix, symbol, name) in enumerate(TORQUE_PARTS):
@@ -255,8 +287,9 @@ def fig_torques(results: Results) -> Figure:
 
 def fig_curvatures(results: Results) -> Figure:
     """Root curvature m_i of each active link (solid) against its manifold value eps^2(h10 + eps^2 h12) (dashed)."""
-    fig, axes = new_figure("Link curvatures against their manifold values", len(LEGS), 1, (7.5, 7.8), sharex=True,
-                            hspace=0.12)
+    fig, axes = new_figure(
+        "Link curvatures against their manifold values", len(LEGS), 1, (7.5, 7.8), sharex=True, hspace=0.12
+    )
     variants = results.ok_variants()
     for ax, leg in zip(axes[:, 0], LEGS):
         for v in variants:
@@ -275,8 +308,15 @@ def fig_observer(results: Results) -> Figure:
     """High-gain observer: estimates of X_f1, X_f2 (dashed) against the true fast variables (solid)."""
     observed, unobserved = observed_variants(results)
     missing = f" ({', '.join(unobserved)}: no observer, not drawn)" if unobserved else ""
-    fig, axes = new_figure("Observer estimates against the true fast variables" + missing, len(LEGS), 2,
-                            (11.0, 7.8), sharex=True, hspace=0.12, wspace=0.25)
+    fig, axes = new_figure(
+        "Observer estimates against the true fast variables" + missing,
+        len(LEGS),
+        2,
+        (11.0, 7.8),
+        sharex=True,
+        hspace=0.12,
+        wspace=0.25,
+    )
     variants = observed
     for r, leg in enumerate(LEGS):
         # X_f1 from the gauges (measured), X_f2 from the plant's true curvature rate
@@ -286,8 +326,9 @@ def fig_observer(results: Results) -> Figure:
                 frame = results.frame(v)
                 style = {**line_style(results, v), "ls": "-"}  # here dashed means the estimate
                 ax.plot(frame["t_s"], frame[f"{truth}{leg}"], **style, label=f"{v} true")
-                ax.plot(frame["t_s"], frame[f"{var}_hat{leg}"], **{**style, "ls": "--", "lw": 1.0},
-                        label=f"{v} estimate")
+                ax.plot(
+                    frame["t_s"], frame[f"{var}_hat{leg}"], **{**style, "ls": "--", "lw": 1.0}, label=f"{v} estimate"
+                )
             _finish_time_axes(ax, results, f"X_f{c + 1},{leg} [–]")
     _solid_dashed_legend(fig, results, variants, "true (plant)", "observer estimate")
     return fig
@@ -324,16 +365,23 @@ def steps_at_t_d(results: Results) -> list[dict]:
         jumps = {leg: np.diff(c, 2) for leg, c in tauf.items()}  # jumps[leg][j] = c[j+2] - 2 c[j+1] + c[j]
         leg = max(LEGS, key=lambda i: abs(jumps[i][k - 1]))
         window = np.abs(t[1:-1] - results.t_d) <= STEP_WINDOW_S
-        window[k - 1:k + 1] = False  # a step between samples k and k + 1 shows in the two differences around it
+        window[k - 1 : k + 1] = False  # a step between samples k and k + 1 shows in the two differences around it
         others = np.abs(jumps[leg])[window]
         tau2 = frame[f"eps2_tau2_{leg}_nm"].to_numpy()
         dt = t[k] - t[k - 1]
-        out.append({"variant": v, "motor": leg, "tauf_step_nm": float(jumps[leg][k - 1]),
-                    "tauf_other_max_step_nm": float(others.max()) if others.size else float("nan"),
-                    "tau2_before_nm": float(tau2[k - back]), "tau2_at_t_d_nm": float(tau2[k]),
-                    "before_s": float(t[k] - t[k - back]),
-                    "tau2_slope_before_nm_s": float((tau2[k] - tau2[k - 1]) / dt),
-                    "tau2_slope_after_nm_s": float((tau2[k + 1] - tau2[k]) / dt)})
+        out.append(
+            {
+                "variant": v,
+                "motor": leg,
+                "tauf_step_nm": float(jumps[leg][k - 1]),
+                "tauf_other_max_step_nm": float(others.max()) if others.size else float("nan"),
+                "tau2_before_nm": float(tau2[k - back]),
+                "tau2_at_t_d_nm": float(tau2[k]),
+                "before_s": float(t[k] - t[k - back]),
+                "tau2_slope_before_nm_s": float((tau2[k] - tau2[k - 1]) / dt),
+                "tau2_slope_after_nm_s": float((tau2[k + 1] - tau2[k]) / dt),
+            }
+        )
     return out
 
 
@@ -343,8 +391,7 @@ def fig_steps_at_t_d(results: Results) -> Figure:
     steps = steps_at_t_d(results)
     corrected = [r for r in steps if r["tau2_slope_before_nm_s"] != 0] or steps
     leg = max(corrected, key=lambda r: abs(r["tauf_step_nm"]))["motor"] if corrected else LEGS[0]
-    fig, axes = new_figure(f"ε²τ2 and τf around the end of the move t_d (motor {leg})", 1, 2, (11.0, 4.6),
-                            wspace=0.25)
+    fig, axes = new_figure(f"ε²τ2 and τf around the end of the move t_d (motor {leg})", 1, 2, (11.0, 4.6), wspace=0.25)
     variants = [r["variant"] for r in corrected]
     for ax, (prefix, symbol) in zip(axes[0], (("eps2_tau2_", "ε²τ2"), ("tauf_", "τf − τf(t_d)"))):
         for v in variants:
@@ -369,11 +416,15 @@ def key_claims(results: Results) -> list[dict]:
     metrics = metric_lookup(results.metrics)
     rows = []
     for (signal, metric, direction, better, baseline), paper_pct in PAPER_REDUCTIONS.items():
-        row = {"claim": f"{signal} {METRIC_TEXT[metric].word} {DIRECTION_NAMES[direction]}, vs {baseline.upper()}",
-               "paper": paper_pct}
+        row = {
+            "claim": f"{signal} {METRIC_TEXT[metric].word} {DIRECTION_NAMES[direction]}, vs {baseline.upper()}",
+            "paper": paper_pct,
+        }
         for v in (better, f"{better}_nc"):
-            row[v] = reduction_pct(metric_value(metrics, v, signal, metric, direction),
-                                   metric_value(metrics, baseline, signal, metric, direction))
+            row[v] = reduction_pct(
+                metric_value(metrics, v, signal, metric, direction),
+                metric_value(metrics, baseline, signal, metric, direction),
+            )
         rows.append(row)
     return rows
 
@@ -385,20 +436,35 @@ KEY_RANGE_PCT = (-200.0, 100.0)
 def fig_key_findings(results: Results) -> Figure:
     """Reduction of IM against SP and BS [%] for every reduction the paper reports: the paper's, ours, im_nc's."""
     rows = key_claims(results)[::-1]  # first claim on top
-    fig, axes = new_figure("Reduction of IM against SP and BS: the paper against ours (> 0: IM better)", 1, 1,
-                            (9.0, 0.3 * len(rows) + 2.2), left_in=2.55)
+    fig, axes = new_figure(
+        "Reduction of IM against SP and BS: the paper against ours (> 0: IM better)",
+        1,
+        1,
+        (9.0, 0.3 * len(rows) + 2.2),
+        left_in=2.55,
+    )
     ax = axes[0, 0]
-    series = [("paper", "the paper", "0.55", {})] + [
+    series: list[tuple[str, str, str, dict]] = [("paper", "the paper", "0.55", {})] + [
         (v, legend_label(results, v), variant_color(v), {"hatch": "///"} if not results.is_reproduction(v) else {})
-        for v in ("im", "im_nc") if v in results.ok_variants()]
+        for v in ("im", "im_nc")
+        if v in results.ok_variants()
+    ]
     height = 0.8 / len(series)
     y = np.arange(len(rows))
     low, high = KEY_RANGE_PCT
-    for k, (key, label, color, extra) in enumerate(series):
+    for k, (key, _label, color, extra) in enumerate(series):
         values = np.array([r[key] for r in rows], float)
         shown = np.clip(np.nan_to_num(values), low, high)
-        bars = ax.barh(y + (k - (len(series) - 1) / 2) * height, shown, height, color=color, label=key,
-                       edgecolor="white", linewidth=0.3, **extra)
+        bars = ax.barh(
+            y + (k - (len(series) - 1) / 2) * height,
+            shown,
+            height,
+            color=color,
+            label=key,
+            edgecolor="white",
+            linewidth=0.3,
+            **extra,
+        )
         ax.bar_label(bars, labels=[f"{v:+.0f} %" if np.isfinite(v) else "–" for v in values], fontsize=6, padding=2)
     ax.set_yticks(y, [r["claim"] for r in rows], fontsize="small")
     ax.set_xlim(low * 1.12, high * 1.25)
@@ -420,14 +486,24 @@ def fig_platform_path(results: Results) -> Figure:
     first = results.frame(variants[0])
     for ax, panel in zip(axes[0], ("whole move", "after t_d, around the end point")):
         settle = first["t_s"] >= results.t_d if panel != "whole move" else first["t_s"] >= 0
-        ax.plot(first.loc[settle, "ref_x_m"] * factor, first.loc[settle, "ref_y_m"] * factor,
-                color=REFERENCE_COLOR, ls="--", lw=1.5, marker="x" if panel != "whole move" else None,
-                label="reference")
+        ax.plot(
+            first.loc[settle, "ref_x_m"] * factor,
+            first.loc[settle, "ref_y_m"] * factor,
+            color=REFERENCE_COLOR,
+            ls="--",
+            lw=1.5,
+            marker="x" if panel != "whole move" else None,
+            label="reference",
+        )
         for v in variants:
             frame = results.frame(v)
             keep = frame["t_s"] >= (results.t_d if panel != "whole move" else 0.0)
-            ax.plot(frame.loc[keep, "pose_x_m"] * factor, frame.loc[keep, "pose_y_m"] * factor,
-                    **line_style(results, v), label=v)
+            ax.plot(
+                frame.loc[keep, "pose_x_m"] * factor,
+                frame.loc[keep, "pose_y_m"] * factor,
+                **line_style(results, v),
+                label=v,
+            )
         ax.set_xlabel(f"x [{unit}]")
         ax.set_ylabel(f"y [{unit}]")
         _heading(ax, panel)
@@ -474,7 +550,7 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
         for fmt in formats:
             buffer = io.BytesIO()
             metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-            extra = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
+            extra: dict = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
             fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata, **extra)
             out[fmt] = buffer.getvalue()
     return out

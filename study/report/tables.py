@@ -4,6 +4,7 @@ Used by `pm3rrr compare` (a wrapping table on the terminal, markdown, CSV or JSO
 ``comparison.md`` on disk).  Every header carries its unit: the metrics' unit column says mm or
 rad per row, reductions are in %.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,8 +27,9 @@ def _display(value: float, unit: str) -> tuple[float, str]:
 
 def _sorted(frame: pd.DataFrame) -> pd.DataFrame:
     key = {"metric": METRIC_ORDER.index, "direction": DIRECTION_ORDER.index}
-    return frame.sort_values(["signal", "metric", "direction"],
-                             key=lambda s: s.map(key[s.name]) if s.name in key else s)
+    return frame.sort_values(
+        ["signal", "metric", "direction"], key=lambda s: s.map(key[s.name]) if s.name in key else s
+    )
 
 
 def metrics_frame(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFrame:
@@ -36,8 +38,13 @@ def metrics_frame(metrics: pd.DataFrame, variant_order: list[str]) -> pd.DataFra
     values = metric_lookup(metrics)  # a dict: a boolean mask per cell costs a tenth of a second
     base = _sorted(metrics.drop_duplicates(["signal", "metric", "direction"]))
     for r in base.itertuples(index=False):
-        row = {"signal": r.signal, "metric": r.metric, "direction": r.direction,
-               "unit": _display(1.0, r.unit)[1], "window": r.window}
+        row = {
+            "signal": r.signal,
+            "metric": r.metric,
+            "direction": r.direction,
+            "unit": _display(1.0, r.unit)[1],
+            "window": r.window,
+        }
         for v in variant_order:
             row[v] = _display(metric_value(values, v, r.signal, r.metric, r.direction), r.unit)[0]
         rows.append(row)
@@ -49,8 +56,9 @@ def reductions_frame(comparisons: pd.DataFrame) -> pd.DataFrame:
     if comparisons.empty:
         return pd.DataFrame(columns=["signal", "metric", "direction"])
     comparisons = comparisons.assign(pair=comparisons.better + " vs " + comparisons.baseline)
-    wide = comparisons.pivot_table(index=["signal", "metric", "direction"], columns="pair",
-                                   values="reduction_pct", sort=False).reset_index()
+    wide = comparisons.pivot_table(
+        index=["signal", "metric", "direction"], columns="pair", values="reduction_pct", sort=False
+    ).reset_index()
     wide.columns.name = None
     return _sorted(wide).reset_index(drop=True)
 
@@ -78,8 +86,9 @@ def frame_cell(value, digits: int = 4) -> str:
 
 def to_markdown(frame: pd.DataFrame, digits: int = 4) -> str:
     """A frame as a markdown table (numbers to ``digits`` significant figures)."""
-    return markdown_table([str(c) for c in frame.columns],
-                          [[frame_cell(v, digits) for v in row] for row in frame.itertuples(index=False)])
+    return markdown_table(
+        [str(c) for c in frame.columns], [[frame_cell(v, digits) for v in row] for row in frame.itertuples(index=False)]
+    )
 
 
 PAPER_DISPLAY_COLUMNS = ["quantity", "paper", "ours", "agrees", "note"]
@@ -89,19 +98,27 @@ def compare_tables(results: Results) -> dict[str, pd.DataFrame]:
     """The tables `pm3rrr compare` shows, by name, in display units with the unit in each header."""
     order = list(results.manifest["variants"])
     reductions = reductions_frame(results.comparisons)
-    reductions = reductions.rename(columns={c: f"{c} [%]" for c in reductions.columns
-                                            if c not in ("signal", "metric", "direction")})
+    reductions = reductions.rename(
+        columns={c: f"{c} [%]" for c in reductions.columns if c not in ("signal", "metric", "direction")}
+    )
     paper = results.paper_comparison
-    return {"metrics": metrics_frame(results.metrics, order), "reductions": reductions,
-            "paper_versus_ours": paper[[c for c in PAPER_DISPLAY_COLUMNS if c in paper.columns]]}
+    return {
+        "metrics": metrics_frame(results.metrics, order),
+        "reductions": reductions,
+        "paper_versus_ours": paper[[c for c in PAPER_DISPLAY_COLUMNS if c in paper.columns]],
+    }
 
 
 def comparison_markdown(results: Results) -> str:
     """The whole `pm3rrr compare` output as markdown."""
     manifest = results.manifest
-    parts = [f"# {manifest['study']}: metrics and comparisons", "",
-             f"Study hash `{manifest['study_hash']}`; t_d = {manifest['t_d_s']} s, t_stop = {manifest['t_stop_s']} s. "
-             "Translations in mm, rotations in rad; reductions in % ((baseline - better) / baseline).", ""]
+    parts = [
+        f"# {manifest['study']}: metrics and comparisons",
+        "",
+        f"Study hash `{manifest['study_hash']}`; t_d = {manifest['t_d_s']} s, t_stop = {manifest['t_stop_s']} s. "
+        "Translations in mm, rotations in rad; reductions in % ((baseline - better) / baseline).",
+        "",
+    ]
     added = [v for v, info in manifest["variants"].items() if not info.get("reproduction", True)]
     if added:
         parts += [f"Variants that are our additions, not part of the paper's reproduction: {', '.join(added)}.", ""]
@@ -109,7 +126,18 @@ def comparison_markdown(results: Results) -> str:
     for v, err in failed.items():
         parts += [f"**{v} failed**: {err}", ""]
     tables = compare_tables(results)
-    parts += ["## Metrics (unit per row)", "", to_markdown(tables["metrics"]), "",
-              "## Reductions [%]", "", to_markdown(tables["reductions"], 3), "",
-              "## Paper versus ours", "", to_markdown(tables["paper_versus_ours"]), ""]
+    parts += [
+        "## Metrics (unit per row)",
+        "",
+        to_markdown(tables["metrics"]),
+        "",
+        "## Reductions [%]",
+        "",
+        to_markdown(tables["reductions"], 3),
+        "",
+        "## Paper versus ours",
+        "",
+        to_markdown(tables["paper_versus_ours"]),
+        "",
+    ]
     return "\n".join(parts)

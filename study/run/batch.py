@@ -4,9 +4,10 @@
 :func:`~pm3rrr.study.run.engine.run_variant`, several side by side are
 :func:`~pm3rrr.study.run.parallel.run_in_processes`.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -19,10 +20,15 @@ from .engine import VariantRun, run_variant
 from .parallel import run_in_processes
 
 
-def run_study(study: Study, variants: list[str] | None = None,
-              progress: Callable[[str, str], None] | None = None, *,
-              on_time: Callable[[str, float], None] | None = None,
-              on_done: Callable[[VariantRun], None] | None = None, workers: int = 1) -> list[VariantRun]:
+def run_study(
+    study: Study,
+    variants: list[str] | None = None,
+    progress: Callable[[str, str], None] | None = None,
+    *,
+    on_time: Callable[[str, float], None] | None = None,
+    on_done: Callable[[VariantRun], None] | None = None,
+    workers: int = 1,
+) -> list[VariantRun]:
     """Run the named variants (default: all, each once); the runs come back in the study's order.
 
     ``progress(name, event)`` is called with event "start" and then "ok" or "failed";
@@ -57,8 +63,9 @@ def check_state(loop: BoundSystem) -> np.ndarray:
     return x0 + fractions * loop.system.typical_sizes
 
 
-def compile_study(study: Study, variants: list[str] | None = None,
-                  progress: Callable[[str, str], None] | None = None) -> list[CompileReport]:
+def compile_study(
+    study: Study, variants: list[str] | None = None, progress: Callable[[str, str], None] | None = None
+) -> list[CompileReport]:
     """Compile each variant's closed-loop right-hand side into the function cache (-O2).
 
     Returns one :class:`~pm3rrr.study.systems.compiler.CompileReport` per variant; later runs of any

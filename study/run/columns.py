@@ -7,9 +7,10 @@ runs and the FMU co-simulations alike); ``metrics.parquet`` and ``comparisons.pa
 columns of :data:`METRIC_COLUMNS` and :data:`COMPARISON_COLUMNS`.  Units are in the names (SI: m,
 rad, N m, s, 1/m) and repeated in the parquet schema metadata.
 """
+
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import numpy as np
 import pandas as pd
@@ -39,12 +40,17 @@ GROUPS: dict[str, list[str]] = {
     "elastic_displacement": pose_columns("elastic"),
     "tracking_error": pose_columns("error"),
     "motor_angles": leg_columns("theta", "rad") + leg_columns("theta_dot", "rad_s"),
-    "curvatures": leg_columns("curvature", "per_m") + leg_columns("curvature_rate", "per_m_s")
+    "curvatures": leg_columns("curvature", "per_m")
+    + leg_columns("curvature_rate", "per_m_s")
     + leg_columns("manifold_curvature", "per_m"),
     # tau = tau0 + eps^2 tau2 + tauf
-    "torques": leg_columns("tau", "nm") + leg_columns("tau0_", "nm") + leg_columns("eps2_tau2_", "nm")
+    "torques": leg_columns("tau", "nm")
+    + leg_columns("tau0_", "nm")
+    + leg_columns("eps2_tau2_", "nm")
     + leg_columns("tauf_", "nm"),
-    "observer": leg_columns("xf1_hat", "") + leg_columns("xf2_hat", "") + leg_columns("xf1_measured", "")
+    "observer": leg_columns("xf1_hat", "")
+    + leg_columns("xf2_hat", "")
+    + leg_columns("xf1_measured", "")
     + leg_columns("xf2_true", ""),
     "energy": ["energy_j", "power_w"],
 }
@@ -53,18 +59,27 @@ GROUPS: dict[str, list[str]] = {
 # --- the one map from the closed loop's output ports to the columns -----------------------------------
 #: pose columns (prefix) -> the loop's output port ("part.port") they come from
 POSE_SOURCES: dict[str, str] = {
-    "ref": "controller.reference", "pose": "plant.pose", "rigid": "plant.rigid_pose", "elastic": "plant.elastic",
+    "ref": "controller.reference",
+    "pose": "plant.pose",
+    "rigid": "plant.rigid_pose",
+    "elastic": "plant.elastic",
     "error": "tracking.error",
 }
 #: leg columns (prefix, unit) -> the loop's output port they come from
 LEG_SOURCES: dict[tuple[str, str], str] = {
-    ("theta", "rad"): "plant.theta", ("theta_dot", "rad_s"): "plant.theta_dot",
-    ("curvature", "per_m"): "plant.m", ("curvature_rate", "per_m_s"): "plant.m_dot",
+    ("theta", "rad"): "plant.theta",
+    ("theta_dot", "rad_s"): "plant.theta_dot",
+    ("curvature", "per_m"): "plant.m",
+    ("curvature_rate", "per_m_s"): "plant.m_dot",
     ("manifold_curvature", "per_m"): "controller.manifold_curvature",
-    ("tau", "nm"): "actuator.tau", ("tau0_", "nm"): "controller.tau0", ("eps2_tau2_", "nm"): "controller.eps2_tau2",
+    ("tau", "nm"): "actuator.tau",
+    ("tau0_", "nm"): "controller.tau0",
+    ("eps2_tau2_", "nm"): "controller.eps2_tau2",
     ("tauf_", "nm"): "controller.tauf",
-    ("xf1_hat", ""): "controller.xf1_hat", ("xf2_hat", ""): "controller.xf2_hat",
-    ("xf1_measured", ""): "controller.xf1_measured", ("xf2_true", ""): "controller.xf2_true",
+    ("xf1_hat", ""): "controller.xf1_hat",
+    ("xf2_hat", ""): "controller.xf2_hat",
+    ("xf1_measured", ""): "controller.xf1_measured",
+    ("xf2_true", ""): "controller.xf2_true",
 }
 ENERGY_SOURCE = "plant.energy"  # kinetic and strain energy [J]
 #: columns of the fast part: NaN for controllers without fast control (bs), which have no observer
@@ -76,8 +91,7 @@ def source_ports() -> list[str]:
     return list(dict.fromkeys([*POSE_SOURCES.values(), *LEG_SOURCES.values(), ENERGY_SOURCE]))
 
 
-def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fast_control: bool = True
-                     ) -> pd.DataFrame:
+def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fast_control: bool = True) -> pd.DataFrame:
     """The time-series table of one run from the loop's output ports (``"part.port"`` -> (n, size)
     array on the output grid ``times_s``): the engine's and the co-simulations' one map."""
     missing = [p for p in source_ports() if p not in ports]
@@ -105,8 +119,11 @@ TIME_COLUMNS = ["sample", "t_ns", "t_s"]
 def time_key_columns(times_s) -> dict:
     """The time columns of one run on its output grid ``times_s`` [s]: sample index, t [ns] (int64), t [s]."""
     times_s = np.asarray(times_s, dtype=float)
-    return {"sample": np.arange(len(times_s), dtype=np.int64),
-            "t_ns": np.rint(times_s * 1e9).astype(np.int64), "t_s": times_s}
+    return {
+        "sample": np.arange(len(times_s), dtype=np.int64),
+        "t_ns": np.rint(times_s * 1e9).astype(np.int64),
+        "t_s": times_s,
+    }
 
 
 def timeseries_columns() -> list[str]:
@@ -132,5 +149,14 @@ def unit_of(column: str) -> str:
 #   window: the interval in words, e.g. "[0, 0.06] s", "t = 0.06 s"
 #   direction: x | y | phi for every metric but mean; translation | rotation for mean
 METRIC_COLUMNS = ["variant", "signal", "metric", "direction", "value", "unit", "window"]
-COMPARISON_COLUMNS = ["better", "baseline", "signal", "metric", "direction", "better_value", "baseline_value",
-                      "unit", "reduction_pct"]
+COMPARISON_COLUMNS = [
+    "better",
+    "baseline",
+    "signal",
+    "metric",
+    "direction",
+    "better_value",
+    "baseline_value",
+    "unit",
+    "reduction_pct",
+]

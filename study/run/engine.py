@@ -7,24 +7,26 @@ others.  The closed loop's functions come from :mod:`~pm3rrr.study.systems.cache
 (built once per structure, cached on disk); every number of the study enters as a
 parameter.
 """
+
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import casadi as ca
 import numpy as np
 import pandas as pd
 
-from . import columns as C
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.variants import ControllerStructure
-from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
 from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angle
-from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
 from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
+from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
 from pm3rrr.study.systems.system import BoundSystem, System, numeric_initial_state
+
+from . import columns as C
 
 
 @dataclass
@@ -87,14 +89,17 @@ class LoopEvaluator:
         self._u, self._d = np.zeros(system.n_inputs), np.zeros(0)
         self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params, self._d)
         """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
-        self.jacobian = _BufferedCall(loaded.functions["state_jacobian"], system.n_states, self._u, self.params,
-                                      self._d)
+        self.jacobian = _BufferedCall(
+            loaded.functions["state_jacobian"], system.n_states, self._u, self.params, self._d
+        )
         """d xdot / d x at (t, y), dense: the solver's Jacobian"""
 
     def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports at one state."""
-        return {k: v.ravel() for k, v in
-                self.system.split_outputs(self._dynamics(t, y, self._u, self.params, self._d)[1]).items()}
+        return {
+            k: v.ravel()
+            for k, v in self.system.split_outputs(self._dynamics(t, y, self._u, self.params, self._d)[1]).items()
+        }
 
     def initial_state(self, t0: float = 0.0) -> np.ndarray:
         """The loop's start by its parts' initial rules (the plant at rest at its initial pose, the
@@ -105,8 +110,15 @@ class LoopEvaluator:
         """Output ports along a run, one mapped call: port -> (n, size) array."""
         n = len(times)
         mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
-        y = np.asarray(mapped(np.reshape(times, (1, -1)), np.asarray(states).T, np.zeros((self.system.n_inputs, n)),
-                              np.repeat(self.params[:, None], n, axis=1), np.zeros((0, n)))[1])
+        y = np.asarray(
+            mapped(
+                np.reshape(times, (1, -1)),
+                np.asarray(states).T,
+                np.zeros((self.system.n_inputs, n)),
+                np.repeat(self.params[:, None], n, axis=1),
+                np.zeros((0, n)),
+            )[1]
+        )
         return {k: v.T for k, v in self.system.split_outputs(y).items()}
 
 
@@ -117,16 +129,18 @@ def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray
     bad = np.flatnonzero(~(residual < tol) | np.any(np.abs(cosine) > 1.0, axis=1))
     if bad.size:
         k = int(bad[0])
-        raise KinematicsError(f"rigid forward kinematics failed at sample {k} (theta={theta[k]} rad; "
-                              f"IK residual {residual[k]:.3g} rad)")
+        raise KinematicsError(
+            f"rigid forward kinematics failed at sample {k} (theta={theta[k]} rad; IK residual {residual[k]:.3g} rad)"
+        )
     cond = kinematics.condition_numbers_along(eta)
     worst = int(np.argmax(np.nan_to_num(cond, nan=np.inf)))
     if not cond[worst] <= kinematics.condition_limit:
         kinematics.check_pose(eta[worst])  # raises with the pose and the limit
 
 
-def sample_timeseries(loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec, times: np.ndarray,
-                      states: np.ndarray) -> pd.DataFrame:
+def sample_timeseries(
+    loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec, times: np.ndarray, states: np.ndarray
+) -> pd.DataFrame:
     """Turn closed-loop states on the output grid into the study's time-series table (vectorised)."""
     out = loop.outputs_along(times, states)
     check_rigid_poses(kinematics, out["plant.rigid_pose"], out["plant.theta"])
@@ -147,8 +161,9 @@ def prepare_variant(study: Study, spec: ControllerSpec, compiled: bool = True) -
     return LoopEvaluator(loop, loaded), loaded.seconds
 
 
-def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None,
-                compiled: bool = True) -> VariantRun:
+def run_variant(
+    study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None, compiled: bool = True
+) -> VariantRun:
     """Build (or load) and integrate one controller variant on the study's plant.
 
     ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
@@ -161,13 +176,31 @@ def run_variant(study: Study, spec: ControllerSpec, *, on_time: Callable[[float]
     try:
         kinematics.check_pose(study.trajectory.build().start)
         y0 = loop.initial_state()
-        traj = integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, t_eval=times, method=sim.method,
-                         rtol=sim.rtol, atol=absolute_tolerances(study, loop.system),
-                         state_names=loop.system.state_names, limits=study.limits.solver_limits(), on_time=on_time)
+        traj = integrate(
+            loop.derivative,
+            loop.jacobian,
+            y0,
+            sim.t_stop_s,
+            t_eval=times,
+            method=sim.method,
+            rtol=sim.rtol,
+            atol=absolute_tolerances(study, loop.system),
+            state_names=loop.system.state_names,
+            limits=study.limits.solver_limits(),
+            on_time=on_time,
+        )
         frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
         return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled)
     except KinematicsError as exc:
-        return VariantRun(spec.name, spec, "failed", None, None, build,
-                          f"the platform left the workspace: {exc}", compiled=loop.compiled)
+        return VariantRun(
+            spec.name,
+            spec,
+            "failed",
+            None,
+            None,
+            build,
+            f"the platform left the workspace: {exc}",
+            compiled=loop.compiled,
+        )
     return VariantRun(spec.name, spec, "ok", frame, traj.stats, build, compiled=loop.compiled)

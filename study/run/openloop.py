@@ -5,9 +5,10 @@ state carries the work W = int tau . theta_dot dt [J], so the energy balance
 E(t) - E(0) = W(t) can be checked to solver precision.  Its Jacobian is the system's
 (A, and B for nothing: the torque is a known function of time).
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -46,8 +47,7 @@ def simulate_open_loop(
         return np.asarray(jac(t, y, torque(t), params, [])[0])
 
     atol_w = atol if np.isscalar(atol) else np.append(atol, np.min(atol))
-    traj = integrate(fun, jacobian, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol,
-                     atol=atol_w)
+    traj = integrate(fun, jacobian, np.append(x0, 0.0), t_stop, t_eval=t_eval, method=method, rtol=rtol, atol=atol_w)
     if not track_work:
         traj.x = traj.x[:, :-1]
     return traj

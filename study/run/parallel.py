@@ -4,24 +4,27 @@ On an empty cache the controllers' sets of SX parts are first built side by side
 disk cache.  The variants whose parts are there start at once: the heaviest one's closed loop is
 assembled in this process, then a pool of workers is forked that inherits it, solves it and
 assembles the others (variants share parts and the derivative functions CasADi generates for them,
-so the second im-like variant costs almost nothing), the heaviest structures (im) first.  So bs and sp run while im's larger set
+so the second im-like variant costs almost nothing), the heaviest structures (im) first.  So bs and
+sp run while im's larger set
 is still being built, and im's variants follow in a second pool.  Progress events come back
 through a queue, read while waiting; a finished run comes back whole (time series included) and
 is handed to ``on_done`` at once, so an interruption keeps every finished run.  On Linux the
 workers are forked (they start in milliseconds, with the parent's imports).
 """
+
 from __future__ import annotations
 
 import multiprocessing
 import queue
 import sys
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from typing import Callable
 
 from pm3rrr.study.control.parts import build_parts, missing_parts, with_correction
 from pm3rrr.study.control.variants import KINDS, ControllerStructure
-from .engine import prepare_variant, run_variant
 from pm3rrr.study.spec.study import Study
+
+from .engine import prepare_variant, run_variant
 
 _events = None  # the worker's end of the progress queue
 
@@ -50,10 +53,14 @@ def _stop_children(others: set) -> None:
             process.join(timeout=0.2)
 
 
-def run_in_processes(study: Study, wanted: list[str], workers: int,
-                     progress: Callable[[str, str], None] | None,
-                     on_time: Callable[[str, float], None] | None,
-                     on_done: Callable | None) -> list:
+def run_in_processes(
+    study: Study,
+    wanted: list[str],
+    workers: int,
+    progress: Callable[[str, str], None] | None,
+    on_time: Callable[[str, float], None] | None,
+    on_done: Callable | None,
+) -> list:
     """Run ``wanted`` in ``workers`` processes; see :func:`~pm3rrr.study.run.batch.run_study`."""
     context = multiprocessing.get_context("fork" if sys.platform.startswith("linux") else "spawn")
     events = context.Queue()

@@ -3,6 +3,7 @@
 :func:`check_trajectory_reachable` raises :class:`PathError` naming the time, the
 pose and the reason; the study loader adds the file and the field.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,10 @@ class PathError(ValueError):
 
 TRAJECTORY_SAMPLES = 241  # poses checked along [0, t_d] before refining between them
 PEAKS_REFINED = 3  # largest sampled condition numbers searched around for a peak between samples
-_TRAJECTORY_FIX = ("Fix: move the trajectory (start, displacement) inside the workspace and away from "
-                   "singularities, or change the plant geometry.")
+_TRAJECTORY_FIX = (
+    "Fix: move the trajectory (start, displacement) inside the workspace and away from "
+    "singularities, or change the plant geometry."
+)
 
 
 def _determinant(kin: Kinematics, pose: np.ndarray) -> float:
@@ -40,6 +43,7 @@ def _singular_crossing(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float
 
 def _condition_peak(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float) -> tuple[float, float]:
     """The largest condition number on [t_a, t_b] [s] and its time (bounded scalar search)."""
+
     def negative(t: float) -> float:
         return -kin.condition_number(traj.evaluate([t])[0, 0])
 
@@ -70,12 +74,16 @@ def check_trajectory_reachable(study) -> None:
     for k in np.flatnonzero(np.diff(signs)):
         t_s = _singular_crossing(kin, traj, times[k], times[k + 1])
         pose = traj.evaluate([t_s])[0, 0]
-        raise PathError(f"the desired path crosses a singularity near t = {t_s:.4g} s "
-                        f"(pose x={pose[0]:.6g} m, y={pose[1]:.6g} m, phi={pose[2]:.6g} rad: det(dtheta/deta) "
-                        f"changes sign, the condition number exceeds any limit). {_TRAJECTORY_FIX}")
+        raise PathError(
+            f"the desired path crosses a singularity near t = {t_s:.4g} s "
+            f"(pose x={pose[0]:.6g} m, y={pose[1]:.6g} m, phi={pose[2]:.6g} rad: det(dtheta/deta) "
+            f"changes sign, the condition number exceeds any limit). {_TRAJECTORY_FIX}"
+        )
     for k in np.argsort(conds)[::-1][:PEAKS_REFINED]:
         peak, t_p = _condition_peak(kin, traj, times[max(k - 1, 0)], times[min(k + 1, len(times) - 1)])
         if peak > study.condition_limit:
-            raise PathError(f"near t = {t_p:.4g} s the desired pose is near a singularity: "
-                            f"condition number {peak:.3g} exceeds condition_limit = {study.condition_limit:.3g} "
-                            f"between the sampled poses. {_TRAJECTORY_FIX}")
+            raise PathError(
+                f"near t = {t_p:.4g} s the desired pose is near a singularity: "
+                f"condition number {peak:.3g} exceeds condition_limit = {study.condition_limit:.3g} "
+                f"between the sampled poses. {_TRAJECTORY_FIX}"
+            )

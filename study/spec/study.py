@@ -5,23 +5,32 @@ variants with their gains and ablations, and the comparisons to report.
 :func:`load_study` turns a file into a :class:`Study` or raises a
 :class:`StudyError` whose message names the file, the field and the fix.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
 import math
-from pathlib import Path
 from collections.abc import Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, create_model, field_serializer, model_serializer,
-                      model_validator)
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_serializer,
+    model_serializer,
+    model_validator,
+)
 from pydantic_core import PydanticCustomError
 
-from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Move, Pose
 from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
 from pm3rrr.study.model.parameters import STRUCTURE_FIELDS, PlantParameters, Source, unit_field
+from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Move, Pose
 
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .sweepspec import SweepSpec, check_sweep
@@ -39,8 +48,9 @@ MAX_PLANT_VARIANTS = 12  # plants of one fidelity study (each runs every control
 
 def _rule(field: str, problem: str, fix: str) -> PydanticCustomError:
     """A cross-field rule broken: the message names the field, the problem and the fix."""
-    return PydanticCustomError("study_rule", "{field}: {problem}. Fix: {fix}",
-                               {"field": field, "problem": problem, "fix": fix})
+    return PydanticCustomError(
+        "study_rule", "{field}: {problem}. Fix: {fix}", {"field": field, "problem": problem, "fix": fix}
+    )
 
 
 Vec3 = tuple[float, float, float]
@@ -83,8 +93,9 @@ TrajectorySpec = Annotated[Poly9TrajectorySpec | HoldTrajectorySpec, Field(discr
 class SimulationSpec(BaseModel):
     model_config = _STRICT
     t_stop_s: float = Field(0.10, gt=0, description="horizon [s]; must cover the move")
-    output_step_s: float = Field(1e-4, gt=0, description="output sample step [s]; divides t_stop_s and "
-                                 "trajectory.duration_s")
+    output_step_s: float = Field(
+        1e-4, gt=0, description="output sample step [s]; divides t_stop_s and trajectory.duration_s"
+    )
     method: Literal["Radau", "BDF", "LSODA"] = "Radau"
     rtol: float = Field(1e-6, gt=0, lt=1)
     atol_scale: float = Field(1e-6, gt=0, description="atol of each state = atol_scale x its typical size")
@@ -94,8 +105,9 @@ class LimitsSpec(BaseModel):
     """Bounds on the work one run may do (docs/limits.md); raise them for bigger studies."""
 
     model_config = _STRICT
-    max_output_samples: int = Field(200_000, gt=0, description="output samples per variant "
-                                    "(t_stop_s / output_step_s + 1), checked before solving")
+    max_output_samples: int = Field(
+        200_000, gt=0, description="output samples per variant (t_stop_s / output_step_s + 1), checked before solving"
+    )
     max_solver_steps: int = Field(200_000, gt=0, description="integrator steps per variant")
     max_wall_time_s: float = Field(600.0, gt=0, description="wall-clock time of one variant's solve [s]")
 
@@ -103,8 +115,9 @@ class LimitsSpec(BaseModel):
         """The per-variant limits on solver steps and wall time [s], named as in the study file."""
         from pm3rrr.study.systems.solver import SolverLimits
 
-        return SolverLimits(self.max_solver_steps, self.max_wall_time_s, "limits.max_solver_steps",
-                            "limits.max_wall_time_s")
+        return SolverLimits(
+            self.max_solver_steps, self.max_wall_time_s, "limits.max_solver_steps", "limits.max_wall_time_s"
+        )
 
 
 class Gains(BaseModel):
@@ -133,7 +146,9 @@ PLANT_FIELDS = tuple(n for n in PlantParameters.model_fields if n != "sources" a
 #: ``{value, source, note}`` record of each plant parameter, with that parameter's type and bounds.
 PLANT_RECORDS: dict[str, type[BaseModel]] = {
     name: create_model(
-        f"{name}_record", __config__=_STRICT, __doc__=f"{name} with its provenance",
+        f"{name}_record",
+        __config__=_STRICT,
+        __doc__=f"{name} with its provenance",
         value=(_plant_field(name), Field(description=PlantParameters.model_fields[name].description)),
         source=(Source, Field("user", description="paper, assumed (not published) or user")),
         note=(str, ""),
@@ -162,9 +177,13 @@ class _Mismatch(BaseModel):
 
 #: Plant parameters a controller's model may use instead of the plant's (same names, same bounds).
 PlantMismatch = create_model(  # type: ignore[call-overload]  # fields built from PlantParameters
-    "PlantMismatch", __base__=_Mismatch, __doc__="plant parameters the controller's model uses instead",
-    **{name: (_plant_field(name) | None, Field(None, description=PlantParameters.model_fields[name].description))
-       for name in PLANT_FIELDS},
+    "PlantMismatch",
+    __base__=_Mismatch,
+    __doc__="plant parameters the controller's model uses instead",
+    **{
+        name: (_plant_field(name) | None, Field(None, description=PlantParameters.model_fields[name].description))
+        for name in PLANT_FIELDS
+    },
 )
 
 #: Settings of ControllerSpec / Gains that only the fast control (kinds sp and im) reads.
@@ -185,8 +204,9 @@ class ControllerSpec(BaseModel):
     switching: Literal["sat", "sign"] = "sat"
     stiffness_cancelling: bool = Field(True, description="keep the (J22)0 k~ X^f1 term of tau_f")
     epsilon_sq_scale: float = unit_field(1.0, "epsilon^2 = scale / k_s", "1", gt=0, le=1e6)
-    model_mismatch: PlantMismatch = Field(default_factory=PlantMismatch,
-                                          description="plant parameters the controller's model uses instead")
+    model_mismatch: PlantMismatch = Field(
+        default_factory=PlantMismatch, description="plant parameters the controller's model uses instead"
+    )
 
     @field_serializer("model_mismatch")
     def _only_given(self, mismatch: _Mismatch) -> dict[str, Any]:
@@ -204,16 +224,18 @@ class ControllerSpec(BaseModel):
         return data
 
     @model_validator(mode="after")
-    def _settings_apply_to_kind(self) -> "ControllerSpec":
+    def _settings_apply_to_kind(self) -> ControllerSpec:
         if self.kind != "bs":
             return self
         unused = [s for s in FAST_ONLY_SETTINGS if s in self.model_fields_set]
         unused += [f"gains.{g}" for g in FAST_ONLY_GAINS if g in self.gains.model_fields_set]
         if unused:
             raise PydanticCustomError(
-                "not_for_kind", "{unused} {verb} not apply to kind bs (rigid backstepping has no fast control, "
+                "not_for_kind",
+                "{unused} {verb} not apply to kind bs (rigid backstepping has no fast control, "
                 "observer or epsilon^2 term). Fix: remove {unused}, or use kind sp or im",
-                {"unused": ", ".join(unused), "verb": "does" if len(unused) == 1 else "do"})
+                {"unused": ", ".join(unused), "verb": "does" if len(unused) == 1 else "do"},
+            )
         return self
 
     def controller_plant(self, plant: PlantParameters) -> PlantParameters:
@@ -255,17 +277,23 @@ class Study(BaseModel):
     simulation: SimulationSpec = SimulationSpec()
     controllers: list[ControllerSpec] = Field(default_factory=_default_controllers, min_length=1)
     comparisons: list[ComparisonSpec] = Field(default_factory=list)
-    condition_limit: float = Field(DEFAULT_CONDITION_LIMIT, gt=1,
-                                   description="largest acceptable cond(dtheta/deta) along the trajectory")
+    condition_limit: float = Field(
+        DEFAULT_CONDITION_LIMIT, gt=1, description="largest acceptable cond(dtheta/deta) along the trajectory"
+    )
     limits: LimitsSpec = Field(default_factory=LimitsSpec, description="bounds on the work of one run")
-    sweep: SweepSpec | None = Field(None, exclude=True, description="`pm3rrr sweep`: the fields to vary "
-                                    "(docs/sweeps.md); `pm3rrr run` runs the study as written")
-    plants: list[PlantVariantSpec] = Field(default_factory=list, max_length=MAX_PLANT_VARIANTS,
-                                           description="plant structures `pm3rrr fidelity` runs every controller "
-                                           "on (empty: the plant above alone)")
+    sweep: SweepSpec | None = Field(
+        None,
+        exclude=True,
+        description="`pm3rrr sweep`: the fields to vary (docs/sweeps.md); `pm3rrr run` runs the study as written",
+    )
+    plants: list[PlantVariantSpec] = Field(
+        default_factory=list,
+        max_length=MAX_PLANT_VARIANTS,
+        description="plant structures `pm3rrr fidelity` runs every controller on (empty: the plant above alone)",
+    )
 
     @model_validator(mode="after")
-    def _names_are_consistent(self) -> "Study":
+    def _names_are_consistent(self) -> Study:
         names = [c.name for c in self.controllers]
         for field, given in (("controllers", names), ("plants", [p.name for p in self.plants])):
             dup = {n for n in given if given.count(n) > 1}
@@ -273,25 +301,32 @@ class Study(BaseModel):
                 raise _rule(field, f"names must be unique; repeated: {sorted(dup)}", "rename the copies")
         for i, plant in enumerate(self.plants):  # each plant runs as the study "<name>_<plant>"
             if len(self.name) + 1 + len(plant.name) > MAX_NAME_LENGTH:
-                raise _rule(f"plants.{i}.name", f"'{self.name}_{plant.name}' (the study on this plant) is longer "
-                            f"than {MAX_NAME_LENGTH} characters", "use a shorter plant or study name")
+                raise _rule(
+                    f"plants.{i}.name",
+                    f"'{self.name}_{plant.name}' (the study on this plant) is longer than {MAX_NAME_LENGTH} characters",
+                    "use a shorter plant or study name",
+                )
         for i, comp in enumerate(self.comparisons):
             for side in ("better", "baseline"):
                 if getattr(comp, side) not in names:
-                    raise _rule(f"comparisons.{i}.{side}", f"{getattr(comp, side)!r} is not a controller",
-                                f"use one of {names}")
+                    raise _rule(
+                        f"comparisons.{i}.{side}", f"{getattr(comp, side)!r} is not a controller", f"use one of {names}"
+                    )
         for i, c in enumerate(self.controllers):
             if c.model_mismatch:
                 try:
                     c.controller_plant(self.plant)
                 except ValidationError as exc:
-                    raise _rule(f"controllers.{i}.model_mismatch", "not a valid set of plant parameters: "
-                                f"{exc.errors()[0]['msg']}", "change the mismatched values") from None
+                    raise _rule(
+                        f"controllers.{i}.model_mismatch",
+                        f"not a valid set of plant parameters: {exc.errors()[0]['msg']}",
+                        "change the mismatched values",
+                    ) from None
         self._check_output_grid()
         return self
 
     @model_validator(mode="after")
-    def _sweep_fits_study(self) -> "Study":
+    def _sweep_fits_study(self) -> Study:
         problem = check_sweep(self.sweep, self.model_dump(mode="json")) if self.sweep is not None else None
         if problem:
             raise _rule(*problem)
@@ -302,21 +337,33 @@ class Study(BaseModel):
         sim, t_d = self.simulation, self.trajectory.duration_s
         samples = sim.t_stop_s / sim.output_step_s + 1
         if samples > self.limits.max_output_samples:
-            raise _rule("simulation.output_step_s", f"t_stop_s / output_step_s + 1 = {samples:.4g} output samples "
-                        f"per variant exceed limits.max_output_samples = {self.limits.max_output_samples}",
-                        "use a larger output_step_s or a shorter t_stop_s, or raise limits.max_output_samples")
+            raise _rule(
+                "simulation.output_step_s",
+                f"t_stop_s / output_step_s + 1 = {samples:.4g} output samples "
+                f"per variant exceed limits.max_output_samples = {self.limits.max_output_samples}",
+                "use a larger output_step_s or a shorter t_stop_s, or raise limits.max_output_samples",
+            )
         if sim.t_stop_s < t_d:
-            raise _rule("simulation.t_stop_s", f"{sim.t_stop_s:g} s is shorter than trajectory.duration_s = "
-                        f"{t_d:g} s", "make t_stop_s at least the move time")
+            raise _rule(
+                "simulation.t_stop_s",
+                f"{sim.t_stop_s:g} s is shorter than trajectory.duration_s = {t_d:g} s",
+                "make t_stop_s at least the move time",
+            )
         if t_d / sim.output_step_s < MIN_WINDOW_SAMPLES:
-            raise _rule("trajectory.duration_s", f"{t_d:g} s holds fewer than {MIN_WINDOW_SAMPLES} output steps "
-                        f"of {sim.output_step_s:g} s, too few for the metrics",
-                        f"use a duration of at least {MIN_WINDOW_SAMPLES} x simulation.output_step_s")
+            raise _rule(
+                "trajectory.duration_s",
+                f"{t_d:g} s holds fewer than {MIN_WINDOW_SAMPLES} output steps "
+                f"of {sim.output_step_s:g} s, too few for the metrics",
+                f"use a duration of at least {MIN_WINDOW_SAMPLES} x simulation.output_step_s",
+            )
         for field, span in (("trajectory.duration_s", t_d), ("simulation.t_stop_s", sim.t_stop_s)):
             steps = span / sim.output_step_s
             if abs(steps - round(steps)) > 1e-6 * max(1.0, steps):
-                raise _rule("simulation.output_step_s", f"{sim.output_step_s:g} s does not divide {field} = "
-                            f"{span:g} s ({steps:.6g} steps)", f"choose an output step that divides {field}")
+                raise _rule(
+                    "simulation.output_step_s",
+                    f"{sim.output_step_s:g} s does not divide {field} = {span:g} s ({steps:.6g} steps)",
+                    f"choose an output step that divides {field}",
+                )
 
     def controller(self, name: str) -> ControllerSpec:
         for c in self.controllers:
@@ -405,8 +452,10 @@ def parse_study(data: Any, path: Path | str = "<study>", check_path: bool = True
     geometry, move and condition limit are the base study's, which was checked)."""
     path = Path(path)
     if not isinstance(data, dict):
-        raise StudyError(f"{path}: a study file must be a YAML mapping (key: value), not "
-                         f"{type(data).__name__}. Fix: start with `name: my_study`, see configs/paper.yaml")
+        raise StudyError(
+            f"{path}: a study file must be a YAML mapping (key: value), not "
+            f"{type(data).__name__}. Fix: start with `name: my_study`, see configs/paper.yaml"
+        )
     _check_plant_records(data, path)
     try:
         study = Study.model_validate(data)
@@ -448,9 +497,15 @@ def _plant_property(prop: dict, name: str) -> dict:
 
 def _kind_rules() -> dict:
     """JSON Schema form of :meth:`ControllerSpec._settings_apply_to_kind`."""
-    return {"if": {"properties": {"kind": {"const": "bs"}}, "required": ["kind"]},
-            "then": {"properties": {**{s: False for s in FAST_ONLY_SETTINGS},
-                                    "gains": {"properties": {g: False for g in FAST_ONLY_GAINS}}}}}
+    return {
+        "if": {"properties": {"kind": {"const": "bs"}}, "required": ["kind"]},
+        "then": {
+            "properties": {
+                **{s: False for s in FAST_ONLY_SETTINGS},
+                "gains": {"properties": {g: False for g in FAST_ONLY_GAINS}},
+            }
+        },
+    }
 
 
 def study_json_schema() -> dict:

@@ -9,6 +9,7 @@ documented in ``docs/limits.md`` and overridable through the environment):
 * ``PM3RRR_MAX_STUDY_VALUES`` (default 100,000): the number of values after YAML
   aliases are expanded (a 1 KB "alias bomb" expands to billions).
 """
+
 from __future__ import annotations
 
 import math
@@ -46,8 +47,10 @@ def limit_from_env(name: str, default: int) -> int:
     try:
         value = int(float(text))
     except (ValueError, OverflowError):  # "abc", "nan"; "inf" (no integer is infinite)
-        raise StudyFileError(f"environment variable {name}={text!r} is not a finite number. "
-                             f"Fix: set it to a whole number (default {default}) or unset it") from None
+        raise StudyFileError(
+            f"environment variable {name}={text!r} is not a finite number. "
+            f"Fix: set it to a whole number (default {default}) or unset it"
+        ) from None
     if value <= 0:
         raise StudyFileError(f"environment variable {name}={text!r} must be positive. Fix: unset it or raise it")
     return value
@@ -69,9 +72,12 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
             continue
         if first is not key_node:
             raise yaml.constructor.ConstructorError(
-                "while constructing a mapping", node.start_mark,
+                "while constructing a mapping",
+                node.start_mark,
                 f"found the key {short_repr(key)} twice (first on line {first.start_mark.line + 1}); "
-                "a repeated key would silently replace the first", key_node.start_mark)
+                "a repeated key would silently replace the first",
+                key_node.start_mark,
+            )
     return yaml.SafeLoader.construct_mapping(loader, node, deep)
 
 
@@ -80,11 +86,14 @@ _StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _c
 
 def _read_text(path: Path) -> str:
     if path.is_dir():
-        raise StudyFileError(f"{path}: is a folder, not a study file. Fix: give the path of a study YAML, "
-                             "e.g. configs/paper.yaml")
+        raise StudyFileError(
+            f"{path}: is a folder, not a study file. Fix: give the path of a study YAML, e.g. configs/paper.yaml"
+        )
     if path.exists() and not path.is_file():
-        raise StudyFileError(f"{path}: not a regular file (a device, a pipe or a socket), so not a study file. "
-                             "Fix: give the path of a study YAML, e.g. configs/paper.yaml")
+        raise StudyFileError(
+            f"{path}: not a regular file (a device, a pipe or a socket), so not a study file. "
+            "Fix: give the path of a study YAML, e.g. configs/paper.yaml"
+        )
     if not path.is_file():
         raise StudyFileError(f"{path}: no such file. Fix: give the path of a study YAML, e.g. configs/paper.yaml")
     limit = limit_from_env(ENV_MAX_BYTES, MAX_STUDY_FILE_BYTES)
@@ -94,13 +103,17 @@ def _read_text(path: Path) -> str:
     except OSError as exc:
         raise StudyFileError(f"{path}: cannot be read ({exc.strerror}). Fix: check the file's permissions") from None
     if len(data) > limit:
-        raise StudyFileError(f"{path}: larger than the study file limit of {limit} bytes. Fix: a study file is a "
-                             f"few KB; check the path, or raise the limit with {ENV_MAX_BYTES}=<bytes>")
+        raise StudyFileError(
+            f"{path}: larger than the study file limit of {limit} bytes. Fix: a study file is a "
+            f"few KB; check the path, or raise the limit with {ENV_MAX_BYTES}=<bytes>"
+        )
     try:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise StudyFileError(f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}). "
-                             "Fix: save the study file as UTF-8 text") from None
+        raise StudyFileError(
+            f"{path}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset {exc.start}). "
+            "Fix: save the study file as UTF-8 text"
+        ) from None
 
 
 def _location(path: list) -> str:
@@ -115,12 +128,15 @@ def check_values(data: Any, path: Path, max_values: int) -> None:
         where, value = stack.pop()
         budget[0] -= 1
         if budget[0] < 0:
-            raise StudyFileError(f"{path}: expands to more than {max_values} values (YAML aliases or anchors "
-                                 f"repeated?). Fix: write the study without nested aliases, or raise the limit "
-                                 f"with {ENV_MAX_VALUES}=<count>")
+            raise StudyFileError(
+                f"{path}: expands to more than {max_values} values (YAML aliases or anchors "
+                f"repeated?). Fix: write the study without nested aliases, or raise the limit "
+                f"with {ENV_MAX_VALUES}=<count>"
+            )
         if isinstance(value, float) and not math.isfinite(value):
-            raise StudyFileError(f"{path}: {_location(where)}: {value} is not a finite number. "
-                                 "Fix: write a finite number")
+            raise StudyFileError(
+                f"{path}: {_location(where)}: {value} is not a finite number. Fix: write a finite number"
+            )
         if isinstance(value, dict):
             stack.extend((where + [k], v) for k, v in value.items())
         elif isinstance(value, (list, tuple)):

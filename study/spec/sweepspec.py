@@ -16,6 +16,7 @@ index).  This module knows the grammar and how to read and set a path in a study
 (``Study.model_dump(mode="json")``); :mod:`.sweep` turns the section into concrete studies.
 It imports nothing of :mod:`.spec` (which imports it).
 """
+
 from __future__ import annotations
 
 import math
@@ -35,13 +36,16 @@ MAX_RUNS_CEILING = 100_000
 #: 800 drew masses of 1e43 kg and 1e-209 kg)
 MAX_LOG_SIGMA = 1.0
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\[\]]+)\])?$")
-PATH_EXAMPLES = ("plant.platform_mass_kg, trajectory.displacement[0], controllers[im].gains.k_f, "
-                 "controllers[im].model_mismatch.platform_mass_kg")
+PATH_EXAMPLES = (
+    "plant.platform_mass_kg, trajectory.displacement[0], controllers[im].gains.k_f, "
+    "controllers[im].model_mismatch.platform_mass_kg"
+)
 
 
 def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
-    return PydanticCustomError("study_rule", "{field}: {problem}. Fix: {fix}",
-                               {"field": field, "problem": problem, "fix": fix})
+    return PydanticCustomError(
+        "study_rule", "{field}: {problem}. Fix: {fix}", {"field": field, "problem": problem, "fix": fix}
+    )
 
 
 class Linspace(BaseModel):
@@ -102,12 +106,13 @@ class MarginCriterion(BaseModel):
     kind: Literal["solver_fails", "tracking_error", "elastic_growth"] = Field(
         description="solver_fails: the run solves; tracking_error: max |e| over the run (translation "
         "direction x or y) stays at most threshold_m; elastic_growth: the elastic displacement after the "
-        "move stays at most growth_factor x its maximum during the move")
+        "move stays at most growth_factor x its maximum during the move"
+    )
     threshold_m: float | None = Field(None, gt=0, description="tracking_error: the bound on max |e_x|, |e_y| [m]")
     growth_factor: float = Field(1.5, gt=0, description="elastic_growth: allowed residual / move maximum")
 
     @model_validator(mode="after")
-    def _threshold_given(self) -> "MarginCriterion":
+    def _threshold_given(self) -> MarginCriterion:
         if self.kind == "tracking_error" and self.threshold_m is None:
             raise _error("threshold_m", "kind tracking_error needs a threshold", "add threshold_m, e.g. 1.0e-3")
         return self
@@ -126,7 +131,7 @@ class MarginSpec(BaseModel):
     max_probes: int = Field(24, gt=2, le=200, description="runs per variant at most (two ends + bisection)")
 
     @model_validator(mode="after")
-    def _bracket(self) -> "MarginSpec":
+    def _bracket(self) -> MarginSpec:
         if self.passes_at == self.fails_at:
             raise _error("fails_at", "equals passes_at", "give two different ends of the search")
         if self.scale == "log" and (self.passes_at <= 0 or self.fails_at <= 0):
@@ -138,35 +143,49 @@ class SweepSpec(BaseModel):
     """What a sweep varies; exactly one of grid, random or margin."""
 
     model_config = _STRICT
-    grid: dict[str, GridAxis] | None = Field(None, description="field path -> values (list, linspace or "
-                                             "logspace); the product of all")
+    grid: dict[str, GridAxis] | None = Field(
+        None, description="field path -> values (list, linspace or logspace); the product of all"
+    )
     random: RandomSpec | None = None
     margin: MarginSpec | None = None
     variants: list[str] | None = Field(None, min_length=1, description="controllers to run (default: all)")
     controller_model: Literal["follows_plant", "nominal"] = Field(
-        "follows_plant", description="nominal: a swept plant.<name> leaves each controller's model at the "
-        "study's value (model mismatch); follows_plant: the controllers' model sees the swept plant")
-    max_runs: int = Field(MAX_RUNS, gt=0, description="limit on points x variants",
-                          json_schema_extra={"maximum": MAX_RUNS_CEILING})  # the validator says why
+        "follows_plant",
+        description="nominal: a swept plant.<name> leaves each controller's model at the "
+        "study's value (model mismatch); follows_plant: the controllers' model sees the swept plant",
+    )
+    max_runs: int = Field(
+        MAX_RUNS, gt=0, description="limit on points x variants", json_schema_extra={"maximum": MAX_RUNS_CEILING}
+    )  # the validator says why
 
     @model_validator(mode="after")
-    def _one_kind(self) -> "SweepSpec":
+    def _one_kind(self) -> SweepSpec:
         given = [k for k in ("grid", "random", "margin") if getattr(self, k) is not None]
         if len(given) != 1:
-            raise _error("sweep", f"gives {', '.join(given) or 'none'} of grid, random, margin",
-                         "give exactly one kind of sweep")
+            raise _error(
+                "sweep", f"gives {', '.join(given) or 'none'} of grid, random, margin", "give exactly one kind of sweep"
+            )
         if self.grid is not None and not self.grid:
-            raise _error("sweep.grid", "names no field, so the sweep would run the base study alone",
-                         "give at least one field path with its values, e.g. plant.platform_mass_kg: [0.4, 0.6], "
-                         "or run the base study with `pm3rrr run`")
+            raise _error(
+                "sweep.grid",
+                "names no field, so the sweep would run the base study alone",
+                "give at least one field path with its values, e.g. plant.platform_mass_kg: [0.4, 0.6], "
+                "or run the base study with `pm3rrr run`",
+            )
         repeated = sorted({v for v in self.variants or [] if (self.variants or []).count(v) > 1})
         if repeated:
-            raise _error("sweep.variants", f"{', '.join(map(repr, repeated))} given more than once (every run "
-                         "would be stored and reported twice)", "name each variant once")
+            raise _error(
+                "sweep.variants",
+                f"{', '.join(map(repr, repeated))} given more than once (every run would be stored and reported twice)",
+                "name each variant once",
+            )
         if self.max_runs > MAX_RUNS_CEILING:
-            raise _error("sweep.max_runs", f"{self.max_runs} is above the ceiling of {MAX_RUNS_CEILING} runs of one "
-                         "sweep (planning validates and keeps every point: about 20 kB and up to 1.3 ms each)",
-                         f"split the sweep into several of at most {MAX_RUNS_CEILING} runs")
+            raise _error(
+                "sweep.max_runs",
+                f"{self.max_runs} is above the ceiling of {MAX_RUNS_CEILING} runs of one "
+                "sweep (planning validates and keeps every point: about 20 kB and up to 1.3 ms each)",
+                f"split the sweep into several of at most {MAX_RUNS_CEILING} runs",
+            )
         for path, axis in (self.grid or {}).items():
             check_axis(path, axis)
         return self
@@ -181,12 +200,14 @@ class SweepSpec(BaseModel):
             return list(self.grid)
         if self.random is not None:
             return list(self.random.fields)
+        assert self.margin is not None, "a sweep is a grid, a random sample or a margin"
         return [self.margin.field]
 
     def section(self, path: str) -> str:
         """Where ``path`` is given in the study file (for messages)."""
-        return {"grid": f"sweep.grid.{path}", "random": f"sweep.random.fields.{path}",
-                "margin": "sweep.margin.field"}[self.kind]
+        return {"grid": f"sweep.grid.{path}", "random": f"sweep.random.fields.{path}", "margin": "sweep.margin.field"}[
+            self.kind
+        ]
 
 
 def check_axis(path: str, axis: GridAxis) -> None:
@@ -205,6 +226,7 @@ def check_axis(path: str, axis: GridAxis) -> None:
 
 
 # --- field paths -----------------------------------------------------------------------------
+
 
 class PathProblem(ValueError):
     """A path that does not name a numeric leaf; the message says which segment and why."""
@@ -227,8 +249,10 @@ def _step(node: Any, name: str, key: str | None, data: dict, where: str) -> tupl
         known = sorted(k for k in node if k != "sources") if isinstance(node, dict) else []
         if isinstance(node, dict) and where.endswith("model_mismatch") and name in data.get("plant", {}):
             return node, name, data["plant"][name]  # not given yet: the controller's model uses the plant's value
-        raise PathProblem(f"{where + '.' if where else ''}{name} is not a field of the study"
-                          + (f" (known here: {', '.join(known)})" if known else ""))
+        raise PathProblem(
+            f"{where + '.' if where else ''}{name} is not a field of the study"
+            + (f" (known here: {', '.join(known)})" if known else "")
+        )
     container, index, value = node, name, node[name]
     if key is None:
         return container, index, value
@@ -274,7 +298,7 @@ def set_value(data: dict, path: str, value: float) -> None:
 
 
 def controller_names(data: dict) -> list[str]:
-    return [c.get("name") for c in data.get("controllers", []) if isinstance(c, dict)]
+    return [c["name"] for c in data.get("controllers", []) if isinstance(c, dict) and isinstance(c.get("name"), str)]
 
 
 def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
@@ -286,11 +310,13 @@ def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
         try:
             resolve(data, path)
         except PathProblem as exc:
-            return (sweep.section(path), str(exc),
-                    f"give the path of a number in the study, e.g. {PATH_EXAMPLES}")
+            return (sweep.section(path), str(exc), f"give the path of a number in the study, e.g. {PATH_EXAMPLES}")
     if sweep.controller_model == "nominal" and not any(p.startswith("plant.") for p in paths):
-        return ("sweep.controller_model", "nominal keeps the controllers' model at the study's plant, but no "
-                "plant field is swept", "sweep a plant.<name> field, or remove controller_model")
+        return (
+            "sweep.controller_model",
+            "nominal keeps the controllers' model at the study's plant, but no plant field is swept",
+            "sweep a plant.<name> field, or remove controller_model",
+        )
     if sweep.random is not None:
         for path, dist in sweep.random.fields.items():
             problem = lognormal_problem(dist, nominal_value(data, path))
@@ -302,8 +328,11 @@ def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
             return "sweep.variants", f"{name!r} is not a controller of the study", f"use some of {known}"
     runs = sweep_point_count(sweep) * len(sweep.variants or known)
     if runs > sweep.max_runs:
-        return ("sweep", f"{runs} runs (points x variants) exceed sweep.max_runs = {sweep.max_runs}",
-                "use fewer values or samples, fewer variants, or raise sweep.max_runs")
+        return (
+            "sweep",
+            f"{runs} runs (points x variants) exceed sweep.max_runs = {sweep.max_runs}",
+            "use fewer values or samples, fewer variants, or raise sweep.max_runs",
+        )
     return None
 
 
@@ -317,10 +346,12 @@ def lognormal_problem(dist: Distribution, nominal: float) -> tuple[str, str] | N
     sigma = dist.spread if dist.relative else dist.spread / abs(center)
     if sigma > MAX_LOG_SIGMA:
         low, high = center * math.exp(-4 * min(sigma, 170.0)), center * math.exp(4 * min(sigma, 170.0))
-        return (f"a lognormal spread of {dist.spread:g} is a sigma of ln(value) of {sigma:g}, so draws span a factor "
-                f"of e^{4 * sigma:.3g} either way at four sigma ({low:.3g} to {high:.3g})",
-                f"use a spread of at most {MAX_LOG_SIGMA:g} (a factor of {math.exp(MAX_LOG_SIGMA):.3g} per sigma)"
-                + ("" if dist.relative else f", i.e. {MAX_LOG_SIGMA * abs(center):.6g} in the field's unit"))
+        return (
+            f"a lognormal spread of {dist.spread:g} is a sigma of ln(value) of {sigma:g}, so draws span a factor "
+            f"of e^{4 * sigma:.3g} either way at four sigma ({low:.3g} to {high:.3g})",
+            f"use a spread of at most {MAX_LOG_SIGMA:g} (a factor of {math.exp(MAX_LOG_SIGMA):.3g} per sigma)"
+            + ("" if dist.relative else f", i.e. {MAX_LOG_SIGMA * abs(center):.6g} in the field's unit"),
+        )
     return None
 
 
@@ -330,4 +361,5 @@ def sweep_point_count(sweep: SweepSpec) -> int:
         return math.prod(len(axis_values(a)) for a in sweep.grid.values())
     if sweep.random is not None:
         return sweep.random.samples
+    assert sweep.margin is not None, "a sweep is a grid, a random sample or a margin"
     return sweep.margin.max_probes

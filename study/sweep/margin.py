@@ -12,19 +12,21 @@ assumes one change of verdict between the ends; a criterion that flips back and 
 bracket gives one of its changes.  :func:`run_margin` runs the probes of every variant on the
 cluster at once; each probe is an ordinary sweep run (stored in runs.parquet, reused on resume).
 """
+
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import pandas as pd
 
-from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
 from pm3rrr.study.spec.sweepspec import MarginCriterion, MarginSpec
+
+from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
 from .runner import RunQueue, SweepError, SweepOutcome, dask_client, planned_entry, sweep_manifest
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import metric_column
@@ -61,13 +63,21 @@ class Bisection:
             return [v for v in (self.passes_at, self.fails_at) if v not in seen]
         return [self.midpoint()]
 
+    def ends(self) -> tuple[float, float]:
+        """(good, bad): the bracket's ends, once both are known."""
+        if self.good is None or self.bad is None:
+            raise ValueError("the margin is not bracketed yet")
+        return self.good, self.bad
+
     def midpoint(self) -> float:
+        good, bad = self.ends()
         if self.scale == "log":
-            return math.sqrt(self.good * self.bad)
-        return 0.5 * (self.good + self.bad)
+            return math.sqrt(good * bad)
+        return 0.5 * (good + bad)
 
     def converged(self) -> bool:
-        return abs(self.good - self.bad) <= self.tolerance * max(abs(self.good), abs(self.bad))
+        good, bad = self.ends()
+        return abs(good - bad) <= self.tolerance * max(abs(good), abs(bad))
 
     def record(self, value: float, passed: bool) -> None:
         self.probes.append((value, passed))
@@ -90,7 +100,8 @@ class Bisection:
             self.status = "not_converged"
 
     def bracket_rel(self) -> float:
-        return abs(self.good - self.bad) / max(abs(self.good), abs(self.bad))
+        good, bad = self.ends()
+        return abs(good - bad) / max(abs(good), abs(bad))
 
 
 def criterion_passes(row: dict, criterion: MarginCriterion) -> bool:
@@ -122,12 +133,18 @@ def margins_table(plan: SweepPlan, searches: dict[str, Bisection]) -> pd.DataFra
     rows = []
     for variant, b in searches.items():
         bracketed = b.status in ("bracketed", "not_converged")
-        rows.append({"variant": variant, "status": b.status or "not_run",
-                     "margin": b.good if b.good is not None and b.status != "fails_throughout" else math.nan,
-                     "fails_at": b.bad if bracketed else math.nan,
-                     "bracket_rel": b.bracket_rel() if bracketed else math.nan, "probes": len(b.probes),
-                     "epsilon_max": (epsilon_at(plan, b.good) or math.nan) if bracketed else math.nan,
-                     "criterion": spec.criterion.kind})
+        rows.append(
+            {
+                "variant": variant,
+                "status": b.status or "not_run",
+                "margin": b.good if b.good is not None and b.status != "fails_throughout" else math.nan,
+                "fails_at": b.bad if bracketed else math.nan,
+                "bracket_rel": b.bracket_rel() if bracketed else math.nan,
+                "probes": len(b.probes),
+                "epsilon_max": (epsilon_at(plan, b.ends()[0]) or math.nan) if bracketed else math.nan,
+                "criterion": spec.criterion.kind,
+            }
+        )
     return pd.DataFrame(rows, columns=MARGIN_COLUMNS)
 
 
@@ -136,16 +153,25 @@ def margin_lines(table: pd.DataFrame, spec: MarginSpec) -> list[str]:
     for r in table.itertuples():
         if r.status in ("bracketed", "not_converged"):
             eps = f", epsilon_max = {r.epsilon_max:.4g}" if not math.isnan(r.epsilon_max) else ""
-            lines.append(f"  {r.variant}: holds at {r.margin:.5g}, fails at {r.fails_at:.5g}{eps} ({r.probes} probes"
-                         f"{', not converged' if r.status == 'not_converged' else ''})")
+            lines.append(
+                f"  {r.variant}: holds at {r.margin:.5g}, fails at {r.fails_at:.5g}{eps} ({r.probes} probes"
+                f"{', not converged' if r.status == 'not_converged' else ''})"
+            )
         else:
             lines.append(f"  {r.variant}: {MARGIN_STATUSES.get(r.status, r.status)} ({r.probes} probes)")
     return lines
 
 
-def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = None, scheduler: str | None = None,
-               timeseries: bool = False, on_start: Callable[[int, int], None] | None = None,
-               on_result: Callable[[dict], None] | None = None) -> SweepOutcome:
+def run_margin(
+    plan: SweepPlan,
+    out_dir: Path | str,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    timeseries: bool = False,
+    on_start: Callable[[int, int], None] | None = None,
+    on_result: Callable[[dict], None] | None = None,
+) -> SweepOutcome:
     """Bisect the margin of every variant; probes run on the cluster (started only if a probe is not
     already in the folder).  The margins go to margins.parquet and the manifest."""
     started = time.perf_counter()
@@ -154,8 +180,9 @@ def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = No
     outcome = SweepOutcome(out_dir)
     store = SweepStore(out_dir, plan.fields, flush_every=1)  # writes nothing until a probe has finished
     done = finished_runs(out_dir)
-    searches = {v: Bisection(spec.passes_at, spec.fails_at, spec.scale, spec.tolerance, spec.max_probes)
-                for v in plan.variants}
+    searches = {
+        v: Bisection(spec.passes_at, spec.fails_at, spec.scale, spec.tolerance, spec.max_probes) for v in plan.variants
+    }
     planned: list[dict] = []
     outstanding: dict[str, int] = {v: 0 for v in plan.variants}
     stack = ExitStack()
@@ -214,8 +241,14 @@ def run_margin(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = No
     return outcome
 
 
-def _write_margins(plan: SweepPlan, store: SweepStore, outcome: SweepOutcome, searches: dict[str, Bisection],
-                   planned: list[dict], started: float) -> None:
+def _write_margins(
+    plan: SweepPlan,
+    store: SweepStore,
+    outcome: SweepOutcome,
+    searches: dict[str, Bisection],
+    planned: list[dict],
+    started: float,
+) -> None:
     """Flush the probes, write margins.parquet and the manifest (also after an interruption)."""
     store.flush()
     outcome.wall_time_s = time.perf_counter() - started

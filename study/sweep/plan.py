@@ -7,20 +7,21 @@ the sweep with the loader's message, the point and its values.  A run is keyed b
 :func:`run_key`, the hash of everything the run's result depends on (the study restricted to
 the run's variant), so a repeated sweep reuses the runs it finished, whatever their point number.
 """
+
 from __future__ import annotations
 
 import hashlib
 import itertools
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from pm3rrr.study.spec.study import Study, StudyError, load_yaml, parse_study
-from pm3rrr.study.systems.cache import source_hash
 from pm3rrr.study.spec.sweepspec import SweepSpec, axis_values, controller_names, nominal_value, set_value
+from pm3rrr.study.systems.cache import source_hash
 
 
 @dataclass(frozen=True)
@@ -107,9 +108,16 @@ def _describe(values: dict[str, float]) -> str:
 
 
 #: what the trajectory's reachability depends on: the kinematics (geometry), the move, the limit
-PATH_FIELDS = ("plant.base_side_m", "plant.platform_radius_m", "plant.platform_joint_angles_deg",
-               "plant.active_length_m", "plant.passive_length_m", "plant.working_mode", "trajectory.",
-               "condition_limit")
+PATH_FIELDS = (
+    "plant.base_side_m",
+    "plant.platform_radius_m",
+    "plant.platform_joint_angles_deg",
+    "plant.active_length_m",
+    "plant.passive_length_m",
+    "plant.working_mode",
+    "trajectory.",
+    "condition_limit",
+)
 
 
 def touches_path(path: str) -> bool:
@@ -134,23 +142,28 @@ def point_study(base: Study, spec: SweepSpec, values: dict[str, float], path: Pa
         return parse_study(data, path, check_path=any(touches_path(p) for p in values))
     except StudyError as exc:
         detail = str(exc).split("\n", 1)[-1] if "\n" in str(exc) else str(exc)
-        raise StudyError(f"{path}: sweep point {index} ({_describe(values)}) is not a valid study:\n{detail}\n"
-                         f"  Fix: change the range of {', '.join(spec.section(p) for p in values)} so every "
-                         "point is a valid study") from None
+        raise StudyError(
+            f"{path}: sweep point {index} ({_describe(values)}) is not a valid study:\n{detail}\n"
+            f"  Fix: change the range of {', '.join(spec.section(p) for p in values)} so every "
+            "point is a valid study"
+        ) from None
 
 
 PROGRESS_EVERY = 200  # points between two progress calls while planning
 
 
-def plan_sweep(base: Study, path: Path | str = "<study>",
-               progress: Callable[[int, int], None] | None = None) -> SweepPlan:
+def plan_sweep(
+    base: Study, path: Path | str = "<study>", progress: Callable[[int, int], None] | None = None
+) -> SweepPlan:
     """Expand the base study's sweep into validated points; raises StudyError naming the point.
 
     ``progress(points_done, points_total)`` is called every :data:`PROGRESS_EVERY` points (planning
     costs 0.2-1.3 ms a point; the point count is bounded by ``sweep.max_runs``, checked on loading)."""
     if base.sweep is None:
-        raise StudyError(f"{path}: has no sweep section. Fix: add `sweep:` with grid, random or margin "
-                         "(see docs/sweeps.md), or run it with `pm3rrr run`")
+        raise StudyError(
+            f"{path}: has no sweep section. Fix: add `sweep:` with grid, random or margin "
+            "(see docs/sweeps.md), or run it with `pm3rrr run`"
+        )
     spec = base.sweep
     data = base.model_dump(mode="json")
     plan = SweepPlan(base, spec, str(path), variants=list(spec.variants or controller_names(data)))

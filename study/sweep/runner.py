@@ -9,6 +9,7 @@ turned into one by the CLI) cancels what is queued, writes every finished run an
 Each worker is a process with one thread (CasADi and numpy are not shared between threads of a
 run); N defaults to the machine's cores.  :func:`dask_client` is also used by :mod:`.margin`.
 """
+
 from __future__ import annotations
 
 import logging
@@ -19,10 +20,10 @@ import socket
 import struct
 import tempfile
 import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
 
@@ -36,8 +37,10 @@ DASK_LOGGERS = ("distributed", "distributed.nanny", "distributed.scheduler", "di
 CONNECT_TIMEOUT_S = 10.0  # to reach an existing scheduler and read its handshake, in all
 #: a dask handshake is a few hundred bytes; a larger announced size is not dask speaking
 MAX_HANDSHAKE_BYTES = 1 << 20
-SCHEDULER_FIX = ("Fix: start it (`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "
-                 "pm3rrr installed), check the address and port, or leave out --scheduler for a local cluster")
+SCHEDULER_FIX = (
+    "Fix: start it (`dask scheduler`, then `dask worker ADDRESS --nthreads 1` on each machine, with "
+    "pm3rrr installed), check the address and port, or leave out --scheduler for a local cluster"
+)
 
 
 class SweepError(RuntimeError):
@@ -84,14 +87,18 @@ def scheduler_location(address: str) -> tuple[str, int]:
     if not sep:
         scheme, location = "tcp", address.strip()
     if scheme != "tcp":
-        raise SweepError(f"--scheduler {address}: the scheme {scheme}:// is not supported; pm3rrr connects to a "
-                         "dask scheduler over plain TCP. Fix: give its address as tcp://HOST:PORT "
-                         "(e.g. tcp://127.0.0.1:8786)")
+        raise SweepError(
+            f"--scheduler {address}: the scheme {scheme}:// is not supported; pm3rrr connects to a "
+            "dask scheduler over plain TCP. Fix: give its address as tcp://HOST:PORT "
+            "(e.g. tcp://127.0.0.1:8786)"
+        )
     host, _, port = location.rpartition(":")
     host = host.strip("[]")
     if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise SweepError(f"--scheduler {address}: not an address of the form tcp://HOST:PORT. "
-                         "Fix: give host and port, e.g. tcp://127.0.0.1:8786")
+        raise SweepError(
+            f"--scheduler {address}: not an address of the form tcp://HOST:PORT. "
+            "Fix: give host and port, e.g. tcp://127.0.0.1:8786"
+        )
     return host, int(port)
 
 
@@ -124,10 +131,12 @@ def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
             if not 16 <= total <= MAX_HANDSHAKE_BYTES:
                 raise ValueError(f"it announced {total} bytes")
             body = _recv_exactly(sock, total, deadline)
-    except (socket.timeout, TimeoutError):
-        raise SweepError(f"{where}: something accepts connections there but sent no dask handshake within "
-                         f"{timeout_s:g} s (an HTTP server or another service, not a dask scheduler). "
-                         f"{SCHEDULER_FIX}") from None
+    except TimeoutError:
+        raise SweepError(
+            f"{where}: something accepts connections there but sent no dask handshake within "
+            f"{timeout_s:g} s (an HTTP server or another service, not a dask scheduler). "
+            f"{SCHEDULER_FIX}"
+        ) from None
     except (OSError, ValueError) as exc:
         raise SweepError(f"{where}: no dask scheduler there ({exc}). {SCHEDULER_FIX}") from None
     try:
@@ -139,14 +148,15 @@ def probe_scheduler(address: str, timeout_s: float | None = None) -> None:
         for length in lengths:
             if offset + length > len(body):
                 raise ValueError("frames longer than the message")
-            frames.append(body[offset:offset + length])
+            frames.append(body[offset : offset + length])
             offset += length
         handshake = loads(frames, deserialize=False)
         if not isinstance(handshake, dict) or "compression" not in handshake:
             raise ValueError("the message is no dask handshake")
     except Exception as exc:  # any decoding failure means: not dask's protocol
-        raise SweepError(f"{where}: the service there does not speak dask's protocol ({type(exc).__name__}: "
-                         f"{exc}). {SCHEDULER_FIX}") from None
+        raise SweepError(
+            f"{where}: the service there does not speak dask's protocol ({type(exc).__name__}: {exc}). {SCHEDULER_FIX}"
+        ) from None
 
 
 @contextmanager
@@ -161,8 +171,10 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
         try:
             client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
         except Exception as exc:  # the probe passed: a scheduler that failed while we connected
-            raise SweepError(f"cannot connect to the dask scheduler at {scheduler} ({type(exc).__name__}: {exc}). "
-                             f"{SCHEDULER_FIX}", bad_input=False) from None
+            raise SweepError(
+                f"cannot connect to the dask scheduler at {scheduler} ({type(exc).__name__}: {exc}). {SCHEDULER_FIX}",
+                bad_input=False,
+            ) from None
         info = client.scheduler_info()
         threads = [w.get("nthreads", 1) for w in info.get("workers", {}).values()]
         cluster_info = ClusterInfo("scheduler", scheduler, len(threads), max(threads, default=0))
@@ -185,14 +197,14 @@ def _start_local(n: int):
     worker killed while it starts, no memory) raises :class:`SweepError`; an interruption
     (KeyboardInterrupt, also SIGTERM through the CLI) closes what had started and propagates."""
     from dask.distributed import Client, LocalCluster
-
     from distributed.deploy.spec import SpecCluster
 
     before = set(SpecCluster._instances)  # dask's registry, closed again at exit
     try:
         with _quiet_dask(), _workers_ignore_sigint():
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR,
-                                   dashboard_address=":0")  # a free port: two sweeps at once do not clash
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, silence_logs=logging.ERROR, dashboard_address=":0"
+            )  # a free port: two sweeps at once do not clash
             client = Client(cluster)
         return cluster, client
     except BaseException as exc:
@@ -205,9 +217,12 @@ def _start_local(n: int):
             logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         if isinstance(exc, (KeyboardInterrupt, SystemExit)):
             raise
-        raise SweepError(f"the local dask cluster of {n} worker processes did not start ({type(exc).__name__}: "
-                         f"{exc}). Fix: run the same command again (the runs already stored are reused); if it "
-                         "keeps failing, try fewer --workers or check the free memory", bad_input=False) from None
+        raise SweepError(
+            f"the local dask cluster of {n} worker processes did not start ({type(exc).__name__}: "
+            f"{exc}). Fix: run the same command again (the runs already stored are reused); if it "
+            "keeps failing, try fewer --workers or check the free memory",
+            bad_input=False,
+        ) from None
 
 
 @contextmanager
@@ -270,15 +285,23 @@ def sweep_manifest(plan: SweepPlan, outcome: SweepOutcome, planned: list[dict]) 
     """What the manifest records of a sweep (the store adds the kind, time and versions)."""
     base = plan.base
     return {
-        "study": base.name, "study_file": plan.study_file, "base_study_hash": base.digest(),
-        "base_study": base.model_dump(mode="json"), "sweep_kind": plan.spec.kind, "sweep": plan.definition(),
-        "fields": plan.fields, "variants": plan.variants,
-        "labels": {c.name: {"label": c.label, "kind": c.kind, "reproduction": c.reproduction}
-                   for c in base.controllers},
-        "t_d_s": base.trajectory.duration_s, "t_stop_s": base.simulation.t_stop_s,
+        "study": base.name,
+        "study_file": plan.study_file,
+        "base_study_hash": base.digest(),
+        "base_study": base.model_dump(mode="json"),
+        "sweep_kind": plan.spec.kind,
+        "sweep": plan.definition(),
+        "fields": plan.fields,
+        "variants": plan.variants,
+        "labels": {
+            c.name: {"label": c.label, "kind": c.kind, "reproduction": c.reproduction} for c in base.controllers
+        },
+        "t_d_s": base.trajectory.duration_s,
+        "t_stop_s": base.simulation.t_stop_s,
         "points": len(plan.points) if plan.points else None,
         "counts": {k: getattr(outcome, k) for k in ("planned", "reused", "ran", "ok", "failed", "error", "not_run")},
-        "interrupted": outcome.interrupted, "wall_time_s": round(outcome.wall_time_s, 3),
+        "interrupted": outcome.interrupted,
+        "wall_time_s": round(outcome.wall_time_s, 3),
         "cluster": asdict(outcome.cluster) if outcome.cluster else None,
         "planned": planned,
     }
@@ -287,8 +310,14 @@ def sweep_manifest(plan: SweepPlan, outcome: SweepOutcome, planned: list[dict]) 
 class RunQueue:
     """Submit runs to the cluster (one task per distinct key) and store each row as it finishes."""
 
-    def __init__(self, client, store: SweepStore, outcome: SweepOutcome, timeseries: bool,
-                 on_result: Callable[[dict], None] | None):
+    def __init__(
+        self,
+        client,
+        store: SweepStore,
+        outcome: SweepOutcome,
+        timeseries: bool,
+        on_result: Callable[[dict], None] | None,
+    ):
         from dask.distributed import as_completed
 
         self.client, self.store, self.outcome = client, store, outcome
@@ -302,8 +331,15 @@ class RunQueue:
             self.waiting[run.key].append(run)
             return
         self.waiting[run.key] = [run]
-        future = self.client.submit(run_task, run.point.study, run.variant, run.key, self.timeseries,
-                                    key=f"pm3rrr-{run.variant}-{run.key[:24]}", pure=False)
+        future = self.client.submit(
+            run_task,
+            run.point.study,
+            run.variant,
+            run.key,
+            self.timeseries,
+            key=f"pm3rrr-{run.variant}-{run.key[:24]}",
+            pure=False,
+        )
         self.futures[future] = run.key
         self.completed.add(future)
 
@@ -343,9 +379,17 @@ class RunQueue:
         self.outcome.not_run = self.pending()
 
 
-def run_sweep(plan: SweepPlan, out_dir: Path | str, *, workers: int | None = None, scheduler: str | None = None,
-              timeseries: bool = False, on_start: Callable[[int, int], None] | None = None,
-              on_result: Callable[[dict], None] | None = None, flush_every: int = 25) -> SweepOutcome:
+def run_sweep(
+    plan: SweepPlan,
+    out_dir: Path | str,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    timeseries: bool = False,
+    on_start: Callable[[int, int], None] | None = None,
+    on_result: Callable[[dict], None] | None = None,
+    flush_every: int = 25,
+) -> SweepOutcome:
     """Run every (point, variant) of a grid or random sweep that ``out_dir`` does not already hold.
 
     ``on_start(to_run, reused)`` is called once the cluster is up; ``on_result(row)`` with each

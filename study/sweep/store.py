@@ -11,22 +11,23 @@ the list of planned runs; a margin sweep adds ``<out>/margins.parquet``.
 
 Nothing is deleted: a repeated sweep adds parts; a run is found again by its key.
 """
+
 from __future__ import annotations
 
 import json
 import math
 import os
 import uuid
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.output.outdir import ResultsError
-from pm3rrr.study.output.files import write_parquet, atomic_write_bytes, package_versions
+from pm3rrr.study.output.files import atomic_write_bytes, package_versions, write_parquet
+from pm3rrr.study.output.outdir import OutputError, ResultsError
+
 from .task import COUNT_COLUMNS, RUN_COLUMNS, TORQUE_COLUMNS, metric_names
 
 RUNS_DIR = "runs.parquet"
@@ -38,9 +39,16 @@ SWEEP_KIND = "sweep"  # manifest["kind"]; a `pm3rrr run` manifest has none
 KEY_COLUMNS = ("run_key", "point", "variant", "status")
 REUSED_STATUSES = ("ok", "failed")  # a run that raised ("error") is run again
 SWEEP_PACKAGES = ("dask", "distributed")
-STRING_COLUMNS = {"run_key": "string", "variant": "string", "kind": "string", "status": "string", "reason": "string",
-                  "worker": "string", "point": "int64",
-                  **{c: "Int64" for c in COUNT_COLUMNS}}  # every other column is float64
+STRING_COLUMNS = {
+    "run_key": "string",
+    "variant": "string",
+    "kind": "string",
+    "status": "string",
+    "reason": "string",
+    "worker": "string",
+    "point": "int64",
+    **{c: "Int64" for c in COUNT_COLUMNS},
+}  # every other column is float64
 
 
 def sweep_versions() -> dict[str, str]:
@@ -64,19 +72,25 @@ def check_sweep_dir(out_dir: Path | str, study_name: str | None = None) -> Path:
     if out_dir.exists() and not out_dir.is_dir():
         raise OutputError(f"{out_dir}: exists and is not a folder. {fix}")
     if (out_dir / MANIFEST).exists() and not is_sweep_folder(out_dir):
-        raise OutputError(f"{out_dir / MANIFEST}: is not a sweep's manifest (results of `pm3rrr run`, or a file of "
-                          f"yours), and a sweep does not mix with them. {fix}")
+        raise OutputError(
+            f"{out_dir / MANIFEST}: is not a sweep's manifest (results of `pm3rrr run`, or a file of "
+            f"yours), and a sweep does not mix with them. {fix}"
+        )
     if study_name is not None and (out_dir / MANIFEST).exists():
         held = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8")).get("study")
         if held != study_name:
-            raise OutputError(f"{out_dir}: holds the sweep of the study {held!r}; the runs of {study_name!r} would mix "
-                              f"with its runs in one dataset. {fix} (or give the study the name {held!r} if it "
-                              "continues that sweep)")
+            raise OutputError(
+                f"{out_dir}: holds the sweep of the study {held!r}; the runs of {study_name!r} would mix "
+                f"with its runs in one dataset. {fix} (or give the study the name {held!r} if it "
+                "continues that sweep)"
+            )
     for name in (RUNS_DIR, TIMESERIES_DIR):
         path = out_dir / name
         if os.path.lexists(path) and (path.is_symlink() or not path.is_dir()):
-            raise OutputError(f"{path}: exists and is not a folder, so the sweep cannot write its runs there. "
-                              f"Fix: move or rename it, or choose another --out")
+            raise OutputError(
+                f"{path}: exists and is not a folder, so the sweep cannot write its runs there. "
+                f"Fix: move or rename it, or choose another --out"
+            )
     target = out_dir
     while not target.exists() and target != target.parent:
         target = target.parent
@@ -97,12 +111,16 @@ def read_runs(out_dir: Path | str) -> pd.DataFrame:
         try:
             frame = pd.read_parquet(part)
         except Exception as exc:  # pyarrow raises several types for a damaged file
-            raise ResultsError(f"{part}: not a readable parquet file ({exc}). Fix: move it away and run the sweep "
-                               "again (its runs are run again)") from exc
+            raise ResultsError(
+                f"{part}: not a readable parquet file ({exc}). Fix: move it away and run the sweep "
+                "again (its runs are run again)"
+            ) from exc
         missing = [c for c in KEY_COLUMNS if c not in frame.columns]
         if missing:
-            raise ResultsError(f"{part}: not a part of a pm3rrr sweep (it has no column {', '.join(missing)}). "
-                               f"Fix: move it out of {runs_dir} (the folder holds only the sweep's parts)")
+            raise ResultsError(
+                f"{part}: not a part of a pm3rrr sweep (it has no column {', '.join(missing)}). "
+                f"Fix: move it out of {runs_dir} (the folder holds only the sweep's parts)"
+            )
         frames.append(frame)
     if not frames:
         return pd.DataFrame(columns=RUN_COLUMNS)
@@ -126,7 +144,7 @@ class SweepStore:
         self.columns = [*RUN_COLUMNS, *self.fields, *metric_names(), *TORQUE_COLUMNS]
         self.flush_every = flush_every
         self._pending: list[dict] = []
-        self._token = f"{datetime.now(timezone.utc):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self._token = f"{datetime.now(UTC):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
         self._parts = 0
         self.rows_written = 0
 
@@ -151,8 +169,11 @@ class SweepStore:
         path = self.out_dir / RUNS_DIR / f"part-{self._token}-{self._parts:05d}.parquet"
         sink = pa.BufferOutputStream()
         table = pa.Table.from_pandas(frame, preserve_index=False)
-        meta = {**(table.schema.metadata or {}), b"pm3rrr.description":
-                b"one row per sweep run (point x variant): status, solver statistics, metrics (SI, unit in the name)"}
+        meta = {
+            **(table.schema.metadata or {}),
+            b"pm3rrr.description": b"one row per sweep run (point x variant): status, solver statistics, "
+            b"metrics (SI, unit in the name)",
+        }
         pq.write_table(table.replace_schema_metadata(meta), sink)
         atomic_write_bytes(path, sink.getvalue().to_pybytes())
         self.rows_written += len(self._pending)
@@ -181,9 +202,12 @@ class SweepStore:
         """Write the manifest; the plans of earlier, different sweeps into this folder (another sweep
         section or base study) are kept under ``previous_plans``, oldest first, so none is forgotten
         (their runs stay in runs.parquet; the report shows the current plan)."""
-        manifest = {"kind": SWEEP_KIND, **manifest,
-                    "updated_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                    "package_versions": sweep_versions()}
+        manifest = {
+            "kind": SWEEP_KIND,
+            **manifest,
+            "updated_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "package_versions": sweep_versions(),
+        }
         manifest["previous_plans"] = previous_plans(self.out_dir, manifest)
         return atomic_write_bytes(self.out_dir / MANIFEST, json.dumps(manifest, indent=2, default=str).encode())
 
@@ -238,7 +262,9 @@ def current_table(out_dir: Path | str, manifest: dict | None = None) -> pd.DataF
             row = latest.loc[key].to_dict()
             row.update(run_key=key, point=entry["point"], variant=entry["variant"], **entry.get("values", {}))
             rows.append(row)
-    columns = [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names() + TORQUE_COLUMNS
+    columns = (
+        [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names() + TORQUE_COLUMNS
+    )
     table = pd.DataFrame(rows)
     for column in columns:
         if column not in table:

@@ -6,6 +6,7 @@ named ``<signal>_<metric>_<direction>_<unit>``, e.g. ``elastic_max_abs_x_m``); t
 comes back only when asked for.  The worker keeps the closed loop's functions it loaded (see
 :mod:`.compiled`), so the many points of one variant pay the build once per process.
 """
+
 from __future__ import annotations
 
 import os
@@ -15,13 +16,20 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.run import columns as C
 from pm3rrr.study.output.metrics import variant_metrics
+from pm3rrr.study.run import columns as C
 from pm3rrr.study.spec.study import Study
 
 STATUSES = ("ok", "failed", "error")  # error: the task itself raised (a bug, or a worker lost)
-SOLVER_COLUMNS = ["solver_steps", "solver_nfev", "solver_njev", "solver_nlu", "solve_time_s", "build_time_s",
-                  "run_time_s"]
+SOLVER_COLUMNS = [
+    "solver_steps",
+    "solver_nfev",
+    "solver_njev",
+    "solver_nlu",
+    "solve_time_s",
+    "build_time_s",
+    "run_time_s",
+]
 RUN_COLUMNS = ["run_key", "point", "variant", "kind", "status", "reason", "failed_at_s", *SOLVER_COLUMNS, "worker"]
 #: solver counts, stored as integers (nullable: a crashed task has none)
 COUNT_COLUMNS = ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu")
@@ -38,11 +46,17 @@ def metric_columns() -> tuple[tuple[str, tuple[str, str, str, str]], ...]:
     """(column, (signal, metric, direction, unit)) of every metric :func:`variant_metrics` computes,
     in its order (read off a two-sample series, so the list is the metrics module's, not a copy)."""
     t = np.array([0.0, 1.0])
-    frame = pd.DataFrame({"variant": "v", "t_s": t, **{c: np.zeros(2) for p in ("error", "elastic")
-                                                        for c in C.pose_columns(p)}})
+    frame = pd.DataFrame(
+        {"variant": "v", "t_s": t, **{c: np.zeros(2) for p in ("error", "elastic") for c in C.pose_columns(p)}}
+    )
     rows = variant_metrics(frame, 1.0, 1.0)
-    return tuple((metric_column(r["signal"], r["metric"], r["direction"], r["unit"]),
-                  (r["signal"], r["metric"], r["direction"], r["unit"])) for r in rows)
+    return tuple(
+        (
+            metric_column(r["signal"], r["metric"], r["direction"], r["unit"]),
+            (r["signal"], r["metric"], r["direction"], r["unit"]),
+        )
+        for r in rows
+    )
 
 
 def metric_names() -> list[str]:
@@ -64,13 +78,21 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> 
     start = time.perf_counter()
     spec = study.controller(variant)
     run = run_variant(study, spec)
-    row = {"run_key": key, "variant": variant, "kind": spec.kind, "status": run.status, "reason": run.error,
-           "failed_at_s": run.failed_at_s, "build_time_s": run.build_time_s,
-           "worker": f"{os.uname().nodename}:{os.getpid()}"}
+    row = {
+        "run_key": key,
+        "variant": variant,
+        "kind": spec.kind,
+        "status": run.status,
+        "reason": run.error,
+        "failed_at_s": run.failed_at_s,
+        "build_time_s": run.build_time_s,
+        "worker": f"{os.uname().nodename}:{os.getpid()}",
+    }
     if run.stats is not None:
         s = run.stats
-        row.update(solver_steps=s.steps, solver_nfev=s.nfev, solver_njev=s.njev, solver_nlu=s.nlu,
-                   solve_time_s=s.wall_time_s)
+        row.update(
+            solver_steps=s.steps, solver_nfev=s.nfev, solver_njev=s.njev, solver_nlu=s.nlu, solve_time_s=s.wall_time_s
+        )
     if run.status == "ok":
         for r in variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s):
             row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
@@ -84,5 +106,10 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> 
 
 def error_row(key: str, variant: str, kind: str, exc: BaseException) -> dict:
     """The row of a task that raised instead of returning (recorded, the sweep goes on)."""
-    return {"run_key": key, "variant": variant, "kind": kind, "status": "error",
-            "reason": f"{type(exc).__name__}: {exc}"}
+    return {
+        "run_key": key,
+        "variant": variant,
+        "kind": kind,
+        "status": "error",
+        "reason": f"{type(exc).__name__}: {exc}",
+    }

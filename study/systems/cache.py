@@ -11,6 +11,7 @@ entries of systems.
 
 Location: ``$PM3RRR_CACHE_DIR``, else ``$XDG_CACHE_HOME/pm3rrr``, else ``~/.cache/pm3rrr``.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -20,10 +21,11 @@ import shutil
 import struct
 import tempfile
 import warnings
+from collections.abc import Callable
 from functools import lru_cache
 from importlib import metadata
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import casadi as ca
@@ -91,8 +93,9 @@ def library_problem(path: Path) -> str | None:
             head = fh.read(_ELF64_HEADER.size)
             if len(head) < _ELF64_HEADER.size or head[:4] != ELF_MAGIC:
                 return "not an ELF file"
-            ident, e_type, _, _, _, phoff, shoff, _, _, phentsize, phnum, shentsize, shnum, _ = \
-                _ELF64_HEADER.unpack(head)
+            ident, e_type, _, _, _, phoff, shoff, _, _, phentsize, phnum, shentsize, shnum, _ = _ELF64_HEADER.unpack(
+                head
+            )
             if ident[4] != 2 or ident[5] != 1 or e_type != 3:
                 return "not a 64-bit little-endian shared library"
             if phnum == 0 or phentsize < _ELF64_PROGRAM_HEADER.size or phoff + phnum * phentsize > size:
@@ -110,8 +113,9 @@ def library_problem(path: Path) -> str | None:
     return None
 
 
-def read_entry(entry: Path, check_library: Callable[[Path, dict], str | None] | None = None
-               ) -> dict[str, ca.Function] | None:
+def read_entry(
+    entry: Path, check_library: Callable[[Path, dict], str | None] | None = None
+) -> dict[str, ca.Function] | None:
     """The functions of a valid entry, or None (missing, partial, corrupt, or not loadable).
 
     ``manifest["names"]``: serialised functions (``<key>.casadi``); ``manifest["compiled"]``:
@@ -133,8 +137,10 @@ def read_entry(entry: Path, check_library: Callable[[Path, dict], str | None] | 
             path = entry / lib
             problem = library_problem(path) or (check_library(path, manifest) if check_library else None)
             if problem:
-                cache_warning(f"the function cache's compiled library {path} is passed over: {problem}; the runs "
-                              f"use the interpreted functions (`pm3rrr compile` builds it again)")
+                cache_warning(
+                    f"the function cache's compiled library {path} is passed over: {problem}; the runs "
+                    f"use the interpreted functions (`pm3rrr compile` builds it again)"
+                )
                 return None
             functions[n] = ca.external(c_name, str(path))
         return functions
@@ -161,8 +167,10 @@ def cached_parts(builder: str, key, build) -> dict[str, ca.Function]:
         try:
             write_entry(entry, functions)
         except OSError as exc:  # a read-only or full cache must not stop a run
-            cache_warning(f"could not write the function cache {entry} ({exc.strerror or exc}); the model is "
-                          "built again next time")
+            cache_warning(
+                f"could not write the function cache {entry} ({exc.strerror or exc}); the model is "
+                "built again next time"
+            )
     return functions
 
 
@@ -182,5 +190,3 @@ def write_entry(entry: Path, functions: dict[str, ca.Function]) -> None:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-
-

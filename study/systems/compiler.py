@@ -7,6 +7,7 @@ after it agreed with the interpreted function.  :func:`load_functions` gives a s
 (assembled once per process), with the compiled library in place of the interpreted ones when the
 entry has a valid one.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .cache import read_entry, file_sha, cache_root, source_hash
+from .cache import cache_root, file_sha, read_entry, source_hash
 from .ccode import DEFAULT_CHUNK, function_sources
 from .system import System
 
@@ -91,6 +92,7 @@ def library_identity(path: Path) -> str | None:
 def _belongs_to(entry: Path):
     """A check for :func:`read_entry`: the library and the manifest were made for ``entry`` (a library
     copied in from another system's entry, with its checksum fixed, is refused)."""
+
     def check(path: Path, manifest: dict) -> str | None:
         if manifest.get("entry") != entry.name:
             return f"its manifest was written for the entry {manifest.get('entry')!r}, not {entry.name!r}"
@@ -98,6 +100,7 @@ def _belongs_to(entry: Path):
         if identity != entry.name:
             return f"it was compiled for {identity!r}, not for this entry ({entry.name})"
         return None
+
     return check
 
 
@@ -106,8 +109,7 @@ def _library(entry: Path) -> dict[str, ca.Function] | None:
     if entry not in _LIBRARIES:
         found = read_entry(entry, _belongs_to(entry)) if (entry / "manifest.json").exists() else None
         dynamics = (found or {}).get("dynamics")
-        _LIBRARIES[entry] = None if dynamics is None else {"dynamics": dynamics,
-                                                            "derivative": _first_output(dynamics)}
+        _LIBRARIES[entry] = None if dynamics is None else {"dynamics": dynamics, "derivative": _first_output(dynamics)}
     return _LIBRARIES[entry]
 
 
@@ -134,8 +136,14 @@ def compiler_available() -> bool:
     return shutil.which(COMPILER) is not None
 
 
-def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = None,
-                  chunk: int = DEFAULT_CHUNK, identity: str | None = None) -> int:
+def build_library(
+    fn: ca.Function,
+    folder: Path,
+    stem: str,
+    units: int | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    identity: str | None = None,
+) -> int:
     """Write ``fn`` (SX) as C in ``units`` translation units (default: one per core), compile them
     side by side at -O2 and link ``folder/<stem>.so``; returns the lines of C.  ``identity`` (the
     cache entry's name) is compiled in as :data:`IDENTITY_SYMBOL`.  The sources are removed
@@ -144,16 +152,33 @@ def build_library(fn: ca.Function, folder: Path, stem: str, units: int | None = 
         raise CompileError(f"no C compiler ({COMPILER}) on PATH; install gcc to compile")
     texts = function_sources(fn, chunk=chunk, files=units or os.cpu_count() or 1)
     if identity is not None:
-        texts = [*texts, f'const char {IDENTITY_SYMBOL}[] = {json.dumps(IDENTITY_MARKER + identity)};\n']
+        texts = [*texts, f"const char {IDENTITY_SYMBOL}[] = {json.dumps(IDENTITY_MARKER + identity)};\n"]
     sources = [folder / f"{stem}_{k}.c" for k in range(len(texts))]
     for path, text in zip(sources, texts):
         path.write_text(text)
-    jobs = [subprocess.Popen([COMPILER, *C_FLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for src in sources]
+    jobs = [
+        subprocess.Popen(
+            [COMPILER, *C_FLAGS, "-c", str(src), "-o", str(src.with_suffix(".o"))],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for src in sources
+    ]
     errors = [err for job in jobs for _, err in [job.communicate()] if job.returncode != 0]
     if not errors:
-        link = subprocess.run([COMPILER, "-shared", "-o", str(folder / f"{stem}.so"),
-                               *[str(src.with_suffix(".o")) for src in sources], "-lm"], capture_output=True, text=True)
+        link = subprocess.run(
+            [
+                COMPILER,
+                "-shared",
+                "-o",
+                str(folder / f"{stem}.so"),
+                *[str(src.with_suffix(".o")) for src in sources],
+                "-lm",
+            ],
+            capture_output=True,
+            text=True,
+        )
         errors = [link.stderr] if link.returncode != 0 else []
     for src in sources:
         src.unlink(missing_ok=True)
@@ -180,15 +205,24 @@ def compile_system(system: System, params, check_state) -> CompileReport:
     try:
         lines = build_library(fn, tmp, "dynamics", identity=entry.name)
         lib = ca.external(fn.name(), str(tmp / "dynamics.so"))
-        args = (0.0, np.asarray(check_state, float), np.zeros(system.n_inputs), np.asarray(params, float),
-                np.zeros(system.n_memory))
+        args = (
+            0.0,
+            np.asarray(check_state, float),
+            np.zeros(system.n_inputs),
+            np.asarray(params, float),
+            np.zeros(system.n_memory),
+        )
         for got, want in zip(lib(*args), system.functions["dynamics"](*args)):
             got, want = np.asarray(got), np.asarray(want)
             if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
                 raise CompileError(f"compiled {system.name} disagrees with the interpreted function")
-        manifest = {"compiled": {"dynamics": [fn.name(), "dynamics.so"]},
-                    "files": {"dynamics.so": file_sha(tmp / "dynamics.so")},
-                    "entry": entry.name, "system": system.name, "digest": system.digest()}
+        manifest = {
+            "compiled": {"dynamics": [fn.name(), "dynamics.so"]},
+            "files": {"dynamics.so": file_sha(tmp / "dynamics.so")},
+            "entry": entry.name,
+            "system": system.name,
+            "digest": system.digest(),
+        }
         (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
         if entry.exists():
             shutil.rmtree(entry)

@@ -1,5 +1,6 @@
 """Signals and ports: the names, units, sizes and bounds a system declares (no CasADi here, so the
 study loader, the JSON Schema and the command line read them without loading a model)."""
+
 from __future__ import annotations
 
 import math
@@ -26,7 +27,7 @@ class Signal:
     maximum: float = math.inf
     variability: Literal["fixed", "tunable"] = "fixed"
 
-    def renamed(self, name: str) -> "Signal":
+    def renamed(self, name: str) -> Signal:
         return replace(self, name=name)
 
 
@@ -45,18 +46,24 @@ class Port:
     def signal_names(self) -> list[str]:
         return [s.name for s in self.signals]
 
-    def prefixed(self, part: str) -> "Port":
+    def prefixed(self, part: str) -> Port:
         """The port as a composite names it: ``part.name``, its signals ``part.<signal>``."""
         return Port(f"{part}.{self.name}", tuple(s.renamed(f"{part}.{s.name}") for s in self.signals))
 
 
 def vector_port(name: str, unit: str, description: str, count: int = 3, **kwargs) -> Port:
     """A port ``name`` with entries ``name[1..count]``; ``{i}`` in the description is the index."""
-    return Port(name, tuple(Signal(f"{name}[{i}]", unit, description.format(i=i), **kwargs)
-                            for i in range(1, count + 1)))
+    return Port(
+        name, tuple(Signal(f"{name}[{i}]", unit, description.format(i=i), **kwargs) for i in range(1, count + 1))
+    )
 
 
 def pose_port(name: str, description: str) -> Port:
     """A planar pose port: ``name_x`` [m], ``name_y`` [m], ``name_phi`` [rad]."""
-    return Port(name, tuple(Signal(f"{name}_{axis}", unit, f"{description}, {axis}")
-                            for axis, unit in (("x", "m"), ("y", "m"), ("phi", "rad"))))
+    return Port(
+        name,
+        tuple(
+            Signal(f"{name}_{axis}", unit, f"{description}, {axis}")
+            for axis, unit in (("x", "m"), ("y", "m"), ("phi", "rad"))
+        ),
+    )

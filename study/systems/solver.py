@@ -3,11 +3,12 @@
 Both the open-loop plant and the closed loop go through :func:`integrate`, so
 every run carries the same solver statistics and failure report.
 """
+
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 from scipy.integrate import BDF, LSODA, OdeSolution, Radau
@@ -61,8 +62,9 @@ class SolverLimits:
         if self.max_steps is not None and steps >= self.max_steps:
             return f"{steps} steps reached the limit {self.steps_name} = {self.max_steps}"
         if self.max_wall_time_s is not None and elapsed_s >= self.max_wall_time_s:
-            return (f"{elapsed_s:.1f} s of wall time reached the limit {self.wall_time_name} = "
-                    f"{self.max_wall_time_s:g} s")
+            return (
+                f"{elapsed_s:.1f} s of wall time reached the limit {self.wall_time_name} = {self.max_wall_time_s:g} s"
+            )
         return None
 
 
@@ -111,8 +113,9 @@ def integrate(
     limits = limits or SolverLimits()
     kwargs = {} if jac is None else {"jac": jac}
     start = time.perf_counter()
-    solver = _SOLVERS[method](fun, 0.0, np.asarray(x0, float), t_stop, rtol=rtol, atol=atol, max_step=max_step,
-                              **kwargs)
+    solver = _SOLVERS[method](
+        fun, 0.0, np.asarray(x0, float), t_stop, rtol=rtol, atol=atol, max_step=max_step, **kwargs
+    )
     times, pieces, problem, limited, reported = [0.0], [], None, False, start
     while solver.status == "running":
         try:
@@ -128,8 +131,10 @@ def integrate(
         now = time.perf_counter()
         problem = limits.exceeded(len(pieces), now - start) if solver.status == "running" else None
         if problem:
-            problem = f"stopped: {problem}. Fix: raise the limit (limits: in the study file) if the run is " \
-                      "meant to be this long, or check the gains for an unreasonably stiff loop"
+            problem = (
+                f"stopped: {problem}. Fix: raise the limit (limits: in the study file) if the run is "
+                "meant to be this long, or check the gains for an unreasonably stiff loop"
+            )
             limited = True
             break
         if on_time and now - reported >= PROGRESS_INTERVAL_S:
@@ -137,14 +142,20 @@ def integrate(
             reported = now
     wall = time.perf_counter() - start
     success = problem is None
-    stats = SolverStats(method, len(pieces), int(solver.nfev), int(solver.njev), int(solver.nlu), wall, success,
-                        "The solver successfully reached the end of the integration interval." if problem is None
-                        else problem)
+    stats = SolverStats(
+        method,
+        len(pieces),
+        int(solver.nfev),
+        int(solver.njev),
+        int(solver.nlu),
+        wall,
+        success,
+        "The solver successfully reached the end of the integration interval." if problem is None else problem,
+    )
     if not success:
         bad = [] if limited else _largest_states(solver.y, atol, state_names)
         states = f"; largest states: {', '.join(bad)}" if bad else ""
-        raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {problem}{states}", float(solver.t), bad,
-                            stats)
+        raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {problem}{states}", float(solver.t), bad, stats)
     if on_time:
         on_time(solver.t)
     grid = np.asarray(t_eval, float) if t_eval is not None else np.asarray(times)

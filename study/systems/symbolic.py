@@ -1,4 +1,5 @@
 """Small symbolic helpers shared by the SX and MX builders."""
+
 from __future__ import annotations
 
 import casadi as ca

@@ -21,12 +21,13 @@ Functions are built lazily (``build`` is called at most once, and only when aske
 code that needs a system's ports and parameters (the FMU variable tables, the co-simulation
 columns) costs no symbolic work, and a warm cache skips the symbolic build altogether.
 """
+
 from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import casadi as ca
 import numpy as np
@@ -84,7 +85,7 @@ class System:
     feedthrough: bool = True  # whether y depends on u (False for a plant whose outputs are states)
     memory: tuple[Signal, ...] = ()
     initial: InitialRule | None = None  # None: states and memory start at zero
-    parts: dict[str, "System"] | None = None
+    parts: dict[str, System] | None = None
     wires: dict[str, str] | None = None
     #: the functions as single SX functions for code generation, when ``build`` gives other forms
     #: (see :func:`flat_functions`); built only when asked for
@@ -182,18 +183,25 @@ def _lookup(table: dict, name: str, system: str, what: str):
 
 def system_symbols(system: System, kind=ca.MX) -> tuple:
     """Symbols (t, x, u, p, d) of the common signature."""
-    return (kind.sym("t"), kind.sym("x", system.n_states), kind.sym("u", system.n_inputs),
-            kind.sym("p", system.n_parameters), kind.sym("d", system.n_memory))
+    return (
+        kind.sym("t"),
+        kind.sym("x", system.n_states),
+        kind.sym("u", system.n_inputs),
+        kind.sym("p", system.n_parameters),
+        kind.sym("d", system.n_memory),
+    )
 
 
-def make_system_functions(name: str, symbols: tuple, xdot, y, d_next=None, feedthrough: bool = True
-                          ) -> dict[str, ca.Function]:
+def make_system_functions(
+    name: str, symbols: tuple, xdot, y, d_next=None, feedthrough: bool = True
+) -> dict[str, ca.Function]:
     """``dynamics``, without feedthrough ``outputs(t, x, p, d)`` and, with memory, ``update``, from
     expressions of ``symbols`` = (t, x, u, p, d).  SX expressions get common-subexpression elimination."""
     t, x, u, p, d = symbols
     opts = {"cse": True} if isinstance(xdot, ca.SX) else {}
-    out = {"dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p, d], [xdot, y], list(ARGUMENTS),
-                                   ["xdot", "y"], opts)}
+    out = {
+        "dynamics": ca.Function(f"{name}_dynamics", [t, x, u, p, d], [xdot, y], list(ARGUMENTS), ["xdot", "y"], opts)
+    }
     if not feedthrough:
         if ca.depends_on(y, u):
             raise ValueError(f"system {name}: outputs depend on the inputs, so it has feedthrough")
@@ -211,8 +219,11 @@ def jacobian_function(system: System, outputs: tuple[str, ...] | None = None) ->
     cache = system.__dict__.setdefault("_jacobians", {})
     if outputs not in cache:
         if system.functions["dynamics"].is_a("SXFunction"):
-            cache[outputs] = cached_parts(f"jacobian_{system.name}", {"key": system.key, "outputs": outputs},
-                                          lambda: {"jacobian": _build_jacobian(system, outputs)})["jacobian"]
+            cache[outputs] = cached_parts(
+                f"jacobian_{system.name}",
+                {"key": system.key, "outputs": outputs},
+                lambda: {"jacobian": _build_jacobian(system, outputs)},
+            )["jacobian"]
         else:
             cache[outputs] = _build_jacobian(system, outputs)
     return cache[outputs]
@@ -232,16 +243,27 @@ def _build_jacobian(system: System, outputs: tuple[str, ...]) -> ca.Function:
     # columns that reach it (an MX controller's slow part: theta and theta_dot, 6 directions, where
     # one sweep over all columns would carry 12)
     groups = [x, *ports]
-    jac = ca.horzcat(*[ca.densify(ca.jacobian(e, g)) for g in groups if g.numel()]) if e.numel() else \
-        kind.zeros(0, x.numel() + u.numel())
+    jac = (
+        ca.horzcat(*[ca.densify(ca.jacobian(e, g)) for g in groups if g.numel()])
+        if e.numel()
+        else kind.zeros(0, x.numel() + u.numel())
+    )
     n_x, n_xdot = system.n_states, xdot.numel()
-    inner = ca.Function(f"{dyn.name()}_jac_groups", [t, x, *ports, p, d],
-                        [jac[:n_xdot, :n_x], jac[:n_xdot, n_x:], jac[n_xdot:, :n_x], jac[n_xdot:, n_x:]],
-                        {"cse": True} if kind is ca.SX else {})
+    inner = ca.Function(
+        f"{dyn.name()}_jac_groups",
+        [t, x, *ports, p, d],
+        [jac[:n_xdot, :n_x], jac[:n_xdot, n_x:], jac[n_xdot:, :n_x], jac[n_xdot:, n_x:]],
+        {"cse": True} if kind is ca.SX else {},
+    )
     t2, x2, u2, p2, d2 = system_symbols(system, kind)
     pieces = [u2[system.input_slice(port.name)] for port in system.inputs]
-    return ca.Function(f"{dyn.name()}_jac_{len(outputs)}", [t2, x2, u2, p2, d2], inner(t2, x2, *pieces, p2, d2),
-                       list(ARGUMENTS), ["A", "B", "C", "D"])
+    return ca.Function(
+        f"{dyn.name()}_jac_{len(outputs)}",
+        [t2, x2, u2, p2, d2],
+        inner(t2, x2, *pieces, p2, d2),
+        list(ARGUMENTS),
+        ["A", "B", "C", "D"],
+    )
 
 
 def _restricted(system: System, key, make):
@@ -258,6 +280,7 @@ def xdot_function(system: System, functions: dict | None = None) -> ca.Function:
     def make():
         sym = dyn.sx_in() if dyn.is_a("SXFunction") else dyn.mx_in()
         return ca.Function(f"{dyn.name()}_xdot", sym, [dyn.call(sym)[0]], dyn.name_in(), ["xdot"])
+
     return _restricted(system, ("xdot", dyn.name()), make)
 
 
@@ -269,8 +292,10 @@ def output_function(system: System, ports: tuple[str, ...], functions: dict | No
         sym = out.sx_in() if out.is_a("SXFunction") else out.mx_in()
         y = out.call(sym)[0]
         rows = [y[system.output_slice(port)] for port in ports]
-        return ca.Function(f"{out.name()}_{len(ports)}", sym, [ca.vertcat(*rows) if rows else ca.DM(0, 1)],
-                           out.name_in(), ["y"])
+        return ca.Function(
+            f"{out.name()}_{len(ports)}", sym, [ca.vertcat(*rows) if rows else ca.DM(0, 1)], out.name_in(), ["y"]
+        )
+
     return _restricted(system, ("outputs", out.name(), ports), make)
 
 
@@ -280,6 +305,7 @@ def flat_functions(system: System) -> dict[str, ca.Function]:
     (the controllers' MX graphs stop derivatives through their Newton start, which an expansion
     would turn into NaN derivatives), a composite's parts' flat functions wired as the composite
     wires them, else its functions (SX as they are, MX expanded)."""
+
     def make():
         if system.build_flat is not None:
             return system.build_flat()
@@ -291,6 +317,7 @@ def flat_functions(system: System) -> dict[str, ca.Function]:
             if not fn.is_a("SXFunction"):
                 flat[key] = fn.expand(fn.name(), {"cse": True})
         return flat
+
     return _restricted(system, ("flat",), make)
 
 
@@ -311,8 +338,9 @@ def initial_state(system: System, t, p, evaluate: Evaluate) -> tuple:
     return x0, d0
 
 
-def numeric_initial_state(system: System, t: float, params, dynamics: ca.Function | None = None,
-                          inputs=None) -> tuple[np.ndarray, np.ndarray]:
+def numeric_initial_state(
+    system: System, t: float, params, dynamics: ca.Function | None = None, inputs=None
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`initial_state` in numbers: the outputs from ``dynamics`` (default: the system's) with
     ``inputs`` (default: zeros) held."""
     dyn = dynamics or system.functions["dynamics"]
@@ -347,8 +375,9 @@ def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> Sys
         systems[dpart].input_slice(dport)
         systems[spart].output_slice(sport)
     order = _evaluation_order(systems, wires)
-    external = [port.prefixed(part) for part, s in systems.items() for port in s.inputs
-                if f"{part}.{port.name}" not in wires]
+    external = [
+        port.prefixed(part) for part, s in systems.items() for port in s.inputs if f"{part}.{port.name}" not in wires
+    ]
 
     def renamed(part, signals):
         return tuple(s.renamed(f"{part}.{s.name}") for s in signals)
@@ -359,19 +388,22 @@ def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> Sys
     inputs = tuple(external)
     outputs = tuple(port.prefixed(part) for part, sys_ in systems.items() for port in sys_.outputs)
     key = {"parts": {part: {"name": s.name, "key": s.key} for part, s in systems.items()}, "wires": wires}
-    composite = System(name, states, inputs, outputs, params, key, lambda: {}, memory=memory,
-                       parts=dict(systems), wires=dict(wires))
+    composite = System(
+        name, states, inputs, outputs, params, key, lambda: {}, memory=memory, parts=dict(systems), wires=dict(wires)
+    )
     composite.build = lambda: _compose(composite, order)
-    composite.initial = InitialRule(_composite_rule(composite, order),
-                                    reads_outputs=any(s.initial is not None and s.initial.reads_outputs
-                                                      for s in systems.values()))
+    composite.initial = InitialRule(
+        _composite_rule(composite, order),
+        reads_outputs=any(s.initial is not None and s.initial.reads_outputs for s in systems.values()),
+    )
     return composite
 
 
 def _evaluation_order(systems: dict[str, System], wires: dict[str, str]) -> list[str]:
     """Parts in an order where every feedthrough part comes after the sources it reads."""
-    needs = {part: {src.split(".", 1)[0] for dst, src in wires.items() if dst.split(".", 1)[0] == part}
-             for part in systems}
+    needs = {
+        part: {src.split(".", 1)[0] for dst, src in wires.items() if dst.split(".", 1)[0] == part} for part in systems
+    }
     order: list[str] = []
     pending = list(systems)
     while pending:
@@ -422,7 +454,7 @@ def _scatter(system: System, ports: tuple[str, ...], values, kind) -> object:
     pieces, k = [], 0
     for port in system.outputs:
         if port.name in ports:
-            pieces.append(values[k:k + port.size])
+            pieces.append(values[k : k + port.size])
             k += port.size
         else:
             pieces.append(kind.zeros(port.size))
@@ -431,12 +463,21 @@ def _scatter(system: System, ports: tuple[str, ...], values, kind) -> object:
 
 def _wired_outputs(composite: System) -> dict[str, tuple[str, ...]]:
     parts, wires = _composition(composite)
-    return {part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values()
-                                      if src.split(".", 1)[0] == part)) for part in parts}
+    return {
+        part: tuple(dict.fromkeys(src.split(".", 1)[1] for src in wires.values() if src.split(".", 1)[0] == part))
+        for part in parts
+    }
 
 
-def _evaluate_parts(composite: System, order: list[str], functions: dict[str, dict], args: tuple, kind,
-                    only_wired: bool = False, restricted: bool = True):
+def _evaluate_parts(
+    composite: System,
+    order: list[str],
+    functions: dict[str, dict],
+    args: tuple,
+    kind,
+    only_wired: bool = False,
+    restricted: bool = True,
+):
     """Values of every part in evaluation order: outputs (a part without feedthrough needs no
     inputs), inputs, xdot and memory updates.  ``only_wired``: the outputs of parts without
     feedthrough only where wired, and each part's xdot alone (the solver's right-hand side needs no
@@ -469,11 +510,15 @@ def _evaluate_parts(composite: System, order: list[str], functions: dict[str, di
             u_of[part] = inputs_of(part, y_of)
             xdot_of[part], y_of[part] = functions[part]["dynamics"](tq, xq, u_of[part], pq, dq)
         elif only_wired and restricted:
-            y_of[part] = _scatter(s, wired[part], output_function(s, wired[part], functions[part])(tq, xq, pq, dq),
-                                  kind)
+            y_of[part] = _scatter(
+                s, wired[part], output_function(s, wired[part], functions[part])(tq, xq, pq, dq), kind
+            )
         else:
-            y_of[part] = functions[part]["outputs"](tq, xq, pq, dq) if "outputs" in functions[part] else \
-                functions[part]["dynamics"](tq, xq, kind.zeros(s.n_inputs), pq, dq)[1]
+            y_of[part] = (
+                functions[part]["outputs"](tq, xq, pq, dq)
+                if "outputs" in functions[part]
+                else functions[part]["dynamics"](tq, xq, kind.zeros(s.n_inputs), pq, dq)[1]
+            )
     for part in order:
         s, (tq, xq, pq, dq) = systems[part], part_args(part)
         if part not in u_of:
@@ -500,11 +545,17 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
     names = list(ARGUMENTS)
     out = {"dynamics": ca.Function(f"{composite.name}_dynamics", list(args), [xdot, y], names, ["xdot", "y"])}
     if composite.n_memory:
-        out["update"] = ca.Function(f"{composite.name}_update", list(args),
-                                    [ca.vertcat(*[d_next[q] for q in parts if q in d_next])], names, ["d_next"])
+        out["update"] = ca.Function(
+            f"{composite.name}_update",
+            list(args),
+            [ca.vertcat(*[d_next[q] for q in parts if q in d_next])],
+            names,
+            ["d_next"],
+        )
     _, _, xdot_wired, _ = _evaluate_parts(composite, order, functions, args, ca.MX, only_wired=True)
-    out["derivative"] = ca.Function(f"{composite.name}_derivative", list(args),
-                                    [ca.vertcat(*[xdot_wired[q] for q in parts])], names, ["xdot"])
+    out["derivative"] = ca.Function(
+        f"{composite.name}_derivative", list(args), [ca.vertcat(*[xdot_wired[q] for q in parts])], names, ["xdot"]
+    )
 
     # derivatives by the chain rule, in the same order
     wired = _wired_outputs(composite)
@@ -513,8 +564,12 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
         e = np.zeros((s.n_states, n_x))
         e[:, lay.x[part]] = np.eye(s.n_states)
         sel_of[part] = ca.DM(e)
-    jac_of = {part: jacobian_function(systems[part], wired[part])(t, x[lay.x[part]], u_of[part], p[lay.p[part]],
-                                                                  d[lay.d[part]]) for part in order}
+    jac_of = {
+        part: jacobian_function(systems[part], wired[part])(
+            t, x[lay.x[part]], u_of[part], p[lay.p[part]], d[lay.d[part]]
+        )
+        for part in order
+    }
     ext = lay.u
 
     def chained(part, signals, zero_width, external_block):
@@ -542,7 +597,7 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
         k = 0
         for port in wired[part]:
             sl = s.output_slice(port)
-            scatter[sl, k:k + sl.stop - sl.start] = np.eye(sl.stop - sl.start)
+            scatter[sl, k : k + sl.stop - sl.start] = np.eye(sl.stop - sl.start)
             k += sl.stop - sl.start
         dx_of[part], du_of[part] = ca.DM(scatter) @ c, ca.DM(scatter) @ dd
     a_blocks, b_blocks = [], []
@@ -550,8 +605,13 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
         a, b, _, _ = jac_of[part]
         a_blocks.append(a @ sel_of[part] + b @ chained(part, dx_of, n_x, lambda sl, n: ca.MX.zeros(n, n_x)))
         b_blocks.append(b @ chained(part, du_of, n_u, lambda sl, n: ca.MX(ca.DM(eye_u[sl, :]))))
-    out["state_jacobian"] = ca.Function(f"{composite.name}_state_jacobian", list(args),
-                                        [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)], names, ["A", "B"])
+    out["state_jacobian"] = ca.Function(
+        f"{composite.name}_state_jacobian",
+        list(args),
+        [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)],
+        names,
+        ["A", "B"],
+    )
     return out
 
 
@@ -564,12 +624,20 @@ def _compose_flat(composite: System) -> dict[str, ca.Function]:
     y_of, _, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.SX, restricted=False)
     parts = list(systems)
     xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
-    out = {"dynamics": ca.Function(f"{composite.name}_flat_dynamics", list(args), [xdot, y], list(ARGUMENTS),
-                                   ["xdot", "y"], {"cse": True})}
+    out = {
+        "dynamics": ca.Function(
+            f"{composite.name}_flat_dynamics", list(args), [xdot, y], list(ARGUMENTS), ["xdot", "y"], {"cse": True}
+        )
+    }
     if composite.n_memory:
-        out["update"] = ca.Function(f"{composite.name}_flat_update", list(args),
-                                    [ca.vertcat(*[d_next[q] for q in parts if q in d_next])], list(ARGUMENTS),
-                                    ["d_next"], {"cse": True})
+        out["update"] = ca.Function(
+            f"{composite.name}_flat_update",
+            list(args),
+            [ca.vertcat(*[d_next[q] for q in parts if q in d_next])],
+            list(ARGUMENTS),
+            ["d_next"],
+            {"cse": True},
+        )
     return out
 
 
@@ -582,17 +650,21 @@ def _composite_rule(composite: System, order: list[str]):
         x_of = {q: _zeros(p, s.n_states) for q, s in systems.items()}
         d_of = {q: _zeros(p, s.n_memory) for q, s in systems.items()}
         for part in start_order:
+
             def part_outputs(xq, dq, part=part):
                 x = ca.vertcat(*[xq if q == part else x_of[q] for q in systems])
                 d = ca.vertcat(*[dq if q == part else d_of[q] for q in systems])
                 return evaluate(x, d)[lay.y[part]]
+
             x_of[part], d_of[part] = initial_state(systems[part], t, p[lay.p[part]], part_outputs)
         return ca.vertcat(*x_of.values()), ca.vertcat(*d_of.values())
+
     return rule
 
 
-def memory_loop(system: System, input: str, output: str, start: tuple[str, ...], settle_iterations: int = 2,
-                name: str | None = None) -> System:
+def memory_loop(
+    system: System, input: str, output: str, start: tuple[str, ...], settle_iterations: int = 2, name: str | None = None
+) -> System:
     """``system`` with its input port ``input`` fed from its output port ``output`` through memory
     (a unit delay of one update, like Simulink's Memory block): the memory holds the output of the
     last update and the input reads it.  This is how a controller on its own keeps the Newton start
@@ -617,27 +689,42 @@ def memory_loop(system: System, input: str, output: str, start: tuple[str, ...],
             if p.name == input:
                 pieces.append(d[n_inner:])
             else:
-                pieces.append(u[k:k + p.size])
+                pieces.append(u[k : k + p.size])
                 k += p.size
         return ca.vertcat(*pieces)
 
     def wrap(fns: dict, kind) -> dict[str, ca.Function]:
-        t, x, u, p, d = (kind.sym("t"), kind.sym("x", system.n_states), kind.sym("u", system.n_inputs - port.size),
-                         kind.sym("p", system.n_parameters), kind.sym("d", len(memory)))
+        t, x, u, p, d = (
+            kind.sym("t"),
+            kind.sym("x", system.n_states),
+            kind.sym("u", system.n_inputs - port.size),
+            kind.sym("p", system.n_parameters),
+            kind.sym("d", len(memory)),
+        )
         xdot, y = fns["dynamics"](t, x, full_inputs(u, d), p, d[:n_inner])
         d_next = y[out_slice]
         if n_inner:
             d_next = ca.vertcat(fns["update"](t, x, full_inputs(u, d), p, d[:n_inner]), d_next)
         opts = {"cse": True} if kind is ca.SX else {}
         label = name or f"{system.name}_memory"
-        return {"dynamics": ca.Function(f"{label}_dynamics", [t, x, u, p, d], [xdot, y], list(ARGUMENTS),
-                                        ["xdot", "y"], opts),
-                "update": ca.Function(f"{label}_update", [t, x, u, p, d], [d_next], list(ARGUMENTS),
-                                      ["d_next"], opts)}
+        return {
+            "dynamics": ca.Function(
+                f"{label}_dynamics", [t, x, u, p, d], [xdot, y], list(ARGUMENTS), ["xdot", "y"], opts
+            ),
+            "update": ca.Function(f"{label}_update", [t, x, u, p, d], [d_next], list(ARGUMENTS), ["d_next"], opts),
+        }
 
-    wrapped = System(name or f"{system.name}_memory", system.states, kept, system.outputs, system.parameters,
-                     {"inner": {"name": system.name, "key": system.key}, "memory_loop": [input, output]},
-                     lambda: {}, feedthrough=system.feedthrough, memory=memory)
+    wrapped = System(
+        name or f"{system.name}_memory",
+        system.states,
+        kept,
+        system.outputs,
+        system.parameters,
+        {"inner": {"name": system.name, "key": system.key}, "memory_loop": [input, output]},
+        lambda: {},
+        feedthrough=system.feedthrough,
+        memory=memory,
+    )
     wrapped.build = lambda: wrap(system.functions, ca.MX)
     wrapped.build_flat = lambda: wrap(flat_functions(system), ca.SX)
 
@@ -664,8 +751,9 @@ class BoundSystem:
     def __post_init__(self) -> None:
         values = np.asarray(self.values, float)
         if values.shape != (self.system.n_parameters,):
-            raise ValueError(f"system {self.system.name}: {values.shape} parameter values for "
-                             f"{self.system.n_parameters} parameters")
+            raise ValueError(
+                f"system {self.system.name}: {values.shape} parameter values for {self.system.n_parameters} parameters"
+            )
         object.__setattr__(self, "values", values)
 
     def value(self, name: str) -> float:
@@ -674,7 +762,7 @@ class BoundSystem:
     def by_name(self) -> dict[str, float]:
         return dict(zip(self.system.parameter_names, self.values.tolist()))
 
-    def replaced(self, values: dict[str, float]) -> "BoundSystem":
+    def replaced(self, values: dict[str, float]) -> BoundSystem:
         """A copy with the named parameters changed."""
         out = self.values.copy()
         for name, value in values.items():

@@ -7,6 +7,7 @@ result columns end in their unit (``platform_mass_kg``, ``tau1_nm``, ``t_ns``):
 :func:`unit_of_name` reads it off.  A signal declares its unit itself (:class:`~.system.Signal`);
 the suffix rule is for the columns, whose names are the results' contract.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,15 +41,38 @@ UNITS: dict[str, tuple[dict[str, int], float]] = {
 }
 
 #: unit of the time derivative of a state of each unit (an FMU's der(x) variables)
-RATE_OF: dict[str, str] = {"m": "m/s", "rad": "rad/s", "1/m": "1/(m.s)", "m/s": "m/s2", "rad/s": "rad/s2",
-                           "1/(m.s)": "1/(m.s2)", "1": "1/s", "N.m2": "N.m2/s", "J": "W"}
+RATE_OF: dict[str, str] = {
+    "m": "m/s",
+    "rad": "rad/s",
+    "1/m": "1/(m.s)",
+    "m/s": "m/s2",
+    "rad/s": "rad/s2",
+    "1/(m.s)": "1/(m.s2)",
+    "1": "1/s",
+    "N.m2": "N.m2/s",
+    "J": "W",
+}
 
 #: name suffix -> unit, longest suffixes first (so ``_per_m_s`` wins over ``_m_s`` and ``_s``)
 SUFFIXES: tuple[tuple[str, str], ...] = (
-    ("_nm_s_per_rad", "N.m.s/rad"), ("_kg_m3", "kg/m3"), ("_kg_m2", "kg.m2"), ("_per_m_s", "1/(m.s)"),
-    ("_per_m", "1/m"), ("_rad_s", "rad/s"), ("_m_s", "m/s"), ("_per_s", "1/s"), ("_rad", "rad"),
-    ("_deg", "deg"), ("_pa", "Pa"), ("_kg", "kg"), ("_nm", "N.m"), ("_ns", "ns"), ("_m", "m"), ("_s", "s"),
-    ("_j", "J"), ("_w", "W"),
+    ("_nm_s_per_rad", "N.m.s/rad"),
+    ("_kg_m3", "kg/m3"),
+    ("_kg_m2", "kg.m2"),
+    ("_per_m_s", "1/(m.s)"),
+    ("_per_m", "1/m"),
+    ("_rad_s", "rad/s"),
+    ("_m_s", "m/s"),
+    ("_per_s", "1/s"),
+    ("_rad", "rad"),
+    ("_deg", "deg"),
+    ("_pa", "Pa"),
+    ("_kg", "kg"),
+    ("_nm", "N.m"),
+    ("_ns", "ns"),
+    ("_m", "m"),
+    ("_s", "s"),
+    ("_j", "J"),
+    ("_w", "W"),
 )
 
 
