@@ -9,7 +9,8 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from pm3rrr.fmu.build import build_fmu, build_study, definition_factories
+from pm3rrr.fmu.build import build_fmu, build_study, compile_binary, definition_factories
+from pm3rrr.fmu.codegen import GLUE_SOURCES
 from pm3rrr.fmu.cosim import Fmu
 from pm3rrr.study.spec.study import load_study
 
@@ -94,3 +95,27 @@ def monolithic_short(variant: str):
     run = run_variant(short_study(), short_study().controller(variant))
     assert run.status == "ok", run.error
     return run.timeseries
+
+
+def rebuild_binary(fmu_path: Path, folder: Path, platform: str = "linux64", **options) -> Path:
+    """Unzip ``fmu_path`` into ``folder`` and compile its binary for ``platform`` again from the
+    sources inside (``options`` as :func:`~pm3rrr.fmu.build.compile_binary` takes them); returns the folder."""
+    import re
+    import zipfile
+
+    with zipfile.ZipFile(fmu_path) as zf:
+        zf.extractall(folder)
+    src = folder / "sources"
+    sources = re.findall(r"<SourceFile name=\"([^\"]+)\"", (src / "buildDescription.xml").read_text())
+    identifier = Path(fmu_path).stem
+    suffix = ".dll" if platform == "win64" else ".so"
+    compile_binary(
+        src,
+        sources,
+        [n for n in sources if n not in GLUE_SOURCES],
+        folder / "binaries" / platform / f"{identifier}{suffix}",
+        folder.parent / f"{folder.name}_objects",
+        platform=platform,
+        **options,
+    )
+    return folder

@@ -6,16 +6,13 @@ from __future__ import annotations
 
 import shutil
 import time
-import zipfile
 from ctypes import c_double
 
 import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
-from fmu_support import LogCapture, fmu, fmu_dir
+from fmu_support import LogCapture, fmu, fmu_dir, rebuild_binary
 
-from pm3rrr.fmu.build import compile_binary
-from pm3rrr.fmu.codegen import GLUE_SOURCES
 from pm3rrr.fmu.cosim import TORQUES, Fmu, start
 
 
@@ -94,21 +91,8 @@ def test_logging_on_does_not_log_every_sub_step_unless_asked_by_name():
 def test_one_do_step_stops_at_the_wall_clock_bound(tmp_path):
     """An fmi2DoStep that would take hours (1e9 sub-steps) returns fmi2Error after the bound (built here
     with a bound of 0.5 s instead of the shipped 30 s)."""
-    folder = tmp_path / "plant"
-    with zipfile.ZipFile(fmu_dir() / "plant.fmu") as zf:
-        zf.extractall(folder)
-    src = folder / "sources"
-    sources = [
-        line.split('"')[1] for line in (src / "buildDescription.xml").read_text().splitlines() if "<SourceFile " in line
-    ]
-    compile_binary(
-        src,
-        sources,
-        [n for n in sources if n not in GLUE_SOURCES],
-        folder / "binaries" / "linux64" / "plant.so",
-        tmp_path / "objects",
-        optimisation="-O0",
-        defines=("PM3RRR_DOSTEP_MAX_WALL_S=0.5",),
+    folder = rebuild_binary(
+        fmu_dir() / "plant.fmu", tmp_path / "plant", optimisation="-O0", defines=("PM3RRR_DOSTEP_MAX_WALL_S=0.5",)
     )
     shutil.make_archive(str(tmp_path / "bounded"), "zip", folder)
     (tmp_path / "bounded.zip").rename(tmp_path / "bounded.fmu")

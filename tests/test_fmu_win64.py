@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmu_support import small_fmu_dir, study
+from fmu_support import rebuild_binary, small_fmu_dir, study
 
-from pm3rrr.fmu.build import build_fmu, compile_binary
-from pm3rrr.fmu.codegen import GLUE_SOURCES
+from pm3rrr.fmu.build import build_fmu
 from pm3rrr.fmu.platforms import MINGW_COMPILER, toolchain
 
 MASTER = Path(__file__).parent / "data" / "fmi_master.c"
@@ -68,18 +67,7 @@ def plant_dir(work) -> Path:
 def closedloop_dir(work) -> Path:
     """closedloop_bs.fmu of the test session (linux64), its win64 binary cross-compiled from the
     sources inside with the toolchain the build uses."""
-    folder = _unzip(small_fmu_dir() / "closedloop_bs.fmu", work / "closedloop_bs")
-    src = folder / "sources"
-    sources = re.findall(r"<SourceFile name=\"([^\"]+)\"", (src / "buildDescription.xml").read_text())
-    compile_binary(
-        src,
-        sources,
-        [n for n in sources if n not in GLUE_SOURCES],
-        folder / "binaries" / "win64" / "closedloop_bs.dll",
-        work / "objects",
-        platform="win64",
-    )
-    return folder
+    return rebuild_binary(small_fmu_dir() / "closedloop_bs.fmu", work / "closedloop_bs", platform="win64")
 
 
 @pytest.fixture(scope="module")
