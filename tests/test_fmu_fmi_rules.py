@@ -15,6 +15,8 @@ from fmu_support import LogCapture, fmu, fmu_dir, rebuild_binary
 
 from pm3rrr.fmu.cosim import TORQUES, Fmu, start
 
+pytestmark = [pytest.mark.slow, pytest.mark.fmu, pytest.mark.gcc]
+
 
 def test_set_continuous_states_is_refused_outside_continuous_time_mode():
     log = LogCapture()

@@ -27,6 +27,8 @@ from pm3rrr.study.sweep import runner as sweeprun
 from pm3rrr.study.sweep.plan import load_sweep
 from pm3rrr.study.sweep.runner import SweepError, probe_scheduler, run_sweep, scheduler_location
 
+pytestmark = [pytest.mark.slow, pytest.mark.dask]
+
 SHORT = {
     "name": "sched",
     "trajectory": {"kind": "poly9", "duration_s": 0.06},
