@@ -115,3 +115,20 @@ def test_the_built_wheel_holds_every_module(tmp_path):
     for path in _modules().values():
         assert f"pm3rrr/{path.relative_to(ROOT).as_posix()}" in names, path
     assert {"pm3rrr/fmu/c/fmi2_glue.c", "pm3rrr/fmu/c/radau5.c", "pm3rrr/fmu/c/radau5.h"} <= names
+
+
+def test_the_cache_key_covers_the_model_code_at_any_depth_and_nothing_above_it(tmp_path):
+    """The function cache's source hash reads every module of the layers the cached functions are built
+    from, nested folders included (a file added below them changes the key), and no report or sweep code."""
+    from pm3rrr.study.systems.cache import MODEL_PACKAGES, model_sources
+
+    read = {p.relative_to(ROOT / "study").as_posix() for p in model_sources()}
+    assert {"systems/system.py", "model/plant.py", "spec/study.py", "control/controller.py"} <= read
+    for path in _modules().values():
+        rel = path.relative_to(ROOT).as_posix()
+        if rel.startswith("study/") and path.name != "__init__.py":
+            assert (rel.split("/")[1] in MODEL_PACKAGES) == (rel[len("study/") :] in read), rel
+    nested = tmp_path / "study" / "model" / "deeper" / "more.py"
+    nested.parent.mkdir(parents=True)
+    nested.write_text("X = 1\n")
+    assert nested in model_sources(tmp_path / "study")

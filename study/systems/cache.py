@@ -45,16 +45,22 @@ def cache_root() -> Path:
 MODEL_PACKAGES = ("systems", "model", "spec", "control")
 
 
+def model_sources(study: Path | None = None) -> list[Path]:
+    """Every ``*.py`` under :data:`MODEL_PACKAGES` of the ``study`` folder (default: this package's),
+    at any depth: the files :func:`source_hash` reads."""
+    study = study or Path(__file__).resolve().parents[1]
+    return [path for package in MODEL_PACKAGES for path in sorted((study / package).rglob("*.py"))]
+
+
 @lru_cache(maxsize=1)
 def source_hash() -> str:
-    """Hash of the model code (every ``*.py`` under :data:`MODEL_PACKAGES`, recursively), the package
-    and CasADi versions."""
+    """Hash of the model code (:func:`model_sources`: every ``*.py`` under :data:`MODEL_PACKAGES`,
+    recursively), the package and CasADi versions."""
     digest = hashlib.sha256()
     study = Path(__file__).resolve().parents[1]
-    for package in MODEL_PACKAGES:
-        for path in sorted((study / package).rglob("*.py")):
-            digest.update(path.relative_to(study).as_posix().encode())
-            digest.update(path.read_bytes())
+    for path in model_sources(study):
+        digest.update(path.relative_to(study).as_posix().encode())
+        digest.update(path.read_bytes())
     try:
         version = metadata.version("pm3rrr")
     except metadata.PackageNotFoundError:  # running from a source tree
