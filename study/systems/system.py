@@ -476,7 +476,6 @@ def _evaluate_parts(
     args: tuple,
     kind,
     only_wired: bool = False,
-    restricted: bool = True,
 ):
     """Values of every part in evaluation order: outputs (a part without feedthrough needs no
     inputs), inputs, xdot and memory updates.  ``only_wired``: the outputs of parts without
@@ -509,7 +508,7 @@ def _evaluate_parts(
         if s.feedthrough:
             u_of[part] = inputs_of(part, y_of)
             xdot_of[part], y_of[part] = functions[part]["dynamics"](tq, xq, u_of[part], pq, dq)
-        elif only_wired and restricted:
+        elif only_wired:
             y_of[part] = _scatter(
                 s, wired[part], output_function(s, wired[part], functions[part])(tq, xq, pq, dq), kind
             )
@@ -523,7 +522,7 @@ def _evaluate_parts(
         s, (tq, xq, pq, dq) = systems[part], part_args(part)
         if part not in u_of:
             u_of[part] = inputs_of(part, y_of)
-            if only_wired and restricted:
+            if only_wired:
                 xdot_of[part] = xdot_function(s, functions[part])(tq, xq, u_of[part], pq, dq)
             else:
                 xdot_of[part], _ = functions[part]["dynamics"](tq, xq, u_of[part], pq, dq)
@@ -621,7 +620,7 @@ def _compose_flat(composite: System) -> dict[str, ca.Function]:
     order = _evaluation_order(systems, wires)
     functions = {q: flat_functions(s) for q, s in systems.items()}  # no "outputs": read by dynamics
     args = system_symbols(composite, ca.SX)
-    y_of, _, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.SX, restricted=False)
+    y_of, _, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.SX)
     parts = list(systems)
     xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
     out = {
