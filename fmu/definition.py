@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 
-from pm3rrr.study.systems.signals import Port, Signal
+from pm3rrr.study.systems.signals import Signal
 from pm3rrr.study.systems.units import UNITS
 
 FUNCTION_NAMES = ("ode", "ode_jac", "outputs", "update", "init")
@@ -166,15 +166,6 @@ def signal_variable(signal: Signal, name: str | None = None, note: str = "", **k
     if unit not in UNITS:
         unit, text = "", f"{text} (unit {signal.unit}; written as 1: FMI 2.0 units have integer exponents)"
     return Variable(name or signal.name, text, unit, **kwargs)
-
-
-def port_variables(port: Port, prefix: str | None = None, note: str = "", **kwargs) -> list[Variable]:
-    """A system port's entries as FMU variables (one fact, one place: the FMUs describe their
-    variables as the systems describe their ports), named ``prefix`` instead of the port's name."""
-    return [
-        signal_variable(sig, prefix + sig.name[len(port.name) :] if prefix else None, note, **kwargs)
-        for sig in port.signals
-    ]
 
 
 def standard_symbols(sizes: tuple[int, int, int, int], kind=ca.SX) -> tuple:

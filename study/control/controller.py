@@ -201,12 +201,6 @@ def initial_observer_state(kind: str, xf1_measured):
 def controller_system(study: Study, spec: ControllerSpec) -> BoundSystem:
     """Controller variant ``spec`` as a system (states X^f1, X^f2) with the study's values."""
     structure = ControllerStructure.of(spec)
-    measured = None
-
-    def start(t, p, evaluate):  # the observer from the gauges at the start, the one initial rule (SPEC 4)
-        y = evaluate(type(p).zeros(N_OBSERVER), type(p).zeros(0))
-        return initial_observer_state(structure.kind, y[measured]), type(p).zeros(0)
-
     system = System(
         f"controller_{spec.name}",
         OBSERVER_STATES,
@@ -215,10 +209,14 @@ def controller_system(study: Study, spec: ControllerSpec) -> BoundSystem:
         controller_parameters(),
         {"structure": structure.__dict__},
         lambda: {},
-        initial=InitialRule(start, reads_outputs=True),
     )
     measured = system.output_slice("xf1_measured")
 
+    def start(t, p, evaluate):  # the observer from the gauges at the start, the one initial rule (SPEC 4)
+        y = evaluate(type(p).zeros(N_OBSERVER), type(p).zeros(0))
+        return initial_observer_state(structure.kind, y[measured]), type(p).zeros(0)
+
+    system.initial = InitialRule(start, reads_outputs=True)
     system.build = lambda: _functions(structure, system, ca.MX)
     system.build_flat = lambda: _functions(structure, system, ca.SX)
     return BoundSystem(system, controller_parameter_values(study, spec))

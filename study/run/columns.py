@@ -105,7 +105,8 @@ def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fas
         arr = np.full((n, 3), np.nan) if not fast_control and (prefix, unit) in FAST_PART_COLUMNS else ports[port]
         data.update(dict(zip(leg_columns(prefix, unit), np.asarray(arr).T)))
     data["energy_j"] = np.asarray(ports[ENERGY_SOURCE]).sum(axis=1)
-    data["power_w"] = np.einsum("ij,ij->i", ports["actuator.tau"], ports["plant.theta_dot"])
+    torque, rate = ports[LEG_SOURCES[("tau", "nm")]], ports[LEG_SOURCES[("theta_dot", "rad_s")]]
+    data["power_w"] = np.einsum("ij,ij->i", torque, rate)  # tau . theta_dot
     frame = pd.DataFrame(data)
     frame.insert(0, "variant", variant)
     return frame[timeseries_columns()]

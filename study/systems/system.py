@@ -122,9 +122,6 @@ class System:
     def input_port(self, name: str) -> Port:
         return _lookup({p.name: p for p in self.inputs}, name, self.name, "input")
 
-    def output_port(self, name: str) -> Port:
-        return _lookup({p.name: p for p in self.outputs}, name, self.name, "output")
-
     @property
     def output_names(self) -> list[str]:
         return [p.name for p in self.outputs]
@@ -754,19 +751,6 @@ class BoundSystem:
                 f"system {self.system.name}: {values.shape} parameter values for {self.system.n_parameters} parameters"
             )
         object.__setattr__(self, "values", values)
-
-    def value(self, name: str) -> float:
-        return float(self.values[self.system.parameter_index(name)])
-
-    def by_name(self) -> dict[str, float]:
-        return dict(zip(self.system.parameter_names, self.values.tolist()))
-
-    def replaced(self, values: dict[str, float]) -> BoundSystem:
-        """A copy with the named parameters changed."""
-        out = self.values.copy()
-        for name, value in values.items():
-            out[self.system.parameter_index(name)] = value
-        return BoundSystem(self.system, out)
 
     def input_vector(self, **inputs) -> np.ndarray:
         """The input vector ``u`` from values by port name (missing ports zero)."""
