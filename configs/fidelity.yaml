@@ -35,7 +35,7 @@ trajectory:
 simulation:
   t_stop_s: 0.10
   output_step_s: 1.0e-4
-  method: Radau
+  method: radau5                   # compiled adaptive Radau IIA (scipy's Radau where not compiled)
   rtol: 1.0e-6
   atol_scale: 1.0e-6
 

@@ -23,6 +23,8 @@ from pm3rrr.study.control.variants import ControllerStructure
 from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angle
 from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
+from pm3rrr.study.systems.native import METHOD as NATIVE_METHOD
+from pm3rrr.study.systems.native import integrate_compiled
 from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
 from pm3rrr.study.systems.system import BoundSystem, System, numeric_initial_state
 
@@ -40,6 +42,7 @@ class VariantRun:
     error: str | None = None
     failed_at_s: float | None = None
     compiled: bool = False  # the right-hand side and the sampling ran compiled C (else CasADi's virtual machine)
+    evaluation: str = ""  # how the run was integrated and evaluated: see :func:`evaluation`
 
 
 #: threads that evaluate the outputs along a run (CasADi's map; the samples are independent)
@@ -74,6 +77,20 @@ class _BufferedCall:
         return out.copy() if self._shape[1] == 1 else out.reshape(self._shape, order="F").copy()
 
 
+def evaluation(method: str, compiled: bool) -> str:
+    """How a run is integrated and evaluated, as recorded in runs.parquet and the manifests:
+    ``radau5/compiled`` (the compiled integrator on the compiled loop), ``<scipy method>/compiled``
+    (scipy stepping, the compiled right-hand side) or ``<scipy method>/interpreted`` (CasADi's
+    virtual machine)."""
+    return f"{method}/{'compiled' if compiled else 'interpreted'}"
+
+
+def integrator_of(method: str, compiled: bool) -> str:
+    """The integrator a study's ``simulation.method`` gets: radau5 runs on compiled loops only; an
+    interpreted loop takes scipy's Radau, the same method stepped from Python."""
+    return "Radau" if method == NATIVE_METHOD and not compiled else method
+
+
 class LoopEvaluator:
     """Numeric views of a closed-loop system with its parameter values bound (its inputs, the torque
     disturbance, held at zero; it has no memory)."""
@@ -85,6 +102,7 @@ class LoopEvaluator:
         self.system = system
         self.params = loop.values
         self.compiled = loaded.compiled
+        self.native = loaded.native  # the compiled library's functions, for the compiled integrator
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
         self._u, self._d = np.zeros(system.n_inputs), np.zeros(0)
         self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params, self._d)
@@ -173,25 +191,16 @@ def run_variant(
     times = study.output_times()
     sim = study.simulation
 
+    method = integrator_of(sim.method, loop.compiled)
+    how = evaluation(method, loop.compiled)
     try:
         kinematics.check_pose(study.trajectory.build().start)
-        y0 = loop.initial_state()
-        traj = integrate(
-            loop.derivative,
-            loop.jacobian,
-            y0,
-            sim.t_stop_s,
-            t_eval=times,
-            method=sim.method,
-            rtol=sim.rtol,
-            atol=absolute_tolerances(study, loop.system),
-            state_names=loop.system.state_names,
-            limits=study.limits.solver_limits(),
-            on_time=on_time,
-        )
+        traj = solve_loop(study, loop, times, method, on_time)
         frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
-        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled)
+        return VariantRun(
+            spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled, how
+        )
     except KinematicsError as exc:
         return VariantRun(
             spec.name,
@@ -202,5 +211,38 @@ def run_variant(
             build,
             f"the platform left the workspace: {exc}",
             compiled=loop.compiled,
+            evaluation=how,
         )
-    return VariantRun(spec.name, spec, "ok", frame, traj.stats, build, compiled=loop.compiled)
+    return VariantRun(spec.name, spec, "ok", frame, traj.stats, build, compiled=loop.compiled, evaluation=how)
+
+
+def solve_loop(
+    study: Study,
+    loop: LoopEvaluator,
+    times: np.ndarray,
+    method: str,
+    on_time: Callable[[float], None] | None = None,
+):
+    """Integrate the loop from its initial rule over the study's horizon with ``method`` (radau5:
+    the compiled integrator; else scipy's); the solution holds ``t``, ``x`` and ``stats``."""
+    sim = study.simulation
+    y0 = loop.initial_state()
+    common = {
+        "t_eval": times,
+        "rtol": sim.rtol,
+        "atol": absolute_tolerances(study, loop.system),
+        "state_names": loop.system.state_names,
+        "limits": study.limits.solver_limits(),
+        "on_time": on_time,
+    }
+    if method == NATIVE_METHOD:
+        return integrate_compiled(
+            loop.native["dynamics"],
+            y0,
+            sim.t_stop_s,
+            params=loop.params,
+            nominal=loop.system.typical_sizes,
+            n_inputs=loop.system.n_inputs,
+            **common,
+        )
+    return integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, method=method, **common)

@@ -96,7 +96,14 @@ class SimulationSpec(BaseModel):
     output_step_s: float = Field(
         1e-4, gt=0, description="output sample step [s]; divides t_stop_s and trajectory.duration_s"
     )
-    method: Literal["Radau", "BDF", "LSODA"] = "Radau"
+    method: Literal["radau5", "Radau", "BDF", "LSODA"] = Field(
+        "radau5",
+        description=(
+            "integrator: radau5 = adaptive Radau IIA in compiled C on the compiled loop (scipy's Radau, the same "
+            "algorithm, where the loop is not compiled); Radau, BDF, LSODA = scipy's, stepped from Python (the "
+            "reference methods)"
+        ),
+    )
     rtol: float = Field(1e-6, gt=0, lt=1)
     atol_scale: float = Field(1e-6, gt=0, description="atol of each state = atol_scale x its typical size")
 

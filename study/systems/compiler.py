@@ -16,7 +16,7 @@ import shutil
 import subprocess
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import casadi as ca
@@ -24,6 +24,7 @@ import numpy as np
 
 from .cache import cache_root, file_sha, read_entry, source_hash
 from .ccode import DEFAULT_CHUNK, function_sources
+from .native import CompiledFunction
 from .system import System
 
 COMPILER = "gcc"
@@ -44,6 +45,8 @@ class LoadedFunctions:
     origin: str  # "process" (loaded before in this process) | "cache" | "built"
     compiled: bool  # the right-hand side evaluated by a compiled library
     seconds: float  # build or load time
+    #: the compiled libraries' functions by key ("dynamics", "update"), for the compiled integrator
+    native: dict[str, CompiledFunction] = field(default_factory=dict)
 
 
 def entry_dir(system: System) -> Path:
@@ -52,6 +55,7 @@ def entry_dir(system: System) -> Path:
 
 _BUILT: dict[Path, dict[str, ca.Function]] = {}  # this process's systems: a sweep builds each once
 _LIBRARIES: dict[Path, ca.Function | None] = {}  # and loads each compiled right-hand side once
+_NATIVE: dict[Path, dict[str, CompiledFunction]] = {}  # their C symbols, for the compiled integrator
 
 
 def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
@@ -66,7 +70,8 @@ def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
     library = _library(entry) if compiled else None
     if library is not None:
         functions.update(library)
-    return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start)
+    native = _NATIVE.get(entry, {}) if library is not None else {}
+    return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start, dict(native))
 
 
 #: the symbol a compiled library carries, and its text: a marker, then the name of the cache entry it
@@ -105,11 +110,18 @@ def _belongs_to(entry: Path):
 
 
 def _library(entry: Path) -> dict[str, ca.Function] | None:
-    """The compiled ``dynamics`` of an entry and ``derivative`` (its xdot), loaded once."""
+    """The compiled ``dynamics`` of an entry, ``derivative`` (its xdot) and, for a system with memory,
+    ``update``, loaded once."""
     if entry not in _LIBRARIES:
         found = read_entry(entry, _belongs_to(entry)) if (entry / "manifest.json").exists() else None
         dynamics = (found or {}).get("dynamics")
-        _LIBRARIES[entry] = None if dynamics is None else {"dynamics": dynamics, "derivative": _first_output(dynamics)}
+        _LIBRARIES[entry] = None
+        if dynamics is not None:
+            _LIBRARIES[entry] = {**found, "derivative": _first_output(dynamics)}  # type: ignore[dict-item]
+            manifest = json.loads((entry / "manifest.json").read_text())
+            _NATIVE[entry] = {
+                key: CompiledFunction(entry / lib, symbol) for key, (symbol, lib) in manifest["compiled"].items()
+            }
     return _LIBRARIES[entry]
 
 
@@ -198,27 +210,31 @@ def compile_system(system: System, params, check_state) -> CompileReport:
     if is_compiled(system):
         return CompileReport(system.name, 0, 0.0, already=True)
     start = time.perf_counter()
-    fn = system.functions["dynamics"]
-    fn = fn if fn.is_a("SXFunction") else fn.expand(fn.name(), {"cse": True})
+    keys = ("dynamics", "update") if system.n_memory else ("dynamics",)
     entry.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", dir=entry.parent))
     try:
-        lines = build_library(fn, tmp, "dynamics", identity=entry.name)
-        lib = ca.external(fn.name(), str(tmp / "dynamics.so"))
-        args = (
-            0.0,
-            np.asarray(check_state, float),
-            np.zeros(system.n_inputs),
-            np.asarray(params, float),
-            np.zeros(system.n_memory),
-        )
-        for got, want in zip(lib(*args), system.functions["dynamics"](*args)):
-            got, want = np.asarray(got), np.asarray(want)
-            if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
-                raise CompileError(f"compiled {system.name} disagrees with the interpreted function")
+        lines, compiled = 0, {}
+        for key in keys:
+            fn = system.functions[key]
+            fn = fn if fn.is_a("SXFunction") else fn.expand(fn.name(), {"cse": True})
+            lines += build_library(fn, tmp, key, identity=entry.name)
+            lib = ca.external(fn.name(), str(tmp / f"{key}.so"))
+            args = (
+                0.0,
+                np.asarray(check_state, float),
+                np.zeros(system.n_inputs),
+                np.asarray(params, float),
+                np.zeros(system.n_memory),
+            )
+            for got, want in zip(lib(*args), system.functions[key](*args)):
+                got, want = np.asarray(got), np.asarray(want)
+                if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
+                    raise CompileError(f"compiled {system.name} disagrees with the interpreted function")
+            compiled[key] = [fn.name(), f"{key}.so"]
         manifest = {
-            "compiled": {"dynamics": [fn.name(), "dynamics.so"]},
-            "files": {"dynamics.so": file_sha(tmp / "dynamics.so")},
+            "compiled": compiled,
+            "files": {lib: file_sha(tmp / lib) for _, lib in compiled.values()},
             "entry": entry.name,
             "system": system.name,
             "digest": system.digest(),
@@ -231,4 +247,5 @@ def compile_system(system: System, params, check_state) -> CompileReport:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     _LIBRARIES.pop(entry, None)
+    _NATIVE.pop(entry, None)
     return CompileReport(system.name, lines, time.perf_counter() - start)

@@ -77,7 +77,7 @@ class Solution:
     stats: SolverStats
 
 
-def _largest_states(x: np.ndarray, atol, state_names) -> list[str]:
+def largest_states(x: np.ndarray, atol, state_names) -> list[str]:
     """Names of the (at most 3) entries of ``x`` largest relative to their tolerance; non-finite ones first."""
     scale = np.abs(x) / np.maximum(np.broadcast_to(atol, x.shape), 1e-300)
     worst = np.argsort(np.nan_to_num(scale, nan=np.inf))[::-1][:3]
@@ -153,7 +153,7 @@ def integrate(
         "The solver successfully reached the end of the integration interval." if problem is None else problem,
     )
     if not success:
-        bad = [] if limited else _largest_states(solver.y, atol, state_names)
+        bad = [] if limited else largest_states(solver.y, atol, state_names)
         states = f"; largest states: {', '.join(bad)}" if bad else ""
         raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {problem}{states}", float(solver.t), bad, stats)
     if on_time:
