@@ -26,7 +26,7 @@ def compile_variants(study, variants: list[str] | None) -> bool:
 
     def progress(name: str, event: str) -> None:
         if event == "start":
-            console.print(f"  {name}: compiling (gcc -O2) ...", highlight=False)
+            console.print(f"  {name}: compiling (gcc -O1) ...", highlight=False)
 
     reports = compile_study(study, variants, progress=progress)
     for r in reports:

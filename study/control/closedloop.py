@@ -23,6 +23,7 @@ from pm3rrr.study.systems.system import (
     System,
     connect_bound,
     make_system_functions,
+    memory_loop,
     pose_port,
     vector_port,
 )
@@ -43,6 +44,9 @@ LOOP_WIRES = {
     "tracking.reference": "controller.reference",
 }
 
+
+#: the input a sampled loop holds between sample instants (fed from its LOOP_WIRES source)
+HELD_INPUT = "actuator.command"
 
 ACTUATOR_INPUTS = (
     vector_port("command", "N.m", "torque command of motor {i}"),
@@ -93,12 +97,23 @@ def tracking_system() -> BoundSystem:
     return BoundSystem(system, [])
 
 
-def closed_loop_system(study: Study, spec: ControllerSpec) -> BoundSystem:
-    """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start."""
+def closed_loop_system(study: Study, spec: ControllerSpec, sampled: bool = False) -> BoundSystem:
+    """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start.
+
+    ``sampled``: the torque command is held between sample instants (a zero-order hold): the wire
+    ``actuator.command`` <- ``controller.tau`` goes through the loop's memory, updated at each instant
+    (the sample period is the integrator's, :func:`~pm3rrr.study.systems.native.integrate_compiled`);
+    the controller's observer still runs in continuous time."""
     parts = {
         "plant": plant_system(study.plant, study.trajectory.build().start),
         "controller": controller_system(study, spec),
         "actuator": actuator_system(),
         "tracking": tracking_system(),
     }
-    return connect_bound(f"loop_{ControllerStructure.of(spec).name}", parts, LOOP_WIRES)
+    name = f"loop_{ControllerStructure.of(spec).name}"
+    if not sampled:
+        return connect_bound(name, parts, LOOP_WIRES)
+    wires = {k: v for k, v in LOOP_WIRES.items() if k != HELD_INPUT}
+    loop = connect_bound(f"{name}_open", parts, wires)
+    zoh = memory_loop(loop.system, HELD_INPUT, LOOP_WIRES[HELD_INPUT], None, name=f"{name}_zoh")
+    return BoundSystem(zoh, loop.values)

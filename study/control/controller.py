@@ -155,7 +155,7 @@ def control_law(structure: ControllerStructure, t, x, inputs: dict, p, sym) -> d
             gains["delta1"],
             gains["delta2"],
             structure.switching,
-            structure.stiffness_cancelling,
+            entries["stiffness_cancelling"],
         )
     return {
         "xhat_dot": xhat_dot,
@@ -202,7 +202,7 @@ def controller_system(study: Study, spec: ControllerSpec) -> BoundSystem:
     """Controller variant ``spec`` as a system (states X^f1, X^f2) with the study's values."""
     structure = ControllerStructure.of(spec)
     system = System(
-        f"controller_{spec.name}",
+        f"controller_{structure.name}",  # by structure: variants that differ in numbers share it (im, im_nc)
         OBSERVER_STATES,
         CONTROLLER_INPUTS,
         CONTROLLER_OUTPUTS,

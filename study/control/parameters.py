@@ -34,6 +34,11 @@ def controller_parameters() -> tuple[Signal, ...]:
     return (
         *gains,
         *field_signals(ControllerSpec, "epsilon_sq_scale", description="eps^2 as a multiple of 1/k_s"),
+        *field_signals(
+            ControllerSpec,
+            "stiffness_cancelling",
+            description="1: tau_f keeps the (J22)0 k~ X^f1 term, 0: it is dropped (im_nc)",
+        ),
         *traj,
         *plant_parameter_signals(MODEL_PREFIX, "controller-model plant parameter: {}"),
     )
@@ -53,6 +58,7 @@ def controller_parameter_values(study: Study, spec: ControllerSpec) -> np.ndarra
         [
             [getattr(g, n) for n in GAIN_NAMES],
             [spec.epsilon_sq_scale],
+            [float(spec.stiffness_cancelling)],
             start,
             disp,
             [traj.duration_s],

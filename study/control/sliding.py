@@ -16,12 +16,12 @@ def saturation(s):
     return ca.fmin(ca.fmax(s, -1.0), 1.0)
 
 
-def sliding_torque(terms, xf1_hat, xf2_hat, k_tilde, k_f, delta1, delta2, switching="sat", stiffness_cancelling=True):
-    """tau_f [N m] from the fast-variable estimates."""
+def sliding_torque(terms, xf1_hat, xf2_hat, k_tilde, k_f, delta1, delta2, switching="sat", stiffness_cancelling=1.0):
+    """tau_f [N m] from the fast-variable estimates; ``stiffness_cancelling`` (0 or 1, a number or a
+    parameter) weighs the (J22)0 k~ X^f1 term (0 * term + body is body exactly: im_nc's numbers)."""
     surface = k_f * xf1_hat + xf2_hat
     switch = saturation(surface / delta2) if switching == "sat" else ca.sign(surface)
     body = -k_f * xf2_hat - k_f * surface - delta1 * switch
-    if stiffness_cancelling:
-        body = body + terms.j22 @ (k_tilde * xf1_hat)
+    body = body + stiffness_cancelling * (terms.j22 @ (k_tilde * xf1_hat))
     gain = ca.transpose(terms.j12) @ ca.transpose(terms.jac_theta_eta)
     return solve(gain, body)

@@ -44,16 +44,16 @@ KINDS: dict[str, Kind] = {
 
 @dataclass(frozen=True)
 class ControllerStructure:
-    """What changes the controller's function (everything else is a parameter)."""
+    """What changes the controller's function (everything else is a parameter: the stiffness-cancelling
+    term too, a 0/1 factor, so im and im_nc share one compiled loop)."""
 
     kind: str
     observer: bool = True
     switching: str = "sat"
-    stiffness_cancelling: bool = True
 
     @classmethod
     def of(cls, spec: ControllerSpec) -> ControllerStructure:
-        return cls(spec.kind, spec.observer, spec.switching, spec.stiffness_cancelling)
+        return cls(spec.kind, spec.observer, spec.switching)
 
     @property
     def parts(self) -> Kind:
@@ -61,10 +61,5 @@ class ControllerStructure:
 
     @property
     def name(self) -> str:
-        """e.g. ``im``, ``sp_noobs``, ``im_sign``, ``im_nc``: names the functions and cache entries."""
-        return (
-            self.kind
-            + ("" if self.observer else "_noobs")
-            + ("" if self.switching == "sat" else "_sign")
-            + ("" if self.stiffness_cancelling else "_nc")
-        )
+        """e.g. ``im``, ``sp_noobs``, ``im_sign``: names the functions and cache entries."""
+        return self.kind + ("" if self.observer else "_noobs") + ("" if self.switching == "sat" else "_sign")

@@ -93,24 +93,26 @@ def integrator_of(method: str, compiled: bool) -> str:
 
 class LoopEvaluator:
     """Numeric views of a closed-loop system with its parameter values bound (its inputs, the torque
-    disturbance, held at zero; it has no memory)."""
+    disturbance, held at zero).  A loop with memory (a sampled loop) is integrated by the compiled
+    integrator only; ``derivative`` and ``jacobian`` (scipy's) see memoryless loops."""
 
     def __init__(self, loop: BoundSystem, loaded: LoadedFunctions):
         system = loop.system
-        if system.n_memory:
-            raise ValueError(f"system {system.name} has discrete memory: the engine integrates continuous loops")
         self.system = system
         self.params = loop.values
         self.compiled = loaded.compiled
         self.native = loaded.native  # the compiled library's functions, for the compiled integrator
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
-        self._u, self._d = np.zeros(system.n_inputs), np.zeros(0)
-        self.derivative = _BufferedCall(loaded.functions["derivative"], system.n_states, self._u, self.params, self._d)
-        """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
-        self.jacobian = _BufferedCall(
-            loaded.functions["state_jacobian"], system.n_states, self._u, self.params, self._d
-        )
-        """d xdot / d x at (t, y), dense: the solver's Jacobian"""
+        self._u, self._d = np.zeros(system.n_inputs), np.zeros(system.n_memory)
+        if system.n_memory == 0:
+            self.derivative = _BufferedCall(
+                loaded.functions["derivative"], system.n_states, self._u, self.params, self._d
+            )
+            """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
+            self.jacobian = _BufferedCall(
+                loaded.functions["state_jacobian"], system.n_states, self._u, self.params, self._d
+            )
+            """d xdot / d x at (t, y), dense: the solver's Jacobian"""
 
     def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports at one state."""
@@ -122,10 +124,17 @@ class LoopEvaluator:
     def initial_state(self, t0: float = 0.0) -> np.ndarray:
         """The loop's start by its parts' initial rules (the plant at rest at its initial pose, the
         observer from the gauges), evaluated with this loop's (compiled) functions."""
-        return numeric_initial_state(self.system, t0, self.params, self._dynamics)[0]
+        return self.initial_state_and_memory(t0)[0]
 
-    def outputs_along(self, times: np.ndarray, states: np.ndarray) -> dict[str, np.ndarray]:
-        """Output ports along a run, one mapped call: port -> (n, size) array."""
+    def initial_state_and_memory(self, t0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(x0, d0) by the initial rules."""
+        return numeric_initial_state(self.system, t0, self.params, self._dynamics)
+
+    def outputs_along(
+        self, times: np.ndarray, states: np.ndarray, memory: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """Output ports along a run (``memory`` (n, n_d) beside the states), one mapped call: port ->
+        (n, size) array."""
         n = len(times)
         mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
         y = np.asarray(
@@ -134,7 +143,7 @@ class LoopEvaluator:
                 np.asarray(states).T,
                 np.zeros((self.system.n_inputs, n)),
                 np.repeat(self.params[:, None], n, axis=1),
-                np.zeros((0, n)),
+                np.zeros((self.system.n_memory, n)) if memory is None else np.asarray(memory).T,
             )[1]
         )
         return {k: v.T for k, v in self.system.split_outputs(y).items()}
@@ -157,10 +166,15 @@ def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray
 
 
 def sample_timeseries(
-    loop: LoopEvaluator, kinematics: Kinematics, spec: ControllerSpec, times: np.ndarray, states: np.ndarray
+    loop: LoopEvaluator,
+    kinematics: Kinematics,
+    spec: ControllerSpec,
+    times: np.ndarray,
+    states: np.ndarray,
+    memory: np.ndarray | None = None,
 ) -> pd.DataFrame:
-    """Turn closed-loop states on the output grid into the study's time-series table (vectorised)."""
-    out = loop.outputs_along(times, states)
+    """Turn closed-loop states (and memory) on the output grid into the study's time-series table."""
+    out = loop.outputs_along(times, states, memory)
     check_rigid_poses(kinematics, out["plant.rigid_pose"], out["plant.theta"])
     return C.timeseries_frame(spec.name, times, out, ControllerStructure.of(spec).parts.fast_control)
 
@@ -170,23 +184,37 @@ def absolute_tolerances(study: Study, system: System) -> np.ndarray:
     return study.simulation.atol_scale * system.typical_sizes
 
 
-def prepare_variant(study: Study, spec: ControllerSpec, compiled: bool = True) -> tuple[LoopEvaluator, float]:
+def prepare_variant(
+    study: Study, spec: ControllerSpec, compiled: bool = True, sampled: bool = False
+) -> tuple[LoopEvaluator, float]:
     """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s].
 
-    ``compiled``: evaluate the right-hand side by its compiled library when the cache has one."""
-    loop = closed_loop_system(study, spec)
+    ``compiled``: evaluate the right-hand side by its compiled library when the cache has one;
+    ``sampled``: the loop whose torque is held between sample instants."""
+    loop = closed_loop_system(study, spec, sampled)
     loaded = load_functions(loop.system, compiled)
     return LoopEvaluator(loop, loaded), loaded.seconds
 
 
 def run_variant(
-    study: Study, spec: ControllerSpec, *, on_time: Callable[[float], None] | None = None, compiled: bool = True
+    study: Study,
+    spec: ControllerSpec,
+    *,
+    on_time: Callable[[float], None] | None = None,
+    compiled: bool = True,
+    sample_period_s: float | None = None,
 ) -> VariantRun:
     """Build (or load) and integrate one controller variant on the study's plant.
 
     ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
-    :func:`prepare_variant`."""
-    loop, build = prepare_variant(study, spec, compiled)
+    :func:`prepare_variant`; ``sample_period_s``: the torque is computed at its multiples and held
+    between them (needs the compiled loop and radau5)."""
+    sampled = sample_period_s is not None
+    loop, build = prepare_variant(study, spec, compiled, sampled)
+    if sampled and not loop.native:
+        raise ValueError(
+            f"a sampled run of {spec.name} needs its compiled loop: run `pm3rrr compile` (needs gcc) first"
+        )
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()
     sim = study.simulation
@@ -195,12 +223,10 @@ def run_variant(
     how = evaluation(method, loop.compiled)
     try:
         kinematics.check_pose(study.trajectory.build().start)
-        traj = solve_loop(study, loop, times, method, on_time)
-        frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x)
+        traj = solve_loop(study, loop, times, method, on_time, sample_period_s)
+        frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x, getattr(traj, "d", None))
     except SolverFailure as exc:
-        return VariantRun(
-            spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled, how
-        )
+        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled, how)
     except KinematicsError as exc:
         return VariantRun(
             spec.name,
@@ -222,11 +248,13 @@ def solve_loop(
     times: np.ndarray,
     method: str,
     on_time: Callable[[float], None] | None = None,
+    sample_period_s: float | None = None,
 ):
     """Integrate the loop from its initial rule over the study's horizon with ``method`` (radau5:
-    the compiled integrator; else scipy's); the solution holds ``t``, ``x`` and ``stats``."""
+    the compiled integrator; else scipy's); the solution holds ``t``, ``x`` and ``stats`` (and, for
+    a sampled loop, ``d``: the held memory)."""
     sim = study.simulation
-    y0 = loop.initial_state()
+    y0, d0 = loop.initial_state_and_memory()
     common = {
         "t_eval": times,
         "rtol": sim.rtol,
@@ -243,6 +271,9 @@ def solve_loop(
             params=loop.params,
             nominal=loop.system.typical_sizes,
             n_inputs=loop.system.n_inputs,
+            update=loop.native.get("update"),
+            d0=d0,
+            sample_period_s=sample_period_s or 0.0,
             **common,
         )
     return integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, method=method, **common)

@@ -28,7 +28,7 @@ from .native import CompiledFunction
 from .system import System
 
 COMPILER = "gcc"
-OPTIMISATION = "-O2"
+OPTIMISATION = "-O1"  # as fast as -O2 on these loops (measured), a third less compiler time
 #: no fused multiply-add contraction, so compiled code rounds exactly like the interpreter
 C_FLAGS = (OPTIMISATION, "-ffp-contract=off", "-fPIC")
 
@@ -227,7 +227,7 @@ def compile_system(system: System, params, check_state) -> CompileReport:
                 np.asarray(params, float),
                 np.zeros(system.n_memory),
             )
-            for got, want in zip(lib(*args), system.functions[key](*args)):
+            for got, want in zip(lib.call(list(args)), system.functions[key].call(list(args))):
                 got, want = np.asarray(got), np.asarray(want)
                 if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
                     raise CompileError(f"compiled {system.name} disagrees with the interpreted function")

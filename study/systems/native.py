@@ -73,9 +73,9 @@ class _Problem(ctypes.Structure):
 
 
 class _Stats(ctypes.Structure):
-    _fields_ = [
-        (name, ctypes.c_longlong) for name in ("steps", "rejected", "nfev", "njev", "nlu", "updates")
-    ] + [("t_s", ctypes.c_double)]
+    _fields_ = [(name, ctypes.c_longlong) for name in ("steps", "rejected", "nfev", "njev", "nlu", "updates")] + [
+        ("t_s", ctypes.c_double)
+    ]
 
 
 class NativeError(RuntimeError):
