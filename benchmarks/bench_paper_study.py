@@ -1,26 +1,33 @@
-"""Benchmark (not a test): the paper study's solve phase, its baselines, and build-once-run-many.
+"""Benchmark (not a test): the paper study's integration against its peers, in CPU time.
 
-    .venv/bin/python benchmarks/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--runs N] [--e2e] [--fmu]
+    .venv/bin/python benchmarks/bench_paper_study.py [configs/paper.yaml] [--repeat N] [--sections S ...]
 
-Prints, in one run on this machine (so the ratios hold under its load):
-* the compile time of each variant's closed loop (``pm3rrr compile``; once, into the cache);
-* per variant: load/build time, solve time (best of N) interpreted and compiled, steps, nfev, njev,
-  nlu, the cost of one closed-loop derivative (both ways) and one Jacobian; beside it the same loop
-  with a finite-difference Jacobian (scipy's) and, with ``--cvodes``, SUNDIALS CVODES through
-  CasADi, each with the largest relative difference of its metrics;
-* the solve phase of all variants one after another and in two worker processes (``--workers 2``);
-* N im runs with the platform mass varied (one structure, built or loaded once), compiled and
-  interpreted: runs/s;
-* with ``--e2e``: ``pm3rrr run`` end to end with an empty cache, a warm one, and a warm one with
-  the compiled loops, and the phase split;
-* with ``--fmu``: ``pm3rrr fmu build --no-closed-loop`` (plant, bs, sp, im, im_nc): per FMU its
-  build time and lines of C, the wall time and the largest compiler's peak memory.
+Prints, in one run on this machine (so the ratios hold under its load), CPU-seconds beside wall
+time and the load average:
+
+* ``integration``: per variant and integrator, the solve's CPU (best of N, this process), steps,
+  nfev (radau5's includes its finite-difference Jacobians), njev, and the largest deviation of the
+  platform x and the elastic x from a tight reference (scipy Radau, rtol 1e-10, exact Jacobian) [um];
+  the integrators: radau5 (the compiled C integrator, the default), scipy Radau with the exact
+  Jacobian (compiled right-hand side), scipy Radau with scipy's finite-difference Jacobian, scipy
+  Radau interpreted (CasADi's virtual machine, the engine before radau5) and SUNDIALS CVODES through
+  CasADi (its virtual machine); and the largest relative difference of every metric of radau5's run
+  from the interpreted scipy run's;
+* ``modes``: bs on the 3-mode plant with foreshortening (0.07 s), radau5 (scipy Radau with
+  ``--slow-baselines``: about 100 CPU-s);
+* ``sampled``: each variant with its torque held at 10 kHz against the continuous run, solve and whole
+  run (load, solve, sampling, metrics), CPU;
+* ``commands``: ``pm3rrr compile`` into an empty cache and a warm compiled ``pm3rrr run``, each a
+  subprocess whose CPU (it and all its children) is read from ``RUSAGE_CHILDREN``.
+
+The 100-run sweep through Dask (CPU per run, client included) is ``benchmarks/bench_sweep.py``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -28,259 +35,235 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
+from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.model.kinematics import Kinematics
 from pm3rrr.study.output.metrics import study_metrics
+from pm3rrr.study.report.fidelity import plant_study
 from pm3rrr.study.run import batch, engine
-from pm3rrr.study.spec.study import load_study
+from pm3rrr.study.run import columns as C
+from pm3rrr.study.spec.study import PlantVariantSpec, load_study
+from pm3rrr.study.systems.compiler import compile_system
 from pm3rrr.study.systems.solver import integrate
+
+ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("integration", "modes", "sampled", "commands")
+SAMPLE_RATE_HZ = 10_000.0
 
 
 def machine() -> str:
-    load = os.getloadavg()
     import casadi
 
+    load = os.getloadavg()
     return (
         f"{os.cpu_count()} cores, load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; "
         f"casadi {casadi.__version__}, numpy {np.__version__}, python {sys.version.split()[0]}"
     )
 
 
-def _solve(study, spec, loop, jac=True):
-    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+def _cpu(call):
+    """(result, CPU-s of this process, wall s)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = call()
+    return out, time.process_time() - c0, time.perf_counter() - w0
 
-    y0 = loop.initial_state()
+
+def _best(call, repeat: int):
+    runs = [_cpu(call) for _ in range(repeat)]
+    out = runs[-1][0]
+    return out, min(r[1] for r in runs), min(r[2] for r in runs)
+
+
+def _scipy(study, loop, *, jac=True, rtol=None, atol_scale=None):
     sim = study.simulation
-    traj = integrate(
+    atol = (atol_scale or sim.atol_scale) * loop.system.typical_sizes
+    return integrate(
         loop.derivative,
         loop.jacobian if jac else None,
-        y0,
+        loop.initial_state(),
         sim.t_stop_s,
         t_eval=study.output_times(),
-        method=sim.method,
-        rtol=sim.rtol,
-        atol=engine.absolute_tolerances(study, loop.system),
-    )
-    return traj, engine.sample_timeseries(loop, kin, spec, traj.t, traj.x)
-
-
-def _metric_diff(study, a: pd.DataFrame, b: pd.DataFrame) -> float:
-    ma, mb = study_metrics(a, study), study_metrics(b, study)
-    rel = np.abs(ma["value"].to_numpy() - mb["value"].to_numpy()) / np.maximum(np.abs(mb["value"].to_numpy()), 1e-12)
-    return float(rel.max())
-
-
-def per_variant(study, path, repeat: int, cvodes: bool) -> None:
-    print(
-        f"\n{'variant':8} {'load s':>7} {'solve s':>8} {'compiled':>8} {'steps':>6} {'nfev':>6} {'njev':>5} "
-        f"{'nlu':>5} {'rhs us':>7} {'compiled':>8} {'jac ms':>7} | {'FD-jac s':>8} {'steps':>6} {'d metric':>9}"
-    )
-    for spec in study.controllers:
-        loop, load_s = engine.prepare_variant(study, spec, compiled=False)
-        fast, _ = engine.prepare_variant(study, spec, compiled=True)
-        best, frame = None, None
-        for _ in range(repeat):
-            traj, frame = _solve(study, spec, loop)
-            best = traj.stats if best is None or traj.stats.wall_time_s < best.wall_time_s else best
-        assert best is not None
-        compiled_s = min(_solve(study, spec, fast)[0].stats.wall_time_s for _ in range(repeat))
-        y = np.r_[study.trajectory.build().start, np.zeros(15)]
-        rhs_us = [_time(lambda lp=lp, y=y: lp.derivative(0.03, y), 200) * 1e6 for lp in (loop, fast)]
-        jac_ms = _time(lambda loop=loop, y=y: loop.jacobian(0.03, y), 5) * 1e3
-        fd_traj, fd_frame = _solve(study, spec, loop, jac=False)
-        print(
-            f"{spec.name:8} {load_s:7.2f} {best.wall_time_s:8.2f} {compiled_s:8.2f} {best.steps:6d} {best.nfev:6d} "
-            f"{best.njev:5d} {best.nlu:5d} {rhs_us[0]:7.0f} {rhs_us[1]:8.0f} {jac_ms:7.1f} | "
-            f"{fd_traj.stats.wall_time_s:8.2f} {fd_traj.stats.steps:6d} {_metric_diff(study, fd_frame, frame):9.1e}"
-        )
-        if cvodes:
-            print(f"{'':8} CVODES: {_cvodes(study, spec, loop, frame)}")
-
-
-def _time(call, n: int) -> float:
-    t0 = time.perf_counter()
-    for _ in range(n):
-        call()
-    return (time.perf_counter() - t0) / n
-
-
-def compile_all(study) -> None:
-    reports = batch.compile_study(study)
-    print(
-        "\ncompile (gcc -O2, once per structure): "
-        + ", ".join(f"{r.system} {'cached' if r.already else f'{r.seconds:.1f} s, {r.c_lines} lines'}" for r in reports)
+        method="Radau",
+        rtol=rtol or sim.rtol,
+        atol=atol,
     )
 
 
-def _cvodes(study, spec, loop, reference: pd.DataFrame) -> str:
-    """The same closed loop through CasADi's CVODES (BDF, its own AD Jacobian), time as a state."""
+def _cvodes(study, loop):
+    """The loop through CasADi's CVODES (BDF, CasADi's AD Jacobian, its virtual machine), states scaled
+    by their typical sizes so one abstol is the engine's per-state atol; time is a state."""
     import casadi as ca
 
-    fn = loop._dynamics
-    y, tau = ca.MX.sym("y", loop.system.n_states), ca.MX.sym("tau")
-    ode = ca.vertcat(fn(tau, y, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params), ca.DM.zeros(0))[0], 1.0)
-    grid = study.output_times()
+    sx = loop._dynamics.expand()
+    scale = ca.DM(loop.system.typical_sizes)
+    z, tau = ca.SX.sym("z", loop.system.n_states), ca.SX.sym("tau")
+    xdot = sx(tau, z * scale, ca.DM.zeros(loop.system.n_inputs), ca.DM(loop.params), ca.DM.zeros(0))[0]
     sim = study.simulation
-    t0 = time.perf_counter()
+    grid = study.output_times()
     integ = ca.integrator(
         "cv",
         "cvodes",
-        {"x": ca.vertcat(y, tau), "ode": ode},
+        {"x": ca.vertcat(z, tau), "ode": ca.vertcat(xdot / scale, 1.0)},
         0.0,
-        grid,
-        {"reltol": sim.rtol, "abstol": sim.atol_scale * 1e-3},
+        grid[1:],
+        {"reltol": sim.rtol, "abstol": sim.atol_scale},
     )
-    x0 = loop.initial_state()
-    try:
-        xs = np.array(integ(x0=np.r_[x0, 0.0])["xf"]).T[:, :-1]
-    except RuntimeError as exc:
-        return f"failed ({str(exc).splitlines()[0][:80]})"
-    wall = time.perf_counter() - t0
-    kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
-    frame = engine.sample_timeseries(loop, kin, spec, grid, xs)
-    return f"{wall:.2f} s (incl. setup), d metric {_metric_diff(study, frame, reference):.1e}"
+    z0 = np.r_[loop.initial_state() / loop.system.typical_sizes, 0.0]
+    out = integ(x0=z0)
+    zs = np.array(out["xf"]).T[:, :-1]
+    stats = integ.stats()
+    x = np.vstack([z0[:-1], zs]) * loop.system.typical_sizes
+    return x, stats
 
 
-def solve_phase(study) -> None:
-    names = [c.name for c in study.controllers]
-    for n in names:  # warm this process's and the disk cache first
-        engine.prepare_variant(study, study.controller(n))
-    for workers in (1, 2):
-        t0 = time.perf_counter()
-        runs = batch.run_study(study, names, workers=workers)
-        wall = time.perf_counter() - t0
-        print(
-            f"\nsolve phase, all {len(names)} variants (compiled where cached), {workers} worker(s): {wall:.2f} s "
-            f"wall including sampling; solves {', '.join(f'{r.name} {r.stats.wall_time_s:.2f}' for r in runs)} s"
-        )
+def _deviation_um(loop, times, x, reference) -> tuple[float, float]:
+    """Largest |platform x - reference| and |elastic x - reference| over the run [um]."""
+    a, b = loop.outputs_along(times, x), loop.outputs_along(times, reference)
+    return (
+        1e6 * float(np.abs(a["plant.pose"][:, 0] - b["plant.pose"][:, 0]).max()),
+        1e6 * float(np.abs(a["plant.elastic"][:, 0] - b["plant.elastic"][:, 0]).max()),
+    )
 
 
-def many_runs(study, runs: int) -> None:
-    spec = study.controller("im")
-    t0 = time.perf_counter()
-    engine.prepare_variant(study, spec)
-    first = time.perf_counter() - t0
-    masses = np.linspace(0.4, 0.6, runs)
-    for compiled in (True, False):
-        t0 = time.perf_counter()
-        for mass in masses:
-            varied = study.model_copy(update={"plant": study.plant.scaled(platform_mass_kg=float(mass))})
-            run = engine.run_variant(varied, spec, compiled=compiled)
-            assert run.status == "ok", run.error
-        per = (time.perf_counter() - t0) / runs
-        print(
-            f"\n{runs} im runs {'compiled' if compiled else 'interpreted'}, platform mass {masses[0]:.2f}.."
-            f"{masses[-1]:.2f} kg: first load/build {first:.2f} s, then {per:.2f} s per run ({1 / per:.2f} runs/s; "
-            f"each solves and samples the full 0.1 s)"
-        )
+def _metric_difference(study, a, b) -> float:
+    ma, mb = study_metrics(a, study)["value"].to_numpy(), study_metrics(b, study)["value"].to_numpy()
+    return float((np.abs(ma - mb) / np.maximum(np.abs(mb), 1e-12)).max())
 
 
-_PHASES = """
-import time, sys
-t0 = time.perf_counter()
-import pm3rrr.cli.main  # noqa: F401  (typer, casadi, pandas, scipy: what the command imports)
-from pm3rrr.study.run import engine
-from pm3rrr.study.report.drawing import drawing_processes
-from pm3rrr.study.report.report import write_report
-from pm3rrr.study.output.write import write_results
-from pm3rrr.study.spec.study import load_study
-t1 = time.perf_counter()
-with drawing_processes() as pool:  # as `pm3rrr run`: they import matplotlib while this process solves
-    study = load_study(sys.argv[1])
-    build = solve = 0.0
-    runs = []
+def integration(study, repeat: int) -> None:
+    print(
+        f"\n{'variant':8} {'integrator':28} {'CPU s':>8} {'wall s':>8} {'steps':>6} {'nfev':>6} {'njev':>5} "
+        f"{'dev x um':>9} {'dev el um':>9}"
+    )
+    times = study.output_times()
     for spec in study.controllers:
-        a = time.perf_counter()
-        engine.prepare_variant(study, spec)
-        b = time.perf_counter()
-        runs.append(engine.run_variant(study, spec))
-        build += b - a
-        solve += runs[-1].stats.wall_time_s
-    t2 = time.perf_counter()
-    write_results(study, runs, sys.argv[2], sys.argv[1])
-    t3 = time.perf_counter()
-    write_report(sys.argv[2], pool=pool)
-    t4 = time.perf_counter()
-print(f"imports {t1 - t0:.2f} | build/load {build:.2f} | solve {solve:.2f} | sampling+checks "
-      f"{t2 - t1 - build - solve:.2f} | writing {t3 - t2:.2f} | figures+report {t4 - t3:.2f} | total {t4 - t0:.2f} s")
-"""
-
-
-def end_to_end(path: str) -> None:
-    cli = str(Path(sys.executable).with_name("pm3rrr"))
-    with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as out:
-        env = {**os.environ, "PM3RRR_CACHE_DIR": cache}
-        for label, extra in (("empty cache", []), ("warm cache", []), ("warm cache, one worker", ["--workers", "1"])):
-            t0 = time.perf_counter()
-            subprocess.run([cli, "run", path, "--out", out, *extra], env=env, check=True, capture_output=True)
-            print(f"pm3rrr run {path}, {label}: {time.perf_counter() - t0:.1f} s")
-        phases = subprocess.run(
-            [sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True, capture_output=True, text=True
-        ).stdout.strip()
-        print(f"phase split, warm cache, one process: {phases}")
-        t0 = time.perf_counter()
-        subprocess.run([cli, "compile", path], env=env, check=True, capture_output=True)
-        print(f"pm3rrr compile {path}: {time.perf_counter() - t0:.1f} s")
-        t0 = time.perf_counter()
-        subprocess.run([cli, "run", path, "--out", out], env=env, check=True, capture_output=True)
-        print(f"pm3rrr run {path}, warm cache with the compiled loops: {time.perf_counter() - t0:.1f} s")
-        phases = subprocess.run(
-            [sys.executable, "-c", _PHASES, path, out + "/phases"], env=env, check=True, capture_output=True, text=True
-        ).stdout.strip()
-        print(f"phase split, compiled, one process: {phases}")
-
-
-def fmu_build(path: str) -> None:
-    import resource
-
-    cli = str(Path(sys.executable).with_name("pm3rrr"))
-    with tempfile.TemporaryDirectory() as out:
-        t0 = time.perf_counter()
-        done = subprocess.run(
-            [cli, "fmu", "build", path, "--out", out, "--no-closed-loop"], check=True, capture_output=True, text=True
+        loop, _ = engine.prepare_variant(study, spec, compiled=True)
+        vm, _ = engine.prepare_variant(study, spec, compiled=False)
+        ref = _scipy(study, loop, rtol=1e-10, atol_scale=1e-10)
+        rows = [
+            ("radau5 (compiled C)", lambda: engine.solve_loop(study, loop, times, "radau5")),
+            ("scipy Radau, exact J, C rhs", lambda: _scipy(study, loop)),
+            ("scipy Radau, FD J, C rhs", lambda: _scipy(study, loop, jac=False)),
+            ("scipy Radau, interpreted", lambda: _scipy(study, vm)),
+        ]
+        solutions = {}
+        for label, call in rows:
+            sol, cpu, wall = _best(call, repeat if "FD" not in label else 1)
+            solutions[label] = sol
+            dx, de = _deviation_um(loop, times, sol.x, ref.x)
+            s = sol.stats
+            print(
+                f"{spec.name:8} {label:28} {cpu:8.3f} {wall:8.3f} {s.steps:6d} {s.nfev:6d} {s.njev:5d} "
+                f"{dx:9.4f} {de:9.4f}"
+            )
+        try:
+            (x, st), cpu, wall = _best(lambda: _cvodes(study, vm), 1)
+            dx, de = _deviation_um(loop, times, x, ref.x)
+            print(
+                f"{spec.name:8} {'CVODES (CasADi VM)':28} {cpu:8.3f} {wall:8.3f} {st.get('nsteps', 0):6d} "
+                f"{st.get('nfevals', 0):6d} {st.get('njevals', 0):5d} {dx:9.4f} {de:9.4f}"
+            )
+        except RuntimeError as exc:
+            print(f"{spec.name:8} {'CVODES (CasADi VM)':28} failed: {str(exc).splitlines()[0][:80]}")
+        kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+        new = engine.sample_timeseries(loop, kin, spec, times, solutions["radau5 (compiled C)"].x)
+        old = engine.sample_timeseries(vm, kin, spec, times, solutions["scipy Radau, interpreted"].x)
+        print(
+            f"{'':8} metrics, radau5 against the interpreted scipy run: largest relative difference "
+            f"{_metric_difference(study, new, old):.2e}"
         )
-        wall = time.perf_counter() - t0
-        peak_gb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1e6
-        print(f"\npm3rrr fmu build --no-closed-loop: {wall:.1f} s wall, largest process {peak_gb:.2f} GB")
-        import zipfile
 
-        for fmu in sorted(Path(out).glob("*.fmu")):
-            with zipfile.ZipFile(fmu) as zf:
-                lines = sum(
-                    zf.read(n).count(b"\n")
-                    for n in zf.namelist()
-                    if n.startswith("sources/pm3")
-                    or (n.startswith("sources/") and n.endswith(".c") and "glue" not in n and "radau" not in n)
-                )
-            print(f"  {fmu.name}: {lines} lines of generated C")
-        print("  " + " ".join(line.strip() for line in done.stdout.splitlines() if ".fmu" in line))
+
+def modes(study, slow_baselines: bool) -> None:
+    plant = PlantVariantSpec(name="modes3_fs", modes_per_link=3, foreshortening=True)
+    rich = plant_study(study, plant)
+    data = rich.model_dump(mode="json")
+    data["simulation"]["t_stop_s"] = 0.07
+    rich = type(rich).model_validate(data)
+    spec = rich.controller("bs")
+    (reports), build_cpu, build_wall = _cpu(lambda: batch.compile_study(rich, ["bs"]))
+    print(f"\n3-mode plant with foreshortening, bs, 0.07 s (compile: {build_cpu:.1f} CPU-s in this process)")
+    loop, _ = engine.prepare_variant(rich, spec, compiled=True)
+    sol, cpu, wall = _best(lambda: engine.solve_loop(rich, loop, rich.output_times(), "radau5"), 1)
+    s = sol.stats
+    print(f"  radau5: {cpu:.2f} CPU-s, {wall:.2f} s wall, {s.steps} steps, {s.nfev} nfev, {s.njev} njev, {s.nlu} LU")
+    if slow_baselines:
+        sol_b, cpu, wall = _best(lambda: _scipy(rich, loop), 1)
+        s = sol_b.stats
+        dx, de = _deviation_um(loop, rich.output_times(), sol.x, sol_b.x)
+        print(
+            f"  scipy Radau, exact J, C rhs: {cpu:.2f} CPU-s, {s.steps} steps, {s.nfev} nfev, {s.njev} njev; "
+            f"radau5 - scipy: platform x {dx:.3f} um, elastic x {de:.3f} um"
+        )
+
+
+def sampled(study, repeat: int) -> None:
+    period = 1.0 / SAMPLE_RATE_HZ
+    print(f"\ntorque held at {SAMPLE_RATE_HZ / 1e3:g} kHz against the continuous loop (radau5, CPU-s of this process)")
+    print(
+        f"{'variant':8} {'solve cont.':>11} {'solve 10k':>10} {'ratio':>6} {'run cont.':>10} {'run 10k':>8} "
+        f"{'ratio':>6} {'steps':>6} {'d tau max %':>11}"
+    )
+    for spec in study.controllers:
+        loop = closed_loop_system(study, spec, sampled=True)
+        compile_system(loop.system, loop.values, batch.check_state(loop))
+        cont, cpu_c, _ = _best(lambda: engine.run_variant(study, spec), repeat)
+        held, cpu_s, _ = _best(lambda: engine.run_variant(study, spec, sample_period_s=period), repeat)
+        tau = C.leg_columns("tau", "nm")
+        peak = np.abs(cont.timeseries[tau].to_numpy()).max()
+        d_peak = 100 * (np.abs(held.timeseries[tau].to_numpy()).max() / peak - 1)
+        print(
+            f"{spec.name:8} {cont.stats.wall_time_s:11.3f} {held.stats.wall_time_s:10.3f} "
+            f"{held.stats.wall_time_s / cont.stats.wall_time_s:6.1f} {cpu_c:10.3f} {cpu_s:8.3f} {cpu_s / cpu_c:6.1f} "
+            f"{held.stats.steps:6d} {d_peak:11.2f}"
+        )
+
+
+def _subprocess_cpu(cmd: list[str], env: dict) -> tuple[float, float, int]:
+    """(CPU-s of the command and all its children, wall s, exit code)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    code = subprocess.run(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return cpu, wall, code
+
+
+def commands(study_file: Path) -> None:
+    exe = str(Path(sys.executable).with_name("pm3rrr"))
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "PM3RRR_CACHE_DIR": str(Path(tmp) / "cache")}
+        print("\ncommands (each a subprocess; CPU of it and every process it starts)")
+        cpu, wall, code = _subprocess_cpu([exe, "compile", str(study_file)], env)
+        print(f"  pm3rrr compile {study_file}, empty cache: {cpu:.1f} CPU-s, {wall:.1f} s wall (exit {code})")
+        out = Path(tmp) / "out"
+        for label in ("first run after compile", "warm compiled run"):
+            cpu, wall, code = _subprocess_cpu([exe, "run", str(study_file), "--out", str(out)], env)
+            print(f"  pm3rrr run {study_file}, {label}: {cpu:.1f} CPU-s, {wall:.1f} s wall (exit {code})")
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("study", nargs="?", default="configs/paper.yaml")
-    parser.add_argument("--repeat", type=int, default=2)
-    parser.add_argument("--runs", type=int, default=20)
-    parser.add_argument("--cvodes", action="store_true")
-    parser.add_argument("--e2e", action="store_true")
-    parser.add_argument("--fmu", action="store_true")
-    args = parser.parse_args()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("study", nargs="?", default=str(ROOT / "configs" / "paper.yaml"))
+    ap.add_argument("--repeat", type=int, default=3, help="best of N for the timed solves")
+    ap.add_argument("--sections", nargs="*", default=list(SECTIONS), choices=SECTIONS)
+    ap.add_argument("--slow-baselines", action="store_true", help="scipy Radau on the 3-mode plant (~100 CPU-s)")
+    args = ap.parse_args()
     study = load_study(args.study)
-    print(f"machine: {machine()}")
     sim = study.simulation
-    print(
-        f"study {study.name}: t_stop = {sim.t_stop_s} s, {sim.method}, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}"
-    )
-    compile_all(study)
-    per_variant(study, args.study, args.repeat, args.cvodes)
-    solve_phase(study)
-    many_runs(study, args.runs)
-    if args.e2e:
-        end_to_end(args.study)
-    if args.fmu:
-        fmu_build(args.study)
-    print(f"machine at the end: {machine()}")
+    print(machine())
+    print(f"study {study.name}: t_stop = {sim.t_stop_s} s, rtol = {sim.rtol}, atol_scale = {sim.atol_scale}")
+    batch.compile_study(study)
+    if "integration" in args.sections:
+        integration(study, args.repeat)
+    if "modes" in args.sections:
+        modes(study, args.slow_baselines)
+    if "sampled" in args.sections:
+        sampled(study, args.repeat)
+    if "commands" in args.sections:
+        commands(Path(args.study))
+    print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -40,12 +40,14 @@ def compile_(
     study_file: Path = typer.Argument(..., help="The study file (YAML), e.g. configs/paper.yaml."),
     variant: list[str] = typer.Option(None, "--variant", help="Compile only this controller variant (repeatable)."),
 ) -> None:
-    """Compile each variant's closed loop (right-hand side and outputs) to C, gcc -O2, into the cache.
+    """Compile each variant's closed loop (right-hand side and outputs) to C, gcc -O1, into the cache.
 
-    Later runs of any study with the same controller structures use the compiled code (solves 2.3-3.9x
-    faster); the results are the same to the last bit. The cache lives in $PM3RRR_CACHE_DIR (default
-    ~/.cache/pm3rrr). Compiling the paper study's four variants takes about 27 CPU-s, 28 s wall on 2
-    cores under load (im: about 9 s); `pm3rrr run --compile` does the same before it runs."""
+    Later runs of any study with the same controller structures integrate the compiled loop with the
+    compiled Radau IIA (simulation.method radau5): the paper study's im solves in 0.04 CPU-s instead of
+    1.1 interpreted, with every metric within 1e-5 relative of the interpreted run (not bit-identical:
+    docs/systems.md). The cache lives in $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). The paper study
+    (three loops: im_nc shares im's) took 16 CPU-s at load average 4.3; `pm3rrr run --compile` does
+    the same before it runs."""
     from pm3rrr.study.systems.compiler import CompileError, compiler_available
 
     study = study_or_exit(study_file)

@@ -81,9 +81,8 @@ def _compile_hint(runs, study_file: Path) -> str | None:
     if not interpreted or not compiler_available():
         return None
     return (
-        f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O2, once, cached; "
-        "about 27 CPU-s for the paper study's four) makes every later run of these structures solve "
-        "2.3-3.9x faster"
+        f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O1, once, cached; "
+        "16 CPU-s for the paper study) makes every later run of these structures solve 10-30x faster"
     )
 
 
@@ -104,8 +103,8 @@ def run(
     compile_first: bool = typer.Option(
         False,
         "--compile",
-        help="Compile the closed loops to C first (gcc -O2, "
-        "cached; about 27 CPU-s once, then every run is faster; see `pm3rrr compile`).",
+        help="Compile the closed loops to C first (gcc -O1, "
+        "cached; 16 CPU-s once for the paper study, then every run is faster; see `pm3rrr compile`).",
     ),
 ) -> None:
     """Simulate every controller variant of a study and write its results.

@@ -34,10 +34,13 @@ def controller_parameters() -> tuple[Signal, ...]:
     return (
         *gains,
         *field_signals(ControllerSpec, "epsilon_sq_scale", description="eps^2 as a multiple of 1/k_s"),
-        *field_signals(
-            ControllerSpec,
+        Signal(
             "stiffness_cancelling",
-            description="1: tau_f keeps the (J22)0 k~ X^f1 term, 0: it is dropped (im_nc)",
+            "1",
+            "1: tau_f keeps the (J22)0 k~ X^f1 term, 0: it is dropped (im_nc)",
+            1.0,
+            0.0,
+            1.0,
         ),
         *traj,
         *plant_parameter_signals(MODEL_PREFIX, "controller-model plant parameter: {}"),

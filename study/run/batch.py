@@ -66,7 +66,7 @@ def check_state(loop: BoundSystem) -> np.ndarray:
 def compile_study(
     study: Study, variants: list[str] | None = None, progress: Callable[[str, str], None] | None = None
 ) -> list[CompileReport]:
-    """Compile each variant's closed-loop right-hand side into the function cache (-O2).
+    """Compile each variant's closed-loop right-hand side into the function cache.
 
     Returns one :class:`~pm3rrr.study.systems.compiler.CompileReport` per variant; later runs of any
     study with the same structures evaluate the compiled code."""

@@ -2,7 +2,7 @@
 
 :func:`compile_system` adds a shared library of a closed loop's ``dynamics`` to the system's
 entry of the function cache (:mod:`.cache`): the MX graph expanded to one SX function, written
-as C in small chunks (:mod:`.ccode`), compiled at -O2 by the system C compiler and used only
+as C in small chunks (:mod:`.ccode`), compiled at -O1 by the system C compiler and used only
 after it agreed with the interpreted function.  :func:`load_functions` gives a system's functions
 (assembled once per process), with the compiled library in place of the interpreted ones when the
 entry has a valid one.
@@ -157,7 +157,7 @@ def build_library(
     identity: str | None = None,
 ) -> int:
     """Write ``fn`` (SX) as C in ``units`` translation units (default: one per core), compile them
-    side by side at -O2 and link ``folder/<stem>.so``; returns the lines of C.  ``identity`` (the
+    side by side and link ``folder/<stem>.so``; returns the lines of C.  ``identity`` (the
     cache entry's name) is compiled in as :data:`IDENTITY_SYMBOL`.  The sources are removed
     afterwards."""
     if not compiler_available():
@@ -202,7 +202,7 @@ def build_library(
 
 def compile_system(system: System, params, check_state) -> CompileReport:
     """Compile the system's ``dynamics`` (xdot and every output: the solver's right-hand side and
-    the sampling) at -O2 into its cache entry.
+    the sampling; with memory, also ``update``) into its cache entry.
 
     The library is used only if it agrees with the interpreted function at ``check_state``
     (with ``params``) to 1e-12 relative; the entry appears in one rename."""

@@ -204,6 +204,8 @@ def integrate_compiled(
     if d0.size and (update is None or not sample_period_s > 0):
         raise ValueError("a system with memory needs its compiled update and a sample period > 0")
     t_eval = np.ascontiguousarray(t_eval, float)
+    if t_eval.size and t_stop < t_eval[-1] <= t_stop * (1 + 1e-12):  # a grid built by multiples of its step
+        t_stop = float(t_eval[-1])
     if t_eval.size and (np.any(np.diff(t_eval) <= 0) or t_eval[0] < 0 or t_eval[-1] > t_stop):
         raise ValueError("t_eval must increase strictly inside [0, t_stop]")
     keep = {

@@ -683,7 +683,7 @@ def memory_loop(
     if start_index is None:
         settle_iterations = 0
     elif len(start_index) != port.size:
-        raise ValueError(f"memory_loop of {system.name}: {len(start)} start parameters for a port of {port.size}")
+        raise ValueError(f"memory_loop of {system.name}: {len(start_index)} start parameters for a port of {port.size}")
     kept = tuple(p for p in system.inputs if p.name != input)
     n_inner = system.n_memory
     memory = system.memory + port.signals
