@@ -162,7 +162,8 @@ class NativeSolution:
     x: np.ndarray
     d: np.ndarray
     stats: SolverStats
-    updates: int
+    updates: int  # sample instants handled
+    rejected: int  # steps rejected (error test or Newton)
 
 
 def _vector(values, size: int) -> np.ndarray:
@@ -291,7 +292,9 @@ def integrate_compiled(
         bad = [] if status in (PM3_MAX_STEPS, PM3_MAX_WALL_TIME) else largest_states(state, keep["atol"], state_names)
         states = f"; largest states: {', '.join(bad)}" if bad else ""
         raise SolverFailure(f"{METHOD} failed at t = {raw.t_s:.6g} s: {message}{states}", float(raw.t_s), bad, stats)
-    return NativeSolution(t_eval, keep["x_out"], keep["d_out"][:, : d0.size], stats, int(raw.updates))
+    return NativeSolution(
+        t_eval, keep["x_out"], keep["d_out"][:, : d0.size], stats, int(raw.updates), int(raw.rejected)
+    )
 
 
 def _stats(lib: ctypes.CDLL, handle: int) -> _Stats:

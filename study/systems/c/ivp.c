@@ -488,10 +488,8 @@ static int step(pm3_ivp *s, double t_bound) {
     int clipped = t_new == t_bound && h < h_proposal && !rejected;
     int recompute_jac = n_iter > 2 && rate > 1e-3;
     double fac = fmin(MAX_FACTOR, safety * predict_factor(h_abs, h_abs_old, have_old, error_norm, error_norm_old));
-    if (!recompute_jac && fac < 1.2)
-        fac = 1.0;
-    else
-        s->lu_valid = 0;
+    if (!recompute_jac && fac < 1.2) fac = 1.0; /* keep h, and so the LU factors */
+    if (recompute_jac) s->lu_valid = 0;         /* a new J; a new h is refactored when it is used */
     memcpy(s->xold, s->x, sizeof(double) * n); /* the step's start, for the dense output */
     memcpy(s->x, s->cand, sizeof(double) * n);
     memcpy(s->Zsol, s->Z, sizeof(double) * 3 * n);
