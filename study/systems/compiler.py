@@ -135,6 +135,13 @@ def is_compiled(system: System) -> bool:
     return _library(entry_dir(system)) is not None
 
 
+def forget_library(entry: Path) -> None:
+    """Read ``entry``'s library from disk again at its next use (another process, or a sweep's
+    shipment, may have written it since this process looked)."""
+    _LIBRARIES.pop(entry, None)
+    _NATIVE.pop(entry, None)
+
+
 @dataclass
 class CompileReport:
     system: str
@@ -246,6 +253,5 @@ def compile_system(system: System, params, check_state) -> CompileReport:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-    _LIBRARIES.pop(entry, None)
-    _NATIVE.pop(entry, None)
+    forget_library(entry)
     return CompileReport(system.name, lines, time.perf_counter() - start)

@@ -73,9 +73,9 @@ class _Problem(ctypes.Structure):
 
 
 class _Stats(ctypes.Structure):
-    _fields_ = [
-        (name, ctypes.c_longlong) for name in ("steps", "rejected", "nfev", "njev", "nlu", "updates")
-    ] + [("t_s", ctypes.c_double)]
+    _fields_ = [(name, ctypes.c_longlong) for name in ("steps", "rejected", "nfev", "njev", "nlu", "updates")] + [
+        ("t_s", ctypes.c_double)
+    ]
 
 
 class NativeError(RuntimeError):
@@ -93,14 +93,19 @@ def _source_digest() -> str:
     return h.hexdigest()[:16]
 
 
+def solver_path() -> Path:
+    """Where the integrator library is (or will be) in the cache: ``ivp-<source digest>/ivp.so``."""
+    return cache_root() / f"ivp-{_source_digest()}" / "ivp.so"
+
+
 def solver_library() -> ctypes.CDLL:
     """The integrator, built into the cache on first use (atomically) and loaded once per process."""
     global _SOLVER
     with _LOCK:
         if _SOLVER is not None:
             return _SOLVER
-        folder = cache_root() / f"ivp-{_source_digest()}"
-        path = folder / "ivp.so"
+        path = solver_path()
+        folder = path.parent
         if not path.exists():
             if shutil.which("gcc") is None:
                 raise NativeError("no C compiler (gcc) on PATH: install gcc, or choose simulation.method: Radau")
