@@ -47,8 +47,9 @@ def sweep(
         True,
         "--compile/--no-compile",
         help="Compile the variants' closed loops to C first (gcc -O2, cached; about 27 "
-        "CPU-s once for the paper study's four; every run then solves 2.3-3.9 times as "
-        "fast, docs/sweeps.md). Local cluster only.",
+        "CPU-s once for the paper study's four; a compiled run costs about a tenth of the "
+        "CPU, docs/sweeps.md). With --scheduler the loops are shipped to the workers, and a "
+        "worker compiles a loop still missing there. --no-compile: the caches as they are.",
     ),
 ) -> None:
     """Run every point x variant of a study's sweep on dask.distributed, or bisect a stability margin.
@@ -96,11 +97,12 @@ def _sweep(
         out_dir = check_sweep_dir(out or Path("results") / plan.base.name, plan.base.name)
     except (StudyError, OutputError) as exc:
         fail(escape(str(exc)))
-    if compile_first and scheduler is None:  # a remote cluster's workers need not share this cache
+    if compile_first:  # once for the cluster: a local one shares this cache, a remote one gets it shipped
         try:
-            compile_variants(plan.base, None)
+            compile_variants(plan.base, plan.variants)
         except CompileError as exc:
-            console.print(f"[yellow]warning:[/] {escape(str(exc))}; the runs are interpreted")
+            where = "the workers compile their loops themselves or" if scheduler else "the runs are"
+            console.print(f"[yellow]warning:[/] {escape(str(exc))}; {where} interpreted")
     margin = plan.spec.kind == "margin"
     with _progress() as bar:
         task = bar.add_task(f"{plan.base.name}: starting the cluster", total=None, failed=0)
@@ -124,6 +126,7 @@ def _sweep(
                 timeseries=timeseries,
                 on_start=on_start,
                 on_result=on_result,
+                compile_loops=compile_first,
             )
         except SweepError as exc:
             fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
@@ -147,6 +150,17 @@ def _print_summary(outcome) -> None:
     if outcome.cluster:
         c = outcome.cluster
         console.print(f"cluster: {c.kind} {c.address}, {c.workers} workers x {c.threads_per_worker} thread")
+        if c.shipped:
+            console.print(f"compiled loops shipped to the workers: {', '.join(c.shipped)}", highlight=False)
+    evaluations = outcome.evaluations()
+    if evaluations:
+        console.print("evaluated: " + ", ".join(f"{n} {how}" for how, n in evaluations.items()), highlight=False)
+    interpreted = sum(n for how, n in evaluations.items() if how.endswith("/interpreted"))
+    if interpreted:
+        console.print(
+            f"[yellow]warning:[/] {interpreted} runs were interpreted (10-50 times the CPU of a compiled run). "
+            "Fix: install gcc where the runs ran (the workers log which loop and why), or leave out --no-compile"
+        )
     for f in outcome.failures[:SHOWN_FAILURES]:
         console.print(f"[red]point {f['point']} {f['variant']} {f['status']}:[/] {escape(str(f['reason']))}")
     if len(outcome.failures) > SHOWN_FAILURES:

@@ -27,7 +27,16 @@ import pandas as pd
 from pm3rrr.study.spec.sweepspec import MarginCriterion, MarginSpec
 
 from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
-from .runner import RunQueue, SweepError, SweepOutcome, dask_client, planned_entry, sweep_manifest
+from .runner import (
+    RunQueue,
+    SweepError,
+    SweepOutcome,
+    dask_client,
+    planned_entry,
+    prepare_workers,
+    record_evaluation,
+    sweep_manifest,
+)
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import metric_column
 
@@ -171,9 +180,11 @@ def run_margin(
     timeseries: bool = False,
     on_start: Callable[[int, int], None] | None = None,
     on_result: Callable[[dict], None] | None = None,
+    compile_loops: bool = True,
 ) -> SweepOutcome:
     """Bisect the margin of every variant; probes run on the cluster (started only if a probe is not
-    already in the folder).  The margins go to margins.parquet and the manifest."""
+    already in the folder; ``compile_loops`` as in :func:`~.runner.run_sweep`).  The margins go to
+    margins.parquet and the manifest."""
     started = time.perf_counter()
     out_dir = check_sweep_dir(out_dir, plan.base.name)
     spec = plan.spec.margin
@@ -206,12 +217,14 @@ def run_margin(
                 outcome.planned += 1
                 if run.key in done:
                     outcome.reused += 1
+                    record_evaluation(outcome, run.key, done[run.key])
                     search.record(value, criterion_passes(done[run.key], spec.criterion))
                     continue
                 if queue is None:
                     client, info = stack.enter_context(dask_client(workers, scheduler))
                     outcome.cluster = info
-                    queue = RunQueue(client, store, outcome, timeseries, on_result)
+                    prepare_workers(client, info, plan, compile_loops)
+                    queue = RunQueue(client, store, outcome, timeseries, on_result, compile_loops)
                     if on_start:
                         on_start(0, outcome.reused)
                 queue.submit(run)

@@ -7,7 +7,9 @@ turned into one by the CLI) cancels what is queued, writes every finished run an
 (``interrupted: true``) and returns; running the same sweep again completes it.
 
 Each worker is a process with one thread (CasADi and numpy are not shared between threads of a
-run); N defaults to the machine's cores.  :func:`dask_client` is also used by :mod:`.margin`.
+run); N defaults to the machine's cores.  :func:`dask_client` and :func:`prepare_workers` are also
+used by :mod:`.margin`.  The workers of an existing cluster get the loops the client compiled
+(:mod:`.compiled`); every row records how its run was evaluated (``evaluation``, ``compiled``).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 
 from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
 
+from .compiled import loop_entries, ship
 from .plan import PlannedRun, SweepPlan
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import error_row, run_task
@@ -58,6 +61,8 @@ class ClusterInfo:
     address: str
     workers: int
     threads_per_worker: int
+    #: the compiled cache entries shipped to the workers (an existing cluster; a local one shares this cache)
+    shipped: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -74,6 +79,14 @@ class SweepOutcome:
     cluster: ClusterInfo | None = None
     wall_time_s: float = 0.0
     failures: list[dict] = field(default_factory=list)  # {"point", "variant", "status", "reason"}
+    evaluated: dict[str, str] = field(default_factory=dict)  # run key -> how it was evaluated (run or reused)
+
+    def evaluations(self) -> dict[str, int]:
+        """How many of the planned runs were evaluated each way (``radau5/compiled``: n, ...)."""
+        counts: dict[str, int] = {}
+        for how in self.evaluated.values():
+            counts[how] = counts.get(how, 0) + 1
+        return dict(sorted(counts.items()))
 
 
 def default_workers() -> int:
@@ -281,6 +294,22 @@ def planned_entry(run: PlannedRun) -> dict:
     return {"point": run.point.index, "variant": run.variant, "key": run.key, "values": run.point.values}
 
 
+def prepare_workers(client, info: ClusterInfo, plan: SweepPlan, compile_loops: bool) -> None:
+    """Before the first task: an existing cluster's workers get the loops this process's cache holds
+    compiled (of the plan's variants on the base study's plant), written into their own caches
+    (:func:`~.compiled.ship`; a local cluster shares this cache).  ``compile_loops`` False: nothing."""
+    if compile_loops and info.kind == "scheduler":
+        entries = loop_entries(plan.base, plan.variants)
+        if ship(client, entries):
+            info.shipped = [e.name for e in entries]
+
+
+def record_evaluation(outcome: SweepOutcome, key: str, row: dict) -> None:
+    how = row.get("evaluation")
+    if isinstance(how, str) and how:
+        outcome.evaluated[key] = how
+
+
 def sweep_manifest(plan: SweepPlan, outcome: SweepOutcome, planned: list[dict]) -> dict:
     """What the manifest records of a sweep (the store adds the kind, time and versions)."""
     base = plan.base
@@ -300,10 +329,11 @@ def sweep_manifest(plan: SweepPlan, outcome: SweepOutcome, planned: list[dict]) 
         "t_stop_s": base.simulation.t_stop_s,
         "points": len(plan.points) if plan.points else None,
         "counts": {k: getattr(outcome, k) for k in ("planned", "reused", "ran", "ok", "failed", "error", "not_run")},
+        "evaluations": outcome.evaluations(),
         "interrupted": outcome.interrupted,
         "wall_time_s": round(outcome.wall_time_s, 3),
         "cluster": asdict(outcome.cluster) if outcome.cluster else None,
-        "planned": planned,
+        "planned": [{**entry, "evaluation": outcome.evaluated.get(entry["key"])} for entry in planned],
     }
 
 
@@ -317,11 +347,13 @@ class RunQueue:
         outcome: SweepOutcome,
         timeseries: bool,
         on_result: Callable[[dict], None] | None,
+        compile_missing: bool = False,
     ):
         from dask.distributed import as_completed
 
         self.client, self.store, self.outcome = client, store, outcome
         self.timeseries, self.on_result = timeseries, on_result
+        self.compile_missing = compile_missing
         self.waiting: dict[str, list[PlannedRun]] = {}  # key -> runs sharing it
         self.futures: dict[object, str] = {}
         self.completed = as_completed()
@@ -337,6 +369,7 @@ class RunQueue:
             run.variant,
             run.key,
             self.timeseries,
+            self.compile_missing,
             key=f"pm3rrr-{run.variant}-{run.key[:24]}",
             pure=False,
         )
@@ -359,6 +392,7 @@ class RunQueue:
             if frame is not None:
                 self.store.write_timeseries(runs[0].variant, key, frame)
             self.outcome.ran += 1
+            record_evaluation(self.outcome, key, result)
             for run in runs:
                 row = {**result, "point": run.point.index, **run.point.values}
                 self.store.add(row)
@@ -389,11 +423,15 @@ def run_sweep(
     on_start: Callable[[int, int], None] | None = None,
     on_result: Callable[[dict], None] | None = None,
     flush_every: int = 25,
+    compile_loops: bool = True,
 ) -> SweepOutcome:
     """Run every (point, variant) of a grid or random sweep that ``out_dir`` does not already hold.
 
     ``on_start(to_run, reused)`` is called once the cluster is up; ``on_result(row)`` with each
-    finished run's row.  Returns the counts; the rows, time series and manifest are on disk."""
+    finished run's row.  ``compile_loops``: ship the loops compiled in this process's cache to an
+    existing cluster's workers (:func:`prepare_workers`) and let a worker compile a loop its cache
+    still lacks; False: the workers use what their caches hold, interpreted otherwise.  Returns the
+    counts; the rows, time series and manifest are on disk."""
     started = time.perf_counter()
     out_dir = check_sweep_dir(out_dir, plan.base.name)
     outcome = SweepOutcome(out_dir)
@@ -404,6 +442,9 @@ def run_sweep(
     done = finished_runs(out_dir)
     todo = [r for r in runs if r.key not in done]
     outcome.reused = len(runs) - len(todo)
+    for r in runs:
+        if r.key in done:
+            record_evaluation(outcome, r.key, done[r.key])
     if not todo:
         if on_start:
             on_start(0, outcome.reused)
@@ -412,7 +453,8 @@ def run_sweep(
     try:
         with dask_client(workers, scheduler) as (client, info):
             outcome.cluster = info
-            queue = RunQueue(client, store, outcome, timeseries, on_result)
+            prepare_workers(client, info, plan, compile_loops)
+            queue = RunQueue(client, store, outcome, timeseries, on_result, compile_loops)
             if on_start:
                 on_start(len(todo), outcome.reused)
             try:

@@ -46,6 +46,8 @@ STRING_COLUMNS = {
     "status": "string",
     "reason": "string",
     "worker": "string",
+    "evaluation": "string",
+    "compiled": "boolean",
     "point": "int64",
     **{c: "Int64" for c in COUNT_COLUMNS},
 }  # every other column is float64

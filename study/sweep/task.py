@@ -3,8 +3,10 @@
 :func:`run_task` runs in a worker process.  The row holds the run's status, the reason of a
 failure, the solver statistics and every metric of :mod:`.metrics` (one column per metric,
 named ``<signal>_<metric>_<direction>_<unit>``, e.g. ``elastic_max_abs_x_m``); the time series
-comes back only when asked for.  The worker keeps the closed loop's functions it loaded (see
-:mod:`.compiled`), so the many points of one variant pay the build once per process.
+comes back only when asked for, and ``evaluation`` (the engine's string, e.g. ``radau5/compiled``)
+and ``compiled`` say how the run was evaluated.  The worker keeps the closed loop's functions it
+loaded, so the many points of one variant pay the build once per process; with ``compile_missing``
+a loop its cache lacks is compiled there first (:mod:`.compiled`).
 """
 
 from __future__ import annotations
@@ -30,7 +32,19 @@ SOLVER_COLUMNS = [
     "build_time_s",
     "run_time_s",
 ]
-RUN_COLUMNS = ["run_key", "point", "variant", "kind", "status", "reason", "failed_at_s", *SOLVER_COLUMNS, "worker"]
+RUN_COLUMNS = [
+    "run_key",
+    "point",
+    "variant",
+    "kind",
+    "status",
+    "reason",
+    "failed_at_s",
+    *SOLVER_COLUMNS,
+    "worker",
+    "evaluation",  # how the run was integrated and evaluated: engine.evaluation(), e.g. radau5/compiled
+    "compiled",  # its closed loop ran compiled C (False: CasADi's virtual machine)
+]
 #: solver counts, stored as integers (nullable: a crashed task has none)
 COUNT_COLUMNS = ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu")
 #: the peak torque of each motor over the whole run [N m] (without them, peak torques needed --timeseries)
@@ -70,13 +84,20 @@ def _single_threaded_sampling() -> None:
     engine.SAMPLING_THREADS = 1
 
 
-def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> dict:
-    """Run ``variant`` of ``study``; returns the row (and ``"timeseries"``: the frame, if asked and ok)."""
+def run_task(study: Study, variant: str, key: str, timeseries: bool = False, compile_missing: bool = False) -> dict:
+    """Run ``variant`` of ``study``; returns the row (and ``"timeseries"``: the frame, if asked and ok).
+
+    ``compile_missing``: compile the closed loop into this machine's cache first if it is not there
+    (:func:`~.compiled.ensure_compiled`; without gcc the run is interpreted, as its row says)."""
     from pm3rrr.study.run.engine import run_variant
+
+    from .compiled import ensure_compiled
 
     _single_threaded_sampling()
     start = time.perf_counter()
     spec = study.controller(variant)
+    if compile_missing:
+        ensure_compiled(study, spec)
     run = run_variant(study, spec)
     row = {
         "run_key": key,
@@ -87,6 +108,8 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False) -> 
         "failed_at_s": run.failed_at_s,
         "build_time_s": run.build_time_s,
         "worker": f"{os.uname().nodename}:{os.getpid()}",
+        "evaluation": run.evaluation,
+        "compiled": run.compiled,
     }
     if run.stats is not None:
         s = run.stats
