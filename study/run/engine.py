@@ -198,9 +198,7 @@ def run_variant(
         traj = solve_loop(study, loop, times, method, on_time)
         frame = sample_timeseries(loop, kinematics, spec, traj.t, traj.x)
     except SolverFailure as exc:
-        return VariantRun(
-            spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled, how
-        )
+        return VariantRun(spec.name, spec, "failed", None, exc.stats, build, str(exc), exc.t_fail_s, loop.compiled, how)
     except KinematicsError as exc:
         return VariantRun(
             spec.name,
@@ -227,6 +225,8 @@ def solve_loop(
     the compiled integrator; else scipy's); the solution holds ``t``, ``x`` and ``stats``."""
     sim = study.simulation
     y0 = loop.initial_state()
+    # the output grid's last instant may round past t_stop (0.06 -> 0.060000000000000005): integrate to it
+    t_stop = max(sim.t_stop_s, float(times[-1])) if len(times) else sim.t_stop_s
     common = {
         "t_eval": times,
         "rtol": sim.rtol,
@@ -239,10 +239,10 @@ def solve_loop(
         return integrate_compiled(
             loop.native["dynamics"],
             y0,
-            sim.t_stop_s,
+            t_stop,
             params=loop.params,
             nominal=loop.system.typical_sizes,
             n_inputs=loop.system.n_inputs,
             **common,
         )
-    return integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, method=method, **common)
+    return integrate(loop.derivative, loop.jacobian, y0, t_stop, method=method, **common)
