@@ -1,18 +1,23 @@
-"""Benchmark of `pm3rrr sweep`: runs per minute with 1 and 2 workers, per-run overhead, 1,000-run projection.
+"""Benchmark of `pm3rrr sweep` through dask: CPU per run, every process counted, cluster vs local.
 
-Not collected by pytest. Run: ``.venv/bin/python benchmarks/bench_sweep.py [RUNS]`` (default 8).
+Not collected by pytest. Run: ``.venv/bin/python benchmarks/bench_sweep.py [RUNS]`` (default 100).
 
-The same sweep (RUNS points of the paper's study, im only, im's K_f varied so that every run is
-distinct) runs three ways:
+RUNS im runs of the paper's study (im's K_f varied, so every run is distinct) go through
+:func:`run_sweep` four ways, each into a folder of its own:
 
-* baseline: in this process, one run after the other (:func:`run_task`, no dask, no writing);
-* on a LocalCluster of 1 worker and of 2 workers (one thread each), each worker warmed first (its
-  closed loop built), so the figures are the steady state a long sweep sees.
+* ``cluster, shipped``: a loopback cluster (``dask scheduler`` and two ``dask worker --nthreads 1``
+  processes, each worker with an empty function cache of its own, as on other machines); the client
+  compiles im once and ships it (what ``pm3rrr sweep --scheduler`` does);
+* ``cluster, worker-compiled``: the same with nothing shipped, each worker compiling im at first use;
+* ``local``: a LocalCluster of two workers sharing the client's (compiled) cache;
+* ``cluster, interpreted``: the baseline, a loopback cluster with fresh caches and compile_loops=False
+  (what every sweep through --scheduler did before: every worker builds and runs interpreted).
 
-Printed: runs/minute of each, the scaling 2 workers / 1 worker, the per-run overhead of
-scheduling and writing (wall x workers - time inside the runs, per run), and the projected wall
-time of 1,000 im runs on 2 workers (steady-state rate plus the cluster start and build measured
-here). The machine's load is printed beside, since the two cores may be shared.
+Each sweep runs twice on the same cluster: the first sweep pays the builds (the workers' symbolic
+build, the compile), the second runs RUNS other points on the warm workers: its CPU per run is the
+steady state.  CPU is user + system of this process (client, and a LocalCluster's in-process
+scheduler), of every process of the cluster (scheduler, nannies, workers) and of the compilers
+they ran; with wall time and the load average before and after.
 """
 
 from __future__ import annotations
@@ -21,92 +26,140 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from contextlib import ExitStack, nullcontext
 from pathlib import Path
 
+import psutil
 import yaml
 
+from pm3rrr.study.run.batch import compile_study
+from pm3rrr.study.sweep.loopback import loopback_cluster
 from pm3rrr.study.sweep.plan import load_sweep
 from pm3rrr.study.sweep.runner import dask_client, run_sweep
-from pm3rrr.study.sweep.task import run_task
 
 
-def _study_file(folder: Path, runs: int) -> Path:
+def _plan(folder: Path, runs: int, offset: float):
     data = yaml.safe_load(open("configs/paper.yaml"))
     data["name"] = "bench_sweep"
-    data["sweep"] = {"grid": {"controllers[im].gains.k_f": {"linspace": [50.0, 70.0, runs]}}, "variants": ["im"]}
-    path = folder / "bench_sweep.yaml"
+    grid = {"linspace": [50.0 + offset, 70.0 + offset, runs]}
+    data["sweep"] = {"grid": {"controllers[im].gains.k_f": grid}, "variants": ["im"]}
+    path = folder / f"bench_sweep_{offset:g}.yaml"
     path.write_text(yaml.safe_dump(data))
-    return path
+    return load_sweep(path)
 
 
-def _warm(study) -> float:
-    """Build im's closed loop in this worker (what the first run of a sweep pays)."""
-    from pm3rrr.study.run.engine import prepare_variant
-
-    start = time.perf_counter()
-    prepare_variant(study, study.controller("im"))
-    return time.perf_counter() - start
+def _cpu(proc: psutil.Process) -> float:
+    """User + system CPU [s] of ``proc`` and of the children it reaped (its compilers)."""
+    t = proc.cpu_times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
-def _on_cluster(plan, workers: int, folder: Path) -> dict:
-    started = time.perf_counter()
-    with dask_client(workers=workers) as (client, info):
-        up = time.perf_counter() - started
-        builds = client.run(_warm, plan.base)
-        warm = time.perf_counter() - started - up
-        t0 = time.perf_counter()
-        rows: list[dict] = []
-        outcome = run_sweep(plan, folder / f"w{workers}", scheduler=info.address, on_result=rows.append)
-        wall = time.perf_counter() - t0
-    inside = sum(r["run_time_s"] for r in rows)
-    assert outcome.ok == len(plan.runs()), outcome
-    return {
-        "workers": workers,
-        "wall_s": wall,
-        "runs": len(rows),
-        "per_min": 60 * len(rows) / wall,
-        "overhead_s": (wall * workers - inside) / len(rows),
-        "start_s": up,
-        "build_s": max(builds.values()),
-        "warm_s": warm,
-        "run_s": inside / len(rows),
-    }
+def _cpu_split() -> tuple[float, float]:
+    """(this process: the client, and a LocalCluster's scheduler; every live descendant: a cluster's
+    scheduler, nannies and workers, loopback or local)."""
+    me = psutil.Process()
+    rest = 0.0
+    for child in me.children(recursive=True):
+        try:
+            rest += _cpu(child)
+        except psutil.NoSuchProcess:
+            pass
+    return _cpu(me), rest
+
+
+def _sweeps(name: str, plans, folder: Path, connect: Callable, compile_loops: bool) -> list[dict]:
+    """Both sweeps of ``plans`` on one cluster; per sweep: runs, evaluations, CPU, wall."""
+    results = []
+    with connect() as cluster, ExitStack() as stack:  # a LoopbackCluster, or None: a LocalCluster
+        if cluster is None:
+            scheduler = stack.enter_context(dask_client(workers=2))[1].address
+        else:
+            scheduler = cluster.address
+        for k, plan in enumerate(plans):
+            client0, workers0 = _cpu_split()
+            wall0 = time.perf_counter()
+            outcome = run_sweep(plan, folder / f"{name}-{k}", scheduler=scheduler, compile_loops=compile_loops)
+            wall = time.perf_counter() - wall0
+            client1, workers1 = _cpu_split()
+            assert outcome.ok == len(plan.runs()), outcome
+            client, rest = client1 - client0, workers1 - workers0
+            results.append(
+                {
+                    "name": name,
+                    "sweep": k,
+                    "runs": outcome.ran,
+                    "cpu": client + rest,
+                    "client": client,
+                    "wall": wall,
+                    **outcome.evaluations(),
+                }
+            )
+    return results
+
+
+def _print(r: dict) -> None:
+    how = ", ".join(f"{n} {k}" for k, n in r.items() if "/" in k)
+    phase = "first (builds)" if r["sweep"] == 0 else "second (warm) "
+    print(
+        f"  {r['name']:<25} {phase} {r['runs']:4d} runs {r['cpu']:7.1f} CPU-s {r['cpu'] / r['runs']:6.3f} CPU-s/run"
+        f" (client {r['client'] / r['runs']:.3f}) {r['wall']:6.1f} s wall [{how}]",
+        flush=True,
+    )
 
 
 def main() -> None:
-    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 8
-    os.environ.setdefault("PM3RRR_CACHE_DIR", str(Path(tempfile.gettempdir()) / "pm3rrr-bench-cache"))
-    with tempfile.TemporaryDirectory() as tmp:
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+    with tempfile.TemporaryDirectory(prefix="pm3rrr-bench-sweep-") as tmp:
         folder = Path(tmp)
-        plan = load_sweep(_study_file(folder, runs))
-        print(f"bench_sweep: {runs} im runs of the paper's study (k_f varied); load before: {os.getloadavg()}")
-        first = plan.runs()[0]
-        run_task(first.point.study, "im", first.key)  # build in this process (not timed)
-        t0 = time.perf_counter()
-        for r in plan.runs():
-            run_task(r.point.study, "im", r.key)
-        serial = time.perf_counter() - t0
-        base = 60 * runs / serial
-        print(f"baseline  in-process, serial: {serial:7.2f} s  {base:6.1f} runs/min  ({serial / runs:.2f} s per run)")
-        results = [_on_cluster(plan, w, folder) for w in (1, 2)]
-        for r in results:
-            print(
-                f"cluster {r['workers']} worker(s):          {r['wall_s']:7.2f} s  {r['per_min']:6.1f} runs/min  "
-                f"(run {r['run_s']:.2f} s, overhead {r['overhead_s']:.3f} s per run; "
-                f"cluster start {r['start_s']:.1f} s,"
-                f" worker build {r['build_s']:.1f} s)"
-            )
-        one, two = results
+        os.environ["PM3RRR_CACHE_DIR"] = str(folder / "client-cache")  # a cold client cache: the build is measured
+        plans = [_plan(folder, runs, 0.0), _plan(folder, runs, 0.5)]
+        print(f"bench_sweep: 2 x {runs} im runs of the paper's study (k_f varied); {os.cpu_count()} cores")
+        print(f"load before: {os.getloadavg()}", flush=True)
+        cpu0, wall0 = _cpu(psutil.Process()), time.perf_counter()
+        compile_study(plans[0].base, ["im"])
         print(
-            f"scaling 2 workers / 1 worker: {two['per_min'] / one['per_min']:.2f}x (ideal 2.00x on 2 free cores); "
-            f"1 worker / baseline: {one['per_min'] / base:.2f}x"
+            f"  client compile of im (symbolic build + gcc): {_cpu(psutil.Process()) - cpu0:.1f} CPU-s, "
+            f"{time.perf_counter() - wall0:.1f} s wall",
+            flush=True,
         )
-        projected = 1000 * 60 / two["per_min"] + two["start_s"] + two["build_s"]
-        print(
-            f"projected wall time of 1,000 im runs on 2 workers: {projected / 60:.1f} min "
-            f"({1000 / two['per_min']:.1f} min of runs + {two['start_s'] + two['build_s']:.0f} s start and build)"
-        )
+        cases = [
+            ("cluster, shipped", lambda: loopback_cluster(folder / "c1"), True),
+            ("cluster, worker-compiled", lambda: _worker_compiled(folder / "c2"), True),
+            ("local", lambda: nullcontext(None), True),
+            ("cluster, interpreted", lambda: loopback_cluster(folder / "c3"), False),
+        ]
+        results = []
+        for name, connect, compile_loops in cases:
+            for r in _sweeps(name, plans, folder, connect, compile_loops):
+                _print(r)
+                results.append(r)
         print(f"load after: {os.getloadavg()}")
+        warm = {r["name"]: r["cpu"] / r["runs"] for r in results if r["sweep"] == 1}
+        base = warm["cluster, interpreted"]
+        print(
+            f"steady state, CPU per run (all processes): interpreted baseline {base:.3f}; "
+            + ", ".join(f"{name} {cpu:.3f} ({base / cpu:.1f}x less)" for name, cpu in warm.items() if cpu != base)
+        )
+
+
+class _worker_compiled:
+    """A loopback cluster whose client ships nothing: each worker compiles im at its first task."""
+
+    def __init__(self, folder: Path):
+        self.inner = loopback_cluster(folder)
+
+    def __enter__(self):
+        from pm3rrr.study.sweep import runner
+
+        self.ship, runner.ship = runner.ship, lambda client, entries: None
+        return self.inner.__enter__()
+
+    def __exit__(self, *exc):
+        from pm3rrr.study.sweep import runner
+
+        runner.ship = self.ship
+        return self.inner.__exit__(*exc)
 
 
 if __name__ == "__main__":
