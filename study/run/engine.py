@@ -255,6 +255,8 @@ def solve_loop(
     a sampled loop, ``d``: the held memory)."""
     sim = study.simulation
     y0, d0 = loop.initial_state_and_memory()
+    # the output grid's last instant may round past t_stop (0.06 -> 0.060000000000000005): integrate to it
+    t_stop = max(sim.t_stop_s, float(times[-1])) if len(times) else sim.t_stop_s
     common = {
         "t_eval": times,
         "rtol": sim.rtol,
@@ -267,7 +269,7 @@ def solve_loop(
         return integrate_compiled(
             loop.native["dynamics"],
             y0,
-            sim.t_stop_s,
+            t_stop,
             params=loop.params,
             nominal=loop.system.typical_sizes,
             n_inputs=loop.system.n_inputs,
@@ -276,4 +278,4 @@ def solve_loop(
             sample_period_s=sample_period_s or 0.0,
             **common,
         )
-    return integrate(loop.derivative, loop.jacobian, y0, sim.t_stop_s, method=method, **common)
+    return integrate(loop.derivative, loop.jacobian, y0, t_stop, method=method, **common)

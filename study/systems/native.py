@@ -93,14 +93,19 @@ def _source_digest() -> str:
     return h.hexdigest()[:16]
 
 
+def solver_path() -> Path:
+    """Where the integrator library is (or will be) in the cache: ``ivp-<source digest>/ivp.so``."""
+    return cache_root() / f"ivp-{_source_digest()}" / "ivp.so"
+
+
 def solver_library() -> ctypes.CDLL:
     """The integrator, built into the cache on first use (atomically) and loaded once per process."""
     global _SOLVER
     with _LOCK:
         if _SOLVER is not None:
             return _SOLVER
-        folder = cache_root() / f"ivp-{_source_digest()}"
-        path = folder / "ivp.so"
+        path = solver_path()
+        folder = path.parent
         if not path.exists():
             if shutil.which("gcc") is None:
                 raise NativeError("no C compiler (gcc) on PATH: install gcc, or choose simulation.method: Radau")
@@ -205,8 +210,6 @@ def integrate_compiled(
     if d0.size and (update is None or not sample_period_s > 0):
         raise ValueError("a system with memory needs its compiled update and a sample period > 0")
     t_eval = np.ascontiguousarray(t_eval, float)
-    if t_eval.size and t_stop < t_eval[-1] <= t_stop * (1 + 1e-12):  # a grid built by multiples of its step
-        t_stop = float(t_eval[-1])
     if t_eval.size and (np.any(np.diff(t_eval) <= 0) or t_eval[0] < 0 or t_eval[-1] > t_stop):
         raise ValueError("t_eval must increase strictly inside [0, t_stop]")
     keep = {
