@@ -130,14 +130,14 @@ def test_runs_are_deterministic(short_study):
 
 def test_a_failed_variant_does_not_lose_the_others(short_study, tmp_path, monkeypatch):
     study = load_study(short_study)
-    real = engine.integrate
+    real = engine.solve_loop
 
-    def flaky(fun, jac, x0, t_stop, **kw):
-        if fun.name.startswith("loop_bs_"):  # fun is LoopEvaluator.derivative
+    def flaky(study, loop, *args, **kw):  # whichever integrator the loop gets (compiled or not)
+        if loop.system.name == "loop_bs":
             raise SolverFailure("Radau failed at t = 0.0123 s: test", 0.0123, ["x_m"], None)
-        return real(fun, jac, x0, t_stop, **kw)
+        return real(study, loop, *args, **kw)
 
-    monkeypatch.setattr(engine, "integrate", flaky)
+    monkeypatch.setattr(engine, "solve_loop", flaky)
     runs = batch.run_study(study, ["bs", "sp"])
     assert [r.status for r in runs] == ["failed", "ok"]
     assert runs[0].failed_at_s == pytest.approx(0.0123)
