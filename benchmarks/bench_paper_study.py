@@ -15,8 +15,8 @@ time and the load average:
   from the interpreted scipy run's;
 * ``modes``: bs on the 3-mode plant with foreshortening (0.07 s), radau5 (scipy Radau with
   ``--slow-baselines``: about 100 CPU-s);
-* ``sampled``: each variant with its torque held at 10 kHz against the continuous run, solve and whole
-  run (load, solve, sampling, metrics), CPU;
+* ``sampled``: each variant on a board at 10 kHz (torque held, observer discretized) against the
+  continuous run, solve and whole run (load, solve, sampling, metrics), CPU;
 * ``commands``: ``pm3rrr compile`` into an empty cache and a warm compiled ``pm3rrr run``, each a
   subprocess whose CPU (it and all its children) is read from ``RUSAGE_CHILDREN``.
 
@@ -199,14 +199,21 @@ def modes(study, slow_baselines: bool) -> None:
 
 def sampled(study, repeat: int) -> None:
     period = 1.0 / SAMPLE_RATE_HZ
-    print(f"\ntorque held at {SAMPLE_RATE_HZ / 1e3:g} kHz against the continuous loop (radau5, CPU-s of this process)")
+    print(
+        f"\nthe controller on a board at {SAMPLE_RATE_HZ / 1e3:g} kHz (torque held, observer discretized) "
+        "against the continuous loop (radau5, CPU-s of this process)"
+    )
     print(
         f"{'variant':8} {'solve cont.':>11} {'solve 10k':>10} {'ratio':>6} {'run cont.':>10} {'run 10k':>8} "
         f"{'ratio':>6} {'steps':>6} {'d tau max %':>11}"
     )
-    for spec in study.controllers:
-        loop = closed_loop_system(study, spec, sampled=True)
+    # sp with the observer off (the m_dot ablation): no continuous fast dynamics between instants
+    ablation = study.controller("sp").model_copy(update={"name": "sp_noobs", "observer": False})
+    for spec in [*study.controllers, ablation]:
+        loop = closed_loop_system(study, spec, period)
         compile_system(loop.system, loop.values, batch.check_state(loop))
+        continuous = closed_loop_system(study, spec)
+        compile_system(continuous.system, continuous.values, batch.check_state(continuous))
         cont, cpu_c, _ = _best(lambda: engine.run_variant(study, spec), repeat)
         held, cpu_s, _ = _best(lambda: engine.run_variant(study, spec, sample_period_s=period), repeat)
         tau = C.leg_columns("tau", "nm")

@@ -23,12 +23,12 @@ from pm3rrr.study.systems.system import (
     System,
     connect_bound,
     make_system_functions,
-    memory_loop,
     pose_port,
     vector_port,
 )
 
 from .controller import CONTROLLER_OUTPUTS, controller_system
+from .digital import HELD_INPUT, digital_loop_system
 from .variants import ControllerStructure
 
 #: the sensors of SPEC 2.5 and the torque path, as wires "consumer.input": "producer.output"
@@ -44,9 +44,6 @@ LOOP_WIRES = {
     "tracking.reference": "controller.reference",
 }
 
-
-#: the input a sampled loop holds between sample instants (fed from its LOOP_WIRES source)
-HELD_INPUT = "actuator.command"
 
 ACTUATOR_INPUTS = (
     vector_port("command", "N.m", "torque command of motor {i}"),
@@ -97,13 +94,12 @@ def tracking_system() -> BoundSystem:
     return BoundSystem(system, [])
 
 
-def closed_loop_system(study: Study, spec: ControllerSpec, sampled: bool = False) -> BoundSystem:
+def closed_loop_system(study: Study, spec: ControllerSpec, sample_period_s: float | None = None) -> BoundSystem:
     """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start.
 
-    ``sampled``: the torque command is held between sample instants (a zero-order hold): the wire
-    ``actuator.command`` <- ``controller.tau`` goes through the loop's memory, updated at each instant
-    (the sample period is the integrator's, :func:`~pm3rrr.study.systems.native.integrate_compiled`);
-    the controller's observer still runs in continuous time."""
+    ``sample_period_s``: the controller on a board instead (:mod:`.digital`): the torque computed at
+    the instants k T and held, the observer discretized exactly for that period (the engine's
+    compiled integrator updates the loop's memory at the instants)."""
     parts = {
         "plant": plant_system(study.plant, study.trajectory.build().start),
         "controller": controller_system(study, spec),
@@ -111,9 +107,7 @@ def closed_loop_system(study: Study, spec: ControllerSpec, sampled: bool = False
         "tracking": tracking_system(),
     }
     name = f"loop_{ControllerStructure.of(spec).name}"
-    if not sampled:
+    if sample_period_s is None:
         return connect_bound(name, parts, LOOP_WIRES)
     wires = {k: v for k, v in LOOP_WIRES.items() if k != HELD_INPUT}
-    loop = connect_bound(f"{name}_open", parts, wires)
-    zoh = memory_loop(loop.system, HELD_INPUT, LOOP_WIRES[HELD_INPUT], None, name=f"{name}_zoh")
-    return BoundSystem(zoh, loop.values)
+    return digital_loop_system(connect_bound(f"{name}_open", parts, wires), spec, study, sample_period_s)

@@ -21,3 +21,11 @@ def observer_derivative(xf1_measured, xf1_hat, xf2_hat, eps, eps1, h_p, h_v):
 def observer_poles(eps, eps1, h_p, h_v) -> np.ndarray:
     """The two poles [1/s] of each leg's observer error."""
     return np.roots([1.0, h_p, h_v]) / (eps * eps1)
+
+
+def observer_matrices(eps, eps1, h_p, h_v) -> tuple[np.ndarray, np.ndarray]:
+    """A (2, 2) and B (2,) of one leg's observer, d/dt (X^f1, X^f2) = A (X^f1, X^f2) + B X_f1 [1/s]:
+    eq. 39 as a linear system (what :func:`observer_derivative` evaluates)."""
+    a = np.array([[-h_p / eps1, 1.0], [-h_v / eps1**2, 0.0]]) / eps
+    b = np.array([h_p / eps1, h_v / eps1**2]) / eps
+    return a, b

@@ -185,13 +185,14 @@ def absolute_tolerances(study: Study, system: System) -> np.ndarray:
 
 
 def prepare_variant(
-    study: Study, spec: ControllerSpec, compiled: bool = True, sampled: bool = False
+    study: Study, spec: ControllerSpec, compiled: bool = True, sample_period_s: float | None = None
 ) -> tuple[LoopEvaluator, float]:
     """The closed loop of ``spec`` with the study's numbers bound, and its build/load time [s].
 
     ``compiled``: evaluate the right-hand side by its compiled library when the cache has one;
-    ``sampled``: the loop whose torque is held between sample instants."""
-    loop = closed_loop_system(study, spec, sampled)
+    ``sample_period_s``: the controller on a board, sampled with this period [s]
+    (:mod:`~pm3rrr.study.control.digital`)."""
+    loop = closed_loop_system(study, spec, sample_period_s)
     loaded = load_functions(loop.system, compiled)
     return LoopEvaluator(loop, loaded), loaded.seconds
 
@@ -207,11 +208,10 @@ def run_variant(
     """Build (or load) and integrate one controller variant on the study's plant.
 
     ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
-    :func:`prepare_variant`; ``sample_period_s``: the torque is computed at its multiples and held
-    between them (needs the compiled loop and radau5)."""
-    sampled = sample_period_s is not None
-    loop, build = prepare_variant(study, spec, compiled, sampled)
-    if sampled and not loop.native:
+    :func:`prepare_variant`; ``sample_period_s``: the controller on a board, sampled with this
+    period [s] (needs the compiled loop: radau5 updates its memory at the instants)."""
+    loop, build = prepare_variant(study, spec, compiled, sample_period_s)
+    if sample_period_s is not None and not loop.native:
         raise ValueError(
             f"a sampled run of {spec.name} needs its compiled loop: run `pm3rrr compile` (needs gcc) first"
         )

@@ -659,12 +659,7 @@ def _composite_rule(composite: System, order: list[str]):
 
 
 def memory_loop(
-    system: System,
-    input: str,
-    output: str,
-    start: tuple[str, ...] | None,
-    settle_iterations: int = 2,
-    name: str | None = None,
+    system: System, input: str, output: str, start: tuple[str, ...], settle_iterations: int = 2, name: str | None = None
 ) -> System:
     """``system`` with its input port ``input`` fed from its output port ``output`` through memory
     (a unit delay of one update, like Simulink's Memory block): the memory holds the output of the
@@ -672,18 +667,14 @@ def memory_loop(
     of its rigid forward kinematics (in the closed loop the plant's pose gives it).
 
     The memory starts at the parameters named in ``start`` and settles by ``settle_iterations``
-    evaluations of the output (the states at zero) before the system's own initial rule runs;
-    ``start=None``: it starts at zero, unsettled (a zero-order hold whose first update, at t = 0,
-    gives its value: a sampled loop).
+    evaluations of the output (the states at zero) before the system's own initial rule runs.
     """
     port, out_slice = system.input_port(input), system.output_slice(output)
     if port.size != out_slice.stop - out_slice.start:
         raise ValueError(f"system {system.name}: input {input} ({port.size}) and output {output} differ in size")
-    start_index = [system.parameter_index(n) for n in start] if start is not None else None
-    if start_index is None:
-        settle_iterations = 0
-    elif len(start_index) != port.size:
-        raise ValueError(f"memory_loop of {system.name}: {len(start_index)} start parameters for a port of {port.size}")
+    start_index = [system.parameter_index(n) for n in start]
+    if len(start_index) != port.size:
+        raise ValueError(f"memory_loop of {system.name}: {len(start)} start parameters for a port of {port.size}")
     kept = tuple(p for p in system.inputs if p.name != input)
     n_inner = system.n_memory
     memory = system.memory + port.signals
@@ -735,7 +726,7 @@ def memory_loop(
 
     def rule(t, p, evaluate):
         zeros_x, d_inner = _zeros(p, system.n_states), _zeros(p, n_inner)
-        d_loop = ca.vertcat(*[p[k] for k in start_index]) if start_index is not None else _zeros(p, port.size)
+        d_loop = ca.vertcat(*[p[k] for k in start_index])
         for _ in range(settle_iterations):
             d_loop = evaluate(zeros_x, ca.vertcat(d_inner, d_loop))[out_slice]
         x0, d_inner0 = initial_state(system, t, p, lambda x, di: evaluate(x, ca.vertcat(di, d_loop)))
