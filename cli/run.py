@@ -59,7 +59,11 @@ def _simulate(study, study_file: Path, wanted: list[str], out_dir: Path, workers
 def _solver_table(runs) -> Table:
     table = Table(title="solver statistics")
     for col in ("variant", "status", "steps", "nfev", "njev", "nlu", "solve [s]", "build [s]", "evaluated"):
-        table.add_column(escape(col), justify="left" if col in ("variant", "status", "evaluated") else "right")
+        table.add_column(
+            escape(col),
+            justify="left" if col in ("variant", "status", "evaluated") else "right",
+            no_wrap=col == "evaluated",
+        )
     for r in runs:  # counts have no unit; escape: "[s]" is rich markup
         s = r.stats
         table.add_row(
@@ -68,7 +72,7 @@ def _solver_table(runs) -> Table:
             *(str(v) for v in ((s.steps, s.nfev, s.njev, s.nlu) if s else ("",) * 4)),
             f"{s.wall_time_s:.2f}" if s else "",
             f"{r.build_time_s:.2f}",
-            "compiled" if r.compiled else "interpreted",
+            r.evaluation or ("compiled" if r.compiled else "interpreted"),
         )
     return table
 

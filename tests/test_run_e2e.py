@@ -67,6 +67,8 @@ def test_files_and_schema(results_dir, short_study):
         assert info["status"] == "ok"
         assert info["solver"]["steps"] > 0 and info["solver"]["nfev"] > 0 and info["solver"]["wall_time_s"] > 0
         assert info["compiled"] is compiler.is_compiled(closed_loop_system(study, study.controller(name)).system)
+        assert info["evaluation"] == ("radau5/compiled" if info["compiled"] else "Radau/interpreted")
+        assert info["solver"]["method"] == info["evaluation"].split("/")[0]
     assert len(manifest["study_hash"]) == 64
     assert manifest["package_versions"]["casadi"]
     assert set(res.comparisons.better) <= set(VARIANTS)

@@ -124,6 +124,7 @@ def _manifest(
                 "reproduction": r.spec.reproduction,
                 "build_time_s": r.build_time_s,
                 "compiled": r.compiled,
+                "evaluation": r.evaluation,  # how it was integrated and evaluated (engine.evaluation)
                 "solver": r.stats.as_dict() if r.stats else None,
             }
             for r in runs
