@@ -103,7 +103,7 @@ def test_help_and_schema_load_no_model_and_no_fmu_library(args):
 @pytest.mark.slow
 def test_the_built_wheel_holds_every_module(tmp_path):
     """pip builds the wheel from pyproject.toml and setup.py: every .py of study/, fmu/, cli/ is in it
-    as pm3rrr/<path>, and the FMU glue's C files as package data."""
+    as pm3rrr/<path>, and the FMU glue's and the integrator's C files as package data."""
     proc = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(tmp_path), str(ROOT)],
         capture_output=True,
@@ -115,6 +115,7 @@ def test_the_built_wheel_holds_every_module(tmp_path):
     for path in _modules().values():
         assert f"pm3rrr/{path.relative_to(ROOT).as_posix()}" in names, path
     assert {"pm3rrr/fmu/c/fmi2_glue.c", "pm3rrr/fmu/c/radau5.c", "pm3rrr/fmu/c/radau5.h"} <= names
+    assert {"pm3rrr/study/systems/c/ivp.c", "pm3rrr/study/systems/c/ivp.h"} <= names  # the compiled integrator
 
 
 def test_the_cache_key_covers_the_model_code_at_any_depth_and_nothing_above_it(tmp_path):
