@@ -65,3 +65,13 @@ def test_radau5_runs_agree_with_the_interpreted_reference_runs(paper, variant):
     a = study_metrics(fast.timeseries, paper)["value"].to_numpy()
     b = study_metrics(reference.timeseries, paper)["value"].to_numpy()
     np.testing.assert_allclose(a, b, rtol=METRIC_RTOL, atol=1e-12)
+
+
+def test_without_the_compiled_integrator_a_compiled_loop_runs_with_scipys_radau(paper, monkeypatch):
+    from pm3rrr.study.systems import native
+
+    monkeypatch.setattr(native, "_UNAVAILABLE", "no C compiler (test)")
+    run = engine.run_variant(paper, paper.controller("bs"))
+    assert run.status == "ok" and run.evaluation == "Radau/compiled" and run.stats.method == "Radau"
+    with pytest.raises(ValueError, match="compiled integrator"):
+        engine.run_variant(paper, paper.controller("bs"), sample_period_s=1e-4)

@@ -24,6 +24,7 @@ from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angl
 from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
 from pm3rrr.study.systems.native import METHOD as NATIVE_METHOD
+from pm3rrr.study.systems.native import available as native_available
 from pm3rrr.study.systems.native import integrate_compiled
 from pm3rrr.study.systems.solver import SolverFailure, SolverStats, integrate
 from pm3rrr.study.systems.system import BoundSystem, System, numeric_initial_state
@@ -86,9 +87,9 @@ def evaluation(method: str, compiled: bool) -> str:
 
 
 def integrator_of(method: str, compiled: bool) -> str:
-    """The integrator a study's ``simulation.method`` gets: radau5 runs on compiled loops only; an
-    interpreted loop takes scipy's Radau, the same method stepped from Python."""
-    return "Radau" if method == NATIVE_METHOD and not compiled else method
+    """The integrator a study's ``simulation.method`` gets: radau5 runs on compiled loops only (and
+    where its own library builds); otherwise scipy's Radau, the same method stepped from Python."""
+    return "Radau" if method == NATIVE_METHOD and not (compiled and native_available()) else method
 
 
 class LoopEvaluator:
@@ -211,9 +212,10 @@ def run_variant(
     :func:`prepare_variant`; ``sample_period_s``: the controller on a board, sampled with this
     period [s] (needs the compiled loop: radau5 updates its memory at the instants)."""
     loop, build = prepare_variant(study, spec, compiled, sample_period_s)
-    if sample_period_s is not None and not loop.native:
+    if sample_period_s is not None and not (loop.native and native_available()):
         raise ValueError(
-            f"a sampled run of {spec.name} needs its compiled loop: run `pm3rrr compile` (needs gcc) first"
+            f"a sampled run of {spec.name} needs its compiled loop and the compiled integrator: "
+            "run `pm3rrr compile` (needs gcc) first"
         )
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()

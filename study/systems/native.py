@@ -98,6 +98,25 @@ def solver_path() -> Path:
     return cache_root() / f"ivp-{_source_digest()}" / "ivp.so"
 
 
+def available() -> bool:
+    """Whether the integrator can be used here (built or buildable, and loadable); a failure is
+    warned about once, and the engine falls back to scipy's Radau."""
+    global _UNAVAILABLE
+    if _UNAVAILABLE is None:
+        try:
+            solver_library()
+            _UNAVAILABLE = ""
+        except (NativeError, OSError) as exc:
+            _UNAVAILABLE = str(exc)
+            from .cache import cache_warning
+
+            cache_warning(f"the compiled integrator is not available ({exc}); the runs use scipy's Radau")
+    return not _UNAVAILABLE
+
+
+_UNAVAILABLE: str | None = None
+
+
 def solver_library() -> ctypes.CDLL:
     """The integrator, built into the cache on first use (atomically) and loaded once per process."""
     global _SOLVER
