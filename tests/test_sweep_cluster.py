@@ -23,7 +23,7 @@ from pm3rrr.study.sweep.loopback import loopback_cluster
 from pm3rrr.study.sweep.plan import load_sweep
 from pm3rrr.study.sweep.store import current_table, read_manifest
 from pm3rrr.study.sweep.task import COUNT_COLUMNS, TORQUE_COLUMNS, metric_names, run_task
-from pm3rrr.study.systems import compiler
+from pm3rrr.study.systems import compiler, native
 
 pytestmark = [pytest.mark.slow]
 needs_gcc = pytest.mark.skipif(shutil.which("gcc") is None, reason="needs gcc (on PATH) to compile the loops")
@@ -63,10 +63,13 @@ def test_fresh_gccless_workers_run_the_shipped_loops_and_equal_local_rows(tmp_pa
     assert sorted(name.split("-")[0] for name in shipped) == ["ivp", "loop_bs", "loop_sp"]
     assert manifest["evaluations"] == {"radau5/compiled": 6}
     assert {entry["evaluation"] for entry in manifest["planned"]} == {"radau5/compiled"}
+    # the integrator shipped is the one this process loaded (from whichever cache it was first built in)
+    client_solver = Path(native.solver_library()._name)
     for cache in caches:  # each worker's cache holds the shipped entries, byte for byte the client's
         for name in shipped:
             for lib in (cache / name).glob("*.so"):
-                assert lib.read_bytes() == (compiler.cache_root() / name / lib.name).read_bytes(), lib
+                own = client_solver if name.startswith("ivp-") else compiler.cache_root() / name / lib.name
+                assert lib.read_bytes() == own.read_bytes(), lib
     table = current_table(out)
     assert len(table) == 6 and set(table["evaluation"]) == {"radau5/compiled"} and table["compiled"].all()
     plan = load_sweep(study_file)
