@@ -132,29 +132,32 @@ def test_no_axis_label_runs_into_another_panel(figures, name):
     ],
 )
 def test_summary_bars_equal_metrics_parquet(figures, results_dir, name, signal, metrics_shown):
+    """One axes per unit (translations in mm, rotations in rad), a group of bars per metric and direction."""
     table = pd.read_parquet(results_dir / "metrics.parquet")
     fig = figures[name]
-    assert len(fig.axes) == 2 * len(metrics_shown)
-    for row, metric in enumerate(metrics_shown):
-        for col, (directions, unit, factor) in enumerate(
-            [
-                (("translation",) if metric == "mean" else ("x", "y"), "[mm]", 1e3),
-                (("rotation",) if metric == "mean" else ("phi",), "[rad]", 1.0),
-            ]
-        ):
-            ax = fig.axes[2 * row + col]
-            assert ax.get_ylabel().endswith(unit)
-            bars = [c for c in ax.containers if isinstance(c, BarContainer)]
-            assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
-            for container in bars:
-                for patch, direction in zip(container.patches, directions, strict=True):
-                    sel = table[
-                        (table.variant == container.get_label())
-                        & (table.signal == signal)
-                        & (table.metric == metric)
-                        & (table.direction == direction)
-                    ]
-                    assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
+    assert len(fig.axes) == 2
+    panels = [
+        ("[mm]", 1e3, [(m, d) for m in metrics_shown for d in (("translation",) if m == "mean" else ("x", "y"))]),
+        ("[rad]", 1.0, [(m, d) for m in metrics_shown for d in (("rotation",) if m == "mean" else ("phi",))]),
+    ]
+    for ax, (unit, factor, groups) in zip(fig.axes, panels, strict=True):
+        assert ax.get_ylabel().endswith(unit)
+        shown = [t.get_text() for t in ax.get_xticklabels()]
+        assert shown == [{"phi": "rotation φ"}.get(d, d) for _, d in groups]  # each group says its direction
+        headings = [t.get_text() for t in ax.get_xticklabels(minor=True)]
+        assert len(headings) == len(metrics_shown) and headings[0].startswith("max |·|")  # and its metric
+        assert "[0.06, 0.1] s" in headings[-1]  # the residual's window
+        bars = [c for c in ax.containers if isinstance(c, BarContainer)]
+        assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
+        for container in bars:
+            for patch, (metric, direction) in zip(container.patches, groups, strict=True):
+                sel = table[
+                    (table.variant == container.get_label())
+                    & (table.signal == signal)
+                    & (table.metric == metric)
+                    & (table.direction == direction)
+                ]
+                assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
     # im beats bs in the synthetic data: the bars must show it (a transposition would not)
     ax = fig.axes[0]
     heights = {c.get_label(): c.patches[0].get_height() for c in ax.containers}
@@ -232,6 +235,31 @@ def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, resu
         assert shown == expected.get(name, list(VARIANTS)), name
         ours = [t for t in texts if "our addition" in t]
         assert len(ours) == 1 and ours[0].startswith("im_nc: "), name
+
+
+# --- few artists: matplotlib's cost is per artist, most of it in the ticks ----------------------------------
+
+
+def test_value_axes_have_few_ticks_and_time_axes_share_one_locator(figures):
+    from matplotlib.ticker import FixedLocator
+
+    from pm3rrr.study.report.figures import TICK_BINS
+
+    for name, fig in figures.items():
+        fig.canvas.draw()
+        for ax in fig.axes:
+            for axis, bins in ((ax.xaxis, TICK_BINS["x"]), (ax.yaxis, TICK_BINS["y"])):
+                if isinstance(axis.get_major_locator(), FixedLocator):
+                    continue  # categories: one tick per group of bars or claim
+                low, high = sorted(axis.get_view_interval())
+                span = high - low
+                shown = [t for t in axis.get_majorticklocs() if low - 1e-9 * span <= t <= high + 1e-9 * span]
+                assert 2 <= len(shown) <= bins + 2, (name, axis.axis_name, shown)  # multiples of 1, 2, 2.5 or 5
+    for name in ("torques", "observer", "curvatures", "fig4_elastic_displacement"):
+        locators = {id(ax.xaxis.get_major_locator()) for ax in figures[name].axes}
+        assert len(locators) == 1, name  # one time axis: ticks computed once, labels on the bottom row only
+        labelled = [ax for ax in figures[name].axes if any(t.get_visible() for t in ax.get_xticklabels())]
+        assert labelled and all(ax.get_subplotspec().is_last_row() for ax in labelled), name
 
 
 # --- one colour per variant ----------------------------------------------------------------------------------

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import io
 import zlib
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -82,6 +82,21 @@ def legend_label(results: Results, variant: str) -> str:
 MARGINS_IN = {"left": 0.85, "right": 0.25, "top": 0.55, "bottom": 0.55}
 #: height of one legend row [inches]
 LEGEND_ROW_IN = 0.2
+#: at most this many intervals between the major ticks of a value axis (x, y).  matplotlib's cost is per artist
+#: and a tick is six of them (two marks, a grid line, two labels, its marker): with its default locator the
+#: figures had 661 ticks, two thirds of the CPU time they took to draw.  Time axes get three intervals
+#: (0, 0.05, 0.1 s), value axes four.
+TICK_BINS = {"x": 3, "y": 4}
+
+
+def few_ticks(ax, x: bool = True, y: bool = True) -> None:
+    """Give ``ax``'s value axes the figures' few round ticks (:data:`TICK_BINS`); axes that share x share
+    one locator, so this is set once per shared group."""
+    from matplotlib.ticker import MaxNLocator
+
+    for name, wanted in (("x", x), ("y", y)):
+        if wanted:
+            getattr(ax, f"{name}axis").set_major_locator(MaxNLocator(TICK_BINS[name], steps=[1, 2, 2.5, 5, 10]))
 
 
 def new_figure(
@@ -89,27 +104,30 @@ def new_figure(
     nrows: int,
     ncols: int,
     size: tuple[float, float],
-    sharex: bool = False,
+    sharex: bool | Literal["all"] = False,
     left_in: float = MARGINS_IN["left"],
+    bottom_in: float = MARGINS_IN["bottom"],
     hspace: float = 0.25,
     wspace: float = 0.3,
 ):
-    """A figure on the Agg canvas with a grid of axes in fixed margins; ``sharex`` keeps the time labels on the
-    bottom row only; ``hspace``/``wspace`` are the gaps between axes as fractions of an axes' size."""
+    """A figure on the Agg canvas with a grid of axes in fixed margins and few ticks (:func:`few_ticks`);
+    ``sharex`` (True: per column, or "all") keeps the time labels on the bottom row only; ``hspace``/``wspace``
+    are the gaps between axes as fractions of an axes' size."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(
-        nrows, ncols, squeeze=False, sharex="col" if sharex else False, gridspec_kw={"hspace": hspace, "wspace": wspace}
-    )
+    shared: Literal["all", "col"] | bool = "all" if sharex == "all" else "col" if sharex else False
+    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=shared, gridspec_kw={"hspace": hspace, "wspace": wspace})
+    for k, ax in enumerate(axes.flat):
+        few_ticks(ax, x=k == 0 or shared != "all")
     width, height = size
     fig.subplots_adjust(
         left=left_in / width,
         right=1 - MARGINS_IN["right"] / width,
         top=1 - MARGINS_IN["top"] / height,
-        bottom=MARGINS_IN["bottom"] / height,
+        bottom=bottom_in / height,
     )
     fig.suptitle(title, y=1 - 0.12 / height, va="top")
     return fig, axes
@@ -128,7 +146,7 @@ def _figure_legend(fig: Figure, handles, ncols: int | None = None) -> None:
     width, height = fig.get_size_inches()
     ncols = ncols or (2 if width >= 11 else 1)  # the labels are long
     rows = -(-len(handles) // ncols)
-    fig.subplots_adjust(bottom=(MARGINS_IN["bottom"] + rows * LEGEND_ROW_IN + 0.15) / height)
+    fig.subplots_adjust(bottom=fig.subplotpars.bottom + (rows * LEGEND_ROW_IN + 0.15) / height)
     fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / height), ncols=ncols, fontsize="small")
 
 
@@ -205,32 +223,57 @@ def summary_directions(metric: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
     return (("translation",), ("rotation",)) if metric == "mean" else (("x", "y"), ("phi",))
 
 
-def _summary_figure(results: Results, signal: str, quantity: str, title: str) -> Figure:
+def summary_bars(results: Results, signal: str) -> list[tuple[str, list[tuple[str, str]]]]:
+    """What the summary figure of ``signal`` shows: per SI unit of its two axes ("m", "rad"), the
+    (metric, direction) of each group of bars, in order (metrics in :data:`SUMMARY_METRICS` order)."""
     metrics = results.metrics
-    lookup = metric_lookup(metrics)
     present = set(metrics.loc[metrics["signal"] == signal, "metric"])
     rows = [m for m in SUMMARY_METRICS[signal] if m in present]
     if not rows:
         raise ResultsError(f"{results.directory / TABLE_FILES['metrics'][0]}: no {signal} metrics; {FIX}")
-    fig, axes = new_figure(title, len(rows), 2, (9.0, 2.3 * len(rows) + 1.9), hspace=0.5, wspace=0.3)
-    variants = [v for v in results.ok_variants() if v in set(metrics["variant"])]
+    return [
+        (si_unit, [(metric, d) for metric in rows for d in summary_directions(metric)[k]])
+        for k, si_unit in enumerate(("m", "rad"))
+    ]
+
+
+def _metric_heading(results: Results, metric: str) -> str:
+    """A metric's panel title in lines short enough for the width of its groups of bars."""
+    text = METRIC_TEXT[metric].title.replace(" over ", "\nover ").replace(" at the ", "\nat the ")
+    return text + (f"\n= [{results.t_d:g}, {results.t_stop:g}] s" if metric == "residual_max" else "")
+
+
+def _summary_figure(results: Results, signal: str, quantity: str, title: str) -> Figure:
+    """One axes per unit (translations in mm above, rotations in rad below) instead of one per metric and
+    unit: a group of bars per (metric, direction), the direction under each group and the metric under its
+    groups, a thin line between metrics, every bar with its value."""
+    lookup = metric_lookup(results.metrics)
+    panels = summary_bars(results, signal)
+    fig, axes = new_figure(title, 2, 1, (9.0, 7.0), bottom_in=1.0, hspace=0.6)
+    variants = [v for v in results.ok_variants() if v in set(results.metrics["variant"])]
     width = 0.8 / max(len(variants), 1)
-    for row, metric in zip(axes, rows):
-        for ax, directions, si_unit in zip(row, summary_directions(metric), ("m", "rad")):
-            factor, unit = display_unit(si_unit)
-            x = np.arange(len(directions))
-            for k, v in enumerate(variants):
-                heights = [abs(metric_value(lookup, v, signal, metric, d)) * factor for d in directions]
-                bars = ax.bar(
-                    x + (k - (len(variants) - 1) / 2) * width, heights, width, color=variant_color(v), label=v
-                )
-                ax.bar_label(bars, fmt="%.3g", fontsize=6.5, padding=1)
-            ax.set_xticks(x, [DIRECTION_NAMES[d] for d in directions])
-            ax.set_ylabel(f"{quantity} [{unit}]")
-            window = f" = [{results.t_d:g}, {results.t_stop:g}] s" if metric == "residual_max" else ""
-            _heading(ax, METRIC_TEXT[metric].title + window)
-            ax.grid(True, axis="y", alpha=0.3)
-            ax.margins(y=0.18)  # room for the value labels
+    for ax, (si_unit, groups) in zip(axes[:, 0], panels):
+        factor, unit = display_unit(si_unit)
+        x = np.arange(len(groups))
+        for k, v in enumerate(variants):
+            heights = [abs(metric_value(lookup, v, signal, metric, d)) * factor for metric, d in groups]
+            bars = ax.bar(x + (k - (len(variants) - 1) / 2) * width, heights, width, color=variant_color(v), label=v)
+            ax.bar_label(bars, fmt="%.3g", fontsize=6.5, padding=2, rotation=90)
+        ax.set_xticks(x, [DIRECTION_NAMES[d] for _, d in groups])
+        metrics = list(dict.fromkeys(metric for metric, _ in groups))
+        spans = [[k for k, (m, _) in enumerate(groups) if m == metric] for metric in metrics]
+        ax.xaxis.remove_overlapping_locs = False  # a metric of one direction: its name sits under that group
+        ax.set_xticks(
+            [0.5 * (span[0] + span[-1]) for span in spans], [_metric_heading(results, m) for m in metrics], minor=True
+        )
+        ax.tick_params(axis="x", which="minor", length=0, pad=16, labelsize="small")
+        ax.tick_params(axis="x", which="major", length=0)
+        for span in spans[1:]:
+            ax.axvline(span[0] - 0.5, color="0.6", lw=0.8)
+        ax.set_xlim(-0.5, len(groups) - 0.5)
+        ax.set_ylabel(f"{quantity} [{unit}]")
+        ax.grid(True, axis="y", alpha=0.3)
+        ax.margins(y=0.3)  # room for the value labels
     _legend(fig, results, variants)
     return fig
 
@@ -264,7 +307,7 @@ def fig_torques(results: Results) -> Figure:
         len(LEGS),
         len(TORQUE_PARTS),
         (13.0, 8.0),
-        sharex=True,
+        sharex="all",
         left_in=0.75,
         hspace=0.12,
         wspace=0.38,
@@ -313,7 +356,7 @@ def fig_observer(results: Results) -> Figure:
         len(LEGS),
         2,
         (11.0, 7.8),
-        sharex=True,
+        sharex="all",
         hspace=0.12,
         wspace=0.25,
     )
@@ -468,6 +511,9 @@ def fig_key_findings(results: Results) -> Figure:
         ax.bar_label(bars, labels=[f"{v:+.0f} %" if np.isfinite(v) else "–" for v in values], fontsize=6, padding=2)
     ax.set_yticks(y, [r["claim"] for r in rows], fontsize="small")
     ax.set_xlim(low * 1.12, high * 1.25)
+    from matplotlib.ticker import MultipleLocator
+
+    ax.xaxis.set_major_locator(MultipleLocator(100.0))  # -200, -100, 0, 100 %
     ax.axvline(0.0, color="0.2", lw=0.8)
     ax.set_xlabel(f"reduction [%] = (M_baseline − M_IM) / M_baseline · 100 (axis cut at {low:+.0f} %)")
     ax.grid(True, axis="x", alpha=0.3)
