@@ -409,13 +409,38 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
     assert parallel == here and len(here) == 2
 
 
+def test_the_drawing_process_draws_a_share_itself_and_forks_one_helper_per_further_process(tmp_path, monkeypatch):
+    """Each figure's file says which process drew it: here and one helper (``pm3rrr report``); the started
+    process and one helper it forked (``pm3rrr run``), never this process."""
+    import os
+
+    from pm3rrr.study.report import figures as module
+
+    monkeypatch.setattr(module, "FIGURES", dict.fromkeys(["torques", "key_findings", "observer", "curvatures"]))
+    monkeypatch.setattr(module, "render_figure", lambda results, name, formats: {"png": str(os.getpid()).encode()})
+    assert [sorted(s) for s in drawing._shares(list(module.FIGURES), 2)] == [
+        ["curvatures", "torques"],  # costs 6 + 2 against 4 + 3: the costliest first, each to the lighter share
+        ["key_findings", "observer"],
+    ]
+    directory = write_synthetic_results(tmp_path / "w", n_samples=21)
+    drawn_by = {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=2)}
+    assert drawn_by["torques"] == os.getpid() and len(set(drawn_by.values())) == 2
+    assert {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=1)} == dict.fromkeys(
+        drawn_by, os.getpid()
+    )
+    with drawing.drawing_processes() as pool:
+        started = pool.submit(os.getpid).result()
+        drawn_by = {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=2, pool=pool)}
+    assert drawn_by["torques"] == started and len(set(drawn_by.values())) == 2 and os.getpid() not in drawn_by.values()
+
+
 def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_folder_again(tmp_path, monkeypatch):
     from pm3rrr.study.report import figures as module
 
     monkeypatch.setattr(
         module, "FIGURES", {"platform_path": module.fig_platform_path, "steps_at_t_d": module.fig_steps_at_t_d}
     )
-    with drawing.drawing_processes(workers=2) as pool:
+    with drawing.drawing_processes() as pool:
 
         def not_here(*args):
             raise AssertionError("drawn in this process, not in the started ones")
@@ -423,7 +448,9 @@ def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_fol
         monkeypatch.setattr(module, "render_figure", not_here)  # the started processes keep the real one
         directory = write_synthetic_results(tmp_path / "early", n_samples=41)  # after the processes started
         done = []
-        early = {p.name: p.read_bytes() for p in write_figures(directory, progress=done.append, pool=pool)}
+        early = {  # drawn by the started process and a helper it forks
+            p.name: p.read_bytes() for p in write_figures(directory, progress=done.append, pool=pool, workers=2)
+        }
         assert sorted(done) == ["platform_path", "steps_at_t_d"]
         write_synthetic_results(directory, n_samples=61)  # a new run in the same folder
         again = {p.name: p.read_bytes() for p in write_figures(directory, pool=pool)}

@@ -1,9 +1,16 @@
-"""Drawing the figures of a results folder into ``figures/``, in processes side by side.
+"""Drawing the figures of a results folder into ``figures/``: in one process that imports matplotlib, and in
+helpers it forks only once matplotlib is warm.
 
-matplotlib's cost is per artist and per process start, so the figures are drawn in a pool of
-forked processes: either one started before the results exist (``pm3rrr run`` forks it before
-the solve, so each process imports matplotlib while the parent builds and solves; its processes
-read the results from the folder), or one forked when asked, which inherits the results.
+A process that draws pays about 0.6 CPU-s before its first figure (the import of matplotlib, its font, a
+first draw) and the ten figures cost about as much again together, so drawing processes that each import
+matplotlib cost more than they save.  One process imports it and reads the results; it then forks a helper
+per further idle CPU (:func:`figure_workers`), which inherits matplotlib and the results and costs its fork,
+and draws its own share of the figures beside them.
+
+* ``pm3rrr run`` starts that one process before the build (:func:`drawing_processes`): it imports matplotlib
+  while the run builds and solves, on the CPU the build leaves idle, and reads the results from the folder
+  once they are written.  The command's own process never imports matplotlib.
+* ``pm3rrr report`` and ``pm3rrr plot`` draw in their own process, with its forked helpers.
 """
 
 from __future__ import annotations
@@ -13,9 +20,9 @@ import multiprocessing
 import os
 import signal
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from pathlib import Path
 
 from pm3rrr.study.output.files import atomic_write_bytes
@@ -24,13 +31,14 @@ from pm3rrr.study.output.read import MANIFEST_FILE, Results, load_results
 from . import figures
 from .figures import FIGURE_FORMATS, FIGURES_DIR, new_figure
 
-#: at most this many processes draw figures at once
+#: at most this many processes draw figures at once (the drawing one and its helpers)
 MAX_FIGURE_WORKERS = 4
-#: relative cost of drawing each figure (about its number of axes): the costliest are handed out first,
+#: relative cost of drawing each figure (about its axes and texts; others 2): the figures are shared out by it,
 #: so the processes finish together
-FIGURE_COST = {"torques": 12, "fig7_tracking_summary": 8, "fig5_vibration_summary": 6, "observer": 6, "key_findings": 5}
-_SHARED: dict[str, Results] = {}  # the results a forked worker draws from (inherited, never pickled)
+FIGURE_COST = {"torques": 6, "key_findings": 4, "fig7_tracking_summary": 4, "fig5_vibration_summary": 3, "observer": 3}
+_SHARED: dict[str, Results] = {}  # the results a forked helper draws from (inherited, never pickled)
 _READ: dict[tuple[str, int], Results] = {}  # a drawing process's results, read once per folder and manifest
+_WARM: list[bool] = []  # matplotlib imported and its font loaded in this process
 
 
 def figure_workers() -> int:
@@ -54,85 +62,99 @@ def _usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _drawing_process(warm_up_lock=None) -> None:
+def _warm_up() -> None:
+    """Import matplotlib and load its font in this process (once): what a forked helper then inherits."""
+    if not _WARM:
+        new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
+        _WARM.append(True)
+
+
+def _drawing_process() -> None:
     """Set up a process that draws: its garbage collections leave what it inherited alone (a collection
-    would touch, and so copy, every memory page inherited from the parent), Ctrl-C is the parent's to
-    handle, and matplotlib is imported and its font loaded before the first figure is asked for (one
-    process after the other with ``warm_up_lock``: on the one CPU the parent leaves idle)."""
+    would touch, and so copy, every memory page inherited from its parent), Ctrl-C is the parent's to
+    handle, and matplotlib is imported and its font loaded before the first figure is asked for."""
     gc.freeze()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    with warm_up_lock or nullcontext():
-        new_figure("warm-up", 1, 1, (3.0, 2.0))[0].canvas.draw()
+    _warm_up()
 
 
-def _render_shared(name: str, formats) -> dict[str, bytes]:
-    return figures.render_figure(_SHARED["results"], name, formats)
+def _helper() -> None:
+    """Set up a helper forked from a drawing process: matplotlib is inherited warm."""
+    gc.freeze()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _render_read(directory: str, name: str, formats) -> dict[str, bytes]:
+def _shares(names: list[str], processes: int) -> list[list[str]]:
+    """``names`` in at most ``processes`` shares of about equal cost (:data:`FIGURE_COST`), costliest first;
+    the first share is the drawing process's own."""
+    shares: list[list[str]] = [[] for _ in range(max(1, min(processes, len(names))))]
+    load = [0] * len(shares)
+    for name in sorted(names, key=lambda n: -FIGURE_COST.get(n, 2)):
+        k = load.index(min(load))
+        shares[k].append(name)
+        load[k] += FIGURE_COST.get(name, 2)
+    return shares
+
+
+def _render_shared(names: list[str], formats) -> dict[str, dict[str, bytes]]:
+    return {name: figures.render_figure(_SHARED["results"], name, formats) for name in names}
+
+
+def _draw(results: Results, names: list[str], formats, processes: int, progress=None) -> dict[str, dict[str, bytes]]:
+    """Every figure of ``names`` as its files: drawn here (matplotlib imported first) and, for ``processes``
+    > 1, in helpers forked once it is warm, which inherit the results; ``progress(name)`` per figure."""
+    _warm_up()
+    shares = _shares(names, processes if "fork" in multiprocessing.get_all_start_methods() else 1)
+    done: dict[str, dict[str, bytes]] = {}
+
+    def here(share: list[str]) -> None:
+        for name in share:
+            if name not in done:
+                done[name] = figures.render_figure(results, name, formats)
+                if progress:
+                    progress(name)
+
+    if len(shares) > 1:
+        _SHARED["results"] = results
+        fork = multiprocessing.get_context("fork")
+        try:
+            with ProcessPoolExecutor(len(shares) - 1, mp_context=fork, initializer=_helper) as helpers:
+                futures = [helpers.submit(_render_shared, share, formats) for share in shares[1:]]
+                here(shares[0])
+                for future in as_completed(futures):
+                    for name, files in future.result().items():
+                        done[name] = files
+                        if progress:
+                            progress(name)
+        except (BrokenProcessPool, OSError):
+            pass  # no helpers to be had: the rest is drawn here
+        finally:
+            _SHARED.clear()
+    for share in shares:
+        here(share)
+    return done
+
+
+def _render_read(directory: str, names: list[str], formats, processes: int | None) -> dict[str, dict[str, bytes]]:
     """In a process started before the results were written: read them (once per folder and manifest), draw."""
     key = (directory, Path(directory, MANIFEST_FILE).stat().st_mtime_ns)
     if key not in _READ:
         _READ.clear()
         _READ[key] = load_results(directory, tables=("timeseries", "metrics"))
-    return figures.render_figure(_READ[key], name, formats)
+    return _draw(_READ[key], names, formats, figure_workers() if processes is None else processes)
 
 
 @contextmanager
-def drawing_processes(workers: int | None = None) -> Iterator[ProcessPoolExecutor | None]:
-    """Processes for :func:`write_figures` (its ``pool``), forked now so that each imports matplotlib while
-    this process does other work (in `pm3rrr run`, while it builds and solves).  ``workers`` defaults to
-    the usable CPUs (at most :data:`MAX_FIGURE_WORKERS`), whatever the load: they import one after the
-    other on the CPU the build leaves idle, and on a busy machine more processes get a larger share of
-    it.  Yields None where processes cannot be forked (the figures are then drawn here)."""
+def drawing_processes() -> Iterator[ProcessPoolExecutor | None]:
+    """The drawing process for :func:`write_figures` (its ``pool``), forked now so that it imports matplotlib
+    while this process does other work (in `pm3rrr run`, while it builds and solves); when asked to draw, it
+    forks its helpers.  Yields None where processes cannot be forked (the figures are then drawn here)."""
     if "fork" not in multiprocessing.get_all_start_methods():
         yield None
         return
-    workers = workers or min(_usable_cpus(), MAX_FIGURE_WORKERS)
-    fork = multiprocessing.get_context("fork")
-    with ProcessPoolExecutor(workers, mp_context=fork, initializer=_drawing_process, initargs=(fork.Lock(),)) as pool:
-        for _ in range(workers):  # a pool may fork on demand: ask each process for something now
-            pool.submit(int)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork"), initializer=_drawing_process) as pool:
+        pool.submit(int)  # a pool may fork on demand: ask for something now
         yield pool
-
-
-def _collect(futures: dict[Future, str], progress) -> dict[str, dict[str, bytes]]:
-    done = {}
-    for future in as_completed(futures):
-        done[futures[future]] = future.result()
-        if progress:
-            progress(futures[future])
-    return done
-
-
-def _render_all(
-    results: Results, formats, workers: int, progress, pool: ProcessPoolExecutor | None = None
-) -> dict[str, dict[str, bytes]]:
-    """Every figure's files, drawn in ``pool`` if given, else in ``workers`` processes forked now (or here
-    when 1); ``progress(name)`` per figure."""
-    names = sorted(figures.FIGURES, key=lambda n: -FIGURE_COST.get(n, 3))
-    try:
-        if pool is not None:
-            directory = str(results.directory.resolve())
-            return _collect({pool.submit(_render_read, directory, name, formats): name for name in names}, progress)
-        if workers > 1 and len(names) > 1:
-            _SHARED["results"] = results
-            with ProcessPoolExecutor(
-                max_workers=min(workers, len(names)),
-                initializer=_drawing_process,
-                mp_context=multiprocessing.get_context("fork"),
-            ) as forked:
-                return _collect({forked.submit(_render_shared, name, formats): name for name in names}, progress)
-    except (BrokenProcessPool, OSError):
-        pass  # no processes to be had: draw here
-    finally:
-        _SHARED.clear()
-    done = {}
-    for name in names:
-        if progress:
-            progress(name)
-        done[name] = figures.render_figure(results, name, formats)
-    return done
 
 
 def write_figures(
@@ -144,19 +166,29 @@ def write_figures(
 ) -> list[Path]:
     """Draw every figure of ``results_dir`` and save it as PNG (and SVG if ``svg``) under ``figures/``.
 
-    The figures are drawn in ``pool`` (from :func:`drawing_processes`; its processes read the results
-    from the folder) or in parallel processes forked now (``workers``, default :func:`figure_workers`);
-    ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier run is removed
-    when no SVG is written, so the folder never mixes
-    figures of two runs."""
+    The figures are drawn in ``pool`` (from :func:`drawing_processes`; it reads the results from the folder)
+    or here, each with helpers forked once matplotlib is imported (``workers`` processes in all, default
+    :func:`figure_workers`); ``progress(name)`` is called as each figure is done.  A stale SVG of an earlier
+    run is removed when no SVG is written, so the folder never mixes figures of two runs."""
     results = (
         results_dir if isinstance(results_dir, Results) else load_results(results_dir, tables=("timeseries", "metrics"))
     )
     out = results.directory / FIGURES_DIR
     formats = FIGURE_FORMATS if svg else ("png",)
-    files = _render_all(results, formats, figure_workers() if workers is None else workers, progress, pool)
+    names = list(figures.FIGURES)
+    files = None
+    if pool is not None:
+        try:
+            files = pool.submit(_render_read, str(results.directory.resolve()), names, formats, workers).result()
+        except (BrokenProcessPool, OSError):
+            pass  # the drawing process is gone: draw here
+        if files is not None and progress:
+            for name in names:
+                progress(name)
+    if files is None:
+        files = _draw(results, names, formats, figure_workers() if workers is None else workers, progress)
     paths = []
-    for name in figures.FIGURES:
+    for name in names:
         for fmt in formats:
             paths.append(atomic_write_bytes(out / f"{name}.{fmt}", files[name][fmt]))
         if not svg:
