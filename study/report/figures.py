@@ -85,18 +85,30 @@ LEGEND_ROW_IN = 0.2
 #: at most this many intervals between the major ticks of a value axis (x, y).  matplotlib's cost is per artist
 #: and a tick is six of them (two marks, a grid line, two labels, its marker): with its default locator the
 #: figures had 661 ticks, two thirds of the CPU time they took to draw.  Time axes get three intervals
-#: (0, 0.05, 0.1 s), value axes four.
-TICK_BINS = {"x": 3, "y": 4}
+#: (0, 0.05, 0.1 s), value axes three.
+TICK_BINS = {"x": 3, "y": 3}
 
 
 def few_ticks(ax, x: bool = True, y: bool = True) -> None:
-    """Give ``ax``'s value axes the figures' few round ticks (:data:`TICK_BINS`); axes that share x share
-    one locator, so this is set once per shared group."""
-    from matplotlib.ticker import MaxNLocator
-
+    """Give ``ax``'s value axes the figures' few round ticks (:data:`TICK_BINS`), only those in view (a
+    locator's ticks beyond the view are made as artists and never drawn); axes that share x share one
+    locator, so this is set once per shared group."""
     for name, wanted in (("x", x), ("y", y)):
         if wanted:
-            getattr(ax, f"{name}axis").set_major_locator(MaxNLocator(TICK_BINS[name], steps=[1, 2, 2.5, 5, 10]))
+            getattr(ax, f"{name}axis").set_major_locator(_in_view_locator(TICK_BINS[name]))
+
+
+def _in_view_locator(bins: int):
+    """A MaxNLocator (multiples of 1, 2, 2.5, 5) that gives only the ticks inside the axis' view."""
+    from matplotlib.ticker import MaxNLocator
+
+    class InView(MaxNLocator):
+        def __call__(self):
+            low, high = sorted(self.axis.get_view_interval())
+            slack = 1e-9 * (high - low)
+            return [t for t in super().__call__() if low - slack <= t <= high + slack]
+
+    return InView(bins, steps=[1, 2, 2.5, 5, 10])
 
 
 def new_figure(
@@ -575,6 +587,9 @@ FIGURES = {
 #: formats that can be written; PNG always (the report embeds it), SVG on request
 FIGURE_FORMATS = ("png", "svg")
 FIGURES_DIR = "figures"
+#: the figures' glyphs are drawn unhinted: they cost a sixth less to render (text is a third
+#: of a figure's cost) and look the same at 100 dpi
+TEXT_HINTING = "no_hinting"
 #: PNG resolution [dots per inch]: sharp in a browser at 100 % and in print, small enough to embed
 PNG_DPI = 100
 #: zlib level of the PNGs: 1 costs a fifth of the default's time for files about 6 % larger
@@ -589,10 +604,10 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     """Draw one figure of :data:`FIGURES` and encode it: format -> file bytes."""
     from matplotlib import rc_context
 
-    fig = FIGURES[name](results)
     out = {}
     # fixed SVG ids and no dates: the same results give the same files
-    with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path"}):
+    with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path", "text.hinting": TEXT_HINTING}):
+        fig = FIGURES[name](results)
         for fmt in formats:
             buffer = io.BytesIO()
             metadata = {"Date": None} if fmt == "svg" else {"Software": None}
