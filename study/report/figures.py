@@ -5,9 +5,9 @@ Input is a ``results/<study>/`` directory written by ``pm3rrr run`` (schema:
 
 * key findings: the paper's reported reductions of IM against SP and BS beside ours and im_nc's
 * Fig. 4: elastic displacement of the platform (x, y in mm; rotation in rad) for every variant
-* Fig. 5: vibration summary bars (maximum and mean over the move, residual after it)
+* Fig. 5: vibration summary bars (maximum and mean over the move, residual after it; one axes per unit)
 * Fig. 6: tracking error (x, y, rotation)
-* Fig. 7: tracking summary bars (maximum, mean, end point, residual)
+* Fig. 7: tracking summary bars (maximum, mean, end point, residual; one axes per unit)
 * torques tau0, tau2, tauf and their sum per motor; curvatures against their manifold values;
   the observer's estimates against the true fast variables; the steps of eps^2 tau2 and tau_f at t_d;
   the platform path in the plane
@@ -19,6 +19,13 @@ module without it, and the processes that draw (:mod:`.drawing`) import it thems
 has one colour in every figure (:func:`variant_color`); variants that are our additions
 (``reproduction: false``) are drawn dashed and beneath the reproduction (:func:`line_style`), so
 they never hide it.  The summary bars read ``metrics.parquet``, they do not recompute it.
+
+matplotlib's cost is per artist, not per data point (a tick is six artists, a text costs about a
+millisecond to shape and draw), so the figures are drawn with few: few round ticks on every value axis
+and only those in view (:func:`few_ticks`), one time axis shared by a figure's panels with its labels on
+the bottom row, one axes per unit rather than per metric for the summaries, one legend per figure, fixed
+margins instead of a layout engine.  The ten figures have 36 axes, 314 ticks and 435 texts (they had 46,
+661 and 700).
 """
 
 from __future__ import annotations

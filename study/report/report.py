@@ -473,13 +473,14 @@ def figure_caption(results: Results, name: str) -> str:
         "Look at the amplitude during the move (left of the dotted line at t_d) and the "
         "oscillation that remains after it." + dashed,
         "fig5_vibration_summary": "Vibration summary (paper Fig. 5): maximum and mean elastic displacement over the "
-        "move, and the residual maximum over [t_d, t_stop], with their values. The residual "
+        "move, and the residual maximum over [t_d, t_stop], with their values; translations in mm above, "
+        "rotations in rad below, each metric's bars under its name. The residual "
         "depends on t_stop because the links are undamped.",
         "fig6_tracking_error": "Tracking error p − X_d in x, y and rotation (paper Fig. 6). Compare the rotation "
         "panel with the translation panels: the rotation findings of the summary come from "
         "it." + dashed,
         "fig7_tracking_summary": "Tracking error summary (paper Fig. 7): maximum, mean, end point and residual, with "
-        "their values.",
+        "their values; translations in mm above, rotations in rad below.",
         "torques": "Applied motor torques τ = τ0 + ε²τ2 + τf and their parts. Look at ε²τ2 and τf at t_d: ε²τ2 "
         "(im) falls steeply at the end of the move and stops at t_d, and τf steps just after it; "
         "the figure of the steps zooms in." + dashed,
