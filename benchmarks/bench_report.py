@@ -56,7 +56,7 @@ WAYS = {
     "baseline: pool started before, each imports": """
         from pm3rrr.study.output.read import Results, load_results
         from pm3rrr.study.report import figures
-        from pm3rrr.study.report.drawing import FIGURE_COST, MAX_FIGURE_WORKERS, _drawing_process, _usable_cpus
+        from pm3rrr.study.report.drawing import FIGURE_COST, MAX_FIGURE_WORKERS, _drawing_process, usable_cpus
         READ = {}
 
         def render(directory, name):
@@ -64,7 +64,7 @@ WAYS = {
                 READ[0] = load_results(directory, tables=("timeseries", "metrics"))
             return figures.render_figure(READ[0], name)
 
-        n = min(_usable_cpus(), MAX_FIGURE_WORKERS)
+        n = min(usable_cpus(), MAX_FIGURE_WORKERS)
         fork = multiprocessing.get_context("fork")
         with ProcessPoolExecutor(n, mp_context=fork, initializer=_drawing_process) as pool:
             for done in [pool.submit(int) for _ in range(n)]:
@@ -90,17 +90,12 @@ def machine() -> str:
     cpu = next((line.split(":", 1)[1].strip() for line in info if line.startswith("model name")), "")
     import matplotlib
 
+    from pm3rrr.study.report.drawing import usable_cpus
+
     return (
-        f"{os.cpu_count()} CPUs ({cpu or platform.processor()}), {_usable_cpus()} usable; Python "
+        f"{os.cpu_count()} CPUs ({cpu or platform.processor()}), {usable_cpus()} usable; Python "
         f"{platform.python_version()}, matplotlib {matplotlib.__version__}"
     )
-
-
-def _usable_cpus() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
 
 
 def load() -> str:

@@ -409,6 +409,13 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
     assert parallel == here and len(here) == 2
 
 
+@pytest.mark.parametrize("cpus, busy, workers", [(2, 0.0, 2), (2, 1.0, 1), (4, 1.4, 3), (8, 0.0, 4), (4, 9.0, 1)])
+def test_figures_are_drawn_by_as_many_processes_as_cpus_are_idle_now(monkeypatch, cpus, busy, workers):
+    monkeypatch.setattr(drawing, "usable_cpus", lambda: cpus)
+    monkeypatch.setattr(drawing, "_busy_cpus", lambda: busy)
+    assert drawing.figure_workers() == workers  # at most MAX_FIGURE_WORKERS = 4, at least this process
+
+
 def test_the_drawing_process_draws_a_share_itself_and_forks_one_helper_per_further_process(tmp_path, monkeypatch):
     """Each figure's file says which process drew it: here and one helper (``pm3rrr report``); the started
     process and one helper it forked (``pm3rrr run``), never this process."""

@@ -42,20 +42,31 @@ _WARM: list[bool] = []  # matplotlib imported and its font loaded in this proces
 
 
 def figure_workers() -> int:
-    """How many processes draw figures: the idle CPUs this process may use, counting itself as idle
-    (the CPUs less the 1-minute load average, plus one; at most :data:`MAX_FIGURE_WORKERS`).  1 where
-    processes cannot be forked; on a busy machine more processes would only compete for the same CPUs."""
+    """How many processes draw figures: the CPUs this process may use that are idle now, counting its own
+    (:func:`_busy_cpus`; at most :data:`MAX_FIGURE_WORKERS`).  1 where processes cannot be forked; on a busy
+    machine more processes would only compete for the same CPUs."""
     if "fork" not in multiprocessing.get_all_start_methods():
         return 1
-    cpus = _usable_cpus()
+    cpus = usable_cpus()
+    return max(1, min(cpus, MAX_FIGURE_WORKERS, int(round(cpus - _busy_cpus()))))
+
+
+def _busy_cpus() -> float:
+    """The CPUs busy with other work now: the runnable threads but this one (``/proc/loadavg``), else the
+    1-minute load average less one.  The average lags by a minute: after `pm3rrr run` has solved on every
+    core it counts the run's own solve, and the figures are drawn when it is done."""
     try:
-        idle = cpus - os.getloadavg()[0] + 1.0
+        return max(0.0, float(Path("/proc/loadavg").read_text().split()[3].split("/")[0]) - 1.0)
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return max(0.0, os.getloadavg()[0] - 1.0)
     except OSError:
-        idle = cpus
-    return max(1, min(cpus, MAX_FIGURE_WORKERS, int(round(idle))))
+        return 0.0
 
 
-def _usable_cpus() -> int:
+def usable_cpus() -> int:
+    """The CPUs this process may run on."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:
