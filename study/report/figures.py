@@ -91,8 +91,8 @@ MARGINS_IN = {"left": 0.85, "right": 0.25, "top": 0.55, "bottom": 0.55}
 LEGEND_ROW_IN = 0.2
 #: at most this many intervals between the major ticks of a value axis (x, y).  matplotlib's cost is per artist
 #: and a tick is six of them (two marks, a grid line, two labels, its marker): with its default locator the
-#: figures had 661 ticks, two thirds of the CPU time they took to draw.  Time axes get three intervals
-#: (0, 0.05, 0.1 s), value axes three.
+#: figures had 661 ticks, about half of the CPU time they took.  Three intervals on every axis: time
+#: 0, 0.05, 0.1 s.
 TICK_BINS = {"x": 3, "y": 3}
 
 
@@ -497,6 +497,9 @@ KEY_RANGE_PCT = (-200.0, 100.0)
 
 def fig_key_findings(results: Results) -> Figure:
     """Reduction of IM against SP and BS [%] for every reduction the paper reports: the paper's, ours, im_nc's."""
+    from matplotlib.patches import Patch
+    from matplotlib.ticker import MultipleLocator
+
     rows = key_claims(results)[::-1]  # first claim on top
     fig, axes = new_figure(
         "Reduction of IM against SP and BS: the paper against ours (> 0: IM better)",
@@ -530,14 +533,10 @@ def fig_key_findings(results: Results) -> Figure:
         ax.bar_label(bars, labels=[f"{v:+.0f} %" if np.isfinite(v) else "–" for v in values], fontsize=6, padding=2)
     ax.set_yticks(y, [r["claim"] for r in rows], fontsize="small")
     ax.set_xlim(low * 1.12, high * 1.25)
-    from matplotlib.ticker import MultipleLocator
-
     ax.xaxis.set_major_locator(MultipleLocator(100.0))  # -200, -100, 0, 100 %
     ax.axvline(0.0, color="0.2", lw=0.8)
     ax.set_xlabel(f"reduction [%] = (M_baseline − M_IM) / M_baseline · 100 (axis cut at {low:+.0f} %)")
     ax.grid(True, axis="x", alpha=0.3)
-    from matplotlib.patches import Patch
-
     _figure_legend(fig, [Patch(facecolor=color, label=label, **extra) for _, label, color, extra in series], ncols=1)
     return fig
 
@@ -594,7 +593,7 @@ FIGURES = {
 #: formats that can be written; PNG always (the report embeds it), SVG on request
 FIGURE_FORMATS = ("png", "svg")
 FIGURES_DIR = "figures"
-#: the figures' glyphs are drawn unhinted: they cost a sixth less to render (text is a third
+#: the figures' glyphs are drawn unhinted: they cost a sixth less to render (text is about a quarter
 #: of a figure's cost) and look the same at 100 dpi
 TEXT_HINTING = "no_hinting"
 #: PNG resolution [dots per inch]: sharp in a browser at 100 % and in print, small enough to embed
