@@ -11,7 +11,8 @@ Prints the machine and its load average, then
   the process's start and imports alone (no report), drawn in one process, in one process and a helper
   it forks, in a process started before (as `pm3rrr run` does) with and without its helper, and the
   baseline: the pool `pm3rrr run` used before, whose processes each import matplotlib and draw a
-  figure at a time (one per CPU, at most 4);
+  figure at a time (one per CPU, at most 4; today's figures, so the row shows what the layout of the
+  processes costs);
 * with ``--run STUDY``: `pm3rrr run STUDY` end to end (warm cache; run `pm3rrr compile STUDY` first for
   the compiled loops) with ``--no-report`` (the baseline) and with the report, all processes.
 
