@@ -132,29 +132,32 @@ def test_no_axis_label_runs_into_another_panel(figures, name):
     ],
 )
 def test_summary_bars_equal_metrics_parquet(figures, results_dir, name, signal, metrics_shown):
+    """One axes per unit (translations in mm, rotations in rad), a group of bars per metric and direction."""
     table = pd.read_parquet(results_dir / "metrics.parquet")
     fig = figures[name]
-    assert len(fig.axes) == 2 * len(metrics_shown)
-    for row, metric in enumerate(metrics_shown):
-        for col, (directions, unit, factor) in enumerate(
-            [
-                (("translation",) if metric == "mean" else ("x", "y"), "[mm]", 1e3),
-                (("rotation",) if metric == "mean" else ("phi",), "[rad]", 1.0),
-            ]
-        ):
-            ax = fig.axes[2 * row + col]
-            assert ax.get_ylabel().endswith(unit)
-            bars = [c for c in ax.containers if isinstance(c, BarContainer)]
-            assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
-            for container in bars:
-                for patch, direction in zip(container.patches, directions, strict=True):
-                    sel = table[
-                        (table.variant == container.get_label())
-                        & (table.signal == signal)
-                        & (table.metric == metric)
-                        & (table.direction == direction)
-                    ]
-                    assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
+    assert len(fig.axes) == 2
+    panels = [
+        ("[mm]", 1e3, [(m, d) for m in metrics_shown for d in (("translation",) if m == "mean" else ("x", "y"))]),
+        ("[rad]", 1.0, [(m, d) for m in metrics_shown for d in (("rotation",) if m == "mean" else ("phi",))]),
+    ]
+    for ax, (unit, factor, groups) in zip(fig.axes, panels, strict=True):
+        assert ax.get_ylabel().endswith(unit)
+        shown = [t.get_text() for t in ax.get_xticklabels()]
+        assert shown == [{"phi": "rotation φ"}.get(d, d) for _, d in groups]  # each group says its direction
+        headings = [t.get_text() for t in ax.get_xticklabels(minor=True)]
+        assert len(headings) == len(metrics_shown) and headings[0].startswith("max |·|")  # and its metric
+        assert "[0.06, 0.1] s" in headings[-1]  # the residual's window
+        bars = [c for c in ax.containers if isinstance(c, BarContainer)]
+        assert sorted(c.get_label() for c in bars) == sorted(VARIANTS)
+        for container in bars:
+            for patch, (metric, direction) in zip(container.patches, groups, strict=True):
+                sel = table[
+                    (table.variant == container.get_label())
+                    & (table.signal == signal)
+                    & (table.metric == metric)
+                    & (table.direction == direction)
+                ]
+                assert patch.get_height() == pytest.approx(abs(sel["value"].iloc[0]) * factor, rel=1e-12)
     # im beats bs in the synthetic data: the bars must show it (a transposition would not)
     ax = fig.axes[0]
     heights = {c.get_label(): c.patches[0].get_height() for c in ax.containers}
@@ -232,6 +235,31 @@ def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, resu
         assert shown == expected.get(name, list(VARIANTS)), name
         ours = [t for t in texts if "our addition" in t]
         assert len(ours) == 1 and ours[0].startswith("im_nc: "), name
+
+
+# --- few artists: matplotlib's cost is per artist, most of it in the ticks ----------------------------------
+
+
+def test_value_axes_have_few_ticks_and_time_axes_share_one_locator(figures):
+    from matplotlib.ticker import FixedLocator
+
+    from pm3rrr.study.report.figures import TICK_BINS
+
+    for name, fig in figures.items():
+        fig.canvas.draw()
+        for ax in fig.axes:
+            for axis, bins in ((ax.xaxis, TICK_BINS["x"]), (ax.yaxis, TICK_BINS["y"])):
+                if isinstance(axis.get_major_locator(), FixedLocator):
+                    continue  # categories: one tick per group of bars or claim
+                low, high = sorted(axis.get_view_interval())
+                span = high - low
+                shown = [t for t in axis.get_majorticklocs() if low - 1e-9 * span <= t <= high + 1e-9 * span]
+                assert 2 <= len(shown) <= bins + 2, (name, axis.axis_name, shown)  # multiples of 1, 2, 2.5 or 5
+    for name in ("torques", "observer", "curvatures", "fig4_elastic_displacement"):
+        locators = {id(ax.xaxis.get_major_locator()) for ax in figures[name].axes}
+        assert len(locators) == 1, name  # one time axis: ticks computed once, labels on the bottom row only
+        labelled = [ax for ax in figures[name].axes if any(t.get_visible() for t in ax.get_xticklabels())]
+        assert labelled and all(ax.get_subplotspec().is_last_row() for ax in labelled), name
 
 
 # --- one colour per variant ----------------------------------------------------------------------------------
@@ -381,13 +409,45 @@ def test_figures_drawn_in_parallel_processes_equal_those_drawn_here(tmp_path, mo
     assert parallel == here and len(here) == 2
 
 
+@pytest.mark.parametrize("cpus, busy, workers", [(2, 0.0, 2), (2, 1.0, 1), (4, 1.4, 3), (8, 0.0, 4), (4, 9.0, 1)])
+def test_figures_are_drawn_by_as_many_processes_as_cpus_are_idle_now(monkeypatch, cpus, busy, workers):
+    monkeypatch.setattr(drawing, "usable_cpus", lambda: cpus)
+    monkeypatch.setattr(drawing, "_busy_cpus", lambda: busy)
+    assert drawing.figure_workers() == workers  # at most MAX_FIGURE_WORKERS = 4, at least this process
+
+
+def test_the_drawing_process_draws_a_share_itself_and_forks_one_helper_per_further_process(tmp_path, monkeypatch):
+    """Each figure's file says which process drew it: here and one helper (``pm3rrr report``); the started
+    process and one helper it forked (``pm3rrr run``), never this process."""
+    import os
+
+    from pm3rrr.study.report import figures as module
+
+    monkeypatch.setattr(module, "FIGURES", dict.fromkeys(["torques", "key_findings", "observer", "curvatures"]))
+    monkeypatch.setattr(module, "render_figure", lambda results, name, formats: {"png": str(os.getpid()).encode()})
+    assert [sorted(s) for s in drawing._shares(list(module.FIGURES), 2)] == [
+        ["curvatures", "torques"],  # costs 6 + 2 against 4 + 3: the costliest first, each to the lighter share
+        ["key_findings", "observer"],
+    ]
+    directory = write_synthetic_results(tmp_path / "w", n_samples=21)
+    drawn_by = {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=2)}
+    assert drawn_by["torques"] == os.getpid() and len(set(drawn_by.values())) == 2
+    assert {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=1)} == dict.fromkeys(
+        drawn_by, os.getpid()
+    )
+    with drawing.drawing_processes() as pool:
+        started = pool.submit(os.getpid).result()
+        drawn_by = {p.stem: int(p.read_bytes()) for p in write_figures(directory, workers=2, pool=pool)}
+    assert drawn_by["torques"] == started and len(set(drawn_by.values())) == 2 and os.getpid() not in drawn_by.values()
+
+
 def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_folder_again(tmp_path, monkeypatch):
     from pm3rrr.study.report import figures as module
 
     monkeypatch.setattr(
         module, "FIGURES", {"platform_path": module.fig_platform_path, "steps_at_t_d": module.fig_steps_at_t_d}
     )
-    with drawing.drawing_processes(workers=2) as pool:
+    with drawing.drawing_processes() as pool:
 
         def not_here(*args):
             raise AssertionError("drawn in this process, not in the started ones")
@@ -395,7 +455,9 @@ def test_processes_started_before_the_results_draw_them_and_read_a_rewritten_fol
         monkeypatch.setattr(module, "render_figure", not_here)  # the started processes keep the real one
         directory = write_synthetic_results(tmp_path / "early", n_samples=41)  # after the processes started
         done = []
-        early = {p.name: p.read_bytes() for p in write_figures(directory, progress=done.append, pool=pool)}
+        early = {  # drawn by the started process and a helper it forks
+            p.name: p.read_bytes() for p in write_figures(directory, progress=done.append, pool=pool, workers=2)
+        }
         assert sorted(done) == ["platform_path", "steps_at_t_d"]
         write_synthetic_results(directory, n_samples=61)  # a new run in the same folder
         again = {p.name: p.read_bytes() for p in write_figures(directory, pool=pool)}
