@@ -115,13 +115,14 @@ def _library(entry: Path) -> dict[str, ca.Function] | None:
     if entry not in _LIBRARIES:
         found = read_entry(entry, _belongs_to(entry)) if (entry / "manifest.json").exists() else None
         dynamics = (found or {}).get("dynamics")
-        _LIBRARIES[entry] = None
-        if dynamics is not None:
-            _LIBRARIES[entry] = {**found, "derivative": _first_output(dynamics)}  # type: ignore[dict-item]
+        library = None
+        if found is not None and dynamics is not None:
+            library = {**found, "derivative": _first_output(dynamics)}
             manifest = json.loads((entry / "manifest.json").read_text())
             _NATIVE[entry] = {
                 key: CompiledFunction(entry / lib, symbol) for key, (symbol, lib) in manifest["compiled"].items()
             }
+        _LIBRARIES[entry] = library  # one assignment: a task thread never sees a half-made entry
     return _LIBRARIES[entry]
 
 
