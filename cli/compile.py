@@ -46,7 +46,7 @@ def compile_(
     compiled Radau IIA (simulation.method radau5): the paper study's im solves in 0.04 CPU-s instead of
     1.1 interpreted, with every metric within 1e-5 relative of the interpreted run (not bit-identical:
     docs/systems.md). The cache lives in $PM3RRR_CACHE_DIR (default ~/.cache/pm3rrr). The paper study
-    (three loops: im_nc shares im's) took 16 CPU-s at load average 4.3; `pm3rrr run --compile` does
+    (three loops: im_nc shares im's) took 12.8 CPU-s at load average 1.1; `pm3rrr run --compile` does
     the same before it runs."""
     from pm3rrr.study.systems.compiler import CompileError, compiler_available
 

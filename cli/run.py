@@ -86,7 +86,7 @@ def _compile_hint(runs, study_file: Path) -> str | None:
         return None
     return (
         f"{', '.join(interpreted)} ran interpreted: `pm3rrr compile {study_file}` (gcc -O1, once, cached; "
-        "16 CPU-s for the paper study) makes every later run of these structures solve 10-30x faster"
+        "13 CPU-s for the paper study) makes every later run of these structures solve 10-30x faster"
     )
 
 
@@ -108,7 +108,7 @@ def run(
         False,
         "--compile",
         help="Compile the closed loops to C first (gcc -O1, "
-        "cached; 16 CPU-s once for the paper study, then every run is faster; see `pm3rrr compile`).",
+        "cached; 13 CPU-s once for the paper study, then every run is faster; see `pm3rrr compile`).",
     ),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
