@@ -41,6 +41,8 @@ struct pm3_ivp {
     int have_old, have_sol, current_jac, lu_valid, out_next;
     double *x, *f, *d, *J, *lu_real, *Z, *Zsol, *W, *dW, *F, *xs, *fs, *scale, *err, *ze, *xold, *cand;
     double lu_h; /* the step size the LU factors were made for */
+    double mu_real;                /* the real eigenvalue of A^-1 and */
+    double complex mu_complex;     /* its complex pair (one of them) */
     double complex *lu_complex, *rhs_c;
     int *piv_real, *piv_complex;
     /* CasADi work */
@@ -168,9 +170,8 @@ static int jacobian(pm3_ivp *s, double t, const double *x, const double *f) {
 
 static int factor(pm3_ivp *s, double h) {
     const int n = s->n;
-    const double mu_real = 3.0 + cbrt(9.0) - cbrt(3.0);
-    const double complex mu_complex =
-        (3.0 + 0.5 * (cbrt(3.0) - cbrt(9.0))) - 0.5 * I * (pow(3.0, 5.0 / 6.0) + pow(3.0, 7.0 / 6.0));
+    const double mu_real = s->mu_real;
+    const double complex mu_complex = s->mu_complex;
     for (int j = 0; j < n; ++j)
         for (int i = 0; i < n; ++i) {
             double jij = s->J[j * n + i];
@@ -187,11 +188,8 @@ static int factor(pm3_ivp *s, double h) {
 /* Newton on the collocation system from Z (3n, the start; the solution on success). */
 static int newton(pm3_ivp *s, double h, int *n_iter, double *rate_out) {
     const int n = s->n;
-    const double mu_real = 3.0 + cbrt(9.0) - cbrt(3.0);
-    const double complex mu_complex =
-        (3.0 + 0.5 * (cbrt(3.0) - cbrt(9.0))) - 0.5 * I * (pow(3.0, 5.0 / 6.0) + pow(3.0, 7.0 / 6.0));
-    const double m_real = mu_real / h;
-    const double complex m_complex = mu_complex / h;
+    const double m_real = s->mu_real / h;
+    const double complex m_complex = s->mu_complex / h;
     for (int i = 0; i < 3; ++i) /* W = TI Z */
         for (int a = 0; a < n; ++a)
             s->W[i * n + a] = TI[i][0] * s->Z[a] + TI[i][1] * s->Z[n + a] + TI[i][2] * s->Z[2 * n + a];
@@ -331,6 +329,8 @@ pm3_ivp *pm3_ivp_new(const pm3_problem *pb) {
     s->t = 0.0;
     s->k_sample = 0;
     s->newton_tol = fmax(10.0 * DBL_EPSILON / pb->rtol, fmin(0.03, sqrt(pb->rtol)));
+    s->mu_real = 3.0 + cbrt(9.0) - cbrt(3.0);
+    s->mu_complex = (3.0 + 0.5 * (cbrt(3.0) - cbrt(9.0))) - 0.5 * I * (pow(3.0, 5.0 / 6.0) + pow(3.0, 7.0 / 6.0));
     clock_gettime(CLOCK_MONOTONIC, &s->start);
     s->st.t_s = 0.0;
     s->h_abs = -1.0; /* chosen at the first advance */
@@ -355,6 +355,24 @@ void pm3_ivp_stats(const pm3_ivp *s, pm3_stats *out) {
 const double *pm3_ivp_state(const pm3_ivp *s) { return s->x; }
 const double *pm3_ivp_memory(const pm3_ivp *s) { return s->d; }
 
+/* The last accepted step's collocation polynomial at u = (t - t_old) / h_last (0: the step's start,
+ * 1: its end), minus shift (n values) when shift is not NULL, into out (n values). */
+static void dense_point(const pm3_ivp *s, double u, const double *shift, double *out) {
+    const int n = s->n;
+    double u2 = u * u, u3 = u2 * u;
+    for (int a = 0; a < n; ++a) {
+        double q0 = 0, q1 = 0, q2 = 0;
+        for (int i = 0; i < 3; ++i) {
+            double z = s->Zsol[i * n + a];
+            q0 += z * P[i][0];
+            q1 += z * P[i][1];
+            q2 += z * P[i][2];
+        }
+        double v = s->xold[a] + q0 * u + q1 * u2 + q2 * u3;
+        out[a] = shift ? v - shift[a] : v;
+    }
+}
+
 /* Write the output rows with t_out in (t_old, t_new) (or up to and including t_new when `closed`) from
  * the dense output of the last step; rows at exactly t_new take the current state and memory. */
 static void write_outputs(pm3_ivp *s, double t_old, double h, int closed) {
@@ -365,23 +383,10 @@ static void write_outputs(pm3_ivp *s, double t_old, double h, int closed) {
         double to = pb->t_out[s->out_next];
         if (to > t_new || (to == t_new && !closed)) break;
         double *row = pb->x_out + (size_t)s->out_next * n;
-        if (to >= t_new) {
+        if (to >= t_new || h <= 0.0)
             memcpy(row, s->x, sizeof(double) * n);
-        } else if (h <= 0.0) {
-            memcpy(row, s->x, sizeof(double) * n);
-        } else {
-            double u = (to - t_old) / h, u2 = u * u, u3 = u2 * u;
-            for (int a = 0; a < n; ++a) {
-                double q0 = 0, q1 = 0, q2 = 0;
-                for (int i = 0; i < 3; ++i) {
-                    double z = s->Zsol[i * n + a];
-                    q0 += z * P[i][0];
-                    q1 += z * P[i][1];
-                    q2 += z * P[i][2];
-                }
-                row[a] = s->xold[a] + q0 * u + q1 * u2 + q2 * u3;
-            }
-        }
+        else
+            dense_point(s, (to - t_old) / h, NULL, row);
         if (pb->n_d) memcpy(pb->d_out + (size_t)s->out_next * pb->n_d, s->d, sizeof(double) * pb->n_d);
         s->out_next++;
     }
@@ -418,19 +423,7 @@ static int step(pm3_ivp *s, double t_bound) {
         h = t_new - s->t;
         h_abs = h;
         if (s->have_sol) { /* Newton start: the last collocation polynomial, extrapolated */
-            for (int i = 0; i < 3; ++i) {
-                double u = (s->t + C[i] * h - s->t_old) / s->h_last, u2 = u * u, u3 = u2 * u;
-                for (int a = 0; a < n; ++a) {
-                    double q0 = 0, q1 = 0, q2 = 0;
-                    for (int j = 0; j < 3; ++j) {
-                        double z = s->Zsol[j * n + a];
-                        q0 += z * P[j][0];
-                        q1 += z * P[j][1];
-                        q2 += z * P[j][2];
-                    }
-                    s->Z[i * n + a] = s->xold[a] + q0 * u + q1 * u2 + q2 * u3 - s->x[a];
-                }
-            }
+            for (int i = 0; i < 3; ++i) dense_point(s, (s->t + C[i] * h - s->t_old) / s->h_last, s->x, s->Z + i * n);
         } else {
             memset(s->Z, 0, sizeof(double) * 3 * n);
         }
