@@ -130,10 +130,10 @@ def test_dense_output_and_the_grid(tmp_path):
     assert got.t is t_eval or np.array_equal(got.t, t_eval)
 
 
-def _zoh_system(tmp_path, gain):
-    """x' = -a x + d, with d <- -K x at each sample instant (a held control)."""
+def _zoh_run(tmp_path, a, gain, period, t_stop, t_eval, atol):
+    """x' = -a x + d from x = 1, with d <- -K x at each sample instant (a held control), in C."""
     x, p, d = ca.SX.sym("x", 1), ca.SX.sym("p", 2), ca.SX.sym("d", 1)
-    return _system(
+    dyn, upd, _ = _system(
         "zoh",
         lambda t, x, p, d: -p[0] * x + d,
         x,
@@ -142,26 +142,26 @@ def _zoh_system(tmp_path, gain):
         update=lambda t, x, p, d: -p[1] * x,
         tmp_path=tmp_path,
     )
-
-
-def test_sample_instants_reproduce_the_exact_discrete_recurrence(tmp_path):
-    """Between instants the held d makes x' = -a x + d linear: x_{k+1} = e^{-aT} x_k + (1 - e^{-aT}) d_k / a."""
-    a, gain, period, t_stop = 30.0, 50.0, 1e-2, 0.5
-    dyn, upd, _ = _zoh_system(tmp_path, gain)
-    instants = np.arange(0, 51) * period
-    got = integrate_compiled(
+    return integrate_compiled(
         dyn,
         np.array([1.0]),
         t_stop,
         params=np.array([a, gain]),
-        t_eval=instants,
+        t_eval=t_eval,
         rtol=1e-10,
-        atol=1e-12,
+        atol=atol,
         nominal=np.ones(1),
         update=upd,
         d0=np.zeros(1),
         sample_period_s=period,
     )
+
+
+def test_sample_instants_reproduce_the_exact_discrete_recurrence(tmp_path):
+    """Between instants the held d makes x' = -a x + d linear: x_{k+1} = e^{-aT} x_k + (1 - e^{-aT}) d_k / a."""
+    a, gain, period, t_stop = 30.0, 50.0, 1e-2, 0.5
+    instants = np.arange(0, 51) * period
+    got = _zoh_run(tmp_path, a, gain, period, t_stop, instants, atol=1e-12)
     xk, expected_x, expected_d = 1.0, [], []
     phi = np.exp(-a * period)
     for _ in instants:
@@ -178,21 +178,8 @@ def test_sample_instants_reproduce_the_exact_discrete_recurrence(tmp_path):
 
 def test_one_held_interval_equals_the_continuous_solution_under_that_constant_input(tmp_path):
     a, gain, period = 30.0, 50.0, 0.04
-    dyn, upd, _ = _zoh_system(tmp_path, gain)
     t_eval = np.linspace(0, period, 41)
-    got = integrate_compiled(
-        dyn,
-        np.array([1.0]),
-        period,
-        params=np.array([a, gain]),
-        t_eval=t_eval,
-        rtol=1e-10,
-        atol=1e-13,
-        nominal=np.ones(1),
-        update=upd,
-        d0=np.zeros(1),
-        sample_period_s=period,
-    )
+    got = _zoh_run(tmp_path, a, gain, period, period, t_eval, atol=1e-13)
     held = -gain * 1.0
     exact = np.exp(-a * t_eval) + held / a * (1 - np.exp(-a * t_eval))
     assert np.abs(got.x[:-1, 0] - exact[:-1]).max() < 1e-9

@@ -25,7 +25,15 @@ from scipy.linalg import expm
 
 from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.signals import Signal
-from pm3rrr.study.systems.system import ARGUMENTS, BoundSystem, InitialRule, System, flat_functions, initial_state
+from pm3rrr.study.systems.system import (
+    ARGUMENTS,
+    BoundSystem,
+    InitialRule,
+    System,
+    flat_functions,
+    initial_state,
+    inputs_with,
+)
 
 from .controller import N_OBSERVER
 from .observer import observer_matrices
@@ -70,22 +78,13 @@ def digital_loop_system(open_loop: BoundSystem, spec: ControllerSpec, study: Stu
     law, gauge = inner.output_slice(LAW_OUTPUT), inner.output_slice(OBSERVER_INPUT)
     memory = (*inner.states[n_plant:], *HELD_TORQUE)
 
-    def inputs_of(u, tau):
-        pieces, k = [], 0
-        for p in inner.inputs:
-            if p.name == HELD_INPUT:
-                pieces.append(tau)
-            else:
-                pieces.append(u[k : k + p.size])
-                k += p.size
-        return ca.vertcat(*pieces)
-
     def build():
         flat = flat_functions(inner)["dynamics"]
         t, x, u = ca.SX.sym("t"), ca.SX.sym("x", n_plant), ca.SX.sym("u", sum(p.size for p in kept))
         p, d = ca.SX.sym("p", inner.n_parameters + len(DISCRETE_OBSERVER)), ca.SX.sym("d", len(memory))
         xhat, tau = d[:N_OBSERVER], d[N_OBSERVER:]
-        xdot, y = flat(t, ca.vertcat(x, xhat), inputs_of(u, tau), p[: inner.n_parameters], ca.SX(0, 1))
+        u_inner = inputs_with(inner, HELD_INPUT, u, tau)
+        xdot, y = flat(t, ca.vertcat(x, xhat), u_inner, p[: inner.n_parameters], ca.SX(0, 1))
         phi11, phi12, phi21, phi22, gamma1, gamma2 = ca.vertsplit(p[inner.n_parameters :])
         x1, x2, measured = xhat[:LEGS], xhat[LEGS:], y[gauge]
         xhat_next = ca.vertcat(phi11 * x1 + phi12 * x2 + gamma1 * measured, phi21 * x1 + phi22 * x2 + gamma2 * measured)

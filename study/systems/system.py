@@ -658,6 +658,20 @@ def _composite_rule(composite: System, order: list[str]):
     return rule
 
 
+def inputs_with(system: System, input: str, others, value):
+    """``system``'s input vector with port ``input`` set to ``value`` and its other ports, in their
+    order, from ``others`` (the input vector without that port): how a port fed from elsewhere (the
+    loop's memory) is put back in its place."""
+    pieces, k = [], 0
+    for p in system.inputs:
+        if p.name == input:
+            pieces.append(value)
+        else:
+            pieces.append(others[k : k + p.size])
+            k += p.size
+    return ca.vertcat(*pieces)
+
+
 def memory_loop(
     system: System, input: str, output: str, start: tuple[str, ...], settle_iterations: int = 2, name: str | None = None
 ) -> System:
@@ -680,14 +694,7 @@ def memory_loop(
     memory = system.memory + port.signals
 
     def full_inputs(u, d):
-        pieces, k = [], 0
-        for p in system.inputs:
-            if p.name == input:
-                pieces.append(d[n_inner:])
-            else:
-                pieces.append(u[k : k + p.size])
-                k += p.size
-        return ca.vertcat(*pieces)
+        return inputs_with(system, input, u, d[n_inner:])
 
     def wrap(fns: dict, kind) -> dict[str, ca.Function]:
         t, x, u, p, d = (
