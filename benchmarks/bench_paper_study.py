@@ -181,7 +181,7 @@ def modes(study, slow_baselines: bool) -> None:
     data["simulation"]["t_stop_s"] = 0.07
     rich = type(rich).model_validate(data)
     spec = rich.controller("bs")
-    (reports), build_cpu, build_wall = _cpu(lambda: batch.compile_study(rich, ["bs"]))
+    _, build_cpu, _ = _cpu(lambda: batch.compile_study(rich, ["bs"]))
     print(f"\n3-mode plant with foreshortening, bs, 0.07 s (compile: {build_cpu:.1f} CPU-s in this process)")
     loop, _ = engine.prepare_variant(rich, spec, compiled=True)
     sol, cpu, wall = _best(lambda: engine.solve_loop(rich, loop, rich.output_times(), "radau5"), 1)

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import cache_root
-from .solver import SolverFailure, SolverLimits, SolverStats, largest_states
+from .cache import cache_root, cache_warning
+from .solver import SolverLimits, SolverStats, failure
 
 C_DIR = Path(__file__).parent / "c"
 SOURCES = ("ivp.c", "ivp.h")
@@ -108,8 +108,6 @@ def available() -> bool:
             _UNAVAILABLE = ""
         except (NativeError, OSError) as exc:
             _UNAVAILABLE = str(exc)
-            from .cache import cache_warning
-
             cache_warning(f"the compiled integrator is not available ({exc}); the runs use scipy's Radau")
     return not _UNAVAILABLE
 
@@ -292,28 +290,13 @@ def integrate_compiled(
         lib.pm3_ivp_free(handle)
     wall = time.perf_counter() - start
     ok = status == PM3_DONE
+    limited = status in (PM3_MAX_STEPS, PM3_MAX_WALL_TIME)
     message = "The solver successfully reached the end of the integration interval."
-    if not ok:
-        if status == PM3_MAX_STEPS:
-            problem_text = f"{raw.steps} steps reached the limit {limits.steps_name} = {limits.max_steps}"
-        elif status == PM3_MAX_WALL_TIME:
-            problem_text = (
-                f"{wall:.1f} s of wall time reached the limit {limits.wall_time_name} = {limits.max_wall_time_s:g} s"
-            )
-        else:
-            problem_text = _STATUS.get(status, f"status {status}")
-        limited = status in (PM3_MAX_STEPS, PM3_MAX_WALL_TIME)
-        message = (
-            f"stopped: {problem_text}. Fix: raise the limit (limits: in the study file) if the run is meant to "
-            "be this long, or check the gains for an unreasonably stiff loop"
-            if limited
-            else problem_text
-        )
+    if not ok:  # a limit: the C side checked it; the message is the scipy path's
+        message = (limits.stopped(int(raw.steps), wall) if limited else None) or _STATUS.get(status, f"status {status}")
     stats = SolverStats(METHOD, int(raw.steps), int(raw.nfev), int(raw.njev), int(raw.nlu), wall, ok, message)
     if not ok:
-        bad = [] if status in (PM3_MAX_STEPS, PM3_MAX_WALL_TIME) else largest_states(state, keep["atol"], state_names)
-        states = f"; largest states: {', '.join(bad)}" if bad else ""
-        raise SolverFailure(f"{METHOD} failed at t = {raw.t_s:.6g} s: {message}{states}", float(raw.t_s), bad, stats)
+        raise failure(stats, float(raw.t_s), state, keep["atol"], state_names, limited)
     return NativeSolution(
         t_eval, keep["x_out"], keep["d_out"][:, : d0.size], stats, int(raw.updates), int(raw.rejected)
     )

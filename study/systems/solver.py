@@ -57,6 +57,16 @@ class SolverLimits:
     steps_name: str = "max_steps"
     wall_time_name: str = "max_wall_time_s"
 
+    def stopped(self, steps: int, elapsed_s: float) -> str | None:
+        """The failure message when ``steps`` / ``elapsed_s`` [s] break a limit (with its fix), or None."""
+        problem = self.exceeded(steps, elapsed_s)
+        if problem is None:
+            return None
+        return (
+            f"stopped: {problem}. Fix: raise the limit (limits: in the study file) if the run is meant to be "
+            "this long, or check the gains for an unreasonably stiff loop"
+        )
+
     def exceeded(self, steps: int, elapsed_s: float) -> str | None:
         """Which limit ``steps`` / ``elapsed_s`` [s] break, as a sentence, or None."""
         if self.max_steps is not None and steps >= self.max_steps:
@@ -83,6 +93,16 @@ def largest_states(x: np.ndarray, atol, state_names) -> list[str]:
     worst = np.argsort(np.nan_to_num(scale, nan=np.inf))[::-1][:3]
     names = [state_names[i] if state_names else f"x[{i}]" for i in worst]
     return [n for n, i in zip(names, worst) if not np.isfinite(x[i])] or names
+
+
+def failure(stats: SolverStats, t_fail_s: float, x, atol, state_names, limited: bool) -> SolverFailure:
+    """The :class:`SolverFailure` of a run stopped at ``t_fail_s`` [s] in state ``x`` for the reason in
+    ``stats.message``: it names the largest states, unless a limit (``limited``) stopped it."""
+    bad = [] if limited else largest_states(x, atol, state_names)
+    states = f"; largest states: {', '.join(bad)}" if bad else ""
+    return SolverFailure(
+        f"{stats.method} failed at t = {t_fail_s:.6g} s: {stats.message}{states}", t_fail_s, bad, stats
+    )
 
 
 def integrate(
@@ -129,12 +149,8 @@ def integrate(
         times.append(solver.t)
         pieces.append(solver.dense_output())
         now = time.perf_counter()
-        problem = limits.exceeded(len(pieces), now - start) if solver.status == "running" else None
+        problem = limits.stopped(len(pieces), now - start) if solver.status == "running" else None
         if problem:
-            problem = (
-                f"stopped: {problem}. Fix: raise the limit (limits: in the study file) if the run is "
-                "meant to be this long, or check the gains for an unreasonably stiff loop"
-            )
             limited = True
             break
         if on_time and now - reported >= PROGRESS_INTERVAL_S:
@@ -153,9 +169,7 @@ def integrate(
         "The solver successfully reached the end of the integration interval." if problem is None else problem,
     )
     if not success:
-        bad = [] if limited else largest_states(solver.y, atol, state_names)
-        states = f"; largest states: {', '.join(bad)}" if bad else ""
-        raise SolverFailure(f"{method} failed at t = {solver.t:.6g} s: {problem}{states}", float(solver.t), bad, stats)
+        raise failure(stats, float(solver.t), solver.y, atol, state_names, limited)
     if on_time:
         on_time(solver.t)
     grid = np.asarray(t_eval, float) if t_eval is not None else np.asarray(times)
