@@ -7,7 +7,7 @@ output grid and the sample instants at which the memory is updated.  Python call
 a few times per run (to report progress and honour Ctrl-C), not once per step.
 
 The integrator library is built from its two C files once per machine, into the function cache,
-by the system C compiler (about 0.3 CPU-s), and loaded once per process.
+by the system C compiler (0.5 CPU-s measured), and loaded once per process.
 """
 
 from __future__ import annotations
