@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from pm3rrr.study.control.board import observer_discretization
 from pm3rrr.study.control.closedloop import closed_loop_system
-from pm3rrr.study.control.digital import zoh_observer
-from pm3rrr.study.control.observer import observer_derivative, observer_matrices, observer_poles
+from pm3rrr.study.control.observer import discretized_observer, observer_derivative, observer_matrices, observer_poles
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run import batch, columns, engine
+from pm3rrr.study.spec.implementation import ImplementationSpec
 from pm3rrr.study.spec.study import load_study
 from pm3rrr.study.systems.compiler import compile_system
 
@@ -39,32 +40,63 @@ def paper():
     return load_study("configs/paper.yaml")
 
 
-def test_the_discretization_is_the_held_input_solution_of_the_observer(paper):
+def _observer_parameters(spec, study):
+    k_s = spec.controller_plant(study.plant).derived().link_stiffness_nm3
+    eps = np.sqrt(spec.epsilon_sq_scale / k_s)
+    g = spec.gains
+    return eps, g.eps1, g.h_p, g.h_v
+
+
+def test_the_zoh_discretization_is_the_held_input_solution_of_the_observer(paper):
     """One period of the continuous observer with the gauge value held equals Phi x + Gamma m."""
     spec = paper.controller("sp")
     period = 1e-4
-    phi11, phi12, phi21, phi22, g1, g2 = zoh_observer(spec, paper, period)
-    k_s = spec.controller_plant(paper.plant).derived().link_stiffness_nm3
-    eps = np.sqrt(spec.epsilon_sq_scale / k_s)
-    g = spec.gains
+    board = paper.model_copy(update={"implementation": ImplementationSpec(sample_rate_hz=1 / period)})
+    phi, gamma, feed = observer_discretization(board, spec, period)
+    eps, eps1, h_p, h_v = _observer_parameters(spec, paper)
     x0, measured = np.array([0.3, -2.0]), 0.7
     sol = solve_ivp(
-        lambda t, x: observer_derivative(measured, x[0], x[1], eps, g.eps1, g.h_p, g.h_v),
+        lambda t, x: observer_derivative(measured, x[0], x[1], eps, eps1, h_p, h_v),
         (0, period),
         x0,
         method="Radau",
         rtol=1e-12,
         atol=1e-12,
     )
-    want = sol.y[:, -1]
-    got = np.array([[phi11, phi12], [phi21, phi22]]) @ x0 + np.array([g1, g2]) * measured
-    np.testing.assert_allclose(got, want, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(phi @ x0 + gamma * measured, sol.y[:, -1], rtol=1e-8, atol=1e-9)
+    np.testing.assert_array_equal(feed, 0.0)
     # stable for any period (Euler is not at 10 kHz: its factor 1 + T lambda is below -1)
-    assert np.abs(np.linalg.eigvals([[phi11, phi12], [phi21, phi22]])).max() < 1
-    lam = observer_poles(eps, g.eps1, g.h_p, g.h_v)
+    assert np.abs(np.linalg.eigvals(phi)).max() < 1
+    lam = observer_poles(eps, eps1, h_p, h_v)
     assert np.abs(1 + period * lam).max() > 1
     # a structure without an observer keeps its estimate
-    np.testing.assert_array_equal(zoh_observer(paper.controller("bs"), paper, period), [1, 0, 0, 1, 0, 0])
+    for got, want in zip(observer_discretization(board, paper.controller("bs"), period), (np.eye(2), 0, 0)):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("method", ["euler", "tustin"])
+def test_euler_and_tustin_advance_the_observer_as_their_rules_say(paper, method, rng):
+    """Euler: x + T f(x, y_k); Tustin: x + T/2 (f(x_k, y_k) + f(x_k+1, y_k+1)), checked on the
+    estimates X^_k = z_k + D y_k of a random gauge sequence; Euler's poles are 1 + T lambda."""
+    eps, eps1, h_p, h_v = _observer_parameters(paper.controller("sp"), paper)
+    a, b = observer_matrices(eps, eps1, h_p, h_v)
+    period = 2e-5
+    phi, gamma, feed = discretized_observer(a, b, period, method)
+    y = rng.standard_normal(6)
+    xhat, z = [np.array([0.2, -1.0])], np.array([0.2, -1.0]) - feed * y[0]
+    for k in range(5):
+        z = phi @ z + gamma * y[k]
+        xhat.append(z + feed * y[k + 1])
+    for k in range(5):
+        f_k, f_next = a @ xhat[k] + b * y[k], a @ xhat[k + 1] + b * y[k + 1]
+        step = period * f_k if method == "euler" else 0.5 * period * (f_k + f_next)
+        np.testing.assert_allclose(xhat[k + 1], xhat[k] + step, rtol=1e-10, atol=1e-12)
+    if method == "euler":
+        np.testing.assert_allclose(
+            np.sort_complex(np.linalg.eigvals(phi)), np.sort_complex(1 + period * np.linalg.eigvals(a))
+        )
+    else:  # the bilinear map of the continuous poles: inside the unit circle at every period
+        assert np.abs(np.linalg.eigvals(discretized_observer(a, b, 1e-2, method)[0])).max() < 1
 
 
 def _digital_run(study, name, rate_hz):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import casadi as ca
 
 from pm3rrr.study.model.plant import PLANT_OUTPUTS, plant_system
+from pm3rrr.study.spec.implementation import ImplementationSpec
 from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.system import (
     BoundSystem,
@@ -28,7 +29,7 @@ from pm3rrr.study.systems.system import (
 )
 
 from .controller import CONTROLLER_OUTPUTS, controller_system
-from .digital import HELD_INPUT, digital_loop_system
+from .digital import digital_loop_system
 from .variants import ControllerStructure
 
 #: the sensors of SPEC 2.5 and the torque path, as wires "consumer.input": "producer.output"
@@ -97,17 +98,18 @@ def tracking_system() -> BoundSystem:
 def closed_loop_system(study: Study, spec: ControllerSpec, sample_period_s: float | None = None) -> BoundSystem:
     """Plant and controller ``spec`` connected, the plant starting at rest at the trajectory's start.
 
-    ``sample_period_s``: the controller on a board instead (:mod:`.digital`): the torque computed at
-    the instants k T and held, the observer discretized exactly for that period (the engine's
-    compiled integrator updates the loop's memory at the instants)."""
+    With the study's ``implementation:`` section, the controller runs on a board (:mod:`.digital`):
+    sampled at the instants k T, its torque held (the engine's compiled integrator updates the
+    loop's memory at the instants).  ``sample_period_s`` [s]: a board with ideal sensors and this
+    period, whatever the study says."""
+    if sample_period_s is not None:
+        study = study.model_copy(update={"implementation": ImplementationSpec(sample_rate_hz=1.0 / sample_period_s)})
     parts = {
         "plant": plant_system(study.plant, study.trajectory.build().start),
         "controller": controller_system(study, spec),
         "actuator": actuator_system(),
         "tracking": tracking_system(),
     }
-    name = f"loop_{ControllerStructure.of(spec).name}"
-    if sample_period_s is None:
-        return connect_bound(name, parts, LOOP_WIRES)
-    wires = {k: v for k, v in LOOP_WIRES.items() if k != HELD_INPUT}
-    return digital_loop_system(connect_bound(f"{name}_open", parts, wires), spec, study, sample_period_s)
+    if study.implementation is not None:
+        return digital_loop_system(study, spec, parts)
+    return connect_bound(f"loop_{ControllerStructure.of(spec).name}", parts, LOOP_WIRES)

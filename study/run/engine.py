@@ -210,12 +210,15 @@ def run_variant(
 
     ``on_time(t)`` is called now and then with the simulated time [s] reached; ``compiled`` as in
     :func:`prepare_variant`; ``sample_period_s``: the controller on a board, sampled with this
-    period [s] (needs the compiled loop: radau5 updates its memory at the instants)."""
+    period [s] with ideal sensors, whatever the study's ``implementation:`` says (a sampled run needs
+    the compiled loop: radau5 updates its memory at the instants)."""
     loop, build = prepare_variant(study, spec, compiled, sample_period_s)
+    if sample_period_s is None and study.implementation is not None:
+        sample_period_s = study.implementation.sample_period_s
     if sample_period_s is not None and not (loop.native and native_available()):
         raise ValueError(
-            f"a sampled run of {spec.name} needs its compiled loop and the compiled integrator: "
-            "run `pm3rrr compile` (needs gcc) first"
+            f"a sampled run of {spec.name} (the study's implementation: section) needs its compiled loop "
+            "and the compiled integrator: run `pm3rrr compile` (needs gcc) first, or `pm3rrr run --compile`"
         )
     kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     times = study.output_times()

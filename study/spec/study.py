@@ -32,6 +32,7 @@ from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
 from pm3rrr.study.model.parameters import STRUCTURE_FIELDS, PlantParameters, Source, unit_field
 from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Move, Pose
 
+from .implementation import Discretization, ImplementationSpec
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .sweepspec import SweepSpec, check_sweep
 
@@ -194,7 +195,7 @@ PlantMismatch = create_model(  # type: ignore[call-overload]  # fields built fro
 )
 
 #: Settings of ControllerSpec / Gains that only the fast control (kinds sp and im) reads.
-FAST_ONLY_SETTINGS = ("observer", "switching", "stiffness_cancelling", "epsilon_sq_scale")
+FAST_ONLY_SETTINGS = ("observer", "switching", "stiffness_cancelling", "epsilon_sq_scale", "observer_discretization")
 FAST_ONLY_GAINS = ("k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
 
 
@@ -211,6 +212,11 @@ class ControllerSpec(BaseModel):
     switching: Literal["sat", "sign"] = "sat"
     stiffness_cancelling: bool = Field(True, description="keep the (J22)0 k~ X^f1 term of tau_f")
     epsilon_sq_scale: float = unit_field(1.0, "epsilon^2 = scale / k_s", "1", gt=0, le=1e6)
+    observer_discretization: Discretization | None = Field(
+        None,
+        description="on a board (implementation:): this variant's observer discretization "
+        "(default: implementation.observer_discretization)",
+    )
     model_mismatch: PlantMismatch = Field(
         default_factory=PlantMismatch, description="plant parameters the controller's model uses instead"
     )
@@ -298,6 +304,11 @@ class Study(BaseModel):
         max_length=MAX_PLANT_VARIANTS,
         description="plant structures `pm3rrr fidelity` runs every controller on (empty: the plant above alone)",
     )
+    implementation: ImplementationSpec | None = Field(
+        None,
+        description="the controllers on a controller board: sampled, delayed, quantized, noisy, saturated "
+        "(docs/board.md); absent: continuous time with perfect sensors (the paper's setting)",
+    )
 
     @model_validator(mode="after")
     def _names_are_consistent(self) -> Study:
@@ -330,6 +341,7 @@ class Study(BaseModel):
                         "change the mismatched values",
                     ) from None
         self._check_output_grid()
+        self._check_implementation()
         return self
 
     @model_validator(mode="after")
@@ -372,6 +384,33 @@ class Study(BaseModel):
                     f"choose an output step that divides {field}",
                 )
 
+    def _check_implementation(self) -> None:
+        """Per-variant board settings need a board; the sample instants fit the solver's step limit."""
+        board = self.implementation
+        for i, c in enumerate(self.controllers):
+            if c.observer_discretization is not None and board is None:
+                raise _rule(
+                    f"controllers.{i}.observer_discretization",
+                    "applies to a controller on a board, and the study has no implementation: section",
+                    "add an implementation: section (docs/board.md) or remove observer_discretization",
+                )
+        if board is None:
+            return
+        samples = board.samples_in(self.simulation.t_stop_s)
+        if samples > self.limits.max_solver_steps:  # every instant ends a step
+            raise _rule(
+                "implementation.sample_rate_hz",
+                f"{board.sample_rate_hz:g} Hz gives {samples} sample instants in t_stop_s = "
+                f"{self.simulation.t_stop_s:g} s, more than limits.max_solver_steps = {self.limits.max_solver_steps} "
+                "(each instant ends a solver step)",
+                "use a lower rate or a shorter t_stop_s, or raise limits.max_solver_steps",
+            )
+
+    def discretization(self, spec: ControllerSpec) -> str:
+        """How ``spec``'s observer is discretized on this study's board."""
+        assert self.implementation is not None, "a discretization exists on a board only"
+        return spec.observer_discretization or self.implementation.observer_discretization
+
     def controller(self, name: str) -> ControllerSpec:
         for c in self.controllers:
             if c.name == name:
@@ -382,8 +421,12 @@ class Study(BaseModel):
         """SHA-256 of the canonical JSON of the study (what the results depend on; the limits do not)."""
         data = self.model_dump(mode="json", exclude={"limits"})
         # options added later leave the hash of a study that does not use them as it was
-        if not data["plants"]:
-            del data["plants"]
+        for option in ("plants", "implementation"):
+            if not data[option]:
+                del data[option]
+        for controller in data["controllers"]:
+            if controller.get("observer_discretization", 0) is None:
+                del controller["observer_discretization"]
         for field in STRUCTURE_FIELDS:
             if data["plant"][field] == PlantParameters.model_fields[field].default:
                 del data["plant"][field]

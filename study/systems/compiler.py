@@ -25,7 +25,7 @@ import numpy as np
 from .cache import cache_root, file_sha, read_entry, source_hash
 from .ccode import DEFAULT_CHUNK, function_sources
 from .native import CompiledFunction
-from .system import System
+from .system import System, numeric_initial_state
 
 COMPILER = "gcc"
 OPTIMISATION = "-O1"  # as fast as -O2 on these loops (measured), a third less compiler time
@@ -219,6 +219,8 @@ def compile_system(system: System, params, check_state) -> CompileReport:
         return CompileReport(system.name, 0, 0.0, already=True)
     start = time.perf_counter()
     keys = ("dynamics", "update") if system.n_memory else ("dynamics",)
+    # the memory the loop starts with (zeros may be outside a memory's domain: a noise stream's state)
+    memory = numeric_initial_state(system, 0.0, params)[1] if system.n_memory else np.zeros(0)
     entry.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{entry.name}.", dir=entry.parent))
     try:
@@ -233,7 +235,7 @@ def compile_system(system: System, params, check_state) -> CompileReport:
                 np.asarray(check_state, float),
                 np.zeros(system.n_inputs),
                 np.asarray(params, float),
-                np.zeros(system.n_memory),
+                memory,
             )
             for got, want in zip(lib.call(list(args)), system.functions[key].call(list(args))):
                 got, want = np.asarray(got), np.asarray(want)
