@@ -108,7 +108,8 @@ def run(
         False,
         "--compile",
         help="Compile the closed loops to C first (gcc -O1, "
-        "cached; 13 CPU-s once for the paper study, then every run is faster; see `pm3rrr compile`).",
+        "cached; 13 CPU-s once for the paper study, then every run is faster; see `pm3rrr compile`). "
+        "A study with an implementation: section (a controller board) always compiles first.",
     ),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
@@ -133,10 +134,17 @@ def run(
         fail(escape(str(exc)))
     started = time.perf_counter()
     with drawing_processes() if report else nullcontext() as figure_pool:  # they import matplotlib meanwhile
-        if compile_first:
+        if compile_first or study.implementation is not None:  # a board's loop runs compiled only
             try:
                 compile_variants(study, wanted)
             except CompileError as exc:
+                if study.implementation is not None:
+                    fail(
+                        escape(
+                            f"{study_file}: implementation: a controller on a board runs on its compiled loop, "
+                            f"and compiling failed: {exc}. Fix: install gcc, or remove the implementation: section"
+                        )
+                    )
                 console.print(f"[yellow]warning:[/] {escape(str(exc))}; running interpreted")
         outcome = _simulate(study, study_file, wanted, out_dir, workers or min(os.cpu_count() or 1, len(wanted)))
         if outcome.written and report and not outcome.interrupted:

@@ -121,7 +121,7 @@ SCENE_UPDATE_SCHEMA = {
 
 
 def group_schema(group: str) -> dict:
-    cols = C.GROUPS[group]
+    cols = {**C.GROUPS, C.BOARD_GROUP: C.BOARD_COLUMNS}[group]
     props = {"timestamp": _TIME, "variant": {"type": "string"}}
     props.update({c: {"type": ["number", "null"], "description": f"unit: {C.unit_of(c)}"} for c in cols})
     return {
@@ -155,7 +155,7 @@ def group_messages(frame: pd.DataFrame, variant: str, times: list[dict]) -> dict
     """Group -> its JSON messages, one per row of ``frame`` (a time series); NaN and inf become null
     (orjson's rule, which the schemas' ``["number", "null"]`` allows)."""
     out = {}
-    for group, cols in C.GROUPS.items():
+    for group, cols in C.groups_of(frame.columns).items():
         keys = ["timestamp", "variant", *cols]
         rows = frame[cols].to_numpy(dtype=float).tolist()  # plain floats: orjson's fast path
         out[group] = [orjson.dumps(dict(zip(keys, (stamp, variant, *row)))) for stamp, row in zip(times, rows)]
@@ -321,7 +321,7 @@ def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant, metadata:
         writer.start(profile="", library="pm3rrr")
         writer.add_metadata(METADATA_NAME, {**{k: str(v) for k, v in (metadata or {}).items()}, "variant": variant})
         channels = []
-        for group in C.GROUPS:
+        for group in C.groups_of(frame.columns):
             sid = writer.register_schema(
                 name=f"pm3rrr.{group}", encoding="jsonschema", data=orjson.dumps(group_schema(group))
             )

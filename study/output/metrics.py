@@ -10,6 +10,14 @@ and beyond the paper:
                  paper's maxima, which are max_abs)
   residual_max   max |.| per direction over the settling window [t_d, t_stop] (undamped links:
                  depends on t_stop, reported with it)
+On a controller board (a study with ``implementation:``, docs/board.md), also:
+  torque hf_rms            RMS over the run and the three motors of the applied torque's content
+                           above HF_CUTOFF_HZ (a zero-phase 4th-order Butterworth high-pass on the
+                           output grid; NaN when the grid's Nyquist frequency is not above it)
+  torque saturated_fraction  per motor, the fraction of output samples at which the law's torque
+                           exceeds the torque limit (0 without a limit)
+  observer estimation_rms  RMS over the run and the legs of X^f2 - X_f2 and of X^f1 - X_f1 (the
+                           estimates the law used against the truth at the same instant; NaN for bs)
 Integrals use the trapezoidal rule on the output grid.
 Reduction of A against B: (M_B - M_A) / M_B * 100 [%].
 """
@@ -24,6 +32,9 @@ import pandas as pd
 from pm3rrr.study.run import columns as C
 
 SIGNALS = {"tracking": "error", "elastic": "elastic"}
+#: the torque's "high-frequency content" is what lies above this [Hz]: about 20 times the elastic modes
+#: at the home pose (38-54 Hz, `pm3rrr model info`), below the Nyquist frequency of a 1e-4 s output grid
+HF_CUTOFF_HZ = 1000.0
 
 
 @dataclass(frozen=True)
@@ -43,8 +54,16 @@ METRIC_TEXT: dict[str, MetricText] = {
     "end_value": MetricText("end-point", "|value| at t_d", "|value| at the end point t = t_d"),
     "residual_max": MetricText("residual", "residual max |·|", "residual: max |·| over [t_d, t_stop]"),
     "max_abs_run": MetricText("whole-run max", "max |·| over the whole run", "max |·| over [0, t_stop]"),
+    "hf_rms": MetricText("high-frequency RMS", f"RMS above {HF_CUTOFF_HZ:g} Hz", f"RMS above {HF_CUTOFF_HZ:g} Hz"),
+    "saturated_fraction": MetricText("time in saturation", "fraction of time at the limit", "time at the limit"),
+    "estimation_rms": MetricText("estimation RMS", "RMS of estimate − truth", "observer error RMS"),
 }
-SIGNAL_TITLES = {"elastic": "elastic displacement v = p − η", "tracking": "tracking error e = p − X_d"}
+SIGNAL_TITLES = {
+    "elastic": "elastic displacement v = p − η",
+    "tracking": "tracking error e = p − X_d",
+    "torque": "applied joint torque τ",
+    "observer": "observer estimation error X̂ − X",
+}
 
 
 def _end_index(t: np.ndarray, t_d: float) -> int:
@@ -93,11 +112,46 @@ def variant_metrics(frame: pd.DataFrame, t_d: float, t_stop: float) -> list[dict
     return rows
 
 
-def compute_metrics(timeseries: pd.DataFrame, t_d: float, t_stop: float) -> pd.DataFrame:
-    """Metrics of every variant in a time-series table."""
+def board_metrics(frame: pd.DataFrame, t_stop: float, torque_limit_nm: float | None) -> list[dict]:
+    """The board's metric rows of one variant's time series (module docstring), over [0, t_stop]."""
+    from scipy.signal import butter, sosfiltfilt
+
+    frame = frame.sort_values("t_s")
+    t = frame["t_s"].to_numpy()
+    name, window = frame["variant"].iloc[0], f"[0, {t_stop:g}] s"
     rows = []
+
+    def add(signal, metric, direction, value, unit):
+        rows.append(dict(zip(C.METRIC_COLUMNS, (name, signal, metric, direction, float(value), unit, window))))
+
+    tau = frame[C.leg_columns("tau", "nm")].to_numpy()
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    hf = float("nan")
+    if step > 0 and 0.5 / step > HF_CUTOFF_HZ and len(t) > 30:
+        sos = butter(4, HF_CUTOFF_HZ, btype="highpass", fs=1.0 / step, output="sos")
+        hf = float(np.sqrt(np.mean(sosfiltfilt(sos, tau, axis=0) ** 2)))
+    add("torque", "hf_rms", "motors", hf, "N.m")
+    law = frame[C.leg_columns("tau_law", "nm")].to_numpy()
+    for i, column in enumerate(law.T, start=1):
+        share = 0.0 if torque_limit_nm is None else float(np.mean(np.abs(column) > torque_limit_nm))
+        add("torque", "saturated_fraction", f"motor{i}", share, "1")
+    for k, unit in ((2, "N^(1/2).m^(1/2)/s"), (1, "N.m2")):
+        hat = frame[C.leg_columns(f"xf{k}_hat", "")].to_numpy()
+        truth = frame[C.leg_columns("xf1_measured" if k == 1 else "xf2_true", "")].to_numpy()
+        add("observer", "estimation_rms", f"xf{k}", np.sqrt(np.mean((hat - truth) ** 2)), unit)
+    return rows
+
+
+def compute_metrics(
+    timeseries: pd.DataFrame, t_d: float, t_stop: float, torque_limit_nm: float | None = None
+) -> pd.DataFrame:
+    """Metrics of every variant in a time-series table (a board's series: with the board's metrics)."""
+    rows = []
+    board = set(C.BOARD_COLUMNS) <= set(timeseries.columns)
     for _, frame in timeseries.groupby("variant", sort=False):
         rows += variant_metrics(frame, t_d, t_stop)
+        if board:
+            rows += board_metrics(frame, t_stop, torque_limit_nm)
     return pd.DataFrame(rows, columns=C.METRIC_COLUMNS)
 
 
@@ -145,5 +199,10 @@ def compare(metrics: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFrame
 
 
 def study_metrics(timeseries: pd.DataFrame, study) -> pd.DataFrame:
-    """:func:`compute_metrics` with the study's t_d and t_stop."""
-    return compute_metrics(timeseries, study.trajectory.duration_s, study.simulation.t_stop_s)
+    """:func:`compute_metrics` with the study's t_d, t_stop and torque limit."""
+    return compute_metrics(timeseries, study.trajectory.duration_s, study.simulation.t_stop_s, torque_limit_of(study))
+
+
+def torque_limit_of(study) -> float | None:
+    """The study's board's torque limit [N m] (None: no board, or no limit)."""
+    return study.implementation.actuators.torque_limit_nm if study.implementation is not None else None

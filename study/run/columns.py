@@ -56,6 +56,23 @@ GROUPS: dict[str, list[str]] = {
 }
 
 
+#: the samples and commands of a controller on a board (``implementation:``), beside the true signals
+BOARD_GROUP = "board"
+BOARD_LEG_SOURCES: dict[tuple[str, str], str] = {
+    ("theta_measured", "rad"): "controller.theta_measured",
+    ("theta_dot_measured", "rad_s"): "controller.theta_dot_measured",
+    ("curvature_measured", "per_m"): "controller.m_measured",
+    ("tau_law", "nm"): "controller.tau",  # the law's torque at the last instant, before the limit
+    ("tau_command", "nm"): "controller.command",  # what the board drives: limited, delayed
+}
+BOARD_COLUMNS = [c for (prefix, unit) in BOARD_LEG_SOURCES for c in leg_columns(prefix, unit)]
+
+
+def groups_of(columns) -> dict[str, list[str]]:
+    """The signal groups a time series has: :data:`GROUPS`, and the board's when its columns are there."""
+    return {**GROUPS, BOARD_GROUP: BOARD_COLUMNS} if set(BOARD_COLUMNS) <= set(columns) else dict(GROUPS)
+
+
 # --- the one map from the closed loop's output ports to the columns -----------------------------------
 #: pose columns (prefix) -> the loop's output port ("part.port") they come from
 POSE_SOURCES: dict[str, str] = {
@@ -93,7 +110,8 @@ def source_ports() -> list[str]:
 
 def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fast_control: bool = True) -> pd.DataFrame:
     """The time-series table of one run from the loop's output ports (``"part.port"`` -> (n, size)
-    array on the output grid ``times_s``): the engine's and the co-simulations' one map."""
+    array on the output grid ``times_s``): the engine's and the co-simulations' one map.  A loop on a
+    board (its samples among the ports) gets the board's columns too."""
     missing = [p for p in source_ports() if p not in ports]
     if missing:
         raise KeyError(f"the time series needs the output ports {missing}")
@@ -104,12 +122,16 @@ def timeseries_frame(variant: str, times_s, ports: Mapping[str, np.ndarray], fas
     for (prefix, unit), port in LEG_SOURCES.items():
         arr = np.full((n, 3), np.nan) if not fast_control and (prefix, unit) in FAST_PART_COLUMNS else ports[port]
         data.update(dict(zip(leg_columns(prefix, unit), np.asarray(arr).T)))
+    board = all(port in ports for port in BOARD_LEG_SOURCES.values())
+    if board:
+        for (prefix, unit), port in BOARD_LEG_SOURCES.items():
+            data.update(dict(zip(leg_columns(prefix, unit), np.asarray(ports[port]).T)))
     data["energy_j"] = np.asarray(ports[ENERGY_SOURCE]).sum(axis=1)
     torque, rate = ports[LEG_SOURCES[("tau", "nm")]], ports[LEG_SOURCES[("theta_dot", "rad_s")]]
     data["power_w"] = np.einsum("ij,ij->i", torque, rate)  # tau . theta_dot
     frame = pd.DataFrame(data)
     frame.insert(0, "variant", variant)
-    return frame[timeseries_columns()]
+    return frame[timeseries_columns(board)]
 
 
 #: exact time keys beside the floating-point ``t_s``: ``sample`` (0, 1, 2, ... on the output grid) and
@@ -127,11 +149,12 @@ def time_key_columns(times_s) -> dict:
     }
 
 
-def timeseries_columns() -> list[str]:
+def timeseries_columns(board: bool = False) -> list[str]:
+    """The time series' columns in order; ``board``: with the board's (a study with ``implementation:``)."""
     cols = ["variant", *TIME_COLUMNS]
     for names in GROUPS.values():
         cols += names
-    return cols
+    return cols + (BOARD_COLUMNS if board else [])
 
 
 def unit_of(column: str) -> str:

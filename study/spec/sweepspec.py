@@ -35,6 +35,13 @@ MAX_RUNS_CEILING = 100_000
 #: a lognormal's sigma of ln(value) at most: exp(4 x 1.0) = 55 either way at four sigma (a spread of
 #: 800 drew masses of 1e43 kg and 1e-209 kg)
 MAX_LOG_SIGMA = 1.0
+#: what near_continuous compares by default: the paper's four headline numbers (t_M, v_m, max |e_x|, max |v_x|)
+NEAR_CONTINUOUS_METRICS = (
+    "tracking_mean_translation_m",
+    "elastic_mean_translation_m",
+    "tracking_max_abs_x_m",
+    "elastic_max_abs_x_m",
+)
 _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[([^\[\]]+)\])?$")
 PATH_EXAMPLES = (
     "plant.platform_mass_kg, trajectory.displacement[0], controllers[im].gains.k_f, "
@@ -103,13 +110,21 @@ class MarginCriterion(BaseModel):
     """When a run counts as meeting the criterion (a failed solve never does)."""
 
     model_config = _STRICT
-    kind: Literal["solver_fails", "tracking_error", "elastic_growth"] = Field(
+    kind: Literal["solver_fails", "tracking_error", "elastic_growth", "near_continuous"] = Field(
         description="solver_fails: the run solves; tracking_error: max |e| over the run (translation "
         "direction x or y) stays at most threshold_m; elastic_growth: the elastic displacement after the "
-        "move stays at most growth_factor x its maximum during the move"
+        "move stays at most growth_factor x its maximum during the move; near_continuous: each of "
+        "`metrics` stays at most (1 + tolerance) x its value in the same variant's continuous run (the "
+        "study without its implementation: section, run once per variant)"
     )
     threshold_m: float | None = Field(None, gt=0, description="tracking_error: the bound on max |e_x|, |e_y| [m]")
     growth_factor: float = Field(1.5, gt=0, description="elastic_growth: allowed residual / move maximum")
+    tolerance: float = Field(0.1, gt=0, le=100, description="near_continuous: the allowed relative increase")
+    metrics: list[str] = Field(
+        default_factory=lambda: list(NEAR_CONTINUOUS_METRICS),
+        min_length=1,
+        description="near_continuous: the runs.parquet metric columns compared with the continuous run",
+    )
 
     @model_validator(mode="after")
     def _threshold_given(self) -> MarginCriterion:

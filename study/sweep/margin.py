@@ -113,12 +113,16 @@ class Bisection:
         return abs(good - bad) / max(abs(good), abs(bad))
 
 
-def criterion_passes(row: dict, criterion: MarginCriterion) -> bool:
-    """Whether a run's row meets the criterion; a run that did not solve never does."""
+def criterion_passes(row: dict, criterion: MarginCriterion, reference: dict | None = None) -> bool:
+    """Whether a run's row meets the criterion; a run that did not solve never does.  ``reference``:
+    the row of the same variant's continuous run (criterion near_continuous)."""
     if row.get("status") != "ok":
         return False
     if criterion.kind == "solver_fails":
         return True
+    if criterion.kind == "near_continuous":
+        assert reference is not None, "near_continuous compares with the continuous run"
+        return all(row[m] <= (1.0 + criterion.tolerance) * reference[m] for m in criterion.metrics)
     if criterion.kind == "tracking_error":
         worst = max(row[metric_column("tracking", "max_abs_run", d, "m")] for d in ("x", "y"))
         return worst <= criterion.threshold_m
@@ -128,6 +132,33 @@ def criterion_passes(row: dict, criterion: MarginCriterion) -> bool:
         if residual > criterion.growth_factor * during:
             return False
     return True
+
+
+def continuous_references(plan: SweepPlan) -> dict[str, dict]:
+    """Per variant, the row of its continuous run (the base study without ``implementation:``), run
+    here once, for the criterion near_continuous; a metric it names that runs.parquet does not have,
+    or a continuous run that fails, is an error naming the field."""
+    from .task import metric_names, run_task
+
+    criterion = plan.spec.margin.criterion
+    unknown = [m for m in criterion.metrics if m not in metric_names()]
+    if unknown:
+        raise SweepError(
+            f"sweep.margin.criterion.metrics: {unknown[0]!r} is not a runs.parquet metric column. "
+            f"Fix: use some of {', '.join(metric_names()[:4])}, ... (docs/sweeps.md)"
+        )
+    study = plan.base.model_copy(update={"implementation": None})
+    rows = {}
+    for variant in plan.variants:
+        row = run_task(study, variant, f"continuous-{variant}", compile_missing=True)
+        if row["status"] != "ok":
+            raise SweepError(
+                f"sweep.margin.criterion: near_continuous needs the continuous run of {variant}, and it failed: "
+                f"{row['reason']}. Fix: use another criterion",
+                bad_input=False,
+            )
+        rows[variant] = row
+    return rows
 
 
 def epsilon_at(plan: SweepPlan, scale: float) -> float | None:
@@ -195,6 +226,7 @@ def run_margin(
         v: Bisection(spec.passes_at, spec.fails_at, spec.scale, spec.tolerance, spec.max_probes) for v in plan.variants
     }
     planned: list[dict] = []
+    references = continuous_references(plan) if spec.criterion.kind == "near_continuous" else {}
     outstanding: dict[str, int] = {v: 0 for v in plan.variants}
     stack = ExitStack()
     queue: RunQueue | None = None
@@ -218,7 +250,7 @@ def run_margin(
                 if run.key in done:
                     outcome.reused += 1
                     record_evaluation(outcome, run.key, done[run.key])
-                    search.record(value, criterion_passes(done[run.key], spec.criterion))
+                    search.record(value, criterion_passes(done[run.key], spec.criterion, references.get(variant)))
                     continue
                 if queue is None:
                     client, info = stack.enter_context(dask_client(workers, scheduler))
@@ -237,7 +269,8 @@ def run_margin(
             if queue is not None:
                 for run, row in queue.rows():
                     outstanding[run.variant] -= 1
-                    searches[run.variant].record(run.point.values[spec.field], criterion_passes(row, spec.criterion))
+                    passed = criterion_passes(row, spec.criterion, references.get(run.variant))
+                    searches[run.variant].record(run.point.values[spec.field], passed)
                     advance(run.variant)
                     if on_start:  # the number of probes grows as the searches go on
                         on_start(outcome.planned - outcome.reused, outcome.reused)

@@ -18,9 +18,10 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.output.metrics import variant_metrics
+from pm3rrr.study.output.metrics import board_metrics, torque_limit_of, variant_metrics
 from pm3rrr.study.run import columns as C
 from pm3rrr.study.spec.study import Study
+from pm3rrr.study.systems.units import unit_suffix
 
 STATUSES = ("ok", "failed", "error")  # error: the task itself raised (a bug, or a worker lost)
 SOLVER_COLUMNS = [
@@ -52,18 +53,20 @@ TORQUE_COLUMNS = [f"torque_max_abs_run_motor{i}_nm" for i in C.LEGS]
 
 
 def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
-    return f"{signal}_{metric}_{direction}_{unit}"
+    """e.g. ``tracking_max_abs_x_m``, ``torque_hf_rms_motors_nm``; no suffix for a unit no name
+    suffix spells (``observer_estimation_rms_xf2``: X_f2's unit is in the metrics table)."""
+    suffix = unit_suffix(unit)
+    return f"{signal}_{metric}_{direction}" + (f"_{suffix}" if suffix else "")
 
 
 @lru_cache(maxsize=1)
 def metric_columns() -> tuple[tuple[str, tuple[str, str, str, str]], ...]:
-    """(column, (signal, metric, direction, unit)) of every metric :func:`variant_metrics` computes,
-    in its order (read off a two-sample series, so the list is the metrics module's, not a copy)."""
+    """(column, (signal, metric, direction, unit)) of every metric :func:`variant_metrics` and
+    :func:`board_metrics` compute, in their order (read off a two-sample series, so the list is the
+    metrics module's, not a copy); a run without a board has NaN for the board's."""
     t = np.array([0.0, 1.0])
-    frame = pd.DataFrame(
-        {"variant": "v", "t_s": t, **{c: np.zeros(2) for p in ("error", "elastic") for c in C.pose_columns(p)}}
-    )
-    rows = variant_metrics(frame, 1.0, 1.0)
+    frame = pd.DataFrame({"variant": "v", "t_s": t, **{c: np.zeros(2) for c in C.timeseries_columns(board=True)[4:]}})
+    rows = variant_metrics(frame, 1.0, 1.0) + board_metrics(frame, 1.0, None)
     return tuple(
         (
             metric_column(r["signal"], r["metric"], r["direction"], r["unit"]),
@@ -117,7 +120,10 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False, com
             solver_steps=s.steps, solver_nfev=s.nfev, solver_njev=s.njev, solver_nlu=s.nlu, solve_time_s=s.wall_time_s
         )
     if run.status == "ok":
-        for r in variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s):
+        rows = variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s)
+        if study.implementation is not None:
+            rows += board_metrics(run.timeseries, study.simulation.t_stop_s, torque_limit_of(study))
+        for r in rows:
             row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
         for column, tau in zip(TORQUE_COLUMNS, C.leg_columns("tau", "nm")):
             row[column] = float(np.abs(run.timeseries[tau].to_numpy()).max())

@@ -85,6 +85,11 @@ def unit_of_name(name: str) -> str:
     return "1"
 
 
+def unit_suffix(unit: str) -> str:
+    """The name suffix that spells ``unit`` (``N.m`` -> ``nm``), '' for a unit no suffix spells."""
+    return next((suffix[1:] for suffix, u in SUFFIXES if u == unit), "")
+
+
 def check_unit(unit: str) -> str:
     """``unit`` if the table defines it, else a ValueError naming this module."""
     if unit not in UNITS:
