@@ -224,6 +224,19 @@ def sampled(study, repeat: int) -> None:
             f"{held.stats.wall_time_s / cont.stats.wall_time_s:6.1f} {cpu_c:10.3f} {cpu_s:8.3f} {cpu_s / cpu_c:6.1f} "
             f"{held.stats.steps:6d} {d_peak:11.2f}"
         )
+    # the realistic board of configs/digital.yaml (delay, encoders, filtered velocity, noisy gauges
+    # through an ADC and an anti-alias filter, torque limit, current loop) at the same rate
+    digital = load_study(ROOT / "configs" / "digital.yaml")
+    assert digital.implementation is not None, "configs/digital.yaml has a board"
+    board = digital.implementation.model_copy(update={"sample_rate_hz": SAMPLE_RATE_HZ})
+    on_board = digital.model_copy(update={"implementation": board})
+    print(f"\nconfigs/digital.yaml's board at {SAMPLE_RATE_HZ / 1e3:g} kHz against the continuous loop (whole run)")
+    print(f"{'variant':8} {'run cont.':>10} {'run board':>10} {'ratio':>6} {'steps':>6}")
+    for spec in study.controllers:
+        batch.compile_study(on_board, [spec.name])
+        cont, cpu_c, _ = _best(lambda: engine.run_variant(study, spec), repeat)
+        run, cpu_b, _ = _best(lambda: engine.run_variant(on_board, on_board.controller(spec.name)), repeat)
+        print(f"{spec.name:8} {cpu_c:10.3f} {cpu_b:10.3f} {cpu_b / cpu_c:6.1f} {run.stats.steps:6d}")
 
 
 def _subprocess_cpu(cmd: list[str], env: dict) -> tuple[float, float, int]:

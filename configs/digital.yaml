@@ -18,11 +18,19 @@ controllers:
   - {name: im, kind: im, label: integral manifold (p = 2)}
   - {name: im_nc, kind: im, reproduction: false, stiffness_cancelling: false,
      label: integral manifold without the stiffness-cancelling term (ours)}
+  # for a standard board: the observer by Tustin's rule (it uses the sample of the same instant, where
+  # the exact zero-order-hold form predicts from the last one) and slowed until its poles,
+  # -20 / (eps eps1), satisfy |lambda| T <= 1 at 4 kHz: eps1 = 20 T / eps = 0.0104 (eq. 57 bounds eps1
+  # from above by constants the paper does not give, so it cannot set this number)
+  - {name: im_4k, kind: im, reproduction: false, observer_discretization: tustin, gains: {eps1: 0.0104},
+     label: "integral manifold for a 4 kHz board (Tustin observer, eps1 = 0.0104)"}
 
 comparisons:
   - {better: im, baseline: bs}
   - {better: im, baseline: sp}
   - {better: sp, baseline: bs}
+  - {better: im_4k, baseline: bs}
+  - {better: im_4k, baseline: im}
 
 implementation:
   # EtherCAT servo drives run their cyclic synchronous torque mode at 1-8 kHz; 4 kHz (250 us) is a

@@ -186,7 +186,7 @@ def write_figures(
     )
     out = results.directory / FIGURES_DIR
     formats = FIGURE_FORMATS if svg else ("png",)
-    names = list(figures.FIGURES)
+    names = figures.figure_names(results)
     files = None
     if pool is not None:
         try:

@@ -577,6 +577,48 @@ def fig_platform_path(results: Results) -> Figure:
     return fig
 
 
+#: the board's signals of one leg: (true column, board column, what, unit)
+BOARD_SIGNALS = (
+    ("theta_dot1_rad_s", "theta_dot_measured1_rad_s", "joint rate θ̇1", "rad/s"),
+    ("curvature1_per_m", "curvature_measured1_per_m", "gauge curvature m1", "1/m"),
+    ("tau_law1_nm", "tau1_nm", "torque τ1", "N·m"),
+)
+
+
+def is_board(results: Results) -> bool:
+    """Whether the results are of controllers on a board (their time series has the samples)."""
+    return results.timeseries is not None and "theta_measured1_rad" in results.timeseries.columns
+
+
+def fig_board(results: Results) -> Figure:
+    """Per variant, leg 1 on the board: the true joint rate and curvature (solid) against what the
+    board read (dashed), and the law's torque (solid) against the torque applied (dashed)."""
+    variants = results.ok_variants()
+    fig, axes = new_figure(
+        "On the controller board: what it reads and what it applies (leg 1)",
+        len(variants),
+        len(BOARD_SIGNALS),
+        (13.0, 1.9 * len(variants) + 1.2),
+        sharex="all",
+        hspace=0.15,
+        wspace=0.3,
+    )
+    for r, v in enumerate(variants):
+        frame = results.frame(v)
+        style = line_style(results, v)
+        for c, (truth, board, what, unit) in enumerate(BOARD_SIGNALS):
+            ax = axes[r, c]
+            ax.plot(frame["t_s"], frame[truth], **{**style, "ls": "-"}, label=v)
+            ax.plot(frame["t_s"], frame[board], **{**style, "ls": "--", "lw": 0.8, "color": "black", "alpha": 0.7})
+            _finish_time_axes(ax, results, f"{v}: {unit}")
+            if r == 0:
+                _heading(ax, what)
+    _solid_dashed_legend(
+        fig, results, variants, "true signal; the law's torque", "the board's reading; the applied torque"
+    )
+    return fig
+
+
 #: file stem -> figure function, in the report's order
 FIGURES = {
     "key_findings": fig_key_findings,
@@ -590,6 +632,8 @@ FIGURES = {
     "steps_at_t_d": fig_steps_at_t_d,
     "platform_path": fig_platform_path,
 }
+#: the figures of controllers on a board (:func:`figure_names`)
+BOARD_FIGURES = {"board": fig_board}
 #: formats that can be written; PNG always (the report embeds it), SVG on request
 FIGURE_FORMATS = ("png", "svg")
 FIGURES_DIR = "figures"
@@ -602,8 +646,13 @@ PNG_DPI = 100
 PNG_COMPRESS_LEVEL = 1
 
 
+def figure_names(results: Results) -> list[str]:
+    """The figures of these results, in the report's order (a board's results add its own)."""
+    return list(FIGURES) + (list(BOARD_FIGURES) if is_board(results) else [])
+
+
 def make_figures(results: Results) -> dict[str, Figure]:
-    return {name: build(results) for name, build in FIGURES.items()}
+    return {name: {**FIGURES, **BOARD_FIGURES}[name](results) for name in figure_names(results)}
 
 
 def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:
@@ -613,7 +662,7 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     out = {}
     # fixed SVG ids and no dates: the same results give the same files
     with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path", "text.hinting": TEXT_HINTING}):
-        fig = FIGURES[name](results)
+        fig = {**FIGURES, **BOARD_FIGURES}[name](results)
         for fmt in formats:
             buffer = io.BytesIO()
             metadata = {"Date": None} if fmt == "svg" else {"Software": None}

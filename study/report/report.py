@@ -24,7 +24,6 @@ import math
 import sys
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -35,42 +34,16 @@ from pm3rrr.study.output.paper import DISAGREEMENT_REASONS, agreement, disagreem
 from pm3rrr.study.output.read import Results, load_results
 
 from . import tables as display_tables
+from .boardreport import board_blocks
 from .drawing import write_figures
-from .figures import FIGURES, FIGURES_DIR, STEP_WINDOW_S, display_unit, observed_variants, steps_at_t_d
+from .figures import FIGURES_DIR, STEP_WINDOW_S, display_unit, figure_names, observed_variants, steps_at_t_d
+from .tables import MISSING, Table, fmt
 
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
-MISSING = "–"
 OURS_MARK = "†"
 
 SOLVER_FIELDS = ("method", "steps", "nfev", "njev", "nlu", "wall_time_s", "success", "message")
-
-
-@dataclass
-class Table:
-    """One report table, every cell already a string (the same cells go to markdown, HTML and stdout)."""
-
-    key: str
-    title: str
-    columns: list[str]
-    rows: list[list[str]]
-    note: str = ""
-
-
-def fmt(value) -> str:
-    """A cell: numbers to 4 significant digits, NaN/None as a dash, booleans as yes/no."""
-    if value is None:
-        return MISSING
-    if isinstance(value, bool) or type(value).__name__ == "bool_":
-        return "yes" if value else "no"
-    if isinstance(value, (int, float)) or hasattr(value, "dtype"):
-        number = float(value)
-        if math.isnan(number):
-            return MISSING
-        if float(number).is_integer() and abs(number) < 1e6 and not isinstance(value, float):
-            return str(int(number))
-        return f"{number:.4g}"
-    return str(value)
 
 
 def variant_heading(results: Results, variant: str) -> str:
@@ -586,13 +559,14 @@ def report_blocks(results: Results, tables: list[Table], figure_names: list[str]
         ("ul", [f"{key}: {name}. {text}" for key, (name, text) in DISAGREEMENT_REASONS.items()]),
     ]
     blocks.append(("h2", "Figures"))
-    blocks += [("figure", name) for name in figure_names if name != "key_findings"]
+    blocks += [("figure", name) for name in figure_names if name not in ("key_findings", "board")]
     blocks += [
         ("h2", "Metrics"),
         ("table", by_key["metrics_elastic"]),
         ("table", by_key["metrics_tracking"]),
         ("table", by_key["reductions"]),
     ]
+    blocks += board_blocks(results, figure_names)
     blocks += [("h2", "Methods")] + [("p", text) for text in methods_paragraphs(results)]
     blocks += [("table", by_key[k]) for k in ("variants", "parameters", "derived", "frequencies", "solver")]
     blocks += [
@@ -748,7 +722,7 @@ def write_report(
     results = load_results(results_dir)
     written = write_figures(results, svg=svg, progress=progress, workers=workers, pool=pool)
     pngs = {p.stem: p for p in written if p.suffix == ".png"}
-    figure_files = {name: pngs[name] for name in FIGURES if name in pngs}
+    figure_files = {name: pngs[name] for name in figure_names(results) if name in pngs}
     if progress:
         progress("report")
     tables = report_tables(results)

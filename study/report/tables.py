@@ -8,6 +8,7 @@ rad per row, reductions are in %.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -15,9 +16,39 @@ import pandas as pd
 from pm3rrr.study.output.metrics import METRIC_TEXT, metric_lookup, metric_value
 from pm3rrr.study.output.read import Results
 
-DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad")}
+DISPLAY_SCALE = {"m": (1e3, "mm"), "rad": (1.0, "rad"), "N.m": (1.0, "N m")}
 METRIC_ORDER = list(METRIC_TEXT)
-DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation"]
+DIRECTION_ORDER = ["x", "y", "phi", "translation", "rotation", "motors", "motor1", "motor2", "motor3", "xf1", "xf2"]
+
+
+MISSING = "–"
+
+
+@dataclass
+class Table:
+    """One report table, every cell already a string (the same cells go to markdown, HTML and stdout)."""
+
+    key: str
+    title: str
+    columns: list[str]
+    rows: list[list[str]]
+    note: str = ""
+
+
+def fmt(value) -> str:
+    """A cell: numbers to 4 significant digits, NaN/None as a dash, booleans as yes/no."""
+    if value is None:
+        return MISSING
+    if isinstance(value, bool) or type(value).__name__ == "bool_":
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)) or hasattr(value, "dtype"):
+        number = float(value)
+        if math.isnan(number):
+            return MISSING
+        if float(number).is_integer() and abs(number) < 1e6 and not isinstance(value, float):
+            return str(int(number))
+        return f"{number:.4g}"
+    return str(value)
 
 
 def _display(value: float, unit: str) -> tuple[float, str]:

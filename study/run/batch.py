@@ -13,7 +13,7 @@ import numpy as np
 
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.spec.study import Study
-from pm3rrr.study.systems.compiler import CompileReport, compile_system
+from pm3rrr.study.systems.compiler import CompileReport, compile_system, is_compiled
 from pm3rrr.study.systems.system import BoundSystem
 
 from .engine import VariantRun, run_variant
@@ -76,7 +76,10 @@ def compile_study(
         if progress:
             progress(name, "start")
         loop = closed_loop_system(study, spec)
-        reports.append(compile_system(loop.system, loop.values, check_state(loop)))
+        if is_compiled(loop.system):  # the check state would build the symbolic loop for nothing
+            reports.append(CompileReport(loop.system.name, 0, 0.0, already=True))
+        else:
+            reports.append(compile_system(loop.system, loop.values, check_state(loop)))
         if progress:
             progress(name, "ok")
     return reports
