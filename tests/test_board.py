@@ -257,3 +257,40 @@ def test_a_study_without_implementation_keeps_its_hash_and_its_continuous_loop()
     assert paper.digest() == "c808fb71aabdf1df2f198dfaa8806080fbe9466d0461776249a811c0ea077d25"
     loop = closed_loop_system(paper, paper.controller("im"))
     assert loop.system.n_memory == 0 and loop.system.name == "loop_im"
+
+
+def test_pm3rrr_run_of_a_board_study_writes_the_boards_columns_metrics_log_and_report_section(tmp_path):
+    import json
+
+    import jsonschema
+    import pandas as pd
+    from mcap.reader import make_reader
+
+    data = load_yaml("configs/digital.yaml")
+    data["controllers"] = [c for c in data["controllers"] if c["name"] in ("bs", "sp")]
+    data["comparisons"] = [{"better": "sp", "baseline": "bs"}]
+    path = tmp_path / "board.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, ["run", str(path), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    ts = pd.read_parquet(out / "timeseries.parquet")
+    assert list(ts.columns) == C.timeseries_columns(board=True)
+    metrics = pd.read_parquet(out / "metrics.parquet")
+    board_rows = metrics[metrics.signal.isin(["torque", "observer"])]
+    assert set(board_rows.metric) == {"hf_rms", "saturated_fraction", "estimation_rms"}
+    assert board_rows[(board_rows.variant == "sp") & (board_rows.metric == "estimation_rms")]["value"].gt(0).all()
+    report = (out / "report.md").read_text()
+    assert "## On a controller board" in report and "figures/board.png" in report and "4000 Hz" in report
+    with open(out / "sp.mcap", "rb") as stream:
+        reader = make_reader(stream)
+        schemas = {
+            c.topic: json.loads(reader.get_summary().schemas[c.schema_id].data)
+            for c in reader.get_summary().channels.values()
+        }
+        assert "/board" in schemas
+        count = 0
+        for _, channel, message in reader.iter_messages(topics=["/board"]):
+            jsonschema.validate(json.loads(message.data), schemas[channel.topic])
+            count += 1
+    assert count == len(ts[ts.variant == "sp"])

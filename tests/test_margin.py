@@ -54,3 +54,33 @@ def test_criteria_on_rows():
     for criterion in (tracking, growth, solves):
         assert not criterion_passes({"status": "failed"}, criterion)
         assert not criterion_passes({"status": "error"}, criterion)
+
+
+def test_near_continuous_compares_each_metric_with_the_continuous_run():
+    near = MarginCriterion(kind="near_continuous", tolerance=0.1)
+    reference = _row(**{m: 1.0 for m in near.metrics})
+    assert criterion_passes(_row(**{m: 1.1 for m in near.metrics}), near, reference)
+    assert criterion_passes(_row(**{m: 0.2 for m in near.metrics}), near, reference)  # better is fine
+    for worse in near.metrics:  # any one metric 10 % beyond fails
+        row = _row(**{m: 1.0 for m in near.metrics})
+        row[worse] = 1.1 + 1e-9
+        assert not criterion_passes(row, near, reference)
+    assert not criterion_passes({"status": "failed"}, near, reference)
+    chosen = MarginCriterion(kind="near_continuous", tolerance=0.5, metrics=["torque_hf_rms_motors_nm"])
+    assert criterion_passes(
+        _row(torque_hf_rms_motors_nm=1.4, tracking_mean_translation_m=9.0),
+        chosen,
+        reference | {"torque_hf_rms_motors_nm": 1.0},
+    )
+
+
+def test_a_margin_that_holds_throughout_reports_the_far_end():
+    from types import SimpleNamespace
+
+    from pm3rrr.study.sweep.margin import margins_table
+
+    margin = SimpleNamespace(field="implementation.sample_rate_hz", criterion=MarginCriterion(kind="solver_fails"))
+    plan = SimpleNamespace(spec=SimpleNamespace(margin=margin))  # what margins_table reads of a plan
+    b = _search(Bisection(1e5, 1e3), lambda x: True)
+    table = margins_table(plan, {"bs": b})
+    assert table.iloc[0]["status"] == "holds_throughout" and table.iloc[0]["margin"] == 1e3

@@ -328,3 +328,41 @@ def test_the_sweep_report_leads_with_a_summary_and_styles_its_tables(grid_sweep,
     assert all(t.startswith(("elastic ", "tracking ")) for t in reduction_titles)
     sizes = {label.get_fontsize() for ax in fig.axes for label in ax.get_xticklabels() + ax.get_yticklabels()}
     assert min(sizes) >= 8
+
+
+def test_a_margin_on_a_boards_sample_rate_against_the_continuous_run(tmp_path, scheduler):
+    """near_continuous on implementation.sample_rate_hz: the continuous run is the reference, each
+    probe's row holds the board's metrics, and the bracket agrees with every probe's verdict."""
+    data = {
+        **copy.deepcopy(SHORT),
+        "implementation": {"sample_rate_hz": 10000},
+        "sweep": {
+            "margin": {
+                "field": "implementation.sample_rate_hz",
+                "passes_at": 40000,
+                "fails_at": 500,
+                "criterion": {"kind": "near_continuous", "tolerance": 0.05},
+                "tolerance": 0.2,
+            },
+            "variants": ["bs"],
+        },
+    }
+    path = tmp_path / "rate.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    plan = load_sweep(path)
+    run_margin(plan, tmp_path / "out", scheduler=scheduler)
+    bs = pd.read_parquet(tmp_path / "out" / "margins.parquet").iloc[0]
+    assert bs["status"] == "bracketed" and 500 < bs["fails_at"] < bs["margin"] < 40000
+    table = current_table(tmp_path / "out")
+    assert (table["evaluation"] == "radau5/compiled").all()
+    assert (table["torque_saturated_fraction_motor1"] == 0).all()  # the board's metrics are in the rows
+    from pm3rrr.study.run import engine
+    from pm3rrr.study.spec.study import load_study
+
+    continuous = load_study(path).model_copy(update={"implementation": None})
+    reference = engine.run_variant(continuous, continuous.controller("bs")).timeseries
+    t_m = np.sqrt(np.trapezoid((reference["error_x_m"] ** 2 + reference["error_y_m"] ** 2), reference["t_s"]) / 0.06)
+    rows = dict(zip(table["implementation.sample_rate_hz"], table["tracking_mean_translation_m"]))
+    for rate, value in rows.items():
+        assert (rate >= bs["margin"]) <= (value <= 1.05 * t_m)  # where it holds, t_M is within 5 %
+    assert rows[500] > rows[40000] > 0.99 * t_m  # the slow end is worse; the fast end near continuous

@@ -177,7 +177,10 @@ def margins_table(plan: SweepPlan, searches: dict[str, Bisection]) -> pd.DataFra
             {
                 "variant": variant,
                 "status": b.status or "not_run",
-                "margin": b.good if b.good is not None and b.status != "fails_throughout" else math.nan,
+                # holds throughout: the criterion holds at fails_at too, the farthest value known to hold
+                "margin": (b.bad if b.status == "holds_throughout" else b.good)
+                if b.good is not None and b.status != "fails_throughout"
+                else math.nan,
                 "fails_at": b.bad if bracketed else math.nan,
                 "bracket_rel": b.bracket_rel() if bracketed else math.nan,
                 "probes": len(b.probes),
