@@ -126,7 +126,8 @@ def test_the_torque_is_held_between_instants_and_the_run_converges_to_the_contin
             values = run.timeseries[tau].to_numpy()
             np.testing.assert_array_equal(values[1::2], values[0:-1:2])
             assert np.abs(values[2::2] - values[0:-2:2]).max() > 0.1
-        a = study_metrics(run.timeseries, paper)["value"].to_numpy()
+        a = study_metrics(run.timeseries, paper)  # with the board's metrics, which the continuous run has not
+        a = a[a.signal.isin(["tracking", "elastic"])]["value"].to_numpy()
         b = study_metrics(continuous.timeseries, paper)["value"].to_numpy()
         errors.append(np.abs(a - b).max() / np.abs(b).max())
     # a zero-order hold is first order: 4 times the rate, about 4 times closer

@@ -35,7 +35,7 @@ SHORT = {
     "limits": {"max_wall_time_s": 60},
     "sweep": {"grid": {"plant.platform_mass_kg": [0.4, 0.5, 0.6]}, "variants": ["bs", "sp"]},
 }
-COMPARED = [*metric_names(), *TORQUE_COLUMNS, *COUNT_COLUMNS, "status", "evaluation", "compiled"]
+COMPARED = [*metric_names(board=False), *TORQUE_COLUMNS, *COUNT_COLUMNS, "status", "evaluation", "compiled"]
 
 
 def _study_file(tmp_path) -> Path:

@@ -85,7 +85,7 @@ def test_grid_rows_equal_separate_runs_of_the_same_points(grid_sweep):
         )
         assert result.exit_code == 0, result.output
         metrics = pd.read_parquet(tmp / f"run{point.index}" / "metrics.parquet")
-        assert len(metrics) == 2 * len(metric_names())
+        assert len(metrics) == 2 * len(metric_names(board=False))
         for variant in ("bs", "sp"):
             row = table[(table.point == point.index) & (table.variant == variant)].iloc[0]
             assert row["plant.platform_mass_kg"] == point.values["plant.platform_mass_kg"]
@@ -366,3 +366,33 @@ def test_a_margin_on_a_boards_sample_rate_against_the_continuous_run(tmp_path, s
     for rate, value in rows.items():
         assert (rate >= bs["margin"]) <= (value <= 1.05 * t_m)  # where it holds, t_M is within 5 %
     assert rows[500] > rows[40000] > 0.99 * t_m  # the slow end is worse; the fast end near continuous
+
+
+def test_a_board_rows_noise_equals_a_separate_run_of_the_point_exactly(tmp_path, scheduler):
+    """The same noise seed in a sweep row and in `pm3rrr run` of that point: the same metrics, to the bit."""
+    data = {
+        **copy.deepcopy(SHORT),
+        "implementation": {"sample_rate_hz": 10000, "noise_seed": 4, "gauges": {"noise_rms_per_m": 1e-4}},
+        "sweep": {"grid": {"implementation.gauges.noise_rms_per_m": [1e-4, 1e-3]}, "variants": ["sp"]},
+    }
+    path = tmp_path / "noise.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    plan = load_sweep(path)
+    outcome = run_sweep(plan, tmp_path / "out", scheduler=scheduler)
+    table = current_table(outcome.out_dir)
+    assert len(table) == 2 and set(table["status"]) == {"ok"}
+    point = plan.points[1]
+    point_file = tmp_path / "point.yaml"
+    point_file.write_text(yaml.safe_dump(point.study.model_dump(mode="json")))
+    result = runner.invoke(
+        app, ["run", str(point_file), "--out", str(tmp_path / "run"), "--no-report", "--variant", "sp"]
+    )
+    assert result.exit_code == 0, result.output
+    metrics = pd.read_parquet(tmp_path / "run" / "metrics.parquet")
+    assert set(metrics.variant) == {"sp"}
+    assert set(metrics.signal) == {"tracking", "elastic", "torque", "observer"}
+    row = table.query("point == 1").iloc[0]
+    for m in metrics.itertuples():
+        stored = row[metric_column(m.signal, m.metric, m.direction, m.unit)]
+        assert stored == m.value or (np.isnan(stored) and np.isnan(m.value)), m
+    assert table.query("point == 0").iloc[0]["observer_estimation_rms_xf2"] < row["observer_estimation_rms_xf2"]

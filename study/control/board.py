@@ -31,7 +31,7 @@ import numpy as np
 from pm3rrr.study.model.trajectory import reference_expressions
 from pm3rrr.study.spec.implementation import VELOCITY_ESTIMATES, ImplementationSpec
 from pm3rrr.study.spec.study import ControllerSpec, Study
-from pm3rrr.study.systems.signals import Port, Signal, vector_port
+from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
@@ -56,13 +56,7 @@ BOARD_INPUTS = (
     vector_port("m", "1/m", "strain-gauge signal of link {i} as it reaches the ADC (after the anti-alias filter)"),
     vector_port("m_true", "1/m", "true root curvature of link {i} (the ground truth of X_f1)"),
     vector_port("m_dot", "1/(m.s)", "true curvature rate of link {i} (observer-off ablation; ground truth of X_f2)"),
-    Port(
-        "eta_guess",
-        tuple(
-            Signal(f"eta_guess_{a}", u, "Newton start of the rigid FK")
-            for a, u in (("x", "m"), ("y", "m"), ("phi", "rad"))
-        ),
-    ),
+    pose_port("eta_guess", "Newton start of the rigid forward kinematics"),
 )
 SAMPLE_PORTS = (
     vector_port("theta_measured", "rad", "encoder angle of leg {i} sampled at the last instant"),

@@ -32,6 +32,8 @@ import pandas as pd
 from pm3rrr.study.run import columns as C
 
 SIGNALS = {"tracking": "error", "elastic": "elastic"}
+#: the signals of the board's metrics (:func:`board_metrics`)
+BOARD_SIGNALS = ("torque", "observer")
 #: the torque's "high-frequency content" is what lies above this [Hz]: about 20 times the elastic modes
 #: at the home pose (38-54 Hz, `pm3rrr model info`), below the Nyquist frequency of a 1e-4 s output grid
 HF_CUTOFF_HZ = 1000.0

@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.output.metrics import board_metrics, torque_limit_of, variant_metrics
+from pm3rrr.study.output.metrics import BOARD_SIGNALS, board_metrics, torque_limit_of, variant_metrics
 from pm3rrr.study.run import columns as C
 from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.units import unit_suffix
@@ -76,8 +76,9 @@ def metric_columns() -> tuple[tuple[str, tuple[str, str, str, str]], ...]:
     )
 
 
-def metric_names() -> list[str]:
-    return [name for name, _ in metric_columns()]
+def metric_names(board: bool = True) -> list[str]:
+    """The runs.parquet metric columns; ``board`` False: without a board's (those of a continuous run)."""
+    return [name for name, (signal, *_) in metric_columns() if board or signal not in BOARD_SIGNALS]
 
 
 def _single_threaded_sampling() -> None:
