@@ -98,6 +98,13 @@ def config_header(defn: FmuDefinition, guid: str) -> str:
         f"#define ODE_AFFINE_IN_STATES {int(ode_affine_in_states(defn))} "
         "/* 1: dxdot/dx depends on the parameters only */",
         f"#define MODEL_DIRDER_HEADER {_c_string(defn.identifier + '_dirder.h')}",
+        f"#define SAMPLED {int(defn.sampled)} /* 1: memory updated at the instants k T only (a board) */",
+        "#define VR_SAMPLE_PERIOD "
+        + (
+            f"{defn.value_reference(defn.sample_period_parameter)} /* {defn.sample_period_parameter}: T [s] */"
+            if defn.sample_period_parameter is not None
+            else "0 /* unused */"
+        ),
         "",
     ]
     text = "\n".join(lines) + "\n"

@@ -4,13 +4,19 @@ The co-simulation is the importer's view of the closed loop: at each communicati
 plant's sensor outputs go to the controller, the controller's torque goes to the plant, then both
 take one ``doStep`` with their inputs held (zero-order hold, ``canInterpolateInputs=false``).
 The result is a time-series table with the columns of ``study/columns.py``, like the engine's.
+
+A controller on a board (a study with ``implementation:``) is coupled as the sampled-data loop
+wires it (:data:`~pm3rrr.study.control.digital.BOARD_WIRES`: its true-signal inputs and the Newton
+start too, its held ``command`` to the plant's torque); at a communication step of the sample
+period the master's order -- sensors in, torque out, both step -- is the engine's: the board
+samples at t_k, and its torque acts on the plant over [t_k, t_k+1].
 """
 
 from __future__ import annotations
 
 import time
 from ctypes import POINTER, c_double
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,32 +35,60 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from pm3rrr.study.control.board import BOARD_INPUTS, BOARD_OUTPUTS
 from pm3rrr.study.control.closedloop import LOOP_WIRES, loop_output_ports
 from pm3rrr.study.control.controller import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
+from pm3rrr.study.control.digital import BOARD_WIRES
 from pm3rrr.study.model.plant import PLANT_INPUTS, PLANT_OUTPUTS
 from pm3rrr.study.run import columns as C
+
+from .study_fmus import SAMPLE_PERIOD
 
 
 def _signals(ports, name: str) -> list[str]:
     return next(p.signal_names for p in ports if p.name == name)
 
 
-#: the sensors as the loop wires them: (plant FMU output, controller FMU input) variable pairs (a
-#: controller FMU keeps its Newton start in memory: the pose -> eta_guess wire has no variables there)
-SENSOR_PAIRS = [
-    (out, inp)
-    for dst, src in LOOP_WIRES.items()
-    if dst.startswith("controller.") and src.startswith("plant.") and dst != "controller.eta_guess"
-    for out, inp in zip(
-        _signals(PLANT_OUTPUTS, src.split(".", 1)[1]), _signals(CONTROLLER_INPUTS, dst.split(".", 1)[1])
-    )
-]
+@dataclass(frozen=True)
+class Wiring:
+    """How a master couples the plant FMU and a controller FMU, read off the loop's wires:
+    (plant output, controller input) sensor pairs, (controller output, plant input) torque pairs
+    (a co-simulation of the pair has no disturbance: the actuator's command is the plant's torque)
+    and the controller outputs a run records."""
+
+    sensor_pairs: list[tuple[str, str]]
+    torque_pairs: list[tuple[str, str]]
+    controller_record: list[str] = field(default_factory=list)
+
+
+def wiring(wires: dict[str, str], controller_inputs, controller_outputs, skip: tuple[str, ...] = ()) -> Wiring:
+    """The :class:`Wiring` of the loop ``wires`` (``skip``: controller inputs without FMU variables)."""
+    sensors = [
+        (out, inp)
+        for dst, src in wires.items()
+        if dst.startswith("controller.") and src.startswith("plant.") and dst not in skip
+        for out, inp in zip(
+            _signals(PLANT_OUTPUTS, src.split(".", 1)[1]), _signals(controller_inputs, dst.split(".", 1)[1])
+        )
+    ]
+    command = wires["actuator.command"].split(".", 1)[1]
+    torques = list(zip(_signals(controller_outputs, command), _signals(PLANT_INPUTS, "tau")))
+    return Wiring(sensors, torques, [s for port in controller_outputs for s in port.signal_names])
+
+
+#: a continuous controller FMU (it keeps its Newton start in memory: the pose -> eta_guess wire has
+#: no variables there)
+CONTINUOUS = wiring(LOOP_WIRES, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, skip=("controller.eta_guess",))
+#: a controller on a board: every board input from the plant, its held command to the plant's torque
+BOARD = wiring(BOARD_WIRES, BOARD_INPUTS, BOARD_OUTPUTS)
+#: the sensors as the loop wires them: (plant FMU output, controller FMU input) variable pairs
+SENSOR_PAIRS = CONTINUOUS.sensor_pairs
 SENSORS = [out for out, _ in SENSOR_PAIRS]
-#: the torque: the controller's command to the plant's input (a co-simulation of the pair has no disturbance)
-TORQUE_PAIRS = list(zip(_signals(CONTROLLER_OUTPUTS, "tau"), _signals(PLANT_INPUTS, "tau")))
+#: the torque: the controller's command to the plant's input
+TORQUE_PAIRS = CONTINUOUS.torque_pairs
 TORQUES = [inp for _, inp in TORQUE_PAIRS]
 PLANT_RECORD = [s for port in PLANT_OUTPUTS for s in port.signal_names]
-CONTROLLER_RECORD = [s for port in CONTROLLER_OUTPUTS for s in port.signal_names]
+CONTROLLER_RECORD = CONTINUOUS.controller_record
 
 
 @dataclass
@@ -74,6 +108,19 @@ class Fmu:
 
     def vrs(self, names: list[str]) -> list[int]:
         return [self.refs[n] for n in names]
+
+    @property
+    def inputs(self) -> set[str]:
+        return {v.name for v in self.description.modelVariables if v.causality == "input"}
+
+    @property
+    def on_board(self) -> bool:
+        """A controller on a board (a sampled FMU: its parameter ``board_sample_period_s``)."""
+        return SAMPLE_PERIOD in self.refs
+
+    def wiring(self) -> Wiring:
+        """How this controller FMU couples to the plant FMU."""
+        return BOARD if self.on_board else CONTINUOUS
 
     def instantiate(self, name: str, kind: str = "CoSimulation", logger=None):
         """A fresh instance (FMU2Slave or FMU2Model), instantiated; free it with ``freeInstance``."""
@@ -247,13 +294,20 @@ def cosimulate(
 
     With ``input_derivatives`` the plant's sensor output derivatives (fmi2GetRealOutputDerivatives)
     are handed to the controller (fmi2SetRealInputDerivatives), which then extrapolates its inputs
-    linearly over the step instead of holding them; the torque is always held.  Samples are taken
+    linearly over the step instead of holding them; the torque is held unless ``torque_extrapolation``
+    (never for a controller on a board: its torque is held, as a board holds it).  Samples are taken
     at the communication points nearest to ``output_times`` (which should be multiples of the step).
     """
     wall = time.perf_counter()
+    link = controller.wiring()
+    if torque_extrapolation and controller.on_board:
+        raise ValueError(
+            f"{controller.path.name} is a controller on a board: its torque is held between instants; "
+            "couple it with a held torque (coupling hold or sensor_derivatives)"
+        )
     n = int(round(t_stop / step_s))
     wanted = {int(round(t / step_s)): float(t) for t in output_times}  # step index -> output time
-    pairs = [(out, inp) for out, inp in SENSOR_PAIRS if inp in controller.refs]
+    pairs = [(out, inp) for out, inp in link.sensor_pairs if inp in controller.inputs]
     p_inst, c_inst = plant.instantiate(f"plant_{variant}"), controller.instantiate(variant)
     rows, times = [], []
     try:
@@ -261,8 +315,10 @@ def cosimulate(
         py = p_inst.getReal(plant.vrs([out for out, _ in pairs]))
         start(c_inst, t_stop, dict(zip([inp for _, inp in pairs], py)), controller)
         sensors = Exchange(plant.vrs([out for out, _ in pairs]), controller.vrs([inp for _, inp in pairs]))
-        torques = Exchange(controller.vrs([out for out, _ in TORQUE_PAIRS]), plant.vrs(TORQUES))
-        p_out_vr, c_out_vr = plant.vrs(PLANT_RECORD), controller.vrs(CONTROLLER_RECORD)
+        torques = Exchange(
+            controller.vrs([out for out, _ in link.torque_pairs]), plant.vrs([inp for _, inp in link.torque_pairs])
+        )
+        p_out_vr, c_out_vr = plant.vrs(PLANT_RECORD), controller.vrs(link.controller_record)
         for k in range(n + 1):
             if k > 0:  # every step exchanges only what couples; the rest is read at output times
                 sensors.values(p_inst, c_inst)
@@ -283,28 +339,31 @@ def cosimulate(
     finally:
         p_inst.freeInstance()
         c_inst.freeInstance()
-    raw = pd.DataFrame(rows, columns=pair_columns())
+    raw = pd.DataFrame(rows, columns=pair_columns(link))
     frame = to_timeseries(raw, np.array(times), variant)
     return CosimRun(frame, step_s, time.perf_counter() - wall)
 
 
-def pair_columns() -> list[str]:
+def pair_columns(link: Wiring = CONTINUOUS) -> list[str]:
     """The plant FMU's and the controller FMU's recorded outputs, named as a closed-loop FMU names
     them (``plant.<signal>``, ``controller.<signal>``)."""
-    return [f"plant.{v}" for v in PLANT_RECORD] + [f"controller.{v}" for v in CONTROLLER_RECORD]
+    return [f"plant.{v}" for v in PLANT_RECORD] + [f"controller.{v}" for v in link.controller_record]
 
 
 def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.DataFrame:
     """FMU outputs named as a closed-loop FMU names them -> the study's time-series table, by the one
     map of :func:`~pm3rrr.study.run.columns.timeseries_frame`.  A co-simulation of plant and
-    controller FMUs has no actuator and no tracking part: the applied torque is the command and the
-    error p - X_d is formed here, as those parts form them."""
+    controller FMUs has no actuator and no tracking part: the applied torque is the command (a
+    board's held ``command``, else the law's ``tau``) and the error p - X_d is formed here, as those
+    parts form them."""
     ports = loop_output_ports()
     values = {
         key: raw[port.signal_names].to_numpy()
         for key, port in ports.items()
         if all(name in raw for name in port.signal_names)
     }
-    values.setdefault("actuator.tau", values["controller.tau"])
+    board_command = [f"controller.{s}" for s in _signals(BOARD_OUTPUTS, "command")]
+    command = raw[board_command].to_numpy() if all(c in raw for c in board_command) else values["controller.tau"]
+    values.setdefault("actuator.tau", command)
     values.setdefault("tracking.error", values["plant.pose"] - values["controller.reference"])
     return C.timeseries_frame(variant, np.asarray(times, float), values)

@@ -7,8 +7,10 @@ one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
     (t[1], x[n_states], u[n_inputs], p[n_model_parameters], d[n_memory]) ->
         ode: xdot | ode_jac: dxdot/dx (dense) | outputs: (y, xdot) | update: d_next | init: (x0, d0)
 
-``d`` is discrete memory updated at every accepted step or event (the Newton start of the rigid
-forward kinematics).  Value references follow :meth:`FmuDefinition.layout`: parameters (model
+``d`` is discrete memory.  A continuous-time FMU updates it at every accepted step or event (the
+Newton start of the rigid forward kinematics); a sampled FMU (``sample_period_parameter``: a
+controller on a board, its closed loop) only at the sample instants k T, T the value of that
+parameter (docs/fmu.md, "Sampled FMUs").  Value references follow :meth:`FmuDefinition.layout`: parameters (model
 parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs,
 states, derivatives, memory.
 """
@@ -65,6 +67,9 @@ class FmuDefinition:
     step_size_s: float  # DefaultExperiment stepSize (a communication step that works well)
     tolerance: float = 1e-6
     extra: dict = field(default_factory=dict)  # anything the checks want to know (not written out)
+    #: the fixed parameter that holds the sample period T [s] of a sampled system: the memory is
+    #: updated at the instants k T only (None: a continuous-time FMU, memory updated at every step)
+    sample_period_parameter: str | None = None
 
     def __post_init__(self) -> None:
         missing = set(FUNCTION_NAMES) - set(self.functions)  # (a ``core`` they call may be there too)
@@ -83,6 +88,28 @@ class FmuDefinition:
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"FMU {self.identifier}: repeated variable names {sorted(dup)}")
+        if self.sample_period_parameter is not None:
+            period = next((v for v in self.parameters if v.name == self.sample_period_parameter), None)
+            if period is None or period.tunable or not (period.start or 0.0) > 0.0 or not self.memory:
+                raise ValueError(
+                    f"FMU {self.identifier}: sample_period_parameter {self.sample_period_parameter!r} must name a "
+                    "fixed model parameter with a positive start value of a system with memory"
+                )
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the memory changes at the sample instants only (a board)."""
+        return self.sample_period_parameter is not None
+
+    @property
+    def sample_period_s(self) -> float | None:
+        """The sample period T [s]: the start value of the sample-period parameter (None: continuous)."""
+        if self.sample_period_parameter is None:
+            return None
+        return float(self.parameters[self.parameter_names().index(self.sample_period_parameter)].start or 0.0)
+
+    def parameter_names(self) -> list[str]:
+        return [v.name for v in self.parameters]
 
     def function_names(self) -> list[str]:
         return list(FUNCTION_NAMES) + [n for n in OPTIONAL_FUNCTIONS if n in self.functions]

@@ -42,12 +42,15 @@ def system_definition(
     input_starts: dict[str, float] | None = None,
     output_derivatives: bool = False,
     extra: dict | None = None,
+    sample_period_parameter: str | None = None,
 ) -> FmuDefinition:
     """The FMU definition of ``bound`` (its system with the study's parameter values).
 
     ``input_starts``: start values of inputs by signal name (default 0), so the FMU initialises in
     an importer that reads outputs before it sets inputs.  ``output_derivatives``: serve
-    fmi2GetRealOutputDerivatives (order 1; for systems whose outputs depend on states only)."""
+    fmi2GetRealOutputDerivatives (order 1; for systems whose outputs depend on states only).
+    ``sample_period_parameter``: the system's parameter that holds its sample period (a board):
+    the FMU updates its memory at the instants k T only."""
     system = bound.system
     if output_derivatives and system.feedthrough:
         raise ValueError(f"system {system.name} has feedthrough: its output derivatives would need the inputs'")
@@ -88,4 +91,5 @@ def system_definition(
         step_size_s=step_size_s,
         tolerance=tolerance,
         extra=dict(extra or {}),
+        sample_period_parameter=sample_period_parameter,
     )

@@ -182,9 +182,10 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     outputs = ET.SubElement(structure, "Outputs")
     for k in range(len(defn.outputs)):
         _unknown(outputs, lay["outputs"] + k + 1, deps.outputs[k])
-    derivatives = ET.SubElement(structure, "Derivatives")
-    for k in range(len(defn.states)):
-        _unknown(derivatives, lay["derivatives"] + k + 1, deps.derivatives[k])
+    if defn.states:  # (a board has none: the schema wants no empty element)
+        derivatives = ET.SubElement(structure, "Derivatives")
+        for k in range(len(defn.states)):
+            _unknown(derivatives, lay["derivatives"] + k + 1, deps.derivatives[k])
     initial = ET.SubElement(structure, "InitialUnknowns")
     for index in sorted(deps.initial):
         _unknown(initial, index, deps.initial[index])

@@ -11,12 +11,18 @@ systems the engine runs (:mod:`.export`).
   (:func:`~pm3rrr.study.systems.system.memory_loop`).  The trajectory is built in; gains tunable.
 * ``closedloop_<variant>.fmu``: plant, controller, actuator and tracking error wired as the engine
   wires them (:mod:`~pm3rrr.study.control.closedloop`); its one input is the torque disturbance.
+
+For a study with an ``implementation:`` section the controller FMU is the controller on the board
+(:func:`~pm3rrr.study.control.board.board_system`, as the engine runs it) and the closed-loop FMU
+the sampled-data loop (:mod:`~pm3rrr.study.control.digital`): sampled FMUs, whose memory changes
+at the instants k T only, T their parameter ``board_sample_period_s`` (docs/fmu.md).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from pm3rrr.study.control.board import BOARD_PARAMETERS, board_system
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.controller import controller_system
 from pm3rrr.study.model.plant import plant_description, plant_system
@@ -32,6 +38,8 @@ CONTROLLER_MAX_SUBSTEP_S, CONTROLLER_STEP_SIZE_S = 1e-5, 1e-5
 CLOSEDLOOP_MAX_SUBSTEP_S, CLOSEDLOOP_STEP_SIZE_S = 5e-5, 1e-3
 #: the controller FMUs' Newton start settles by this many FK solves from the trajectory start
 NEWTON_START_SETTLING = 2
+#: the board's parameter that holds its sample period T [s] (the board's first number)
+SAMPLE_PERIOD = BOARD_PARAMETERS[0].name
 
 
 def identifier_of(spec: ControllerSpec) -> str:
@@ -67,7 +75,9 @@ def home_sensor_values(study: Study) -> np.ndarray:
 
 
 def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
-    """The FMU of controller variant ``spec`` of ``study``."""
+    """The FMU of controller variant ``spec`` of ``study`` (on its board, with ``implementation:``)."""
+    if study.implementation is not None:
+        return board_definition(study, spec)
     controller = controller_system(study, spec)
     start = tuple(f"trajectory_start[{k}]" for k in (1, 2, 3))
     with_memory = memory_loop(controller.system, "eta_guess", "eta", start, NEWTON_START_SETTLING)
@@ -86,8 +96,37 @@ def controller_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
     )
 
 
+def board_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
+    """The FMU of controller variant ``spec`` on the study's board: the board system as the engine
+    runs it; its inputs are the plant's signals (``m_true``, ``m_dot``: the truth for the ground-truth
+    outputs, ``eta_guess``: the rigid FK's Newton start, wire the plant's pose)."""
+    board = board_system(study, spec)
+    theta0 = home_sensor_values(study)
+    start = study.trajectory.build().start
+    starts = {f"theta[{i}]": float(theta0[i - 1]) for i in (1, 2, 3)}
+    starts |= {f"eta_guess_{a}": float(v) for a, v in zip(("x", "y", "phi"), start)}
+    defn = system_definition(
+        board,
+        identifier=c_identifier(spec.name),
+        model_name=f"pm3rrr_{study.name}_{spec.name}_board",
+        description=f"Controller {spec.name} ({spec.kind}: {spec.label or spec.kind}) of study {study.name} on a "
+        "controller board: at each instant k T it samples motor angles, rates and gauges, computes the law and holds "
+        "the torque command; the trajectory is built in",
+        max_substep_s=CONTROLLER_MAX_SUBSTEP_S,
+        step_size_s=CONTROLLER_STEP_SIZE_S,
+        input_starts=starts,
+        extra={"kind": spec.kind, "observer": spec.observer, "board": True},
+        sample_period_parameter=SAMPLE_PERIOD,
+        **_experiment(study),
+    )
+    defn.step_size_s = defn.sample_period_s or CONTROLLER_STEP_SIZE_S  # a board's step: its sample period
+    return defn
+
+
 def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
-    """The closed-loop FMU of controller variant ``spec`` of ``study``."""
+    """The closed-loop FMU of controller variant ``spec`` of ``study`` (the sampled-data loop, with
+    ``implementation:``)."""
+    board = study.implementation is not None
     return system_definition(
         closed_loop_system(study, spec),
         identifier=identifier_of(spec),
@@ -97,6 +136,13 @@ def closedloop_definition(study: Study, spec: ControllerSpec) -> FmuDefinition:
         "inputs; pose, reference, elastic displacement, tracking error, torques and curvatures out",
         max_substep_s=CLOSEDLOOP_MAX_SUBSTEP_S,
         step_size_s=CLOSEDLOOP_STEP_SIZE_S,
-        extra={"kind": spec.kind, "observer": spec.observer, "role": "closedloop", "variant": spec.name},
+        extra={
+            "kind": spec.kind,
+            "observer": spec.observer,
+            "role": "closedloop",
+            "variant": spec.name,
+            "board": board,
+        },
+        sample_period_parameter=f"controller.{SAMPLE_PERIOD}" if board else None,
         **_experiment(study),
     )

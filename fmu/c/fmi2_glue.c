@@ -12,6 +12,11 @@
  *                   and, with HAS_DIRECTIONAL_DERIVATIVE, in <id>_dirder.c
  *                     dirder:  (.., dx[NX], du[NU]) -> dy[NY], dxdot[NX]  (forward-mode derivative of outputs)
  *
+ * The memory d of a continuous-time FMU is updated at every accepted step or event.  A sampled FMU
+ * (SAMPLED: a controller on a board, or its closed loop) updates it at the instants k T only, T the
+ * parameter VR_SAMPLE_PERIOD: it samples its inputs (and states) there, computes, and holds its
+ * outputs until the next instant (see "sample instants" below).
+ *
  * All variables live in one array r[] indexed by value reference.  Co-Simulation steps with fixed
  * sub-steps of 3-stage Radau IIA (radau5.c) on the generated Jacobian; a sub-step whose Newton
  * iteration fails is halved (down to 2^-MAX_HALVINGS of it) before doStep reports an error.
@@ -94,6 +99,11 @@ typedef struct {
     int radau_piv[ARRAY_SIZE(3 * N_STATES)];
     double input_time;  /* when the inputs were last set; Co-Simulation extrapolates from here */
     double input_rate[ARRAY_SIZE(N_INPUTS)]; /* fmi2SetRealInputDerivatives, order 1 (0 if not given) */
+    /* sampled FMUs: the sample instants k T */
+    long long next_instant; /* k of the next instant whose update has not been closed */
+    int at_instant;         /* CS: the time is instant next_instant; its update runs when first needed */
+    int instant_sampled;    /* ... and has run with the current inputs (memory_before: the memory before it) */
+    double memory_before[ARRAY_SIZE(N_MEMORY)];
     double r[N_VARIABLES];
 } Snapshot;
 
@@ -328,16 +338,98 @@ static fmi2Status compute_outputs(Instance *c) {
     return fmi2OK;
 }
 
-/* Discrete memory update at an accepted step or event: d <- update(t, x, u, p, d). */
-static fmi2Status update_memory(Instance *c) {
+/* Discrete memory update at time t: d <- update(t, x, u(t), p, d). */
+static fmi2Status update_memory_at(Instance *c, double t) {
     double next[ARRAY_SIZE(N_MEMORY)];
     int k;
     if (N_MEMORY == 0) return fmi2OK;
-    if (call(c, CASADI_FN(update), c->s.time, c->s.r + VR_STATES, c->s.r + VR_MEMORY, next, NULL) ||
+    if (call(c, CASADI_FN(update), t, c->s.r + VR_STATES, c->s.r + VR_MEMORY, next, NULL) ||
         !all_finite(next, N_MEMORY, &k))
-        return fail(c, "update of the discrete memory failed at t = %.17g s", c->s.time);
+        return fail(c, "update of the discrete memory failed at t = %.17g s", t);
     memcpy(c->s.r + VR_MEMORY, next, sizeof(double) * N_MEMORY);
     c->s.outputs_valid = 0;
+    return fmi2OK;
+}
+
+/* A continuous-time FMU's update at an accepted step or event (a sampled FMU's memory changes at
+ * its instants only). */
+static fmi2Status update_memory(Instance *c) { return SAMPLED ? fmi2OK : update_memory_at(c, c->s.time); }
+
+/* ------------------------------------------------------------------------------------------ */
+/* sample instants (SAMPLED)                                                                  */
+/*
+ * The instants are t_k = k T (k = 0, 1, ...; computed as k * T, as the engine does), T the sample
+ * period parameter.  At t_k the memory becomes d_k = update(t_k, x(t_k), u(t_k), p, d_k-1): the
+ * board samples its inputs, computes the law and holds its outputs over [t_k, t_k+1).
+ *
+ * Co-Simulation: a doStep's sub-steps end at every instant inside the step, where the update runs
+ * with the inputs as set (and extrapolated, with input derivatives) at the start of the step.  An
+ * instant on a communication point is "open": the master sets the inputs at t_k there, and the
+ * update runs lazily, at the first fmi2GetReal of an output or the memory, fmi2GetRealOutputDerivatives
+ * or fmi2DoStep after them, so a master that sets the inputs, reads the outputs, then steps gets the
+ * torque computed from the samples at t_k applied over [t_k, t_k+1].  Inputs or parameters set again
+ * at an open instant after its update undo it: it runs again with the new values when next needed.
+ * (A master that reads the outputs before it sets the inputs at t_k -- a Jacobi master -- gets the
+ * outputs of the update on the old inputs.)
+ *
+ * Model Exchange: the instants are time events (nextEventTimeDefined); fmi2NewDiscreteStates at an
+ * instant runs its update with the inputs and states set; fmi2CompletedIntegratorStep never does.
+ */
+#if SAMPLED
+static double sample_period(const Instance *c) { return c->s.r[VR_SAMPLE_PERIOD]; }
+static double instant_time(const Instance *c, long long k) { return (double)k * sample_period(c); }
+/* a time this close to an instant is the instant (masters accumulate their time step by step) */
+static double instant_tolerance(const Instance *c) { return 1e-6 * sample_period(c); }
+
+/* The first instant at or after the current time (at initialization). */
+static void first_instant(Instance *c) {
+    c->s.next_instant = (long long)ceil(c->s.time / sample_period(c) - 1e-6);
+    if (c->s.next_instant < 0) c->s.next_instant = 0;
+    c->s.at_instant = c->s.instant_sampled = 0;
+}
+
+/* CS: an instant at the current time opens (its update waits for the inputs at t_k). */
+static void open_instant_if_due(Instance *c) {
+    if (fabs(c->s.time - instant_time(c, c->s.next_instant)) <= instant_tolerance(c)) {
+        c->s.at_instant = 1;
+        c->s.instant_sampled = 0;
+    }
+}
+
+/* CS: the open instant's update, with the inputs set now (once). */
+static fmi2Status sample_instant(Instance *c) {
+    if (!c->s.at_instant || c->s.instant_sampled) return fmi2OK;
+    memcpy(c->s.memory_before, c->s.r + VR_MEMORY, sizeof(double) * N_MEMORY);
+    if (update_memory_at(c, instant_time(c, c->s.next_instant)) != fmi2OK) return fmi2Error;
+    c->s.instant_sampled = 1;
+    return fmi2OK;
+}
+
+/* CS: inputs or parameters changed at an open instant after its update: it runs again when needed. */
+static void resample_instant(Instance *c) {
+    if (!c->s.at_instant || !c->s.instant_sampled) return;
+    memcpy(c->s.r + VR_MEMORY, c->s.memory_before, sizeof(double) * N_MEMORY);
+    c->s.instant_sampled = 0;
+    c->s.outputs_valid = 0;
+}
+
+/* CS: leave the open instant (sampled first), on to the next. */
+static fmi2Status close_instant(Instance *c) {
+    if (!c->s.at_instant) return fmi2OK;
+    if (sample_instant(c) != fmi2OK) return fmi2Error;
+    c->s.at_instant = c->s.instant_sampled = 0;
+    ++c->s.next_instant;
+    return fmi2OK;
+}
+#endif
+
+/* What an output or the memory needs before it is read: the open instant's update (CS). */
+static fmi2Status settle_instant(Instance *c) {
+#if SAMPLED
+    if (c->type == fmi2CoSimulation && c->s.state == ST_STEP_COMPLETE) return sample_instant(c);
+#else
+    (void)c;
+#endif
     return fmi2OK;
 }
 
@@ -495,6 +587,10 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     c->s.outputs_valid = 0;
     if (compute_outputs(c) != fmi2OK) return fmi2Error; /* computes the initial state first */
     c->s.state = c->type == fmi2ModelExchange ? ST_EVENT : ST_STEP_COMPLETE;
+#if SAMPLED
+    first_instant(c); /* ME: the first fmi2NewDiscreteStates runs it; CS: it opens now */
+    if (c->type == fmi2CoSimulation) open_instant_if_due(c);
+#endif
     return fmi2OK;
 }
 
@@ -525,6 +621,7 @@ fmi2Status fmi2GetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
     for (size_t i = 0; i < nvr; ++i) {
         if (vr[i] >= N_VARIABLES) return fail(c, "fmi2GetReal: unknown value reference %u", vr[i]);
         if (is_output_like(vr[i]) || (c->s.state == ST_INIT && vr[i] >= VR_STATES)) need = 1;
+        if (vr[i] >= VR_OUTPUTS && c->s.state != ST_ERROR && settle_instant(c) != fmi2OK) return fmi2Error;
     }
     if (need && c->s.state != ST_ERROR && compute_outputs(c) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; ++i) value[i] = c->s.r[vr[i]];
@@ -579,6 +676,9 @@ fmi2Status fmi2SetReal(fmi2Component comp, const fmi2ValueReference vr[], size_t
         if (vr[i] < VR_INPUTS) c->s.factored_h = 0.0; /* the Jacobian depends on the parameters */
     }
     if (nvr) c->s.outputs_valid = 0;
+#if SAMPLED
+    if (nvr && c->type == fmi2CoSimulation) resample_instant(c); /* the instant's samples changed */
+#endif
     return fmi2OK;
 }
 
@@ -722,6 +822,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
             return fail(c, "fmi2GetDirectionalDerivative: unknown vr %u (%s) is no output or state derivative", v,
                         v < N_VARIABLES ? VARIABLE_NAMES[v] : "?");
     }
+    if (settle_instant(c) != fmi2OK) return fmi2Error;
     for (int i = 0; i < N_INPUTS; ++i)
         c->u_now[i] = c->s.r[VR_INPUTS + i] + c->s.input_rate[i] * (c->s.time - c->s.input_time);
     double t = c->s.time;
@@ -764,14 +865,25 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo *info) {
     if (not_allowed(c, "fmi2NewDiscreteStates", ST_EVENT) || wrong_type(c, "fmi2NewDiscreteStates", fmi2ModelExchange))
         return fmi2Error;
     if (!info) return fail(c, "fmi2NewDiscreteStates: null event info");
-    if (update_memory(c) != fmi2OK) return fmi2Error;
     info->newDiscreteStatesNeeded = fmi2False;
     info->terminateSimulation = fmi2False;
     info->nominalsOfContinuousStatesChanged = fmi2False;
     info->valuesOfContinuousStatesChanged = fmi2False;
     info->nextEventTimeDefined = fmi2False;
     info->nextEventTime = 0.0;
+#if SAMPLED
+    /* at (or past) the next instant: its update, at the instant's time k T; then the next time event */
+    double tol = instant_tolerance(c), tk = instant_time(c, c->s.next_instant);
+    if (c->s.time >= tk - tol) {
+        if (update_memory_at(c, fabs(c->s.time - tk) <= tol ? tk : c->s.time) != fmi2OK) return fmi2Error;
+        while (instant_time(c, c->s.next_instant) <= c->s.time + tol) ++c->s.next_instant;
+    }
+    info->nextEventTimeDefined = fmi2True;
+    info->nextEventTime = instant_time(c, c->s.next_instant);
     return fmi2OK;
+#else
+    return update_memory(c);
+#endif
 }
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component comp) {
@@ -878,7 +990,9 @@ static fmi2Status integrate_interval(Instance *c, double t, double h, int depth)
                     c->step_halvings, c->s.r[VR_MAX_SUBSTEP]);
     }
     double z_start[ARRAY_SIZE(3 * N_STATES)];
-    int reuse = c->s.factored_h == h && (ODE_AFFINE_IN_STATES || c->s.last_iterations <= REUSE_ITERATIONS);
+    /* a sampled FMU's sub-steps between instants k T and (k+1) T differ from T / n in the last bits */
+    int same_h = SAMPLED ? fabs(c->s.factored_h - h) <= 1e-12 * h : c->s.factored_h == h;
+    int reuse = same_h && (ODE_AFFINE_IN_STATES || c->s.last_iterations <= REUSE_ITERATIONS);
     int rc;
     if (c->s.h_last > 0.0) radau_extrapolate(N_STATES, c->s.z_last, c->s.h_last, h, z_start);
     for (;;) {
@@ -913,6 +1027,22 @@ static fmi2Status integrate_interval(Instance *c, double t, double h, int depth)
     return update_memory(c);
 }
 
+#if SAMPLED
+/* Integrate [ta, tb] in equal sub-steps of at most max_substep (no states: time only). */
+static fmi2Status integrate_span(Instance *c, double ta, double tb, double max_substep) {
+    if (N_STATES == 0 || !(tb > ta)) {
+        c->s.time = tb;
+        return fmi2OK;
+    }
+    double wanted = ceil((tb - ta) / max_substep - 1e-9);
+    long long n = wanted < 1.0 ? 1 : (long long)wanted;
+    double h = (tb - ta) / (double)n;
+    for (long long k = 0; k < n; ++k)
+        if (integrate_interval(c, ta + (double)k * h, h, 0) != fmi2OK) return fmi2Error;
+    return fmi2OK;
+}
+#endif
+
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     Instance *c = (Instance *)comp;
@@ -934,13 +1064,37 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
                     "more than the limit cs_max_substeps = %.17g; take shorter communication steps, or raise the "
                     "parameter cs_max_substeps (or cs_max_substep_s, at some loss of accuracy)",
                     step, wanted, max_substep, limit);
-    long long n = (long long)wanted;
-    double h = step / (double)n;
     c->step_deadline = wall_seconds() + PM3RRR_DOSTEP_MAX_WALL_S;
     c->step_substeps = c->step_halvings = 0;
+#if SAMPLED
+    /* the instant at t0 (sampled now, if the outputs were not read), then sub-steps that end at every
+     * instant inside the step, with its update there; an instant at the step's end opens */
+    if (close_instant(c) != fmi2OK) return fmi2Error;
+    double t = t0, end = t0 + step, tol = instant_tolerance(c);
+    for (;;) {
+        double tk = instant_time(c, c->s.next_instant);
+        int inside = tk < end - tol;
+        if (integrate_span(c, t, inside ? tk : end, max_substep) != fmi2OK) return fmi2Error;
+        if (!inside) break;
+        t = c->s.time = tk;
+        c->s.at_instant = 1;
+        c->s.instant_sampled = 0;
+        if (close_instant(c) != fmi2OK) return fmi2Error;
+    }
+    c->s.time = end;
+    c->s.outputs_valid = 0;
+    open_instant_if_due(c);
+    if (c->step_halvings)
+        log_message(c, fmi2OK, "logAll", "fmi2DoStep [%.9g, %.9g] s: %lld sub-steps, %lld of them halved after Newton "
+                    "failed", t0, t0 + step, c->step_substeps, c->step_halvings);
+    return fmi2OK;
+#else
+    long long n = (long long)wanted;
+    double h = step / (double)n;
     for (long long k = 0; k < n; ++k) {
         if (integrate_interval(c, t0 + (double)k * h, h, 0) != fmi2OK) return fmi2Error;
     }
+#endif
     if (c->step_halvings)
         log_message(c, fmi2OK, "logAll", "fmi2DoStep [%.9g, %.9g] s: %lld sub-steps, %lld of them halved after Newton "
                     "failed", t0, t0 + step, c->step_substeps, c->step_halvings);
@@ -992,6 +1146,7 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueRefer
             return fail(c, "fmi2GetRealOutputDerivatives: vr %u is not an output", vr[i]);
         if (order[i] != 1) return fail(c, "fmi2GetRealOutputDerivatives: only order 1 is provided (got %d)", order[i]);
     }
+    if (settle_instant(c) != fmi2OK) return fmi2Error;
     if (call(c, CASADI_FN(outputs_dot), c->s.time, c->s.r + VR_STATES, c->s.r + VR_MEMORY, ydot, NULL) ||
         !all_finite(ydot, N_OUTPUTS, &k))
         return fail(c, "fmi2GetRealOutputDerivatives: evaluation failed at t = %.17g s", c->s.time);
