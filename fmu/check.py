@@ -5,7 +5,9 @@
    in Co-Simulation (own Radau IIA sub-steps) and in Model Exchange (fmpy's CVode);
 3. plant + controller FMUs co-simulated through fmpy at several communication steps match the
    monolithic engine run (``study.engine.run_variant``): max trajectory differences and the
-   SPEC 6 metrics;
+   SPEC 6 metrics; a controller on a board (a study with ``implementation:``) is co-simulated at
+   its sample period with every signal held, as a board samples and holds, and must reproduce the
+   engine's digital run (metrics within :data:`BOARD_METRIC_TOLERANCE_PCT`);
 4. other importers (``fmu/importers.py``): every FMU in ``fmpy.simulate_fmu`` at default options,
    plant + controller in libcosim at 1e-5 s, each closed-loop FMU in fmpy CS/ME and libcosim at
    1e-3 s against the engine.
@@ -37,6 +39,28 @@ from .study_fmus import identifier_of
 
 OPEN_LOOP_TOLERANCE_M = 1e-6
 METRIC_TOLERANCE_PCT = 2.0
+#: plant + board FMUs at the sample period against the engine's digital run: 1e-6 relative
+BOARD_METRIC_TOLERANCE_PCT = 1e-4
+#: the parts of a digital loop that neither the plant FMU nor the board FMU holds (the closed-loop
+#: FMU does): a pair co-simulation of such a study is skipped, naming the field
+PAIRLESS_PARTS = {
+    "implementation.gauges.anti_alias_hz": lambda board: board.gauges.anti_alias_hz,
+    "implementation.actuators.current_loop_hz": lambda board: board.actuators.current_loop_hz,
+}
+
+
+def pair_unsupported(study: Study) -> str | None:
+    """Why plant + board FMUs cannot reproduce the study's digital loop, or None."""
+    board = study.implementation
+    if board is None:
+        return None
+    given = [name for name, value in PAIRLESS_PARTS.items() if value(board) is not None]
+    if not given:
+        return None
+    return (
+        f"skipped: {', '.join(given)} adds a part (anti-alias filter, current loop) that is in the closed-loop "
+        "FMU only; the plant + board co-simulation has none"
+    )
 
 
 def validate_all(paths: list[Path]) -> dict[str, list[str]]:
@@ -127,8 +151,10 @@ def open_loop_check(
 
 
 def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics) -> tuple[dict, pd.DataFrame | None]:
-    """One co-simulation against the monolithic run: a summary row and the metric table."""
+    """One co-simulation against the monolithic run: a summary row and the metric table (the
+    column ``metrics_within_2pct``: within 2 %, or for a board within :data:`BOARD_METRIC_TOLERANCE_PCT`)."""
     head = {"variant": name, "coupling": coupling, "step_s": step}
+    tolerance = BOARD_METRIC_TOLERANCE_PCT if controller.on_board else METRIC_TOLERANCE_PCT
     try:
         run = cosimulate(
             plant, controller, name, study.simulation.t_stop_s, step, study.output_times(), **COUPLINGS[coupling]
@@ -145,7 +171,8 @@ def _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics)
         **trajectory_differences(run.timeseries, mono),
         "max_metric_diff_pct": float(worst["diff_pct"]),
         "worst_metric": f"{worst['signal']} {worst['metric']} {worst['direction']}",
-        "metrics_within_2pct": bool(worst["diff_pct"] <= METRIC_TOLERANCE_PCT),
+        "metrics_within_2pct": bool(worst["diff_pct"] <= tolerance),
+        "tolerance_pct": tolerance,
         "wall_time_s": run.wall_time_s,
     }, diffs
 
@@ -179,16 +206,23 @@ def cosim_check(
     summary, metrics = [], []
     for name in names:
         controller = Fmu.open(Path(fmu_dir) / f"{c_identifier(name)}.fmu")
+        pairs = [(c, step) for c in couplings for step in steps_s]
+        period = controller.sample_period_s
+        if controller.on_board and period is not None:  # a board samples and holds: at its period, all held
+            skipped = pair_unsupported(study)
+            if skipped:
+                summary.append({"variant": name, "coupling": "hold", "step_s": period, "status": skipped})
+                continue
+            pairs = [("hold", period)]
         mono = monolithic(study, study.controller(name))
         mono_metrics = study_metrics(mono, study)
-        for coupling in couplings:
-            for step in steps_s:
-                if progress:
-                    progress(name, coupling, step)
-                row, diffs = _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics)
-                summary.append(row)
-                if diffs is not None:
-                    metrics.append(diffs)
+        for coupling, step in pairs:
+            if progress:
+                progress(name, coupling, step)
+            row, diffs = _run_row(study, plant, controller, name, step, coupling, mono, mono_metrics)
+            summary.append(row)
+            if diffs is not None:
+                metrics.append(diffs)
     return pd.DataFrame(summary), pd.concat(metrics, ignore_index=True) if metrics else pd.DataFrame()
 
 
@@ -210,14 +244,17 @@ class CheckReport:
             "validation": all(not p for p in self.validation.values()),
             "open_loop": bool(self.open_loop["passed"].all()),
         }
-        if len(self.cosim):
-            smallest = self.cosim[self.cosim["step_s"] == self.cosim["step_s"].min()]
+        run = self.cosim[~self.cosim["status"].str.startswith("skipped")] if len(self.cosim) else self.cosim
+        if len(run):
+            smallest = run[run["step_s"] == run["step_s"].min()]
             out["cosim_smallest_step"] = bool(smallest.groupby("variant")["metrics_within_2pct"].any().all())
         if len(self.importers):
             imp = self.importers
             defaults = imp[imp["importer"] == "fmpy.simulate_fmu (defaults)"]
             out["fmpy_defaults_start_and_finish"] = bool((defaults["started"] & defaults["finished"]).all())
             others = imp[imp["importer"] != "fmpy.simulate_fmu (defaults)"]
+            if "status" in others:  # a skipped run (and why) is reported, not judged
+                others = others[~others["status"].fillna("").astype(str).str.startswith("skipped")]
             if len(others):
                 out["other_importers_match_engine"] = bool(others["passed"].astype(bool).all())
         return out

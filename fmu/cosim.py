@@ -114,8 +114,17 @@ class Fmu:
         return {v.name for v in self.description.modelVariables if v.causality == "input"}
 
     @property
+    def sample_period_s(self) -> float | None:
+        """The sample period T [s] of a sampled FMU (a board, or a loop with one: the start value of its
+        parameter ``board_sample_period_s``, or ``controller.board_sample_period_s``); None otherwise."""
+        for v in self.description.modelVariables:
+            if v.causality == "parameter" and v.name.split(".")[-1] == SAMPLE_PERIOD:
+                return float(v.start)
+        return None
+
+    @property
     def on_board(self) -> bool:
-        """A controller on a board (a sampled FMU: its parameter ``board_sample_period_s``)."""
+        """A controller on a board (a sampled FMU with the board's inputs and outputs)."""
         return SAMPLE_PERIOD in self.refs
 
     def wiring(self) -> Wiring:

@@ -22,7 +22,7 @@ from pm3rrr.study.spec.study import Study
 
 from . import libcosim
 from .comparison import metric_comparison
-from .cosim import to_timeseries
+from .cosim import Fmu, to_timeseries
 
 #: the closed-loop FMUs' outputs the time series reads
 LOOP_RECORD = [name for port in loop_output_ports().values() for name in port.signal_names]
@@ -35,6 +35,15 @@ LIBCOSIM_STEP_S = 1e-5
 #: the small tracking metrics (the project's own `hold` coupling: ~4.5 % for sp); the closed-loop FMU is
 #: the accurate way to run the paper's system in such importers
 LIBCOSIM_TOLERANCE_PCT = 10.0
+#: fmpy's CVode on a sampled loop (a board's): CVode restarts at every instant, at order 1; the
+#: study's tolerance (1e-6) leaves 1.2 % on bs's small elastic metrics, 1e-10 leaves 1e-6 relative
+SAMPLED_ME_TOLERANCE = 1e-10
+#: why libcosim does not co-simulate plant + board FMUs (the closed-loop FMU runs in it)
+LIBCOSIM_BOARD_PAIR = (
+    "skipped: libcosim's fixed-step master reads each slave's outputs right after its step, before it sets "
+    "the inputs at that time (Jacobi), so a board would sample the plant one period late; the closed-loop "
+    "FMU runs in libcosim"
+)
 
 
 def default_simulation(path: Path) -> dict:
@@ -69,9 +78,11 @@ def default_simulation(path: Path) -> dict:
 
 
 def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop: float) -> pd.DataFrame:
-    """A closed-loop FMU in fmpy: Co-Simulation at ``step_s`` or Model Exchange (CVode), sampled every step."""
+    """A closed-loop FMU in fmpy: Co-Simulation at ``step_s`` or Model Exchange (CVode), sampled every
+    step (a sampled loop: CVode at :data:`SAMPLED_ME_TOLERANCE`, no extra rows at its time events)."""
     from fmpy import simulate_fmu
 
+    sampled = kind == "ModelExchange" and Fmu.open(path).sample_period_s is not None
     result = simulate_fmu(
         str(path),
         fmi_type=kind,
@@ -79,6 +90,7 @@ def fmpy_closed_loop(path: Path, variant: str, kind: str, step_s: float, t_stop:
         step_size=step_s if kind == "CoSimulation" else None,
         output_interval=step_s,
         output=LOOP_RECORD,
+        **({"relative_tolerance": SAMPLED_ME_TOLERANCE, "record_events": False} if sampled else {}),
     )
     raw = pd.DataFrame({k: result[k] for k in LOOP_RECORD})
     return to_timeseries(raw, np.asarray(result["time"]), variant)
@@ -134,6 +146,8 @@ def libcosim_pair_row(
         "importer": "libcosim",
         "step_s": step_s,
     }
+    if Fmu.open(controller).on_board:
+        return {**head, "status": LIBCOSIM_BOARD_PAIR}
     wall = time.perf_counter()
     try:
         run = libcosim.plant_controller(plant, controller, variant, step_s, study.simulation.t_stop_s)

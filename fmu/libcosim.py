@@ -16,7 +16,7 @@ import pandas as pd
 
 from pm3rrr.study.control.closedloop import loop_output_ports
 
-from .cosim import CONTROLLER_RECORD, PLANT_RECORD, SENSOR_PAIRS, TORQUE_PAIRS, Fmu, pair_columns, to_timeseries
+from .cosim import PLANT_RECORD, Fmu, pair_columns, to_timeseries
 
 NANO = 1_000_000_000
 
@@ -89,17 +89,18 @@ def plant_controller(
 ) -> pd.DataFrame:
     """Plant + controller FMUs in libcosim: the study's time-series table (samples after t = 0)."""
     controller = Fmu.open(controller_path)
-    connections = [("plant", out, "controller", inp) for out, inp in SENSOR_PAIRS if inp in controller.refs]
-    connections += [("controller", out, "plant", inp) for out, inp in TORQUE_PAIRS]
+    link = controller.wiring()
+    connections = [("plant", out, "controller", inp) for out, inp in link.sensor_pairs if inp in controller.inputs]
+    connections += [("controller", out, "plant", inp) for out, inp in link.torque_pairs]
     run = run_system(
         {"plant": plant_path, "controller": controller_path},
         connections,
-        {"plant": PLANT_RECORD, "controller": CONTROLLER_RECORD},
+        {"plant": PLANT_RECORD, "controller": link.controller_record},
         step_s,
         t_stop,
     )
     raw = pd.concat([run.values["plant"], run.values["controller"]], axis=1)
-    raw.columns = pair_columns()
+    raw.columns = pair_columns(link)
     return to_timeseries(raw, run.times, variant)
 
 

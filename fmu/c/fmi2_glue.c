@@ -588,6 +588,9 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     if (compute_outputs(c) != fmi2OK) return fmi2Error; /* computes the initial state first */
     c->s.state = c->type == fmi2ModelExchange ? ST_EVENT : ST_STEP_COMPLETE;
 #if SAMPLED
+    if (!(sample_period(c) > 0.0))
+        return fail(c, "parameter %s = %g: a sample period must be positive (the board's period, e.g. 1e-4 s for "
+                    "10 kHz)", VARIABLE_NAMES[VR_SAMPLE_PERIOD], sample_period(c));
     first_instant(c); /* ME: the first fmi2NewDiscreteStates runs it; CS: it opens now */
     if (c->type == fmi2CoSimulation) open_instant_if_due(c);
 #endif
@@ -1076,6 +1079,9 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real currentCommunicationPoint, fm
         int inside = tk < end - tol;
         if (integrate_span(c, t, inside ? tk : end, max_substep) != fmi2OK) return fmi2Error;
         if (!inside) break;
+        if (++c->step_substeps > (long long)c->s.r[VR_MAX_SUBSTEPS]) /* an instant counts as a sub-step */
+            return fail(c, "fmi2DoStep: more than cs_max_substeps = %.17g sub-steps and sample instants at t = %.17g s; "
+                        "take shorter communication steps or raise cs_max_substeps", c->s.r[VR_MAX_SUBSTEPS], tk);
         t = c->s.time = tk;
         c->s.at_instant = 1;
         c->s.instant_sampled = 0;
