@@ -66,7 +66,11 @@ def build(
     ),
 ) -> None:
     """Generate, compile (gcc for linux64; mingw-w64 for win64) and package plant.fmu, one VARIANT.fmu per
-    controller and one closedloop_VARIANT.fmu per controller."""
+    controller and one closedloop_VARIANT.fmu per controller.
+
+    With the study's implementation: section VARIANT.fmu is the controller on its board and
+    closedloop_VARIANT.fmu the sampled-data loop: they sample, compute and hold at the instants k T,
+    T their fixed parameter board_sample_period_s (docs/fmu.md, "Sampled FMUs")."""
     from pm3rrr.fmu.build import build_study, default_out_dir
     from pm3rrr.fmu.platforms import FmuBuildError, check_toolchains, parse_platforms
 
@@ -120,6 +124,10 @@ def check(
     ),
 ) -> None:
     """Validate the FMUs and compare the plant open loop and the co-simulation with the Python engine.
+
+    A controller on a board (implementation:) is co-simulated once, at its sample period with every
+    signal held, and must reproduce the engine's digital run within 1e-6 relative (--step and
+    --coupling apply to continuous controllers).
 
     Writes cosim_check.parquet/.md, cosim_metrics.parquet, openloop_check.parquet and
     importer_check.parquet next to the FMUs; exits 1 if a check fails."""

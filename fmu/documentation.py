@@ -18,6 +18,12 @@ COUPLING = {
     "home pose, so it initialises even if an importer reads outputs before it sets inputs; the "
     "observer's initial state is computed at fmi2ExitInitializationMode from the inputs set by then.  "
     "The torque depends directly on the inputs (feed-through): order the master plant-first.",
+    "board": "The controller on a board: at each instant k T (T the fixed parameter board_sample_period_s) it "
+    "samples its inputs, computes the law and holds its outputs until the next instant.  Couple theta, theta_dot, "
+    "m, m_dot to the plant FMU's outputs of the same names, m_true to the plant's m, eta_guess_x/y/phi to the "
+    "plant's pose_x/y/phi, and the plant's tau to this FMU's command.  Step it at its sample period: set its "
+    "inputs at t_k before you read its outputs there (the update at t_k runs when the outputs are first read or "
+    "the step starts, with the inputs set by then), and hold the torque over the step.",
     "closedloop": "Plant and controller in one FMU: it needs no inputs (the optional torque disturbances default "
     "to 0).  In Co-Simulation every communication step is integrated with internal Radau IIA "
     "sub-steps of at most cs_max_substep_s, so any communication step gives the monolithic "
@@ -50,6 +56,14 @@ def _table(title: str, variables: list[Variable], kind: str) -> str:
 
 def documentation_html(defn: FmuDefinition, guid: str) -> str:
     role = defn.extra.get("role", "plant" if defn.identifier == "plant" else "controller")
+    if role == "controller" and defn.sampled:
+        role = "board"
+    sampled = (
+        f"<li>sampled: the memory changes at the instants k T only, T = {defn.sample_period_s:g} s (parameter "
+        f"{html.escape(defn.sample_period_parameter or '')}); Model Exchange: time events at k T</li>"
+        if defn.sampled
+        else ""
+    )
     params = defn.all_parameters()
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(defn.model_name)}</title>
@@ -70,6 +84,7 @@ builds it on other platforms.</p>
 (a longer step is refused with fmi2Error and a message)</li>
 <li>Model Exchange: a stiff solver (e.g. CVode BDF); the FMU serves exact directional derivatives
 (fmi2GetDirectionalDerivative) for its Jacobian, and ModelStructure lists the true dependencies</li>
+{sampled}
 </ul>
 {_table("Inputs", defn.inputs, "input")}
 {_table("Outputs", defn.outputs, "output")}

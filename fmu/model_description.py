@@ -74,9 +74,13 @@ def _interface(root: ET.Element, tag: str, defn: FmuDefinition, sources: list[st
         ET.SubElement(files, "File", {"name": name})
 
 
-def _unknown(parent: ET.Element, index: int, depends_on: list[int]) -> None:
-    """An Unknown with its dependencies (an empty list: it depends on none of the knowns)."""
-    ET.SubElement(parent, "Unknown", {"index": str(index), "dependencies": " ".join(str(i) for i in depends_on)})
+def _unknown(parent: ET.Element, index: int, depends_on: list[int], kinds: list[str] | None = None) -> None:
+    """An Unknown with its dependencies (an empty list: it depends on none of the knowns) and, if
+    given, their kinds (``dependenciesKind``)."""
+    attrs = {"index": str(index), "dependencies": " ".join(str(i) for i in depends_on)}
+    if kinds is not None:
+        attrs["dependenciesKind"] = " ".join(kinds)
+    ET.SubElement(parent, "Unknown", attrs)
 
 
 def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str:
@@ -181,7 +185,7 @@ def model_description(defn: FmuDefinition, guid: str, sources: list[str]) -> str
     structure = ET.SubElement(root, "ModelStructure")
     outputs = ET.SubElement(structure, "Outputs")
     for k in range(len(defn.outputs)):
-        _unknown(outputs, lay["outputs"] + k + 1, deps.outputs[k])
+        _unknown(outputs, lay["outputs"] + k + 1, deps.outputs[k], deps.output_kinds[k] if deps.output_kinds else None)
     if defn.states:  # (a board has none: the schema wants no empty element)
         derivatives = ET.SubElement(structure, "Derivatives")
         for k in range(len(defn.states)):

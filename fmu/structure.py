@@ -5,6 +5,8 @@ so they are true to the code the FMU runs:
 
 * outputs and derivatives: the knowns of Event / Continuous-Time Mode and communication points, i.e.
   inputs and continuous states (the discrete memory -- a Newton start value -- is no known in FMI 2.0);
+  a sampled FMU's outputs also depend, at its instants only (``dependenciesKind="discrete"``), on
+  what its update reads (a board's outputs on its inputs: set them before reading the outputs);
 * initial unknowns (outputs, states, derivatives at initialization): inputs and parameters with
   ``initial="exact"``, through ``init`` composed with ``outputs``.
 
@@ -65,6 +67,9 @@ class Dependencies:
     outputs: list[list[int]]
     derivatives: list[list[int]]
     initial: dict[int, list[int]]  # index of the initial unknown -> its dependencies
+    #: the kind of each output dependency ("dependent", or "discrete": at the sample instants only);
+    #: None: all "dependent" (continuous-time FMUs write no kinds)
+    output_kinds: list[list[str]] | None = None
 
 
 def _rows(sp: ca.Sparsity) -> list[list[int]]:
@@ -92,6 +97,18 @@ def dependencies(defn: FmuDefinition) -> Dependencies:
 
     outputs = combine(0, ((1, x_idx), (2, u_idx)))
     derivatives = combine(1, ((1, x_idx), (2, u_idx)))
+    output_kinds = None
+    if defn.sampled:  # through the update at an instant: y(t, x, u, p, update(t, x, u, p, d))
+        mx = _symbols(defn)
+        held = ca.Function("held", list(mx), [f(mx[0], mx[1], mx[2], mx[3], defn.functions["update"](*mx))[0]])
+        at_instant = [list(r) for r in outputs]
+        for arg, idx in ((1, x_idx), (2, u_idx)):
+            for k, r in enumerate(_rows(held.sparsity_jac(arg, 0))):
+                at_instant[k] = sorted(set(at_instant[k]) | {idx[c] for c in r})
+        output_kinds = [
+            ["dependent" if i in set(cont) else "discrete" for i in row] for cont, row in zip(outputs, at_instant)
+        ]
+        outputs = at_instant
 
     # initialization: x0, d0 from init(p, u), then (y, xdot) from outputs at (x0, u, p, d0)
     mx = _symbols(defn)
@@ -105,4 +122,4 @@ def dependencies(defn: FmuDefinition) -> Dependencies:
         rows_p = _rows(g.sparsity_jac(3, out))
         for k, (ru, rp) in enumerate(zip(rows_u, rows_p)):
             initial[first + k + 1] = sorted([u_idx[c] for c in ru] + [p_idx[c] for c in rp if c < n_model])
-    return Dependencies(outputs, derivatives, initial)
+    return Dependencies(outputs, derivatives, initial, output_kinds)

@@ -36,7 +36,8 @@ from pm3rrr.fmu.study_fmus import SAMPLE_PERIOD, board_definition, closedloop_de
 from pm3rrr.study.run import batch, engine
 from pm3rrr.study.spec.implementation import ImplementationSpec
 
-pytestmark = [
+pytestmark = [  # slow like every FMU module: the module's FMUs build in about a minute
+    pytest.mark.slow,
     pytest.mark.fmu,
     pytest.mark.gcc,
     pytest.mark.skipif(shutil.which("gcc") is None, reason="needs the system C compiler (gcc)"),
@@ -126,6 +127,10 @@ def test_board_fmus_declare_their_sample_period_and_validate(built):
     board = read_model_description(str(built["ideal"] / "bs.fmu"))
     assert board.numberOfContinuousStates == 0
     assert float(board.defaultExperiment.stepSize) == PERIOD_S  # a board's natural step
+    # the held torque depends on the inputs at the instants only: set them before reading it
+    command = next(u for u in board.outputs if u.variable.name == "command[1]")
+    assert {"theta[1]", "theta_dot[1]", "eta_guess_x"} <= {v.name for v in command.dependencies}
+    assert set(command.dependenciesKind) == {"discrete"}
     assert Fmu.open(built["ideal"] / "bs.fmu").on_board
     assert not Fmu.open(built["ideal"] / "closedloop_bs.fmu").on_board  # a loop, not a board to couple
 
@@ -247,7 +252,6 @@ def test_a_pair_cosimulation_of_a_loop_with_a_filter_or_current_loop_is_skipped_
     assert pair_unsupported(study()) is None
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("board, variants", [("ideal", ["bs", "im"]), ("hardware", ["bs"])])
 def test_plant_and_board_fmus_at_the_sample_period_reproduce_the_engines_digital_run(
     built, ideal, hardware, board, variants
@@ -277,7 +281,6 @@ def test_plant_and_board_fmus_at_the_sample_period_reproduce_the_engines_digital
         np.testing.assert_array_equal(tau[0], 0.0)  # delay 1: nothing computed before t = 0 is applied
 
 
-@pytest.mark.slow
 def test_the_digital_closed_loop_fmu_in_fmpy_and_libcosim_reproduces_the_engine(built, ideal):
     """closedloop_bs.fmu at fmpy's defaults (Co-Simulation at its 1 ms step: ten instants a step,
     updated inside the step), in libcosim at 1 ms, and in Model Exchange (time events at k T, CVode at
