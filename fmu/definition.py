@@ -10,9 +10,9 @@ one signature, which is what the C glue (``fmu/c/fmi2_glue.c``) calls::
 ``d`` is discrete memory.  A continuous-time FMU updates it at every accepted step or event (the
 Newton start of the rigid forward kinematics); a sampled FMU (``sample_period_parameter``: a
 controller on a board, its closed loop) only at the sample instants k T, T the value of that
-parameter (docs/fmu.md, "Sampled FMUs").  Value references follow :meth:`FmuDefinition.layout`: parameters (model
-parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``), inputs, outputs,
-states, derivatives, memory.
+parameter (docs/fmu.md, "Sampled FMUs").  Value references follow :meth:`FmuDefinition.layout`:
+parameters (model parameters, then the solver's ``cs_max_substep_s`` and ``cs_max_substeps``),
+inputs, outputs, states, derivatives, memory.
 """
 
 from __future__ import annotations
