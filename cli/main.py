@@ -14,6 +14,7 @@ import typer
 
 from pm3rrr.study.spec.study import study_json_schema
 
+from . import analyze as analyze_cmd
 from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd
 from . import fmu, model, plot, report, run
@@ -40,6 +41,7 @@ app.command("report")(report.report)
 app.command("compile")(compile_cmd.compile_)
 app.command("sweep")(sweep_cmd.sweep)
 app.command("fidelity")(fidelity_cmd.fidelity)
+app.command("analyze")(analyze_cmd.analyze)
 
 
 def package_version() -> str:

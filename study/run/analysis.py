@@ -1,0 +1,135 @@
+"""The linear analysis of a study's variants as plain data (`pm3rrr analyze`, docs/analysis.md).
+
+For each variant, at the home pose at rest (:mod:`.linear`): the closed-loop poles [1/s] with their
+frequency [Hz], damping ratio and group (rigid, elastic, observer); the largest real part there
+and at the final pose; the frequency responses from the joint-torque disturbance [N m] to the
+elastic displacement and to the tracking error (largest singular value over x, y [m/(N m)]); the
+largest real part of the poles against the stiffness scale (epsilon = epsilon(1) / sqrt(scale))
+and, for the kinds with an observer, against epsilon_1, each with the value where a pole first
+crosses into the right half-plane; and the paper's composite Lyapunov test (eq. 67-68) evaluated
+on the same linearizations (:func:`~.linear.composite_coupling`).  Every number is SI.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from pm3rrr.study.control.variants import ControllerStructure
+from pm3rrr.study.spec.study import Study
+
+from . import linear as L
+
+MIN_POINTS, MAX_POINTS = 5, 200  # values of a locus (`--points`)
+DEFAULT_POINTS = 25
+#: the locus of the stiffness scale runs from the study's value down by this factor (epsilon x 10)
+STIFFNESS_SPAN = 100.0
+#: the locus of epsilon_1 runs from the variant's value up by this factor (the observer 1000 x slower)
+EPS1_SPAN = 1000.0
+FREQUENCIES_HZ = np.logspace(-1.0, 4.0, 251)  # 0.1 Hz ... 10 kHz: the elastic modes and the observer
+
+
+def _poles(lin: L.Linearization, bound, radius_m: float) -> list[dict]:
+    rows = L.pole_table(lin, bound.system.typical_sizes, bound.system.state_names, radius_m)
+    return [r.__dict__ for r in rows]
+
+
+def _locus_data(locus: L.Locus, epsilon_of) -> dict:
+    return {
+        "parameter": locus.parameter,
+        "values": locus.values,
+        "max_real_1_s": locus.max_real,
+        "poles": [[[float(p.real), float(p.imag)] for p in poles] for poles in locus.poles],
+        "crossing": locus.crossing,
+        "crossing_epsilon": epsilon_of(locus.crossing) if locus.crossing is not None else None,
+        "unstable_throughout": locus.unstable_throughout,
+    }
+
+
+def composite_test(study: Study, locus: L.Locus, bound) -> dict:
+    """The paper's test (eq. 67-68) on the linearizations of a stiffness locus: gamma at each scale
+    (None where a block is not Hurwitz) and the softest scale from the nominal on where gamma < 1
+    still holds (None: it holds at none)."""
+    scales = locus.values
+    gammas = [
+        L.composite_coupling(lin, bound.system.typical_sizes, bound.system.state_names)
+        for lin in locus.linearizations[: len(scales)]
+    ]
+    holds = [g < 1.0 for g in gammas]
+    last = None
+    for s, ok in zip(scales, holds):
+        if not ok:
+            break
+        last = s
+    return {
+        "gamma": [g if math.isfinite(g) else None for g in gammas],
+        "holds_at_nominal": bool(holds[0]),
+        "softest_scale_proven": last,
+        "epsilon_max": L.epsilon_of(study, last) if last is not None else None,
+    }
+
+
+def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS) -> dict:
+    """The analysis of one variant (see the module docstring) as JSON-ready data."""
+    spec = study.controller(name)
+    radius_m = study.plant.platform_radius_m
+    bound = L.loop_at_rest(study, spec, L.pose_of(study, "home"))
+    home = L.linearize_at_rest(study, spec, "home", bound)
+    final = L.linearize_at_rest(study, spec, "final", bound)
+    poles = _poles(home, bound, radius_m)
+    scale0 = study.plant.stiffness_scale
+    scales = list(scale0 * np.logspace(0.0, -math.log10(STIFFNESS_SPAN), points))
+    stiffness = L.stiffness_locus(study, spec, scales)
+    out = {
+        "kind": spec.kind,
+        "label": spec.label,
+        "reproduction": spec.reproduction,
+        "states": home.state_space.nstates,
+        "inert_states_left_out": bound.system.n_states - home.state_space.nstates,
+        "poles": poles,
+        "elastic_modes": [p for p in poles if p["group"] == "elastic"],
+        "max_real_pole_home_1_s": L.max_real_pole(home),
+        "max_real_pole_final_1_s": L.max_real_pole(final),
+        "frequency_response": {
+            "frequencies_hz": FREQUENCIES_HZ.tolist(),
+            "elastic_m_per_nm": L.frequency_response(home, FREQUENCIES_HZ, "plant.elastic").tolist(),
+            "tracking_m_per_nm": L.frequency_response(home, FREQUENCIES_HZ, "tracking.error").tolist(),
+        },
+        "stiffness_locus": _locus_data(stiffness, lambda s: L.epsilon_of(study, s)),
+        "composite_test": composite_test(study, stiffness, bound),
+        "eps1_locus": None,
+    }
+    if ControllerStructure.of(spec).parts.fast_control and spec.observer:
+        values = list(spec.gains.eps1 * np.logspace(0.0, math.log10(EPS1_SPAN), points))
+        out["eps1_locus"] = _locus_data(L.eps1_locus(study, spec, values), lambda v: None)
+    return out
+
+
+def analyze_study(
+    study: Study, variants: list[str] | None = None, points: int = DEFAULT_POINTS, progress: Callable | None = None
+) -> dict:
+    """The linear analysis of ``variants`` (default: all) of ``study``; ``progress(name)`` before each."""
+    if not MIN_POINTS <= points <= MAX_POINTS:
+        raise L.LinearAnalysisError(f"--points {points}: a locus has {MIN_POINTS} to {MAX_POINTS} values")
+    names = variants or [c.name for c in study.controllers]
+    start_cpu, start = time.process_time(), time.perf_counter()
+    data = {}
+    for name in names:
+        if progress:
+            progress(name)
+        data[name] = analyze_variant(study, name, points)
+    home = L.pose_of(study, "home")
+    return {
+        "study": study.name,
+        "home_pose": {"x_m": float(home[0]), "y_m": float(home[1]), "phi_rad": float(home[2])},
+        "final_pose": dict(zip(("x_m", "y_m", "phi_rad"), map(float, L.final_pose(study)))),
+        "epsilon_nominal": L.epsilon_of(study, study.plant.stiffness_scale),
+        "stiffness_scale_nominal": study.plant.stiffness_scale,
+        "points": points,
+        "variants": data,
+        "cpu_s": time.process_time() - start_cpu,
+        "wall_s": time.perf_counter() - start,
+    }
