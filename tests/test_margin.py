@@ -46,7 +46,7 @@ def test_criteria_on_rows():
     tracking = MarginCriterion(kind="tracking_error", threshold_m=1e-3)
     assert criterion_passes(_row(tracking_max_abs_run_x_m=0.9e-3, tracking_max_abs_run_y_m=1e-3), tracking)
     assert not criterion_passes(_row(tracking_max_abs_run_y_m=1.1e-3), tracking)
-    growth = MarginCriterion(kind="elastic_growth", growth_factor=2.0)
+    growth = MarginCriterion(kind="residual_to_move_peak", growth_factor=2.0)
     assert criterion_passes(_row(elastic_max_abs_x_m=1e-4, elastic_residual_max_x_m=2e-4), growth)
     assert not criterion_passes(_row(elastic_max_abs_phi_rad=1e-4, elastic_residual_max_phi_rad=2.1e-4), growth)
     solves = MarginCriterion(kind="solver_fails")
@@ -54,3 +54,77 @@ def test_criteria_on_rows():
     for criterion in (tracking, growth, solves):
         assert not criterion_passes({"status": "failed"}, criterion)
         assert not criterion_passes({"status": "error"}, criterion)
+
+
+def test_stability_criteria_on_rows():
+    from pm3rrr.study.sweep.margin import has_columns
+    from pm3rrr.study.sweep.task import LINEAR_COLUMN, WINDOW_COLUMNS
+
+    linear = MarginCriterion(kind="linear_poles")
+    assert criterion_passes(_row(**{LINEAR_COLUMN: -0.5}), linear)
+    assert not criterion_passes(_row(**{LINEAR_COLUMN: 0.0}), linear)  # on the imaginary axis: not stable
+    window = MarginCriterion(kind="window_growth", window_s=0.1)
+    first, last = WINDOW_COLUMNS[:2]
+    assert criterion_passes(_row(**{first: 1e-4, last: 0.9e-4}), window)
+    assert not criterion_passes(_row(**{first: 1e-4, last: 1.1e-4}), window)
+    assert criterion_passes(_row(**{first: 1e-12, last: 5e-10}), window)  # both at the noise floor: at rest
+    assert not has_columns(_row(), window) and has_columns(_row(**{first: 1.0, last: 1.0}), window)
+    assert has_columns({"status": "failed"}, linear)  # a failed run fails whatever the criterion reads
+
+
+def test_window_envelopes_see_growth_and_decay():
+    import numpy as np
+    import pandas as pd
+
+    from pm3rrr.study.output.metrics import window_envelopes
+
+    t = np.linspace(0.0, 0.46, 4601)
+    for rate, grows in ((-5.0, False), (3.0, True)):
+        v = 1e-4 * np.exp(rate * t) * np.sin(2 * np.pi * 20 * t)
+        frame = pd.DataFrame({"t_s": t, "elastic_x_m": v, "elastic_y_m": 0.5 * v, "elastic_phi_rad": 0 * v})
+        env = window_envelopes(frame, 0.06, 0.1)
+        assert env.size == 4 and (env[-1] > env[0]) == grows
+        expected = np.hypot(1.0, 0.5) * 1e-4 * np.exp(rate * (0.06 if rate < 0 else 0.16))
+        assert env[0] == pytest.approx(expected, rel=0.08)  # the crest nearest the window edge
+
+
+@pytest.mark.parametrize(
+    "criterion, words",
+    [
+        ({"kind": "elastic_growth", "growth_factor": 2.0}, "renamed 'residual_to_move_peak'"),
+        ({"kind": "window_growth"}, "needs a window"),
+    ],
+)
+def test_criterion_errors_name_the_fix(criterion, words):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=words):
+        MarginCriterion.model_validate(criterion)
+
+
+def test_window_growth_needs_the_horizon():
+    from pm3rrr.study.spec.study import StudyError, parse_study
+
+    data = {
+        "name": "m",
+        "simulation": {"t_stop_s": 0.2},
+        "sweep": {
+            "margin": {
+                "field": "plant.stiffness_scale",
+                "passes_at": 1.0,
+                "fails_at": 0.1,
+                "criterion": {"kind": "window_growth", "window_s": 0.1},
+            }
+        },
+    }
+    with pytest.raises(StudyError, match=r"sweep\.margin\.criterion\.window_s: 3 windows of 0\.1 s"):
+        parse_study(data, check_path=False)
+
+
+def test_margin_probes_have_no_wall_time_limit():
+    from pm3rrr.study.spec.study import Study
+    from pm3rrr.study.sweep.margin import without_wall_limit
+
+    limits = without_wall_limit(Study(name="s")).limits.solver_limits()
+    assert limits.max_wall_time_s == math.inf and limits.stopped(10**9, 1e9) is not None  # steps still count
+    assert limits.stopped(1, 1e12) is None

@@ -307,7 +307,7 @@ SCHEMA_CASES = {
                 "field": "plant.stiffness_scale",
                 "passes_at": 1.0,
                 "fails_at": 0.1,
-                "criterion": {"kind": "elastic_growth", "growth_factor": 2.0},
+                "criterion": {"kind": "residual_to_move_peak", "growth_factor": 2.0},
             }
         },
         True,

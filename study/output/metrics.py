@@ -147,3 +147,17 @@ def compare(metrics: pd.DataFrame, pairs: list[tuple[str, str]]) -> pd.DataFrame
 def study_metrics(timeseries: pd.DataFrame, study) -> pd.DataFrame:
     """:func:`compute_metrics` with the study's t_d and t_stop."""
     return compute_metrics(timeseries, study.trajectory.duration_s, study.simulation.t_stop_s)
+
+
+def window_envelopes(frame: pd.DataFrame, t_d: float, window_s: float) -> np.ndarray:
+    """The envelope of the elastic translation |p - eta| = sqrt(v_x^2 + v_y^2) [m] in successive
+    windows of ``window_s`` [s] after the move: max over [t_d + k w, t_d + (k + 1) w) for every whole
+    window before the end of the run (the stability criterion ``window_growth``, docs/sweeps.md)."""
+    frame = frame.sort_values("t_s")
+    t = frame["t_s"].to_numpy()
+    vx, vy = (frame[c].to_numpy() for c in C.pose_columns("elastic")[:2])
+    size = np.hypot(vx, vy)
+    count = int(np.floor((t[-1] - t_d) / window_s + 1e-9))
+    return np.array(
+        [size[(t >= t_d + k * window_s - 1e-12) & (t < t_d + (k + 1) * window_s - 1e-12)].max() for k in range(count)]
+    )

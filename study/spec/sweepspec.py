@@ -99,23 +99,68 @@ class RandomSpec(BaseModel):
     fields: dict[str, Distribution] = Field(min_length=1, description="field path -> distribution")
 
 
+#: criterion kinds renamed, with their new names (an old study file gets a message, not a guess)
+RENAMED_CRITERIA = {"elastic_growth": "residual_to_move_peak"}
+#: windows of ``window_growth`` after the move at least
+MIN_WINDOWS = 3
+
+
 class MarginCriterion(BaseModel):
-    """When a run counts as meeting the criterion (a failed solve never does)."""
+    """When a run counts as meeting the criterion (a failed solve never does; docs/sweeps.md)."""
 
     model_config = _STRICT
-    kind: Literal["solver_fails", "tracking_error", "elastic_growth"] = Field(
+    kind: Literal["solver_fails", "tracking_error", "residual_to_move_peak", "linear_poles", "window_growth"] = Field(
         description="solver_fails: the run solves; tracking_error: max |e| over the run (translation "
-        "direction x or y) stays at most threshold_m; elastic_growth: the elastic displacement after the "
-        "move stays at most growth_factor x its maximum during the move"
+        "direction x or y) stays at most threshold_m; residual_to_move_peak: the elastic displacement after the "
+        "move stays at most growth_factor x its maximum during the move (a ratio of peaks, not a growth); "
+        "linear_poles: the closed loop linearized at rest at the final pose has every pole in the left "
+        "half-plane (largest real part < 0); window_growth: after the move, the envelope of the elastic "
+        "translation |p - eta| in the last window of window_s is at most growth_factor x that of the first"
     )
     threshold_m: float | None = Field(None, gt=0, description="tracking_error: the bound on max |e_x|, |e_y| [m]")
-    growth_factor: float = Field(1.5, gt=0, description="elastic_growth: allowed residual / move maximum")
+    growth_factor: float | None = Field(
+        None,
+        gt=0,
+        description="residual_to_move_peak: allowed residual / move maximum (default 1.5); window_growth: "
+        "allowed envelope of the last window / the first (default 1.0: no growth)",
+    )
+    window_s: float | None = Field(
+        None, gt=0, description="window_growth: the window [s]; at least the period of the slowest elastic mode"
+    )
+    floor_m: float = Field(
+        1e-9, gt=0, description="window_growth: envelopes below this [m] count as at rest (the integration's noise)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data):
+        if isinstance(data, dict) and data.get("kind") in RENAMED_CRITERIA:
+            new = RENAMED_CRITERIA[data["kind"]]
+            raise _error(
+                "kind",
+                f"{data['kind']!r} was renamed {new!r} (it compares the residual with the move's peak; it does not "
+                "measure a growth)",
+                f"write kind: {new}, or use window_growth or linear_poles for a measure of stability",
+            )
+        return data
 
     @model_validator(mode="after")
     def _threshold_given(self) -> MarginCriterion:
         if self.kind == "tracking_error" and self.threshold_m is None:
             raise _error("threshold_m", "kind tracking_error needs a threshold", "add threshold_m, e.g. 1.0e-3")
+        if self.kind == "window_growth" and self.window_s is None:
+            raise _error(
+                "window_s",
+                "kind window_growth needs a window",
+                "add window_s, at least one period of the slowest elastic mode (`pm3rrr analyze` gives them)",
+            )
         return self
+
+    def ratio(self) -> float:
+        """The allowed ratio of growth_factor, with the kind's default."""
+        if self.growth_factor is not None:
+            return self.growth_factor
+        return 1.0 if self.kind == "window_growth" else 1.5
 
 
 class MarginSpec(BaseModel):
@@ -322,6 +367,17 @@ def check_sweep(sweep: SweepSpec, data: dict) -> tuple[str, str, str] | None:
             problem = lognormal_problem(dist, nominal_value(data, path))
             if problem:
                 return sweep.section(path), problem[0], problem[1]
+    if sweep.margin is not None and sweep.margin.criterion.window_s is not None:
+        window = sweep.margin.criterion.window_s
+        after = data["simulation"]["t_stop_s"] - data["trajectory"]["duration_s"]
+        if after < MIN_WINDOWS * window:
+            return (
+                "sweep.margin.criterion.window_s",
+                f"{MIN_WINDOWS} windows of {window:g} s do not fit in the {after:g} s after the move "
+                "(simulation.t_stop_s - trajectory.duration_s)",
+                f"raise simulation.t_stop_s to at least trajectory.duration_s + {MIN_WINDOWS} x window_s, or "
+                "use a shorter window (not shorter than the slowest elastic mode's period)",
+            )
     known = controller_names(data)
     for name in sweep.variants or []:
         if name not in known:

@@ -1,10 +1,12 @@
 """Stability margins: per variant, the value of one field at which the closed loop stops meeting a
 criterion, found by bisection (a sweep of kind ``margin``, docs/sweeps.md).
 
-For ``plant.stiffness_scale`` this is the numerical counterpart of the paper's bound on epsilon
-(eq. 69): epsilon^2 = 1 / k_s and k_s scales with ``stiffness_scale``, so the softest scale at
-which a variant still meets the criterion gives its largest epsilon, epsilon_max =
-epsilon(1) / sqrt(scale).
+For ``plant.stiffness_scale``, epsilon^2 = 1 / k_s and k_s scales with ``stiffness_scale``, so the
+softest scale at which a variant still meets the criterion gives its largest epsilon, epsilon_max =
+epsilon(1) / sqrt(scale).  With ``linear_poles`` or ``window_growth`` that is a stability margin;
+the paper's bound on epsilon (eq. 69) is a sufficient condition of its own, evaluated by `pm3rrr
+analyze` (docs/analysis.md).  Probes run without the wall-time limit (:func:`without_wall_limit`):
+their work is bounded by ``limits.max_solver_steps``, which does not depend on the machine's load.
 
 :class:`Bisection` is the search alone (values in, pass/fail in): it probes both ends first,
 then halves the bracket (geometric mean on a log scale) until it is within the tolerance.  It
@@ -38,7 +40,7 @@ from .runner import (
     sweep_manifest,
 )
 from .store import SweepStore, check_sweep_dir, finished_runs
-from .task import metric_column
+from .task import LINEAR_COLUMN, WINDOW_COLUMNS, metric_column
 
 MARGIN_COLUMNS = ["variant", "status", "margin", "fails_at", "bracket_rel", "probes", "epsilon_max", "criterion"]
 MARGIN_STATUSES = {
@@ -122,12 +124,40 @@ def criterion_passes(row: dict, criterion: MarginCriterion) -> bool:
     if criterion.kind == "tracking_error":
         worst = max(row[metric_column("tracking", "max_abs_run", d, "m")] for d in ("x", "y"))
         return worst <= criterion.threshold_m
+    if criterion.kind == "linear_poles":
+        return row[LINEAR_COLUMN] < 0.0
+    if criterion.kind == "window_growth":
+        first, last = row[WINDOW_COLUMNS[0]], row[WINDOW_COLUMNS[1]]
+        return last <= max(criterion.ratio() * first, criterion.floor_m)
     for direction, unit in (("x", "m"), ("y", "m"), ("phi", "rad")):
         residual = row[metric_column("elastic", "residual_max", direction, unit)]
         during = row[metric_column("elastic", "max_abs", direction, unit)]
-        if residual > criterion.growth_factor * during:
+        if residual > criterion.ratio() * during:
             return False
     return True
+
+
+def probe_options(criterion: MarginCriterion) -> dict | None:
+    """What a probe's task must add to its row for ``criterion`` (:func:`~.task.stability_columns`)."""
+    if criterion.kind == "linear_poles":
+        return {"linear": True}
+    if criterion.kind == "window_growth":
+        return {"window_s": criterion.window_s}
+    return None
+
+
+def has_columns(row: dict, criterion: MarginCriterion) -> bool:
+    """Whether a stored row holds what ``criterion`` reads (a probe run for another criterion may not)."""
+    if row.get("status") != "ok":
+        return True
+    needed = {"linear_poles": (LINEAR_COLUMN,), "window_growth": WINDOW_COLUMNS[:2]}.get(criterion.kind, ())
+    return all(name in row and not pd.isna(row[name]) for name in needed)
+
+
+def without_wall_limit(study):
+    """A probe's study: its runs limited in solver steps only (limits.max_solver_steps), since a limit
+    in wall time depends on the machine's load and would make the margin depend on it too."""
+    return study.model_copy(update={"limits": study.limits.model_copy(update={"max_wall_time_s": math.inf})})
 
 
 def epsilon_at(plan: SweepPlan, scale: float) -> float | None:
@@ -202,7 +232,8 @@ def run_margin(
     def probe(variant: str, value: float) -> PlannedRun:
         index = len(searches[variant].probes) + outstanding[variant]
         values = {spec.field: value}
-        point = SweepPoint(index, values, point_study(plan.base, plan.spec, values, plan.study_file, index))
+        study = without_wall_limit(point_study(plan.base, plan.spec, values, plan.study_file, index))
+        point = SweepPoint(index, values, study)
         run = PlannedRun(point, variant, run_key(point.study, variant))
         planned.append(planned_entry(run))
         return run
@@ -215,7 +246,7 @@ def run_margin(
             for value in search.wanted():
                 run = probe(variant, value)
                 outcome.planned += 1
-                if run.key in done:
+                if run.key in done and has_columns(done[run.key], spec.criterion):
                     outcome.reused += 1
                     record_evaluation(outcome, run.key, done[run.key])
                     search.record(value, criterion_passes(done[run.key], spec.criterion))
@@ -224,7 +255,9 @@ def run_margin(
                     client, info = stack.enter_context(dask_client(workers, scheduler))
                     outcome.cluster = info
                     prepare_workers(client, info, plan, compile_loops)
-                    queue = RunQueue(client, store, outcome, timeseries, on_result, compile_loops)
+                    queue = RunQueue(
+                        client, store, outcome, timeseries, on_result, compile_loops, probe_options(spec.criterion)
+                    )
                     if on_start:
                         on_start(0, outcome.reused)
                 queue.submit(run)

@@ -348,12 +348,14 @@ class RunQueue:
         timeseries: bool,
         on_result: Callable[[dict], None] | None,
         compile_missing: bool = False,
+        probe: dict | None = None,
     ):
         from dask.distributed import as_completed
 
         self.client, self.store, self.outcome = client, store, outcome
         self.timeseries, self.on_result = timeseries, on_result
         self.compile_missing = compile_missing
+        self.probe = probe  # a margin probe's extra columns (task.stability_columns)
         self.waiting: dict[str, list[PlannedRun]] = {}  # key -> runs sharing it
         self.futures: dict[object, str] = {}
         self.completed = as_completed()
@@ -370,6 +372,7 @@ class RunQueue:
             run.key,
             self.timeseries,
             self.compile_missing,
+            self.probe,
             key=f"pm3rrr-{run.variant}-{run.key[:24]}",
             pure=False,
         )

@@ -49,6 +49,11 @@ RUN_COLUMNS = [
 COUNT_COLUMNS = ("solver_steps", "solver_nfev", "solver_njev", "solver_nlu")
 #: the peak torque of each motor over the whole run [N m] (without them, peak torques needed --timeseries)
 TORQUE_COLUMNS = [f"torque_max_abs_run_motor{i}_nm" for i in C.LEGS]
+#: what a margin probe adds for its criterion (:func:`stability_columns`): the largest real part of the
+#: poles of the loop linearized at rest at the final pose [1/s]; the envelopes of the elastic
+#: translation in the first and the last window after the move [m] and the number of windows
+LINEAR_COLUMN = "linear_max_real_pole_final_1_s"
+WINDOW_COLUMNS = ("elastic_window_first_m", "elastic_window_last_m", "elastic_windows")
 
 
 def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
@@ -84,11 +89,40 @@ def _single_threaded_sampling() -> None:
     engine.SAMPLING_THREADS = 1
 
 
-def run_task(study: Study, variant: str, key: str, timeseries: bool = False, compile_missing: bool = False) -> dict:
+#: loops whose Jacobians this process has built, by structure (a linearization per probe reuses them)
+_LINEARIZED: dict = {}
+
+
+def stability_columns(study: Study, variant: str, frame: pd.DataFrame, probe: dict) -> dict:
+    """The columns a margin probe's criterion reads (``probe``: ``linear`` and/or ``window_s`` [s])."""
+    from pm3rrr.study.output.metrics import window_envelopes
+    from pm3rrr.study.run import linear as L
+
+    out: dict = {}
+    if probe.get("linear"):
+        spec = study.controller(variant)
+        bound = L.loop_at_rest(study, spec, L.final_pose(study))
+        built = _LINEARIZED.setdefault(bound.system.digest(), bound)
+        out[LINEAR_COLUMN] = L.max_real_pole(L.linearize_at_rest(study, spec, "final", built))
+    if probe.get("window_s"):
+        env = window_envelopes(frame, study.trajectory.duration_s, probe["window_s"])
+        out.update(zip(WINDOW_COLUMNS, (float(env[0]), float(env[-1]), int(env.size))))
+    return out
+
+
+def run_task(
+    study: Study,
+    variant: str,
+    key: str,
+    timeseries: bool = False,
+    compile_missing: bool = False,
+    probe: dict | None = None,
+) -> dict:
     """Run ``variant`` of ``study``; returns the row (and ``"timeseries"``: the frame, if asked and ok).
 
     ``compile_missing``: compile the closed loop into this machine's cache first if it is not there
-    (:func:`~.compiled.ensure_compiled`; without gcc the run is interpreted, as its row says)."""
+    (:func:`~.compiled.ensure_compiled`; without gcc the run is interpreted, as its row says);
+    ``probe``: a margin probe's criterion needs more columns (:func:`stability_columns`)."""
     from pm3rrr.study.run.engine import run_variant
 
     from .compiled import ensure_compiled
@@ -121,6 +155,8 @@ def run_task(study: Study, variant: str, key: str, timeseries: bool = False, com
             row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
         for column, tau in zip(TORQUE_COLUMNS, C.leg_columns("tau", "nm")):
             row[column] = float(np.abs(run.timeseries[tau].to_numpy()).max())
+        if probe:
+            row.update(stability_columns(study, variant, run.timeseries, probe))
         if timeseries:
             row["timeseries"] = run.timeseries
     row["run_time_s"] = time.perf_counter() - start
