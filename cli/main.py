@@ -19,6 +19,7 @@ from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd
 from . import fmu, model, plot, report, run
 from . import sweep as sweep_cmd
+from . import tune as tune_cmd
 from .common import DEBUG, GuardedGroup
 
 #: -h beside --help on every command (sub-commands inherit the root's context settings)
@@ -42,6 +43,7 @@ app.command("compile")(compile_cmd.compile_)
 app.command("sweep")(sweep_cmd.sweep)
 app.command("fidelity")(fidelity_cmd.fidelity)
 app.command("analyze")(analyze_cmd.analyze)
+app.command("tune")(tune_cmd.tune)
 
 
 def package_version() -> str:

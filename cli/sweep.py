@@ -73,7 +73,7 @@ def _sweep(
 ) -> None:
     from pm3rrr.study.sweep.margin import run_margin
     from pm3rrr.study.sweep.plan import load_sweep
-    from pm3rrr.study.sweep.runner import SweepError, run_sweep
+    from pm3rrr.study.sweep.runner import run_sweep
     from pm3rrr.study.sweep.store import check_sweep_dir
     from pm3rrr.study.systems.compiler import CompileError
 
@@ -116,20 +116,17 @@ def _sweep(
             if row["status"] != "ok":
                 bar.update(task, failed=bar.tasks[task].fields["failed"] + 1)
 
-        try:
-            runner = run_margin if margin else run_sweep
-            outcome = runner(
-                plan,
-                out_dir,
-                workers=workers,
-                scheduler=scheduler,
-                timeseries=timeseries,
-                on_start=on_start,
-                on_result=on_result,
-                compile_loops=compile_first,
-            )
-        except SweepError as exc:
-            fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
+        outcome = on_cluster(
+            run_margin if margin else run_sweep,
+            plan,
+            out_dir,
+            workers=workers,
+            scheduler=scheduler,
+            timeseries=timeseries,
+            on_start=on_start,
+            on_result=on_result,
+            compile_loops=compile_first,
+        )
     _print_summary(outcome)
     if outcome.interrupted:
         fail(
@@ -139,6 +136,17 @@ def _sweep(
         )
     if outcome.error:
         raise typer.Exit(EXIT_FAILED)
+
+
+def on_cluster(runner, *args, **kwargs):
+    """``runner(*args, **kwargs)`` (a sweep, margin or tuning on dask); a cluster that cannot be used
+    exits with its message: 2 for bad input (an address that is no scheduler), else 1."""
+    from pm3rrr.study.sweep.runner import SweepError
+
+    try:
+        return runner(*args, **kwargs)
+    except SweepError as exc:
+        fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
 
 
 def _print_summary(outcome) -> None:

@@ -34,6 +34,7 @@ from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Mo
 
 from .studyfile import StudyFileError, read_study_data, short_repr
 from .sweepspec import SweepSpec, check_sweep
+from .tunespec import TuneSpec, check_tune
 
 if TYPE_CHECKING:  # CasADi and scipy: loaded where a study is built or checked, not to read it
     from pm3rrr.study.model.trajectory import Trajectory
@@ -293,6 +294,7 @@ class Study(BaseModel):
         exclude=True,
         description="`pm3rrr sweep`: the fields to vary (docs/sweeps.md); `pm3rrr run` runs the study as written",
     )
+    tune: TuneSpec | None = Field(None, exclude=True, description="`pm3rrr tune`: gains to tune (docs/tuning.md)")
     plants: list[PlantVariantSpec] = Field(
         default_factory=list,
         max_length=MAX_PLANT_VARIANTS,
@@ -335,6 +337,13 @@ class Study(BaseModel):
     @model_validator(mode="after")
     def _sweep_fits_study(self) -> Study:
         problem = check_sweep(self.sweep, self.model_dump(mode="json")) if self.sweep is not None else None
+        if problem:
+            raise _rule(*problem)
+        return self
+
+    @model_validator(mode="after")
+    def _tune_fits_study(self) -> Study:
+        problem = check_tune(self.tune, self.model_dump(mode="json"), Gains) if self.tune is not None else None
         if problem:
             raise _rule(*problem)
         return self

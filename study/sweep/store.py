@@ -28,7 +28,7 @@ import pyarrow.parquet as pq
 from pm3rrr.study.output.files import atomic_write_bytes, package_versions, write_parquet
 from pm3rrr.study.output.outdir import OutputError, ResultsError
 
-from .task import COUNT_COLUMNS, RUN_COLUMNS, TORQUE_COLUMNS, metric_names
+from .task import COUNT_COLUMNS, RUN_COLUMNS, STABILITY_COLUMNS, TORQUE_COLUMNS, metric_names
 
 RUNS_DIR = "runs.parquet"
 TIMESERIES_DIR = "timeseries"
@@ -143,7 +143,7 @@ class SweepStore:
     def __init__(self, out_dir: Path, fields: list[str], flush_every: int = 25):
         self.out_dir = Path(out_dir)
         self.fields = list(fields)
-        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names(), *TORQUE_COLUMNS]
+        self.columns = [*RUN_COLUMNS, *self.fields, *metric_names(), *TORQUE_COLUMNS, *STABILITY_COLUMNS]
         self.flush_every = flush_every
         self._pending: list[dict] = []
         self._token = f"{datetime.now(UTC):%Y%m%dT%H%M%S}-{os.getpid()}-{uuid.uuid4().hex[:6]}"

@@ -31,6 +31,7 @@ SOLVER_COLUMNS = [
     "solve_time_s",
     "build_time_s",
     "run_time_s",
+    "run_cpu_s",  # CPU time of the task's process during the run [s] (the tuner's cost)
 ]
 RUN_COLUMNS = [
     "run_key",
@@ -54,6 +55,7 @@ TORQUE_COLUMNS = [f"torque_max_abs_run_motor{i}_nm" for i in C.LEGS]
 #: translation in the first and the last window after the move [m] and the number of windows
 LINEAR_COLUMN = "linear_max_real_pole_final_1_s"
 WINDOW_COLUMNS = ("elastic_window_first_m", "elastic_window_last_m", "elastic_windows")
+STABILITY_COLUMNS = [LINEAR_COLUMN, *WINDOW_COLUMNS]
 
 
 def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
@@ -128,7 +130,7 @@ def run_task(
     from .compiled import ensure_compiled
 
     _single_threaded_sampling()
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     spec = study.controller(variant)
     if compile_missing:
         ensure_compiled(study, spec)
@@ -160,6 +162,7 @@ def run_task(
         if timeseries:
             row["timeseries"] = run.timeseries
     row["run_time_s"] = time.perf_counter() - start
+    row["run_cpu_s"] = time.process_time() - start_cpu
     return row
 
 
