@@ -93,9 +93,10 @@ def margin_rows(data: dict, margins: pd.DataFrame | None) -> list[list[str]]:
             linear = f"stable down to scale {_g(locus['values'][-1])}"
         if test["softest_scale_proven"] is not None:
             paper = f"proves stability to scale {_g(test['softest_scale_proven'])} (ε = {_g(test['epsilon_max'])})"
+        elif test["gamma"][0] is None:
+            paper = "does not apply (the fast block alone is not asymptotically stable)"
         else:
-            gamma = test["gamma"][0]
-            paper = f"proves nothing (γ = {_g(gamma)} at the nominal links; needs γ < 1)"
+            paper = f"proves nothing (γ = {_g(test['gamma'][0])} at the nominal links; needs γ < 1)"
         row = [name, linear, paper]
         if margins is not None:
             m = by_variant.get(name)
