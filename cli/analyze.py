@@ -17,6 +17,9 @@ def analyze(
     ),
     variant: list[str] = typer.Option(None, "--variant", help="Analyse only this controller variant (repeatable)."),
     points: int = typer.Option(25, "--points", help="Values of each locus (stiffness scale, epsilon_1), 5 to 200."),
+    at: list[float] = typer.Option(
+        None, "--at", help="Also linearize along the move at this time [s] (repeatable, at most 100)."
+    ),
     margins: Path = typer.Option(
         None,
         "--margins",
@@ -43,11 +46,16 @@ def analyze(
         fail(
             f"--points {points}: a locus has {MIN_POINTS} to {MAX_POINTS} values. Fix: give --points within that range"
         )
+    from pm3rrr.study.run.linear import LinearAnalysisError
+
     margin_table = read_margins(margins) if margins is not None else None
     out_dir = out or Path("results") / study.name
-    data = analyze_study(
-        study, list(dict.fromkeys(variant)) if variant else None, points, lambda n: console.print(f"  {n} ...")
-    )
+    try:
+        data = analyze_study(
+            study, list(dict.fromkeys(variant)) if variant else None, points, lambda n: console.print(f"  {n} ..."), at
+        )
+    except LinearAnalysisError as exc:
+        fail(escape(f"{study_file}: {exc}. Fix: give values within the range"))
     written = write_analysis(data, out_dir, margin_table)
     for name, v in data["variants"].items():
         modes = ", ".join(f"{m['frequency_hz']:.1f} Hz ζ={m['damping_ratio']:.3f}" for m in v["elastic_modes"])

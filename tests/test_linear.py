@@ -159,12 +159,26 @@ def test_locus_finds_the_crossing(study):
 def test_analyze_command_writes_its_files(tmp_path):
     out = tmp_path / "an"
     result = runner.invoke(
-        app, ["analyze", str(ROOT / "configs" / "paper.yaml"), "--variant", "bs", "--points", "5", "--out", str(out)]
+        app,
+        [
+            "analyze",
+            str(ROOT / "configs" / "paper.yaml"),
+            "--variant",
+            "bs",
+            "--points",
+            "5",
+            "--at",
+            "0.03",
+            "--out",
+            str(out),
+        ],
     )
     assert result.exit_code == 0, result.output
     data = json.loads((out / "analysis.json").read_text())
     assert list(data["variants"]) == ["bs"] and data["variants"]["bs"]["states"] == 12
     assert "Elastic modes under each controller" in (out / "analysis.md").read_text()
+    assert [a["t_s"] for a in data["variants"]["bs"]["along_trajectory"]] == [0.03]
+    assert "Along the move" in (out / "analysis.md").read_text()
     assert (out / "figures" / "analysis_poles.png").stat().st_size > 1000
 
 
@@ -174,8 +188,22 @@ def test_analyze_command_writes_its_files(tmp_path):
         (["--points", "3"], "--points 3"),
         (["--variant", "nope"], "--variant 'nope'"),
         (["--margins", "/nonexistent"], "margins.parquet"),
+        (["--at", "5.0"], "--at 5: a time along the run lies in [0, simulation.t_stop_s = 0.1] s"),
     ],
 )
 def test_analyze_bad_input_exits_2(tmp_path, args, words):
     result = runner.invoke(app, ["analyze", str(ROOT / "configs" / "paper.yaml"), "--out", str(tmp_path), *args])
     assert result.exit_code == 2 and words in result.output
+
+
+def test_linearized_along_the_move(study):
+    """At t = 0 the move has not begun (X_d and its derivatives are at rest), so the frozen-time
+    linearization is the home pose's; mid-move the loop is not at rest (its drift is not zero)."""
+    spec = study.controller("bs")
+    start, mid = L.linearize_along(study, spec, [0.0, 0.03])
+    home = L.linearize_at_rest(study, spec)
+    assert np.abs(start.drift).max() < 1e-9 and np.abs(mid.drift).max() > 1e-3
+    np.testing.assert_allclose(start.poles, home.poles, rtol=1e-9, atol=1e-9)
+    assert abs(mid.t_s - 0.03) < 1e-12 and L.max_real_pole(mid) < 0
+    with pytest.raises(L.LinearAnalysisError, match="t_stop_s"):
+        L.linearize_along(study, spec, [study.simulation.t_stop_s + 1.0])

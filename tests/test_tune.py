@@ -170,3 +170,23 @@ def test_a_small_tuning_runs_resumes_and_reports(tmp_path):
     assert "no trial of bs met the constraints" in " ".join(result.output.split())
     assert json.loads((tmp_path / "none" / "tune.json").read_text())["best"]["bs"] is None
     assert "no trial met the constraints" in (tmp_path / "none" / "tune.md").read_text()
+
+
+def test_pareto_front_and_convergence_figures():
+    """The report's figures on a synthetic two-objective tuning (one infeasible trial left out)."""
+    import pandas as pd
+
+    from pm3rrr.study.report.tunereport import fig_convergence, fig_pareto
+
+    trials = pd.DataFrame(
+        {
+            "variant": ["im"] * 4 + ["bs"] * 2,
+            "trial": [0, 1, 2, 3, 0, 1],
+            "state": ["COMPLETE"] * 6,
+            "feasible": [True, True, False, True, True, True],
+            "raw_objective_1": [1.0, 2.0, 0.5, 3.0, 2.0, 1.5],
+            "raw_objective_2": [3.0, 1.0, 0.1, 2.5, 1.0, 2.0],
+        }
+    )
+    for png in (fig_convergence(trials), fig_pareto(trials)):
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000

@@ -166,6 +166,26 @@ def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: 
             cells.append(f"{g[k] * 1e3:.4g} mm/(N·m) at {f[k]:.3g} Hz")
         rows.append(cells)
     lines += [markdown_table(["variant", "peak: elastic displacement", "peak: tracking error"], rows), ""]
+    along = [
+        [
+            name,
+            f"{a['t_s']:g}",
+            _g(a["max_real_pole_1_s"]),
+            ", ".join(f"{m['frequency_hz']:.1f} Hz ζ {m['damping_ratio']:.3f}" for m in a["elastic_modes"]),
+            _g(a["drift"], 3),
+        ]
+        for name, v in data["variants"].items()
+        for a in v.get("along_trajectory", [])
+    ]
+    if along:
+        lines += [
+            "## Along the move (frozen-time linearizations)",
+            "",
+            markdown_table(
+                ["variant", "t [s]", "largest Re(λ) [1/s]", "elastic modes", "|ẋ| [typical sizes / s]"], along
+            ),
+            "",
+        ]
     lines += ["## Closed-loop poles at the home pose", ""]
     lines += [
         markdown_table(

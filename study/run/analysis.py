@@ -18,6 +18,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.variants import ControllerStructure
 from pm3rrr.study.spec.study import Study
 
@@ -25,6 +26,7 @@ from . import linear as L
 
 MIN_POINTS, MAX_POINTS = 5, 200  # values of a locus (`--points`)
 DEFAULT_POINTS = 25
+MAX_TIMES = 100  # operating points along the move (`--at`)
 #: the locus of the stiffness scale runs from the study's value down by this factor (epsilon x 10)
 STIFFNESS_SPAN = 100.0
 #: the locus of epsilon_1 runs from the variant's value up by this factor (the observer 1000 x slower)
@@ -72,8 +74,28 @@ def composite_test(study: Study, locus: L.Locus, bound) -> dict:
     }
 
 
-def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS) -> dict:
-    """The analysis of one variant (see the module docstring) as JSON-ready data."""
+def along_trajectory(study: Study, name: str, times_s: list[float]) -> list[dict]:
+    """The loop linearized at the states it reaches at ``times_s`` [s] along the move (frozen time):
+    per time, the largest real part [1/s], the elastic modes and |xdot| there (in typical sizes per s)."""
+    spec = study.controller(name)
+    bound = closed_loop_system(study, spec)
+    out = []
+    for lin in L.linearize_along(study, spec, times_s):
+        rows = L.pole_table(lin, bound.system.typical_sizes, bound.system.state_names, study.plant.platform_radius_m)
+        out.append(
+            {
+                "t_s": lin.t_s,
+                "max_real_pole_1_s": L.max_real_pole(lin),
+                "elastic_modes": [r.__dict__ for r in rows if r.group == "elastic"],
+                "drift": float(np.abs(lin.drift / bound.system.typical_sizes).max()),
+            }
+        )
+    return out
+
+
+def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS, times_s: list[float] | None = None) -> dict:
+    """The analysis of one variant (see the module docstring) as JSON-ready data; ``times_s``: also
+    along the move at these times [s] (:func:`along_trajectory`)."""
     spec = study.controller(name)
     radius_m = study.plant.platform_radius_m
     bound = L.loop_at_rest(study, spec, L.pose_of(study, "home"))
@@ -101,6 +123,7 @@ def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS) -> di
         "stiffness_locus": _locus_data(stiffness, lambda s: L.epsilon_of(study, s)),
         "composite_test": composite_test(study, stiffness, bound),
         "eps1_locus": None,
+        "along_trajectory": along_trajectory(study, name, times_s) if times_s else [],
     }
     if ControllerStructure.of(spec).parts.fast_control and spec.observer:
         values = list(spec.gains.eps1 * np.logspace(0.0, math.log10(EPS1_SPAN), points))
@@ -109,18 +132,32 @@ def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS) -> di
 
 
 def analyze_study(
-    study: Study, variants: list[str] | None = None, points: int = DEFAULT_POINTS, progress: Callable | None = None
+    study: Study,
+    variants: list[str] | None = None,
+    points: int = DEFAULT_POINTS,
+    progress: Callable | None = None,
+    times_s: list[float] | None = None,
 ) -> dict:
-    """The linear analysis of ``variants`` (default: all) of ``study``; ``progress(name)`` before each."""
+    """The linear analysis of ``variants`` (default: all) of ``study``; ``progress(name)`` before each;
+    ``times_s``: also linearized along the move at these times [s] (at most :data:`MAX_TIMES`)."""
     if not MIN_POINTS <= points <= MAX_POINTS:
         raise L.LinearAnalysisError(f"--points {points}: a locus has {MIN_POINTS} to {MAX_POINTS} values")
+    times_s = list(times_s or [])
+    if len(times_s) > MAX_TIMES:
+        raise L.LinearAnalysisError(f"{len(times_s)} times along the move: at most {MAX_TIMES}")
+    t_stop = study.simulation.t_stop_s
+    for t in times_s:
+        if not 0.0 <= t <= t_stop:
+            raise L.LinearAnalysisError(
+                f"--at {t:g}: a time along the run lies in [0, simulation.t_stop_s = {t_stop:g}] s"
+            )
     names = variants or [c.name for c in study.controllers]
     start_cpu, start = time.process_time(), time.perf_counter()
     data = {}
     for name in names:
         if progress:
             progress(name)
-        data[name] = analyze_variant(study, name, points)
+        data[name] = analyze_variant(study, name, points, times_s)
     home = L.pose_of(study, "home")
     return {
         "study": study.name,
