@@ -33,7 +33,8 @@ def analyze(
     from a joint-torque disturbance to the elastic displacement and to the tracking error, the
     largest real part of the poles against the stiffness scale (epsilon) and epsilon_1 with the value
     where a pole first crosses into the right half-plane, and the paper's composite Lyapunov test
-    (eq. 67-69) on the same linearizations (docs/analysis.md). About 15 CPU-s for the paper study (the analysis itself 8)."""
+    (eq. 67-69) on the same linearizations (docs/analysis.md). About 15 CPU-s for the paper study
+    (the analysis itself 8)."""
     from pm3rrr.study.report.analysis import read_margins, write_analysis
     from pm3rrr.study.run.analysis import MAX_POINTS, MIN_POINTS, analyze_study
 
