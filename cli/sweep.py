@@ -182,9 +182,14 @@ def compare_sweep(results_dir: Path) -> None:
     """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
     from pm3rrr.study.output.files import atomic_write_bytes
     from pm3rrr.study.report.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
+    from pm3rrr.study.report.tunereport import read_tune, tune_markdown
+    from pm3rrr.study.sweep.tune import is_tune_folder
 
     try:
-        markdown = sweep_comparison_markdown(results_dir)
+        if is_tune_folder(results_dir):  # a tuning: its report's tables (figures: `pm3rrr report`)
+            markdown = tune_markdown(*read_tune(results_dir), {})
+        else:
+            markdown = sweep_comparison_markdown(results_dir)
     except ResultsError as exc:
         fail(escape(str(exc)))
     typer.echo(markdown)

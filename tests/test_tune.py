@@ -148,6 +148,10 @@ def test_a_small_tuning_runs_resumes_and_reports(tmp_path):
     assert 30.0 <= best["gains"]["c1"] <= 90.0
     text = (out / "tune.md").read_text()
     assert "Best gains" in text and "no trial met" not in text and (out / "figures" / "tune_convergence.png").exists()
+    (out / "tune.md").unlink()
+    reported = runner.invoke(app, ["report", str(out)])  # the tuning's report, not a sweep's
+    assert reported.exit_code == 0 and (out / "tune.md").exists() and not (out / "report.md").exists()
+    assert runner.invoke(app, ["compare", str(out)]).stdout.startswith("# Tuning: tune_test")
     runs = pd.read_parquet(out / "runs.parquet")
     assert len(runs) == 1 + 3  # the paper's gains and the trials (the best gains reuse a trial's run: its key)
     data["tune"]["trials"] = 4

@@ -44,8 +44,20 @@ from .task import TORQUE_COLUMNS, metric_names
 TUNE_DB = "tune.db"
 TRIALS_FILE = "trials.parquet"
 TUNE_JSON = "tune.json"
+TUNE_KIND = "tune"  # the manifest's sweep_kind
 #: trial columns besides the gains (``gain_<name>``) and objectives (``objective_<k>``, ``raw_objective_<k>``)
 TRIAL_COLUMNS = ["variant", "trial", "state", "feasible", "violation", "failed_runs", "runs", "run_cpu_s"]
+
+
+def is_tune_folder(directory: Path | str) -> bool:
+    """Whether ``directory`` is a tuning's folder (a sweep's manifest of kind tune)."""
+    import json
+
+    try:
+        manifest = json.loads((Path(directory) / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("sweep_kind") == TUNE_KIND
 
 
 def gain_path(variant: str, gain: str) -> str:
@@ -377,7 +389,7 @@ def run_tune(
             outcome.wall_time_s = time.perf_counter() - started
             manifest = sweep_manifest(sweep_plan, outcome, planned)
             manifest["tune"] = spec.model_dump(mode="json")
-            manifest["sweep_kind"] = "tune"
+            manifest["sweep_kind"] = TUNE_KIND
             store.write_manifest(manifest)
     return outcome
 
