@@ -253,6 +253,40 @@ def test_margin_sweep_brackets_the_criterion_and_resumes(tmp_path, scheduler):
     assert pd.read_parquet(tmp_path / "out" / "margins.parquet").iloc[0]["margin"] == bs["margin"]
 
 
+def test_linear_poles_margin_brackets_the_analysis_crossing_and_resumes(tmp_path, scheduler):
+    """im's margin in the stiffness scale by the linearized loop at the final pose brackets the scale
+    where the analysis's locus finds the first pole crossing; its probes' rows keep the column the
+    criterion reads, so a second run reuses them all; a probe has no wall-time limit."""
+    from pm3rrr.study.run import linear as L
+    from pm3rrr.study.sweep.task import LINEAR_COLUMN
+
+    sweep = {
+        "margin": {
+            "field": "plant.stiffness_scale",
+            "passes_at": 0.5,
+            "fails_at": 0.1,
+            "criterion": {"kind": "linear_poles"},
+            "tolerance": 0.05,
+        },
+        "variants": ["im"],
+    }
+    plan = load_sweep(_study_file(tmp_path, sweep))
+    run_margin(plan, tmp_path / "out", scheduler=scheduler)
+    im = pd.read_parquet(tmp_path / "out" / "margins.parquet").iloc[0]
+    assert im["status"] == "bracketed" and im["criterion"] == "linear_poles"
+    spec = plan.base.controller("im")
+    locus = L.stiffness_locus(plan.base, spec, [im["margin"], im["fails_at"]], where="final")
+    assert locus.max_real[0] < 0 <= locus.max_real[1] and im["fails_at"] <= locus.crossing <= im["margin"]
+    table = current_table(tmp_path / "out")
+    assert (
+        table[LINEAR_COLUMN].notna().all()
+        and ((table[LINEAR_COLUMN] < 0) == (table["plant.stiffness_scale"] >= im["margin"])).all()
+    )
+    assert (read_runs(tmp_path / "out")["status"] == "ok").all()
+    again = run_margin(plan, tmp_path / "out", scheduler="tcp://127.0.0.1:1")  # every probe reused
+    assert again.ran == 0 and again.reused == im["probes"]
+
+
 def test_report_and_compare_read_a_sweep_folder(grid_sweep):
     _, _, plan, outcome = grid_sweep
     folder = outcome.out_dir

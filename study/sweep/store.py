@@ -265,7 +265,11 @@ def current_table(out_dir: Path | str, manifest: dict | None = None) -> pd.DataF
             row.update(run_key=key, point=entry["point"], variant=entry["variant"], **entry.get("values", {}))
             rows.append(row)
     columns = (
-        [c for c in stored.columns if c in RUN_COLUMNS] + list(manifest["fields"]) + metric_names() + TORQUE_COLUMNS
+        [c for c in stored.columns if c in RUN_COLUMNS]
+        + list(manifest["fields"])
+        + metric_names()
+        + TORQUE_COLUMNS
+        + [c for c in STABILITY_COLUMNS if c in stored.columns]
     )
     table = pd.DataFrame(rows)
     for column in columns:
