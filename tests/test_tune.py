@@ -194,3 +194,34 @@ def test_pareto_front_and_convergence_figures():
     )
     for png in (fig_convergence(trials), fig_pareto(trials)):
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+@pytest.mark.slow
+@pytest.mark.dask
+def test_an_interrupted_tuning_keeps_its_trials_and_resumes(tmp_path):
+    """Ctrl-C after the first round: the outcome says interrupted and tune.db keeps the told trials
+    (trials.parquet waits for the end); the same call again completes from there."""
+    from pm3rrr.study.sweep.tune import completed, load_tune, open_studies, run_tune
+
+    tune = {
+        "gains": {"bs": {"c1": {"low": 30.0, "high": 90.0}}},
+        "objectives": [{"tracking_mean_translation_m": 1.0}],
+        "trials": 3,
+    }
+    data = _study(tune, [{"name": "bs", "kind": "bs"}])
+    data["simulation"] = {"t_stop_s": 0.08}
+    plan = load_tune(_write(tmp_path, data))
+    calls = []
+
+    def interrupt(done: int, total: int) -> None:
+        calls.append(done)
+        if len(calls) == 2:  # after the paper gains (call 1) and the first round of trials
+            raise KeyboardInterrupt
+
+    out = tmp_path / "out"
+    outcome = run_tune(plan, out, workers=1, on_progress=interrupt, compile_loops=False)
+    assert outcome.interrupted and calls == [0, 1] and not (out / "trials.parquet").exists()
+    assert len(completed(open_studies(plan, out)["bs"])) == 1
+    rest = run_tune(plan, out, workers=1, compile_loops=False)
+    assert not rest.interrupted and rest.resumed == {"bs": 1} and rest.trials == {"bs": 3}
+    assert len(pd.read_parquet(out / "trials.parquet")) == 3
