@@ -132,7 +132,7 @@ def paper_rows(data: dict) -> list[list[str]]:
 
 def fig_convergence(trials: pd.DataFrame) -> bytes:
     """The best feasible objective so far against the trial number, per variant."""
-    fig, axes = new_figure("tuning: best feasible objective so far", 1, 1, (6.5, 4.0))
+    fig, axes = new_figure("tuning: best feasible objective so far", 1, 1, (6.5, 4.0), left_in=0.95)
     ax = axes[0][0]
     for v, group in trials[trials["state"] == "COMPLETE"].groupby("variant", sort=False):
         group = group.sort_values("trial")
@@ -161,7 +161,7 @@ def fig_convergence(trials: pd.DataFrame) -> bytes:
 
 def fig_pareto(trials: pd.DataFrame) -> bytes:
     """Objective 2 against objective 1 of the feasible trials, the Pareto front of each variant joined."""
-    fig, axes = new_figure("tuning: the Pareto front (feasible trials)", 1, 1, (6.5, 4.5))
+    fig, axes = new_figure("tuning: the Pareto front (feasible trials)", 1, 1, (6.5, 4.5), left_in=0.95)
     ax = axes[0][0]
     ok = trials[(trials["state"] == "COMPLETE") & trials["feasible"]]
     for v, group in ok.groupby("variant", sort=False):
@@ -188,7 +188,11 @@ def _png(fig) -> bytes:
 
 def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> str:
     spec = data["tune"]
-    objective = " + ".join(f"{w:g} × {m}" for m, w in spec["objectives"][0].items())
+    objective = "; ".join(
+        (f"objective {k + 1}: " if len(spec["objectives"]) > 1 else "")
+        + " + ".join(f"{w:g} × {m}" for m, w in o.items())
+        for k, o in enumerate(spec["objectives"])
+    )
     robust = spec.get("robust")
     plants = (
         f"the mean over {robust['samples']} plants"
@@ -227,8 +231,8 @@ def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> 
                 gains,
                 f"{int(complete['feasible'].sum())} of {len(complete)}",
                 f"{group['run_cpu_s'].sum():.1f}",
-                f"{data['reference_objectives'][v][0]:.4g}",
-                f"{best['objectives'][0]:.4g}" if best else "–",
+                "; ".join(f"{x:.4g}" for x in data["reference_objectives"][v]),
+                "; ".join(f"{x:.4g}" for x in best["objectives"]) if best else "–",
             ]
         )
     lines += [
