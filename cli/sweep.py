@@ -73,7 +73,7 @@ def _sweep(
 ) -> None:
     from pm3rrr.study.sweep.margin import run_margin
     from pm3rrr.study.sweep.plan import load_sweep
-    from pm3rrr.study.sweep.runner import SweepError, run_sweep
+    from pm3rrr.study.sweep.runner import run_sweep
     from pm3rrr.study.sweep.store import check_sweep_dir
     from pm3rrr.study.systems.compiler import CompileError
 
@@ -116,20 +116,17 @@ def _sweep(
             if row["status"] != "ok":
                 bar.update(task, failed=bar.tasks[task].fields["failed"] + 1)
 
-        try:
-            runner = run_margin if margin else run_sweep
-            outcome = runner(
-                plan,
-                out_dir,
-                workers=workers,
-                scheduler=scheduler,
-                timeseries=timeseries,
-                on_start=on_start,
-                on_result=on_result,
-                compile_loops=compile_first,
-            )
-        except SweepError as exc:
-            fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
+        outcome = on_cluster(
+            run_margin if margin else run_sweep,
+            plan,
+            out_dir,
+            workers=workers,
+            scheduler=scheduler,
+            timeseries=timeseries,
+            on_start=on_start,
+            on_result=on_result,
+            compile_loops=compile_first,
+        )
     _print_summary(outcome)
     if outcome.interrupted:
         fail(
@@ -139,6 +136,17 @@ def _sweep(
         )
     if outcome.error:
         raise typer.Exit(EXIT_FAILED)
+
+
+def on_cluster(runner, *args, **kwargs):
+    """``runner(*args, **kwargs)`` (a sweep, margin or tuning on dask); a cluster that cannot be used
+    exits with its message: 2 for bad input (an address that is no scheduler), else 1."""
+    from pm3rrr.study.sweep.runner import SweepError
+
+    try:
+        return runner(*args, **kwargs)
+    except SweepError as exc:
+        fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
 
 
 def _print_summary(outcome) -> None:
@@ -174,9 +182,14 @@ def compare_sweep(results_dir: Path) -> None:
     """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
     from pm3rrr.study.output.files import atomic_write_bytes
     from pm3rrr.study.report.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
+    from pm3rrr.study.report.tunereport import read_tune, tune_markdown
+    from pm3rrr.study.sweep.tune import is_tune_folder
 
     try:
-        markdown = sweep_comparison_markdown(results_dir)
+        if is_tune_folder(results_dir):  # a tuning: its report's tables (figures: `pm3rrr report`)
+            markdown = tune_markdown(*read_tune(results_dir), {})
+        else:
+            markdown = sweep_comparison_markdown(results_dir)
     except ResultsError as exc:
         fail(escape(str(exc)))
     typer.echo(markdown)
