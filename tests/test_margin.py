@@ -85,6 +85,7 @@ def test_a_margin_that_holds_throughout_reports_the_far_end():
     table = margins_table(plan, {"bs": b})
     assert table.iloc[0]["status"] == "holds_throughout" and table.iloc[0]["margin"] == 1e3
 
+
 def test_stability_criteria_on_rows():
     from pm3rrr.study.sweep.margin import has_columns
     from pm3rrr.study.sweep.task import LINEAR_COLUMN, WINDOW_COLUMNS

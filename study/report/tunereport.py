@@ -99,6 +99,8 @@ def metrics_frame(data: dict, which: str) -> pd.DataFrame:
         if not runs or runs[0].get("status") != "ok":
             continue
         for column, (signal, metric, direction, unit) in metric_columns():
+            if column not in runs[0]:  # a board's metrics, of a tuning without a board
+                continue
             rows.append(
                 {
                     "variant": v,

@@ -54,8 +54,9 @@ def entry_dir(system: System) -> Path:
 
 
 _BUILT: dict[Path, dict[str, ca.Function]] = {}  # this process's systems: a sweep builds each once
-_LIBRARIES: dict[Path, ca.Function | None] = {}  # and loads each compiled right-hand side once
-_NATIVE: dict[Path, dict[str, CompiledFunction]] = {}  # their C symbols, for the compiled integrator
+#: each compiled library loaded once: its functions and their C symbols (for the compiled integrator)
+_LIBRARIES: dict[Path, tuple[dict[str, ca.Function], dict[str, CompiledFunction]] | None] = {}
+_ABSENT = object()
 
 
 def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
@@ -68,9 +69,10 @@ def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
         _BUILT[entry] = dict(system.functions)
     functions = dict(_BUILT[entry])
     library = _library(entry) if compiled else None
+    native: dict[str, CompiledFunction] = {}
     if library is not None:
-        functions.update(library)
-    native = _NATIVE.get(entry, {}) if library is not None else {}
+        functions.update(library[0])
+        native = library[1]
     return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start, dict(native))
 
 
@@ -109,21 +111,21 @@ def _belongs_to(entry: Path):
     return check
 
 
-def _library(entry: Path) -> dict[str, ca.Function] | None:
+def _library(entry: Path) -> tuple[dict[str, ca.Function], dict[str, CompiledFunction]] | None:
     """The compiled ``dynamics`` of an entry, ``derivative`` (its xdot) and, for a system with memory,
-    ``update``, loaded once."""
-    if entry not in _LIBRARIES:
+    ``update``, with their C symbols for the compiled integrator; loaded once."""
+    loaded = _LIBRARIES.get(entry, _ABSENT)
+    if loaded is _ABSENT:
         found = read_entry(entry, _belongs_to(entry)) if (entry / "manifest.json").exists() else None
         dynamics = (found or {}).get("dynamics")
-        library = None
+        loaded = None
         if found is not None and dynamics is not None:
-            library = {**found, "derivative": _first_output(dynamics)}
             manifest = json.loads((entry / "manifest.json").read_text())
-            _NATIVE[entry] = {
-                key: CompiledFunction(entry / lib, symbol) for key, (symbol, lib) in manifest["compiled"].items()
-            }
-        _LIBRARIES[entry] = library  # one assignment: a task thread never sees a half-made entry
-    return _LIBRARIES[entry]
+            native = {key: CompiledFunction(entry / lib, symbol) for key, (symbol, lib) in manifest["compiled"].items()}
+            loaded = ({**found, "derivative": _first_output(dynamics)}, native)
+        # one assignment of both: a task thread never sees a half-made entry, nor one half forgotten
+        _LIBRARIES[entry] = loaded
+    return loaded  # type: ignore[return-value]
 
 
 def _first_output(fn: ca.Function) -> ca.Function:
@@ -140,7 +142,6 @@ def forget_library(entry: Path) -> None:
     """Read ``entry``'s library from disk again at its next use (another process, or a sweep's
     shipment, may have written it since this process looked)."""
     _LIBRARIES.pop(entry, None)
-    _NATIVE.pop(entry, None)
 
 
 @dataclass
