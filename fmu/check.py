@@ -41,8 +41,9 @@ OPEN_LOOP_TOLERANCE_M = 1e-6
 METRIC_TOLERANCE_PCT = 2.0
 #: plant + board FMUs at the sample period against the engine's digital run: 1e-6 relative
 BOARD_METRIC_TOLERANCE_PCT = 1e-4
-#: the parts of a digital loop that neither the plant FMU nor the board FMU holds (the closed-loop
-#: FMU does): a pair co-simulation of such a study is skipped, naming the field
+#: what a pair co-simulation cannot reproduce (the closed-loop FMU does): a gauge filter neither FMU
+#: holds, and a current loop, whose torque moves between instants while a master holds the plant's
+#: input over its step; such a study's pair is skipped, naming the field
 PAIRLESS_PARTS = {
     "implementation.gauges.anti_alias_hz": lambda board: board.gauges.anti_alias_hz,
     "implementation.actuators.current_loop_hz": lambda board: board.actuators.current_loop_hz,
@@ -58,8 +59,9 @@ def pair_unsupported(study: Study) -> str | None:
     if not given:
         return None
     return (
-        f"skipped: {', '.join(given)} adds a part (anti-alias filter, current loop) that is in the closed-loop "
-        "FMU only; the plant + board co-simulation has none"
+        f"skipped: {', '.join(given)} makes the loop one that the closed-loop FMU reproduces, "
+        "not a plant + board co-simulation (a gauge filter is in neither FMU; a current loop's torque moves "
+        "between the instants, while a master holds the plant's input over its step)"
     )
 
 

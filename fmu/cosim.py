@@ -7,7 +7,7 @@ The result is a time-series table with the columns of ``study/columns.py``, like
 
 A controller on a board (a study with ``implementation:``) is coupled as the sampled-data loop
 wires it (:data:`~pm3rrr.study.control.digital.BOARD_WIRES`: its true-signal inputs and the Newton
-start too, its held ``command`` to the plant's torque); at a communication step of the sample
+start too, its drives' ``torque`` to the plant's torque); at a communication step of the sample
 period the master's order -- sensors in, torque out, both step -- is the engine's: the board
 samples at t_k, and its torque acts on the plant over [t_k, t_k+1].
 """
@@ -79,7 +79,7 @@ def wiring(wires: dict[str, str], controller_inputs, controller_outputs, skip: t
 #: a continuous controller FMU (it keeps its Newton start in memory: the pose -> eta_guess wire has
 #: no variables there)
 CONTINUOUS = wiring(LOOP_WIRES, CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, skip=("controller.eta_guess",))
-#: a controller on a board: every board input from the plant, its held command to the plant's torque
+#: a controller on a board: every board input from the plant, its drives' torque to the plant's torque
 BOARD = wiring(BOARD_WIRES, BOARD_INPUTS, BOARD_OUTPUTS)
 #: the sensors as the loop wires them: (plant FMU output, controller FMU input) variable pairs
 SENSOR_PAIRS = CONTINUOUS.sensor_pairs
@@ -363,7 +363,7 @@ def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.Data
     """FMU outputs named as a closed-loop FMU names them -> the study's time-series table, by the one
     map of :func:`~pm3rrr.study.run.columns.timeseries_frame`.  A co-simulation of plant and
     controller FMUs has no actuator and no tracking part: the applied torque is the command (a
-    board's held ``command``, else the law's ``tau``) and the error p - X_d is formed here, as those
+    board's drive torque, else the law's ``tau``) and the error p - X_d is formed here, as those
     parts form them."""
     ports = loop_output_ports()
     values = {
@@ -371,7 +371,8 @@ def to_timeseries(raw: pd.DataFrame, times: np.ndarray, variant: str) -> pd.Data
         for key, port in ports.items()
         if all(name in raw for name in port.signal_names)
     }
-    board_command = [f"controller.{s}" for s in _signals(BOARD_OUTPUTS, "command")]
+    applied = BOARD_WIRES["actuator.command"].split(".", 1)[1]  # the drives' torque
+    board_command = [f"controller.{s}" for s in _signals(BOARD_OUTPUTS, applied)]
     command = raw[board_command].to_numpy() if all(c in raw for c in board_command) else values["controller.tau"]
     values.setdefault("actuator.tau", command)
     values.setdefault("tracking.error", values["plant.pose"] - values["controller.reference"])

@@ -15,8 +15,10 @@ this order:
 
 Its outputs are held between the instants: the torque command it drives the motors with
 (``command``), the samples, and the law's outputs as computed at the last instant (the ports of
-:data:`~.controller.CONTROLLER_OUTPUTS`: ``tau`` is the law's torque before the limit); only
-``reference``, the desired pose X_d(t), follows the time.  The numbers of the board (period,
+:data:`~.controller.CONTROLLER_OUTPUTS`: ``tau`` is the law's torque before the limit).  Two follow
+the time: ``reference``, the desired pose X_d(t), and ``torque``, the drives' torque: the held
+command through the current loop's first-order lag, solved exactly between the instants (so the
+lag adds no state and no solver steps).  The numbers of the board (period,
 resolutions, noise, limits, the observer's discretization) are parameters, so sweeping any of them
 reuses one compiled loop.
 """
@@ -64,7 +66,10 @@ SAMPLE_PORTS = (
     vector_port("m_measured", "1/m", "gauge reading of link {i} at the last instant (ADC)"),
 )
 COMMAND_PORT = vector_port("command", "N.m", "torque command of motor {i} held by the board (limited, delayed)")
-BOARD_OUTPUTS = (COMMAND_PORT, *SAMPLE_PORTS, *CONTROLLER_OUTPUTS)
+TORQUE_PORT = vector_port(
+    "torque", "N.m", "torque of motor {i} out of its drive (the command through the current loop)"
+)
+BOARD_OUTPUTS = (COMMAND_PORT, TORQUE_PORT, *SAMPLE_PORTS, *CONTROLLER_OUTPUTS)
 #: the law's outputs the board holds (every controller output but the reference, which follows t)
 HELD_LAW_PORTS = tuple(p for p in CONTROLLER_OUTPUTS if p.name != "reference")
 
@@ -83,6 +88,9 @@ BOARD_PARAMETERS = (
     Signal("board_adc_full_scale_per_m", "1/m", "ADC range +-full_scale", minimum=0.0),
     Signal("board_torque_limited", "1", "1: the torque command is limited", minimum=0, maximum=1),
     Signal("board_torque_limit_nm", "N.m", "torque limit per joint", minimum=0.0),
+    Signal(
+        "board_current_loop_rate_per_s", "1/s", "2 pi x the current loop's bandwidth (0: ideal drives)", minimum=0.0
+    ),
     *(
         Signal(f"board_observer_{name}", "1", f"observer discretization: entry {name} of Phi, Gamma or D (per leg)")
         for name in ("phi11", "phi12", "phi21", "phi22", "gamma1", "gamma2", "feed1", "feed2")
@@ -105,6 +113,8 @@ def _memory_signals() -> tuple[Signal, ...]:
         *vector_port("velocity_filter", "rad/s", "velocity filter state of leg {i}").signals,
         *(Signal(f"noise_stream[{k}]", "1", "MINSTD state") for k in range(1, STREAMS_PER_GAUGE * GAUGES + 1)),
         Signal("started", "1", "0 until the first instant has run"),
+        *vector_port("drive_torque", "N.m", "torque of drive {i} at the last instant").signals,
+        Signal("instant_s", "s", "time of the last instant"),
     ]
     for port in (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS):
         cells += [s.renamed(f"held.{s.name}") for s in port.signals]
@@ -137,6 +147,7 @@ def board_parameter_values(study: Study, spec: ControllerSpec, board: Implementa
             float(gauge.full_scale_per_m or 0.0),
             float(act.torque_limit_nm is not None),
             float(act.torque_limit_nm or 0.0),
+            2 * math.pi * float(act.current_loop_hz or 0.0),
             *phi.ravel(),
             *gamma,
             *feed,
@@ -199,6 +210,8 @@ def _memory_offsets() -> dict[str, int]:
         "velocity_filter": "velocity_filter[1]",
         "noise_stream": "noise_stream[1]",
         "started": "started",
+        "drive_torque": "drive_torque[1]",
+        "instant": "instant_s",
         "held": "held.command[1]",
     }
     return {group: names.index(first) for group, first in groups.items()}
@@ -221,7 +234,16 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     n_streams = STREAMS_PER_GAUGE * GAUGES
     streams = d[at["noise_stream"] : at["noise_stream"] + n_streams]
     started = d[at["started"]]
+    drive_torque, instant = d[at["drive_torque"] : at["drive_torque"] + LEGS], d[at["instant"]]
     held = d[at["held"] :]
+    held_command = held[:LEGS]
+
+    def drive(time):
+        """The drives' torque at ``time`` since the last instant: the held command through the current
+        loop's first-order lag, solved exactly (y = c + (y_k - c) e^(-a (t - t_k))); a = 0: ideal."""
+        rate = b["current_loop_rate_per_s"]
+        lagged = held_command + (drive_torque - held_command) * ca.exp(-rate * (time - instant))
+        return ca.if_else(rate > 0, lagged, held_command)
 
     # 1. the samples
     period = b["sample_period_s"]
@@ -275,7 +297,8 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     truth = law_outputs(xhat, inputs["theta"], inputs["theta_dot"], inputs["m_true"])
     out = {**out, "xf2_true": truth["xf2_true"]}
     held_next = ca.vertcat(command, theta_m, theta_dot_m, m_m, *[out[port.name] for port in HELD_LAW_PORTS])
-    d_next = ca.vertcat(z_next, limited, theta_m, filtered, streams_next, ca.SX(1.0), held_next)
+    torque_now = ca.if_else(started > 0, drive(t), ca.SX.zeros(LEGS))  # at rest before the first instant
+    d_next = ca.vertcat(z_next, limited, theta_m, filtered, streams_next, ca.SX(1.0), torque_now, t, held_next)
 
     # outputs: the held cells, and the desired pose at t
     start, disp, duration = trajectory_of(named(p_ctrl), ca.vertcat)
@@ -284,6 +307,8 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     for port in BOARD_OUTPUTS:
         if port.name == "reference":
             pieces.append(reference)
+        elif port.name == "torque":
+            pieces.append(drive(t))
         else:
             pieces.append(held[k : k + port.size])
             k += port.size

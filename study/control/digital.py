@@ -5,9 +5,8 @@ The parts, wired by port name like the continuous loop (:mod:`.closedloop`):
 * ``plant``: the flexible plant;
 * ``gauge_filter`` (when ``implementation.gauges.anti_alias_hz`` is given): a first-order analog
   low-pass on each gauge signal before the ADC;
-* ``controller``: the board (:mod:`.board`), memory updated at the instants k T;
-* ``drive`` (when ``implementation.actuators.current_loop_hz`` is given): the current loop, a
-  first-order lag from the board's command to the motor torque;
+* ``controller``: the board (:mod:`.board`), memory updated at the instants k T; its ``torque`` is
+  the command through the drives' current loop, a first-order lag solved exactly;
 * ``actuator`` and ``tracking`` as in the continuous loop.
 
 Between instants only the plant (and the filters) are integrated, with the board's outputs held;
@@ -37,7 +36,7 @@ BOARD_WIRES = {
     "controller.m_true": "plant.m",
     "controller.m_dot": "plant.m_dot",
     "controller.eta_guess": "plant.pose",
-    "actuator.command": "controller.command",
+    "actuator.command": "controller.torque",
     "plant.tau": "actuator.tau",
     "tracking.pose": "plant.pose",
     "tracking.reference": "controller.reference",
@@ -77,11 +76,6 @@ def digital_loop_system(study: Study, spec: ControllerSpec, parts: dict[str, Bou
         wires["gauge_filter.input"] = "plant.m"
         wires["controller.m"] = "gauge_filter.m"
     loop["controller"] = board_system(study, spec)
-    if board.actuators.current_loop_hz is not None:
-        lag = first_order_lag("drive", "tau", "N.m", "torque of motor", "current_loop_hz", 10.0)
-        loop["drive"] = BoundSystem(lag, np.array([board.actuators.current_loop_hz]))
-        wires["drive.input"] = "controller.command"
-        wires["actuator.command"] = "drive.tau"
     loop["actuator"], loop["tracking"] = parts["actuator"], parts["tracking"]
     structure = loop["controller"].system.name.removeprefix("board_")
     return connect_bound(f"loop_{structure}_board", loop, wires)
