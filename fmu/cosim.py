@@ -6,7 +6,7 @@ take one ``doStep`` with their inputs held (zero-order hold, ``canInterpolateInp
 The result is a time-series table with the columns of ``study/columns.py``, like the engine's.
 
 A controller on a board (a study with ``implementation:``) is coupled as the sampled-data loop
-wires it (:data:`~pm3rrr.study.control.digital.BOARD_WIRES`: its true-signal inputs and the Newton
+wires it (:data:`~pm3rrr.study.control.closedloop.BOARD_WIRES`: its true-signal inputs and the Newton
 start too, its drives' ``torque`` to the plant's torque); at a communication step of the sample
 period the master's order -- sensors in, torque out, both step -- is the engine's: the board
 samples at t_k, and its torque acts on the plant over [t_k, t_k+1].
@@ -36,9 +36,8 @@ from fmpy.fmi2 import (
 )
 
 from pm3rrr.study.control.board import BOARD_INPUTS, BOARD_OUTPUTS
-from pm3rrr.study.control.closedloop import LOOP_WIRES, loop_output_ports
+from pm3rrr.study.control.closedloop import BOARD_WIRES, LOOP_WIRES, loop_output_ports
 from pm3rrr.study.control.controller import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS
-from pm3rrr.study.control.digital import BOARD_WIRES
 from pm3rrr.study.model.plant import PLANT_INPUTS, PLANT_OUTPUTS
 from pm3rrr.study.run import columns as C
 

@@ -44,6 +44,9 @@ LOOP_WIRES = {
     "tracking.pose": "plant.pose",
     "tracking.reference": "controller.reference",
 }
+#: the loop with the controller on a board (:mod:`.digital`): the same wires, the board's truth input
+#: m_true (the ground truth of X_f1) from the gauges, and the motors driven by the board's drives
+BOARD_WIRES = {**LOOP_WIRES, "controller.m_true": "plant.m", "actuator.command": "controller.torque"}
 
 
 ACTUATOR_INPUTS = (
@@ -111,5 +114,5 @@ def closed_loop_system(study: Study, spec: ControllerSpec, sample_period_s: floa
         "tracking": tracking_system(),
     }
     if study.implementation is not None:
-        return digital_loop_system(study, spec, parts)
+        return digital_loop_system(study, spec, parts, BOARD_WIRES)
     return connect_bound(f"loop_{ControllerStructure.of(spec).name}", parts, LOOP_WIRES)

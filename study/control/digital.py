@@ -28,19 +28,6 @@ from pm3rrr.study.systems.system import BoundSystem, System, connect_bound, make
 from .board import board_system
 
 LEGS = 3
-#: the digital loop's wires; the continuous loop's with the board in the controller's place
-BOARD_WIRES = {
-    "controller.theta": "plant.theta",
-    "controller.theta_dot": "plant.theta_dot",
-    "controller.m": "plant.m",
-    "controller.m_true": "plant.m",
-    "controller.m_dot": "plant.m_dot",
-    "controller.eta_guess": "plant.pose",
-    "actuator.command": "controller.torque",
-    "plant.tau": "actuator.tau",
-    "tracking.pose": "plant.pose",
-    "tracking.reference": "controller.reference",
-}
 
 
 def first_order_lag(name: str, signal: str, unit: str, description: str, bandwidth: str, typical: float) -> System:
@@ -61,12 +48,15 @@ def first_order_lag(name: str, signal: str, unit: str, description: str, bandwid
     )
 
 
-def digital_loop_system(study: Study, spec: ControllerSpec, parts: dict[str, BoundSystem]) -> BoundSystem:
+def digital_loop_system(
+    study: Study, spec: ControllerSpec, parts: dict[str, BoundSystem], wires: dict[str, str]
+) -> BoundSystem:
     """The sampled-data loop of ``spec`` on the study's board; ``parts`` holds the continuous loop's
-    plant, actuator and tracking parts."""
+    plant, actuator and tracking parts, ``wires`` the board's wires
+    (:data:`~.closedloop.BOARD_WIRES`; an anti-alias filter is wired in here)."""
     board = study.implementation
     assert board is not None, "a digital loop needs the study's implementation: section"
-    wires = dict(BOARD_WIRES)
+    wires = dict(wires)
     loop: dict[str, BoundSystem] = {"plant": parts["plant"]}
     if board.gauges.anti_alias_hz is not None:
         lag = first_order_lag(

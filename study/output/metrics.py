@@ -149,12 +149,18 @@ def compute_metrics(
 ) -> pd.DataFrame:
     """Metrics of every variant in a time-series table (a board's series: with the board's metrics)."""
     rows = []
-    board = set(C.BOARD_COLUMNS) <= set(timeseries.columns)
     for _, frame in timeseries.groupby("variant", sort=False):
-        rows += variant_metrics(frame, t_d, t_stop)
-        if board:
-            rows += board_metrics(frame, t_stop, torque_limit_nm)
+        rows += run_metrics(frame, t_d, t_stop, torque_limit_nm)
     return pd.DataFrame(rows, columns=C.METRIC_COLUMNS)
+
+
+def run_metrics(frame: pd.DataFrame, t_d: float, t_stop: float, torque_limit_nm: float | None = None) -> list[dict]:
+    """Every metric row of one variant's time series: :func:`variant_metrics`, and
+    :func:`board_metrics` when the series is a board's (its samples among the columns)."""
+    rows = variant_metrics(frame, t_d, t_stop)
+    if set(C.BOARD_COLUMNS) <= set(frame.columns):
+        rows += board_metrics(frame, t_stop, torque_limit_nm)
+    return rows
 
 
 def metric_lookup(metrics: pd.DataFrame) -> dict[tuple[str, str, str, str], float]:

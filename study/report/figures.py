@@ -634,6 +634,7 @@ FIGURES = {
 }
 #: the figures of controllers on a board (:func:`figure_names`)
 BOARD_FIGURES = {"board": fig_board}
+ALL_FIGURES = {**FIGURES, **BOARD_FIGURES}
 #: formats that can be written; PNG always (the report embeds it), SVG on request
 FIGURE_FORMATS = ("png", "svg")
 FIGURES_DIR = "figures"
@@ -652,7 +653,7 @@ def figure_names(results: Results) -> list[str]:
 
 
 def make_figures(results: Results) -> dict[str, Figure]:
-    return {name: {**FIGURES, **BOARD_FIGURES}[name](results) for name in figure_names(results)}
+    return {name: ALL_FIGURES[name](results) for name in figure_names(results)}
 
 
 def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, bytes]:
@@ -662,7 +663,7 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     out = {}
     # fixed SVG ids and no dates: the same results give the same files
     with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path", "text.hinting": TEXT_HINTING}):
-        fig = {**FIGURES, **BOARD_FIGURES}[name](results)
+        fig = ALL_FIGURES[name](results)
         for fmt in formats:
             buffer = io.BytesIO()
             metadata = {"Date": None} if fmt == "svg" else {"Software": None}

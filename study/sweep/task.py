@@ -18,7 +18,7 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
-from pm3rrr.study.output.metrics import BOARD_SIGNALS, board_metrics, torque_limit_of, variant_metrics
+from pm3rrr.study.output.metrics import BOARD_SIGNALS, board_metrics, run_metrics, torque_limit_of, variant_metrics
 from pm3rrr.study.run import columns as C
 from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.units import unit_suffix
@@ -157,10 +157,8 @@ def run_task(
             solver_steps=s.steps, solver_nfev=s.nfev, solver_njev=s.njev, solver_nlu=s.nlu, solve_time_s=s.wall_time_s
         )
     if run.status == "ok":
-        rows = variant_metrics(run.timeseries, study.trajectory.duration_s, study.simulation.t_stop_s)
-        if study.implementation is not None:
-            rows += board_metrics(run.timeseries, study.simulation.t_stop_s, torque_limit_of(study))
-        for r in rows:
+        t_d, t_stop = study.trajectory.duration_s, study.simulation.t_stop_s
+        for r in run_metrics(run.timeseries, t_d, t_stop, torque_limit_of(study)):
             row[metric_column(r["signal"], r["metric"], r["direction"], r["unit"])] = r["value"]
         for column, tau in zip(TORQUE_COLUMNS, C.leg_columns("tau", "nm")):
             row[column] = float(np.abs(run.timeseries[tau].to_numpy()).max())
