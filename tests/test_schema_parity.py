@@ -57,6 +57,22 @@ BROKEN = {
     "fractional sample limit": lambda d: d.update(limits={"max_output_samples": 10.5}),
     "no controllers": lambda d: d.update(controllers=[]),
     "condition limit below 1": lambda d: d.update(condition_limit=0.5),
+    "board rate zero": lambda d: d.update(implementation={"sample_rate_hz": 0}),
+    "board delay 2": lambda d: d.update(implementation={"sample_rate_hz": 4000, "delay_samples": 2}),
+    "board negative noise": lambda d: d.update(
+        implementation={"sample_rate_hz": 4000, "gauges": {"noise_rms_per_m": -1e-3}}
+    ),
+    "board torque limit zero": lambda d: d.update(
+        implementation={"sample_rate_hz": 4000, "actuators": {"torque_limit_nm": 0}}
+    ),
+    "board unknown discretization": lambda d: d.update(
+        implementation={"sample_rate_hz": 4000, "observer_discretization": "rk4"}
+    ),
+    "board unknown key": lambda d: d.update(implementation={"sample_rate_hz": 4000, "rate_hz": 1}),
+    "bs with an observer discretization": lambda d: (
+        d.update(implementation={"sample_rate_hz": 4000}),
+        _controller(d, "bs").update(observer_discretization="tustin"),
+    ),
 }
 
 VALID = {
@@ -66,7 +82,18 @@ VALID = {
     "sp with fast settings": lambda d: _controller(d, "sp").update(observer=False, switching="sign"),
     "bs with slow gains": lambda d: _controller(d, "bs").update(gains={"c1": 40.0, "c2": 40.0}),
     "limits": lambda d: d.update(limits={"max_solver_steps": 1000, "max_wall_time_s": 5.0}),
+    "board": lambda d: d.update(implementation=yaml.safe_load(open("configs/digital.yaml"))["implementation"]),
+    "board with a variant's discretization": lambda d: (
+        d.update(implementation={"sample_rate_hz": 4000}),
+        _controller(d, "im").update(observer_discretization="tustin"),
+    ),
 }
+
+
+@pytest.mark.parametrize("path", sorted(Path("configs").glob("*.yaml")))
+def test_every_shipped_study_validates_against_the_schema(path):
+    errors = sorted(VALIDATOR.iter_errors(yaml.safe_load(path.read_text())), key=str)
+    assert not errors, f"{path}: {errors[0].message}"
 
 
 def _verdicts(mutate, tmp_path):
