@@ -25,9 +25,9 @@ from pm3rrr.fmu.build import build_study
 from pm3rrr.fmu.comparison import metric_differences
 from pm3rrr.fmu.cosim import SENSORS, TORQUES, Exchange, Fmu, cosimulate, start
 from pm3rrr.fmu.definition import c_identifier
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run.engine import run_variant
-from pm3rrr.study.spec.study import load_study
 
 STEP_S = 1e-5
 

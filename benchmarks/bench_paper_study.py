@@ -37,12 +37,12 @@ from pathlib import Path
 import numpy as np
 
 from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.definitions.study import PlantVariantSpec, load_study
 from pm3rrr.study.model.kinematics import Kinematics
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.report.fidelity import plant_study
 from pm3rrr.study.run import batch, engine
 from pm3rrr.study.run import columns as C
-from pm3rrr.study.spec.study import PlantVariantSpec, load_study
 from pm3rrr.study.systems.compiler import compile_system
 from pm3rrr.study.systems.solver import integrate
 

@@ -15,8 +15,8 @@ from rich.console import Console
 from rich.markup import escape
 from typer.core import TyperGroup
 
+from pm3rrr.study.definitions.study import Study, StudyError, load_study
 from pm3rrr.study.output.outdir import OutputError, ResultsError
-from pm3rrr.study.spec.study import Study, StudyError, load_study
 from pm3rrr.study.systems.cache import CacheWarning
 
 

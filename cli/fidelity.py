@@ -9,8 +9,8 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
+from pm3rrr.study.definitions.limits import MAX_RUN_WORKERS
 from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 

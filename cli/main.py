@@ -12,7 +12,7 @@ from importlib import metadata
 
 import typer
 
-from pm3rrr.study.spec.study import study_json_schema
+from pm3rrr.study.definitions.study import study_json_schema
 
 from . import analyze as analyze_cmd
 from . import compile as compile_cmd

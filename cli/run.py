@@ -14,8 +14,8 @@ from rich.markup import escape
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from pm3rrr.study.definitions.limits import MAX_RUN_WORKERS
 from pm3rrr.study.output.outdir import OutputError, ResultsError, check_output_dir
-from pm3rrr.study.spec.limits import MAX_RUN_WORKERS
 
 from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt, study_or_exit
 from .compile import compile_variants

@@ -8,9 +8,9 @@ import typer
 from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
+from pm3rrr.study.definitions.study import StudyError
 from pm3rrr.study.output.outdir import OutputError, ResultsError
-from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
-from pm3rrr.study.spec.study import StudyError
 
 from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants

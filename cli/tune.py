@@ -7,9 +7,9 @@ from pathlib import Path
 import typer
 from rich.markup import escape
 
+from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
+from pm3rrr.study.definitions.study import StudyError
 from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
-from pm3rrr.study.spec.study import StudyError
 
 from .common import EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants

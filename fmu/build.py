@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
-from pm3rrr.study.spec.study import Study
+from pm3rrr.study.definitions.study import Study
 
 from .codegen import GLUE_SOURCES, write_sources
 from .definition import FmuDefinition

@@ -24,11 +24,11 @@ from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 from scipy.integrate import solve_ivp
 
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.report.tables import to_markdown
 from pm3rrr.study.run.engine import run_variant
-from pm3rrr.study.spec.study import Study
 
 from . import importers
 from .comparison import METRIC_FLOOR_FRACTION, metric_differences, trajectory_differences

@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run import columns as C
-from pm3rrr.study.spec.study import Study
 
 #: a metric is compared relative to itself, or to this fraction of the largest metric of the same
 #: variant, signal and unit when it is smaller (near-zero metrics such as y errors of an x move)

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from pm3rrr.study.control.closedloop import loop_output_ports
-from pm3rrr.study.spec.study import Study
+from pm3rrr.study.definitions.study import Study
 
 from . import libcosim
 from .comparison import metric_comparison

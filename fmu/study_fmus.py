@@ -25,8 +25,8 @@ import numpy as np
 from pm3rrr.study.control.board import BOARD_PARAMETERS, board_system
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.controller import controller_system
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.plant import plant_description, plant_system
-from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.system import BoundSystem, memory_loop
 
 from .definition import FmuDefinition, c_identifier

@@ -12,7 +12,7 @@ from pathlib import Path
 from pm3rrr.fmu.build import build_fmu, build_study, compile_binary, definition_factories
 from pm3rrr.fmu.codegen import GLUE_SOURCES
 from pm3rrr.fmu.cosim import Fmu
-from pm3rrr.study.spec.study import load_study
+from pm3rrr.study.definitions.study import load_study
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDY_FILE = ROOT / "configs" / "paper.yaml"

@@ -24,15 +24,15 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli import common
 from pm3rrr.cli.main import app
+from pm3rrr.study.definitions.pathcheck import _condition_peak
+from pm3rrr.study.definitions.study import StudyError, load_study
+from pm3rrr.study.definitions.studyfile import MAX_STUDY_FILE_BYTES
 from pm3rrr.study.model.kinematics import Kinematics
 from pm3rrr.study.output import execution, outdir, read
 from pm3rrr.study.output import write as results
 from pm3rrr.study.output.outdir import OutputError, check_output_dir, remove_stale_staging
 from pm3rrr.study.output.write import write_results
 from pm3rrr.study.run import batch
-from pm3rrr.study.spec.pathcheck import _condition_peak
-from pm3rrr.study.spec.study import StudyError, load_study
-from pm3rrr.study.spec.studyfile import MAX_STUDY_FILE_BYTES
 from pm3rrr.study.systems.solver import SolverFailure, SolverLimits, integrate
 
 runner = CliRunner()

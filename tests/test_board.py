@@ -19,11 +19,11 @@ from typer.testing import CliRunner
 from pm3rrr.cli.main import app
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.sensors import gauge_noise, noise_streams, quantize
+from pm3rrr.study.definitions.study import StudyError, load_yaml, parse_study
 from pm3rrr.study.model.plant import plant_system
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run import batch, engine
 from pm3rrr.study.run import columns as C
-from pm3rrr.study.spec.study import StudyError, load_yaml, parse_study
 
 pytestmark = [
     pytest.mark.gcc,

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from helpers import central_difference
 
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.run.engine import prepare_variant
-from pm3rrr.study.spec.study import load_study
 
 
 def _state(study, loop, t):

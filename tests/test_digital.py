@@ -11,10 +11,10 @@ from scipy.integrate import solve_ivp
 from pm3rrr.study.control.board import observer_discretization
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.observer import discretized_observer, observer_derivative, observer_matrices, observer_poles
+from pm3rrr.study.definitions.implementation import ImplementationSpec
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run import batch, columns, engine
-from pm3rrr.study.spec.implementation import ImplementationSpec
-from pm3rrr.study.spec.study import load_study
 from pm3rrr.study.systems.compiler import compile_system
 
 needs_gcc = [

@@ -14,9 +14,9 @@ import shutil
 import numpy as np
 import pytest
 
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run import batch, engine
-from pm3rrr.study.spec.study import load_study
 
 pytestmark = [
     pytest.mark.slow,

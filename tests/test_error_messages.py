@@ -12,8 +12,8 @@ from synthetic_results import write_synthetic_results
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
+from pm3rrr.study.definitions.study import StudyError, load_study
 from pm3rrr.study.output.outdir import ResultsError
-from pm3rrr.study.spec.study import StudyError, load_study
 from pm3rrr.study.sweep.store import RUNS_DIR, read_runs
 
 runner = CliRunner()

@@ -12,11 +12,11 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.definitions.study import StudyError, load_study, parse_study
 from pm3rrr.study.model.plant import gauge_readings
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.report.fidelity import SUMMARY_JSON, SUMMARY_MD, amplitude_spectrum, plant_study, run_fidelity
 from pm3rrr.study.run.engine import LoopEvaluator, run_variant
-from pm3rrr.study.spec.study import StudyError, load_study, parse_study
 from pm3rrr.study.systems.compiler import load_functions
 
 runner = CliRunner()

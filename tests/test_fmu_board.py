@@ -33,8 +33,8 @@ from pm3rrr.fmu.comparison import metric_comparison
 from pm3rrr.fmu.cosim import BOARD, Fmu, cosimulate, start, to_timeseries
 from pm3rrr.fmu.importers import LOOP_RECORD, SAMPLED_ME_TOLERANCE
 from pm3rrr.fmu.study_fmus import SAMPLE_PERIOD, board_definition, closedloop_definition, plant_definition
+from pm3rrr.study.definitions.implementation import ImplementationSpec
 from pm3rrr.study.run import batch, engine
-from pm3rrr.study.spec.implementation import ImplementationSpec
 
 pytestmark = [  # slow like every FMU module: the module's FMUs build in about a minute
     pytest.mark.slow,

@@ -12,10 +12,10 @@ import pytest
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.model.modelinfo import model_info
 from pm3rrr.study.model.plant import plant_system, rest_state
 from pm3rrr.study.run import linear as L
-from pm3rrr.study.spec.study import load_study
 from pm3rrr.study.systems.linear import control_name, linearize
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from pm3rrr.study.spec.sweepspec import MarginCriterion
+from pm3rrr.study.definitions.sweepspec import MarginCriterion
 from pm3rrr.study.sweep.margin import Bisection, criterion_passes
 from pm3rrr.study.sweep.task import metric_names
 
@@ -133,7 +133,7 @@ def test_criterion_errors_name_the_fix(criterion, words):
 
 
 def test_window_growth_needs_the_horizon():
-    from pm3rrr.study.spec.study import StudyError, parse_study
+    from pm3rrr.study.definitions.study import StudyError, parse_study
 
     data = {
         "name": "m",
@@ -152,7 +152,7 @@ def test_window_growth_needs_the_horizon():
 
 
 def test_margin_probes_have_no_wall_time_limit():
-    from pm3rrr.study.spec.study import Study
+    from pm3rrr.study.definitions.study import Study
     from pm3rrr.study.sweep.margin import without_wall_limit
 
     limits = without_wall_limit(Study(name="s")).limits.solver_limits()

@@ -18,9 +18,9 @@ from foxglove_schemas_protobuf import SceneUpdate_pb2 as scene_pb2  # noqa: E402
 from google.protobuf.descriptor import FieldDescriptor as F  # noqa: E402  (installed with the schemas)
 from mcap.reader import make_reader
 
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.mcaplog import SCENE_UPDATE_SCHEMA, write_mcap
 from pm3rrr.study.run import engine
-from pm3rrr.study.spec.study import load_study
 
 NUMBER = (F.TYPE_DOUBLE, F.TYPE_FLOAT)
 INTEGER = (F.TYPE_INT32, F.TYPE_INT64, F.TYPE_SINT32, F.TYPE_SINT64, F.TYPE_SFIXED32, F.TYPE_SFIXED64)

@@ -11,7 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TOP_LEVEL = ("study", "fmu", "cli")
 #: the layers of study/, lowest first: a module may import its own layer and those below it
-STUDY_LAYERS = ("systems", "model", "spec", "control", "run", "output", "sweep", "report")
+STUDY_LAYERS = ("systems", "model", "definitions", "control", "run", "output", "sweep", "report")
 
 
 def _modules() -> dict[str, Path]:
@@ -124,7 +124,7 @@ def test_the_cache_key_covers_the_model_code_at_any_depth_and_nothing_above_it(t
     from pm3rrr.study.systems.cache import MODEL_PACKAGES, model_sources
 
     read = {p.relative_to(ROOT / "study").as_posix() for p in model_sources()}
-    assert {"systems/system.py", "model/plant.py", "spec/study.py", "control/controller.py"} <= read
+    assert {"systems/system.py", "model/plant.py", "definitions/study.py", "control/controller.py"} <= read
     for path in _modules().values():
         rel = path.relative_to(ROOT).as_posix()
         if rel.startswith("study/") and path.name != "__init__.py":

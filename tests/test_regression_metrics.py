@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.metrics import study_metrics
 from pm3rrr.study.run.batch import run_study
-from pm3rrr.study.spec.study import load_study
 
 pytestmark = [pytest.mark.slow]
 

@@ -13,11 +13,11 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study.control.closedloop import closed_loop_system
+from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.output.read import load_results
 from pm3rrr.study.output.write import write_results
 from pm3rrr.study.run import batch, engine
 from pm3rrr.study.run import columns as C
-from pm3rrr.study.spec.study import load_study
 from pm3rrr.study.systems import compiler
 from pm3rrr.study.systems.solver import SolverFailure, integrate
 

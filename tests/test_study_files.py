@@ -7,7 +7,7 @@ import yaml
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.spec.study import StudyError, load_study
+from pm3rrr.study.definitions.study import StudyError, load_study
 
 runner = CliRunner()
 

@@ -390,8 +390,8 @@ def test_a_margin_on_a_boards_sample_rate_against_the_continuous_run(tmp_path, s
     table = current_table(tmp_path / "out")
     assert (table["evaluation"] == "radau5/compiled").all()
     assert (table["torque_saturated_fraction_motor1"] == 0).all()  # the board's metrics are in the rows
+    from pm3rrr.study.definitions.study import load_study
     from pm3rrr.study.run import engine
-    from pm3rrr.study.spec.study import load_study
 
     continuous = load_study(path).model_copy(update={"implementation": None})
     reference = engine.run_variant(continuous, continuous.controller("bs")).timeseries

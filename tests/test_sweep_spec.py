@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pm3rrr.study.spec.study import StudyError, load_study, study_json_schema
-from pm3rrr.study.spec.sweepspec import PathProblem, SweepSpec, resolve, set_value
+from pm3rrr.study.definitions.study import StudyError, load_study, study_json_schema
+from pm3rrr.study.definitions.sweepspec import PathProblem, SweepSpec, resolve, set_value
 from pm3rrr.study.sweep.plan import load_sweep, point_values, run_key
 
 SHORT = {

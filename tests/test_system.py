@@ -253,8 +253,8 @@ def test_compile_works_for_every_plant_the_loader_accepts(tmp_path, monkeypatch,
     """`pm3rrr compile` on any plant structure: the check state is made for the loop's own states (it
     was a fixed 18-vector), and the library agrees with the interpreted loop there and elsewhere."""
     from pm3rrr.study.control.closedloop import closed_loop_system
+    from pm3rrr.study.definitions.study import load_study
     from pm3rrr.study.run.batch import check_state, compile_study
-    from pm3rrr.study.spec.study import load_study
 
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path))
     monkeypatch.setattr(compiler, "_LIBRARIES", {})

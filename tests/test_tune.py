@@ -12,7 +12,7 @@ import yaml
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.spec.tunespec import TuneSpec
+from pm3rrr.study.definitions.tunespec import TuneSpec
 from pm3rrr.study.sweep.tune import evaluate_trial
 
 runner = CliRunner()

@@ -30,9 +30,9 @@ import math
 import casadi as ca
 import numpy as np
 
+from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, ImplementationSpec
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
-from pm3rrr.study.spec.implementation import VELOCITY_ESTIMATES, ImplementationSpec
-from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 

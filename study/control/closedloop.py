@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import casadi as ca
 
+from pm3rrr.study.definitions.implementation import ImplementationSpec
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.plant import PLANT_OUTPUTS, plant_system
-from pm3rrr.study.spec.implementation import ImplementationSpec
-from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.system import (
     BoundSystem,
     Port,

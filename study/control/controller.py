@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.parameters import DerivedPlant
-from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.symbolic import solve
 from pm3rrr.study.systems.system import (
     BoundSystem,

@@ -21,7 +21,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.systems.signals import Signal, vector_port
 from pm3rrr.study.systems.system import BoundSystem, System, connect_bound, make_system_functions
 

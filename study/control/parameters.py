@@ -1,7 +1,7 @@
 """A controller's parameter vector: gains, the eps^2 scale, the trajectory and its model of the plant.
 
 Every entry is a named signal with its unit, bounds and description, read off the study's typed
-fields (:mod:`~pm3rrr.study.spec.study`), so the loader, the JSON Schema, the systems and the FMUs
+fields (:mod:`~pm3rrr.study.definitions.study`), so the loader, the JSON Schema, the systems and the FMUs
 state each bound once.  The gains may change while a simulation runs (an FMU's tunable
 parameters); the rest is fixed.  The trajectory lives in the controller.
 """
@@ -12,8 +12,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from pm3rrr.study.definitions.study import ControllerSpec, Gains, Poly9TrajectorySpec, Study
 from pm3rrr.study.model.parameters import field_signals, plant_parameter_signals, vector_names
-from pm3rrr.study.spec.study import ControllerSpec, Gains, Poly9TrajectorySpec, Study
 from pm3rrr.study.systems.signals import Signal
 
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")

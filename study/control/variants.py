@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from pm3rrr.study.spec.study import ControllerSpec
+from pm3rrr.study.definitions.study import ControllerSpec
 
 
 @dataclass(frozen=True)

@@ -12,9 +12,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.run.batch import run_study
 from pm3rrr.study.run.engine import VariantRun
-from pm3rrr.study.spec.study import Study
 
 from .write import write_results
 

@@ -23,10 +23,10 @@ from pathlib import Path
 
 import pandas as pd
 
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.model.modelinfo import model_info
 from pm3rrr.study.model.parameters import PlantParameters
 from pm3rrr.study.run.engine import VariantRun
-from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.cache import cache_root, source_hash
 
 from .files import atomic_write_bytes, package_versions, write_parquet

@@ -23,12 +23,12 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from pm3rrr.study.definitions.study import PlantVariantSpec, Study
 from pm3rrr.study.output.execution import RunOutcome, run_and_write
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import OutputError, check_output_dir
 from pm3rrr.study.output.read import Results, load_results
 from pm3rrr.study.run.columns import leg_columns, pose_columns
-from pm3rrr.study.spec.study import PlantVariantSpec, Study
 
 from .figures import variant_color
 from .report import Table, fmt, table_markdown, write_report

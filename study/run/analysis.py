@@ -20,7 +20,7 @@ import numpy as np
 
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.variants import ControllerStructure
-from pm3rrr.study.spec.study import Study
+from pm3rrr.study.definitions.study import Study
 
 from . import linear as L
 

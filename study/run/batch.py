@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from pm3rrr.study.control.closedloop import closed_loop_system
-from pm3rrr.study.spec.study import Study
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.systems.compiler import CompileReport, compile_system, is_compiled
 from pm3rrr.study.systems.system import BoundSystem
 

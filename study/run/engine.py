@@ -20,8 +20,8 @@ import pandas as pd
 
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.variants import ControllerStructure
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.kinematics import Kinematics, KinematicsError, wrap_angle
-from pm3rrr.study.spec.study import ControllerSpec, Study
 from pm3rrr.study.systems.compiler import LoadedFunctions, load_functions
 from pm3rrr.study.systems.native import METHOD as NATIVE_METHOD
 from pm3rrr.study.systems.native import available as native_available

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pm3rrr.study.control.closedloop import closed_loop_system
-from pm3rrr.study.spec.study import ControllerSpec, HoldTrajectorySpec, Study
+from pm3rrr.study.definitions.study import ControllerSpec, HoldTrajectorySpec, Study
 from pm3rrr.study.systems.linear import Linearization, control_name, damping, linearize
 from pm3rrr.study.systems.system import BoundSystem
 

@@ -22,7 +22,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
 from pm3rrr.study.control.parts import build_parts, missing_parts, with_correction
 from pm3rrr.study.control.variants import KINDS, ControllerStructure
-from pm3rrr.study.spec.study import Study
+from pm3rrr.study.definitions.study import Study
 
 from .engine import prepare_variant, run_variant
 

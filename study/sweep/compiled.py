@@ -35,7 +35,7 @@ from pathlib import Path
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-from pm3rrr.study.spec.study import ControllerSpec, Study
+from pm3rrr.study.definitions.study import ControllerSpec, Study
 
 LOG = logging.getLogger("pm3rrr.sweep")
 MANIFEST = "manifest.json"

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from pm3rrr.study.spec.sweepspec import MarginCriterion, MarginSpec
+from pm3rrr.study.definitions.sweepspec import MarginCriterion, MarginSpec
 
 from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, run_key
 from .runner import (

@@ -1,7 +1,7 @@
 """A study's ``sweep:`` section turned into concrete studies, one per point (docs/sweeps.md).
 
 :func:`load_sweep` reads a study file with a sweep and returns a :class:`SweepPlan`: the base
-study, its points (each a full, validated :class:`~pm3rrr.study.spec.study.Study`) and the variants to
+study, its points (each a full, validated :class:`~pm3rrr.study.definitions.study.Study`) and the variants to
 run.  Every point is validated before anything runs; a point that is not a valid study stops
 the sweep with the loader's message, the point and its values.  A run is keyed by
 :func:`run_key`, the hash of everything the run's result depends on (the study restricted to
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pm3rrr.study.spec.study import Study, StudyError, load_yaml, parse_study
-from pm3rrr.study.spec.sweepspec import SweepSpec, axis_values, controller_names, nominal_value, set_value
+from pm3rrr.study.definitions.study import Study, StudyError, load_yaml, parse_study
+from pm3rrr.study.definitions.sweepspec import SweepSpec, axis_values, controller_names, nominal_value, set_value
 from pm3rrr.study.systems.cache import source_hash
 
 

@@ -27,7 +27,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from pm3rrr.study.spec.limits import MAX_SWEEP_WORKERS
+from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
 
 from .compiled import loop_entries, ship
 from .plan import PlannedRun, SweepPlan

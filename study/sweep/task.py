@@ -18,9 +18,9 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
+from pm3rrr.study.definitions.study import Study
 from pm3rrr.study.output.metrics import BOARD_SIGNALS, board_metrics, run_metrics, torque_limit_of, variant_metrics
 from pm3rrr.study.run import columns as C
-from pm3rrr.study.spec.study import Study
 from pm3rrr.study.systems.units import unit_suffix
 
 STATUSES = ("ok", "failed", "error")  # error: the task itself raised (a bug, or a worker lost)

@@ -30,11 +30,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from pm3rrr.study.definitions.study import Study, StudyError, load_yaml, parse_study
+from pm3rrr.study.definitions.sweepspec import RandomSpec, SweepSpec, check_sweep
+from pm3rrr.study.definitions.tunespec import TuneSpec
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import OutputError
-from pm3rrr.study.spec.study import Study, StudyError, load_yaml, parse_study
-from pm3rrr.study.spec.sweepspec import RandomSpec, SweepSpec, check_sweep
-from pm3rrr.study.spec.tunespec import TuneSpec
 
 from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, point_values, run_key
 from .runner import RunQueue, SweepOutcome, dask_client, planned_entry, prepare_workers, sweep_manifest

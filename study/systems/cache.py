@@ -42,7 +42,7 @@ def cache_root() -> Path:
 
 #: the layers whose code makes the cached functions (everything the symbolic builds import):
 #: a change anywhere in them, at any depth, gives new cache keys
-MODEL_PACKAGES = ("systems", "model", "spec", "control")
+MODEL_PACKAGES = ("systems", "model", "definitions", "control")
 
 
 def model_sources(study: Path | None = None) -> list[Path]:

@@ -14,7 +14,7 @@ A *field* is a path to a numeric leaf of the study: ``plant.platform_mass_kg``,
 ``controllers[im].model_mismatch.platform_mass_kg`` (a controller by name, a list entry by
 index).  This module knows the grammar and how to read and set a path in a study's plain data
 (``Study.model_dump(mode="json")``); :mod:`.sweep` turns the section into concrete studies.
-It imports nothing of :mod:`.spec` (which imports it).
+It imports nothing of :mod:`.study` (which imports it).
 """
 
 from __future__ import annotations
