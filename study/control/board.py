@@ -3,15 +3,21 @@
 At each sample instant k T the board's ``update`` reads its inputs (the plant's signals), and in
 this order:
 
-1. samples the sensors: the encoder angle (quantized), the joint rate (ideal, backward difference
-   or filtered difference), the gauges (the signal reaching the ADC, plus bias and white noise,
-   quantized and clipped);
+1. samples the sensors: the encoders give counts and the ADCs codes (the signal reaching the ADC,
+   plus bias and white noise, rounded and clipped: :func:`~.sensors.encoder_count`,
+   :func:`~.sensors.adc_code`); from them the controller has the angle and the curvature
+   (count x step) and the joint rate (ideal, backward difference or filtered difference);
 2. evaluates the control law (the controller's own SX function, :mod:`.controller`) on those samples
    with the observer estimate X^_k = z_k + D X_f1,k; on the first instant the estimate starts by the
    controller's initial rule from the first reading (:func:`~.controller.initial_observer_state`);
 3. limits the torque, and applies it now (``delay_samples`` 0) or at the next instant (1);
 4. advances the observer: z_k+1 = Phi z_k + Gamma X_f1,k (:func:`~.observer.discretized_observer`);
 5. evaluates the law once more on the true signals, for the ground truth X_f1, X_f2 of the results.
+
+Steps 2-4 and the conversions of step 1 are one function, :func:`controller_step`: the controller
+on the readings, what a board's firmware runs (the generated firmware, ``pm3rrr codegen``, is this
+function in C, and the software-in-the-loop check calls that C here in its place).  The rest (the
+sensors, the drives, the ground truth, the held outputs) is the simulated board around it.
 
 Its outputs are held between the instants: the torque command it drives the motors with
 (``command``), the samples, and the law's outputs as computed at the last instant (the ports of
@@ -42,11 +48,12 @@ from .parameters import named, trajectory_of
 from .sensors import (
     GAUGES,
     STREAMS_PER_GAUGE,
-    adc_reading,
+    adc_code,
+    encoder_count,
     gaussian,
     minstd_next,
     noise_streams,
-    quantize,
+    reading_value,
     velocity_filter_pole,
 )
 from .variants import ControllerStructure
@@ -169,25 +176,69 @@ def observer_discretization(study: Study, spec: ControllerSpec, period_s: float)
     return discretized_observer(a, b, period_s, study.discretization(spec))
 
 
-def board_system(study: Study, spec: ControllerSpec) -> BoundSystem:
-    """Controller ``spec`` on the study's board (``study.implementation``) as a system with memory."""
+def _group(name: str) -> str:
+    """A memory cell's group: its name up to the index or the pose axis (``board_z_xf1[2]`` ->
+    ``board_z``, ``held.eta_x`` -> ``held.eta``)."""
+    if name.startswith("board_z_"):
+        return "board_z"
+    if name.startswith("held.eta_"):
+        return "held.eta"
+    return name.split("[")[0]
+
+
+#: the cells of :data:`BOARD_MEMORY` the controller on the samples keeps from one instant to the next
+#: (the observer, the delayed torque, the velocity estimate's past, whether it has started, and the
+#: last rigid pose, the firmware's Newton start): the generated firmware's memory
+#: (:func:`controller_step`); the other cells are the simulation's (noise streams, drives, held outputs)
+CONTROLLER_MEMORY = tuple(
+    s
+    for s in BOARD_MEMORY
+    if _group(s.name) in ("board_z", "pending", "theta_previous", "velocity_filter", "started", "held.eta")
+)
+#: the readings a board's converters give at an instant (:func:`~.sensors.encoder_count`,
+#: :func:`~.sensors.adc_code`): what the controller on the samples and the firmware read
+READING_PORTS = (
+    vector_port("encoder_counts", "1", "encoder count of motor {i}: the joint angle in encoder steps"),
+    vector_port("adc_codes", "1", "ADC code of gauge {i}: the gauge reading in ADC steps"),
+)
+#: the controller on the samples' outputs besides its next memory (:func:`controller_step`)
+STEP_OUTPUTS = (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS)
+#: the parameters only the simulated board reads (its sensors' noise and bias, the drives' current
+#: loop), not the controller on the samples: a firmware has none of them
+SIMULATION_PARAMETERS = tuple(
+    s.name
+    for s in BOARD_PARAMETERS
+    if s.name in ("board_gauge_noise_rms_per_m", "board_gauge_bias_per_m", "board_current_loop_rate_per_s")
+    or s.name.startswith("board_noise_start")
+)
+
+
+def board_system(study: Study, spec: ControllerSpec, step: ca.Function | None = None) -> BoundSystem:
+    """Controller ``spec`` on the study's board (``study.implementation``) as a system with memory.
+
+    ``step``: a function with the signature of :func:`controller_step` to call at each instant in
+    place of the controller on the samples (the software-in-the-loop check calls the generated
+    firmware there); default: the controller's own law, inlined."""
     board = study.implementation
     assert board is not None, "a board system needs the study's implementation: section"
     inner = controller_system(study, spec)
     structure = ControllerStructure.of(spec)
     n_ctrl = inner.system.n_parameters
+    key = {"controller": {"name": inner.system.name, "key": inner.system.key}, "board": 1}
+    if step is not None:
+        key["step"] = step.name()
     system = System(
         f"board_{structure.name}",
         (),
         BOARD_INPUTS,
         BOARD_OUTPUTS,
         (*inner.system.parameters, *BOARD_PARAMETERS),
-        {"controller": {"name": inner.system.name, "key": inner.system.key}, "board": 1},
+        key,
         lambda: {},
         feedthrough=False,
         memory=BOARD_MEMORY,
     )
-    system.build = lambda: _board_functions(system, inner.system, structure.kind, n_ctrl)
+    system.build = lambda: _board_functions(system, inner.system, step or controller_step(inner.system, structure.kind))
     n_streams = STREAMS_PER_GAUGE * GAUGES
 
     def start(t, p, evaluate):  # nothing sampled yet: the first instant starts the observer
@@ -217,20 +268,117 @@ def _memory_offsets() -> dict[str, int]:
     return {group: names.index(first) for group, first in groups.items()}
 
 
-def _board_functions(system: System, controller: System, kind: str, n_ctrl: int) -> dict[str, ca.Function]:
+def _cells(d, signals) -> ca.SX:
+    """The entries of board memory ``d`` (order :data:`BOARD_MEMORY`) holding ``signals``."""
+    index = {s.name: k for k, s in enumerate(BOARD_MEMORY)}
+    return ca.vertcat(*[d[index[s.name]] for s in signals])
+
+
+def _board_parameters(p, n_ctrl: int) -> dict:
+    """The board's numbers by name (``board_`` dropped) from a board system's parameter vector."""
+    return dict(zip([s.name.removeprefix("board_") for s in BOARD_PARAMETERS], ca.vertsplit(p[n_ctrl:])))
+
+
+def controller_step(controller: System, kind: str) -> ca.Function:
+    """What the board's controller computes at an instant from its readings (docs/board.md, steps 2-4
+    and the conversions of step 1), as one SX function: the part of the board a firmware runs.
+
+    ``(t, encoder_counts, adc_codes, theta_dot, m_dot, eta_guess, memory, p) -> (memory_next,
+    command, theta_measured, theta_dot_measured, m_measured, <the law's held outputs>)``: ``t`` the
+    instant [s]; the readings (:data:`READING_PORTS`); ``theta_dot`` [rad/s] the true rate (read by the
+    velocity estimate ``ideal`` only), ``m_dot`` [1/(m s)] the true curvature rate (read by the
+    observer-off ablation only), ``eta_guess`` the rigid FK's Newton start; ``memory`` the cells
+    :data:`CONTROLLER_MEMORY`; ``p`` the board system's parameter vector."""
+    n_ctrl = controller.n_parameters
     law = flat_functions(controller)["dynamics"]  # (t, xhat, u, p, d) -> (xhat_dot, y): the SX law
+    t = ca.SX.sym("t")
+    counts, codes = ca.SX.sym("encoder_counts", LEGS), ca.SX.sym("adc_codes", GAUGES)
+    true_rate, true_curvature_rate, eta_guess = (
+        ca.SX.sym("theta_dot", LEGS),
+        ca.SX.sym("m_dot", LEGS),
+        ca.SX.sym("eta_guess", 3),
+    )
+    memory = ca.SX.sym("memory", len(CONTROLLER_MEMORY))
+    p = ca.SX.sym("p", n_ctrl + len(BOARD_PARAMETERS))
+    p_ctrl, b = p[:n_ctrl], _board_parameters(p, n_ctrl)
+    cell = {s.name: memory[k] for k, s in enumerate(CONTROLLER_MEMORY)}
+    z = ca.vertcat(*[cell[s.name] for s in CONTROLLER_MEMORY if s.name.startswith("board_z_")])
+    pending = ca.vertcat(*[cell[f"pending[{i}]"] for i in (1, 2, 3)])
+    theta_prev = ca.vertcat(*[cell[f"theta_previous[{i}]"] for i in (1, 2, 3)])
+    velocity_prev = ca.vertcat(*[cell[f"velocity_filter[{i}]"] for i in (1, 2, 3)])
+    started = cell["started"]
+
+    # 1. the readings' values, the joint rate
+    period = b["sample_period_s"]
+    theta_m = reading_value(counts, b["encoder_step_rad"])
+    previous = ca.if_else(started > 0, theta_prev, theta_m)
+    difference = (theta_m - previous) / period
+    pole = b["velocity_filter_pole"]
+    filtered = ca.if_else(started > 0, pole * velocity_prev + (1 - pole) * difference, difference)
+    estimate = b["velocity_estimate"]
+    theta_dot_m = ca.if_else(estimate < 0.5, true_rate, ca.if_else(estimate < 1.5, difference, filtered))
+    m_m = reading_value(codes, b["adc_step_per_m"])
+
+    # 2. the law on the samples, the estimate from the observer (or, at the first instant, the rule)
+    def law_outputs(xhat) -> dict:
+        values = {"theta": theta_m, "theta_dot": theta_dot_m, "m": m_m, "m_dot": true_curvature_rate}
+        values["eta_guess"] = eta_guess
+        _, y = law(t, xhat, ca.vertcat(*[values[port.name] for port in controller.inputs]), p_ctrl, ca.SX(0, 1))
+        return {port.name: y[controller.output_slice(port.name)] for port in controller.outputs}
+
+    measured_xf1 = law_outputs(ca.SX.zeros(N_OBSERVER))["xf1_measured"]
+    phi = [b[f"observer_{k}"] for k in ("phi11", "phi12", "phi21", "phi22")]
+    gamma, feed = (b["observer_gamma1"], b["observer_gamma2"]), (b["observer_feed1"], b["observer_feed2"])
+    z1, z2 = z[:LEGS], z[LEGS:]
+    from_observer = ca.vertcat(z1 + feed[0] * measured_xf1, z2 + feed[1] * measured_xf1)
+    xhat = ca.if_else(started > 0, from_observer, initial_observer_state(kind, measured_xf1))
+    out = law_outputs(xhat)
+
+    # 3. the limit and the delay
+    limit = b["torque_limit_nm"]
+    limited = ca.if_else(b["torque_limited"] > 0.5, ca.fmin(ca.fmax(out["tau"], -limit), limit), out["tau"])
+    command = ca.if_else(b["delay_samples"] > 0.5, ca.if_else(started > 0, pending, ca.SX.zeros(LEGS)), limited)
+
+    # 4. the observer to the next instant (z_k = xhat_k - D y_k)
+    x1, x2 = xhat[:LEGS] - feed[0] * measured_xf1, xhat[LEGS:] - feed[1] * measured_xf1
+    z_next = ca.vertcat(
+        phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
+    )
+    following = {"pending": limited, "theta_previous": theta_m, "velocity_filter": filtered, "started": ca.SX(1.0)}
+    following |= {"held.eta": out["eta"]}
+    memory_next = _assemble(CONTROLLER_MEMORY, {"board_z": z_next, **following})
+    outputs = {"command": command, "theta_measured": theta_m, "theta_dot_measured": theta_dot_m, "m_measured": m_m}
+    outputs |= {port.name: out[port.name] for port in HELD_LAW_PORTS}
+    names = ["t", *(port.name for port in READING_PORTS), "theta_dot", "m_dot", "eta_guess", "memory", "p"]
+    return ca.Function(
+        f"board_step_{controller.name.removeprefix('controller_')}",
+        [t, counts, codes, true_rate, true_curvature_rate, eta_guess, memory, p],
+        [memory_next, *(outputs[port.name] for port in STEP_OUTPUTS)],
+        names,
+        ["memory_next", *(port.name for port in STEP_OUTPUTS)],
+        {"cse": True},
+    )
+
+
+def _assemble(cells, groups: dict) -> ca.SX:
+    """The vector of ``cells`` from each group's expression (in the cells' order, each group's
+    entries in turn)."""
+    taken = dict.fromkeys(groups, 0)
+    pieces = []
+    for cell in cells:
+        group = _group(cell.name)
+        pieces.append(groups[group][taken[group]])
+        taken[group] += 1
+    return ca.vertcat(*pieces)
+
+
+def _board_functions(system: System, controller: System, step: ca.Function) -> dict[str, ca.Function]:
+    n_ctrl = controller.n_parameters
     t, x = ca.SX.sym("t"), ca.SX.sym("x", 0)
     u, p, d = ca.SX.sym("u", system.n_inputs), ca.SX.sym("p", system.n_parameters), ca.SX.sym("d", system.n_memory)
     inputs = {port.name: u[system.input_slice(port.name)] for port in system.inputs}
-    p_ctrl, b = (
-        p[:n_ctrl],
-        dict(zip([s.name.removeprefix("board_") for s in BOARD_PARAMETERS], ca.vertsplit(p[n_ctrl:]))),
-    )
+    b = _board_parameters(p, n_ctrl)
     at = _memory_offsets()
-    z = d[at["z"] : at["z"] + N_OBSERVER]
-    pending = d[at["pending"] : at["pending"] + LEGS]
-    theta_prev = d[at["theta_previous"] : at["theta_previous"] + LEGS]
-    velocity_prev = d[at["velocity_filter"] : at["velocity_filter"] + LEGS]
     n_streams = STREAMS_PER_GAUGE * GAUGES
     streams = d[at["noise_stream"] : at["noise_stream"] + n_streams]
     started = d[at["started"]]
@@ -245,63 +393,54 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
         lagged = held_command + (drive_torque - held_command) * ca.exp(-rate * (time - instant))
         return ca.if_else(rate > 0, lagged, held_command)
 
-    # 1. the samples
-    period = b["sample_period_s"]
-    theta_m = quantize(inputs["theta"], b["encoder_step_rad"])
-    previous = ca.if_else(started > 0, theta_prev, theta_m)
-    difference = (theta_m - previous) / period
-    pole = b["velocity_filter_pole"]
-    filtered = ca.if_else(started > 0, pole * velocity_prev + (1 - pole) * difference, difference)
-    estimate = b["velocity_estimate"]
-    theta_dot_m = ca.if_else(estimate < 0.5, inputs["theta_dot"], ca.if_else(estimate < 1.5, difference, filtered))
+    # 1. the sensors: the encoders' counts, the gauges through bias and noise to the ADC's codes
+    counts = encoder_count(inputs["theta"], b["encoder_step_rad"])
     streams_next = minstd_next(streams)
     noise = gaussian(streams_next[:GAUGES], streams_next[GAUGES:])
     raw = inputs["m"] + b["gauge_bias_per_m"] + b["gauge_noise_rms_per_m"] * noise
-    m_m = adc_reading(raw, b["adc_step_per_m"], b["adc_full_scale_per_m"])
+    codes = adc_code(raw, b["adc_step_per_m"], b["adc_full_scale_per_m"])
 
-    # 2. the law on the samples, the estimate from the observer (or, at the first instant, the rule)
-    def law_inputs(theta, theta_dot, m):
-        values = {
-            "theta": theta,
-            "theta_dot": theta_dot,
-            "m": m,
-            "m_dot": inputs["m_dot"],
-            "eta_guess": inputs["eta_guess"],
-        }
-        return ca.vertcat(*[values[port.name] for port in controller.inputs])
-
-    def law_outputs(xhat, theta, theta_dot, m) -> dict:
-        _, y = law(t, xhat, law_inputs(theta, theta_dot, m), p_ctrl, ca.SX(0, 1))
-        return {port.name: y[controller.output_slice(port.name)] for port in controller.outputs}
-
-    measured_xf1 = law_outputs(ca.SX.zeros(N_OBSERVER), theta_m, theta_dot_m, m_m)["xf1_measured"]
-    phi = [b[f"observer_{k}"] for k in ("phi11", "phi12", "phi21", "phi22")]
-    gamma, feed = (b["observer_gamma1"], b["observer_gamma2"]), (b["observer_feed1"], b["observer_feed2"])
-    z1, z2 = z[:LEGS], z[LEGS:]
-    from_observer = ca.vertcat(z1 + feed[0] * measured_xf1, z2 + feed[1] * measured_xf1)
-    xhat = ca.if_else(started > 0, from_observer, initial_observer_state(kind, measured_xf1))
-    out = law_outputs(xhat, theta_m, theta_dot_m, m_m)
-
-    # 3. the limit and the delay
-    limit = b["torque_limit_nm"]
-    limited = ca.if_else(b["torque_limited"] > 0.5, ca.fmin(ca.fmax(out["tau"], -limit), limit), out["tau"])
-    command = ca.if_else(b["delay_samples"] > 0.5, ca.if_else(started > 0, pending, ca.SX.zeros(LEGS)), limited)
-
-    # 4. the observer to the next instant (z_k = xhat_k - D y_k)
-    x1, x2 = xhat[:LEGS] - feed[0] * measured_xf1, xhat[LEGS:] - feed[1] * measured_xf1
-    z_next = ca.vertcat(
-        phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
+    # 2.-4. the controller on the readings
+    result = step(
+        t, counts, codes, inputs["theta_dot"], inputs["m_dot"], inputs["eta_guess"], _cells(d, CONTROLLER_MEMORY), p
     )
+    memory_next, out = result[0], dict(zip([port.name for port in STEP_OUTPUTS], result[1:]))
 
-    # 5. the ground truth of the fast variables at this instant
-    truth = law_outputs(xhat, inputs["theta"], inputs["theta_dot"], inputs["m_true"])
-    out = {**out, "xf2_true": truth["xf2_true"]}
-    held_next = ca.vertcat(command, theta_m, theta_dot_m, m_m, *[out[port.name] for port in HELD_LAW_PORTS])
+    # 5. the ground truth of the fast variables at this instant: the law on the true signals (X_f2
+    # does not depend on the estimate, so none is given)
+    law = flat_functions(controller)["dynamics"]
+    true_inputs = {**inputs, "m": inputs["m_true"]}
+    _, y = law(
+        t,
+        ca.SX.zeros(N_OBSERVER),
+        ca.vertcat(*[true_inputs[q.name] for q in controller.inputs]),
+        p[:n_ctrl],
+        ca.SX(0, 1),
+    )
+    out = {**out, "xf2_true": y[controller.output_slice("xf2_true")]}
+    held_next = ca.vertcat(*[out[port.name] for port in (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS)])
     torque_now = ca.if_else(started > 0, drive(t), ca.SX.zeros(LEGS))  # at rest before the first instant
-    d_next = ca.vertcat(z_next, limited, theta_m, filtered, streams_next, ca.SX(1.0), torque_now, t, held_next)
+    following = dict(zip([c.name for c in CONTROLLER_MEMORY], ca.vertsplit(memory_next)))
+    cells = []
+    k_stream, k_torque, k_held = 0, 0, 0
+    for cell in BOARD_MEMORY:
+        if cell.name in following and not cell.name.startswith("held."):
+            cells.append(following[cell.name])
+        elif cell.name.startswith("noise_stream"):
+            cells.append(streams_next[k_stream])
+            k_stream += 1
+        elif cell.name.startswith("drive_torque"):
+            cells.append(torque_now[k_torque])
+            k_torque += 1
+        elif cell.name == "instant_s":
+            cells.append(t)
+        else:
+            cells.append(held_next[k_held])
+            k_held += 1
+    d_next = ca.vertcat(*cells)
 
     # outputs: the held cells, and the desired pose at t
-    start, disp, duration = trajectory_of(named(p_ctrl), ca.vertcat)
+    start, disp, duration = trajectory_of(named(p[:n_ctrl]), ca.vertcat)
     reference = reference_expressions(t, start, disp, duration)[0]
     k, pieces = 0, []
     for port in BOARD_OUTPUTS:
@@ -312,7 +451,6 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
         else:
             pieces.append(held[k : k + port.size])
             k += port.size
-    fns = make_system_functions(
+    return make_system_functions(
         system.name, (t, x, u, p, d), ca.SX(0, 1), ca.vertcat(*pieces), d_next, feedthrough=False
     )
-    return fns

@@ -1,7 +1,11 @@
-"""What a controller board reads: quantizers, the gauge noise generator and the velocity estimate.
+"""What a controller board reads: its converters (encoder counts, ADC codes and their values), the
+gauge noise generator and the velocity filter's pole.
 
-Each function works on CasADi SX (inside the board's compiled update, so the engine and an FMU's C
-compute the same numbers) and on numpy arrays (the tests' reference).
+The converters are split where a board's firmware starts: :func:`encoder_count` and :func:`adc_code`
+are what the hardware gives (the simulated sensors), :func:`reading_value` is what the controller
+computes from them (:mod:`.board`; the generated firmware runs the same expression).  Each
+function works on CasADi SX (inside the board's compiled update, so the engine, an FMU's C and the
+firmware compute the same numbers) and on numpy arrays (the tests' reference).
 
 The gauge noise is drawn by the board itself, so a run, a sweep row and an FMU with the same seed
 draw the same numbers: two MINSTD streams per gauge (x <- 48271 x mod (2^31 - 1), the multiplier of
@@ -28,27 +32,55 @@ def _lib(x):
     return ca if isinstance(x, (ca.SX, ca.MX, ca.DM)) else np
 
 
+def _symbolic(*values) -> bool:
+    return any(isinstance(v, (ca.SX, ca.MX)) for v in values)
+
+
+def _where(condition, yes, no):
+    return ca.if_else(condition, yes, no) if _symbolic(condition, yes, no) else np.where(condition, yes, no)
+
+
+def _positive(step):
+    """``step`` where it is > 0, else 1 (a divisor that is safe on both branches)."""
+    return _where(step > 0, step, 1.0) if _symbolic(step) else np.where(np.asarray(step, float) > 0, step, 1.0)
+
+
+def encoder_count(value, step):
+    """What an absolute encoder of resolution ``step`` gives for ``value``: the whole number of steps
+    nearest to it (round half up), a count; ``step`` <= 0 (an exact encoder): ``value`` itself."""
+    lib = ca if _symbolic(value, step) else np
+    return _where(step > 0, lib.floor(value / _positive(step) + 0.5), value)
+
+
+def adc_code(value, step, full_scale):
+    """What a two's-complement ADC of step ``step`` over +-``full_scale`` gives for ``value``: the code
+    nearest to value / step, clipped to [-full_scale / step, full_scale / step - 1]; ``step`` <= 0
+    (no ADC): ``value`` itself."""
+    lib, safe = (ca if _symbolic(value, step) else np), _positive(step)
+    half = full_scale / safe
+    return _where(step > 0, lib.fmin(lib.fmax(lib.floor(value / safe + 0.5), -half), half - 1), value)
+
+
+def reading_value(reading, step):
+    """A reading (an encoder count, an ADC code) in the measured quantity's unit: ``reading`` x
+    ``step``; ``step`` <= 0: the reading is the value itself.  For the converter's own levels this is
+    exactly the quantized value: count x step is one rounding of the level, the same as rounding
+    to the level directly, and the ADC's clip levels -full_scale and full_scale - step are
+    the codes -2^(bits-1) and 2^(bits-1) - 1 times the step (full_scale / step = 2^(bits-1))."""
+    return _where(step > 0, _positive(step) * reading, reading)
+
+
 def quantize(value, step):
     """``value`` rounded to the nearest multiple of ``step`` (round half up); ``step`` <= 0: unchanged.
 
     Levels are exact multiples of ``step``: ``quantize(v, s) / s`` is a whole number."""
-    lib = _lib(value) if not isinstance(step, (ca.SX, ca.MX)) else ca
-    if lib is np:
-        step = np.asarray(step, float)
-        safe = np.where(step > 0, step, 1.0)
-        return np.where(step > 0, safe * np.floor(np.asarray(value) / safe + 0.5), value)
-    safe = ca.if_else(step > 0, step, 1.0)
-    return ca.if_else(step > 0, safe * ca.floor(value / safe + 0.5), value)
+    return reading_value(encoder_count(value, step), step)
 
 
 def adc_reading(value, step, full_scale):
     """An ADC's reading of ``value``: quantized to ``step`` and clipped to its range
     [-full_scale, full_scale - step] (a two's-complement converter); ``step`` <= 0: no ADC."""
-    if _lib(value) is np and not isinstance(step, (ca.SX, ca.MX)):
-        q = quantize(value, step)
-        return np.where(np.asarray(step) > 0, np.clip(q, -full_scale, full_scale - step), q)
-    q = quantize(value, step)
-    return ca.if_else(step > 0, ca.fmin(ca.fmax(q, -full_scale), full_scale - step), q)
+    return reading_value(adc_code(value, step, full_scale), step)
 
 
 def minstd_next(state):
