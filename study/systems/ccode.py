@@ -17,6 +17,7 @@ agree to the last bit with CasADi's generated code (and to rounding with the int
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import casadi as ca
@@ -144,6 +145,57 @@ def _stop_diff_sources(fs: ca.Function) -> list[int]:
     return index.tolist()
 
 
+@dataclass(frozen=True)
+class Dialect:
+    """How the C spells the arithmetic: ``real`` the type of a value; ``single``: float32 (the math
+    functions' f forms, constants as the float nearest the double, float literals), ``cast_logic``:
+    comparisons and logic cast to ``real`` (no implicit int conversion, for ``-Wconversion``);
+    ``chunk`` the chunk functions' qualifier, ``sign`` the sign function's name."""
+
+    real: str = "casadi_real"
+    single: bool = False
+    cast_logic: bool = False
+    chunk: str = "PM3RRR_CHUNK"
+    sign: str = "casadi_sign"
+
+    def format(self, op: int) -> str:
+        text = _FORMATS[op][1].replace("casadi_sign(", f"{self.sign}(")
+        if self.single:
+            text = (
+                re.sub(r"\b(" + "|".join(_MATH) + r")\(", r"\1f(", text).replace("2.*", "2.f*").replace("1./", "1.f/")
+            )
+        if self.cast_logic and op in _LOGIC:
+            text = f"({self.real}){text}"
+        return text
+
+    def constant(self, value: float) -> str:
+        if self.single:
+            value = float(np.float32(value))
+        text = repr(value)
+        text = {"inf": "INFINITY", "-inf": "(-INFINITY)", "nan": "NAN"}.get(text, text)
+        return text + "f" if self.single and text[-1].isdigit() else text
+
+
+CASADI_DIALECT = Dialect()
+_MATH = (
+    "exp|log|sqrt|sin|cos|tan|asin|acos|atan|floor|ceil|fabs|erf|sinh|cosh|tanh|asinh|acosh|atanh|log1p|expm1|"
+    "pow|fmod|copysign|fmin|fmax|atan2|hypot"
+).split("|")
+_LOGIC = {getattr(ca, n) for n in ("OP_LT", "OP_LE", "OP_EQ", "OP_NE", "OP_AND", "OP_OR", "OP_NOT") if hasattr(ca, n)}
+
+
+@dataclass
+class ChunkedCode:
+    """An SX function as C chunk functions ``<name>_chunk<c>(arg, res, w)``: ``chunks`` their
+    definitions (lines each), ``declarations`` their prototypes, ``n_work`` the work slots the
+    values crossing chunks need, ``callees`` the functions it calls by name."""
+
+    chunks: list[list[str]]
+    declarations: list[str]
+    n_work: int
+    callees: list[tuple[str, ca.Function]]
+
+
 def function_source(fn: ca.Function, name: str | None = None, chunk: int = DEFAULT_CHUNK) -> str:
     """C source of the SX function ``fn`` with CasADi's external interface under ``name``."""
     return "\n".join(function_sources(fn, name, chunk, files=1))
@@ -152,9 +204,64 @@ def function_source(fn: ca.Function, name: str | None = None, chunk: int = DEFAU
 def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFAULT_CHUNK, files: int = 1) -> list[str]:
     """The same C in up to ``files`` translation units (compiled in parallel, then linked); the
     first holds the interface."""
+    name = name or fn.name()
+    code = chunked_code(fn, name, chunk)
+    n_chunks, n_slots, callees = len(code.chunks), code.n_work, code.callees
+    units = max(1, min(files, n_chunks))
+    bodies: list[list[str]] = [[] for _ in range(units)]
+    for c, lines in enumerate(code.chunks):
+        bodies[c * units // n_chunks].extend(lines)
+    declarations = code.declarations
+    callee_declarations = header([c for c, _ in callees], guard=False)
+    lines = [_PRELUDE, callee_declarations, *declarations, *bodies[0]]
+    sp_in = [_sparsity(fn.sparsity_in(i)) for i in range(fn.n_in())]
+    sp_out = [_sparsity(fn.sparsity_out(i)) for i in range(fn.n_out())]
+    for kind, sps in (("in", sp_in), ("out", sp_out)):
+        for i, sp in enumerate(sps):
+            lines.append(f"static const casadi_int {name}_sp_{kind}{i}[{len(sp)}] = {{{', '.join(map(str, sp))}}};")
+    calls = "\n".join(f"  {name}_chunk{c}(arg, res, w);" for c in range(n_chunks))
+    lines.append(f"""
+PM3RRR_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
+{calls}
+  return 0;
+}}
+PM3RRR_EXPORT casadi_int {name}_n_in(void) {{ return {fn.n_in()}; }}
+PM3RRR_EXPORT casadi_int {name}_n_out(void) {{ return {fn.n_out()}; }}
+PM3RRR_EXPORT const char* {name}_name_in(casadi_int i) {{
+{_names(fn.name_in())}
+}}
+PM3RRR_EXPORT const char* {name}_name_out(casadi_int i) {{
+{_names(fn.name_out())}
+}}
+PM3RRR_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
+{_pointers(name, "in", fn.n_in())}
+}}
+PM3RRR_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
+{_pointers(name, "out", fn.n_out())}
+}}
+PM3RRR_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
+  if (sz_arg) *sz_arg = {fn.n_in()};
+  if (sz_res) *sz_res = {fn.n_out()};
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = {max(n_slots, 1)};
+{_callee_work(n_slots, [c for c, _ in callees])}
+  return 0;
+}}
+#ifdef __cplusplus
+}}
+#endif
+""")
+    return ["\n".join(lines), *("\n".join([_PRELUDE, callee_declarations, *body, _EPILOGUE]) for body in bodies[1:])]
+
+
+def chunked_code(
+    fn: ca.Function, name: str | None = None, chunk: int = DEFAULT_CHUNK, dialect: Dialect = CASADI_DIALECT
+) -> ChunkedCode:
+    """The SX function ``fn`` as chunk functions in ``dialect`` (see :class:`ChunkedCode`)."""
     if not fn.is_a("SXFunction"):
         raise TypeError(f"{fn.name()} is not an SX function (expand it first)")
     name = name or fn.name()
+    real = dialect.real
     # a call of another function is a C call of it by name (it must be linked into the same
     # library); stop_diff ("FS") is the identity in value
     calls = fn.instructions_sx() if len(fn.get_function()) > 1 else None
@@ -231,11 +338,11 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
         return f"w[{slot[v]}]" if crossing[v] else f"a{v}"
 
     n_chunks = chunk_of[-1] + 1 if n else 0
-    units = max(1, min(files, n_chunks))
-    bodies: list[list[str]] = [[] for _ in range(units)]
+    qualifier = f"{dialect.chunk} " if dialect.chunk else ""
+    signature = f"(const {real}** arg, {real}** res, {real}* w)"
+    chunks: list[list[str]] = []
     for c in range(n_chunks):
-        body = bodies[c * units // n_chunks]
-        body.append(f"PM3RRR_CHUNK void {name}_chunk{c}(const casadi_real** arg, casadi_real** res, casadi_real* w) {{")
+        body = [f"{qualifier}void {name}_chunk{c}{signature} {{"]
         for k in range(c * chunk, min(n, (c + 1) * chunk)):
             op = ops[k]
             if op == ca.OP_OUTPUT:
@@ -255,57 +362,15 @@ def function_sources(fn: ca.Function, name: str | None = None, chunk: int = DEFA
                 i, nz = data[k]
                 rhs = f"(arg[{i}] ? arg[{i}][{nz}] : 0)"
             elif op == ca.OP_CONST:
-                rhs = repr(data[k])
-                rhs = {"inf": "INFINITY", "-inf": "(-INFINITY)", "nan": "NAN"}.get(rhs, rhs)
+                rhs = dialect.constant(data[k])
             else:
-                rhs = _FORMATS[op][1].format(*(ref(v) for v in operands[k]))
-            body.append(f"  {ref(k)} = {rhs};" if crossing[k] else f"  casadi_real a{k} = {rhs};")
+                rhs = dialect.format(op).format(*(ref(v) for v in operands[k]))
+            body.append(f"  {ref(k)} = {rhs};" if crossing[k] else f"  {real} a{k} = {rhs};")
         body.append("}")
-    declarations = [
-        f"PM3RRR_CHUNK void {name}_chunk{c}(const casadi_real** arg, casadi_real** res, casadi_real* w);"
-        for c in range(n_chunks)
-    ]
+        chunks.append(body)
+    declarations = [f"{qualifier}void {name}_chunk{c}{signature};" for c in range(n_chunks)]
     callees = sorted({d.function.name(): d.function for d in data if isinstance(d, _Call)}.items())
-    callee_declarations = header([c for c, _ in callees], guard=False)
-    lines = [_PRELUDE, callee_declarations, *declarations, *bodies[0]]
-    sp_in = [_sparsity(fn.sparsity_in(i)) for i in range(fn.n_in())]
-    sp_out = [_sparsity(fn.sparsity_out(i)) for i in range(fn.n_out())]
-    for kind, sps in (("in", sp_in), ("out", sp_out)):
-        for i, sp in enumerate(sps):
-            lines.append(f"static const casadi_int {name}_sp_{kind}{i}[{len(sp)}] = {{{', '.join(map(str, sp))}}};")
-    calls = "\n".join(f"  {name}_chunk{c}(arg, res, w);" for c in range(n_chunks))
-    lines.append(f"""
-PM3RRR_EXPORT int {name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {{
-{calls}
-  return 0;
-}}
-PM3RRR_EXPORT casadi_int {name}_n_in(void) {{ return {fn.n_in()}; }}
-PM3RRR_EXPORT casadi_int {name}_n_out(void) {{ return {fn.n_out()}; }}
-PM3RRR_EXPORT const char* {name}_name_in(casadi_int i) {{
-{_names(fn.name_in())}
-}}
-PM3RRR_EXPORT const char* {name}_name_out(casadi_int i) {{
-{_names(fn.name_out())}
-}}
-PM3RRR_EXPORT const casadi_int* {name}_sparsity_in(casadi_int i) {{
-{_pointers(name, "in", fn.n_in())}
-}}
-PM3RRR_EXPORT const casadi_int* {name}_sparsity_out(casadi_int i) {{
-{_pointers(name, "out", fn.n_out())}
-}}
-PM3RRR_EXPORT int {name}_work(casadi_int* sz_arg, casadi_int* sz_res, casadi_int* sz_iw, casadi_int* sz_w) {{
-  if (sz_arg) *sz_arg = {fn.n_in()};
-  if (sz_res) *sz_res = {fn.n_out()};
-  if (sz_iw) *sz_iw = 0;
-  if (sz_w) *sz_w = {max(n_slots, 1)};
-{_callee_work(n_slots, [c for c, _ in callees])}
-  return 0;
-}}
-#ifdef __cplusplus
-}}
-#endif
-""")
-    return ["\n".join(lines), *("\n".join([_PRELUDE, callee_declarations, *body, _EPILOGUE]) for body in bodies[1:])]
+    return ChunkedCode(chunks, declarations, n_slots, callees)
 
 
 def header(names: list[str], guard: bool = True) -> str:
