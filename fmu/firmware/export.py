@@ -8,6 +8,7 @@ written, so a refused study writes nothing.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +32,20 @@ class WrittenModule:
     def sources(self) -> list[Path]:
         """The C files a build compiles (the header beside them)."""
         return [p for p in self.files if p.suffix == ".c"]
+
+    @property
+    def header(self) -> Path:
+        return next(p for p in self.files if p.suffix == ".h")
+
+    def state_bytes(self) -> int:
+        """sizeof the module's state struct on a 32- or 64-bit target: its reals (memory, parameters,
+        work) and the ready flag, padded to the reals' alignment."""
+        defn = self.definition
+        match = re.search(rf"#define {defn.prefix.upper()}_N_WORK (\d+)", self.header.read_text())
+        assert match, "the header states the work size"
+        real = 8 if defn.real == "double" else 4
+        size = real * (defn.n_memory + defn.n_parameters + int(match.group(1))) + 4
+        return -(-size // real) * real
 
 
 def default_out_dir(study: Study, real: str) -> Path:

@@ -80,8 +80,9 @@ class CompiledObject:
 def compile_object(
     compiler: str, flags: tuple[str, ...], source: Path, build_dir: Path, includes: tuple[Path, ...] = ()
 ) -> CompiledObject:
-    """``source`` compiled by ``compiler`` with ``flags`` (and -I of its folder and those of ``includes``) into ``build_dir``,
-    reused when the same compiler, flags, source and ``includes`` made it before."""
+    """``source`` compiled by ``compiler`` with ``flags`` (and -I of its folder and those of
+    ``includes``) into ``build_dir``, reused when the same compiler, flags, source and ``includes``
+    made it before."""
     version = _version(compiler)
     h = hashlib.sha256("\0".join([compiler, version, *flags]).encode())
     for path in (source, *includes):
@@ -140,16 +141,18 @@ class TargetFigures:
     data_bytes: int  # initialised static data (flash and RAM)
     bss_bytes: int  # zeroed static data (RAM)
     stack_bytes: int  # the deepest chain of the module's own frames (step -> law -> a chunk)
+    state_bytes: int  # sizeof the caller's state struct (the module's only RAM besides the stack)
     frames: dict[str, int]  # each function's frame (-fstack-usage)
     undefined: tuple[str, ...]  # the symbols the module needs from outside (its libm calls)
     warnings: str
 
     @property
     def static_ram_bytes(self) -> int:
-        return self.data_bytes + self.bss_bytes
+        """The module's static data (none) and the caller's state struct."""
+        return self.data_bytes + self.bss_bytes + self.state_bytes
 
 
-def cortex_m_figures(prefix: str, real: str, sources: list[Path], build_dir: Path) -> TargetFigures:
+def cortex_m_figures(prefix: str, real: str, sources: list[Path], build_dir: Path, state_bytes: int) -> TargetFigures:
     """Compile the module's ``sources`` for the Cortex-M of ``real`` and read its size (``size``), its
     frames (``-fstack-usage``) and the symbols it needs (``nm -u``)."""
     flags = (*STRICT_WARNINGS, *EXACT, OPTIMISATION, *CORTEX_M_FLAGS[real], "-fstack-usage")
@@ -165,8 +168,9 @@ def cortex_m_figures(prefix: str, real: str, sources: list[Path], build_dir: Pat
         undefined |= {w for w in nm if w != "U"}
         for line in obj.stack_usage.splitlines():
             parts = line.split("\t")
-            if len(parts) >= 2:
-                frames[parts[0].split(":")[-1]] = int(parts[1])
+            if len(parts) >= 2:  # "file:line:col:name[.constprop.0]\tbytes\tstatic"
+                name = parts[0].split(":")[-1].split(".")[0]
+                frames[name] = max(frames.get(name, 0), int(parts[1]))
     defined = {name for name in frames}
     undefined -= defined | {f"{prefix}_{n}" for n in ("default_params", "init", "set_params", "step")}
     chunks = [v for k, v in frames.items() if re.fullmatch(rf"{prefix}_law_chunk\d+", k)]
@@ -179,6 +183,7 @@ def cortex_m_figures(prefix: str, real: str, sources: list[Path], build_dir: Pat
         data,
         bss,
         deepest,
+        state_bytes,
         frames,
         tuple(sorted(undefined)),
         "".join(o.warnings for o in objects),

@@ -203,16 +203,6 @@ READING_PORTS = (
 )
 #: the controller on the samples' outputs besides its next memory (:func:`controller_step`)
 STEP_OUTPUTS = (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS)
-#: the parameters only the simulated board reads (its sensors' noise and bias, the drives' current
-#: loop), not the controller on the samples: a firmware has none of them
-SIMULATION_PARAMETERS = tuple(
-    s.name
-    for s in BOARD_PARAMETERS
-    if s.name in ("board_gauge_noise_rms_per_m", "board_gauge_bias_per_m", "board_current_loop_rate_per_s")
-    or s.name.startswith("board_noise_start")
-)
-
-
 def board_system(study: Study, spec: ControllerSpec, step: ca.Function | None = None) -> BoundSystem:
     """Controller ``spec`` on the study's board (``study.implementation``) as a system with memory.
 
