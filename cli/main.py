@@ -15,6 +15,7 @@ import typer
 from pm3rrr.study.definitions.study import study_json_schema
 
 from . import analyze as analyze_cmd
+from . import codegen as codegen_cmd
 from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd
 from . import fmu, model, plot, report, run
@@ -44,6 +45,7 @@ app.command("sweep")(sweep_cmd.sweep)
 app.command("fidelity")(fidelity_cmd.fidelity)
 app.command("analyze")(analyze_cmd.analyze)
 app.command("tune")(tune_cmd.tune)
+app.command("codegen")(codegen_cmd.codegen)
 
 
 def package_version() -> str:

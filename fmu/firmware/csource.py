@@ -39,7 +39,7 @@ def dialect(defn: FirmwareDefinition) -> Dialect:
         real=f"{defn.prefix}_real",
         single=defn.real == "float",
         cast_logic=True,
-        chunk="static",
+        chunk=f"{defn.prefix.upper()}_CHUNK",
         sign=f"{defn.prefix}_sign",
     )
 

@@ -233,7 +233,7 @@ def firmware_definition(
     bound = board_system(study, spec)
     system = bound.system
     controller = controller_system(study, spec).system
-    step = controller_step(controller, spec.kind)
+    step = controller_step(controller, spec.kind, rate_from_counts=real == "float")
     names = system.parameter_names
     kept = _parameters_read(step, system.n_parameters)
     k_index = ca.SX.sym("sample_index")

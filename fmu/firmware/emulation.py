@@ -11,6 +11,7 @@ the outputs back, so the two can be compared to the last bit.
 
 from __future__ import annotations
 
+import os
 import subprocess
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,9 +122,11 @@ def build_driver(module: WrittenModule, build_dir: Path, target: str) -> Path:
     )
 
 
-def run_sequence(module: WrittenModule, inputs: np.ndarray, build_dir: Path, target: str = "host") -> SequenceRun:
+def run_sequence(
+    module: WrittenModule, inputs: np.ndarray, build_dir: Path, target: str = "host", env: dict | None = None
+) -> SequenceRun:
     """The module on ``inputs`` (:func:`recorded_inputs`), built for ``target`` and run (under
-    ``qemu-arm`` for "arm")."""
+    ``qemu-arm`` for "arm") with ``env`` added to the environment."""
     program = build_driver(module, build_dir, target)
     folder = program.parent
     records, results = folder / "inputs.bin", folder / f"outputs_{module.definition.prefix}.bin"
@@ -131,7 +134,7 @@ def run_sequence(module: WrittenModule, inputs: np.ndarray, build_dir: Path, tar
     cmd = [str(program), str(records), str(results)]
     if target == "arm":
         cmd = [QEMU_ARM, *cmd]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **(env or {})})
     if proc.returncode != 0:
         raise ToolchainError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr[-2000:]}")
     defn = module.definition

@@ -269,7 +269,7 @@ def _board_parameters(p, n_ctrl: int) -> dict:
     return dict(zip([s.name.removeprefix("board_") for s in BOARD_PARAMETERS], ca.vertsplit(p[n_ctrl:])))
 
 
-def controller_step(controller: System, kind: str) -> ca.Function:
+def controller_step(controller: System, kind: str, rate_from_counts: bool = False) -> ca.Function:
     """What the board's controller computes at an instant from its readings (docs/board.md, steps 2-4
     and the conversions of step 1), as one SX function: the part of the board a firmware runs.
 
@@ -278,7 +278,13 @@ def controller_step(controller: System, kind: str) -> ca.Function:
     instant [s]; the readings (:data:`READING_PORTS`); ``theta_dot`` [rad/s] the true rate (read by the
     velocity estimate ``ideal`` only), ``m_dot`` [1/(m s)] the true curvature rate (read by the
     observer-off ablation only), ``eta_guess`` the rigid FK's Newton start; ``memory`` the cells
-    :data:`CONTROLLER_MEMORY`; ``p`` the board system's parameter vector."""
+    :data:`CONTROLLER_MEMORY`; ``p`` the board system's parameter vector.
+
+    ``rate_from_counts``: the backward difference of the encoder as the difference of its counts
+    times step / T, where the board takes it of the angles: the same in exact arithmetic, but in
+    single precision the angles' rounding (1.2e-7 of the angle, a tenth of a 17-bit encoder's step)
+    does not enter the difference (the float32 firmware's form; the count of the last instant is
+    its angle / step, rounded: exact while |count| < 2^22)."""
     n_ctrl = controller.n_parameters
     law = flat_functions(controller)["dynamics"]  # (t, xhat, u, p, d) -> (xhat_dot, y): the SX law
     t = ca.SX.sym("t")
@@ -302,7 +308,11 @@ def controller_step(controller: System, kind: str) -> ca.Function:
     period = b["sample_period_s"]
     theta_m = reading_value(counts, b["encoder_step_rad"])
     previous = ca.if_else(started > 0, theta_prev, theta_m)
-    difference = (theta_m - previous) / period
+    if rate_from_counts:
+        step = b["encoder_step_rad"]
+        difference = (counts - ca.floor(previous / step + 0.5)) * (step / period)
+    else:
+        difference = (theta_m - previous) / period
     pole = b["velocity_filter_pole"]
     filtered = ca.if_else(started > 0, pole * velocity_prev + (1 - pole) * difference, difference)
     estimate = b["velocity_estimate"]
