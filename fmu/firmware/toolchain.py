@@ -75,6 +75,7 @@ class CompiledObject:
     path: Path
     warnings: str  # the compiler's diagnostics (empty: none)
     stack_usage: str  # the -fstack-usage report ('' unless asked for)
+    callgraph: str  # the -fcallgraph-info report ('' unless asked for)
 
 
 def compile_object(
@@ -90,7 +91,7 @@ def compile_object(
     key = h.hexdigest()[:20]
     build_dir.mkdir(parents=True, exist_ok=True)
     obj = build_dir / f"{source.stem}-{key}.o"
-    log, su = obj.with_suffix(".log"), obj.with_suffix(".su")
+    log, su, ci = obj.with_suffix(".log"), obj.with_suffix(".su"), obj.with_suffix(".ci")
     if not obj.exists():
         tmp = Path(tempfile.mkdtemp(prefix=".compile.", dir=build_dir))
         try:
@@ -99,13 +100,18 @@ def compile_object(
             cmd = [compiler, *flags, *(f"-I{f}" for f in folders), "-c", str(source), "-o", str(target)]
             proc = _run(cmd, source.name)
             log.write_text(proc.stderr)
-            report = tmp / f"{source.stem}.su"
-            if report.exists():
-                os.replace(report, su)
+            for suffix, kept in ((".su", su), (".ci", ci)):
+                report = tmp / f"{source.stem}{suffix}"
+                if report.exists():
+                    os.replace(report, kept)
             os.replace(target, obj)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
-    return CompiledObject(obj, log.read_text() if log.exists() else "", su.read_text() if su.exists() else "")
+
+    def text(path: Path) -> str:
+        return path.read_text() if path.exists() else ""
+
+    return CompiledObject(obj, text(log), text(su), text(ci))
 
 
 _VERSIONS: dict[str, str] = {}
@@ -140,11 +146,12 @@ class TargetFigures:
     text_bytes: int  # code and constants (flash)
     data_bytes: int  # initialised static data (flash and RAM)
     bss_bytes: int  # zeroed static data (RAM)
-    stack_bytes: int  # the deepest chain of the module's own frames (step -> law -> a chunk)
+    stack_bytes: int  # the deepest path of the module's own frames through its call graph
     state_bytes: int  # sizeof the caller's state struct (the module's only RAM besides the stack)
     frames: dict[str, int]  # each function's frame (-fstack-usage)
     undefined: tuple[str, ...]  # the symbols the module needs from outside (its libm calls)
     warnings: str
+    unbounded: list[str]  # functions without a static frame (none: the stack is bounded)
 
     @property
     def static_ram_bytes(self) -> int:
@@ -154,37 +161,65 @@ class TargetFigures:
 
 def cortex_m_figures(prefix: str, real: str, sources: list[Path], build_dir: Path, state_bytes: int) -> TargetFigures:
     """Compile the module's ``sources`` for the Cortex-M of ``real`` and read its size (``size``), its
-    frames (``-fstack-usage``) and the symbols it needs (``nm -u``)."""
-    flags = (*STRICT_WARNINGS, *EXACT, OPTIMISATION, *CORTEX_M_FLAGS[real], "-fstack-usage")
+    call graph with each function's frame (``-fcallgraph-info=su``: the worst-case stack is the
+    deepest path from ``step``, ``init`` or ``set_params``) and the symbols it needs (``nm -u``)."""
+    flags = (*STRICT_WARNINGS, *EXACT, OPTIMISATION, *CORTEX_M_FLAGS[real], "-fstack-usage", "-fcallgraph-info=su")
     header = tuple(p for p in sources[0].parent.glob("*.h"))
     objects = [compile_object(CORTEX_M_COMPILER, flags, src, build_dir, header) for src in sources]
     text = data = bss = 0
     undefined: set[str] = set()
-    frames: dict[str, int] = {}
+    graph = CallGraph()
     for obj in objects:
         out = _run(["arm-none-eabi-size", str(obj.path)], obj.path.name).stdout.splitlines()[-1].split()
         text, data, bss = text + int(out[0]), data + int(out[1]), bss + int(out[2])
         nm = _run(["arm-none-eabi-nm", "-u", str(obj.path)], obj.path.name).stdout.split()
         undefined |= {w for w in nm if w != "U"}
-        for line in obj.stack_usage.splitlines():
-            parts = line.split("\t")
-            if len(parts) >= 2:  # "file:line:col:name[.constprop.0]\tbytes\tstatic"
-                name = parts[0].split(":")[-1].split(".")[0]
-                frames[name] = max(frames.get(name, 0), int(parts[1]))
-    defined = {name for name in frames}
-    undefined -= defined | {f"{prefix}_{n}" for n in ("default_params", "init", "set_params", "step")}
-    chunks = [v for k, v in frames.items() if re.fullmatch(rf"{prefix}_law_chunk\d+", k)]
-    deepest = frames.get(f"{prefix}_step", 0) + frames.get(f"{prefix}_law", 0) + max(chunks, default=0)
-    deepest = max(deepest, frames.get(f"{prefix}_init", 0) + frames.get(f"{prefix}_set_params", 0))
+        graph.read(obj.callgraph)
+    undefined -= {f"{prefix}_{n}" for n in ("default_params", "init", "set_params", "step")}
+    entries = [f"{prefix}_{n}" for n in ("step", "init", "set_params")]
     return TargetFigures(
         CORTEX_M_COMPILER,
         flags,
         text,
         data,
         bss,
-        deepest,
+        max(graph.deepest(e) for e in entries),
         state_bytes,
-        frames,
+        graph.frames,
         tuple(sorted(undefined)),
         "".join(o.warnings for o in objects),
+        graph.unbounded,
     )
+
+
+class CallGraph:
+    """The functions of a build with their frames and calls, from gcc's ``-fcallgraph-info=su`` files."""
+
+    def __init__(self) -> None:
+        self.frames: dict[str, int] = {}
+        self.calls: dict[str, set[str]] = {}
+        self.unbounded: list[str] = []  # functions whose frame is not static (a VLA, alloca)
+
+    @staticmethod
+    def _name(title: str) -> str:
+        return title.split(":")[-1].split(".")[0]  # "file.c:name.constprop.0" -> "name"
+
+    def read(self, text: str) -> None:
+        for title, label in re.findall(r'node: \{ title: "([^"]+)" label: "([^"]*)"', text):
+            name = self._name(title)
+            frame = re.search(r"(\d+) bytes \((\w+)", label)
+            if frame:
+                self.frames[name] = max(self.frames.get(name, 0), int(frame.group(1)))
+                if frame.group(2) != "static":
+                    self.unbounded.append(name)
+            self.calls.setdefault(name, set())
+        for source, target in re.findall(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
+            self.calls.setdefault(self._name(source), set()).add(self._name(target))
+
+    def deepest(self, entry: str, path: tuple[str, ...] = ()) -> int:
+        """The largest sum of frames along a call path from ``entry`` (a function outside the build,
+        e.g. libm's, counts 0); a cycle (recursion) raises."""
+        if entry in path:
+            raise ToolchainError(f"recursion: {' -> '.join((*path, entry))}")
+        below = [self.deepest(callee, (*path, entry)) for callee in self.calls.get(entry, ())]
+        return self.frames.get(entry, 0) + max(below, default=0)
