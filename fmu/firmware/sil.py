@@ -42,7 +42,7 @@ from pm3rrr.study.systems.system import BoundSystem, connect
 
 from .definition import FirmwareDefinition
 from .export import WrittenModule
-from .toolchain import EXACT, HOST_COMPILER, OPTIMISATION, STRICT_WARNINGS, compile_object, link
+from .toolchain import EXACT, HOST_COMPILER, OPTIMISATION, STRICT_WARNINGS, ToolchainError, compile_all, link
 
 SIL_SYMBOL = "pm3fw_sil_step"
 #: the loop's own C (the plant's sensors, the drives): compiled as the engine compiles its loops
@@ -169,22 +169,22 @@ def sil_library(
     """The SIL loop's update compiled with ``module``'s files: the function the integrator calls."""
     loop = sil_loop(study, spec)
     symbol, texts = _loop_sources(loop)
-    objects = [
-        compile_object(HOST_COMPILER, LOOP_FLAGS, _write_once(build_dir / "loop", f"{symbol}_{k}", t), build_dir)
-        for k, t in enumerate(texts)
-    ]
     header = tuple(module.folder.glob("*.h"))
-    for src in module.sources():
-        built = compile_object(HOST_COMPILER, MODULE_FLAGS, src, build_dir / "module", header)
-        if built.warnings.strip():
-            raise RuntimeError(f"{src.name} compiled with warnings:\n{built.warnings[:2000]}")
-        objects.append(built)
     assert loop.system.parts is not None
     board_names = loop.system.parts["controller"].parameter_names
     adapter = _write_once(
         build_dir / "adapter", f"sil_{module.definition.prefix}", _adapter(module.definition, board_names, newton_start)
     )
-    objects.append(compile_object(HOST_COMPILER, (*EXACT, "-O1", "-fPIC"), adapter, build_dir / "adapter", header))
+    jobs = [
+        (HOST_COMPILER, LOOP_FLAGS, _write_once(build_dir / "loop", f"{symbol}_{k}", t), build_dir / "loop", ())
+        for k, t in enumerate(texts)
+    ]
+    jobs += [(HOST_COMPILER, MODULE_FLAGS, src, build_dir / "module", header) for src in module.sources()]
+    jobs.append((HOST_COMPILER, (*EXACT, "-O1", "-fPIC"), adapter, build_dir / "adapter", header))
+    objects = compile_all(jobs)
+    for built in objects:
+        if built.path.parent.name == "module" and built.warnings.strip():
+            raise ToolchainError(f"{built.path.name} compiled with warnings:\n{built.warnings[:2000]}")
     digest = hashlib.sha256(b"".join(o.path.name.encode() for o in objects)).hexdigest()[:16]
     library = build_dir / f"sil_{module.definition.prefix}_{digest}.so"
     if not library.exists():

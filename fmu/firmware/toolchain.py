@@ -15,6 +15,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -112,6 +113,13 @@ def compile_object(
         return path.read_text() if path.exists() else ""
 
     return CompiledObject(obj, text(log), text(su), text(ci))
+
+
+def compile_all(jobs: list[tuple[str, tuple[str, ...], Path, Path, tuple[Path, ...]]]) -> list[CompiledObject]:
+    """:func:`compile_object` of each (compiler, flags, source, build folder, includes), one per core
+    at a time, in the jobs' order."""
+    with ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1)) as pool:
+        return list(pool.map(lambda job: compile_object(*job), jobs))
 
 
 _VERSIONS: dict[str, str] = {}
