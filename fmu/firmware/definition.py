@@ -233,7 +233,37 @@ def firmware_definition(
     bound = board_system(study, spec)
     system = bound.system
     controller = controller_system(study, spec).system
-    step = controller_step(controller, spec.kind, rate_from_counts=real == "float")
+    function, kept, ports = _firmware_function(system, controller, spec.kind, real)
+    signals = [system.parameters[k] for k in kept]
+    values = [float(bound.values[k]) for k in kept]
+    board = study.implementation
+    assert board is not None
+    return FirmwareDefinition(
+        variant=spec.name,
+        prefix=c_prefix(spec.name),
+        real=real,
+        study=study.name,
+        label=spec.label or spec.kind,
+        kind=spec.kind,
+        discretization=study.discretization(spec),
+        function=function,
+        parameters=_fields(signals, values),
+        memory=_memory_groups(),
+        outputs=ports,
+        sample_period_s=board.sample_period_s,
+    )
+
+
+_FUNCTIONS: dict[tuple, tuple[ca.Function, list[int], tuple[Port, ...]]] = {}
+
+
+def _firmware_function(system, controller, kind: str, real: str) -> tuple[ca.Function, list[int], tuple[Port, ...]]:
+    """The module's SX function, the positions of its parameters in the board's vector and its
+    output ports (once per process per structure and precision: the numbers are parameters)."""
+    key = (system.name, system.digest(), kind, real)
+    if key in _FUNCTIONS:
+        return _FUNCTIONS[key]
+    step = controller_step(controller, kind, rate_from_counts=real == "float")
     names = system.parameter_names
     kept = _parameters_read(step, system.n_parameters)
     k_index = ca.SX.sym("sample_index")
@@ -252,35 +282,17 @@ def firmware_definition(
     out = dict(zip(step.name_out(), result))
     out["motor_command"] = out["command"] / by_name["model_reduction_ratio"]
     if ca.depends_on(ca.vertcat(out["memory_next"], out["command"]), true_curvature_rate):
-        raise StudyError(f"{source or study.name}: {spec.name} reads the true curvature rate; a board cannot run it")
+        raise StudyError(f"{system.name} reads the true curvature rate; a board cannot run it")
     # a part of the law that reads the true curvature rate (bs's X_f2, from it) is no reading of a board
     ports = tuple(port for port in OUTPUT_PORTS if not ca.depends_on(out[port.name], true_curvature_rate))
     y = ca.vertcat(*[out[port.name] for port in ports])
-    memory_next = out["memory_next"]
-    prefix = c_prefix(spec.name)
     function = ca.Function(
-        f"{prefix}_law",
+        f"{system.name}_law",
         [k_index, counts, codes, memory, p_fw],
-        [memory_next, y],
+        [out["memory_next"], y],
         ["sample_index", "encoder_counts", "adc_codes", "memory", "p"],
         ["memory_next", "y"],
         {"cse": True},
     )
-    signals = [system.parameters[k] for k in kept]
-    values = [float(bound.values[k]) for k in kept]
-    board = study.implementation
-    assert board is not None
-    return FirmwareDefinition(
-        variant=spec.name,
-        prefix=prefix,
-        real=real,
-        study=study.name,
-        label=spec.label or spec.kind,
-        kind=spec.kind,
-        discretization=study.discretization(spec),
-        function=function,
-        parameters=_fields(signals, values),
-        memory=_memory_groups(),
-        outputs=ports,
-        sample_period_s=board.sample_period_s,
-    )
+    _FUNCTIONS[key] = (function, kept, ports)
+    return _FUNCTIONS[key]

@@ -269,6 +269,9 @@ def _board_parameters(p, n_ctrl: int) -> dict:
     return dict(zip([s.name.removeprefix("board_") for s in BOARD_PARAMETERS], ca.vertsplit(p[n_ctrl:])))
 
 
+_STEPS: dict[tuple, ca.Function] = {}
+
+
 def controller_step(controller: System, kind: str, rate_from_counts: bool = False) -> ca.Function:
     """What the board's controller computes at an instant from its readings (docs/board.md, steps 2-4
     and the conversions of step 1), as one SX function: the part of the board a firmware runs.
@@ -284,7 +287,16 @@ def controller_step(controller: System, kind: str, rate_from_counts: bool = Fals
     times step / T, where the board takes it of the angles: the same in exact arithmetic, but in
     single precision the angles' rounding (1.2e-7 of the angle, a tenth of a 17-bit encoder's step)
     does not enter the difference (the float32 firmware's form; the count of the last instant is
-    its angle / step, rounded: exact while |count| < 2^22)."""
+    its angle / step, rounded: exact while |count| < 2^22).
+
+    Built once per process for each controller structure (the numbers are parameters)."""
+    key = (controller.name, controller.digest(), kind, rate_from_counts)
+    if key not in _STEPS:
+        _STEPS[key] = _controller_step(controller, kind, rate_from_counts)
+    return _STEPS[key]
+
+
+def _controller_step(controller: System, kind: str, rate_from_counts: bool) -> ca.Function:
     n_ctrl = controller.n_parameters
     law = flat_functions(controller)["dynamics"]  # (t, xhat, u, p, d) -> (xhat_dot, y): the SX law
     t = ca.SX.sym("t")
