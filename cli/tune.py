@@ -11,7 +11,7 @@ from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
 from pm3rrr.study.definitions.study import StudyError
 from pm3rrr.study.output.outdir import OutputError
 
-from .common import EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
+from .common import EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
 from .compile import compile_variants
 from .sweep import _print_summary, _progress, on_cluster
 
@@ -77,6 +77,12 @@ def _tune(study_file: Path, out: Path | None, workers: int | None, scheduler: st
             f"interrupted; the finished trials are kept in {out_dir / 'tune.db'}. Fix: run the same command "
             "again to go on",
             EXIT_INTERRUPTED,
+        )
+    if outcome.stopped:
+        fail(
+            f"stopped: {escape(outcome.stopped)}; the trials are in {out_dir / 'trials.parquet'}. Fix: check the "
+            "gains' ranges and the objective's metrics against a `pm3rrr run` of the study",
+            EXIT_FAILED,
         )
     written = write_tune_report(out_dir)
     console.print(

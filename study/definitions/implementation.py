@@ -24,10 +24,11 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
-_STRICT = ConfigDict(extra="forbid")
+from pm3rrr.study.model.record import StudyRecord
+
 MAX_SAMPLE_RATE_HZ = 1e7  # 0.1 us: far above any board; the samples per run are bounded by limits too
 Discretization = Literal["euler", "zoh", "tustin"]
 DISCRETIZATIONS: tuple[str, ...] = ("euler", "zoh", "tustin")
@@ -40,10 +41,9 @@ def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
     )
 
 
-class EncoderSpec(BaseModel):
+class EncoderSpec(StudyRecord):
     """An encoder on each motor shaft (before the gear)."""
 
-    model_config = _STRICT
     counts_per_rev: int | None = Field(
         None,
         ge=2,
@@ -52,10 +52,9 @@ class EncoderSpec(BaseModel):
     )
 
 
-class VelocitySpec(BaseModel):
+class VelocitySpec(StudyRecord):
     """How the board gets the joint rate theta_dot [rad/s]."""
 
-    model_config = _STRICT
     estimate: Literal["ideal", "difference", "filtered"] = Field(
         "ideal",
         description="ideal: the plant's rate, sampled; difference: (theta_k - theta_k-1) / T of the encoder "
@@ -72,10 +71,9 @@ class VelocitySpec(BaseModel):
         return self
 
 
-class GaugeSpec(BaseModel):
+class GaugeSpec(StudyRecord):
     """The strain-gauge chain of each active link: (anti-alias filter) -> + bias + noise -> ADC."""
 
-    model_config = _STRICT
     noise_rms_per_m: float = Field(
         0.0, ge=0, le=1e3, description="white noise added at each sample, RMS in the curvature's unit [1/m]"
     )
@@ -100,10 +98,9 @@ class GaugeSpec(BaseModel):
         return self
 
 
-class ActuatorSpec(BaseModel):
+class ActuatorSpec(StudyRecord):
     """The drives: a torque limit per joint and the current loop's lag."""
 
-    model_config = _STRICT
     torque_limit_nm: float | None = Field(
         None, gt=0, le=1e6, description="|torque command| at most this per joint [N m] (absent: no limit)"
     )
@@ -112,10 +109,9 @@ class ActuatorSpec(BaseModel):
     )
 
 
-class ImplementationSpec(BaseModel):
+class ImplementationSpec(StudyRecord):
     """The controllers on a controller board (docs/board.md)."""
 
-    model_config = _STRICT
     sample_rate_hz: float = Field(
         gt=0, le=MAX_SAMPLE_RATE_HZ, description="the controller's rate 1/T [Hz]: samples, computes and holds at k T"
     )

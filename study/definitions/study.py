@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import numpy as np
 from pydantic import (
     BaseModel,
-    ConfigDict,
     Field,
     ValidationError,
     create_model,
@@ -30,6 +29,7 @@ from pydantic_core import PydanticCustomError
 
 from pm3rrr.study.model.modes import MAX_MODES_PER_LINK
 from pm3rrr.study.model.parameters import STRUCTURE_FIELDS, PlantParameters, Source, unit_field
+from pm3rrr.study.model.record import STRICT_NUMBER, StudyRecord
 from pm3rrr.study.model.workspace import DEFAULT_CONDITION_LIMIT, POSE_UNITS, Move, Pose
 
 from .implementation import Discretization, ImplementationSpec
@@ -41,7 +41,6 @@ if TYPE_CHECKING:  # CasADi and scipy: loaded where a study is built or checked,
     from pm3rrr.study.model.trajectory import Trajectory
     from pm3rrr.study.systems.solver import SolverLimits
 
-_STRICT = ConfigDict(extra="forbid")
 NAME_PATTERN = r"^[A-Za-z0-9_\-]+$"
 MAX_NAME_LENGTH = 64  # names become file and folder names
 MIN_WINDOW_SAMPLES = 10  # output samples in [0, t_d] needed for meaningful metrics
@@ -60,10 +59,9 @@ MAX_DURATION_S = 1e4
 MAX_GAIN = 1e12
 
 
-class Poly9TrajectorySpec(BaseModel):
+class Poly9TrajectorySpec(StudyRecord):
     """Rest-to-rest 9th-order polynomial move (paper eq. 71)."""
 
-    model_config = _STRICT
     kind: Literal["poly9"] = "poly9"
     start: Pose = unit_field((0.1875, 0.1875 / math.sqrt(3), 0.0), "start pose (x m, y m, phi rad)", POSE_UNITS)
     displacement: Move = unit_field((0.030, 0.0, 0.0), "move (dx m, dy m, dphi rad); paper A0 = 30 mm", POSE_UNITS)
@@ -75,10 +73,9 @@ class Poly9TrajectorySpec(BaseModel):
         return Trajectory(self.start, self.displacement, self.duration_s)
 
 
-class HoldTrajectorySpec(BaseModel):
+class HoldTrajectorySpec(StudyRecord):
     """Hold a constant pose; ``duration_s`` is the metrics window."""
 
-    model_config = _STRICT
     kind: Literal["hold"]
     pose: Pose = unit_field(..., "held pose (x m, y m, phi rad)", POSE_UNITS)
     duration_s: float = unit_field(0.06, "metrics window t_d [s]", "s", gt=0, le=MAX_DURATION_S)
@@ -92,8 +89,7 @@ class HoldTrajectorySpec(BaseModel):
 TrajectorySpec = Annotated[Poly9TrajectorySpec | HoldTrajectorySpec, Field(discriminator="kind")]
 
 
-class SimulationSpec(BaseModel):
-    model_config = _STRICT
+class SimulationSpec(StudyRecord):
     t_stop_s: float = Field(0.10, gt=0, description="horizon [s]; must cover the move")
     output_step_s: float = Field(
         1e-4, gt=0, description="output sample step [s]; divides t_stop_s and trajectory.duration_s"
@@ -110,10 +106,9 @@ class SimulationSpec(BaseModel):
     atol_scale: float = Field(1e-6, gt=0, description="atol of each state = atol_scale x its typical size")
 
 
-class LimitsSpec(BaseModel):
+class LimitsSpec(StudyRecord):
     """Bounds on the work one run may do (docs/limits.md); raise them for bigger studies."""
 
-    model_config = _STRICT
     max_output_samples: int = Field(
         200_000, gt=0, description="output samples per variant (t_stop_s / output_step_s + 1), checked before solving"
     )
@@ -129,10 +124,9 @@ class LimitsSpec(BaseModel):
         )
 
 
-class Gains(BaseModel):
+class Gains(StudyRecord):
     """Controller gains (paper section 8)."""
 
-    model_config = _STRICT
     # the fast-control gains act on the scaled fast subsystem (paper eq. 11): dimensionless
     c1: float = unit_field(50.0, "backstepping gain c1 [1/s]", "1/s", gt=0, le=MAX_GAIN)
     c2: float = unit_field(50.0, "backstepping gain c2 [1/s]", "1/s", gt=0, le=MAX_GAIN)
@@ -156,7 +150,7 @@ PLANT_FIELDS = tuple(n for n in PlantParameters.model_fields if n != "sources" a
 PLANT_RECORDS: dict[str, type[BaseModel]] = {
     name: create_model(
         f"{name}_record",
-        __config__=_STRICT,
+        __base__=StudyRecord,
         __doc__=f"{name} with its provenance",
         value=(_plant_field(name), Field(description=PlantParameters.model_fields[name].description)),
         source=(Source, Field("user", description="paper, assumed (not published) or user")),
@@ -166,10 +160,8 @@ PLANT_RECORDS: dict[str, type[BaseModel]] = {
 }
 
 
-class _Mismatch(BaseModel):
+class _Mismatch(StudyRecord):
     """Mapping access so ``plant.scaled(**mismatch)`` and ``if mismatch`` keep working."""
-
-    model_config = _STRICT
 
     def given(self) -> dict[str, Any]:
         return self.model_dump(exclude_none=True)
@@ -200,10 +192,9 @@ FAST_ONLY_SETTINGS = ("observer", "switching", "stiffness_cancelling", "epsilon_
 FAST_ONLY_GAINS = ("k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
 
 
-class ControllerSpec(BaseModel):
+class ControllerSpec(StudyRecord):
     """One controller variant and its ablations (SPEC 4)."""
 
-    model_config = _STRICT
     name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH)
     kind: Literal["bs", "sp", "im"]
     label: str = ""
@@ -256,18 +247,16 @@ class ControllerSpec(BaseModel):
         return plant.scaled(**self.model_mismatch.given()) if self.model_mismatch else plant
 
 
-class ComparisonSpec(BaseModel):
+class ComparisonSpec(StudyRecord):
     """Report how much ``better`` reduces each metric relative to ``baseline``."""
 
-    model_config = _STRICT
     better: str
     baseline: str
 
 
-class PlantVariantSpec(BaseModel):
+class PlantVariantSpec(StudyRecord):
     """A plant structure to run every controller on (`pm3rrr fidelity`, docs/fidelity.md)."""
 
-    model_config = _STRICT
     name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH, description="names the results subfolder")
     label: str = ""
     modes_per_link: int = Field(1, ge=1, le=MAX_MODES_PER_LINK, description="assumed modes per active link")
@@ -282,8 +271,7 @@ def _default_controllers() -> list[ControllerSpec]:
     ]
 
 
-class Study(BaseModel):
-    model_config = _STRICT
+class Study(StudyRecord):
     name: str = Field(pattern=NAME_PATTERN, max_length=MAX_NAME_LENGTH)
     description: str = ""
     plant: PlantParameters = PlantParameters()
@@ -454,8 +442,6 @@ class StudyError(ValueError):
 
 _FIXES = {
     "extra_forbidden": "remove the key or check its spelling",
-    "greater_than": "use a positive value",
-    "greater_than_equal": "use a value that is not negative",
     "missing": "add the field",
     "float_parsing": "write a number",
     "float_type": "write a single number",
@@ -475,11 +461,32 @@ _FIXES = {
 _SELF_EXPLAINED = ("study_rule", "not_for_kind")  # the message already names the field and the fix
 
 
+#: a bound broken: the fix states the bound itself (``ge=2`` is "at least 2", not "not negative")
+_BOUND_FIXES = {
+    "greater_than": ("gt", "use a value above {}", "use a positive value"),
+    "greater_than_equal": ("ge", "use a value of at least {}", "use a value that is not negative"),
+    "less_than": ("lt", "use a value below {}", "use a negative value"),
+    "less_than_equal": ("le", "use a value of at most {}", "use a value that is not positive"),
+}
+
+
+def _fix_of(err: Mapping[str, Any]) -> str:
+    if err["type"] in _BOUND_FIXES:
+        key, text, at_zero = _BOUND_FIXES[err["type"]]
+        bound = err.get("ctx", {}).get(key)
+        if isinstance(bound, (int, float)):
+            return at_zero if bound == 0 else text.format(f"{bound:g}")
+    return _FIXES.get(err["type"], "see `pm3rrr schema` for the allowed form")
+
+
 def _format_error(err: Mapping[str, Any], prefix: tuple = ()) -> str:
-    field = ".".join(str(p) for p in (*prefix, *err["loc"])) or "(top level)"
+    inner = (err["ctx"]["field"],) if err["type"] == STRICT_NUMBER else ()
+    field = ".".join(str(p) for p in (*prefix, *err["loc"], *inner)) or "(top level)"
+    if err["type"] == STRICT_NUMBER:
+        return f"  {field}: {err['msg']}."
     if err["type"] in _SELF_EXPLAINED:
         return f"  {err['msg']}." if not err["loc"] else f"  {field}: {err['msg']}."
-    fix = _FIXES.get(err["type"], "see `pm3rrr schema` for the allowed form")
+    fix = _fix_of(err)
     shown = err["type"] != "missing" and not isinstance(err["input"], dict)
     got = f" (got {short_repr(err['input'])})" if shown else ""
     return f"  {field}: {err['msg']}{got}. Fix: {fix}."

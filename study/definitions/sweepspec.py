@@ -23,10 +23,11 @@ import math
 import re
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 from pydantic_core import PydanticCustomError
 
-_STRICT = ConfigDict(extra="forbid")
+from pm3rrr.study.model.record import StudyRecord
+
 MAX_RUNS = 10_000  # runs (points x variants) of one sweep, unless sweep.max_runs raises it
 MAX_GRID_VALUES = 1_000  # values of one grid axis
 #: runs of one sweep at most, whatever sweep.max_runs says: planning validates and keeps every point
@@ -55,19 +56,17 @@ def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
     )
 
 
-class Linspace(BaseModel):
+class Linspace(StudyRecord):
     """``num`` evenly spaced values from ``start`` to ``stop`` (both included)."""
 
-    model_config = _STRICT
     linspace: tuple[float, float, int] = Field(description="[start, stop, num]")
 
 
-class Logspace(BaseModel):
+class Logspace(StudyRecord):
     """``num`` values from ``start`` to ``stop`` (both included, both > 0), evenly spaced on a log scale.
 
     The endpoints are the values themselves (numpy's geomspace), not exponents."""
 
-    model_config = _STRICT
     logspace: tuple[float, float, int] = Field(description="[start, stop, num], start and stop > 0")
 
 
@@ -85,24 +84,22 @@ def axis_values(axis: GridAxis) -> list[float]:
     return [float(v) for v in axis]
 
 
-class Distribution(BaseModel):
+class Distribution(StudyRecord):
     """How one field is drawn: ``center`` (default: the field's nominal value) and ``spread``.
 
     The spread ``s`` is ``spread x |center|`` when ``relative`` (the default), else ``spread``:
     uniform draws from [center - s, center + s], normal from N(center, s^2), lognormal
     center x exp(N(0, (s / |center|)^2)) (so a relative spread is the sigma of ln(value))."""
 
-    model_config = _STRICT
     distribution: Literal["uniform", "normal", "lognormal"]
     spread: float = Field(gt=0, description="half-width (uniform) or standard deviation; see relative")
     relative: bool = Field(True, description="spread as a fraction of |center| (true) or in the field's unit")
     center: float | None = Field(None, description="the middle of the distribution (default: the nominal value)")
 
 
-class RandomSpec(BaseModel):
-    model_config = _STRICT
+class RandomSpec(StudyRecord):
     samples: int = Field(gt=0, description="number of draws (each draws every field)")
-    seed: int = Field(0, ge=0, description="seed; draw i depends only on the seed and i")
+    seed: int = Field(0, ge=0, le=2**63 - 1, description="seed; draw i depends only on the seed and i")
     fields: dict[str, Distribution] = Field(min_length=1, description="field path -> distribution")
 
 
@@ -112,10 +109,9 @@ RENAMED_CRITERIA = {"elastic_growth": "residual_to_move_peak"}
 MIN_WINDOWS = 3
 
 
-class MarginCriterion(BaseModel):
+class MarginCriterion(StudyRecord):
     """When a run counts as meeting the criterion (a failed solve never does; docs/sweeps.md)."""
 
-    model_config = _STRICT
     kind: Literal[
         "solver_fails", "tracking_error", "residual_to_move_peak", "linear_poles", "window_growth", "near_continuous"
     ] = Field(
@@ -180,10 +176,9 @@ class MarginCriterion(BaseModel):
         return 1.0 if self.kind == "window_growth" else 1.5
 
 
-class MarginSpec(BaseModel):
+class MarginSpec(StudyRecord):
     """Bisect ``field`` between ``passes_at`` (the criterion holds) and ``fails_at`` for each variant."""
 
-    model_config = _STRICT
     field: str = Field(description="the field searched, e.g. plant.stiffness_scale")
     passes_at: float = Field(description="a value where the criterion is expected to hold (e.g. 1.0)")
     fails_at: float = Field(description="a value where it is expected to fail (e.g. 0.05)")
@@ -201,10 +196,9 @@ class MarginSpec(BaseModel):
         return self
 
 
-class SweepSpec(BaseModel):
+class SweepSpec(StudyRecord):
     """What a sweep varies; exactly one of grid, random or margin."""
 
-    model_config = _STRICT
     grid: dict[str, GridAxis] | None = Field(
         None, description="field path -> values (list, linspace or logspace); the product of all"
     )

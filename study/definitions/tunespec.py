@@ -22,15 +22,18 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 from pydantic_core import PydanticCustomError
+
+from pm3rrr.study.model.record import StudyRecord
 
 from .sweepspec import Distribution
 
-_STRICT = ConfigDict(extra="forbid")
 MAX_TRIALS = 2_000  # trials per variant
 MAX_ROBUST_SAMPLES = 200  # plants per trial
 MAX_TUNED_GAINS = 8  # the Gains model has eight
+MAX_SEED = 2**63 - 1  # a seed is stored in tune.db and JSON as a signed 64-bit integer
+DEFAULT_MAX_FAILED_TRIALS = 10
 #: the gains a variant of each kind reads (bs has no fast control: spec.study.FAST_ONLY_GAINS)
 BS_GAINS = ("c1", "c2")
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
@@ -42,21 +45,21 @@ def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
     )
 
 
-class TunedGain(BaseModel):
+class TunedGain(StudyRecord):
     """The range searched for one gain: [low, high] in the gain's unit, on a linear or log scale."""
 
-    model_config = _STRICT
     low: float = Field(description="smallest value tried")
     high: float = Field(description="largest value tried")
     scale: Literal["linear", "log"] = Field("linear", description="log: sample ln(value) uniformly (both ends > 0)")
 
 
-class RobustSpec(BaseModel):
+class RobustSpec(StudyRecord):
     """The objective over ``samples`` plants drawn as a ``random`` sweep draws them (docs/sweeps.md)."""
 
-    model_config = _STRICT
     samples: int = Field(gt=0, le=MAX_ROBUST_SAMPLES, description="plants per trial")
-    seed: int = Field(0, ge=0, description="draw i depends only on the seed and i (every trial sees the same plants)")
+    seed: int = Field(
+        0, ge=0, le=MAX_SEED, description="draw i depends only on the seed and i (every trial sees the same plants)"
+    )
     fields: dict[str, Distribution] = Field(min_length=1, description="field path -> distribution")
     statistic: Literal["mean", "percentile"] = Field("mean", description="of the objective over the plants")
     percentile: float = Field(90.0, gt=0, lt=100, description="statistic percentile: which one [%]")
@@ -65,20 +68,18 @@ class RobustSpec(BaseModel):
     )
 
 
-class TuneConstraints(BaseModel):
+class TuneConstraints(StudyRecord):
     """What a trial must meet to count (on the worst plant when robust)."""
 
-    model_config = _STRICT
     peak_torque_nm: float | None = Field(None, gt=0, description="each joint's peak |torque| over the run [N m]")
     metrics: dict[str, float] = Field(
         default_factory=dict, description="metric name (runs.parquet) -> upper bound (SI)"
     )
 
 
-class TuneSpec(BaseModel):
+class TuneSpec(StudyRecord):
     """Gains tuned per variant by optuna (see the module docstring)."""
 
-    model_config = _STRICT
     gains: dict[str, dict[str, TunedGain]] = Field(
         min_length=1, description="variant -> gain name -> range, e.g. {im: {k_f: {low: 20, high: 200, scale: log}}}"
     )
@@ -89,7 +90,20 @@ class TuneSpec(BaseModel):
     robust: RobustSpec | None = Field(None, description="the objective over Monte Carlo plants (default: the study's)")
     sampler: Literal["tpe", "cmaes"] = Field("tpe", description="optuna's TPE or CMA-ES (one objective only)")
     trials: int = Field(40, gt=0, le=MAX_TRIALS, description="trials per variant")
-    seed: int = Field(0, ge=0, description="the sampler's seed")
+    seed: int = Field(
+        0,
+        ge=0,
+        le=MAX_SEED,
+        description="the samplers' seed: trial k of a variant is sampled with a seed made of it and k, so a "
+        "resumed tuning asks what an uninterrupted one asks",
+    )
+    max_failed_trials: int = Field(
+        DEFAULT_MAX_FAILED_TRIALS,
+        ge=1,
+        le=MAX_TRIALS,
+        description="stop (exit 1, with the reason) after this many trials of one variant in a row could not be "
+        "evaluated (every run failed, or the objective is not a number)",
+    )
     penalty: float = Field(
         10.0, ge=0, description="an infeasible trial's value: objective + penalty x paper-gains objective x violation"
     )

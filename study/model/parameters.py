@@ -20,14 +20,14 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from pm3rrr.study.systems.signals import Signal
 
 from .modes import MAX_MODES_PER_LINK
+from .record import StudyRecord
 
 Source = Literal["paper", "assumed", "user"]
 
 
-class Sourced(BaseModel):
+class Sourced(StudyRecord):
     """A number with its provenance."""
 
-    model_config = ConfigDict(extra="forbid")
     value: float | list[float]
     source: Source = "user"
     note: str = ""
@@ -65,10 +65,10 @@ Angle = Annotated[float, Field(ge=-360.0, le=360.0)]
 ElbowSign = Annotated[int, Field(ge=-1, le=1)]
 
 
-class PlantParameters(BaseModel):
+class PlantParameters(StudyRecord):
     """Physical parameters, SI units (the suffix of each name gives the unit)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(frozen=True)
 
     base_side_m: float = unit_field(0.375, "side L_b of the base triangle A1A2A3", "m", gt=0, le=10.0)
     platform_radius_m: float = unit_field(0.065, "radius r_p of the platform joints C_i", "m", gt=0, le=10.0)

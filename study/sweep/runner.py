@@ -181,14 +181,18 @@ def dask_client(workers: int | None = None, scheduler: str | None = None) -> Ite
     cluster = None
     if scheduler:
         probe_scheduler(scheduler)
+        client = None
         try:
             client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
-        except Exception as exc:  # the probe passed: a scheduler that failed while we connected
+            info = client.scheduler_info()
+        except Exception as exc:  # the probe read a handshake: a peer that then did not serve as a scheduler
+            if client is not None:
+                _close_quietly(client)
+            reason = str(exc) or f"no answer within {CONNECT_TIMEOUT_S:g} s after its handshake"
             raise SweepError(
-                f"cannot connect to the dask scheduler at {scheduler} ({type(exc).__name__}: {exc}). {SCHEDULER_FIX}",
-                bad_input=False,
+                f"--scheduler {scheduler}: the peer there sent dask's handshake but did not serve as a scheduler "
+                f"({type(exc).__name__}: {reason}). {SCHEDULER_FIX}"
             ) from None
-        info = client.scheduler_info()
         threads = [w.get("nthreads", 1) for w in info.get("workers", {}).values()]
         cluster_info = ClusterInfo("scheduler", scheduler, len(threads), max(threads, default=0))
     else:

@@ -13,7 +13,10 @@ study's own gains (the paper's), so that the samplers see how far off it is; a r
 counts as v = 1 with the reference as its objective.  The best trial is the best *feasible* one.
 
 The optuna studies (one per variant) live in ``<out>/tune.db`` (SQLite): the same command again
-resumes them; trials left running by an interruption are marked failed.  ``<out>/trials.parquet``
+resumes them; trials in flight at an interruption (Ctrl-C, a kill) are marked failed.  Trial k of a
+variant is sampled with a seed made of ``tune.seed`` and k, from its complete trials alone, so the
+resumed tuning asks what the uninterrupted one asks.  ``tune.max_failed_trials`` trials of a
+variant in a row that cannot be evaluated stop the tuning, with the reason.  ``<out>/trials.parquet``
 holds one row per trial; ``<out>/tune.json`` the best gains and the comparison at paper and tuned
 gains (read by :mod:`~pm3rrr.study.report.tunereport`).
 """
@@ -115,11 +118,16 @@ def plan_tune(base: Study, path: Path | str = "<study>") -> TunePlan:
             random=RandomSpec(samples=r.samples, seed=r.seed, fields=r.fields), controller_model=r.controller_model
         )
         problem = check_sweep(robust_spec, base.model_dump(mode="json"))
-        if problem:
-            where, what, fix = problem
-            raise _tune_error(path, where.replace("sweep.random", "tune.robust"), what, fix)
+        if problem:  # the sweep section's words for the robust section's fields
+            where, what, fix = (_robust_words(text) for text in problem)
+            raise _tune_error(path, where, what, fix)
         plants = point_values(robust_spec, base.model_dump(mode="json"))
     return TunePlan(base, spec, str(path), plants, robust_spec)
+
+
+def _robust_words(text: str) -> str:
+    """A sweep check's message about ``sweep.random.*`` and ``sweep.*`` for ``tune.robust``."""
+    return text.replace("sweep.random", "tune.robust").replace("sweep.controller_model", "tune.robust.controller_model")
 
 
 def load_tune(path: Path | str) -> TunePlan:
@@ -202,15 +210,67 @@ class TuneOutcome(SweepOutcome):
 
     trials: dict[str, int] = field(default_factory=dict)
     resumed: dict[str, int] = field(default_factory=dict)
+    stopped: str = ""  # why the tuning stopped before its trials were complete (tune.max_failed_trials)
 
 
-def _sampler(spec: TuneSpec, offset: int):
+def sampler_seed(seed: int, completed_trials: int) -> int:
+    """The seed of a variant's sampler when it holds ``completed_trials`` complete trials: a function of
+    ``tune.seed`` and that count alone (numpy's SeedSequence, within the 32 bits optuna's samplers take),
+    so a resumed tuning samples what an uninterrupted one samples."""
+    return int(np.random.SeedSequence([seed, completed_trials]).generate_state(1)[0])
+
+
+def _sampler(spec: TuneSpec, completed_trials: int):
+    """The sampler of the next trial of a variant that holds ``completed_trials`` complete trials."""
     import optuna
 
-    seed = spec.seed + offset  # a resumed study does not repeat the first run's start-up samples
+    seed = sampler_seed(spec.seed, completed_trials)
     if spec.sampler == "cmaes":
-        return optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False)
-    return optuna.samplers.TPESampler(seed=seed, multivariate=True)
+        return _CountedTrials(
+            optuna.samplers.CmaEsSampler(seed=seed, warn_independent_sampling=False), completed_trials
+        )
+    return optuna.samplers.TPESampler(seed=seed, multivariate=True)  # reads no trial number
+
+
+class _CountedTrials:
+    """CMA-ES shown the trial it samples under its index among the complete trials.
+
+    optuna's CMA-ES seeds each sample with the trial's number, and a trial interrupted by Ctrl-C or
+    a kill keeps its number in tune.db (marked failed): without this, every sample after an
+    interruption would differ from an uninterrupted run's.  (TPE reads no number; shown one, its
+    multivariate sampling changes, so it is used as it is.)"""
+
+    def __init__(self, inner, index: int) -> None:
+        self._inner, self._index = inner, index
+
+    def _shown(self, trial):
+        import copy
+
+        shown = copy.copy(trial)
+        shown.number = self._index
+        return shown
+
+    def infer_relative_search_space(self, study, trial):
+        return self._inner.infer_relative_search_space(study, self._shown(trial))
+
+    def sample_relative(self, study, trial, search_space):
+        return self._inner.sample_relative(study, self._shown(trial), search_space)
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        return self._inner.sample_independent(study, self._shown(trial), param_name, param_distribution)
+
+    def before_trial(self, study, trial) -> None:
+        self._inner.before_trial(study, trial)
+
+    def after_trial(self, study, trial, state, values) -> None:
+        self._inner.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._inner.reseed_rng()
+
+
+#: a trial's user attribute: interrupted (Ctrl-C, a kill; failed, and asked again on resume)
+INTERRUPTED = "interrupted"
 
 
 def definition_hash(plan: TunePlan) -> str:
@@ -239,7 +299,6 @@ def open_studies(plan: TunePlan, out_dir: Path) -> dict:
     for variant in plan.variants:
         name = f"tune-{variant}"
         existing = [s.study_name for s in optuna.get_all_study_summaries(storage)]
-        offset = 0
         if name in existing:
             old = optuna.load_study(study_name=name, storage=storage)
             if old.user_attrs.get("definition") != definition:
@@ -247,18 +306,61 @@ def open_studies(plan: TunePlan, out_dir: Path) -> dict:
                     f"{out_dir / TUNE_DB}: holds the trials of another study or tune section (only tune.trials "
                     "may change between runs into one folder). Fix: choose another --out"
                 )
-            for t in old.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            for t in old.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):  # a killed process's
+                storage.set_trial_user_attr(t._trial_id, INTERRUPTED, True)
                 storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
-            offset = len(old.trials)
         studies[variant] = optuna.create_study(
             study_name=name,
             storage=storage,
-            sampler=_sampler(plan.spec, offset),
             directions=directions,
             load_if_exists=True,
         )
         studies[variant].set_user_attr("definition", definition)
     return studies
+
+
+def ask_trial(study, spec: TuneSpec):
+    """The next trial of ``study``, sampled by a sampler seeded with ``tune.seed`` and the count of
+    complete trials (:func:`sampler_seed`).  The samplers read complete trials only, so after an
+    interruption the next trial is the one the interrupted trial was, and every later one follows."""
+    study.sampler = _sampler(spec, len(completed(study)))
+    return study.ask()
+
+
+def mark_interrupted(study, trial) -> None:
+    """Tell ``trial`` failed, as interrupted (the resumed tuning asks for the same gains again)."""
+    from optuna.trial import TrialState
+
+    try:
+        trial.set_user_attr(INTERRUPTED, True)
+        study.tell(trial, state=TrialState.FAIL)
+    except Exception:  # noqa: BLE001 - the interruption came after its tell: it is finished already
+        pass
+
+
+def _unevaluated(trial) -> bool:
+    """A finished trial that says nothing of its gains: failed (a NaN objective), or every run failed."""
+    from optuna.trial import TrialState
+
+    runs = trial.user_attrs.get("runs", 0)
+    return trial.state == TrialState.FAIL or (runs > 0 and trial.user_attrs.get("failed_runs", 0) >= runs)
+
+
+def failure_streak(study, spec: TuneSpec, variant: str, rows: list[dict]) -> str:
+    """Why the tuning stops: the last ``tune.max_failed_trials`` trials of ``variant`` could not be
+    evaluated (interrupted trials do not count); '' while they could."""
+    finished = [
+        t for t in study.get_trials(deepcopy=False) if t.state.is_finished() and not t.user_attrs.get(INTERRUPTED)
+    ]
+    recent = finished[-spec.max_failed_trials :]
+    if len(recent) < spec.max_failed_trials or not all(_unevaluated(t) for t in recent):
+        return ""
+    reasons = [r.get("reason") for r in rows if r.get("status") != "ok" and r.get("reason")]
+    why = f"its last run failed: {reasons[-1]}" if reasons else "its objective is not a finite number"
+    return (
+        f"{variant}: {len(recent)} trials in a row could not be evaluated ({why}), tune.max_failed_trials = "
+        f"{spec.max_failed_trials}"
+    )
 
 
 def completed(study) -> list:
@@ -288,10 +390,6 @@ def run_tune(
     done = finished_runs(out_dir)
     planned: list[dict] = []
     spec = plan.spec
-    out_dir.mkdir(parents=True, exist_ok=True)
-    studies = open_studies(plan, out_dir)
-    outcome.resumed = {v: len(completed(s)) for v, s in studies.items()}
-    total = spec.trials * len(plan.variants)
     stack = ExitStack()
     queue: list[RunQueue] = []
 
@@ -302,6 +400,17 @@ def run_tune(
             prepare_workers(client, info, sweep_plan, compile_loops)
             queue.append(RunQueue(client, store, outcome, False, None, compile_loops))
         return queue[0]
+
+    if scheduler:  # connect before anything is written: a wrong address leaves the folder as it was
+        try:
+            cluster()
+        except BaseException:
+            stack.close()
+            raise
+    out_dir.mkdir(parents=True, exist_ok=True)
+    studies = open_studies(plan, out_dir)
+    outcome.resumed = {v: len(completed(s)) for v, s in studies.items()}
+    total = spec.trials * len(plan.variants)
 
     def evaluate(requests: dict[tuple, dict[str, float]]) -> dict[tuple, list[dict]]:
         """Run each request (tag -> gain values by path) on every plant; rows per tag, reused where stored."""
@@ -339,45 +448,47 @@ def run_tune(
             reference = {v: evaluate_trial(spec, paper_rows[(v, "paper")], None).raw for v in plan.variants}
             if on_progress:
                 on_progress(sum(outcome.resumed.values()), total)
-            while True:
-                asked = {}
-                for v, study in studies.items():
-                    if len(completed(study)) >= spec.trials:
-                        continue
-                    trial = study.ask()
-                    gains = {
-                        gain_path(v, g): trial.suggest_float(g, r.low, r.high, log=r.scale == "log")
-                        for g, r in spec.gains[v].items()
-                    }
-                    asked[(v, trial.number)] = (trial, gains)
-                if not asked:
-                    break
-                try:
-                    results = evaluate({tag: gains for tag, (_, gains) in asked.items()})
-                except BaseException:
-                    from optuna.trial import TrialState
-
-                    for (v, _), (trial, _) in asked.items():
-                        studies[v].tell(trial, state=TrialState.FAIL)
-                    raise
-                for (v, number), (trial, _) in asked.items():
-                    result = evaluate_trial(spec, results[(v, number)], reference[v])
-                    for key, value in (
-                        ("raw", result.raw),
-                        ("violation", result.violation),
-                        ("failed_runs", result.failed_runs),
-                        ("runs", result.runs),
-                        ("run_cpu_s", result.cpu_s),
-                    ):
-                        trial.set_user_attr(key, value)
-                    studies[v].tell(trial, result.values if len(result.values) > 1 else result.values[0])
-                if on_progress:
-                    on_progress(sum(len(completed(s)) for s in studies.values()), total)
+            in_flight: dict[tuple, tuple] = {}  # (variant, number) -> (trial, gains by path)
+            try:
+                while not outcome.stopped:
+                    for v, study in studies.items():
+                        if len(completed(study)) < spec.trials:
+                            trial = ask_trial(study, spec)
+                            gains = in_flight.setdefault((v, trial.number), (trial, {}))[1]
+                            for g, r in spec.gains[v].items():
+                                gains[gain_path(v, g)] = trial.suggest_float(g, r.low, r.high, log=r.scale == "log")
+                    if not in_flight:
+                        break
+                    results = evaluate({tag: gains for tag, (_, gains) in in_flight.items()})
+                    for tag, (trial, _) in list(in_flight.items()):
+                        v = tag[0]
+                        result = evaluate_trial(spec, results[tag], reference[v])
+                        for key, value in (
+                            ("raw", result.raw),
+                            ("violation", result.violation),
+                            ("failed_runs", result.failed_runs),
+                            ("runs", result.runs),
+                            ("run_cpu_s", result.cpu_s),
+                        ):
+                            trial.set_user_attr(key, value)
+                        studies[v].tell(trial, result.values if len(result.values) > 1 else result.values[0])
+                        del in_flight[tag]
+                        outcome.stopped = outcome.stopped or failure_streak(studies[v], spec, v, results[tag])
+                    if on_progress:
+                        on_progress(sum(len(completed(s)) for s in studies.values()), total)
+            except BaseException:  # Ctrl-C or SIGTERM in any phase, a lost cluster: no trial left RUNNING
+                for (v, _), (trial, _) in in_flight.items():
+                    mark_interrupted(studies[v], trial)
+                raise
+            outcome.trials = {v: len(completed(s)) for v, s in studies.items()}
+            if outcome.stopped:
+                trial_rows = trials_table(studies, spec)
+                write_trials(out_dir, trial_rows)
+                return outcome
             best = {v: best_trial(studies[v], spec, reference[v]) for v in plan.variants}
             tuned = {(v, "tuned"): {gain_path(v, g): x for g, x in b["gains"].items()} for v, b in best.items() if b}
             nominal = TunePlan(plan.base, spec, plan.study_file, [{}], None)
             final_rows = _evaluate_nominal(nominal, paper, tuned, evaluate, plan)
-            outcome.trials = {v: len(completed(s)) for v, s in studies.items()}
             trial_rows = trials_table(studies, spec)
             write_tune_files(out_dir, plan, trial_rows, best, final_rows, reference)
         except KeyboardInterrupt:
@@ -444,16 +555,21 @@ def trials_table(studies: dict, spec: TuneSpec) -> list[dict]:
     return rows
 
 
-def write_tune_files(out_dir: Path, plan: TunePlan, trial_rows, best, final_rows, reference) -> None:
-    """trials.parquet and tune.json (the best gains, the rows at paper and tuned gains), atomically."""
-    import orjson
+def write_trials(out_dir: Path, trial_rows: list[dict]) -> None:
+    """trials.parquet, atomically."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    frame = pd.DataFrame(trial_rows)
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink)
+    pq.write_table(pa.Table.from_pandas(pd.DataFrame(trial_rows), preserve_index=False), sink)
     atomic_write_bytes(out_dir / TRIALS_FILE, sink.getvalue().to_pybytes())
+
+
+def write_tune_files(out_dir: Path, plan: TunePlan, trial_rows, best, final_rows, reference) -> None:
+    """trials.parquet and tune.json (the best gains, the rows at paper and tuned gains), atomically."""
+    import orjson
+
+    write_trials(out_dir, trial_rows)
     keep = set(metric_names()) | set(TORQUE_COLUMNS) | {"status", "reason", "variant"}
     data = {
         "study": plan.base.name,
