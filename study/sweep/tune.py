@@ -215,9 +215,10 @@ class TuneOutcome(SweepOutcome):
 
 def sampler_seed(seed: int, completed_trials: int) -> int:
     """The seed of a variant's sampler when it holds ``completed_trials`` complete trials: a function of
-    ``tune.seed`` and that count alone (numpy's SeedSequence, within the 32 bits optuna's samplers take),
-    so a resumed tuning samples what an uninterrupted one samples."""
-    return int(np.random.SeedSequence([seed, completed_trials]).generate_state(1)[0])
+    ``tune.seed`` and that count alone (numpy's SeedSequence with the count as its spawn key, so no two
+    pairs share a seed's words; within the 32 bits optuna's samplers take), so a resumed tuning
+    samples what an uninterrupted one samples."""
+    return int(np.random.SeedSequence(seed, spawn_key=(completed_trials,)).generate_state(1)[0])
 
 
 def _sampler(spec: TuneSpec, completed_trials: int):
@@ -289,7 +290,6 @@ def open_studies(plan: TunePlan, out_dir: Path) -> dict:
     folder's trials were made by another study or tune section: their values would mix); trials a
     killed process left running are marked failed."""
     import optuna
-    from optuna.trial import TrialState
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     definition = definition_hash(plan)
@@ -306,9 +306,7 @@ def open_studies(plan: TunePlan, out_dir: Path) -> dict:
                     f"{out_dir / TUNE_DB}: holds the trials of another study or tune section (only tune.trials "
                     "may change between runs into one folder). Fix: choose another --out"
                 )
-            for t in old.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):  # a killed process's
-                storage.set_trial_user_attr(t._trial_id, INTERRUPTED, True)
-                storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+            mark_interrupted(old)  # the trials a killed process left running
         studies[variant] = optuna.create_study(
             study_name=name,
             storage=storage,
@@ -327,15 +325,16 @@ def ask_trial(study, spec: TuneSpec):
     return study.ask()
 
 
-def mark_interrupted(study, trial) -> None:
-    """Tell ``trial`` failed, as interrupted (the resumed tuning asks for the same gains again)."""
+def mark_interrupted(study) -> None:
+    """Mark every running trial of ``study`` failed, as interrupted (the resumed tuning asks for the
+    same gains again).  Only this process writes the folder's tune.db, so a running trial is one it
+    had in flight: asked, sampled or evaluated, whichever phase Ctrl-C, SIGTERM or a kill hit."""
     from optuna.trial import TrialState
 
-    try:
-        trial.set_user_attr(INTERRUPTED, True)
-        study.tell(trial, state=TrialState.FAIL)
-    except Exception:  # noqa: BLE001 - the interruption came after its tell: it is finished already
-        pass
+    storage = study._storage
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        storage.set_trial_user_attr(t._trial_id, INTERRUPTED, True)
+        storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
 
 
 def _unevaluated(trial) -> bool:
@@ -477,8 +476,8 @@ def run_tune(
                     if on_progress:
                         on_progress(sum(len(completed(s)) for s in studies.values()), total)
             except BaseException:  # Ctrl-C or SIGTERM in any phase, a lost cluster: no trial left RUNNING
-                for (v, _), (trial, _) in in_flight.items():
-                    mark_interrupted(studies[v], trial)
+                for study in studies.values():
+                    mark_interrupted(study)
                 raise
             outcome.trials = {v: len(completed(s)) for v, s in studies.items()}
             if outcome.stopped:
