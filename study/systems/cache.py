@@ -18,6 +18,7 @@ import hashlib
 import json
 import os
 import shutil
+import stat
 import struct
 import tempfile
 import warnings
@@ -69,8 +70,36 @@ def source_hash() -> str:
     return digest.hexdigest()[:16]
 
 
+#: the largest file the cache reads (a compiled loop's library is about 10 MB, a model's serialised
+#: functions a few MB): anything larger, or no regular file (a symlink to /dev/zero, a pipe), is refused
+MAX_CACHE_FILE_BYTES = 256 * 2**20
+
+
+def read_cache_file(path: Path, limit: int = MAX_CACHE_FILE_BYTES) -> bytes:
+    """The bytes of the cache file ``path``, read within ``limit``; raises OSError for a symlink,
+    something that is not a regular file, or a file larger than the limit (the entry then counts as
+    damaged and is built again)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+    with os.fdopen(fd, "rb") as fh:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{path}: not a regular file")
+        data = fh.read(limit + 1)
+    if len(data) > limit:
+        raise OSError(f"{path}: larger than the cache's limit of {limit} bytes")
+    return data
+
+
 def file_sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """SHA-256 of a cache file (read within :data:`MAX_CACHE_FILE_BYTES`, no symlink)."""
+    return hashlib.sha256(read_cache_file(path)).hexdigest()
+
+
+def read_manifest(entry: Path) -> dict:
+    """An entry's ``manifest.json`` (bounded, no symlink); raises OSError or ValueError."""
+    manifest = json.loads(read_cache_file(entry / "manifest.json", limit=2**20))
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{entry / 'manifest.json'}: not a mapping")
+    return manifest
 
 
 class CacheWarning(UserWarning):
@@ -130,9 +159,7 @@ def read_entry(
     (the entry's owner: is it this entry's library?) finds nothing wrong; else a :class:`CacheWarning`
     says why and the entry counts as missing."""
     try:
-        manifest = json.loads((entry / "manifest.json").read_text())
-        if not isinstance(manifest, dict):
-            return None
+        manifest = read_manifest(entry)
         for name, sha in manifest["files"].items():
             if file_sha(entry / name) != sha:
                 return None

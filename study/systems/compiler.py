@@ -22,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from .cache import cache_root, file_sha, read_entry, source_hash
+from .cache import cache_root, file_sha, read_cache_file, read_entry, read_manifest, source_hash
 from .ccode import DEFAULT_CHUNK, function_sources
 from .native import CompiledFunction
 from .system import System, numeric_initial_state
@@ -85,7 +85,7 @@ IDENTITY_MARKER = "pm3rrr-cache-entry:"
 def library_identity(path: Path) -> str | None:
     """The entry name compiled into the library at ``path`` (None: it has none)."""
     try:
-        data = path.read_bytes()
+        data = read_cache_file(path)
     except OSError:
         return None
     start = data.find(IDENTITY_MARKER.encode())
@@ -120,7 +120,7 @@ def _library(entry: Path) -> tuple[dict[str, ca.Function], dict[str, CompiledFun
         dynamics = (found or {}).get("dynamics")
         loaded = None
         if found is not None and dynamics is not None:
-            manifest = json.loads((entry / "manifest.json").read_text())
+            manifest = read_manifest(entry)
             native = {key: CompiledFunction(entry / lib, symbol) for key, (symbol, lib) in manifest["compiled"].items()}
             loaded = ({**found, "derivative": _first_output(dynamics)}, native)
         # one assignment of both: a task thread never sees a half-made entry, nor one half forgotten

@@ -7,13 +7,16 @@ output grid and the sample instants at which the memory is updated.  Python call
 a few times per run (to report progress and honour Ctrl-C), not once per step.
 
 The integrator library is built from its two C files once per machine, into the function cache,
-by the system C compiler (0.5 CPU-s measured), and loaded once per process.
+by the system C compiler (0.5 CPU-s measured), checked like the loops' libraries before it is
+loaded (whole ELF file, recorded checksum, its symbols; a damaged one is rebuilt), and loaded once
+per process.
 """
 
 from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import shutil
 import subprocess
 import tempfile
@@ -25,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import cache_root, cache_warning
+from .cache import cache_root, cache_warning, file_sha, library_problem, read_manifest
 from .solver import SolverLimits, SolverStats, failure
 
 C_DIR = Path(__file__).parent / "c"
@@ -115,41 +118,86 @@ def available() -> bool:
 _UNAVAILABLE: str | None = None
 
 
+#: the functions the integrator library exports (checked after it is loaded)
+SOLVER_SYMBOLS = ("pm3_ivp_new", "pm3_ivp_advance", "pm3_ivp_stats", "pm3_ivp_state", "pm3_ivp_free")
+
+
+def _solver_problem(path: Path) -> str | None:
+    """Why the cached integrator at ``path`` must not be loaded, or None: checked as the loops'
+    libraries are (a whole ELF shared library, its SHA-256 as recorded when it was built), so a
+    truncated file (SIGBUS on load), flipped code bytes (SIGILL) or another library in its place is
+    rebuilt instead of crashing every later run."""
+    try:
+        manifest = read_manifest(path.parent)
+        recorded = manifest["files"][path.name]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return f"its manifest is missing or damaged ({exc})"
+    problem = library_problem(path)
+    if problem:
+        return problem
+    try:
+        if file_sha(path) != recorded:
+            return "its checksum is not the one recorded when it was built"
+    except OSError as exc:
+        return str(exc)
+    return None
+
+
+def _build_solver(folder: Path) -> None:
+    """Compile the integrator into ``folder`` (atomically: a temporary folder renamed into place)."""
+    if shutil.which("gcc") is None:
+        raise NativeError("no C compiler (gcc) on PATH: install gcc, or choose simulation.method: Radau")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
+    try:
+        cmd = ["gcc", "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(C_DIR / "ivp.c"), "-o"]
+        done = subprocess.run([*cmd, str(tmp / "ivp.so"), "-lm"], capture_output=True, text=True)
+        if done.returncode != 0:
+            raise NativeError(f"gcc failed on the integrator: {done.stderr.strip()[:300]}")
+        (tmp / "manifest.json").write_text(json.dumps({"files": {"ivp.so": file_sha(tmp / "ivp.so")}}))
+        try:
+            tmp.rename(folder)
+        except OSError:  # another process built it first
+            pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_solver(path: Path) -> ctypes.CDLL:
+    lib = ctypes.CDLL(str(path))
+    missing = [name for name in SOLVER_SYMBOLS if not hasattr(lib, name)]
+    if missing:
+        raise NativeError(f"{path} does not export {', '.join(missing)}")
+    lib.pm3_ivp_new.restype = ctypes.c_void_p
+    lib.pm3_ivp_new.argtypes = [ctypes.POINTER(_Problem)]
+    lib.pm3_ivp_advance.restype = ctypes.c_int
+    lib.pm3_ivp_advance.argtypes = [ctypes.c_void_p, ctypes.c_double]
+    lib.pm3_ivp_stats.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Stats)]
+    lib.pm3_ivp_state.restype = ctypes.POINTER(ctypes.c_double)
+    lib.pm3_ivp_state.argtypes = [ctypes.c_void_p]
+    lib.pm3_ivp_free.argtypes = [ctypes.c_void_p]
+    return lib
+
+
 def solver_library() -> ctypes.CDLL:
-    """The integrator, built into the cache on first use (atomically) and loaded once per process."""
+    """The integrator, built into the cache on first use (atomically), checked before every load
+    (:func:`_solver_problem`; a damaged one is rebuilt, with a warning), loaded once per process."""
     global _SOLVER
     with _LOCK:
         if _SOLVER is not None:
             return _SOLVER
         path = solver_path()
-        folder = path.parent
-        if not path.exists():
-            if shutil.which("gcc") is None:
-                raise NativeError("no C compiler (gcc) on PATH: install gcc, or choose simulation.method: Radau")
-            folder.parent.mkdir(parents=True, exist_ok=True)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
-            try:
-                cmd = ["gcc", "-O2", "-ffp-contract=off", "-fPIC", "-shared", str(C_DIR / "ivp.c"), "-o"]
-                done = subprocess.run([*cmd, str(tmp / "ivp.so"), "-lm"], capture_output=True, text=True)
-                if done.returncode != 0:
-                    raise NativeError(f"gcc failed on the integrator: {done.stderr.strip()[:300]}")
-                try:
-                    tmp.rename(folder)
-                except OSError:  # another process built it first
-                    pass
-            finally:
-                shutil.rmtree(tmp, ignore_errors=True)
-        lib = ctypes.CDLL(str(path))
-        lib.pm3_ivp_new.restype = ctypes.c_void_p
-        lib.pm3_ivp_new.argtypes = [ctypes.POINTER(_Problem)]
-        lib.pm3_ivp_advance.restype = ctypes.c_int
-        lib.pm3_ivp_advance.argtypes = [ctypes.c_void_p, ctypes.c_double]
-        lib.pm3_ivp_stats.argtypes = [ctypes.c_void_p, ctypes.POINTER(_Stats)]
-        lib.pm3_ivp_state.restype = ctypes.POINTER(ctypes.c_double)
-        lib.pm3_ivp_state.argtypes = [ctypes.c_void_p]
-        lib.pm3_ivp_free.argtypes = [ctypes.c_void_p]
-        _SOLVER = lib
-        return lib
+        problem = _solver_problem(path) if path.parent.exists() else "not built yet"
+        if problem:
+            if path.parent.exists():  # builds are renamed into place whole: this one was damaged since
+                cache_warning(f"the compiled integrator {path} is built again: {problem}")
+                shutil.rmtree(path.parent, ignore_errors=True)
+            _build_solver(path.parent)
+            problem = _solver_problem(path)
+            if problem:
+                raise NativeError(f"the integrator just built at {path} does not check: {problem}")
+        _SOLVER = _load_solver(path)
+        return _SOLVER
 
 
 @dataclass(frozen=True)
