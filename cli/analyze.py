@@ -35,7 +35,7 @@ def analyze(
     where a pole first crosses into the right half-plane, and the paper's composite Lyapunov test
     (eq. 67-69) on the same linearizations (docs/analysis.md). About 15 CPU-s for the paper study
     (the analysis itself 8)."""
-    from pm3rrr.study.report.analysis import read_margins, write_analysis
+    from pm3rrr.study.report.analysis import locus_summary, read_margins, write_analysis
     from pm3rrr.study.run.analysis import MAX_POINTS, MIN_POINTS, analyze_study
 
     study = study_or_exit(study_file)
@@ -47,9 +47,13 @@ def analyze(
         fail(
             f"--points {points}: a locus has {MIN_POINTS} to {MAX_POINTS} values. Fix: give --points within that range"
         )
+    from pm3rrr.study.output.outdir import ResultsError
     from pm3rrr.study.run.linear import LinearAnalysisError
 
-    margin_table = read_margins(margins) if margins is not None else None
+    try:
+        margin_table = read_margins(margins) if margins is not None else None
+    except ResultsError as exc:
+        fail(escape(str(exc)))
     out_dir = out or Path("results") / study.name
     try:
         data = analyze_study(
@@ -60,14 +64,9 @@ def analyze(
     written = write_analysis(data, out_dir, margin_table)
     for name, v in data["variants"].items():
         modes = ", ".join(f"{m['frequency_hz']:.1f} Hz ζ={m['damping_ratio']:.3f}" for m in v["elastic_modes"])
-        locus = v["stiffness_locus"]
-        cross = (
-            f"loses stability at stiffness scale {locus['crossing']:.4g} (ε = {locus['crossing_epsilon']:.4g})"
-            if locus["crossing"] is not None
-            else "stable over the locus"
-        )
         console.print(
-            f"{name}: max Re(λ) = {v['max_real_pole_home_1_s']:.4g} 1/s; elastic modes {modes}; {cross}",
+            f"{name}: max Re(λ) = {v['max_real_pole_home_1_s']:.4g} 1/s; elastic modes {modes}; "
+            f"{locus_summary(v['stiffness_locus'])}",
             highlight=False,
         )
     console.print(f"wrote {len(written)} files to {out_dir} ({data['cpu_s']:.1f} CPU-s)", highlight=False)

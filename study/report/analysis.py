@@ -34,15 +34,56 @@ def _g(value, digits: int = 4) -> str:
 def read_margins(directory: Path | str) -> pd.DataFrame:
     """margins.parquet of a margin sweep's folder (`pm3rrr sweep` of a ``margin`` section)."""
     path = Path(directory) / "margins.parquet"
+    fix = (
+        "Fix: give --margins the folder of a margin sweep "
+        "(`pm3rrr sweep configs/margin_epsilon.yaml` writes results/margin_epsilon/)"
+    )
     if not path.is_file():
-        raise ResultsError(
-            f"{path}: not found. Fix: give --margins the folder of a margin sweep "
-            "(`pm3rrr sweep configs/margin_epsilon.yaml` writes results/margin_epsilon/)"
-        )
-    return pd.read_parquet(path)
+        raise ResultsError(f"{path}: not found. {fix}")
+    try:
+        return pd.read_parquet(path)
+    except Exception as exc:  # pyarrow's errors (ArrowInvalid, OSError) for a file that is no parquet
+        raise ResultsError(f"{path}: not a parquet file ({type(exc).__name__}: {exc}). {fix}") from None
 
 
 # --- tables -------------------------------------------------------------------------------------
+
+
+def locus_summary(locus: dict) -> str:
+    """One phrase on a stiffness locus (analysis.json's ``stiffness_locus``, from the study's scale
+    down): where it loses stability, that it is stable over all of it, or unstable over all of it
+    (before, a loop unstable at every point was summed up as "stable over the locus")."""
+    values, reals = locus["values"], locus["max_real_1_s"]
+    span = f"stiffness scale {values[0]:.4g} down to {values[-1]:.4g}"
+    if all(r >= 0 for r in reals):
+        return f"unstable over the whole locus ({span})"
+    if locus["crossing"] is not None:
+        return f"loses stability at stiffness scale {locus['crossing']:.4g} (ε = {locus['crossing_epsilon']:.4g})"
+    if reals[0] >= 0:
+        return f"unstable at the study's stiffness scale {values[0]:.4g}, stable at some scales below it"
+    return f"stable over the locus ({span})"
+
+
+def response_peak(frequencies_hz, gains) -> tuple[float, float, str]:
+    """The largest gain of a frequency response [its unit], its frequency [Hz] and what it is: a
+    peak inside the grid, or the grid's lowest frequency (a static gain that rises to DC, not a
+    resonance) or its highest."""
+    f, g = np.asarray(frequencies_hz, float), np.asarray(gains, float)
+    k = int(np.argmax(g))
+    where = (
+        "peak" if 0 < k < len(g) - 1 else "the grid's lowest frequency" if k == 0 else "the grid's highest frequency"
+    )
+    return float(g[k]), float(f[k]), where
+
+
+def interior_peak(frequencies_hz, gains) -> tuple[float, float] | None:
+    """The largest local maximum strictly inside the grid (a resonance), or None."""
+    g = np.asarray(gains, float)
+    inside = [k for k in range(1, len(g) - 1) if g[k] >= g[k - 1] and g[k] > g[k + 1]]
+    if not inside:
+        return None
+    k = max(inside, key=lambda j: g[j])
+    return float(g[k]), float(np.asarray(frequencies_hz, float)[k])
 
 
 def pole_rows(data: dict) -> list[list[str]]:
@@ -161,9 +202,14 @@ def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: 
         f = np.asarray(fr["frequencies_hz"])
         cells = [name]
         for key in ("elastic_m_per_nm", "tracking_m_per_nm"):
-            g = np.asarray(fr[key])
-            k = int(np.argmax(g))
-            cells.append(f"{g[k] * 1e3:.4g} mm/(N·m) at {f[k]:.3g} Hz")
+            gain, at_hz, where = response_peak(f, fr[key])
+            text = f"{gain * 1e3:.4g} mm/(N·m) at {at_hz:.3g} Hz"
+            if where != "peak":  # an edge of the grid: a static gain (or a roll-up), not a resonance
+                text += f" ({where}, no resonance there)"
+                resonance = interior_peak(f, fr[key])
+                if resonance is not None:
+                    text += f"; resonance {resonance[0] * 1e3:.4g} mm/(N·m) at {resonance[1]:.3g} Hz"
+            cells.append(text)
         rows.append(cells)
     lines += [markdown_table(["variant", "peak: elastic displacement", "peak: tracking error"], rows), ""]
     along = [

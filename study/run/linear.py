@@ -99,7 +99,7 @@ def linearize_along(study: Study, spec: ControllerSpec, times_s: Sequence[float]
     (frozen-time: the reference moves, so these are not equilibria; ``drift`` is xdot there)."""
     from .engine import integrator_of, prepare_variant, solve_loop
 
-    times = np.asarray(sorted(float(t) for t in times_s))
+    times = np.asarray(sorted({float(t) for t in times_s}))  # each time once (the solver's grid increases)
     if times.size == 0 or times[0] < 0 or times[-1] > study.simulation.t_stop_s:
         raise LinearAnalysisError(f"times must lie in [0, simulation.t_stop_s = {study.simulation.t_stop_s:g}] s")
     loop, _ = prepare_variant(study, spec)
