@@ -13,7 +13,7 @@ from typing import Any
 import typer
 from rich.console import Console
 from rich.markup import escape
-from typer.core import TyperGroup
+from typer.core import TyperGroup, TyperOption
 
 from pm3rrr.study.definitions.study import Study, StudyError, load_study
 from pm3rrr.study.output.outdir import OutputError, ResultsError
@@ -77,6 +77,20 @@ def _show_warning(message, category, filename, lineno, file=None, line=None, _de
         err_console.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False)
     else:
         _default(message, category, filename, lineno, file, line)
+
+
+def _flags_show_no_type() -> None:
+    """typer's help shows ``<bool>`` as the type of every flag (``--debug <bool>``), which reads as if
+    the flag took a value: a flag's type column is left empty (options that take a value keep theirs)."""
+    shown = TyperOption.display_type_rich
+
+    def display_type_rich(self: TyperOption, ctx: Any) -> str | None:
+        return None if self.is_flag else shown(self, ctx)
+
+    TyperOption.display_type_rich = display_type_rich  # type: ignore[method-assign]
+
+
+_flags_show_no_type()
 
 
 class GuardedGroup(TyperGroup):

@@ -51,6 +51,15 @@ def test_dash_h_is_help_everywhere(path):
     assert short.exit_code == 0 and short.stdout == long.stdout and "Usage:" in short.stdout
 
 
+@pytest.mark.parametrize("path", [p for p, _ in all_commands()], ids=lambda p: " ".join(p) or "pm3rrr")
+def test_flags_show_no_value_in_help(path):
+    """typer showed `--debug <bool>`, `--no-report <bool>`: as if the flag took a value (issue 32)."""
+    result = runner.invoke(app, path + ["--help"], env={"COLUMNS": "160"})
+    assert result.exit_code == 0 and "<bool>" not in result.stdout, result.stdout
+    flags = [p for p in typer.main.get_command(app).params if getattr(p, "is_flag", False)]
+    assert not path or flags  # the root has flags (--version, --debug): the check sees them
+
+
 def test_help_texts_are_sentences():
     """Every command's help and every option's help starts with a capital and ends with a full stop."""
     problems = []
