@@ -276,6 +276,9 @@ def test_pm3rrr_run_of_a_board_study_writes_the_boards_columns_metrics_log_and_r
     assert result.exit_code == 0, result.output
     ts = pd.read_parquet(out / "timeseries.parquet")
     assert list(ts.columns) == C.timeseries_columns(board=True)
+    from helpers import undocumented_columns
+
+    assert undocumented_columns(ts.columns) == []  # docs/results.md names every column written
     metrics = pd.read_parquet(out / "metrics.parquet")
     board_rows = metrics[metrics.signal.isin(["torque", "observer"])]
     assert set(board_rows.metric) == {"hf_rms", "saturated_fraction", "estimation_rms"}

@@ -48,3 +48,14 @@ def test_every_code_path_the_docs_name_exists():
         if not (ROOT / name.rstrip("/")).exists() and "*" not in name
     ]
     assert missing == []
+
+
+def test_results_md_names_every_time_series_column():
+    """Every column the engine writes, on a board too (the board's 15 were only in board.md; issue 32);
+    tests/test_board.py checks the same against a board run's parquet."""
+    from helpers import undocumented_columns
+
+    from pm3rrr.study.run import columns as C
+
+    assert undocumented_columns(C.timeseries_columns(board=True)) == []
+    assert undocumented_columns(["tau_law4_nm", "nonsense_m"]) == ["tau_law4_nm", "nonsense_m"]  # the check bites
