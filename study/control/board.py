@@ -15,10 +15,12 @@ this order:
 
 Its outputs are held between the instants: the torque command it drives the motors with
 (``command``), the samples, and the law's outputs as computed at the last instant (the ports of
-:data:`~.controller.CONTROLLER_OUTPUTS`: ``tau`` is the law's torque before the limit).  Two follow
-the time: ``reference``, the desired pose X_d(t), and ``torque``, the drives' torque: the held
-command through the current loop's first-order lag, solved exactly between the instants (so the
-lag adds no state and no solver steps).  The numbers of the board (period,
+:data:`~.controller.CONTROLLER_OUTPUTS`, but the law's torque before the limit is ``tau_law``).  Two
+follow the time: ``reference``, the desired pose X_d(t), and ``tau``, the drives' torque that the
+plant takes (its input ``tau``): the held command through the current loop's first-order lag, solved
+exactly between the instants (so the lag adds no state and no solver steps; ``tau`` = ``command``
+with ideal drives).  The names connect by name: every output that feeds the plant carries the
+plant's input name, and no other output shares a name with an input it must not feed.  The numbers of the board (period,
 resolutions, noise, limits, the observer's discretization) are parameters, so sweeping any of them
 reuses one compiled loop.
 """
@@ -33,7 +35,7 @@ import numpy as np
 from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, ImplementationSpec
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
-from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
+from pm3rrr.study.systems.signals import Port, Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
@@ -66,12 +68,24 @@ SAMPLE_PORTS = (
     vector_port("m_measured", "1/m", "gauge reading of link {i} at the last instant (ADC)"),
 )
 COMMAND_PORT = vector_port("command", "N.m", "torque command of motor {i} held by the board (limited, delayed)")
+#: the torque the plant takes (the plant's input ``tau``): named so a by-name connection is right
 TORQUE_PORT = vector_port(
-    "torque", "N.m", "torque of motor {i} out of its drive (the command through the current loop)"
+    "tau", "N.m", "joint torque of motor {i} out of its drive (the held command through the current loop)"
 )
-BOARD_OUTPUTS = (COMMAND_PORT, TORQUE_PORT, *SAMPLE_PORTS, *CONTROLLER_OUTPUTS)
+#: the law's torque before the limit and the delay (the controller's ``tau``): renamed on the board,
+#: where ``tau`` is the drives' torque
+LAW_TORQUE = "tau_law"
+LAW_PORTS = tuple(
+    Port(LAW_TORQUE, tuple(s.renamed(s.name.replace("tau", LAW_TORQUE, 1)) for s in p.signals))
+    if p.name == "tau"
+    else p
+    for p in CONTROLLER_OUTPUTS
+)
+#: the controller's output port each law port of the board is (by the board's name)
+LAW_SOURCE = {board.name: law.name for board, law in zip(LAW_PORTS, CONTROLLER_OUTPUTS)}
+BOARD_OUTPUTS = (COMMAND_PORT, TORQUE_PORT, *SAMPLE_PORTS, *LAW_PORTS)
 #: the law's outputs the board holds (every controller output but the reference, which follows t)
-HELD_LAW_PORTS = tuple(p for p in CONTROLLER_OUTPUTS if p.name != "reference")
+HELD_LAW_PORTS = tuple(p for p in LAW_PORTS if p.name != "reference")
 
 #: the board's numbers (after the controller's parameters), in the order of its parameter vector
 BOARD_PARAMETERS = (
@@ -296,7 +310,7 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     # 5. the ground truth of the fast variables at this instant
     truth = law_outputs(xhat, inputs["theta"], inputs["theta_dot"], inputs["m_true"])
     out = {**out, "xf2_true": truth["xf2_true"]}
-    held_next = ca.vertcat(command, theta_m, theta_dot_m, m_m, *[out[port.name] for port in HELD_LAW_PORTS])
+    held_next = ca.vertcat(command, theta_m, theta_dot_m, m_m, *[out[LAW_SOURCE[port.name]] for port in HELD_LAW_PORTS])
     torque_now = ca.if_else(started > 0, drive(t), ca.SX.zeros(LEGS))  # at rest before the first instant
     d_next = ca.vertcat(z_next, limited, theta_m, filtered, streams_next, ca.SX(1.0), torque_now, t, held_next)
 
@@ -307,7 +321,7 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     for port in BOARD_OUTPUTS:
         if port.name == "reference":
             pieces.append(reference)
-        elif port.name == "torque":
+        elif port is TORQUE_PORT:
             pieces.append(drive(t))
         else:
             pieces.append(held[k : k + port.size])

@@ -44,9 +44,10 @@ LOOP_WIRES = {
     "tracking.pose": "plant.pose",
     "tracking.reference": "controller.reference",
 }
-#: the loop with the controller on a board (:mod:`.digital`): the same wires, the board's truth input
-#: m_true (the ground truth of X_f1) from the gauges, and the motors driven by the board's drives
-BOARD_WIRES = {**LOOP_WIRES, "controller.m_true": "plant.m", "actuator.command": "controller.torque"}
+#: the loop with the controller on a board (:mod:`.digital`): the same wires (the board's ``tau`` is its
+#: drives' torque, the law's is ``tau_law``), and the board's truth input m_true (the ground truth of
+#: X_f1) from the gauges
+BOARD_WIRES = {**LOOP_WIRES, "controller.m_true": "plant.m"}
 
 
 ACTUATOR_INPUTS = (

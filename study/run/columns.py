@@ -62,7 +62,7 @@ BOARD_LEG_SOURCES: dict[tuple[str, str], str] = {
     ("theta_measured", "rad"): "controller.theta_measured",
     ("theta_dot_measured", "rad_s"): "controller.theta_dot_measured",
     ("curvature_measured", "per_m"): "controller.m_measured",
-    ("tau_law", "nm"): "controller.tau",  # the law's torque at the last instant, before the limit
+    ("tau_law", "nm"): "controller.tau_law",  # the law's torque at the last instant, before the limit
     ("tau_command", "nm"): "controller.command",  # what the board drives: limited, delayed
 }
 BOARD_COLUMNS = [c for (prefix, unit) in BOARD_LEG_SOURCES for c in leg_columns(prefix, unit)]
