@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 
+from pm3rrr.study.control.board import LAW_TORQUE
 from pm3rrr.study.systems.ccode import ChunkedCode, Dialect, chunked_code
 
 from .definition import FIRMWARE_RULES, FirmwareDefinition
@@ -267,7 +268,7 @@ def _step(defn: FirmwareDefinition) -> list[str]:
     P, U = defn.prefix, _upper(defn)
     zero = _literal(defn, 0.0)
     n_y, n_m = defn.n_outputs, defn.n_memory
-    tau, pending, started = defn.output_offset("tau"), defn.memory_offset("pending"), defn.memory_offset("started")
+    tau, pending, started = defn.output_offset(LAW_TORQUE), defn.memory_offset("pending"), defn.memory_offset("started")
     lines = [
         f"uint32_t {P}_step({P}_state *s, const {P}_inputs *in, {P}_outputs *out) {{",
         f"  {P}_real k, counts[3], codes[3], next[{n_m}], y[{n_y}];",

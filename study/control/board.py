@@ -21,12 +21,14 @@ sensors, the drives, the ground truth, the held outputs) is the simulated board 
 
 Its outputs are held between the instants: the torque command it drives the motors with
 (``command``), the samples, and the law's outputs as computed at the last instant (the ports of
-:data:`~.controller.CONTROLLER_OUTPUTS`: ``tau`` is the law's torque before the limit).  Two follow
-the time: ``reference``, the desired pose X_d(t), and ``torque``, the drives' torque: the held
-command through the current loop's first-order lag, solved exactly between the instants (so the
-lag adds no state and no solver steps).  The numbers of the board (period,
-resolutions, noise, limits, the observer's discretization) are parameters, so sweeping any of them
-reuses one compiled loop.
+:data:`~.controller.CONTROLLER_OUTPUTS`, but the law's torque before the limit is ``tau_law``).  Two
+follow the time: ``reference``, the desired pose X_d(t), and ``tau``, the drives' torque that the
+plant takes (its input ``tau``): the held command through the current loop's first-order lag, solved
+exactly between the instants (so the lag adds no state and no solver steps; ``tau`` = ``command``
+with ideal drives).  The names connect by name: every output that feeds the plant carries the
+plant's input name, and no other output shares a name with an input it must not feed.  The numbers
+of the board (period, resolutions, noise, limits, the observer's discretization) are parameters, so
+sweeping any of them reuses one compiled loop.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ import numpy as np
 from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, ImplementationSpec
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
-from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
+from pm3rrr.study.systems.signals import Port, Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
@@ -73,12 +75,24 @@ SAMPLE_PORTS = (
     vector_port("m_measured", "1/m", "gauge reading of link {i} at the last instant (ADC)"),
 )
 COMMAND_PORT = vector_port("command", "N.m", "torque command of motor {i} held by the board (limited, delayed)")
+#: the torque the plant takes (the plant's input ``tau``): named so a by-name connection is right
 TORQUE_PORT = vector_port(
-    "torque", "N.m", "torque of motor {i} out of its drive (the command through the current loop)"
+    "tau", "N.m", "joint torque of motor {i} out of its drive (the held command through the current loop)"
 )
-BOARD_OUTPUTS = (COMMAND_PORT, TORQUE_PORT, *SAMPLE_PORTS, *CONTROLLER_OUTPUTS)
+#: the law's torque before the limit and the delay (the controller's ``tau``): renamed on the board,
+#: where ``tau`` is the drives' torque
+LAW_TORQUE = "tau_law"
+LAW_PORTS = tuple(
+    Port(LAW_TORQUE, tuple(s.renamed(s.name.replace("tau", LAW_TORQUE, 1)) for s in p.signals))
+    if p.name == "tau"
+    else p
+    for p in CONTROLLER_OUTPUTS
+)
+#: the controller's output port each law port of the board is (by the board's name)
+LAW_SOURCE = {board.name: law.name for board, law in zip(LAW_PORTS, CONTROLLER_OUTPUTS)}
+BOARD_OUTPUTS = (COMMAND_PORT, TORQUE_PORT, *SAMPLE_PORTS, *LAW_PORTS)
 #: the law's outputs the board holds (every controller output but the reference, which follows t)
-HELD_LAW_PORTS = tuple(p for p in CONTROLLER_OUTPUTS if p.name != "reference")
+HELD_LAW_PORTS = tuple(p for p in LAW_PORTS if p.name != "reference")
 
 #: the board's numbers (after the controller's parameters), in the order of its parameter vector
 BOARD_PARAMETERS = (
@@ -203,6 +217,8 @@ READING_PORTS = (
 )
 #: the controller on the samples' outputs besides its next memory (:func:`controller_step`)
 STEP_OUTPUTS = (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS)
+
+
 def board_system(study: Study, spec: ControllerSpec, step: ca.Function | None = None) -> BoundSystem:
     """Controller ``spec`` on the study's board (``study.implementation``) as a system with memory.
 
@@ -360,7 +376,7 @@ def _controller_step(controller: System, kind: str, rate_from_counts: bool) -> c
     following |= {"held.eta": out["eta"]}
     memory_next = _assemble(CONTROLLER_MEMORY, {"board_z": z_next, **following})
     outputs = {"command": command, "theta_measured": theta_m, "theta_dot_measured": theta_dot_m, "m_measured": m_m}
-    outputs |= {port.name: out[port.name] for port in HELD_LAW_PORTS}
+    outputs |= {port.name: out[LAW_SOURCE[port.name]] for port in HELD_LAW_PORTS}
     names = ["t", *(port.name for port in READING_PORTS), "theta_dot", "m_dot", "eta_guess", "memory", "p"]
     return ca.Function(
         f"board_step_{controller.name.removeprefix('controller_')}",
@@ -458,7 +474,7 @@ def _board_functions(system: System, controller: System, step: ca.Function) -> d
     for port in BOARD_OUTPUTS:
         if port.name == "reference":
             pieces.append(reference)
-        elif port.name == "torque":
+        elif port is TORQUE_PORT:
             pieces.append(drive(t))
         else:
             pieces.append(held[k : k + port.size])
