@@ -175,7 +175,7 @@ def sil_library(
     adapter = _write_once(
         build_dir / "adapter", f"sil_{module.definition.prefix}", _adapter(module.definition, board_names, newton_start)
     )
-    jobs = [
+    jobs: list[tuple[str, tuple[str, ...], Path, Path, tuple[Path, ...]]] = [
         (HOST_COMPILER, LOOP_FLAGS, _write_once(build_dir / "loop", f"{symbol}_{k}", t), build_dir / "loop", ())
         for k, t in enumerate(texts)
     ]
