@@ -263,7 +263,7 @@ def _firmware_function(system, controller, kind: str, real: str) -> tuple[ca.Fun
     key = (system.name, system.digest(), kind, real)
     if key in _FUNCTIONS:
         return _FUNCTIONS[key]
-    step = controller_step(controller, kind, rate_from_counts=real == "float")
+    step = controller_step(controller, kind, single=real == "float")
     names = system.parameter_names
     kept = _parameters_read(step, system.n_parameters)
     k_index = ca.SX.sym("sample_index")

@@ -148,8 +148,8 @@ def verify_modules(
                 if start == "engine" and not c.metrics.empty:
                     table = c.metrics.assign(board=board.label)
                     reports[name].metrics += table.drop(columns=["variant"]).to_dict("records")
-                if board == boards_of(study)[0] and start == "engine" and ours.frame is not None:
-                    frames[name] = ours.frame
+            if board == boards_of(study)[0] and theirs.frame is not None:
+                frames[name] = theirs.frame  # the readings of the engine's run: the recorded sequence
     for module in modules:
         _target_and_emulation(study, module, frames.get(module.definition.variant), build_dir, reports, say)
     atomic_write_bytes(out / "verification.json", json.dumps([asdict(r) for r in reports.values()], indent=1).encode())

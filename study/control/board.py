@@ -288,7 +288,7 @@ def _board_parameters(p, n_ctrl: int) -> dict:
 _STEPS: dict[tuple, ca.Function] = {}
 
 
-def controller_step(controller: System, kind: str, rate_from_counts: bool = False) -> ca.Function:
+def controller_step(controller: System, kind: str, single: bool = False) -> ca.Function:
     """What the board's controller computes at an instant from its readings (docs/board.md, steps 2-4
     and the conversions of step 1), as one SX function: the part of the board a firmware runs.
 
@@ -299,20 +299,23 @@ def controller_step(controller: System, kind: str, rate_from_counts: bool = Fals
     observer-off ablation only), ``eta_guess`` the rigid FK's Newton start; ``memory`` the cells
     :data:`CONTROLLER_MEMORY`; ``p`` the board system's parameter vector.
 
-    ``rate_from_counts``: the backward difference of the encoder as the difference of its counts
-    times step / T, where the board takes it of the angles: the same in exact arithmetic, but in
-    single precision the angles' rounding (1.2e-7 of the angle, a tenth of a 17-bit encoder's step)
-    does not enter the difference (the float32 firmware's form; the count of the last instant is
-    its angle / step, rounded: exact while |count| < 2^22).
+    ``single``: the forms of the float32 firmware, the same in exact arithmetic but without the
+    cancellations single precision cannot afford (docs/codegen.md): the encoder's backward
+    difference is the difference of its counts times step / T, where the board takes it of the
+    angles (whose rounding, 1.2e-7 of the angle, is a tenth of a 17-bit encoder's step; the last
+    count is the last angle / step, rounded: exact while |count| < 2^22); and the observer advances
+    about its rest point, z_k+1 = e y + Phi (z - e y) with e = (I - Phi)^-1 Gamma (the estimate at
+    rest under a constant reading), where the board sums Phi z and Gamma y (at 10 kHz Phi21 z1 and
+    Gamma2 y are 1.3e3 times the reading and cancel to its innovation).
 
     Built once per process for each controller structure (the numbers are parameters)."""
-    key = (controller.name, controller.digest(), kind, rate_from_counts)
+    key = (controller.name, controller.digest(), kind, single)
     if key not in _STEPS:
-        _STEPS[key] = _controller_step(controller, kind, rate_from_counts)
+        _STEPS[key] = _controller_step(controller, kind, single)
     return _STEPS[key]
 
 
-def _controller_step(controller: System, kind: str, rate_from_counts: bool) -> ca.Function:
+def _controller_step(controller: System, kind: str, single: bool) -> ca.Function:
     n_ctrl = controller.n_parameters
     law = flat_functions(controller)["dynamics"]  # (t, xhat, u, p, d) -> (xhat_dot, y): the SX law
     t = ca.SX.sym("t")
@@ -336,7 +339,7 @@ def _controller_step(controller: System, kind: str, rate_from_counts: bool) -> c
     period = b["sample_period_s"]
     theta_m = reading_value(counts, b["encoder_step_rad"])
     previous = ca.if_else(started > 0, theta_prev, theta_m)
-    if rate_from_counts:
+    if single:
         step = b["encoder_step_rad"]
         difference = (counts - ca.floor(previous / step + 0.5)) * (step / period)
     else:
@@ -369,9 +372,20 @@ def _controller_step(controller: System, kind: str, rate_from_counts: bool) -> c
 
     # 4. the observer to the next instant (z_k = xhat_k - D y_k)
     x1, x2 = xhat[:LEGS] - feed[0] * measured_xf1, xhat[LEGS:] - feed[1] * measured_xf1
-    z_next = ca.vertcat(
-        phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
-    )
+    if single:  # about the rest point e y: (I - Phi) e = Gamma
+        det = (1 - phi[0]) * (1 - phi[3]) - phi[1] * phi[2]
+        e1, e2 = (
+            ((1 - phi[3]) * gamma[0] + phi[1] * gamma[1]) / det,
+            (phi[2] * gamma[0] + (1 - phi[0]) * gamma[1]) / det,
+        )
+        d1, d2 = x1 - e1 * measured_xf1, x2 - e2 * measured_xf1
+        z_next = ca.vertcat(
+            e1 * measured_xf1 + phi[0] * d1 + phi[1] * d2, e2 * measured_xf1 + phi[2] * d1 + phi[3] * d2
+        )
+    else:
+        z_next = ca.vertcat(
+            phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
+        )
     following = {"pending": limited, "theta_previous": theta_m, "velocity_filter": filtered, "started": ca.SX(1.0)}
     following |= {"held.eta": out["eta"]}
     memory_next = _assemble(CONTROLLER_MEMORY, {"board_z": z_next, **following})
