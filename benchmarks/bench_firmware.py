@@ -8,6 +8,10 @@ Per variant of the study (default configs/digital.yaml) and per arithmetic (doub
   run, the baseline: the same loop around an empty function (the timer and the loop);
 * instructions per step counted by valgrind's callgrind (only inside ``step``, over the run's
   instants), and by ``perf stat`` where the kernel lets it count (per step, the loop included);
+* ARM instructions per step: the module's ARM Linux build (arm-linux-gnueabihf, -O2, the libm of
+  armhf glibc) run by qemu-arm one instruction per block with its execution trace, the trace
+  lines of 20 steps less those of 10, over 10 (a proxy for a Cortex-A/M core's work: cycles
+  per instruction differ by core and by operation, a double division takes tens);
 * the operation count of the generated code (the law's SX instructions by kind);
 * the 250 us period of a 4 kHz board, and the share of it one step takes here.
 
@@ -36,7 +40,17 @@ import numpy as np
 
 from pm3rrr.fmu.firmware import emulation, sil
 from pm3rrr.fmu.firmware.export import WrittenModule, write_firmware
-from pm3rrr.fmu.firmware.toolchain import EXACT, HOST_COMPILER, OPTIMISATION, STRICT_WARNINGS, compile_object, link
+from pm3rrr.fmu.firmware.toolchain import (
+    ARM_LINUX_COMPILER,
+    EXACT,
+    HOST_COMPILER,
+    OPTIMISATION,
+    QEMU_ARM,
+    STRICT_WARNINGS,
+    compile_object,
+    link,
+    missing_reason,
+)
 from pm3rrr.study.definitions.study import load_study
 from pm3rrr.study.run.batch import compile_study
 
@@ -159,6 +173,25 @@ def perf_per_step(program: Path, records: Path, steps: int) -> float | None:
     return (counts[0] - counts[1]) / steps  # less the same loop around the empty function
 
 
+def arm_instructions_per_step(module: WrittenModule, inputs: np.ndarray, build: Path) -> float | None:
+    """Instructions per step of the ARM build under qemu-arm (see the module docstring), or None
+    where the ARM toolchain or qemu-arm is absent."""
+    if missing_reason(ARM_LINUX_COMPILER, QEMU_ARM):
+        return None
+    program = emulation.build_driver(module, build, "arm")
+    counts = []
+    for steps in (10, 20):
+        records = build / f"arm_{steps}.bin"
+        np.ascontiguousarray(inputs[:steps], dtype="<i4").tofile(records)
+        cmd = [QEMU_ARM, "-singlestep", "-d", "nochain,exec", "-D", "/dev/stderr", str(program), str(records)]
+        proc = subprocess.Popen([*cmd, str(build / "arm_out.bin")], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        assert proc.stderr is not None
+        counts.append(sum(line.startswith(b"Trace") for line in proc.stderr))
+        if proc.wait() != 0:
+            return None
+    return (counts[1] - counts[0]) / 10
+
+
 def operation_count(module: WrittenModule) -> tuple[int, str]:
     fn = module.definition.function
     names = {getattr(ca, n): n.removeprefix("OP_").lower() for n in dir(ca) if n.startswith("OP_")}
@@ -205,13 +238,15 @@ def main() -> None:
                 ir = callgrind_per_step(program, records, module.definition.prefix, len(inputs))
                 perf = perf_per_step(program, records, min(args.calls, 100_000))
                 ops, kinds = operation_count(module)
-                rows.append((real, spec.name, timed["1"], timed["0"], ir, perf, ops, kinds))
+                arm = arm_instructions_per_step(module, inputs, build / f"arm-{real}")
+                rows.append((real, spec.name, timed["1"], timed["0"], ir, perf, arm, ops, kinds))
                 print(
                     f"{real:6s} {spec.name:6s} step {timed['1'][0]:9.0f} ns median (10-90 %: {timed['1'][1]:.0f}-"
                     f"{timed['1'][2]:.0f}); empty loop {timed['0'][0]:.0f} ns; "
                     f"{100 * timed['1'][0] * 1e-9 / PERIOD_4KHZ_S:.1f} % of 250 us; "
                     f"callgrind {ir if ir is None else f'{ir:,.0f}'} instructions/step; "
                     f"perf {'not available here' if perf is None else f'{perf:,.0f} instructions/step'}; "
+                    f"ARM (qemu) {'-' if arm is None else f'{arm:,.0f}'} instructions/step; "
                     f"{ops} operations ({kinds})",
                     flush=True,
                 )

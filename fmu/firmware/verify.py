@@ -102,6 +102,7 @@ def _sil_row(c: sil.Comparison, newton_start: str) -> dict:
         "torque_rel": c.torque_rel,
         "law_torque_rel": c.law_torque_rel,
         "metric_rel": c.metric_rel,
+        "columns_rel": max(c.columns_rel.values(), default=float("nan")),
         "stable_engine": c.stable_engine,
         "stable_module": c.stable_module,
         "growth_engine": c.growth_engine,

@@ -372,20 +372,17 @@ def _controller_step(controller: System, kind: str, single: bool) -> ca.Function
 
     # 4. the observer to the next instant (z_k = xhat_k - D y_k)
     x1, x2 = xhat[:LEGS] - feed[0] * measured_xf1, xhat[LEGS:] - feed[1] * measured_xf1
-    if single:  # about the rest point e y: (I - Phi) e = Gamma
+    z_next = ca.vertcat(
+        phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
+    )
+    if single:  # about the rest point e y, (I - Phi) e = Gamma (none without an observer: Phi = I)
         det = (1 - phi[0]) * (1 - phi[3]) - phi[1] * phi[2]
-        e1, e2 = (
-            ((1 - phi[3]) * gamma[0] + phi[1] * gamma[1]) / det,
-            (phi[2] * gamma[0] + (1 - phi[0]) * gamma[1]) / det,
-        )
+        safe = ca.if_else(det != 0, det, 1)
+        e1 = ((1 - phi[3]) * gamma[0] + phi[1] * gamma[1]) / safe
+        e2 = (phi[2] * gamma[0] + (1 - phi[0]) * gamma[1]) / safe
         d1, d2 = x1 - e1 * measured_xf1, x2 - e2 * measured_xf1
-        z_next = ca.vertcat(
-            e1 * measured_xf1 + phi[0] * d1 + phi[1] * d2, e2 * measured_xf1 + phi[2] * d1 + phi[3] * d2
-        )
-    else:
-        z_next = ca.vertcat(
-            phi[0] * x1 + phi[1] * x2 + gamma[0] * measured_xf1, phi[2] * x1 + phi[3] * x2 + gamma[1] * measured_xf1
-        )
+        rest = ca.vertcat(e1 * measured_xf1 + phi[0] * d1 + phi[1] * d2, e2 * measured_xf1 + phi[2] * d1 + phi[3] * d2)
+        z_next = ca.if_else(det != 0, rest, z_next)
     following = {"pending": limited, "theta_previous": theta_m, "velocity_filter": filtered, "started": ca.SX(1.0)}
     following |= {"held.eta": out["eta"]}
     memory_next = _assemble(CONTROLLER_MEMORY, {"board_z": z_next, **following})
