@@ -11,16 +11,20 @@ compared with the double run's, and its loop must stay as stable as the engine's
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+from typer.testing import CliRunner
 
+from pm3rrr.cli.main import app
 from pm3rrr.fmu.firmware import sil
 from pm3rrr.fmu.firmware.export import write_firmware
 from pm3rrr.fmu.firmware.verify import METRIC_BOUND, TORQUE_BOUND, Board
-from pm3rrr.study.definitions.study import load_study
+from pm3rrr.study.definitions.study import load_study, load_yaml
 from pm3rrr.study.run.batch import compile_study
 
 pytestmark = [
@@ -98,3 +102,29 @@ def test_the_float_module_keeps_every_metric_within_1_percent_and_the_loop_stabl
     assert 1e-6 < c.torque_rel < 0.05
     t_m = c.metrics[(c.metrics.signal == "tracking") & (c.metrics.metric == "mean")]
     assert np.all(t_m.relative_change < 1e-2)
+
+
+def test_codegen_verify_checks_each_module_and_writes_the_results(tmp_path):
+    """The command end to end on a short move: four boards, the Cortex-M build, qemu; exit 0."""
+    data = load_yaml(STUDY)
+    data["trajectory"] = {**load_yaml("configs/paper.yaml")["trajectory"], "duration_s": 0.02}
+    data["simulation"] = {"t_stop_s": 0.03}
+    study_file = tmp_path / "short.yaml"
+    study_file.write_text(yaml.safe_dump(data))
+    out = tmp_path / "fw"
+    result = CliRunner().invoke(app, ["codegen", str(study_file), "--variant", "bs", "--out", str(out), "--verify"])
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "verification.json").read_text())[0]
+    assert report["passed"] and [r["board"] for r in report["sil"] if r["newton_start"] == "engine"] == [
+        "4 kHz, delay 1",
+        "4 kHz, delay 0",
+        "10 kHz, delay 1",
+        "10 kHz, delay 0",
+    ]
+    assert all(r["torque_rel"] == 0 and r["metric_rel"] == 0 for r in report["sil"] if r["newton_start"] == "engine")
+    assert (out / "verify" / "10000hz_delay0" / "bs" / "bs_params.c").exists()
+    readme = (out / "bs" / "README.md").read_text()
+    assert "| 10 kHz, delay 0 | engine | 0 | 0 |" in readme
+    if report["target"]:
+        assert f"frames {report['target']['stack_bytes']} B" in readme
+    assert "software in the loop" in result.output
