@@ -71,7 +71,8 @@ def loop_entries(study: Study, variants: list[str]) -> list[EntryFiles]:
     if entries:
         try:
             solver = Path(native.solver_library()._name)  # the one loaded (built here if the cache lacked it)
-            entries.append(EntryFiles(solver.parent.name, {solver.name: solver.read_bytes()}))
+            files = {name: (solver.parent / name).read_bytes() for name in (MANIFEST, solver.name)}
+            entries.append(EntryFiles(solver.parent.name, files))
         except (native.NativeError, OSError) as exc:  # the workers build it (or run Radau) themselves
             LOG.warning("the compiled integrator is not shipped to the workers: %s", exc)
     return entries
@@ -91,17 +92,17 @@ def _entry_lock(root: Path, name: str) -> Iterator[None]:
 
 def _problem(folder: Path, final: Path) -> str | None:
     """Why the files in ``folder`` are not a valid entry ``final`` of this machine's cache, or None:
-    a compiled loop's (a manifest) or the compiled integrator's (``ivp.so`` alone)."""
+    a compiled loop's or the compiled integrator's (checked as the integrator checks itself)."""
     from pm3rrr.study.systems import native
     from pm3rrr.study.systems.cache import file_sha, library_problem, source_hash
     from pm3rrr.study.systems.compiler import _belongs_to
 
     try:
-        if not (folder / MANIFEST).exists():
-            solver = native.solver_path()
+        solver = native.solver_path()
+        if final.name.startswith("ivp-"):
             if final.name != solver.parent.name:
                 return f"it is the integrator of other C sources than this worker's ({solver.parent.name})"
-            return library_problem(folder / solver.name)
+            return native.solver_problem(folder / solver.name)
         if not final.name.endswith(f"-{source_hash()}"):
             return f"it was built from other model code or versions than this worker's (source hash {source_hash()})"
         manifest = json.loads((folder / MANIFEST).read_text())

@@ -122,7 +122,7 @@ _UNAVAILABLE: str | None = None
 SOLVER_SYMBOLS = ("pm3_ivp_new", "pm3_ivp_advance", "pm3_ivp_stats", "pm3_ivp_state", "pm3_ivp_free")
 
 
-def _solver_problem(path: Path) -> str | None:
+def solver_problem(path: Path) -> str | None:
     """Why the cached integrator at ``path`` must not be loaded, or None: checked as the loops'
     libraries are (a whole ELF shared library, its SHA-256 as recorded when it was built), so a
     truncated file (SIGBUS on load), flipped code bytes (SIGILL) or another library in its place is
@@ -187,13 +187,13 @@ def solver_library() -> ctypes.CDLL:
         if _SOLVER is not None:
             return _SOLVER
         path = solver_path()
-        problem = _solver_problem(path) if path.parent.exists() else "not built yet"
+        problem = solver_problem(path) if path.parent.exists() else "not built yet"
         if problem:
             if path.parent.exists():  # builds are renamed into place whole: this one was damaged since
                 cache_warning(f"the compiled integrator {path} is built again: {problem}")
                 shutil.rmtree(path.parent, ignore_errors=True)
             _build_solver(path.parent)
-            problem = _solver_problem(path)
+            problem = solver_problem(path)
             if problem:
                 raise NativeError(f"the integrator just built at {path} does not check: {problem}")
         _SOLVER = _load_solver(path)
