@@ -8,11 +8,14 @@ operations).
 
 * :mod:`.definition` -- what a module is made of, read off the board system: its SX function,
   parameters (names, units, bounds, the study's values), memory cells, inputs and outputs;
-* :mod:`.csource` -- the C header, source and README of a module;
+* :mod:`.csource` -- the C header and sources of a module; :mod:`.readme` -- its README;
 * :mod:`.export` -- writing the modules of a study into a folder, atomically;
 * :mod:`.toolchain` -- compiling a module (host gcc, arm-none-eabi, arm-linux-gnueabihf) and
-  reading its size and stack use;
-* :mod:`.sil` -- the software-in-the-loop check: the engine's own board run with the module's C
+  reading its size and worst-case stack;
+* :mod:`.sil` -- the software-in-the-loop run: the engine's own board loop with the module's C
   called in place of the board's controller;
-* :mod:`.emulation` -- the ARM build of ``step`` under qemu-user on a recorded input sequence.
+* :mod:`.emulation` -- a module on a recorded input sequence, natively and its ARM build under
+  qemu-user;
+* :mod:`.verify` -- ``--verify``: those checks on the study's boards, with the figures;
+  :mod:`.generate` -- the command's one call.
 """
