@@ -24,9 +24,11 @@ gains (read by :mod:`~pm3rrr.study.report.tunereport`).
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
-from collections.abc import Callable
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -325,6 +327,28 @@ def ask_trial(study, spec: TuneSpec):
     return study.ask()
 
 
+@contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Within the block, Ctrl-C (SIGINT) and SIGTERM wait: raised as KeyboardInterrupt when it ends.
+
+    optuna's SQLite storage turns an interruption inside a write into a StorageInternalError (exit 1,
+    an internal error, and a trial left running), so its writes are not interrupted; the block is
+    short (an ask, a tell).  Outside the main thread signals cannot be handled: nothing is deferred."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    received: list[int] = []
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = {signum: signal.signal(signum, lambda n, _: received.append(n)) for signum in signals}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+    if received:
+        raise KeyboardInterrupt
+
+
 def mark_interrupted(study) -> None:
     """Mark every running trial of ``study`` failed, as interrupted (the resumed tuning asks for the
     same gains again).  Only this process writes the folder's tune.db, so a running trial is one it
@@ -450,34 +474,37 @@ def run_tune(
             in_flight: dict[tuple, tuple] = {}  # (variant, number) -> (trial, gains by path)
             try:
                 while not outcome.stopped:
-                    for v, study in studies.items():
-                        if len(completed(study)) < spec.trials:
-                            trial = ask_trial(study, spec)
-                            gains = in_flight.setdefault((v, trial.number), (trial, {}))[1]
-                            for g, r in spec.gains[v].items():
-                                gains[gain_path(v, g)] = trial.suggest_float(g, r.low, r.high, log=r.scale == "log")
+                    with interrupts_deferred():  # a signal inside a storage write would surface as its error
+                        for v, study in studies.items():
+                            if len(completed(study)) < spec.trials:
+                                trial = ask_trial(study, spec)
+                                gains = in_flight.setdefault((v, trial.number), (trial, {}))[1]
+                                for g, r in spec.gains[v].items():
+                                    gains[gain_path(v, g)] = trial.suggest_float(g, r.low, r.high, log=r.scale == "log")
                     if not in_flight:
                         break
                     results = evaluate({tag: gains for tag, (_, gains) in in_flight.items()})
-                    for tag, (trial, _) in list(in_flight.items()):
-                        v = tag[0]
-                        result = evaluate_trial(spec, results[tag], reference[v])
-                        for key, value in (
-                            ("raw", result.raw),
-                            ("violation", result.violation),
-                            ("failed_runs", result.failed_runs),
-                            ("runs", result.runs),
-                            ("run_cpu_s", result.cpu_s),
-                        ):
-                            trial.set_user_attr(key, value)
-                        studies[v].tell(trial, result.values if len(result.values) > 1 else result.values[0])
-                        del in_flight[tag]
-                        outcome.stopped = outcome.stopped or failure_streak(studies[v], spec, v, results[tag])
+                    with interrupts_deferred():
+                        for tag, (trial, _) in list(in_flight.items()):
+                            v = tag[0]
+                            result = evaluate_trial(spec, results[tag], reference[v])
+                            for key, value in (
+                                ("raw", result.raw),
+                                ("violation", result.violation),
+                                ("failed_runs", result.failed_runs),
+                                ("runs", result.runs),
+                                ("run_cpu_s", result.cpu_s),
+                            ):
+                                trial.set_user_attr(key, value)
+                            studies[v].tell(trial, result.values if len(result.values) > 1 else result.values[0])
+                            del in_flight[tag]
+                            outcome.stopped = outcome.stopped or failure_streak(studies[v], spec, v, results[tag])
                     if on_progress:
                         on_progress(sum(len(completed(s)) for s in studies.values()), total)
             except BaseException:  # Ctrl-C or SIGTERM in any phase, a lost cluster: no trial left RUNNING
-                for study in studies.values():
-                    mark_interrupted(study)
+                with interrupts_deferred():
+                    for study in studies.values():
+                        mark_interrupted(study)
                 raise
             outcome.trials = {v: len(completed(s)) for v, s in studies.items()}
             if outcome.stopped:
