@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import casadi as ca
 
+from pm3rrr.study.systems.derived import flat_functions
 from pm3rrr.study.systems.signals import Signal
-from pm3rrr.study.systems.system import BoundSystem, flat_functions, initial_state
+from pm3rrr.study.systems.system import BoundSystem, initial_state
 
 from .definition import FmuDefinition, Variable, make_functions, signal_variable, standard_symbols
 

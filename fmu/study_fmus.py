@@ -27,7 +27,8 @@ from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.control.controller import controller_system
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.plant import plant_description, plant_system
-from pm3rrr.study.systems.system import BoundSystem, memory_loop
+from pm3rrr.study.systems.connect import memory_loop
+from pm3rrr.study.systems.system import BoundSystem
 
 from .definition import FmuDefinition, c_identifier
 from .export import system_definition

@@ -9,8 +9,8 @@ from pm3rrr.study.control.observer import observer_derivative, observer_poles
 from pm3rrr.study.definitions.study import ControllerSpec, load_study
 from pm3rrr.study.model.plant import PlantModel
 from pm3rrr.study.run.engine import prepare_variant
+from pm3rrr.study.systems.derived import flat_functions, jacobian_function
 from pm3rrr.study.systems.solver import integrate
-from pm3rrr.study.systems.system import flat_functions, jacobian_function
 
 
 @pytest.fixture(scope="module")

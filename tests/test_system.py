@@ -8,7 +8,9 @@ import pytest
 from helpers import central_difference
 
 from pm3rrr.study.systems import cache, compiler
-from pm3rrr.study.systems.system import Signal, System, connect, jacobian_function, make_system_functions, vector_port
+from pm3rrr.study.systems.connect import connect
+from pm3rrr.study.systems.derived import jacobian_function
+from pm3rrr.study.systems.system import Signal, System, make_system_functions, vector_port
 
 
 def _mass_spring(name, k):

@@ -33,8 +33,9 @@ import numpy as np
 from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, ImplementationSpec
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
+from pm3rrr.study.systems.derived import flat_functions
 from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
-from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
+from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
 from .observer import discretized_observer, observer_matrices

@@ -18,15 +18,8 @@ import casadi as ca
 from pm3rrr.study.definitions.implementation import ImplementationSpec
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.plant import PLANT_OUTPUTS, plant_system
-from pm3rrr.study.systems.system import (
-    BoundSystem,
-    Port,
-    System,
-    connect_bound,
-    make_system_functions,
-    pose_port,
-    vector_port,
-)
+from pm3rrr.study.systems.connect import connect_bound
+from pm3rrr.study.systems.system import BoundSystem, Port, System, make_system_functions, pose_port, vector_port
 
 from .controller import CONTROLLER_OUTPUTS, controller_system
 from .digital import digital_loop_system

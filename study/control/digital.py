@@ -22,8 +22,9 @@ import casadi as ca
 import numpy as np
 
 from pm3rrr.study.definitions.study import ControllerSpec, Study
+from pm3rrr.study.systems.connect import connect_bound
 from pm3rrr.study.systems.signals import Signal, vector_port
-from pm3rrr.study.systems.system import BoundSystem, System, connect_bound, make_system_functions
+from pm3rrr.study.systems.system import BoundSystem, System, make_system_functions
 
 from .board import board_system
 

@@ -13,8 +13,8 @@ from collections.abc import Callable
 import numpy as np
 
 from pm3rrr.study.model.plant import MechanicalModel
+from pm3rrr.study.systems.derived import jacobian_function
 from pm3rrr.study.systems.solver import Solution, integrate
-from pm3rrr.study.systems.system import jacobian_function
 
 TorqueFn = Callable[[float], np.ndarray]
 

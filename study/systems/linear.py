@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
-from .system import BoundSystem, jacobian_function
+from .derived import jacobian_function
+from .system import BoundSystem
 
 
 def control_name(name: str) -> str:
