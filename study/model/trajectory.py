@@ -7,6 +7,8 @@ read the same numbers.
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import casadi as ca
 import numpy as np
 
@@ -41,10 +43,14 @@ class Trajectory:
         self.start = np.asarray(start, dtype=float)
         self.displacement = np.asarray(displacement, dtype=float)
         self.duration_s = float(duration_s)
+
+    @cached_property
+    def function(self) -> ca.Function:
+        """t -> X_d and its derivatives 1..4, built at its first use (a run that reads only the
+        start pose builds nothing)."""
         t = ca.SX.sym("t")
         derivs = reference_expressions(t, ca.DM(self.start), ca.DM(self.displacement), self.duration_s)
-        self.t = t
-        self.function = ca.Function("trajectory", [t], derivs, ["t"], [f"d{k}" for k in range(N_DERIVATIVES + 1)])
+        return ca.Function("trajectory", [t], derivs, ["t"], [f"d{k}" for k in range(N_DERIVATIVES + 1)])
 
     def symbolic(self, t) -> list:
         """[X_d, X_d', X_d'', X_d''', X_d''''] as expressions of a CasADi ``t``."""

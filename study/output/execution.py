@@ -33,6 +33,14 @@ class RunOutcome:
         return any(r.status == "ok" for r in self.runs)
 
 
+def study_order(study: Study, variants: list[str]) -> list[str]:
+    """``variants`` once each, in the order of the study's controllers (every table, progress line and
+    file lists the variants in that one order, whichever order they were asked for or finished in);
+    names the study does not have last (running them raises, naming the known ones)."""
+    position = {c.name: k for k, c in enumerate(study.controllers)}
+    return sorted(dict.fromkeys(variants), key=lambda name: position.get(name, len(position)))
+
+
 def run_and_write(
     study: Study,
     variants: list[str],
@@ -49,7 +57,7 @@ def run_and_write(
     are written (if one succeeded) and the
     outcome says ``interrupted``; an unexpected error is raised again after the finished
     variants are written; errors of writing (OutputError) propagate."""
-    wanted = list(dict.fromkeys(variants))
+    wanted = study_order(study, variants)
     outcome = RunOutcome()
     crash: Exception | None = None
     try:
@@ -58,6 +66,7 @@ def run_and_write(
         outcome.interrupted = True
     except Exception as exc:  # an unexpected error in one variant: keep the finished ones, then report it
         outcome.interrupted, crash = True, exc
+    outcome.runs.sort(key=lambda r: wanted.index(r.name))  # as they finished: in the study's order
     done = {r.name for r in outcome.runs}
     outcome.not_run = [v for v in wanted if v not in done]
     if outcome.any_ok:

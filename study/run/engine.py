@@ -11,8 +11,10 @@ parameter.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -105,15 +107,23 @@ class LoopEvaluator:
         self.native = loaded.native  # the compiled library's functions, for the compiled integrator
         self._dynamics = loaded.functions["dynamics"]  # (xdot, every output): sampling
         self._u, self._d = np.zeros(system.n_inputs), np.zeros(system.n_memory)
-        if system.n_memory == 0:
-            self.derivative = _BufferedCall(
-                loaded.functions["derivative"], system.n_states, self._u, self.params, self._d
-            )
-            """xdot(t, y) [the states' units per s]: the solver's right-hand side"""
-            self.jacobian = _BufferedCall(
-                loaded.functions["state_jacobian"], system.n_states, self._u, self.params, self._d
-            )
-            """d xdot / d x at (t, y), dense: the solver's Jacobian"""
+        self._functions = loaded.functions
+
+    @cached_property
+    def derivative(self) -> _BufferedCall:
+        """xdot(t, y) [the states' units per s]: scipy's right-hand side (memoryless loops)"""
+        return self._buffered("derivative")
+
+    @cached_property
+    def jacobian(self) -> _BufferedCall:
+        """d xdot / d x at (t, y), dense: scipy's Jacobian (memoryless loops; the compiled
+        integrator makes its own, so a run on the compiled loop never builds this one)"""
+        return self._buffered("state_jacobian")
+
+    def _buffered(self, name: str) -> _BufferedCall:
+        if self.system.n_memory:
+            raise ValueError(f"{self.system.name} has memory: only the compiled integrator runs it")
+        return _BufferedCall(self._functions[name], self.system.n_states, self._u, self.params, self._d)
 
     def outputs(self, t: float, y: np.ndarray) -> dict[str, np.ndarray]:
         """Output ports at one state."""
@@ -137,17 +147,49 @@ class LoopEvaluator:
         """Output ports along a run (``memory`` (n, n_d) beside the states), one mapped call: port ->
         (n, size) array."""
         n = len(times)
-        mapped = self._dynamics.map(n, "thread", SAMPLING_THREADS)
-        y = np.asarray(
-            mapped(
-                np.reshape(times, (1, -1)),
-                np.asarray(states).T,
-                np.zeros((self.system.n_inputs, n)),
-                np.repeat(self.params[:, None], n, axis=1),
-                np.zeros((self.system.n_memory, n)) if memory is None else np.asarray(memory).T,
-            )[1]
-        )
+        mapped = _mapped(self._dynamics, n)
+        args = [
+            np.ascontiguousarray(times, float),
+            np.ascontiguousarray(states, float),
+            np.zeros((n, self.system.n_inputs)),
+            self.params,
+            np.zeros((n, self.system.n_memory)) if memory is None else np.ascontiguousarray(memory, float),
+        ]
+        if all(mapped.sparsity_out(i).is_dense() for i in range(mapped.n_out())):
+            # column-major (size, n) in CasADi is row-major (n, size) here: the arrays are its buffers
+            out = [np.empty((n, mapped.nnz_out(i) // n)) for i in range(mapped.n_out())]
+            buffer, evaluate = mapped.buffer()
+            for i, arr in enumerate(args):
+                buffer.set_arg(i, memoryview(arr))  # type: ignore[arg-type]  # numpy arrays are buffers
+            for i, arr in enumerate(out):
+                buffer.set_res(i, memoryview(arr))  # type: ignore[arg-type]
+            evaluate()
+            y = np.ascontiguousarray(out[1].T)  # (n_outputs, n) as CasADi gives it: the same sums after
+        else:
+            y = np.asarray(mapped(*[a.T if a.ndim == 2 else a for a in args])[1])
         return {k: v.T for k, v in self.system.split_outputs(y).items()}
+
+
+#: at most this many mapped functions are kept (a sweep's runs of one loop share one)
+MAX_MAPPED = 16
+_MAPPED: dict[tuple[int, int, int], tuple[ca.Function, ca.Function]] = {}
+
+
+def _mapped(fn: ca.Function, n: int) -> ca.Function:
+    """``fn(t, x, u, p, d)`` mapped over ``n`` samples in :data:`SAMPLING_THREADS` threads, ``p``
+    shared by all; made once per function and sample count."""
+    key = (id(fn), n, SAMPLING_THREADS)
+    hit = _MAPPED.get(key)
+    if hit is None or hit[0] is not fn:
+        if len(_MAPPED) >= MAX_MAPPED:
+            _MAPPED.clear()
+        threaded = fn.map(n, "thread", SAMPLING_THREADS)
+        t, x, u, p, d = (
+            ca.MX.sym(fn.name_in(i), threaded.sparsity_in(i) if i != 3 else fn.sparsity_in(i)) for i in range(5)
+        )
+        along = ca.Function(f"{fn.name()}_along", [t, x, u, p, d], threaded(t, x, u, ca.repmat(p, 1, n), d))
+        hit = _MAPPED[key] = (fn, along)
+    return hit[1]
 
 
 def check_rigid_poses(kinematics: Kinematics, eta: np.ndarray, theta: np.ndarray, tol: float = 1e-9) -> None:
@@ -178,6 +220,24 @@ def sample_timeseries(
     out = loop.outputs_along(times, states, memory)
     check_rigid_poses(kinematics, out["plant.rigid_pose"], out["plant.theta"])
     return C.timeseries_frame(spec.name, times, out, ControllerStructure.of(spec).parts.fast_control)
+
+
+#: the plants' kinematics by their geometry (a Monte Carlo's plants differ in masses, not in geometry)
+_KINEMATICS: dict[tuple, Kinematics] = {}
+
+
+def plant_kinematics(study: Study) -> Kinematics:
+    """The numeric kinematics of the study's plant with its condition limit, made once per geometry."""
+    d = study.plant.derived()
+    key = tuple(
+        np.asarray(v, float).tobytes()
+        for v in (d.base_joints_m, d.platform_joints_m, d.sigma, d.l1_m, d.l2_m, d.tip_shape_m2, d.platform_radius_m)
+    ) + (study.condition_limit,)
+    if key not in _KINEMATICS:
+        if len(_KINEMATICS) >= MAX_MAPPED:
+            _KINEMATICS.clear()
+        _KINEMATICS[key] = Kinematics(d, condition_limit=study.condition_limit)
+    return _KINEMATICS[key]
 
 
 def absolute_tolerances(study: Study, system: System) -> np.ndarray:
@@ -220,12 +280,16 @@ def run_variant(
             f"a sampled run of {spec.name} (the study's implementation: section) needs its compiled loop "
             "and the compiled integrator: run `pm3rrr compile` (needs gcc) first, or `pm3rrr run --compile`"
         )
-    kinematics = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
+    kinematics = plant_kinematics(study)
     times = study.output_times()
     sim = study.simulation
 
     method = integrator_of(sim.method, loop.compiled)
     how = evaluation(method, loop.compiled)
+    if method != NATIVE_METHOD:  # scipy's right-hand side and Jacobian, assembled in the build's time
+        start = time.perf_counter()
+        _ = (loop.derivative, loop.jacobian)
+        build += time.perf_counter() - start
     try:
         kinematics.check_pose(study.trajectory.build().start)
         traj = solve_loop(study, loop, times, method, on_time, sample_period_s)

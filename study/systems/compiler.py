@@ -25,7 +25,7 @@ import numpy as np
 from .cache import cache_root, file_sha, read_entry, source_hash
 from .ccode import DEFAULT_CHUNK, function_sources
 from .native import CompiledFunction
-from .system import System, numeric_initial_state
+from .system import FunctionTable, System, numeric_initial_state
 
 COMPILER = "gcc"
 OPTIMISATION = "-O1"  # as fast as -O2 on these loops (measured), a third less compiler time
@@ -41,8 +41,8 @@ class CompileError(RuntimeError):
 class LoadedFunctions:
     """A system's functions and where they came from."""
 
-    functions: dict[str, ca.Function]
-    origin: str  # "process" (loaded before in this process) | "cache" | "built"
+    functions: dict[str, ca.Function]  # a FunctionTable: what is not loaded is built when looked up
+    origin: str  # "process" (assembled before in this process) | "cache" (the compiled library) | "built"
     compiled: bool  # the right-hand side evaluated by a compiled library
     seconds: float  # build or load time
     #: the compiled libraries' functions by key ("dynamics", "update"), for the compiled integrator
@@ -53,26 +53,34 @@ def entry_dir(system: System) -> Path:
     return cache_root() / f"{system.name}-{system.digest()}-{source_hash()}"
 
 
-_BUILT: dict[Path, dict[str, ca.Function]] = {}  # this process's systems: a sweep builds each once
+_BUILT: dict[Path, FunctionTable] = {}  # this process's systems: a sweep builds each once
 #: each compiled library loaded once: its functions and their C symbols (for the compiled integrator)
 _LIBRARIES: dict[Path, tuple[dict[str, ca.Function], dict[str, CompiledFunction]] | None] = {}
 _ABSENT = object()
 
 
+def _symbolic(entry: Path, system: System) -> FunctionTable:
+    """The system's symbolic functions, assembled once per process (each of them at its first use)."""
+    if entry not in _BUILT:
+        _BUILT[entry] = system.functions
+    return _BUILT[entry]
+
+
 def load_functions(system: System, compiled: bool = True) -> LoadedFunctions:
-    """The system's functions (assembled in this process once); with ``compiled`` and a library made
-    by :func:`compile_system`, ``dynamics`` and ``derivative`` evaluate compiled code."""
+    """The system's functions; with ``compiled`` and a library made by :func:`compile_system`,
+    ``dynamics`` and ``derivative`` evaluate compiled code, and the symbolic loop is assembled
+    only if a function the library lacks is looked up (a run on the compiled loop assembles
+    nothing)."""
     entry = entry_dir(system)
     start = time.perf_counter()
-    origin = "process" if entry in _BUILT else "built"
-    if origin == "built":
-        _BUILT[entry] = dict(system.functions)
-    functions = dict(_BUILT[entry])
     library = _library(entry) if compiled else None
-    native: dict[str, CompiledFunction] = {}
     if library is not None:
-        functions.update(library[0])
-        native = library[1]
+        functions = FunctionTable(library[0], fallback=lambda: _symbolic(entry, system))
+        origin, native = "cache", library[1]
+    else:
+        origin = "process" if entry in _BUILT else "built"
+        functions, native = FunctionTable(fallback=lambda: _symbolic(entry, system)), {}
+        functions["dynamics"]  # the loop is assembled here, in the time it reports
     return LoadedFunctions(functions, origin, library is not None, time.perf_counter() - start, dict(native))
 
 

@@ -14,7 +14,17 @@ import casadi as ca
 import numpy as np
 
 from .derived import flat_functions, jacobian_function, output_function, xdot_function
-from .system import ARGUMENTS, BoundSystem, InitialRule, System, initial_state, lookup, system_symbols, zeros_like
+from .system import (
+    ARGUMENTS,
+    BoundSystem,
+    FunctionTable,
+    InitialRule,
+    System,
+    initial_state,
+    lookup,
+    system_symbols,
+    zeros_like,
+)
 
 
 def connect(name: str, systems: dict[str, System], wires: dict[str, str]) -> System:
@@ -198,15 +208,14 @@ def _evaluate_parts(
     return y_of, u_of, xdot_of, d_next
 
 
-def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
-    systems, wires = _composition(composite)
+def _compose(composite: System, order: list[str]) -> FunctionTable:
+    """``dynamics`` (and ``update``) of the composite; its ``derivative`` (the solver's xdot) and
+    ``state_jacobian`` are built at their first lookup (a compiled run, or a compile, needs neither)."""
+    systems, _ = _composition(composite)
     functions = {q: s.functions for q, s in systems.items()}
     args = system_symbols(composite, ca.MX)
-    t, x, u, p, d = args
-    n_x, n_u = composite.n_states, composite.n_inputs
-    lay = _layout(composite)
     parts = list(systems)
-    y_of, u_of, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.MX)
+    y_of, _, xdot_of, d_next = _evaluate_parts(composite, order, functions, args, ca.MX)
     xdot, y = ca.vertcat(*[xdot_of[q] for q in parts]), ca.vertcat(*[y_of[q] for q in parts])
     names = list(ARGUMENTS)
     out = {"dynamics": ca.Function(f"{composite.name}_dynamics", list(args), [xdot, y], names, ["xdot", "y"])}
@@ -218,10 +227,38 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
             names,
             ["d_next"],
         )
+    later = {
+        "derivative": lambda: _compose_derivative(composite, order),
+        "state_jacobian": lambda: _compose_jacobian(composite, order),
+    }
+    return FunctionTable(out, later)
+
+
+def _compose_derivative(composite: System, order: list[str]) -> ca.Function:
+    """xdot alone, reading only the outputs that are wired (the solver's right-hand side)."""
+    systems, _ = _composition(composite)
+    functions = {q: s.functions for q, s in systems.items()}
+    args = system_symbols(composite, ca.MX)
     _, _, xdot_wired, _ = _evaluate_parts(composite, order, functions, args, ca.MX, only_wired=True)
-    out["derivative"] = ca.Function(
-        f"{composite.name}_derivative", list(args), [ca.vertcat(*[xdot_wired[q] for q in parts])], names, ["xdot"]
+    return ca.Function(
+        f"{composite.name}_derivative",
+        list(args),
+        [ca.vertcat(*[xdot_wired[q] for q in systems])],
+        list(ARGUMENTS),
+        ["xdot"],
     )
+
+
+def _compose_jacobian(composite: System, order: list[str]) -> ca.Function:
+    """(A, B) of the composite by the chain rule over its parts' Jacobians (see :func:`connect`)."""
+    systems, wires = _composition(composite)
+    functions = {q: s.functions for q, s in systems.items()}
+    args = system_symbols(composite, ca.MX)
+    t, x, u, p, d = args
+    n_x, n_u = composite.n_states, composite.n_inputs
+    lay = _layout(composite)
+    names = list(ARGUMENTS)
+    _, u_of, _, _ = _evaluate_parts(composite, order, functions, args, ca.MX)
 
     # derivatives by the chain rule, in the same order
     wired = _wired_outputs(composite)
@@ -271,14 +308,13 @@ def _compose(composite: System, order: list[str]) -> dict[str, ca.Function]:
         a, b, _, _ = jac_of[part]
         a_blocks.append(a @ sel_of[part] + b @ chained(part, dx_of, n_x, lambda sl, n: ca.MX.zeros(n, n_x)))
         b_blocks.append(b @ chained(part, du_of, n_u, lambda sl, n: ca.MX(ca.DM(eye_u[sl, :]))))
-    out["state_jacobian"] = ca.Function(
+    return ca.Function(
         f"{composite.name}_state_jacobian",
         list(args),
         [ca.vertcat(*a_blocks), ca.vertcat(*b_blocks)],
         names,
         ["A", "B"],
     )
-    return out
 
 
 def _compose_flat(composite: System) -> dict[str, ca.Function]:

@@ -47,6 +47,42 @@ def _slices(ports) -> dict[str, slice]:
     return out
 
 
+class FunctionTable(dict):
+    """A system's functions by name, some built only when first looked up: ``later`` maps a name to
+    its builder, and ``fallback()`` gives a table to look up what neither holds (a compiled library's
+    functions first, the symbolic ones behind them).  A run on a compiled loop so never builds the
+    symbolic loop, and a method that needs no Jacobian never builds one."""
+
+    def __init__(
+        self,
+        functions: dict | None = None,
+        later: dict[str, Callable[[], ca.Function]] | None = None,
+        fallback: Callable[[], dict] | None = None,
+    ):
+        super().__init__(functions or {})
+        self._later = dict(later or {})
+        self._fallback = fallback
+
+    def __missing__(self, key: str) -> ca.Function:
+        if key in self._later:
+            self[key] = self._later.pop(key)()
+            return self[key]
+        if self._fallback is not None and key in self._fallback():
+            self[key] = self._fallback()[key]
+            return self[key]
+        raise KeyError(key)
+
+    def __contains__(self, key: object) -> bool:
+        return (
+            dict.__contains__(self, key)
+            or key in self._later
+            or (self._fallback is not None and key in self._fallback())
+        )
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+
 #: ``evaluate(x, d) -> y``: a system's output vector at trial states and memory (numbers, or
 #: CasADi expressions such as calls of an FMU's core), as an initial rule reads it
 Evaluate = Callable[[object, object], object]
@@ -160,7 +196,8 @@ class System:
     def functions(self) -> dict[str, ca.Function]:
         """The symbolic functions (built on first use)."""
         if self._functions is None:
-            self._functions = self.build()
+            built = self.build()
+            self._functions = built if isinstance(built, FunctionTable) else FunctionTable(built)
             missing = set(FUNCTION_NAMES) - set(self._functions)
             if missing:
                 raise ValueError(f"system {self.name}: build() gave no {sorted(missing)}")
