@@ -193,7 +193,7 @@ class System:
 
     # --- functions ---------------------------------------------------------
     @property
-    def functions(self) -> dict[str, ca.Function]:
+    def functions(self) -> FunctionTable:
         """The symbolic functions (built on first use)."""
         if self._functions is None:
             built = self.build()
