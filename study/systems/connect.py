@@ -8,6 +8,7 @@ systems with their values.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
@@ -149,7 +150,7 @@ def _wired_outputs(composite: System) -> dict[str, tuple[str, ...]]:
 def _evaluate_parts(
     composite: System,
     order: list[str],
-    functions: dict[str, dict],
+    functions: Mapping[str, Mapping],
     args: tuple,
     kind,
     only_wired: bool = False,

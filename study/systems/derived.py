@@ -7,6 +7,8 @@ function cache).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import casadi as ca
 
 from .cache import cached_parts
@@ -75,7 +77,7 @@ def _restricted(system: System, key, make):
     return cache[key]
 
 
-def xdot_function(system: System, functions: dict | None = None) -> ca.Function:
+def xdot_function(system: System, functions: Mapping | None = None) -> ca.Function:
     """(t, x, u, p, d) -> xdot alone (an SX system's other outputs are pruned away)."""
     dyn = (functions or system.functions)["dynamics"]
 
@@ -86,7 +88,7 @@ def xdot_function(system: System, functions: dict | None = None) -> ca.Function:
     return _restricted(system, ("xdot", dyn.name()), make)
 
 
-def output_function(system: System, ports: tuple[str, ...], functions: dict | None = None) -> ca.Function:
+def output_function(system: System, ports: tuple[str, ...], functions: Mapping | None = None) -> ca.Function:
     """(t, x, p, d) -> the named output ports, concatenated (systems without feedthrough)."""
     out = (functions or system.functions)["outputs"]
 

@@ -126,7 +126,7 @@ class System:
     #: the functions as single SX functions for code generation, when ``build`` gives other forms
     #: (see :func:`flat_functions`); built only when asked for
     build_flat: Callable[[], dict[str, ca.Function]] | None = None
-    _functions: dict | None = field(default=None, repr=False)
+    _functions: FunctionTable | None = field(default=None, repr=False)
 
     # --- layout ------------------------------------------------------------
     @property
