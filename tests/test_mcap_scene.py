@@ -150,13 +150,13 @@ def test_the_written_json_schema_requires_every_foxglove_field():
     assert set(written["required"]) == set(written["properties"]) == {f.name for f in entity.fields}
 
 
-def test_logs_written_side_by_side_equal_those_written_one_by_one(tmp_path):
+def test_logs_written_together_equal_those_written_one_by_one(tmp_path):
     from pm3rrr.study.output.mcaplog import write_mcaps
 
     study = load_study("configs/paper.yaml")
     run = engine.run_variant(study, study.controller("bs"))
     frames = [(tmp_path / f"{k}.mcap", run.timeseries) for k in range(2)]
-    write_mcaps(frames, study.plant.derived(), workers=2)
+    write_mcaps(frames, study.plant.derived())
     write_mcap(tmp_path / "alone.mcap", run.timeseries, study.plant.derived())
     alone = (tmp_path / "alone.mcap").read_bytes()
     assert all(path.read_bytes() == alone for path, _ in frames)

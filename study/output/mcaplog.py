@@ -9,17 +9,12 @@ the manipulator.  Each log has a Metadata record (study, version, variant), and
 
 from __future__ import annotations
 
-import gc
-import multiprocessing
-import os
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+import re
 from pathlib import Path
 
 import numpy as np
 import orjson
 import pandas as pd
-from mcap.writer import Writer
 
 from pm3rrr.study.model.parameters import DerivedPlant
 from pm3rrr.study.run import columns as C
@@ -145,20 +140,63 @@ _NO_LIFETIME = {"sec": 0, "nsec": 0}
 _EMPTY: dict[str, list] = {name: [] for name in _EMPTY_PRIMITIVES}
 
 
-def stamps(t_s: np.ndarray) -> list[dict]:
-    """Foxglove times {sec, nsec} of times ``t_s`` [s], rounded to the nanosecond."""
-    sec, nsec = np.divmod(np.rint(np.asarray(t_s, float) * 1e9).astype(np.int64), 1_000_000_000)
-    return [{"sec": s, "nsec": n} for s, n in zip(sec.tolist(), nsec.tolist())]
+def stamps(t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Foxglove times of times ``t_s`` [s], rounded to the nanosecond: (sec, nsec), int64 arrays."""
+    return np.divmod(np.rint(np.asarray(t_s, float) * 1e9).astype(np.int64), 1_000_000_000)
 
 
-def group_messages(frame: pd.DataFrame, variant: str, times: list[dict]) -> dict[str, list[bytes]]:
+# --- messages encoded whole columns at a time ------------------------------------------------------------
+# A message is described once, as the dict it is (:func:`_group_message`, :func:`_scene_message`); built
+# with a numbered slot in the place of each value and encoded by orjson, it gives the message's JSON cut
+# at its slots.  The values' texts come from one orjson call per column block (orjson writes a float the
+# same way inside a list as inside an object: shortest round trip, NaN and inf as null), and the messages
+# are the pieces with each row's texts between them: the bytes orjson writes for each message's dict.
+_SLOT = re.compile(rb'"@(\d+)@"')
+
+
+def _slot(k: int) -> str:
+    return f"@{k}@"
+
+
+def _template(message: dict) -> tuple[list[bytes], list[int]]:
+    """The JSON of ``message`` (values :func:`_slot` k) cut at its slots: (pieces, the slot of each cut)."""
+    parts = _SLOT.split(orjson.dumps(message))
+    return parts[0::2], [int(k) for k in parts[1::2]]
+
+
+def _texts(values) -> list[bytes]:
+    """Each value's JSON text as orjson writes it in a message."""
+    flat = orjson.dumps(list(values))
+    return flat[1:-1].split(b",") if len(flat) > 2 else []
+
+
+def _fill(pieces: list[bytes], slots: list[int], columns: list[list[bytes]]) -> list[bytes]:
+    """One message per row: the pieces with the row's texts (``columns[k]``: slot k's texts, one per
+    row) in their slots, by one bytes formatting per message."""
+    template = b"%b".join(piece.replace(b"%", b"%%") for piece in pieces)
+    return [template % row for row in zip(*(columns[k] for k in slots))]
+
+
+def _text_columns(columns: list) -> list[list[bytes]]:
+    """Each column's values as JSON texts (numbers; a column of bytes is taken as encoded)."""
+    return [column if column and isinstance(column[0], bytes) else _texts(column) for column in columns]
+
+
+def _group_message(stamp: dict, variant: str, cols: list[str], values: list) -> dict:
+    """One sample of a signal group: its time, the variant and each column's value."""
+    return {"timestamp": stamp, "variant": variant, **dict(zip(cols, values))}
+
+
+def group_messages(frame: pd.DataFrame, variant: str, times: tuple[np.ndarray, np.ndarray]) -> dict[str, list[bytes]]:
     """Group -> its JSON messages, one per row of ``frame`` (a time series); NaN and inf become null
     (orjson's rule, which the schemas' ``["number", "null"]`` allows)."""
+    sec, nsec = (t.tolist() for t in times)
     out = {}
     for group, cols in C.groups_of(frame.columns).items():
-        keys = ["timestamp", "variant", *cols]
-        rows = frame[cols].to_numpy(dtype=float).tolist()  # plain floats: orjson's fast path
-        out[group] = [orjson.dumps(dict(zip(keys, (stamp, variant, *row)))) for stamp, row in zip(times, rows)]
+        stamp = {"sec": _slot(0), "nsec": _slot(1)}
+        pieces, slots = _template(_group_message(stamp, variant, cols, [_slot(k + 2) for k in range(len(cols))]))
+        values = frame[cols].to_numpy(dtype=float)  # plain floats: orjson's fast path
+        out[group] = _fill(pieces, slots, _text_columns([sec, nsec, *values.T.tolist()]))
     return out
 
 
@@ -203,36 +241,48 @@ def _line(points: list, color: dict, thickness: float = 0.004) -> dict:
     }
 
 
-def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: list[dict]) -> list[bytes]:
+def _scene_message(stamp: dict, t_text, links: list, joints: list, ref: list) -> dict:
+    """One foxglove.SceneUpdate: the bent active links (3 x LINK_POINTS points), the passive links from
+    each elbow to its platform joint, the platform's triangle and the reference point [m]."""
+    lines = []
+    for shape, joint in zip(links, joints):
+        lines.append(_line(shape, _LINK_COLOR, 0.006))
+        lines.append(_line([shape[-1], joint], _PASSIVE_COLOR))
+    lines.append(_line(joints + joints[:1], _PLATFORM_COLOR, 0.005))
+    sphere = {
+        "pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
+        "size": _REF_SIZE,
+        "color": _REF_COLOR,
+    }
+    entity = {
+        "timestamp": stamp,
+        "frame_id": "world",
+        "id": "mechanism",
+        "lifetime": _NO_LIFETIME,
+        "frame_locked": False,
+        "metadata": [{"key": "t_s", "value": t_text}],
+        "lines": lines,
+        "spheres": [sphere],
+        **_EMPTY,
+    }
+    return {"deletions": [], "entities": [entity]}
+
+
+def scene_messages(d: DerivedPlant, frame: pd.DataFrame, times: tuple[np.ndarray, np.ndarray]) -> list[bytes]:
     """One foxglove.SceneUpdate (JSON) per row of ``frame`` drawing the manipulator (units: m)."""
     geometry = mechanism_geometry(d, frame)
-    out = []
-    for stamp, t, links, joints, ref in zip(
-        times, frame["t_s"].tolist(), geometry["links"].tolist(), geometry["joints"].tolist(), geometry["ref"].tolist()
-    ):
-        lines = []
-        for shape, joint in zip(links, joints):
-            lines.append(_line(shape, _LINK_COLOR, 0.006))
-            lines.append(_line([shape[-1], joint], _PASSIVE_COLOR))
-        lines.append(_line(joints + joints[:1], _PLATFORM_COLOR, 0.005))
-        sphere = {
-            "pose": {"position": {"x": ref[0], "y": ref[1], "z": 0.0}, "orientation": _IDENTITY["orientation"]},
-            "size": _REF_SIZE,
-            "color": _REF_COLOR,
-        }
-        entity = {
-            "timestamp": stamp,
-            "frame_id": "world",
-            "id": "mechanism",
-            "lifetime": _NO_LIFETIME,
-            "frame_locked": False,
-            "metadata": [{"key": "t_s", "value": f"{t:.6f}"}],
-            "lines": lines,
-            "spheres": [sphere],
-            **_EMPTY,
-        }
-        out.append(orjson.dumps({"deletions": [], "entities": [entity]}))
-    return out
+    n = len(frame)
+    numbers = np.concatenate(
+        [geometry["links"].reshape(n, -1), geometry["joints"].reshape(n, -1), geometry["ref"].reshape(n, -1)], axis=1
+    )
+    k = iter(range(3 + numbers.shape[1]))
+    stamp, t_text = {"sec": _slot(next(k)), "nsec": _slot(next(k))}, _slot(next(k))
+    links = [[[_slot(next(k)), _slot(next(k))] for _ in range(LINK_POINTS)] for _ in C.LEGS]
+    joints = [[_slot(next(k)), _slot(next(k))] for _ in C.LEGS]
+    ref = [_slot(next(k)), _slot(next(k))]
+    pieces, slots = _template(_scene_message(stamp, t_text, links, joints, ref))
+    labels = [orjson.dumps(f"{t:.6f}") for t in frame["t_s"].tolist()]
+    return _fill(pieces, slots, _text_columns([times[0].tolist(), times[1].tolist(), labels, *numbers.T.tolist()]))
 
 
 #: the Metadata record of every log (Foxglove's metadata panel shows it)
@@ -308,59 +358,50 @@ def foxglove_layout() -> dict:
 def write_mcap(path: Path, frame: pd.DataFrame, derived: DerivedPlant, metadata: dict[str, str] | None = None) -> None:
     """Write one run's time series as an MCAP file at ``path`` (overwritten).
 
-    Every message is encoded first (whole columns at a time), then handed to the writer in time
-    order: per sample the groups of :data:`~pm3rrr.study.run.columns.GROUPS`, then ``/mechanism``;
-    log and publish time are the sample's exact time key ``t_ns`` [ns].  A Metadata record
+    Every message is encoded first (whole columns at a time), then handed to Foxglove's MCAP writer
+    (``foxglove-sdk``, in Rust: a tenth of the CPU of the pure-Python writer per message) in time order:
+    per sample the groups of :data:`~pm3rrr.study.run.columns.GROUPS`, then ``/mechanism``; log and
+    publish time are the sample's exact time key ``t_ns`` [ns].  A Metadata record
     :data:`METADATA_NAME` holds ``metadata`` (strings: the study, the version, ...) and the variant."""
+    import foxglove
+    from foxglove.mcap import MCAPWriteOptions
+
     variant = str(frame["variant"].iloc[0])
     times = stamps(frame["t_s"].to_numpy(float))
     messages = [*group_messages(frame, variant, times).values(), scene_messages(derived, frame, times)]
     log_times = frame["t_ns"].to_numpy(np.int64).tolist()
-    with open(path, "wb") as stream:
-        writer = Writer(stream)
-        writer.start(profile="", library="pm3rrr")
-        writer.add_metadata(METADATA_NAME, {**{k: str(v) for k, v in (metadata or {}).items()}, "variant": variant})
-        channels = []
-        for group in C.groups_of(frame.columns):
-            sid = writer.register_schema(
-                name=f"pm3rrr.{group}", encoding="jsonschema", data=orjson.dumps(group_schema(group))
+    context = foxglove.Context()  # this file's channels only
+    options = MCAPWriteOptions(profile="", compression_threads=0)  # compressed here, not in threads of its own
+    writer = foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options)
+    channels: list = []
+    try:
+        writer.write_metadata(METADATA_NAME, {**{k: str(v) for k, v in (metadata or {}).items()}, "variant": variant})
+        schemas = [(f"/{group}", f"pm3rrr.{group}", group_schema(group)) for group in C.groups_of(frame.columns)] + [
+            ("/mechanism", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA)
+        ]
+        channels += [
+            foxglove.Channel(
+                topic,
+                schema=foxglove.Schema(name=name, encoding="jsonschema", data=orjson.dumps(schema)),
+                message_encoding="json",
+                context=context,
             )
-            channels.append(writer.register_channel(topic=f"/{group}", message_encoding="json", schema_id=sid))
-        sid = writer.register_schema(
-            name="foxglove.SceneUpdate", encoding="jsonschema", data=orjson.dumps(SCENE_UPDATE_SCHEMA)
-        )
-        channels.append(writer.register_channel(topic="/mechanism", message_encoding="json", schema_id=sid))
-        add = writer.add_message  # about 44k calls: bound once
+            for topic, name, schema in schemas
+        ]
+        logs = [channel.log for channel in channels]  # about 11k calls: bound once
         for ns, sample in zip(log_times, zip(*messages)):
-            for channel, data in zip(channels, sample):
-                add(channel, ns, data, ns)
-        writer.finish()
+            for log, data in zip(logs, sample):
+                log(data, log_time=ns)
+    finally:
+        writer.close()
+        for channel in channels:
+            channel.close()
 
 
 def write_mcaps(
-    runs: list[tuple[Path, pd.DataFrame]],
-    derived: DerivedPlant,
-    workers: int | None = None,
-    meanwhile: Callable[[], None] | None = None,
-    metadata: dict[str, str] | None = None,
+    runs: list[tuple[Path, pd.DataFrame]], derived: DerivedPlant, metadata: dict[str, str] | None = None
 ) -> None:
-    """:func:`write_mcap` for each (path, time series), side by side in forked processes (the
-    encoding is pure Python, so threads would not help); one after the other where fork is missing.
-
-    ``meanwhile()`` runs in this process while the forked processes write (after the logs where
-    they are written here), so other files are written at the same time."""
-    workers = min(len(runs), workers or os.cpu_count() or 1)
-    if workers < 2 or "fork" not in multiprocessing.get_all_start_methods():
-        for path, frame in runs:
-            write_mcap(path, frame, derived, metadata)
-        if meanwhile:
-            meanwhile()
-        return
-    # the workers' garbage collections leave what they inherit alone: a collection would touch every
-    # inherited object, and so copy its memory page (about 0.1 s a worker)
-    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=gc.freeze) as pool:
-        futures = [pool.submit(write_mcap, path, frame, derived, metadata) for path, frame in runs]
-        if meanwhile:
-            meanwhile()
-        for done in futures:
-            done.result()
+    """:func:`write_mcap` for each (path, time series), one after the other (a log costs about 0.05 CPU-s:
+    less than a process to write it in)."""
+    for path, frame in runs:
+        write_mcap(path, frame, derived, metadata)

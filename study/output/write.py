@@ -140,31 +140,24 @@ def _write_files(
     timeseries = pd.concat([r.timeseries for r in ok], ignore_index=True)
     files = run_file_names([r.name for r in ok])
 
-    def tables_and_manifest() -> None:  # here, while other processes write the MCAP logs
-        metrics = study_metrics(timeseries, study)
-        comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
-        write_parquet(
-            timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units", units=True
-        )
-        write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
-        write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
-        write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
-        (folder / LAYOUT_FILE).write_text(json.dumps(foxglove_layout(), indent=1))
-        manifest = _manifest(study, runs, study_file, files, not_run)
-        (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
-
+    metrics = study_metrics(timeseries, study)
+    comparisons = compare(metrics, [(c.better, c.baseline) for c in study.comparisons])
+    write_parquet(
+        timeseries, folder / "timeseries.parquet", "one row per output sample and variant; SI units", units=True
+    )
+    write_parquet(metrics, folder / "metrics.parquet", "SPEC 6 metrics; value in the unit column (SI)")
+    write_parquet(comparisons, folder / "comparisons.parquet", "reduction % = (baseline - better) / baseline * 100")
+    write_parquet(paper_comparison(metrics), folder / "paper_comparison.parquet", "paper (SPEC 7) versus ours")
+    (folder / LAYOUT_FILE).write_text(json.dumps(foxglove_layout(), indent=1))
     metadata = {
         "study": study.name,
         "study_hash": study.digest(),
         "pm3rrr_version": package_versions()["pm3rrr"],
         "study_file": str(study_file),
     }
-    write_mcaps(
-        [(folder / f"{r.name}.mcap", r.timeseries) for r in ok],
-        study.plant.derived(),
-        meanwhile=tables_and_manifest,
-        metadata=metadata,
-    )
+    write_mcaps([(folder / f"{r.name}.mcap", r.timeseries) for r in ok], study.plant.derived(), metadata=metadata)
+    manifest = _manifest(study, runs, study_file, files, not_run)
+    (folder / RUN_FILES[-1]).write_text(json.dumps(manifest, indent=2))
     return files
 
 
