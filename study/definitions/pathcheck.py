@@ -7,7 +7,6 @@ pose and the reason; the study loader adds the file and the field.
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize_scalar
 
 from pm3rrr.study.model.kinematics import Kinematics, KinematicsError
 from pm3rrr.study.model.trajectory import Trajectory
@@ -41,14 +40,32 @@ def _singular_crossing(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float
     return 0.5 * (t_a + t_b)
 
 
+#: the golden ratio's conjugate, (sqrt 5 - 1) / 2: the bracket's shrink per step of the peak search
+_GOLDEN = 0.5 * (5.0**0.5 - 1.0)
+
+
 def _condition_peak(kin: Kinematics, traj: Trajectory, t_a: float, t_b: float) -> tuple[float, float]:
-    """The largest condition number on [t_a, t_b] [s] and its time (bounded scalar search)."""
+    """The largest condition number on [t_a, t_b] [s] and its time: a golden-section search to 1e-6 of
+    the bracket (about 30 evaluations; a few microseconds each, where importing an optimizer costs a
+    third of a second at every study load)."""
 
-    def negative(t: float) -> float:
-        return -kin.condition_number(traj.evaluate([t])[0, 0])
+    def cond(t: float) -> float:
+        return kin.condition_number(traj.evaluate([t])[0, 0])
 
-    found = minimize_scalar(negative, bounds=(t_a, t_b), method="bounded", options={"xatol": 1e-6 * (t_b - t_a)})
-    return -float(found.fun), float(found.x)
+    tol = 1e-6 * (t_b - t_a)
+    c, d = t_b - _GOLDEN * (t_b - t_a), t_a + _GOLDEN * (t_b - t_a)
+    fc, fd = cond(c), cond(d)
+    while t_b - t_a > tol:
+        if fc >= fd:  # the peak lies in [t_a, d]
+            t_b, d, fd = d, c, fc
+            c = t_b - _GOLDEN * (t_b - t_a)
+            fc = cond(c)
+        else:  # in [c, t_b]
+            t_a, c, fc = c, d, fd
+            d = t_a + _GOLDEN * (t_b - t_a)
+            fd = cond(d)
+    best = max((fc, c), (fd, d), (cond(t_a), t_a), (cond(t_b), t_b))
+    return float(best[0]), float(best[1])
 
 
 def check_trajectory_reachable(study) -> None:
@@ -57,7 +74,7 @@ def check_trajectory_reachable(study) -> None:
     The poses are checked at :data:`TRAJECTORY_SAMPLES` times; where det(dtheta/deta)
     changes sign between two of them the path crosses a singularity, which bisection
     locates however narrow the spike of the condition number is, and around the
-    largest sampled condition numbers a bounded search finds peaks between samples.
+    largest sampled condition numbers a golden-section search finds peaks between samples.
     """
     kin = Kinematics(study.plant.derived(), condition_limit=study.condition_limit)
     traj = study.trajectory.build()

@@ -24,7 +24,6 @@ from pathlib import Path
 import pandas as pd
 
 from pm3rrr.study.definitions.study import Study
-from pm3rrr.study.model.modelinfo import model_info
 from pm3rrr.study.model.parameters import PlantParameters
 from pm3rrr.study.run.engine import VariantRun
 from pm3rrr.study.systems.cache import cache_root, source_hash
@@ -53,6 +52,8 @@ def cached_model_info(plant: PlantParameters) -> dict:
     path = cache_root() / f"model_info-{digest}-{source_hash()}.json"
     info = _read_model_info(path)
     if info is None:
+        from pm3rrr.study.model.modelinfo import model_info  # scipy's eigensolvers: only when not cached
+
         info = model_info(plant)
         record = {"model_info": info, "sha256": _info_sha(info)}
         try:

@@ -11,10 +11,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.integrate import BDF, LSODA, OdeSolution, Radau
 
 STIFF_METHODS = ("Radau", "BDF", "LSODA")
-_SOLVERS = {"Radau": Radau, "BDF": BDF, "LSODA": LSODA}
 #: Errors a step may raise on a diverging model (CasADi raises RuntimeError); they fail the run, not the program.
 NUMERICAL_ERRORS = (ArithmeticError, ValueError, RuntimeError)
 #: Progress is reported at most this often [s of wall time], so the callback stays cheap.
@@ -133,7 +131,9 @@ def integrate(
     limits = limits or SolverLimits()
     kwargs = {} if jac is None else {"jac": jac}
     start = time.perf_counter()
-    solver = _SOLVERS[method](
+    from scipy import integrate as scipy_integrate  # here: a run on the compiled integrator never imports it
+
+    solver = getattr(scipy_integrate, method)(
         fun, 0.0, np.asarray(x0, float), t_stop, rtol=rtol, atol=atol, max_step=max_step, **kwargs
     )
     times, pieces, problem, limited, reported = [0.0], [], None, False, start
@@ -173,4 +173,4 @@ def integrate(
     if on_time:
         on_time(solver.t)
     grid = np.asarray(t_eval, float) if t_eval is not None else np.asarray(times)
-    return Solution(grid, OdeSolution(times, pieces)(grid).T, stats)
+    return Solution(grid, scipy_integrate.OdeSolution(times, pieces)(grid).T, stats)
