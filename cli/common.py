@@ -116,3 +116,65 @@ def sigterm_as_interrupt():
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+def known_variants(study: Study, study_file: Path, asked: list[str] | None) -> list[str]:
+    """The variants a command runs: those ``--variant`` asked for (each a controller of the study, else exit
+    2 naming the known ones), else all; in the study's order."""
+    known = [c.name for c in study.controllers]
+    for name in asked or []:
+        if name not in known:
+            fail(escape(f"{study_file}: --variant {name!r} is not a controller of this study. Fix: use one of {known}"))
+    return [name for name in known if not asked or name in asked]
+
+
+def wrapping_table(title: str, columns: list[str], rows: list[list[str]], right: set[str] | None = None):
+    """A rich table that wraps instead of cutting, in a terminal, a pipe or a file alike: words wrap, a
+    word or a number wider than its column folds onto the next line (never "…"); ``right``: the columns
+    aligned right (numbers).  Every table the command line prints is one of these."""
+    from rich import box
+    from rich.table import Table
+
+    table = Table(title=title, box=box.SIMPLE_HEAD)
+    for col in columns:  # no min_width: rich then crops instead of folding when the table is too wide
+        table.add_column(escape(col), justify="right" if col in (right or ()) else "left", overflow="fold")
+    for row in rows:
+        table.add_row(*(escape(str(cell)) for cell in row))  # "[s]" would be rich markup
+    return table
+
+
+RESULTS_DIR = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper.")
+SVG = typer.Option(False, "--svg", help="Also write each figure as SVG (slower; PNG is always written).")
+
+
+def figure_progress(status, total: int):
+    """A callback for :func:`~pm3rrr.study.report.drawing.write_figures` that counts the figures on a rich
+    status line."""
+    from pm3rrr.study.report.figures import FIGURES
+
+    done = []
+
+    def progress(name: str) -> None:
+        done.append(name)
+        status.update(
+            f"figures: {name} ({min(len(done), total)} of {total})" if name in FIGURES else f"writing the {name}"
+        )
+
+    return progress
+
+
+def compile_variants(study: Study, variants: list[str] | None) -> bool:
+    """Compile the variants' closed loops the cache lacks, a line each; False when there is no compiler
+    (a warning says the runs are interpreted).  Raises CompileError when compiling fails."""
+    from pm3rrr.study.run.batch import compile_loops
+
+    outcome = compile_loops(
+        study,
+        variants or [c.name for c in study.controllers],
+        lambda loop: console.print(f"  {loop}: compiling (gcc -O1) ...", highlight=False),
+    )
+    if outcome.interpreted:
+        console.print(f"[yellow]warning:[/] {escape(outcome.interpreted)}; the runs are interpreted")
+        return False
+    console.print(escape(outcome.summary()), highlight=False)
+    return True

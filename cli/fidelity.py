@@ -79,6 +79,8 @@ def fidelity(
             )
     except OutputError as exc:
         fail(escape(str(exc)))
+    for plant, compiled in outcome.compiled.items():
+        console.print(f"[dim]{plant}: {escape(compiled.summary())}[/]")
     failed = [f"{plant}/{r.name}" for plant, o in outcome.outcomes.items() for r in o.runs if r.status != "ok"]
     if outcome.summary:
         console.print(f"wrote {outcome.summary} in {time.perf_counter() - started:.1f} s")

@@ -15,6 +15,7 @@ import typer
 from pm3rrr.study.definitions.study import study_json_schema
 
 from . import analyze as analyze_cmd
+from . import compare as compare_cmd
 from . import compile as compile_cmd
 from . import fidelity as fidelity_cmd
 from . import fmu, model, plot, report, run
@@ -36,7 +37,7 @@ app = typer.Typer(
 app.add_typer(model.app, name="model")
 app.add_typer(fmu.app, name="fmu")
 app.command("run")(run.run)
-app.command("compare")(run.compare)
+app.command("compare")(compare_cmd.compare)
 app.command("plot")(plot.plot)
 app.command("report")(report.report)
 app.command("compile")(compile_cmd.compile_)

@@ -9,25 +9,7 @@ from rich.markup import escape
 
 from pm3rrr.study.output.outdir import ResultsError
 
-from .common import console, fail
-
-RESULTS_DIR = typer.Argument(..., help="A results folder written by `pm3rrr run`, e.g. results/paper.")
-SVG = typer.Option(False, "--svg", help="Also write each figure as SVG (slower; PNG is always written).")
-
-
-def figure_progress(status, total: int):
-    """A callback for :func:`write_figures` that counts the figures on a rich status line."""
-    from pm3rrr.study.report.figures import FIGURES
-
-    done = []
-
-    def progress(name: str) -> None:
-        done.append(name)
-        status.update(
-            f"figures: {name} ({min(len(done), total)} of {total})" if name in FIGURES else f"writing the {name}"
-        )
-
-    return progress
+from .common import RESULTS_DIR, SVG, console, fail, figure_progress
 
 
 def plot(results_dir: Path = RESULTS_DIR, svg: bool = SVG) -> None:

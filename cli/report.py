@@ -9,8 +9,7 @@ from rich.markup import escape
 
 from pm3rrr.study.output.outdir import ResultsError
 
-from .common import err_console, fail
-from .plot import RESULTS_DIR, SVG, figure_progress
+from .common import RESULTS_DIR, SVG, err_console, fail, figure_progress
 
 
 def report(

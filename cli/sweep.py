@@ -10,10 +10,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
 from pm3rrr.study.definitions.study import StudyError
-from pm3rrr.study.output.outdir import OutputError, ResultsError
+from pm3rrr.study.output.outdir import OutputError
 
-from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
-from .compile import compile_variants
+from .common import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, compile_variants, console, fail, sigterm_as_interrupt
 
 SHOWN_FAILURES = 10
 PLANNING_BAR_POINTS = 1_000  # a sweep of fewer points plans in about a second: no bar
@@ -176,22 +175,3 @@ def _print_summary(outcome) -> None:
     for line in getattr(outcome, "margin_lines", []):
         console.print(escape(line))
     console.print(f"wrote {outcome.out_dir}/ (report: `pm3rrr report {outcome.out_dir}`)")
-
-
-def compare_sweep(results_dir: Path) -> None:
-    """`pm3rrr compare` on a sweep folder: its tables as markdown on stdout and in comparison.md."""
-    from pm3rrr.study.output.files import atomic_write_bytes
-    from pm3rrr.study.report.sweepreport import COMPARISON_MD, sweep_comparison_markdown  # pyplot: only here
-    from pm3rrr.study.report.tunereport import read_tune, tune_markdown
-    from pm3rrr.study.sweep.tune import is_tune_folder
-
-    try:
-        if is_tune_folder(results_dir):  # a tuning: its report's tables (figures: `pm3rrr report`)
-            markdown = tune_markdown(*read_tune(results_dir), {})
-        else:
-            markdown = sweep_comparison_markdown(results_dir)
-    except ResultsError as exc:
-        fail(escape(str(exc)))
-    typer.echo(markdown)
-    target = atomic_write_bytes(Path(results_dir) / COMPARISON_MD, markdown.encode("utf-8"))
-    typer.echo(f"wrote {target}", err=True)

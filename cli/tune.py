@@ -11,8 +11,7 @@ from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
 from pm3rrr.study.definitions.study import StudyError
 from pm3rrr.study.output.outdir import OutputError
 
-from .common import EXIT_INTERRUPTED, console, fail, sigterm_as_interrupt
-from .compile import compile_variants
+from .common import EXIT_INTERRUPTED, compile_variants, console, fail, sigterm_as_interrupt
 from .sweep import _print_summary, _progress, on_cluster
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import io
 import json
 import re
-from pathlib import Path
 
 import pandas as pd
 import pytest
 import typer
+import yaml
 from synthetic_results import write_synthetic_results
 from typer.testing import CliRunner
 
@@ -133,16 +133,76 @@ def test_the_console_script_exits_with_the_command_s_code_and_all_its_output(tmp
     assert done.returncode == 2 and "No such command" in done.stderr
 
 
-def test_the_compile_hint_names_what_ran_interpreted_and_only_when_a_compiler_would_help(monkeypatch):
+def test_the_solver_table_in_a_pipe_wraps_and_cuts_no_header_nor_number():
+    """Issue 32: `pm3rrr run ... > log` cut the headers (vari..., stat..., bui...) and a build time (19.…)."""
     from types import SimpleNamespace
 
-    from pm3rrr.cli import run as run_cli
-    from pm3rrr.study.systems import compiler
+    from rich.console import Console
 
-    runs = [SimpleNamespace(name="im", compiled=False), SimpleNamespace(name="bs", compiled=True)]
-    monkeypatch.setattr(compiler, "compiler_available", lambda: True)
-    hint = run_cli._compile_hint(runs, Path("configs/paper.yaml"))
-    assert hint.startswith("im ran interpreted") and "`pm3rrr compile configs/paper.yaml`" in hint and "bs" not in hint
-    assert run_cli._compile_hint(runs[1:], Path("configs/paper.yaml")) is None  # all compiled
-    monkeypatch.setattr(compiler, "compiler_available", lambda: False)
-    assert run_cli._compile_hint(runs, Path("configs/paper.yaml")) is None  # compiling is not possible here
+    from pm3rrr.cli.run import solver_table
+    from pm3rrr.study.systems.solver import SolverStats
+
+    stats = SolverStats("radau5", 12345, 123456, 1234, 12345, 19.123456, True, "ok")
+    runs = [
+        SimpleNamespace(
+            name=n, status="ok", stats=stats, build_time_s=19.87654, compiled=True, evaluation="radau5/compiled"
+        )
+        for n in ("bs", "sp", "im", "im_nc_with_a_long_name")
+    ]
+    out = io.StringIO()
+    Console(file=out, width=80, force_terminal=False).print(solver_table(runs))  # a pipe: 80 columns
+    text = out.getvalue()
+    assert "…" not in text and max(len(line) for line in text.splitlines()) <= 80
+    words = text.split()
+    for word in ("variant", "status", "steps", "nfev", "njev", "nlu", "19.12", "19.88", "12345", "123456"):
+        assert word in words, (word, text)
+    rows = [line.split()[0] for line in text.splitlines() if line.split() and line.split()[0] in ("bs", "sp", "im")]
+    assert rows == ["bs", "sp", "im"]
+
+
+def test_the_runs_are_written_and_listed_in_the_study_s_order_whatever_order_they_finish_in(tmp_path, monkeypatch):
+    """Issue 32: the solver table listed sp, bs, im, im_nc (as they finished) under progress lines bs, sp, im, im_nc."""
+    from types import SimpleNamespace
+
+    from pm3rrr.study.output import execution
+
+    study = SimpleNamespace(controllers=[SimpleNamespace(name=n) for n in ("bs", "sp", "im", "im_nc")])
+
+    def finish_backwards(study, wanted, progress, on_time=None, on_done=None, workers=1):
+        assert wanted == ["bs", "sp", "im", "im_nc"]  # asked as im, bs, im_nc, sp: run in the study's order
+        for name in reversed(wanted):
+            on_done(SimpleNamespace(name=name, status="failed"))
+
+    monkeypatch.setattr(execution, "run_study", finish_backwards)
+    outcome = execution.run_and_write(study, ["im", "bs", "im_nc", "sp"], tmp_path / "out")
+    assert [r.name for r in outcome.runs] == ["bs", "sp", "im", "im_nc"] and outcome.written is None
+
+
+def test_run_compiles_on_first_use_and_says_what_happened(tmp_path, monkeypatch):
+    """A study's loops are compiled by its first run (and the run says so); without gcc it runs interpreted
+    and says why."""
+    from pm3rrr.study.definitions.study import load_study
+    from pm3rrr.study.run import batch
+
+    data = yaml.safe_load(open("configs/paper.yaml"))
+    data["trajectory"].update(displacement=[0.005, 0.0, 0.0], duration_s=0.005)
+    data["simulation"].update(t_stop_s=0.006)
+    data["controllers"] = [c for c in data["controllers"] if c["name"] == "bs"]
+    data["comparisons"] = []
+    path = tmp_path / "short.yaml"
+    path.write_text(yaml.safe_dump(data))
+    result = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "a"), "--no-report"], terminal_width=100)
+    assert result.exit_code == 0, result.output
+    said = " ".join(result.output.split())
+    assert "compiled loop_bs (their first use" in said or "compiled loops from the function cache: loop_bs" in said
+    manifest = json.loads((tmp_path / "a" / "manifest.json").read_text())
+    assert manifest["variants"]["bs"]["evaluation"] == "radau5/compiled"
+    again = runner.invoke(app, ["run", str(path), "--out", str(tmp_path / "b"), "--no-report"], terminal_width=100)
+    assert "compiled loops from the function cache: loop_bs" in " ".join(again.output.split())
+    assert batch.compile_loops(load_study(path), ["bs"]).present == ["loop_bs"]
+    monkeypatch.setattr(batch, "compiler_available", lambda: False)
+    assert batch.compile_loops(load_study(path), ["bs"]).present == ["loop_bs"]  # compiled: no gcc needed
+    data["plant"]["modes_per_link"] = 4  # a loop no test compiles
+    path.write_text(yaml.safe_dump(data))
+    outcome = batch.compile_loops(load_study(path), ["bs"])
+    assert outcome.interpreted.startswith("no C compiler") and "interpreted" in outcome.summary()

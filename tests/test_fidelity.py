@@ -96,6 +96,9 @@ def test_run_fidelity_writes_a_folder_per_plant_and_the_summary(tmp_path):
     study = parse_study(short_study())
     outcome = run_fidelity(study, tmp_path / "out", report=False)
     assert set(outcome.outcomes) == {"one", "two_fs"} and not outcome.interrupted
+    # issue 32: each plant's loops are compiled like `pm3rrr run`'s (on first use), and the outcome says so
+    assert [r.evaluation for o in outcome.outcomes.values() for r in o.runs] == ["radau5/compiled"] * 4
+    assert all(not c.interpreted and "compiled" in c.summary() for c in outcome.compiled.values())
     for plant in ("one", "two_fs"):
         manifest = json.loads((tmp_path / "out" / plant / "manifest.json").read_text())
         assert manifest["study"] == f"fidelity_{plant}" and set(manifest["variants"]) == {"bs", "sp"}

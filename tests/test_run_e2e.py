@@ -179,13 +179,14 @@ def test_solver_failure_names_time_and_state():
 
 
 def test_the_manifest_s_model_info_is_computed_once_per_plant_and_then_read_from_the_cache(tmp_path, monkeypatch):
+    from pm3rrr.study.model import modelinfo
     from pm3rrr.study.model.modelinfo import model_info
     from pm3rrr.study.model.parameters import PlantParameters
     from pm3rrr.study.output import write as results
 
     monkeypatch.setenv("PM3RRR_CACHE_DIR", str(tmp_path / "cache"))
     built = []
-    monkeypatch.setattr(results, "model_info", lambda plant: built.append(plant) or model_info(plant))
+    monkeypatch.setattr(modelinfo, "model_info", lambda plant: built.append(plant) or model_info(plant))
     plant = PlantParameters()
     first = results.cached_model_info(plant)
     assert first == model_info(plant) and len(built) == 1

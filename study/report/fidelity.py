@@ -24,14 +24,16 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from pm3rrr.study.definitions.study import PlantVariantSpec, Study
-from pm3rrr.study.output.execution import RunOutcome, run_and_write
+from pm3rrr.study.output.execution import RunOutcome
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import OutputError, check_output_dir
 from pm3rrr.study.output.read import Results, load_results
+from pm3rrr.study.run.batch import CompileOutcome
 from pm3rrr.study.run.columns import leg_columns, pose_columns
 
 from .figures import variant_color
-from .report import Table, fmt, table_markdown, write_report
+from .pipeline import RunEvents, run_study_folder
+from .report import Table, fmt, table_markdown
 
 SUMMARY_MD = "fidelity.md"
 SUMMARY_JSON = "fidelity.json"
@@ -63,6 +65,7 @@ class FidelityOutcome:
     """What a fidelity run did: one run outcome per plant run so far, and the summary it wrote."""
 
     outcomes: dict[str, RunOutcome] = field(default_factory=dict)
+    compiled: dict[str, CompileOutcome] = field(default_factory=dict)  # per plant: what its loops' compile did
     summary: Path | None = None
 
     @property
@@ -85,8 +88,10 @@ def run_fidelity(
     ``plants``), each into ``out_dir/<plant>/`` (checked before anything runs), then write the summary
     of every plant folder there is.
 
-    ``progress(plant, variant, event)`` as :func:`~pm3rrr.study.run.batch.run_study`'s; ``workers``: the
-    processes running a plant's variants side by side.  An interruption
+    Each plant runs as `pm3rrr run` runs a study (:func:`~.pipeline.run_study_folder`: its loops compiled on
+    first use, then run, written and reported).  ``progress(plant, variant, event)`` as
+    :func:`~pm3rrr.study.run.batch.run_study`'s, and ``(plant, loop, "compiling ...")`` before a loop is
+    compiled; ``workers``: the processes running a plant's interpreted variants side by side.  An interruption
     keeps what finished (each plant folder is written as ``pm3rrr run`` writes one) and stops."""
     wanted = list(dict.fromkeys(variants or [c.name for c in study.controllers]))
     chosen = [p for p in study.plants if plants is None or p.name in plants]
@@ -99,14 +104,26 @@ def run_fidelity(
     folders = {p.name: check_output_dir(Path(out_dir) / p.name, wanted) for p in chosen}
     result = FidelityOutcome()
     for plant in chosen:
-        tick = (lambda name, event, plant=plant.name: progress(plant, name, event)) if progress else None
-        outcome = run_and_write(
-            plant_study(study, plant), wanted, folders[plant.name], study_file, progress=tick, workers=workers
+
+        def tick(name: str, event: str, plant: str = plant.name) -> None:
+            if progress:
+                progress(plant, name, event)
+
+        def compiling(loop: str, tick=tick) -> None:
+            tick(loop, "compiling (gcc -O1, first use)")
+
+        events = RunEvents(compiling=compiling, progress=tick)
+        done = run_study_folder(
+            plant_study(study, plant),
+            folders[plant.name],
+            study_file,
+            wanted,
+            report=report,
+            workers=workers,
+            events=events,
         )
-        result.outcomes[plant.name] = outcome
-        if outcome.written and report and not outcome.interrupted:
-            write_report(outcome.written)
-        if outcome.interrupted:
+        result.outcomes[plant.name], result.compiled[plant.name] = done.run, done.compile
+        if done.run.interrupted:
             break
     if any(o.written for o in result.outcomes.values()):
         result.summary = write_fidelity_summary(study, Path(out_dir))
