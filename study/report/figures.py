@@ -30,6 +30,7 @@ margins instead of a layout engine.  The ten figures have 36 axes, 314 ticks and
 
 from __future__ import annotations
 
+import gc
 import io
 import zlib
 from typing import TYPE_CHECKING, Literal
@@ -663,11 +664,21 @@ def render_figure(results: Results, name: str, formats=("png",)) -> dict[str, by
     out = {}
     # fixed SVG ids and no dates: the same results give the same files
     with rc_context({"svg.hashsalt": "pm3rrr", "svg.fonttype": "path", "text.hinting": TEXT_HINTING}):
-        fig = ALL_FIGURES[name](results)
-        for fmt in formats:
-            buffer = io.BytesIO()
-            metadata = {"Date": None} if fmt == "svg" else {"Software": None}
-            extra: dict = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
-            fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata, **extra)
-            out[fmt] = buffer.getvalue()
+        # no garbage collection while a figure is drawn: its artists are thousands of young objects whose
+        # collections would each walk every object of the process; one collection of the young ones after
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            fig = ALL_FIGURES[name](results)
+            for fmt in formats:
+                buffer = io.BytesIO()
+                metadata = {"Date": None} if fmt == "svg" else {"Software": None}
+                extra: dict = {"pil_kwargs": {"compress_level": PNG_COMPRESS_LEVEL}} if fmt == "png" else {}
+                fig.savefig(buffer, format=fmt, dpi=PNG_DPI, metadata=metadata, **extra)
+                out[fmt] = buffer.getvalue()
+            del fig
+        finally:
+            if enabled:
+                gc.enable()
+                gc.collect(0)
     return out
