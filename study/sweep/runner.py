@@ -32,7 +32,7 @@ from pm3rrr.study.definitions.limits import MAX_SWEEP_WORKERS
 from .compiled import loop_entries, ship
 from .plan import PlannedRun, SweepPlan
 from .store import SweepStore, check_sweep_dir, finished_runs
-from .task import error_row, run_task
+from .task import error_row, run_task, run_tasks
 
 MAX_WORKERS = MAX_SWEEP_WORKERS  # local worker processes at most
 #: dask's loggers, quiet while a cluster starts or stops (its tracebacks say nothing to a user)
@@ -295,10 +295,17 @@ def planned_entry(run: PlannedRun) -> dict:
 
 
 def prepare_workers(client, info: ClusterInfo, plan: SweepPlan, compile_loops: bool) -> None:
-    """Before the first task: an existing cluster's workers get the loops this process's cache holds
-    compiled (of the plan's variants on the base study's plant), written into their own caches
-    (:func:`~.compiled.ship`; a local cluster shares this cache).  ``compile_loops`` False: nothing."""
-    if compile_loops and info.kind == "scheduler":
+    """Before the first task, with ``compile_loops``: this process compiles the plan's loops its cache
+    lacks (once, whichever way the sweep is started: a local cluster shares this cache), and an existing
+    cluster's workers get the compiled entries written into their own caches (:func:`~.compiled.ship`).
+    Without gcc here, each machine's first task compiles them there (once per cache).  ``compile_loops``
+    False: nothing."""
+    if not compile_loops:
+        return
+    from pm3rrr.study.run.batch import compile_loops as compile_here
+
+    compile_here(plan.base, plan.variants)  # without gcc: the workers compile, or run interpreted
+    if info.kind == "scheduler":
         entries = loop_entries(plan.base, plan.variants)
         if ship(client, entries):
             info.shipped = [e.name for e in entries]
@@ -357,7 +364,8 @@ class RunQueue:
         self.compile_missing = compile_missing
         self.probe = probe  # a margin probe's extra columns (task.stability_columns)
         self.waiting: dict[str, list[PlannedRun]] = {}  # key -> runs sharing it
-        self.futures: dict[object, str] = {}
+        self.futures: dict[object, list[str]] = {}  # future -> the keys it runs
+        self.on_done: Callable[[], None] | None = None
         self.completed = as_completed()
 
     def submit(self, run: PlannedRun) -> None:
@@ -376,33 +384,66 @@ class RunQueue:
             key=f"pm3rrr-{run.variant}-{run.key[:24]}",
             pure=False,
         )
-        self.futures[future] = run.key
+        self.futures[future] = [run.key]
+        self.completed.add(future)
+
+    def submit_chunk(self, runs: list[PlannedRun]) -> None:
+        """The runs as one task (:func:`~.task.run_tasks`); a key already waiting is not run twice."""
+        fresh = []
+        for run in runs:
+            if run.key in self.waiting:
+                self.waiting[run.key].append(run)
+            else:
+                self.waiting[run.key] = [run]
+                fresh.append(run)
+        if not fresh:
+            return
+        future = self.client.submit(
+            run_tasks,
+            [(r.point.study, r.variant, r.key) for r in fresh],
+            self.timeseries,
+            self.compile_missing,
+            key=f"pm3rrr-chunk-{fresh[0].key[:24]}-{len(fresh)}",
+            pure=False,
+        )
+        self.futures[future] = [r.key for r in fresh]
         self.completed.add(future)
 
     def pending(self) -> int:
         return sum(len(runs) for runs in self.waiting.values())
 
     def rows(self) -> Iterator[tuple[PlannedRun, dict]]:
-        """(run, row) for each planned run as its task finishes."""
+        """(run, row) for each planned run as its task finishes; ``on_done()`` after each task (a
+        windowed sweep submits the next chunk there)."""
         for future in self.completed:
-            key = self.futures.pop(future)
-            runs = self.waiting.pop(key)
+            keys = self.futures.pop(future)
             try:
-                result = future.result()
+                results = future.result()
+                results = results if isinstance(results, list) else [results]
             except Exception as exc:  # the task raised, or its worker was lost: recorded, the sweep goes on
-                result = error_row(key, runs[0].variant, runs[0].point.study.controller(runs[0].variant).kind, exc)
-            frame = result.pop("timeseries", None)
-            if frame is not None:
-                self.store.write_timeseries(runs[0].variant, key, frame)
-            self.outcome.ran += 1
-            record_evaluation(self.outcome, key, result)
-            for run in runs:
-                row = {**result, "point": run.point.index, **run.point.values}
-                self.store.add(row)
-                self._count(row)
-                if self.on_result:
-                    self.on_result(row)
-                yield run, row
+                results = [
+                    error_row(key, self.waiting[key][0].variant, self._kind(self.waiting[key][0]), exc) for key in keys
+                ]
+            for key, result in zip(keys, results):
+                runs = self.waiting.pop(key)
+                frame = result.pop("timeseries", None)
+                if frame is not None:
+                    self.store.write_timeseries(runs[0].variant, key, frame)
+                self.outcome.ran += 1
+                record_evaluation(self.outcome, key, result)
+                for run in runs:
+                    row = {**result, "point": run.point.index, **run.point.values}
+                    self.store.add(row)
+                    self._count(row)
+                    if self.on_result:
+                        self.on_result(row)
+                    yield run, row
+            if self.on_done:
+                self.on_done()
+
+    @staticmethod
+    def _kind(run: PlannedRun) -> str:
+        return run.point.study.controller(run.variant).kind
 
     def _count(self, row: dict) -> None:
         status = row["status"]
@@ -414,6 +455,20 @@ class RunQueue:
         if self.futures:
             self.client.cancel(list(self.futures))
         self.outcome.not_run = self.pending()
+
+
+#: chunks in flight per worker (one running, the next waiting): Ctrl-C loses at most these runs, and the
+#: scheduler holds a few tasks, not a sweep's thousands
+IN_FLIGHT_PER_WORKER = 2
+#: runs per task at most (a task of a few tenths of a second: dask's per-task cost is then a percent)
+MAX_CHUNK = 16
+
+
+def run_chunks(runs: list[PlannedRun], workers: int) -> list[list[PlannedRun]]:
+    """``runs`` cut into tasks: as many runs per task as keep every worker busy with at least eight tasks
+    (at most :data:`MAX_CHUNK`), so a short sweep still spreads over the workers."""
+    size = max(1, min(MAX_CHUNK, len(runs) // (8 * workers)))
+    return [runs[k : k + size] for k in range(0, len(runs), size)]
 
 
 def run_sweep(
@@ -441,7 +496,8 @@ def run_sweep(
     runs = plan.runs()
     planned = [planned_entry(r) for r in runs]
     outcome.planned = len(runs)
-    store = SweepStore(out_dir, plan.fields, flush_every)  # writes nothing until a run has finished
+    # a part file per flush: at least every 25 runs, for a long sweep about 200 parts in all
+    store = SweepStore(out_dir, plan.fields, max(flush_every, len(runs) // 200))  # nothing until a run finished
     done = finished_runs(out_dir)
     todo = [r for r in runs if r.key not in done]
     outcome.reused = len(runs) - len(todo)
@@ -460,14 +516,24 @@ def run_sweep(
             queue = RunQueue(client, store, outcome, timeseries, on_result, compile_loops)
             if on_start:
                 on_start(len(todo), outcome.reused)
+            chunks = iter(run_chunks(todo, max(1, info.workers)))
+
+            def submit_next() -> None:  # a bounded window in flight: the cluster holds few tasks at once
+                while len(queue.futures) < IN_FLIGHT_PER_WORKER * max(1, info.workers):
+                    chunk = next(chunks, None)
+                    if chunk is None:
+                        return
+                    queue.submit_chunk(chunk)
+
+            queue.on_done = submit_next
             try:
-                for run in todo:
-                    queue.submit(run)
+                submit_next()
                 for _ in queue.rows():
                     pass
             except KeyboardInterrupt:
                 outcome.interrupted = True
                 queue.cancel()
+                outcome.not_run += sum(len(chunk) for chunk in chunks)  # never submitted
             finally:
                 store.flush()
                 outcome.wall_time_s = time.perf_counter() - started

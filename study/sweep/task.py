@@ -180,3 +180,16 @@ def error_row(key: str, variant: str, kind: str, exc: BaseException) -> dict:
         "status": "error",
         "reason": f"{type(exc).__name__}: {exc}",
     }
+
+
+def run_tasks(runs: list[tuple[Study, str, str]], timeseries: bool = False, compile_missing: bool = False) -> list:
+    """:func:`run_task` for each (study, variant, key) of ``runs``, in one dask task: a sweep of many
+    short runs pays dask's per-task cost (scheduling, messages: a few milliseconds) once per chunk.
+    A run that raises is its error row; the others still run."""
+    rows = []
+    for study, variant, key in runs:
+        try:
+            rows.append(run_task(study, variant, key, timeseries, compile_missing))
+        except Exception as exc:  # recorded, the chunk goes on
+            rows.append(error_row(key, variant, study.controller(variant).kind, exc))
+    return rows
