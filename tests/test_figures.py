@@ -18,7 +18,8 @@ from pm3rrr.study.output.outdir import ResultsError
 from pm3rrr.study.output.read import load_results
 from pm3rrr.study.report import drawing
 from pm3rrr.study.report.drawing import write_figures
-from pm3rrr.study.report.figures import FIGURES, PALETTE, make_figures, variant_color
+from pm3rrr.study.report.figures import FIGURES, make_figures
+from pm3rrr.study.report.figurestyle import PALETTE, variant_color
 
 pytestmark = [pytest.mark.slow]
 
@@ -243,7 +244,7 @@ def test_every_figure_has_a_title_and_a_legend_naming_the_variants(figures, resu
 def test_value_axes_have_few_ticks_and_time_axes_share_one_locator(figures):
     from matplotlib.ticker import FixedLocator
 
-    from pm3rrr.study.report.figures import TICK_BINS
+    from pm3rrr.study.report.figurestyle import TICK_BINS
 
     for name, fig in figures.items():
         fig.canvas.draw()

@@ -340,7 +340,7 @@ def test_the_sweep_report_leads_with_a_summary_and_styles_its_tables(grid_sweep,
     """Issue 23, item 8: the CSS kept doubled braces (no table rules, no small font), the summary sat
     below five raw tables, the caption and alt text were the key `metrics_vs_field`, every
     reduction panel was titled only "reduction [%]", and the tick labels were tiny."""
-    from pm3rrr.study.report import sweepreport
+    from pm3rrr.study.report import sweepfigures, sweepreport
 
     folder = grid_sweep[3].out_dir
     sweepreport.write_sweep_report(folder)
@@ -353,8 +353,8 @@ def test_the_sweep_report_leads_with_a_summary_and_styles_its_tables(grid_sweep,
     assert "against plant.platform_mass_kg, one line per variant" in html.split("<figure>", 1)[1]
     assert "claims" in html.split("<h2>Summary</h2>", 1)[1].split("</section>", 1)[0]
     figures = []
-    monkeypatch.setattr(sweepreport, "_png", lambda fig: figures.append(fig) or b"")
-    sweepreport.fig_metric_vs_field(sweepreport.SweepResults(folder))
+    monkeypatch.setattr(sweepfigures, "_png", lambda fig: figures.append(fig) or b"")
+    sweepfigures.fig_metric_vs_field(sweepreport.SweepResults(folder))
     (fig,) = figures
     titles = [ax.get_title() for ax in fig.axes]
     reduction_titles = [t for t in titles if "reduction" in t]

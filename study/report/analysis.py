@@ -18,7 +18,7 @@ import pandas as pd
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import ResultsError
 
-from .figures import new_figure, variant_color
+from .figurestyle import new_figure, variant_color
 from .tables import markdown_table
 
 ANALYSIS_FILES = ("analysis.md", "analysis.json")

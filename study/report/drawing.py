@@ -29,7 +29,8 @@ from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.read import MANIFEST_FILE, Results, load_results
 
 from . import figures
-from .figures import FIGURE_FORMATS, FIGURES_DIR, new_figure
+from .figures import FIGURE_FORMATS, FIGURES_DIR
+from .figurestyle import new_figure
 
 #: at most this many processes draw figures at once (the drawing one and its helpers)
 MAX_FIGURE_WORKERS = 4

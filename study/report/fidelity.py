@@ -31,9 +31,10 @@ from pm3rrr.study.output.read import Results, load_results
 from pm3rrr.study.run.batch import CompileOutcome
 from pm3rrr.study.run.columns import leg_columns, pose_columns
 
-from .figures import variant_color
+from .figurestyle import variant_color
 from .pipeline import RunEvents, run_study_folder
-from .report import Table, fmt, table_markdown
+from .render import table_markdown
+from .tables import Table, fmt
 
 SUMMARY_MD = "fidelity.md"
 SUMMARY_JSON = "fidelity.json"

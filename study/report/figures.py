@@ -32,8 +32,7 @@ from __future__ import annotations
 
 import gc
 import io
-import zlib
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -43,156 +42,23 @@ from pm3rrr.study.output.paper import PAPER_REDUCTIONS
 from pm3rrr.study.output.read import FIX, TABLE_FILES, Results
 from pm3rrr.study.run.columns import AXES, AXIS_UNITS, LEGS
 
-from .tables import DISPLAY_SCALE
+from .figurestyle import (
+    DIRECTION_NAMES,
+    REFERENCE_COLOR,
+    axes_heading,
+    display_unit,
+    figure_legend,
+    finish_time_axes,
+    legend_label,
+    line_style,
+    new_figure,
+    solid_dashed_legend,
+    variant_color,
+    variants_legend,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
-
-# ---------------------------------------------------------------------------------------------
-# colours, units, labels
-
-#: one colour per variant in every figure (Okabe-Ito, colour-blind safe); the reference is black
-PALETTE = {"bs": "#0072B2", "sp": "#E69F00", "im": "#009E73", "im_nc": "#CC79A7"}
-_EXTRA_COLORS = ("#D55E00", "#56B4E9", "#882255", "#999933", "#44AA99", "#AA4499")
-REFERENCE_COLOR = "#000000"
-DIRECTION_NAMES = {"x": "x", "y": "y", "phi": "rotation φ", "translation": "translation", "rotation": "rotation"}
-#: SI unit -> (factor, unit shown): translations in mm, rotations in rad (docs/README.md)
-DISPLAY_UNITS = {**DISPLAY_SCALE, "N m": (1.0, "N·m"), "1/m": (1.0, "1/m"), "s": (1.0, "s"), "1": (1.0, "–")}
-
-
-def variant_color(variant: str) -> str:
-    """The colour of ``variant`` everywhere (a fixed palette; other names hash into a spare list)."""
-    return PALETTE.get(variant) or _EXTRA_COLORS[zlib.crc32(variant.encode()) % len(_EXTRA_COLORS)]
-
-
-def display_unit(si_unit: str) -> tuple[float, str]:
-    """(factor, shown unit) that turns an SI value into what figures and tables show."""
-    return DISPLAY_UNITS.get(si_unit, (1.0, si_unit))
-
-
-def line_style(results: Results, variant: str) -> dict:
-    """Colour, line style, width and z-order of a variant's lines.
-
-    The reproduction's variants are solid and on top, later ones above earlier ones; our additions
-    are dashed, thinner, a little transparent and beneath, so they never hide the reproduction."""
-    order = results.all_variants().index(variant) if variant in results.all_variants() else 0
-    if results.is_reproduction(variant):
-        return {"color": variant_color(variant), "ls": "-", "lw": 1.3, "zorder": 3 + 0.01 * order}
-    return {"color": variant_color(variant), "ls": (0, (4, 2)), "lw": 1.0, "alpha": 0.85, "zorder": 2 + 0.01 * order}
-
-
-def legend_label(results: Results, variant: str) -> str:
-    text = f"{variant}: {results.label(variant)}"
-    return text if results.is_reproduction(variant) else f"{text} [our addition, not a reproduction]"
-
-
-#: fixed margins of every figure [inches]: no layout engine (a constrained layout costs more than the drawing)
-MARGINS_IN = {"left": 0.85, "right": 0.25, "top": 0.55, "bottom": 0.55}
-#: height of one legend row [inches]
-LEGEND_ROW_IN = 0.2
-#: at most this many intervals between the major ticks of a value axis (x, y).  matplotlib's cost is per artist
-#: and a tick is six of them (two marks, a grid line, two labels, its marker): with its default locator the
-#: figures had 661 ticks, about half of the CPU time they took.  Three intervals on every axis: time
-#: 0, 0.05, 0.1 s.
-TICK_BINS = {"x": 3, "y": 3}
-
-
-def few_ticks(ax, x: bool = True, y: bool = True) -> None:
-    """Give ``ax``'s value axes the figures' few round ticks (:data:`TICK_BINS`), only those in view (a
-    locator's ticks beyond the view are made as artists and never drawn); axes that share x share one
-    locator, so this is set once per shared group."""
-    for name, wanted in (("x", x), ("y", y)):
-        if wanted:
-            getattr(ax, f"{name}axis").set_major_locator(_in_view_locator(TICK_BINS[name]))
-
-
-def _in_view_locator(bins: int):
-    """A MaxNLocator (multiples of 1, 2, 2.5, 5) that gives only the ticks inside the axis' view."""
-    from matplotlib.ticker import MaxNLocator
-
-    class InView(MaxNLocator):
-        def __call__(self):
-            low, high = sorted(self.axis.get_view_interval())
-            slack = 1e-9 * (high - low)
-            return [t for t in super().__call__() if low - slack <= t <= high + slack]
-
-    return InView(bins, steps=[1, 2, 2.5, 5, 10])
-
-
-def new_figure(
-    title: str,
-    nrows: int,
-    ncols: int,
-    size: tuple[float, float],
-    sharex: bool | Literal["all"] = False,
-    left_in: float = MARGINS_IN["left"],
-    bottom_in: float = MARGINS_IN["bottom"],
-    hspace: float = 0.25,
-    wspace: float = 0.3,
-):
-    """A figure on the Agg canvas with a grid of axes in fixed margins and few ticks (:func:`few_ticks`);
-    ``sharex`` (True: per column, or "all") keeps the time labels on the bottom row only; ``hspace``/``wspace``
-    are the gaps between axes as fractions of an axes' size."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size)
-    FigureCanvasAgg(fig)
-    shared: Literal["all", "col"] | bool = "all" if sharex == "all" else "col" if sharex else False
-    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=shared, gridspec_kw={"hspace": hspace, "wspace": wspace})
-    for k, ax in enumerate(axes.flat):
-        few_ticks(ax, x=k == 0 or shared != "all")
-    width, height = size
-    fig.subplots_adjust(
-        left=left_in / width,
-        right=1 - MARGINS_IN["right"] / width,
-        top=1 - MARGINS_IN["top"] / height,
-        bottom=bottom_in / height,
-    )
-    fig.suptitle(title, y=1 - 0.12 / height, va="top")
-    return fig, axes
-
-
-def _legend(fig: Figure, results: Results, variants, extra: tuple[dict, ...] = ()) -> None:
-    """The variants' lines, then one line per dict of ``extra`` (Line2D's keywords, a label among them)."""
-    from matplotlib.lines import Line2D
-
-    handles = [Line2D([], [], **{**line_style(results, v), "lw": 2}, label=legend_label(results, v)) for v in variants]
-    _figure_legend(fig, handles + [Line2D([], [], **keywords) for keywords in extra])
-
-
-def _figure_legend(fig: Figure, handles, ncols: int | None = None) -> None:
-    """The legend below the axes: the bottom margin grows by the legend's height."""
-    width, height = fig.get_size_inches()
-    ncols = ncols or (2 if width >= 11 else 1)  # the labels are long
-    rows = -(-len(handles) // ncols)
-    fig.subplots_adjust(bottom=fig.subplotpars.bottom + (rows * LEGEND_ROW_IN + 0.15) / height)
-    fig.legend(handles=handles, loc="lower center", bbox_to_anchor=(0.5, 0.04 / height), ncols=ncols, fontsize="small")
-
-
-def _heading(ax, text: str) -> None:
-    """An axes title at a fixed height (matplotlib's automatic title placement costs a layout pass per draw)."""
-    ax.set_title(text, fontsize="medium", y=1.0, pad=4)
-
-
-def _finish_time_axes(ax, results: Results, ylabel: str) -> None:
-    """Mark the end of the move t_d, label the axes (time in s; with shared x only the bottom row shows
-    its tick labels), add a light grid."""
-    ax.axvline(results.t_d, color="0.6", ls=":", lw=0.8, label="_t_d")
-    ax.set_ylabel(ylabel)
-    ax.set_xlabel("t [s]")
-    ax.xaxis.label.set_visible(ax.get_subplotspec().is_last_row())
-    ax.grid(True, alpha=0.3)
-
-
-def _solid_dashed_legend(fig: Figure, results: Results, variants, solid: str, dashed: str) -> None:
-    """The variants' colours, plus what a solid and a dashed line mean."""
-    _legend(
-        fig,
-        results,
-        variants,
-        ({"color": "0.3", "lw": 1.2, "label": solid}, {"color": "0.3", "lw": 1.0, "ls": "--", "label": dashed}),
-    )
 
 
 def _finite(values: np.ndarray) -> bool:
@@ -215,8 +81,8 @@ def _pose_time_figure(results: Results, prefix: str, quantity: str, title: str) 
         for v in variants:
             frame = results.frame(v)
             ax.plot(frame["t_s"], frame[column] * factor, **line_style(results, v), label=v)
-        _finish_time_axes(ax, results, f"{DIRECTION_NAMES[axis]} [{unit}]")
-    _legend(fig, results, variants)
+        finish_time_axes(ax, results, f"{DIRECTION_NAMES[axis]} [{unit}]")
+    variants_legend(fig, results, variants)
     return fig
 
 
@@ -294,7 +160,7 @@ def _summary_figure(results: Results, signal: str, quantity: str, title: str) ->
         ax.set_ylabel(f"{quantity} [{unit}]")
         ax.grid(True, axis="y", alpha=0.3)
         ax.margins(y=0.3)  # room for the value labels
-    _legend(fig, results, variants)
+    variants_legend(fig, results, variants)
     return fig
 
 
@@ -341,10 +207,10 @@ def fig_torques(results: Results) -> Figure:
                 frame = results.frame(v)
                 if _finite(frame[column].to_numpy()):
                     ax.plot(frame["t_s"], frame[column], **line_style(results, v), label=v)
-            _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
+            finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
             if r == 0:
-                _heading(ax, name)
-    _legend(fig, results, variants)
+                axes_heading(ax, name)
+    variants_legend(fig, results, variants)
     return fig
 
 
@@ -362,8 +228,8 @@ def fig_curvatures(results: Results) -> Figure:
             manifold = frame[f"manifold_curvature{leg}_per_m"]
             if _finite(manifold.to_numpy()):
                 ax.plot(frame["t_s"], manifold, **{**style, "ls": "--", "lw": 1.0}, label=f"{v} manifold")
-        _finish_time_axes(ax, results, f"curvature m{leg} [1/m]")
-    _solid_dashed_legend(fig, results, variants, "plant curvature m_i", "manifold ε²(h10 + ε²h12)")
+        finish_time_axes(ax, results, f"curvature m{leg} [1/m]")
+    solid_dashed_legend(fig, results, variants, "plant curvature m_i", "manifold ε²(h10 + ε²h12)")
     return fig
 
 
@@ -392,8 +258,8 @@ def fig_observer(results: Results) -> Figure:
                 ax.plot(
                     frame["t_s"], frame[f"{var}_hat{leg}"], **{**style, "ls": "--", "lw": 1.0}, label=f"{v} estimate"
                 )
-            _finish_time_axes(ax, results, f"X_f{c + 1},{leg} [–]")
-    _solid_dashed_legend(fig, results, variants, "true (plant)", "observer estimate")
+            finish_time_axes(ax, results, f"X_f{c + 1},{leg} [–]")
+    solid_dashed_legend(fig, results, variants, "true (plant)", "observer estimate")
     return fig
 
 
@@ -465,9 +331,9 @@ def fig_steps_at_t_d(results: Results) -> Figure:
                 k = int(np.argmin(np.abs(frame.loc[near, "t_s"].to_numpy() - results.t_d)))
                 values = values - values[k]
             ax.plot(frame.loc[near, "t_s"], values, **line_style(results, v), marker=".", ms=3, label=v)
-        _finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
-        _heading(ax, f"{symbol}: {'a kink at t_d' if prefix == 'eps2_tau2_' else 'a step one sample after t_d'}")
-    _legend(fig, results, variants)
+        finish_time_axes(ax, results, f"{symbol} motor {leg} [N·m]")
+        axes_heading(ax, f"{symbol}: {'a kink at t_d' if prefix == 'eps2_tau2_' else 'a step one sample after t_d'}")
+    variants_legend(fig, results, variants)
     return fig
 
 
@@ -538,7 +404,7 @@ def fig_key_findings(results: Results) -> Figure:
     ax.axvline(0.0, color="0.2", lw=0.8)
     ax.set_xlabel(f"reduction [%] = (M_baseline − M_IM) / M_baseline · 100 (axis cut at {low:+.0f} %)")
     ax.grid(True, axis="x", alpha=0.3)
-    _figure_legend(fig, [Patch(facecolor=color, label=label, **extra) for _, label, color, extra in series], ncols=1)
+    figure_legend(fig, [Patch(facecolor=color, label=label, **extra) for _, label, color, extra in series], ncols=1)
     return fig
 
 
@@ -571,10 +437,12 @@ def fig_platform_path(results: Results) -> Figure:
             )
         ax.set_xlabel(f"x [{unit}]")
         ax.set_ylabel(f"y [{unit}]")
-        _heading(ax, panel)
+        axes_heading(ax, panel)
         ax.grid(True, alpha=0.3)
     axes[0, 1].set_aspect("equal", adjustable="datalim")
-    _legend(fig, results, variants, ({"color": REFERENCE_COLOR, "ls": "--", "lw": 1.5, "label": "reference X_d"},))
+    variants_legend(
+        fig, results, variants, ({"color": REFERENCE_COLOR, "ls": "--", "lw": 1.5, "label": "reference X_d"},)
+    )
     return fig
 
 
@@ -611,10 +479,10 @@ def fig_board(results: Results) -> Figure:
             ax = axes[r, c]
             ax.plot(frame["t_s"], frame[truth], **{**style, "ls": "-"}, label=v)
             ax.plot(frame["t_s"], frame[board], **{**style, "ls": "--", "lw": 0.8, "color": "black", "alpha": 0.7})
-            _finish_time_axes(ax, results, f"{v}: {unit}")
+            finish_time_axes(ax, results, f"{v}: {unit}")
             if r == 0:
-                _heading(ax, what)
-    _solid_dashed_legend(
+                axes_heading(ax, what)
+    solid_dashed_legend(
         fig, results, variants, "true signal; the law's torque", "the board's reading; the applied torque"
     )
     return fig

@@ -19,8 +19,8 @@ from pm3rrr.study.output.paper import paper_comparison
 from pm3rrr.study.sweep.task import TORQUE_COLUMNS, metric_columns
 from pm3rrr.study.sweep.tune import TRIALS_FILE, TUNE_JSON
 
-from .figures import new_figure, variant_color
-from .sweepreport import metric_label
+from .figurestyle import new_figure, variant_color
+from .sweeptables import metric_label
 from .tables import markdown_table
 
 #: the metrics the comparison shows besides the objectives' (runs.parquet names)
