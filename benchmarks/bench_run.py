@@ -247,7 +247,7 @@ def main() -> None:
         totals = {name: 0.0 for name in trees}
         for phase, by in found.items():
             values = [statistics.median(by[name]) if name in by else float("nan") for name in trees]
-            for name, median in zip(trees, medians):
+            for name, median in zip(trees, values):
                 totals[name] += 0.0 if median != median else median
             print(f"  {phase:44s} {' '.join(f'{v:9.3f}' for v in values)}")
         print(f"  {'all phases':44s} {totals['baseline']:9.3f} {totals['now']:9.3f}")
