@@ -1,6 +1,9 @@
 """Benchmark of `pm3rrr sweep` through dask: CPU per run, every process counted, cluster vs local.
 
-Not collected by pytest. Run: ``.venv/bin/python benchmarks/bench_sweep.py [RUNS]`` (default 100).
+Not collected by pytest. Run: ``.venv/bin/python benchmarks/bench_sweep.py [RUNS] [--baseline REF]``
+(default 100 runs).  With ``--baseline REF`` the same benchmark then runs on the code of git revision REF
+(``git archive`` into a temporary folder, imported in its place), so both sets of figures come from one
+run on this machine.
 
 RUNS im runs of the paper's study (im's K_f varied, so every run is distinct) go through
 :func:`run_sweep` four ways, each into a folder of its own:
@@ -12,6 +15,9 @@ RUNS im runs of the paper's study (im's K_f varied, so every run is distinct) go
 * ``local``: a LocalCluster of two workers sharing the client's (compiled) cache;
 * ``cluster, interpreted``: the baseline, a loopback cluster with fresh caches and compile_loops=False
   (what every sweep through --scheduler did before: every worker builds and runs interpreted).
+
+And ``local, Monte Carlo``: ``configs/montecarlo_mismatch.yaml`` cut to RUNS / 4 plants (4 variants each)
+on a LocalCluster of two workers, once, cluster start included (what ``pm3rrr sweep`` costs a user).
 
 Each sweep runs twice on the same cluster: the first sweep pays the builds (the workers' symbolic
 build, the compile), the second runs RUNS other points on the warm workers: its CPU per run is the
@@ -108,8 +114,50 @@ def _print(r: dict) -> None:
     )
 
 
+def _montecarlo(folder: Path, runs: int) -> None:
+    """The local Monte Carlo of montecarlo_mismatch.yaml cut to runs / 4 plants: CPU per run, all processes."""
+    data = yaml.safe_load(open("configs/montecarlo_mismatch.yaml"))
+    data["sweep"]["random"]["samples"] = max(1, runs // 4)
+    path = folder / "montecarlo_cut.yaml"
+    path.write_text(yaml.safe_dump(data))
+    plan = load_sweep(path)
+    compile_study(plan.base, plan.variants)
+    client0, workers0 = _cpu_split()
+    wall0 = time.perf_counter()
+    with dask_client(workers=2) as (_, info):
+        outcome = run_sweep(plan, folder / "montecarlo", scheduler=info.address)
+        client1, workers1 = _cpu_split()
+    wall = time.perf_counter() - wall0
+    cpu = client1 - client0 + workers1 - workers0
+    print(
+        f"  {'local, Monte Carlo':<25} {len(plan.points)} plants x 4 {outcome.ran:4d} runs {cpu:7.1f} CPU-s "
+        f"{cpu / max(1, outcome.ran):6.3f} CPU-s/run (cluster start included) {wall:6.1f} s wall",
+        flush=True,
+    )
+
+
+def _baseline(ref: str, runs: int) -> None:
+    """This benchmark again on the code of git revision ``ref`` (its own caches)."""
+    import shutil
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    tmp = Path(tempfile.mkdtemp(prefix="pm3rrr-bench-sweep-base-"))
+    (tmp / "src").mkdir()
+    archive = subprocess.run(["git", "archive", ref], cwd=root, capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tmp / "src")], input=archive, check=True)
+    (tmp / "pkg" / "pm3rrr").mkdir(parents=True)
+    for top in ("study", "cli", "fmu"):
+        (tmp / "pkg" / "pm3rrr" / top).symlink_to(tmp / "src" / top)
+    print(f"\nbaseline: the same on {ref} (its code, its caches)", flush=True)
+    env = {**os.environ, "PYTHONPATH": str(tmp / "pkg")}
+    subprocess.run([sys.executable, __file__, str(runs)], cwd=root, env=env, check=False)
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main() -> None:
-    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 100
+    args = [a for a in sys.argv[1:] if not a.startswith("--baseline")]
+    runs = int(args[0]) if args else 100
     with tempfile.TemporaryDirectory(prefix="pm3rrr-bench-sweep-") as tmp:
         folder = Path(tmp)
         os.environ["PM3RRR_CACHE_DIR"] = str(folder / "client-cache")  # a cold client cache: the build is measured
@@ -134,6 +182,10 @@ def main() -> None:
             for r in _sweeps(name, plans, folder, connect, compile_loops):
                 _print(r)
                 results.append(r)
+        try:
+            _montecarlo(folder, runs)
+        except Exception as exc:  # the baseline's code may not run it
+            print(f"  local, Monte Carlo: not run ({type(exc).__name__}: {exc})")
         print(f"load after: {os.getloadavg()}")
         warm = {r["name"]: r["cpu"] / r["runs"] for r in results if r["sweep"] == 1}
         base = warm["cluster, interpreted"]
@@ -164,3 +216,6 @@ class _worker_compiled:
 
 if __name__ == "__main__":
     main()
+    _ref = next((a.split("=", 1)[1] for a in sys.argv[1:] if a.startswith("--baseline=")), None)
+    if _ref:
+        _baseline(_ref, int(next((a for a in sys.argv[1:] if not a.startswith("--")), "100")))
