@@ -446,3 +446,22 @@ def test_a_second_different_sweep_into_one_folder_keeps_the_first_plan(tmp_path)
     assert len(read_manifest(out)["previous_plans"]) == 1
     with pytest.raises(OutputError, match="holds the sweep of the study 's'; the runs of 'other' would mix"):
         check_sweep_dir(out, "other")
+
+
+def test_the_10k_monte_carlo_draws_what_montecarlo_mismatch_draws_over_10000_plants():
+    """configs/montecarlo_10k.yaml: 10,000 plants x bs, im, im_nc, im_4k on the paper's move, the same
+    fields and spreads as montecarlo_mismatch.yaml, the nominal controller model, within its run limit."""
+    from pm3rrr.study.definitions.study import load_study
+
+    big, small = load_study("configs/montecarlo_10k.yaml"), load_study("configs/montecarlo_mismatch.yaml")
+    paper = load_study("configs/paper.yaml")
+    assert big.sweep is not None and small.sweep is not None
+    assert big.sweep.random is not None and small.sweep.random is not None
+    assert big.sweep.random.samples == 10_000 and big.sweep.controller_model == "nominal"
+    assert big.sweep.random.fields == small.sweep.random.fields
+    assert [c.name for c in big.controllers] == ["bs", "im", "im_nc", "im_4k"]
+    assert big.sweep.max_runs >= 4 * big.sweep.random.samples
+    assert big.simulation == paper.simulation  # the move: the paper's (its start to the last bit of 187.5/sqrt 3 mm)
+    assert big.trajectory.displacement == paper.trajectory.displacement
+    assert big.trajectory.duration_s == paper.trajectory.duration_s
+    np.testing.assert_allclose(big.trajectory.start, paper.trajectory.start, rtol=1e-15, atol=1e-16)
