@@ -11,6 +11,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from pm3rrr.study.definitions.limits import MAX_RUN_WORKERS
 
 from .common import (
+    EXIT_BAD_INPUT,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     console,
@@ -126,8 +127,8 @@ def run(
                 workers=workers,
                 events=events,
             )
-        except OutputError as exc:
-            fail(escape(str(exc)))
+        except OutputError as exc:  # a folder it may not write (2), or a write that failed (1)
+            fail(escape(str(exc)), EXIT_BAD_INPUT if exc.bad_input else EXIT_FAILED)
         except CompileError as exc:  # a board's loop runs compiled only
             fail(
                 escape(
