@@ -73,9 +73,9 @@ def run(
         True,
         "--compile/--no-compile",
         help="Compile the closed loops the function cache lacks to C first (gcc -O1, cached: once per loop, "
-        "about 8 CPU-s for the paper study, then every run of these loops is compiled). --no-compile runs the "
-        "loops not compiled yet interpreted; a study with an implementation: section (a controller board) "
-        "always compiles.",
+        "12 CPU-s for the paper study on 2 busy cores, then every run of these loops is compiled)."
+        " --no-compile runs the loops not compiled yet interpreted; a study with an implementation: section "
+        "(a controller board) always compiles.",
     ),
 ) -> None:
     """Simulate every controller variant of a study and write its results.
