@@ -36,9 +36,10 @@ from pm3rrr.study.model.kinematics import Kinematics, KinematicsError
 from pm3rrr.study.output.metrics import study_metrics, window_envelopes
 from pm3rrr.study.run.engine import prepare_variant, run_variant, sample_timeseries, solve_loop
 from pm3rrr.study.systems.ccode import function_sources
+from pm3rrr.study.systems.connect import connect
 from pm3rrr.study.systems.native import METHOD, CompiledFunction
 from pm3rrr.study.systems.solver import SolverFailure
-from pm3rrr.study.systems.system import BoundSystem, connect
+from pm3rrr.study.systems.system import BoundSystem
 
 from .definition import FirmwareDefinition
 from .export import WrittenModule
