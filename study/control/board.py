@@ -37,7 +37,7 @@ from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
-from .observer import discretized_observer, observer_matrices
+from .observer import discretized_observer, kalman_observer, observer_matrices
 from .parameters import named, trajectory_of
 from .sensors import (
     GAUGES,
@@ -132,7 +132,7 @@ def board_parameter_values(study: Study, spec: ControllerSpec, board: Implementa
         0.0 if enc.counts_per_rev is None else 2 * math.pi / (enc.counts_per_rev * study.plant.reduction_ratio)
     )
     pole = velocity_filter_pole(vel.cutoff_hz, period) if vel.cutoff_hz is not None else 0.0
-    adc_step = 0.0 if gauge.adc_bits is None else 2 * float(gauge.full_scale_per_m or 0.0) / 2**gauge.adc_bits
+    adc_step = gauge.adc_step_per_m
     phi, gamma, feed = observer_discretization(study, spec, period)
     return np.array(
         [
@@ -158,15 +158,25 @@ def board_parameter_values(study: Study, spec: ControllerSpec, board: Implementa
 
 def observer_discretization(study: Study, spec: ControllerSpec, period_s: float):
     """(Phi, Gamma, D) of ``spec``'s observer on the study's board (the identity and zeros for a
-    structure without an observer: its estimate does not move)."""
+    structure without an observer: its estimate does not move).
+
+    Discretization ``kalman``: the steady-state Kalman filter of the observer's model
+    (:func:`~.observer.kalman_observer`) for the board's gauge noise after the ADC, mapped into X_f1's
+    unit (X_f1 = m / eps^2 - ..., so its variance is that of m over eps^4), and the variant's
+    process noise; else the high-gain observer (eq. 39) discretized."""
     structure = ControllerStructure.of(spec)
     if not (structure.parts.fast_control and structure.observer):
         return np.eye(2), np.zeros(2), np.zeros(2)
     k_s = spec.controller_plant(study.plant).derived().link_stiffness_nm3
     eps = float(np.sqrt(spec.epsilon_sq_scale / k_s))
+    method = study.discretization(spec)
+    if method == "kalman":
+        assert study.implementation is not None
+        variance = study.implementation.measurement_variance_per_m2() / eps**4
+        return kalman_observer(eps, period_s, spec.process_noise, variance)
     g = spec.gains
     a, b = observer_matrices(eps, g.eps1, g.h_p, g.h_v)
-    return discretized_observer(a, b, period_s, study.discretization(spec))
+    return discretized_observer(a, b, period_s, method)
 
 
 def board_system(study: Study, spec: ControllerSpec) -> BoundSystem:

@@ -13,8 +13,9 @@ torque is held between the instants (docs/board.md):
   +-``full_scale_per_m`` and an optional first-order analog anti-alias filter;
 * ``actuators``: a torque limit per joint and a first-order current-loop lag;
 * ``observer_discretization``: how the high-gain observer (eq. 39) is advanced from one instant to
-  the next (forward ``euler``, exact zero-order hold ``zoh``, ``tustin``); a controller may set its
-  own (``controllers[..].observer_discretization``).
+  the next (forward ``euler``, exact zero-order hold ``zoh``, ``tustin``), or ``kalman``: in its
+  place the steady-state discrete Kalman filter of the same model, its gain from the gauges' stated
+  noise (docs/controllers.md); a controller may set its own (``controllers[..].observer_discretization``).
 
 Every field is a number a sweep can vary (``implementation.sample_rate_hz``,
 ``implementation.gauges.noise_rms_per_m`` ...) except the discretization and the velocity estimate.
@@ -29,8 +30,8 @@ from pydantic_core import PydanticCustomError
 
 _STRICT = ConfigDict(extra="forbid")
 MAX_SAMPLE_RATE_HZ = 1e7  # 0.1 us: far above any board; the samples per run are bounded by limits too
-Discretization = Literal["euler", "zoh", "tustin"]
-DISCRETIZATIONS: tuple[str, ...] = ("euler", "zoh", "tustin")
+Discretization = Literal["euler", "zoh", "tustin", "kalman"]
+DISCRETIZATIONS: tuple[str, ...] = ("euler", "zoh", "tustin", "kalman")
 VELOCITY_ESTIMATES: tuple[str, ...] = ("ideal", "difference", "filtered")
 
 
@@ -90,6 +91,11 @@ class GaugeSpec(BaseModel):
         None, gt=0, le=1e9, description="cutoff of a first-order analog anti-alias filter [Hz] (absent: none)"
     )
 
+    @property
+    def adc_step_per_m(self) -> float:
+        """The ADC's step 2 full_scale / 2^bits [1/m] (0: no ADC)."""
+        return 0.0 if self.adc_bits is None else 2.0 * float(self.full_scale_per_m or 0.0) / 2**self.adc_bits
+
     @model_validator(mode="after")
     def _adc_has_range(self) -> GaugeSpec:
         if (self.adc_bits is None) != (self.full_scale_per_m is None):
@@ -123,13 +129,20 @@ class ImplementationSpec(BaseModel):
         0, description="the torque computed from the samples at k is applied at k (0) or at k + 1 (1)"
     )
     observer_discretization: Discretization = Field(
-        "zoh", description="the high-gain observer from one instant to the next: euler, zoh (exact) or tustin"
+        "zoh",
+        description="the high-gain observer from one instant to the next: euler, zoh (exact) or tustin; "
+        "kalman: a steady-state Kalman filter of the same model in its place, its gain from the gauge noise",
     )
     noise_seed: int = Field(0, ge=0, le=2**63 - 1, description="seed of the gauge noise (same seed, same run)")
     encoder: EncoderSpec = Field(default_factory=EncoderSpec)
     velocity: VelocitySpec = Field(default_factory=VelocitySpec)
     gauges: GaugeSpec = Field(default_factory=GaugeSpec)
     actuators: ActuatorSpec = Field(default_factory=ActuatorSpec)
+
+    def measurement_variance_per_m2(self) -> float:
+        """The variance of one gauge sample [1/m^2]: the white noise's RMS squared plus the ADC's
+        quantization, step^2 / 12 (the measurement noise a Kalman observer is designed for)."""
+        return self.gauges.noise_rms_per_m**2 + self.gauges.adc_step_per_m**2 / 12.0
 
     @property
     def sample_period_s(self) -> float:

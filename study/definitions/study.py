@@ -196,7 +196,17 @@ PlantMismatch = create_model(  # type: ignore[call-overload]  # fields built fro
 )
 
 #: Settings of ControllerSpec / Gains that only the fast control (kinds sp and im) reads.
-FAST_ONLY_SETTINGS = ("observer", "switching", "stiffness_cancelling", "epsilon_sq_scale", "observer_discretization")
+FAST_ONLY_SETTINGS = (
+    "observer",
+    "switching",
+    "stiffness_cancelling",
+    "epsilon_sq_scale",
+    "observer_discretization",
+    "kalman_process_noise",
+)
+#: the Kalman observer's process noise q when a variant does not give one (docs/controllers.md): on
+#: configs/digital.yaml's board, a filter about as fast as im_4k's observer
+DEFAULT_KALMAN_PROCESS_NOISE = 4.0e4
 FAST_ONLY_GAINS = ("k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
 
 
@@ -218,9 +228,22 @@ class ControllerSpec(BaseModel):
         description="on a board (implementation:): this variant's observer discretization "
         "(default: implementation.observer_discretization)",
     )
+    kalman_process_noise: float | None = unit_field(
+        None,
+        "observer_discretization kalman: spectral density q of the white rate of change of X_f2 the "
+        f"filter's model assumes (absent: {DEFAULT_KALMAN_PROCESS_NOISE:g}); larger: a faster, noisier filter",
+        "N.m/s3",
+        gt=0,
+        le=1e20,
+    )
     model_mismatch: PlantMismatch = Field(
         default_factory=PlantMismatch, description="plant parameters the controller's model uses instead"
     )
+
+    @property
+    def process_noise(self) -> float:
+        """q of the Kalman observer [N m / s^3] (:data:`DEFAULT_KALMAN_PROCESS_NOISE` when not given)."""
+        return DEFAULT_KALMAN_PROCESS_NOISE if self.kalman_process_noise is None else self.kalman_process_noise
 
     @field_serializer("model_mismatch")
     def _only_given(self, mismatch: _Mismatch) -> dict[str, Any]:
@@ -403,6 +426,21 @@ class Study(BaseModel):
                     "applies to a controller on a board, and the study has no implementation: section",
                     "add an implementation: section (docs/board.md) or remove observer_discretization",
                 )
+        for i, c in enumerate(self.controllers):
+            kalman = board is not None and c.kind != "bs" and self.discretization(c) == "kalman"
+            if c.kalman_process_noise is not None and not kalman:
+                raise _rule(
+                    f"controllers.{i}.kalman_process_noise",
+                    "is read only by a variant whose observer_discretization is kalman (on a board)",
+                    "set observer_discretization: kalman, or remove kalman_process_noise",
+                )
+            if kalman and board is not None and c.observer and not board.measurement_variance_per_m2() > 0:
+                raise _rule(
+                    f"controllers.{i}.observer_discretization",
+                    "kalman designs its gain for the gauges' noise, and this board's gauges have neither "
+                    "noise_rms_per_m nor an ADC (a noiseless measurement gives no Kalman gain)",
+                    "give implementation.gauges.noise_rms_per_m > 0 or adc_bits, or use zoh or tustin",
+                )
         if board is None:
             return
         samples = board.samples_in(self.simulation.t_stop_s)
@@ -434,8 +472,9 @@ class Study(BaseModel):
             if not data[option]:
                 del data[option]
         for controller in data["controllers"]:
-            if controller.get("observer_discretization", 0) is None:
-                del controller["observer_discretization"]
+            for option in ("observer_discretization", "kalman_process_noise"):
+                if controller.get(option, 0) is None:
+                    del controller[option]
         for field in STRUCTURE_FIELDS:
             if data["plant"][field] == PlantParameters.model_fields[field].default:
                 del data["plant"][field]
