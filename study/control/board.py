@@ -33,6 +33,7 @@ import numpy as np
 from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, ImplementationSpec
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
+from pm3rrr.study.systems.discrete import HeldLag, memory_cells
 from pm3rrr.study.systems.signals import Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, flat_functions, make_system_functions
 
@@ -122,6 +123,16 @@ def _memory_signals() -> tuple[Signal, ...]:
 
 
 BOARD_MEMORY = _memory_signals()
+#: the drives' torque between the instants: the held command through the current loop's lag, from
+#: the torque reached at the last instant (the board's ``torque`` output; :mod:`~..systems.discrete`
+#: reads it to discretize the loop exactly)
+DRIVE_LAG = HeldLag(
+    output="torque",
+    start="drive_torque",
+    target="held.command",
+    rate="board_current_loop_rate_per_s",
+    since="instant_s",
+)
 
 
 def board_parameter_values(study: Study, spec: ControllerSpec, board: ImplementationSpec) -> np.ndarray:
@@ -220,8 +231,6 @@ def _memory_offsets() -> dict[str, int]:
         "velocity_filter": "velocity_filter[1]",
         "noise_stream": "noise_stream[1]",
         "started": "started",
-        "drive_torque": "drive_torque[1]",
-        "instant": "instant_s",
         "held": "held.command[1]",
     }
     return {group: names.index(first) for group, first in groups.items()}
@@ -244,14 +253,17 @@ def _board_functions(system: System, controller: System, kind: str, n_ctrl: int)
     n_streams = STREAMS_PER_GAUGE * GAUGES
     streams = d[at["noise_stream"] : at["noise_stream"] + n_streams]
     started = d[at["started"]]
-    drive_torque, instant = d[at["drive_torque"] : at["drive_torque"] + LEGS], d[at["instant"]]
     held = d[at["held"] :]
-    held_command = held[:LEGS]
+
+    def cells(prefix: str):
+        return ca.vertcat(*[d[k] for k in memory_cells(system, prefix)])
+
+    drive_torque, held_command, instant = cells(DRIVE_LAG.start), cells(DRIVE_LAG.target), cells(DRIVE_LAG.since)
 
     def drive(time):
         """The drives' torque at ``time`` since the last instant: the held command through the current
         loop's first-order lag, solved exactly (y = c + (y_k - c) e^(-a (t - t_k))); a = 0: ideal."""
-        rate = b["current_loop_rate_per_s"]
+        rate = b[DRIVE_LAG.rate.removeprefix("board_")]
         lagged = held_command + (drive_torque - held_command) * ca.exp(-rate * (time - instant))
         return ca.if_else(rate > 0, lagged, held_command)
 
