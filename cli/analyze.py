@@ -34,7 +34,13 @@ def analyze(
     largest real part of the poles against the stiffness scale (epsilon) and epsilon_1 with the value
     where a pole first crosses into the right half-plane, and the paper's composite Lyapunov test
     (eq. 67-69) on the same linearizations (docs/analysis.md). About 15 CPU-s for the paper study
-    (the analysis itself 8)."""
+    (the analysis itself 8).
+
+    A study with an implementation: section is analysed without its board as above, and on it: the
+    sampled-data loop linearized exactly over one period (z-plane poles, their equivalent s-plane
+    poles, the spectral radius at the home and final pose) and, per observer discretization, the
+    lowest sample rate at which it is stable, found on the eigenvalues (quantization and noise left
+    out)."""
     from pm3rrr.study.report.analysis import read_margins, write_analysis
     from pm3rrr.study.run.analysis import MAX_POINTS, MIN_POINTS, analyze_study
 
@@ -68,6 +74,14 @@ def analyze(
         )
         console.print(
             f"{name}: max Re(λ) = {v['max_real_pole_home_1_s']:.4g} 1/s; elastic modes {modes}; {cross}",
+            highlight=False,
+        )
+    for name, v in (data.get("sampled") or {}).get("variants", {}).items():
+        own = v["lowest_stable_rate"][v["discretization"]]["lowest_stable_hz"]
+        lowest = f"stable above {own:.4g} Hz" if own else "unstable at every rate scanned"
+        console.print(
+            f"{name} on the board ({v['discretization']}): max |z| = {v['home']['spectral_radius']:.6f} at home, "
+            f"{v['final']['spectral_radius']:.6f} at the final pose; {lowest}",
             highlight=False,
         )
     console.print(f"wrote {len(written)} files to {out_dir} ({data['cpu_s']:.1f} CPU-s)", highlight=False)

@@ -173,3 +173,36 @@ def test_the_nonlinear_loop_grows_where_the_eigenvalues_say_and_at_their_rate(pa
         else:
             assert measured < 0
             assert distance[t > 0.4].max() < distance[t < 0.05].max()
+
+
+@pytest.mark.slow
+def test_analyze_on_a_board_linearizes_the_sampled_loop_not_a_held_constant(tmp_path, digital):
+    """`pm3rrr analyze configs/digital.yaml --variant bs`: the continuous sections are those of the
+    loop without the board (bs's elastic modes damped, as in continuous time), and the board's
+    section holds the sampled loop: stable at 4 kHz with damped elastic modes, its lowest stable
+    rate, the z-plane figure (before: the held torque linearized as a constant, undamped modes)."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from pm3rrr.cli.main import app
+
+    out = tmp_path / "an"
+    result = CliRunner().invoke(
+        app, ["analyze", "configs/digital.yaml", "--variant", "bs", "--points", "5", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    data = json.loads((out / "analysis.json").read_text())
+    without_board = linearize_at_rest(digital.model_copy(update={"implementation": None}), digital.controller("bs"))
+    assert data["variants"]["bs"]["max_real_pole_home_1_s"] == pytest.approx(without_board.poles.real.max())
+    assert data["variants"]["bs"]["max_real_pole_home_1_s"] < -1.0
+    board = data["sampled"]["variants"]["bs"]
+    assert board["home"]["stable"] and board["final"]["stable"]
+    modes = board["home"]["elastic_modes"]
+    assert len(modes) == 3 and min(m["damping_ratio"] for m in modes) > 0.005
+    lowest = board["lowest_stable_rate"]["–"]["lowest_stable_hz"]
+    assert 100.0 < lowest < 4000.0
+    text = (out / "analysis.md").read_text()
+    assert "## On the board: the sampled-data loop at 4 kHz" in text and "lowest stable rate" in text
+    assert (out / "figures" / "analysis_zplane.png").stat().st_size > 1000
+    assert "bs on the board (–): max |z| = 0.99" in result.output

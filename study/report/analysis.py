@@ -19,10 +19,18 @@ from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import ResultsError
 
 from .figures import new_figure, variant_color
+from .sampledreport import RATE_FIELD, fig_rate_scan, fig_zplane, sampled_section
 from .tables import markdown_table
 
 ANALYSIS_FILES = ("analysis.md", "analysis.json")
-FIGURES = ("analysis_poles", "analysis_frequency_response", "analysis_stiffness_locus", "analysis_eps1_locus")
+FIGURES = (
+    "analysis_poles",
+    "analysis_frequency_response",
+    "analysis_stiffness_locus",
+    "analysis_eps1_locus",
+    "analysis_zplane",
+    "analysis_sampled_rate",
+)
 
 
 def _g(value, digits: int = 4) -> str:
@@ -39,7 +47,18 @@ def read_margins(directory: Path | str) -> pd.DataFrame:
             f"{path}: not found. Fix: give --margins the folder of a margin sweep "
             "(`pm3rrr sweep configs/margin_epsilon.yaml` writes results/margin_epsilon/)"
         )
-    return pd.read_parquet(path)
+    table = pd.read_parquet(path)
+    table.attrs["field"] = margin_field(Path(directory))
+    return table
+
+
+def margin_field(directory: Path) -> str | None:
+    """The field a margin sweep's folder bisected (its manifest's ``sweep.margin.field``)."""
+    try:
+        manifest = orjson.loads((directory / "manifest.json").read_bytes())
+        return str(manifest["sweep"]["margin"]["field"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 # --- tables -------------------------------------------------------------------------------------
@@ -66,7 +85,7 @@ def pole_rows(data: dict) -> list[list[str]]:
 def elastic_mode_table(data: dict) -> str:
     """Frequency [Hz] and damping ratio of each elastic mode under each controller."""
     names = list(data["variants"])
-    n = max(len(v["elastic_modes"]) for v in data["variants"].values())
+    n = max((len(v["elastic_modes"]) for v in data["variants"].values()), default=0)
     rows = []
     for k in range(n):
         row = [f"mode {k + 1}"]
@@ -85,12 +104,9 @@ def margin_rows(data: dict, margins: pd.DataFrame | None) -> list[list[str]]:
     by_variant = {r["variant"]: r for r in margins.to_dict("records")} if margins is not None else {}
     for name, v in data["variants"].items():
         locus, test = v["stiffness_locus"], v["composite_test"]
-        if locus["crossing"] is not None:
-            linear = f"scale {_g(locus['crossing'])} (ε = {_g(locus['crossing_epsilon'])})"
-        elif locus["unstable_throughout"]:
-            linear = "unstable at the nominal links"
-        else:
-            linear = f"stable down to scale {_g(locus['values'][-1])}"
+        linear = _crossing_text(locus)
+        if "stiffness_locus_final" in v:
+            linear = f"home: {linear}; final pose: {_crossing_text(v['stiffness_locus_final'])}"
         if test["softest_scale_proven"] is not None:
             paper = f"proves stability to scale {_g(test['softest_scale_proven'])} (ε = {_g(test['epsilon_max'])})"
         elif test["gamma"][0] is None:
@@ -111,8 +127,21 @@ def margin_rows(data: dict, margins: pd.DataFrame | None) -> list[list[str]]:
     return rows
 
 
+def _crossing_text(locus: dict) -> str:
+    if locus["crossing"] is not None:
+        return f"scale {_g(locus['crossing'])} (ε = {_g(locus['crossing_epsilon'])})"
+    if locus["unstable_throughout"]:
+        return "unstable at the nominal links"
+    return f"stable down to scale {_g(locus['values'][-1])}"
+
+
 def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: dict[str, str] | None = None) -> str:
     home = data["home_pose"]
+    on_board = data.get("sampled") is not None
+    if margins is not None and margins.attrs.get("field") == RATE_FIELD:
+        rate_margins, margins = margins, None  # a margin of the rate goes beside the board's rates
+    else:
+        rate_margins = None
     lines = [
         f"# Linear analysis: {data['study']}",
         "",
@@ -122,6 +151,17 @@ def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: 
         f"error. ε = {data['epsilon_nominal']:.4g} at the study's links (stiffness scale "
         f"{data['stiffness_scale_nominal']:g}). How each number is computed: docs/analysis.md.",
         "",
+    ]
+    if on_board:
+        skipped = data.get("without_continuous_form") or []
+        left_out = f" ({', '.join(skipped)}: a Kalman observer has no continuous form, so only on the board)"
+        lines += [
+            "The study has a board (`implementation:`): the sections before **On the board** are of the loop "
+            "in continuous time, without the board" + (left_out if skipped else "") + "; the board's own section "
+            "follows them.",
+            "",
+        ]
+    lines += [
         "## Elastic modes under each controller",
         "",
         elastic_mode_table(data),
@@ -193,6 +233,8 @@ def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: 
         ),
         "",
     ]
+    if on_board:
+        lines += sampled_section(data, rate_margins)
     if figures:
         lines += ["## Figures", ""] + [f"![{name}]({path})" for name, path in figures.items()] + [""]
     lines.append(f"Computed in {data['cpu_s']:.1f} CPU-s ({data['wall_s']:.1f} s wall).")
@@ -269,7 +311,13 @@ def _fig_locus(data: dict, key: str, title: str, xlabel: str, to_x) -> bytes:
 
 def analysis_figures(data: dict) -> dict[str, bytes]:
     eps0, s0 = data["epsilon_nominal"], data["stiffness_scale_nominal"]
-    figures = {
+    figures: dict[str, bytes] = {}
+    if data.get("sampled") is not None:
+        figures["analysis_zplane"] = fig_zplane(data)
+        figures["analysis_sampled_rate"] = fig_rate_scan(data)
+    if not data["variants"]:
+        return figures
+    figures |= {
         "analysis_poles": fig_poles(data),
         "analysis_frequency_response": fig_frequency_response(data),
         "analysis_stiffness_locus": _fig_locus(

@@ -6,8 +6,15 @@ and at the final pose; the frequency responses from the joint-torque disturbance
 elastic displacement and to the tracking error (largest singular value over x, y [m/(N m)]); the
 largest real part of the poles against the stiffness scale (epsilon = epsilon(1) / sqrt(scale))
 and, for the kinds with an observer, against epsilon_1, each with the value where a pole first
-crosses into the right half-plane; and the paper's composite Lyapunov test (eq. 67-68) evaluated
-on the same linearizations (:func:`~.linear.composite_coupling`).  Every number is SI.
+crosses into the right half-plane (at the home and the final pose); and the paper's composite
+Lyapunov test (eq. 67-68) evaluated on the same linearizations (:func:`~.linear.composite_coupling`).
+
+For a study with an ``implementation:`` section, that continuous analysis is of the loop without
+the board (a Kalman variant has no continuous form and is left out of it), and ``sampled`` holds
+the sampled-data loop's (:mod:`.sampled`): per variant, at the home and the final pose at the
+board's rate, the z-plane eigenvalues with their equivalent s-plane poles and the spectral
+radius, and per observer discretization the lowest rate at which the linearized sampled loop is
+stable (at the final pose for the variant's own discretization).  Every number is SI.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from pm3rrr.study.control.variants import ControllerStructure
 from pm3rrr.study.definitions.study import Study
 
 from . import linear as L
+from . import sampled as S
 
 MIN_POINTS, MAX_POINTS = 5, 200  # values of a locus (`--points`)
 DEFAULT_POINTS = 25
@@ -105,6 +113,7 @@ def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS, times
     scale0 = study.plant.stiffness_scale
     scales = list(scale0 * np.logspace(0.0, -math.log10(STIFFNESS_SPAN), points))
     stiffness = L.stiffness_locus(study, spec, scales)
+    stiffness_final = L.stiffness_locus(study, spec, scales, "final")
     out = {
         "kind": spec.kind,
         "label": spec.label,
@@ -121,6 +130,7 @@ def analyze_variant(study: Study, name: str, points: int = DEFAULT_POINTS, times
             "tracking_m_per_nm": L.frequency_response(home, FREQUENCIES_HZ, "tracking.error").tolist(),
         },
         "stiffness_locus": _locus_data(stiffness, lambda s: L.epsilon_of(study, s)),
+        "stiffness_locus_final": _locus_data(stiffness_final, lambda s: L.epsilon_of(study, s)),
         "composite_test": composite_test(study, stiffness, bound),
         "eps1_locus": None,
         "along_trajectory": along_trajectory(study, name, times_s) if times_s else [],
@@ -153,11 +163,17 @@ def analyze_study(
             )
     names = variants or [c.name for c in study.controllers]
     start_cpu, start = time.process_time(), time.perf_counter()
-    data = {}
+    board = study.implementation
+    continuous = study.model_copy(update={"implementation": None}) if board is not None else study
+    data, without_continuous_form = {}, []
     for name in names:
+        if board is not None and has_no_continuous_form(study, name):
+            without_continuous_form.append(name)
+            continue
         if progress:
             progress(name)
-        data[name] = analyze_variant(study, name, points, times_s)
+        data[name] = analyze_variant(continuous, name, points, times_s)
+    sampled = sampled_analysis(study, names, progress) if board is not None else None
     home = L.pose_of(study, "home")
     return {
         "study": study.name,
@@ -167,6 +183,94 @@ def analyze_study(
         "stiffness_scale_nominal": study.plant.stiffness_scale,
         "points": points,
         "variants": data,
+        "without_continuous_form": without_continuous_form,
+        "sampled": sampled,
         "cpu_s": time.process_time() - start_cpu,
         "wall_s": time.perf_counter() - start,
+    }
+
+
+# --- the sampled-data loop -------------------------------------------------------------------------
+
+
+def has_no_continuous_form(study: Study, name: str) -> bool:
+    """A variant whose observer exists on a board only (the Kalman filter: its gain is designed per
+    sample from the gauges' noise)."""
+    spec = study.controller(name)
+    structure = ControllerStructure.of(spec)
+    return structure.parts.fast_control and spec.observer and study.discretization(spec) == "kalman"
+
+
+def _scan_data(scan: S.RateScan) -> dict:
+    return {
+        "lowest_stable_hz": scan.lowest_stable_hz,
+        "stable_intervals_hz": [list(i) for i in scan.stable_intervals],
+        "crossings_hz": scan.crossings_hz,
+        "rates_hz": scan.rates_hz,
+        "spectral_radius": scan.radius,
+        "evaluations": scan.evaluations,
+    }
+
+
+def _operating_point(loop: S.SampledLoop, rate_hz: float) -> dict:
+    lin = loop.discretized(rate_hz)
+    poles = [p.__dict__ for p in S.sampled_pole_table(loop, lin)]
+    return {
+        "spectral_radius": lin.spectral_radius,
+        "stable": lin.spectral_radius < 1.0,
+        "growth_rate_1_s": math.log(lin.spectral_radius) * rate_hz if lin.spectral_radius > 0 else -math.inf,
+        "states": lin.phi.shape[0],
+        "cells": list(lin.names),
+        "poles": poles,
+        "elastic_modes": [p for p in poles if p["group"] == "elastic"],
+        "eigenvalues": [[float(z.real), float(z.imag)] for z in lin.eigenvalues],
+    }
+
+
+def sampled_variant(study: Study, name: str) -> dict:
+    """The sampled loop of one variant (see the module docstring) as JSON-ready data."""
+    spec = study.controller(name)
+    board = study.implementation
+    assert board is not None
+    rate = board.sample_rate_hz
+    home = S.SampledLoop.at_rest(study, spec, "home")
+    final = S.SampledLoop.at_rest(study, spec, "final")
+    structure = ControllerStructure.of(spec)
+    own = study.discretization(spec) if structure.parts.fast_control and spec.observer else "–"
+    scans = {}
+    for method in S.discretizations_of(spec, study):
+        if method == "–":
+            scans[method] = _scan_data(S.lowest_stable_rate(home))
+        else:
+            s, c = S.with_discretization(study, spec, method)
+            scans[method] = _scan_data(S.lowest_stable_rate(home, c, s))
+    return {
+        "kind": spec.kind,
+        "label": spec.label,
+        "discretization": own,
+        "home": _operating_point(home, rate),
+        "final": _operating_point(final, rate),
+        "lowest_stable_rate": scans,
+        "lowest_stable_rate_final": _scan_data(S.lowest_stable_rate(final)),
+    }
+
+
+def sampled_analysis(study: Study, names: list[str], progress: Callable | None = None) -> dict:
+    """The sampled-data loop of ``names`` on the study's board (:mod:`.sampled`)."""
+    board = study.implementation
+    assert board is not None
+    data = {}
+    for name in names:
+        if progress:
+            progress(f"{name} on the board")
+        data[name] = sampled_variant(study, name)
+    low, high = S.RATE_RANGE_HZ
+    return {
+        "sample_rate_hz": board.sample_rate_hz,
+        "delay_samples": board.delay_samples,
+        "left_out": "the encoder's and the ADC's quantization, the gauge noise and bias (set to zero); "
+        "the torque limit does not act at rest",
+        "rate_range_hz": [low, high],
+        "rates_per_decade": S.RATES_PER_DECADE,
+        "variants": data,
     }

@@ -116,6 +116,15 @@ def interval_generator(
     return m
 
 
+def block_expm(m: np.ndarray) -> np.ndarray:
+    """e^m, exponentiating only the entries on a nonzero row or column (the others' rows and columns
+    of e^m are those of the identity: a held cell stays where it is)."""
+    active = np.flatnonzero(np.any(m != 0, axis=1) | np.any(m != 0, axis=0))
+    out = np.eye(m.shape[0])
+    out[np.ix_(active, active)] = expm(m[np.ix_(active, active)])
+    return out
+
+
 def loop_cells(phi: np.ndarray, core: Sequence[int]) -> np.ndarray:
     """The entries of the map ``phi`` that are on a loop through the ``core`` entries: those the
     core reaches (through the nonzero entries of ``phi``) and that reach the core, with the core.
@@ -156,7 +165,7 @@ def discretize(
     n_x, n_d = system.n_states, system.n_memory
     u = np.zeros(system.n_inputs)
     jac = [np.asarray(m, float) for m in (jacobians or sampled_jacobians(system))(t_s, x, u, bound.values, d)]
-    flow = expm(interval_generator(system, jac, bound.values, lags) * period_s)
+    flow = block_expm(interval_generator(system, jac, bound.values, lags) * period_s)
     jump = np.eye(n_x + n_d)
     jump[n_x:, :n_x], jump[n_x:, n_x:] = jac[3], jac[4]
     full = flow[: n_x + n_d, : n_x + n_d] @ jump
