@@ -37,6 +37,11 @@ DEFAULT_MAX_FAILED_TRIALS = 10
 #: the gains a variant of each kind reads (bs has no fast control: spec.study.FAST_ONLY_GAINS)
 BS_GAINS = ("c1", "c2")
 GAIN_NAMES = ("c1", "c2", "k_f", "h_p", "h_v", "eps1", "delta1", "delta2")
+#: the settings of a controller tuned like gains (outside ``gains``): the Kalman observer's process noise
+TUNED_SETTINGS = ("kalman_process_noise",)
+TUNABLE_NAMES = GAIN_NAMES + TUNED_SETTINGS
+MAX_NOISE_SEEDS = 20  # gauge-noise realizations per plant
+MAX_VALIDATION_SAMPLES = 20_000  # held-out plants
 
 
 def _error(field: str, problem: str, fix: str) -> PydanticCustomError:
@@ -63,9 +68,30 @@ class RobustSpec(StudyRecord):
     fields: dict[str, Distribution] = Field(min_length=1, description="field path -> distribution")
     statistic: Literal["mean", "percentile"] = Field("mean", description="of the objective over the plants")
     percentile: float = Field(90.0, gt=0, lt=100, description="statistic percentile: which one [%]")
+    noise_seeds: int = Field(
+        1,
+        ge=1,
+        le=MAX_NOISE_SEEDS,
+        description="on a board: gauge-noise realizations per plant (realization j runs with "
+        "implementation.noise_seed + j), so a trial is not tuned to one noise sequence; runs per trial = "
+        "samples x noise_seeds",
+    )
     controller_model: Literal["follows_plant", "nominal"] = Field(
         "nominal", description="nominal: the controllers keep the study's plant as their model (as a sweep's)"
     )
+
+
+class ValidationSpec(StudyRecord):
+    """The best gains run on held-out plants after the tuning (drawn from ``robust.fields`` with
+    another seed; on a board, plant i with the gauge-noise seed ``seed`` + i)."""
+
+    samples: int = Field(gt=0, le=MAX_VALIDATION_SAMPLES, description="held-out plants per variant")
+    seed: int = Field(
+        ge=0,
+        le=MAX_SEED - MAX_VALIDATION_SAMPLES,
+        description="the draws' seed (not robust.seed), and the first noise seed",
+    )
+    percentile: float = Field(95.0, gt=0, lt=100, description="the percentile reported beside the mean [%]")
 
 
 class TuneConstraints(StudyRecord):
@@ -88,6 +114,12 @@ class TuneSpec(StudyRecord):
     )
     constraints: TuneConstraints = Field(default_factory=TuneConstraints)
     robust: RobustSpec | None = Field(None, description="the objective over Monte Carlo plants (default: the study's)")
+    validate_on: ValidationSpec | None = Field(
+        None,
+        alias="validate",
+        description="after tuning, the best gains on held-out plants: per variant the mean and a percentile of "
+        "each metric and the fraction of unstable plants (needs robust)",
+    )
     sampler: Literal["tpe", "cmaes"] = Field("tpe", description="optuna's TPE or CMA-ES (one objective only)")
     trials: int = Field(40, gt=0, le=MAX_TRIALS, description="trials per variant")
     seed: int = Field(
@@ -115,8 +147,8 @@ class TuneSpec(StudyRecord):
                 raise _error(f"tune.gains.{variant}", "names no gain", "give at least one gain with low and high")
             for name, g in gains.items():
                 where = f"tune.gains.{variant}.{name}"
-                if name not in GAIN_NAMES:
-                    raise _error(where, f"{name!r} is not a gain", f"use one of {list(GAIN_NAMES)}")
+                if name not in TUNABLE_NAMES:
+                    raise _error(where, f"{name!r} is not a gain", f"use one of {list(TUNABLE_NAMES)}")
                 if not g.low < g.high:
                     raise _error(where, f"low = {g.low:g} is not below high = {g.high:g}", "give low < high")
                 if g.scale == "log" and g.low <= 0:
@@ -124,6 +156,19 @@ class TuneSpec(StudyRecord):
         for k, objective in enumerate(self.objectives):
             if not objective:
                 raise _error(f"tune.objectives.{k}", "is empty", "give metric: weight pairs")
+        if self.validate_on is not None:
+            if self.robust is None:
+                raise _error(
+                    "tune.validate",
+                    "draws its plants from tune.robust.fields, and there is no robust section",
+                    "add tune.robust (the fields and their spreads) or remove validate",
+                )
+            if self.validate_on.seed == self.robust.seed:
+                raise _error(
+                    "tune.validate.seed",
+                    f"is robust.seed ({self.robust.seed}): the held-out plants would be the tuning's",
+                    "choose another seed",
+                )
         if self.sampler == "cmaes" and len(self.objectives) > 1:
             raise _error(
                 "tune.sampler", "CMA-ES optimizes one objective", "use sampler: tpe for two objectives (a Pareto front)"
@@ -159,6 +204,16 @@ def check_tune(tune: TuneSpec, data: dict, gains_model: type[BaseModel]) -> tupl
                         "tune c1 and c2 of a bs variant",
                     )
         for name, g in gains.items():
+            if name in TUNED_SETTINGS:
+                if _discretization(data, variant) != "kalman":
+                    return (
+                        f"tune.gains.{variant}.{name}",
+                        f"{variant} has no Kalman observer ({name} is read by observer_discretization: kalman only)",
+                        f"tune {name} of a variant with observer_discretization: kalman, on a board",
+                    )
+                if g.low <= 0:
+                    return (f"tune.gains.{variant}.{name}.low", f"{g.low:g} is not > 0", "give a positive range")
+                continue
             for end in ("low", "high"):
                 try:
                     gains_model.model_validate({name: getattr(g, end)})
@@ -168,4 +223,15 @@ def check_tune(tune: TuneSpec, data: dict, gains_model: type[BaseModel]) -> tupl
                         f"{getattr(g, end):g} is not a valid {name}: {exc.errors()[0]['msg']}",
                         "keep the range within the gain's bounds (`pm3rrr schema`)",
                     )
+    return None
+
+
+def _discretization(data: dict, variant: str) -> str | None:
+    """The observer discretization of ``variant`` in the study ``data`` (None without a board)."""
+    board = data.get("implementation")
+    if not isinstance(board, dict):
+        return None
+    for c in data.get("controllers", []):
+        if isinstance(c, dict) and c.get("name") == variant:
+            return c.get("observer_discretization") or board.get("observer_discretization", "zoh")
     return None

@@ -93,6 +93,12 @@ class SampledLoop:
     def system(self):
         return self.bound.system
 
+    def like(self, study: Study, spec: ControllerSpec) -> SampledLoop:
+        """The same loop (built once: its functions and Jacobians) with the values of ``spec`` on
+        ``study`` (another plant, gains or board numbers of the same structure)."""
+        values = closed_loop_system(held_study(study, pose_of(study, self.where)), spec).values
+        return SampledLoop(study, spec, self.where, BoundSystem(self.system, values))
+
     def values_at(self, rate_hz: float, study: Study | None = None, spec: ControllerSpec | None = None) -> np.ndarray:
         """The loop's parameter values with the board at ``rate_hz`` (its observer discretized for
         that period, its velocity filter's pole mapped) and its nonlinear numbers off."""

@@ -56,7 +56,10 @@ TORQUE_COLUMNS = [f"torque_max_abs_run_motor{i}_nm" for i in C.LEGS]
 #: translation in the first and the last window after the move [m] and the number of windows
 LINEAR_COLUMN = "linear_max_real_pole_final_1_s"
 WINDOW_COLUMNS = ("elastic_window_first_m", "elastic_window_last_m", "elastic_windows")
-STABILITY_COLUMNS = [LINEAR_COLUMN, *WINDOW_COLUMNS]
+#: on a board: the spectral radius of the sampled-data loop linearized at rest at the final pose
+#: (:mod:`~pm3rrr.study.run.sampled`; >= 1: unstable)
+SAMPLED_COLUMN = "sampled_spectral_radius_final"
+STABILITY_COLUMNS = [LINEAR_COLUMN, *WINDOW_COLUMNS, SAMPLED_COLUMN]
 
 
 def metric_column(signal: str, metric: str, direction: str, unit: str) -> str:
@@ -110,6 +113,13 @@ def stability_columns(study: Study, variant: str, frame: pd.DataFrame, probe: di
         bound = L.loop_at_rest(study, spec, L.final_pose(study))
         built = _LINEARIZED.setdefault(bound.system.digest(), bound)
         out[LINEAR_COLUMN] = L.max_real_pole(L.linearize_at_rest(study, spec, "final", built))
+    if probe.get("sampled") and study.implementation is not None:
+        from pm3rrr.study.run import sampled as S
+
+        spec = study.controller(variant)
+        loop = S.SampledLoop.at_rest(study, spec, "final")
+        built = _LINEARIZED.setdefault(f"sampled-{loop.system.digest()}", loop)
+        out[SAMPLED_COLUMN] = built.like(study, spec).discretized(study.implementation.sample_rate_hz).spectral_radius
     if probe.get("window_s"):
         env = window_envelopes(frame, study.trajectory.duration_s, probe["window_s"])
         out.update(zip(WINDOW_COLUMNS, (float(env[0]), float(env[-1]), int(env.size))))

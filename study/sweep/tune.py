@@ -35,7 +35,7 @@ import pandas as pd
 
 from pm3rrr.study.definitions.study import Study, StudyError, load_yaml, parse_study
 from pm3rrr.study.definitions.sweepspec import RandomSpec, SweepSpec, check_sweep
-from pm3rrr.study.definitions.tunespec import TuneSpec
+from pm3rrr.study.definitions.tunespec import TUNED_SETTINGS, TuneSpec
 from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import OutputError
 
@@ -43,6 +43,14 @@ from .plan import PlannedRun, SweepPlan, SweepPoint, point_study, point_values, 
 from .runner import RunQueue, SweepOutcome, dask_client, planned_entry, prepare_workers, sweep_manifest
 from .store import SweepStore, check_sweep_dir, finished_runs
 from .task import TORQUE_COLUMNS, metric_names
+from .validation import (
+    NOISE_SEED_FIELD,
+    VALIDATION_PROBE,
+    has_sampled_column,
+    summarize,
+    validation_plants,
+    with_noise_seeds,
+)
 
 TUNE_DB = "tune.db"
 TRIALS_FILE = "trials.parquet"
@@ -64,7 +72,16 @@ def is_tune_folder(directory: Path | str) -> bool:
 
 
 def gain_path(variant: str, gain: str) -> str:
+    """The study path of a tuned name: a gain, or a setting of the controller (the Kalman observer's
+    process noise)."""
+    if gain in TUNED_SETTINGS:
+        return f"controllers[{variant}].{gain}"
     return f"controllers[{variant}].gains.{gain}"
+
+
+def tuned_value(spec, name: str) -> float:
+    """The study's own value of a tuned name for controller ``spec``."""
+    return float(spec.process_noise if name == "kalman_process_noise" else getattr(spec.gains, name))
 
 
 @dataclass
@@ -76,6 +93,7 @@ class TunePlan:
     study_file: str
     plants: list[dict[str, float]]
     robust_spec: SweepSpec | None = None
+    validation: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def variants(self) -> list[str]:
@@ -84,7 +102,8 @@ class TunePlan:
     @property
     def fields(self) -> list[str]:
         gains = [gain_path(v, g) for v, gs in self.spec.gains.items() for g in gs]
-        return gains + (list(self.spec.robust.fields) if self.spec.robust else [])
+        seeds = [NOISE_SEED_FIELD] if any(NOISE_SEED_FIELD in p for p in self.plants + self.validation) else []
+        return gains + (list(self.spec.robust.fields) if self.spec.robust else []) + seeds
 
     def sweep_plan(self) -> SweepPlan:
         """The sweep this tuning is, for the manifest, the workers' compiled loops and the store."""
@@ -121,8 +140,9 @@ def plan_tune(base: Study, path: Path | str = "<study>") -> TunePlan:
         if problem:  # the sweep section's words for the robust section's fields
             where, what, fix = (_robust_words(text) for text in problem)
             raise _tune_error(path, where, what, fix)
-        plants = point_values(robust_spec, base.model_dump(mode="json"))
-    return TunePlan(base, spec, str(path), plants, robust_spec)
+        plants = with_noise_seeds(base, spec, point_values(robust_spec, base.model_dump(mode="json")))
+    validation = validation_plants(base, spec, path) if spec.validate_on is not None else []
+    return TunePlan(base, spec, str(path), plants, robust_spec, validation)
 
 
 def _robust_words(text: str) -> str:
@@ -399,6 +419,8 @@ def run_tune(
             outcome.cluster = info
             prepare_workers(client, info, sweep_plan, compile_loops)
             queue.append(RunQueue(client, store, outcome, False, None, compile_loops))
+            # held-out plants: each run also linearizes its sampled loop (its stability)
+            queue.append(RunQueue(client, store, outcome, False, None, compile_loops, VALIDATION_PROBE))
         return queue[0]
 
     if scheduler:  # connect before anything is written: a wrong address leaves the folder as it was
@@ -412,27 +434,30 @@ def run_tune(
     outcome.resumed = {v: len(completed(s)) for v, s in studies.items()}
     total = spec.trials * len(plan.variants)
 
-    def evaluate(requests: dict[tuple, dict[str, float]]) -> dict[tuple, list[dict]]:
-        """Run each request (tag -> gain values by path) on every plant; rows per tag, reused where stored."""
+    def evaluate(requests: dict[tuple, dict[str, float]], held_out: bool = False) -> dict[tuple, list[dict]]:
+        """Run each request (tag -> gain values by path) on every plant (``held_out``: the validation's
+        plants, each run probed for its sampled loop's stability); rows per tag, reused where stored."""
         rows: dict[tuple, list[dict]] = {tag: [] for tag in requests}
         waiting: dict[str, list[tuple]] = {}
+        plants = plan.validation if held_out else plan.plants
         for tag, gains in requests.items():
             variant = tag[0]
-            for i, plant in enumerate(plan.plants):
+            for i, plant in enumerate(plants):
                 values = {**gains, **plant}
                 study = trial_study(plan, values, i)
                 run = PlannedRun(SweepPoint(i, values, study), variant, run_key(study, variant))
                 planned.append(planned_entry(run))
                 outcome.planned += 1
-                if run.key in done:
+                if run.key in done and not (held_out and not has_sampled_column(done[run.key])):
                     outcome.reused += 1
                     rows[tag].append(done[run.key])
                     continue
                 if run.key not in waiting:
-                    cluster().submit(run)
+                    cluster()
+                    queue[1 if held_out else 0].submit(run)
                 waiting.setdefault(run.key, []).append(tag)
         if waiting:
-            for run, row in queue[0].rows():
+            for run, row in queue[1 if held_out else 0].rows():
                 for tag in waiting.pop(run.key, []):
                     rows[tag].append(row)
                 done[run.key] = row
@@ -489,12 +514,16 @@ def run_tune(
             tuned = {(v, "tuned"): {gain_path(v, g): x for g, x in b["gains"].items()} for v, b in best.items() if b}
             nominal = TunePlan(plan.base, spec, plan.study_file, [{}], None)
             final_rows = _evaluate_nominal(nominal, paper, tuned, evaluate, plan)
+            validation = {}
+            if spec.validate_on is not None and tuned:
+                held = evaluate(tuned, held_out=True)
+                validation = {v: summarize(rows, spec.validate_on.percentile) for (v, _), rows in held.items()}
             trial_rows = trials_table(studies, spec)
-            write_tune_files(out_dir, plan, trial_rows, best, final_rows, reference)
+            write_tune_files(out_dir, plan, trial_rows, best, final_rows, reference, validation)
         except KeyboardInterrupt:
             outcome.interrupted = True
-            if queue:
-                queue[0].cancel()
+            for q in queue:
+                q.cancel()
         finally:
             store.flush()
             outcome.wall_time_s = time.perf_counter() - started
@@ -565,8 +594,11 @@ def write_trials(out_dir: Path, trial_rows: list[dict]) -> None:
     atomic_write_bytes(out_dir / TRIALS_FILE, sink.getvalue().to_pybytes())
 
 
-def write_tune_files(out_dir: Path, plan: TunePlan, trial_rows, best, final_rows, reference) -> None:
-    """trials.parquet and tune.json (the best gains, the rows at paper and tuned gains), atomically."""
+def write_tune_files(
+    out_dir: Path, plan: TunePlan, trial_rows, best, final_rows, reference, validation: dict | None = None
+) -> None:
+    """trials.parquet and tune.json (the best gains, the rows at paper and tuned gains, the held-out
+    plants' summary), atomically."""
     import orjson
 
     write_trials(out_dir, trial_rows)
@@ -576,7 +608,7 @@ def write_tune_files(out_dir: Path, plan: TunePlan, trial_rows, best, final_rows
         "study_file": plan.study_file,
         "tune": plan.spec.model_dump(mode="json"),
         "paper_gains": {
-            v: {g: getattr(plan.base.controller(v).gains, g) for g in plan.spec.gains[v]} for v in plan.variants
+            v: {g: tuned_value(plan.base.controller(v), g) for g in plan.spec.gains[v]} for v in plan.variants
         },
         "reference_objectives": reference,
         "best": best,
@@ -585,5 +617,7 @@ def write_tune_files(out_dir: Path, plan: TunePlan, trial_rows, best, final_rows
             for (v, which), rows in final_rows.items()
         },
         "plants": len(plan.plants),
+        "validation": validation or {},
+        "board": plan.base.implementation.model_dump(mode="json") if plan.base.implementation else None,
     }
     atomic_write_bytes(out_dir / TUNE_JSON, orjson.dumps(data, option=orjson.OPT_INDENT_2 | orjson.OPT_SERIALIZE_NUMPY))
