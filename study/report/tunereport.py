@@ -1,6 +1,7 @@
 """The report of a tuning (`pm3rrr tune`): tune.md with the best gains per variant, the metrics at the
 paper's and at the tuned gains with IM's reductions, the paper-versus-ours table at both, the
-convergence figure and, with two objectives, the Pareto front (docs/tuning.md)."""
+held-out plants' table and the fair comparison on them (``tune.validate``), the convergence figure
+and, with two objectives, the Pareto front (docs/tuning.md)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,20 @@ SHOWN_METRICS = (
     "tracking_mean_rotation_rad",
 )
 PAIRS = (("im", "bs"), ("im", "sp"), ("im_nc", "bs"))
+#: the fair comparison's questions: which variant has the smallest held-out mean of each
+CONTESTS = (
+    ("tracking", "tracking_mean_translation_m"),
+    ("vibration", "elastic_mean_translation_m"),
+    ("torque noise", "torque_hf_rms_motors_nm"),
+)
+#: the held-out table's metrics (with the objectives' and the peak torques)
+VALIDATION_METRICS = (
+    "tracking_mean_translation_m",
+    "elastic_mean_translation_m",
+    "elastic_max_abs_x_m",
+    "elastic_residual_max_x_m",
+    "torque_hf_rms_motors_nm",
+)
 
 
 def read_tune(directory: Path | str) -> tuple[dict, pd.DataFrame]:
@@ -188,6 +203,76 @@ def _png(fig) -> bytes:
     return buffer.getvalue()
 
 
+def validation_lines(data: dict) -> list[str]:
+    """tune.md's held-out section: per variant the plants, the unstable fraction, each metric's mean
+    and percentile; then the fair comparison (the smallest held-out mean of each contest)."""
+    validation = data.get("validation") or {}
+    if not validation:
+        return []
+    spec = data["tune"].get("validate") or data["tune"].get("validate_on") or {}
+    pct = next(iter(validation.values()))["percentile"]
+    objective_metrics = [m for o in data["tune"]["objectives"] for m in o]
+    shown = list(dict.fromkeys([*objective_metrics, *VALIDATION_METRICS, *TORQUE_COLUMNS]))
+    lines = [
+        "## The tuned gains on held-out plants",
+        "",
+        f"{spec.get('samples', '?')} plants drawn from the robust section's fields with seed {spec.get('seed', '?')} "
+        "(not the tuning's)"
+        + (", each with its own gauge-noise seed" if data.get("board") else "")
+        + f": per variant the mean and the {pct:g}th percentile over the plants whose run solved. Unstable: the "
+        "run failed, or the sampled loop linearized at rest at the final pose has an eigenvalue on or outside the "
+        "unit circle.",
+        "",
+    ]
+    variants = list(validation)
+    rows = [
+        ["plants", *(str(validation[v]["plants"]) for v in variants)],
+        ["unstable fraction", *(f"{validation[v]['unstable_fraction']:.3f}" for v in variants)],
+        ["failed runs", *(str(validation[v]["failed"]) for v in variants)],
+        ["largest max |z|", *(_fmt(validation[v]["spectral_radius_max"], 6) for v in variants)],
+    ]
+    for column in shown:
+        factor = _scale(column)
+        for which, key in (("mean", "mean"), (f"p{pct:g}", "percentile")):
+            cells = []
+            for v in variants:
+                m = validation[v]["metrics"].get(column)
+                cells.append(_fmt(m[key] * factor if m else None))
+            rows.append([f"{_label(column)}, {which}", *cells])
+    lines += [markdown_table(["held-out plants", *variants], rows), ""]
+    lines += ["## The fair comparison (held-out means)", ""]
+    rows = []
+    for contest, column in CONTESTS:
+        means = {v: validation[v]["metrics"][column]["mean"] for v in variants if column in validation[v]["metrics"]}
+        if len(means) < 2:
+            continue
+        order = sorted(means, key=means.get)
+        winner, second = order[0], order[1]
+        base = "bs" if "bs" in means and winner != "bs" else second
+        rows.append(
+            [
+                contest,
+                f"**{winner}** ({_fmt(means[winner] * _scale(column))})",
+                f"{second} ({_fmt(means[second] * _scale(column))}): "
+                f"{reduction_pct(means[winner], means[second]):.1f} %",
+                f"{base}: {reduction_pct(means[winner], means[base]):.1f} %",
+            ]
+        )
+    lines += [
+        markdown_table(["on", "wins (mean)", "runner-up: reduction by the winner", "against bs"], rows),
+        "",
+        "Units as in the table above (mm, N·m). A reduction is (other − winner) / other.",
+        "",
+    ]
+    return lines
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "–"
+    return f"{value:.{digits}g}"
+
+
 def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> str:
     spec = data["tune"]
     objective = "; ".join(
@@ -196,11 +281,13 @@ def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> 
         for k, o in enumerate(spec["objectives"])
     )
     robust = spec.get("robust")
+    seeds = robust.get("noise_seeds", 1) if robust else 1
+    each = f" x {seeds} gauge-noise seeds" if data.get("board") and seeds > 1 else ""
     plants = (
-        f"the mean over {robust['samples']} plants"
+        f"the mean over {robust['samples']} plants{each}"
         if robust and robust["statistic"] == "mean"
         else (
-            f"the {robust['percentile']:g}th percentile over {robust['samples']} plants"
+            f"the {robust['percentile']:g}th percentile over {robust['samples']} plants{each}"
             if robust
             else "the study's plant"
         )
@@ -211,11 +298,19 @@ def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> 
         f"Objective: {objective} (SI), {plants}; sampler {spec['sampler']}, {spec['trials']} trials per variant, seed "
         f"{spec['seed']}.",
     ]
+    board = data.get("board")
+    if board:
+        lines.append(
+            f"On the board: every trial a run of the controller at {board['sample_rate_hz']:g} Hz with the board's "
+            "delay, quantizers, gauge noise, filters, current loop and torque limit (`implementation:`)."
+        )
     if spec["constraints"].get("peak_torque_nm"):
         lines.append(
             f"Constraint: every joint's peak torque at most {spec['constraints']['peak_torque_nm']:g} N·m "
             "on every plant."
         )
+    for metric, bound in (spec["constraints"].get("metrics") or {}).items():
+        lines.append(f"Constraint: {_label(metric)} at most {bound * _scale(metric):g} on every plant.")
     lines += ["", "## Best gains", ""]
     rows = []
     for v in spec["gains"]:
@@ -250,7 +345,7 @@ def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> 
             rows,
         ),
         "",
-        "## Paper gains against tuned gains (the study's plant)",
+        "## Paper gains against tuned gains (the study's plant)" + (" on the board" if board else ""),
         "",
     ]
     columns, rows = comparison_rows(data)
@@ -261,6 +356,7 @@ def tune_markdown(data: dict, trials: pd.DataFrame, figures: dict[str, str]) -> 
         ),
         "",
     ]
+    lines += validation_lines(data)
     if figures:
         lines += ["## Figures", ""] + [f"![{n}]({p})" for n, p in figures.items()] + [""]
     return "\n".join(lines) + "\n"
