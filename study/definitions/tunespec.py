@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_core import PydanticCustomError
 
 from pm3rrr.study.model.record import StudyRecord
@@ -105,6 +105,10 @@ class TuneConstraints(StudyRecord):
 
 class TuneSpec(StudyRecord):
     """Gains tuned per variant by optuna (see the module docstring)."""
+
+    # ``validate`` is read into ``validate_on`` (pydantic's BaseModel has a ``validate``); a dump
+    # names it validate_on and loads back
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
 
     gains: dict[str, dict[str, TunedGain]] = Field(
         min_length=1, description="variant -> gain name -> range, e.g. {im: {k_f: {low: 20, high: 200, scale: log}}}"
