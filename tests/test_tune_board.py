@@ -74,3 +74,39 @@ def test_the_held_out_summary_counts_a_failed_run_and_an_eigenvalue_outside_the_
     assert summary["metrics"]["tracking_mean_translation_m"] == {"mean": 2.0, "percentile": 2.0}
     assert summary["spectral_radius_max"] == 1.001
     assert math.isnan(summarize([], 95.0)["unstable_fraction"])
+
+
+def test_tune_md_names_the_winner_of_each_contest_on_the_held_out_plants():
+    from pm3rrr.study.report.tunereport import validation_lines
+
+    def summary(tracking, elastic, noise, unstable=0.0):
+        metrics = {
+            "tracking_mean_translation_m": {"mean": tracking, "percentile": 2 * tracking},
+            "elastic_mean_translation_m": {"mean": elastic, "percentile": 2 * elastic},
+            "torque_hf_rms_motors_nm": {"mean": noise, "percentile": 2 * noise},
+        }
+        return {
+            "plants": 1000,
+            "failed": 0,
+            "unstable": int(unstable * 1000),
+            "unstable_fraction": unstable,
+            "spectral_radius_max": 0.999,
+            "percentile": 95.0,
+            "metrics": metrics,
+        }
+
+    data = {
+        "tune": {"objectives": [{"tracking_mean_translation_m": 1.0}], "validate_on": {"samples": 1000, "seed": 7}},
+        "board": {"sample_rate_hz": 4000},
+        "validation": {
+            "bs": summary(2e-3, 2e-3, 0.05),
+            "im": summary(1e-3, 1.5e-3, 0.4, 0.01),
+            "im_kalman": summary(1.2e-3, 1e-3, 0.3),
+        },
+    }
+    text = "\n".join(validation_lines(data))
+    assert "| tracking | **im** (1) | im_kalman (1.2): 16.7 % | 50.0 % |" in text
+    assert "| vibration | **im_kalman** (1) | im (1.5): 33.3 % | 50.0 % |" in text
+    assert "| torque noise | **bs** (0.05) | im_kalman (0.3): 83.3 % | – |" in text
+    assert "| unstable fraction | 0.000 | 0.010 | 0.000 |" in text
+    assert "1000 plants drawn from the robust section's fields with seed 7" in text

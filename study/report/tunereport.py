@@ -248,18 +248,18 @@ def validation_lines(data: dict) -> list[str]:
             continue
         order = sorted(means, key=means.get)
         winner, second = order[0], order[1]
-        base = "bs" if "bs" in means and winner != "bs" else second
+        against_bs = f"{reduction_pct(means[winner], means['bs']):.1f} %" if "bs" in means and winner != "bs" else "–"
         rows.append(
             [
                 contest,
                 f"**{winner}** ({_fmt(means[winner] * _scale(column))})",
                 f"{second} ({_fmt(means[second] * _scale(column))}): "
                 f"{reduction_pct(means[winner], means[second]):.1f} %",
-                f"{base}: {reduction_pct(means[winner], means[base]):.1f} %",
+                against_bs,
             ]
         )
     lines += [
-        markdown_table(["on", "wins (mean)", "runner-up: reduction by the winner", "against bs"], rows),
+        markdown_table(["on", "wins (mean)", "runner-up: reduction by the winner", "reduction against bs"], rows),
         "",
         "Units as in the table above (mm, N·m). A reduction is (other − winner) / other.",
         "",
