@@ -246,7 +246,7 @@ def validation_lines(data: dict) -> list[str]:
         means = {v: validation[v]["metrics"][column]["mean"] for v in variants if column in validation[v]["metrics"]}
         if len(means) < 2:
             continue
-        order = sorted(means, key=means.get)
+        order = sorted(means, key=lambda v: means[v])
         winner, second = order[0], order[1]
         against_bs = f"{reduction_pct(means[winner], means['bs']):.1f} %" if "bs" in means and winner != "bs" else "–"
         rows.append(

@@ -282,7 +282,7 @@ def rate_grid(low_hz: float = RATE_RANGE_HZ[0], high_hz: float = RATE_RANGE_HZ[1
     return np.logspace(math.log10(low_hz), math.log10(high_hz), int(round(decades * RATES_PER_DECADE)) + 1)
 
 
-def scan_rates(radius_at, rates_hz: Sequence[float], rel_tol: float = RATE_REL_TOL) -> RateScan:
+def scan_rates(radius_at, rates_hz: Sequence[float] | np.ndarray, rel_tol: float = RATE_REL_TOL) -> RateScan:
     """Stability on the grid ``rates_hz`` (ascending) by ``radius_at(rate) -> spectral radius``,
     every change bisected (geometric midpoints) to ``rel_tol``."""
     rates = [float(r) for r in rates_hz]

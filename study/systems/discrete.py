@@ -125,7 +125,7 @@ def block_expm(m: np.ndarray) -> np.ndarray:
     return out
 
 
-def loop_cells(phi: np.ndarray, core: Sequence[int]) -> np.ndarray:
+def loop_cells(phi: np.ndarray, core: Sequence[int] | np.ndarray) -> np.ndarray:
     """The entries of the map ``phi`` that are on a loop through the ``core`` entries: those the
     core reaches (through the nonzero entries of ``phi``) and that reach the core, with the core.
     The others only feed it or only listen to it (a noise generator, the held copies of outputs);
