@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from pm3rrr.study.control.board import DRIVE_LAG
 from pm3rrr.study.control.closedloop import closed_loop_system
 from pm3rrr.study.definitions.implementation import ImplementationSpec
 from pm3rrr.study.definitions.study import load_study
@@ -61,7 +62,7 @@ def test_the_interval_map_is_the_linearized_loop_integrated_under_the_held_memor
     dyn = system.functions["dynamics"]
     xdot, y = dyn.call([t, x, u, p, d], True, False)
     f_fn = ca.Function("f", [t, x, u, p, d], [ca.jacobian(xdot, d)])
-    torque = y[system.output_slice("controller.torque")]
+    torque = y[system.output_slice(f"controller.{DRIVE_LAG.output}")]
     g_fn = ca.Function("g", [t, x, u, p, d], [ca.jacobian(torque, d)])
     zeros = np.zeros(system.n_inputs)
     a = np.asarray(sampled_jacobians(system)(0.0, x0, zeros, values, d0)[0], float)

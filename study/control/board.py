@@ -138,10 +138,10 @@ def _memory_signals() -> tuple[Signal, ...]:
 
 BOARD_MEMORY = _memory_signals()
 #: the drives' torque between the instants: the held command through the current loop's lag, from
-#: the torque reached at the last instant (the board's ``torque`` output; :mod:`~..systems.discrete`
+#: the torque reached at the last instant (the board's ``tau`` output; :mod:`~..systems.discrete`
 #: reads it to discretize the loop exactly)
 DRIVE_LAG = HeldLag(
-    output="torque",
+    output=TORQUE_PORT.name,
     start="drive_torque",
     target="held.command",
     rate="board_current_loop_rate_per_s",
