@@ -207,3 +207,35 @@ def test_analyze_on_a_board_linearizes_the_sampled_loop_not_a_held_constant(tmp_
     assert "## On the board: the sampled-data loop at 4 kHz" in text and "lowest stable rate" in text
     assert (out / "figures" / "analysis_zplane.png").stat().st_size > 1000
     assert "bs on the board (–): max |z| = 0.99" in result.output
+
+
+def test_a_margin_sweep_of_the_rate_goes_beside_the_board_s_rates(tmp_path):
+    """--margins of a sweep of implementation.sample_rate_hz: its manifest names the field, and the
+    board's table shows the time-domain margin on the row of the variant's own discretization."""
+    import json
+
+    import pandas as pd
+
+    from pm3rrr.study.report.analysis import read_margins
+    from pm3rrr.study.report.sampledreport import time_domain_rate_margin
+
+    pd.DataFrame(
+        [
+            {
+                "variant": "im",
+                "status": "bracketed",
+                "margin": 31000.0,
+                "fails_at": 29500.0,
+                "criterion": "near_continuous",
+            }
+        ]
+    ).to_parquet(tmp_path / "margins.parquet")
+    (tmp_path / "manifest.json").write_text(
+        json.dumps({"sweep": {"margin": {"field": "implementation.sample_rate_hz"}}})
+    )
+    table = read_margins(tmp_path)
+    assert table.attrs["field"] == "implementation.sample_rate_hz"
+    assert time_domain_rate_margin(table, "im") == "holds at 31 kHz, fails at 29.5 kHz [near_continuous]"
+    assert time_domain_rate_margin(table, "bs") == "not in the sweep"
+    (tmp_path / "manifest.json").write_text(json.dumps({"sweep": {"margin": {"field": "plant.stiffness_scale"}}}))
+    assert time_domain_rate_margin(read_margins(tmp_path), "im") == ""
