@@ -7,7 +7,6 @@ time-domain margins of a margin sweep's folder beside the linear ones when one i
 
 from __future__ import annotations
 
-import io
 import math
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from pm3rrr.study.output.files import atomic_write_bytes
 from pm3rrr.study.output.outdir import ResultsError
 
 from .figures import new_figure, variant_color
-from .sampledreport import RATE_FIELD, fig_rate_scan, fig_zplane, sampled_section
+from .sampledreport import RATE_FIELD, fig_rate_scan, fig_zplane, png_bytes, sampled_section
 from .tables import markdown_table
 
 ANALYSIS_FILES = ("analysis.md", "analysis.json")
@@ -291,9 +290,7 @@ def analysis_markdown(data: dict, margins: pd.DataFrame | None = None, figures: 
 
 
 def _png(fig) -> bytes:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    return buffer.getvalue()
+    return png_bytes(fig)
 
 
 def fig_poles(data: dict) -> bytes:

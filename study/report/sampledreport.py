@@ -5,6 +5,7 @@ figures (the z-plane, the spectral radius against the rate)."""
 
 from __future__ import annotations
 
+import io
 import math
 
 import numpy as np
@@ -14,6 +15,13 @@ from .figures import new_figure, variant_color
 from .tables import markdown_table
 
 RATE_FIELD = "implementation.sample_rate_hz"
+
+
+def png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG (110 dpi, the analysis figures' resolution)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()
 
 
 def _g(value, digits: int = 4) -> str:
@@ -157,8 +165,6 @@ def sampled_section(data: dict, margins: pd.DataFrame | None) -> list[str]:
 
 def fig_zplane(data: dict) -> bytes:
     """The sampled loop's eigenvalues at the home pose: the unit circle and, below, near z = 1."""
-    from .analysis import _png
-
     variants = data["sampled"]["variants"]
     names = list(variants)
     fig, axes = new_figure(
@@ -186,14 +192,12 @@ def fig_zplane(data: dict) -> bytes:
         axes[0][k].set_title(f"{name} ({variants[name]['discretization']})", fontsize="medium")
     axes[0][0].set_ylabel("Im z")
     axes[1][0].set_ylabel("Im z")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def fig_rate_scan(data: dict) -> bytes:
     """ln(max |z|) / T, the equivalent s-plane pole's largest real part [1/s], against the sample
     rate, each variant with its own observer discretization (> 0: unstable)."""
-    from .analysis import _png
-
     fig, axes = new_figure("sampled loop: ln(max |z|) / T against the rate (home pose)", 1, 1, (6.5, 4.0))
     ax = axes[0][0]
     for name, v in data["sampled"]["variants"].items():
@@ -210,4 +214,4 @@ def fig_rate_scan(data: dict) -> bytes:
     ax.set_xlabel("sample rate [Hz] (dashed: the study's; dotted: the lowest stable rate)")
     ax.set_ylabel("ln(max |z|) / T [1/s]")
     ax.legend(fontsize="small")
-    return _png(fig)
+    return png_bytes(fig)
