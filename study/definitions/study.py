@@ -225,7 +225,7 @@ class ControllerSpec(StudyRecord):
         f"filter's model assumes (absent: {DEFAULT_KALMAN_PROCESS_NOISE:g}); larger: a faster, noisier filter",
         "N.m/s3",
         gt=0,
-        le=1e20,
+        le=1e12,
     )
     model_mismatch: PlantMismatch = Field(
         default_factory=PlantMismatch, description="plant parameters the controller's model uses instead"
