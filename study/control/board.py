@@ -42,11 +42,12 @@ from pm3rrr.study.definitions.implementation import VELOCITY_ESTIMATES, Implemen
 from pm3rrr.study.definitions.study import ControllerSpec, Study
 from pm3rrr.study.model.trajectory import reference_expressions
 from pm3rrr.study.systems.derived import flat_functions
+from pm3rrr.study.systems.discrete import HeldLag, memory_cells
 from pm3rrr.study.systems.signals import Port, Signal, pose_port, vector_port
 from pm3rrr.study.systems.system import BoundSystem, InitialRule, System, make_system_functions
 
 from .controller import CONTROLLER_OUTPUTS, N_OBSERVER, OBSERVER_STATES, controller_system, initial_observer_state
-from .observer import discretized_observer, observer_matrices
+from .observer import discretized_observer, kalman_observer, observer_matrices
 from .parameters import named, trajectory_of
 from .sensors import (
     GAUGES,
@@ -144,6 +145,16 @@ def _memory_signals() -> tuple[Signal, ...]:
 
 
 BOARD_MEMORY = _memory_signals()
+#: the drives' torque between the instants: the held command through the current loop's lag, from
+#: the torque reached at the last instant (the board's ``tau`` output; :mod:`~..systems.discrete`
+#: reads it to discretize the loop exactly)
+DRIVE_LAG = HeldLag(
+    output=TORQUE_PORT.name,
+    start="drive_torque",
+    target="held.command",
+    rate="board_current_loop_rate_per_s",
+    since="instant_s",
+)
 
 
 def board_parameter_values(study: Study, spec: ControllerSpec, board: ImplementationSpec) -> np.ndarray:
@@ -154,7 +165,7 @@ def board_parameter_values(study: Study, spec: ControllerSpec, board: Implementa
         0.0 if enc.counts_per_rev is None else 2 * math.pi / (enc.counts_per_rev * study.plant.reduction_ratio)
     )
     pole = velocity_filter_pole(vel.cutoff_hz, period) if vel.cutoff_hz is not None else 0.0
-    adc_step = 0.0 if gauge.adc_bits is None else 2 * float(gauge.full_scale_per_m or 0.0) / 2**gauge.adc_bits
+    adc_step = gauge.adc_step_per_m
     phi, gamma, feed = observer_discretization(study, spec, period)
     return np.array(
         [
@@ -180,15 +191,25 @@ def board_parameter_values(study: Study, spec: ControllerSpec, board: Implementa
 
 def observer_discretization(study: Study, spec: ControllerSpec, period_s: float):
     """(Phi, Gamma, D) of ``spec``'s observer on the study's board (the identity and zeros for a
-    structure without an observer: its estimate does not move)."""
+    structure without an observer: its estimate does not move).
+
+    Discretization ``kalman``: the steady-state Kalman filter of the observer's model
+    (:func:`~.observer.kalman_observer`) for the board's gauge noise after the ADC, mapped into X_f1's
+    unit (X_f1 = m / eps^2 - ..., so its variance is that of m over eps^4), and the variant's
+    process noise; else the high-gain observer (eq. 39) discretized."""
     structure = ControllerStructure.of(spec)
     if not (structure.parts.fast_control and structure.observer):
         return np.eye(2), np.zeros(2), np.zeros(2)
     k_s = spec.controller_plant(study.plant).derived().link_stiffness_nm3
     eps = float(np.sqrt(spec.epsilon_sq_scale / k_s))
+    method = study.discretization(spec)
+    if method == "kalman":
+        assert study.implementation is not None
+        variance = study.implementation.measurement_variance_per_m2() / eps**4
+        return kalman_observer(eps, period_s, spec.process_noise, variance)
     g = spec.gains
     a, b = observer_matrices(eps, g.eps1, g.h_p, g.h_v)
-    return discretized_observer(a, b, period_s, study.discretization(spec))
+    return discretized_observer(a, b, period_s, method)
 
 
 def _group(name: str) -> str:
@@ -268,8 +289,6 @@ def _memory_offsets() -> dict[str, int]:
         "velocity_filter": "velocity_filter[1]",
         "noise_stream": "noise_stream[1]",
         "started": "started",
-        "drive_torque": "drive_torque[1]",
-        "instant": "instant_s",
         "held": "held.command[1]",
     }
     return {group: names.index(first) for group, first in groups.items()}
@@ -422,14 +441,17 @@ def _board_functions(system: System, controller: System, step: ca.Function) -> d
     n_streams = STREAMS_PER_GAUGE * GAUGES
     streams = d[at["noise_stream"] : at["noise_stream"] + n_streams]
     started = d[at["started"]]
-    drive_torque, instant = d[at["drive_torque"] : at["drive_torque"] + LEGS], d[at["instant"]]
     held = d[at["held"] :]
-    held_command = held[:LEGS]
+
+    def cells(prefix: str):
+        return ca.vertcat(*[d[k] for k in memory_cells(system, prefix)])
+
+    drive_torque, held_command, instant = cells(DRIVE_LAG.start), cells(DRIVE_LAG.target), cells(DRIVE_LAG.since)
 
     def drive(time):
         """The drives' torque at ``time`` since the last instant: the held command through the current
         loop's first-order lag, solved exactly (y = c + (y_k - c) e^(-a (t - t_k))); a = 0: ideal."""
-        rate = b["current_loop_rate_per_s"]
+        rate = b[DRIVE_LAG.rate.removeprefix("board_")]
         lagged = held_command + (drive_torque - held_command) * ca.exp(-rate * (time - instant))
         return ca.if_else(rate > 0, lagged, held_command)
 
@@ -461,23 +483,23 @@ def _board_functions(system: System, controller: System, step: ca.Function) -> d
     held_next = ca.vertcat(*[out[port.name] for port in (COMMAND_PORT, *SAMPLE_PORTS, *HELD_LAW_PORTS)])
     torque_now = ca.if_else(started > 0, drive(t), ca.SX.zeros(LEGS))  # at rest before the first instant
     following = dict(zip([c.name for c in CONTROLLER_MEMORY], ca.vertsplit(memory_next)))
-    cells = []
+    next_cells = []
     k_stream, k_torque, k_held = 0, 0, 0
     for cell in BOARD_MEMORY:
         if cell.name in following and not cell.name.startswith("held."):
-            cells.append(following[cell.name])
+            next_cells.append(following[cell.name])
         elif cell.name.startswith("noise_stream"):
-            cells.append(streams_next[k_stream])
+            next_cells.append(streams_next[k_stream])
             k_stream += 1
         elif cell.name.startswith("drive_torque"):
-            cells.append(torque_now[k_torque])
+            next_cells.append(torque_now[k_torque])
             k_torque += 1
         elif cell.name == "instant_s":
-            cells.append(t)
+            next_cells.append(t)
         else:
-            cells.append(held_next[k_held])
+            next_cells.append(held_next[k_held])
             k_held += 1
-    d_next = ca.vertcat(*cells)
+    d_next = ca.vertcat(*next_cells)
 
     # outputs: the held cells, and the desired pose at t
     start, disp, duration = trajectory_of(named(p[:n_ctrl]), ca.vertcat)
