@@ -12,8 +12,6 @@ from importlib import metadata
 
 import typer
 
-from pm3rrr.study.definitions.study import study_json_schema
-
 from . import analyze as analyze_cmd
 from . import codegen as codegen_cmd
 from . import compare as compare_cmd
@@ -77,6 +75,8 @@ def main(
 @app.command("schema")
 def schema() -> None:
     """Print the JSON Schema of study files (point your editor's YAML plugin at it)."""
+    from pm3rrr.study.definitions.schema import study_json_schema
+
     typer.echo(json.dumps(study_json_schema(), indent=2))
 
 

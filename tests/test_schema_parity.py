@@ -10,7 +10,8 @@ import yaml
 from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
-from pm3rrr.study.definitions.study import StudyError, load_study, study_json_schema
+from pm3rrr.study.definitions.schema import study_json_schema
+from pm3rrr.study.definitions.study import StudyError, load_study
 
 runner = CliRunner()
 SCHEMA_FILE = Path("configs/study.schema.json")

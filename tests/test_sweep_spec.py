@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pm3rrr.study.definitions.study import StudyError, load_study, study_json_schema
+from pm3rrr.study.definitions.schema import study_json_schema
+from pm3rrr.study.definitions.study import StudyError, load_study
 from pm3rrr.study.definitions.sweepspec import PathProblem, SweepSpec, resolve, set_value
 from pm3rrr.study.sweep.plan import load_sweep, point_values, run_key
 

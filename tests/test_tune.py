@@ -201,7 +201,8 @@ def test_pareto_front_and_convergence_figures():
 def test_an_interrupted_tuning_keeps_its_trials_and_resumes(tmp_path):
     """Ctrl-C after the first round: the outcome says interrupted and tune.db keeps the told trials
     (trials.parquet waits for the end); the same call again completes from there."""
-    from pm3rrr.study.sweep.tune import completed, load_tune, open_studies, run_tune
+    from pm3rrr.study.sweep.trials import completed
+    from pm3rrr.study.sweep.tune import load_tune, open_studies, run_tune
 
     tune = {
         "gains": {"bs": {"c1": {"low": 30.0, "high": 90.0}}},

@@ -23,7 +23,8 @@ from typer.testing import CliRunner
 
 from pm3rrr.cli.main import app
 from pm3rrr.study.sweep import runner as sweep_runner
-from pm3rrr.study.sweep.tune import INTERRUPTED, load_tune, run_tune, sampler_seed
+from pm3rrr.study.sweep.trials import INTERRUPTED, sampler_seed
+from pm3rrr.study.sweep.tune import load_tune, run_tune
 
 runner = CliRunner()
 pytestmark = [pytest.mark.slow, pytest.mark.dask]
